@@ -1,0 +1,30 @@
+"""motionbase: 3D human motion from monocular silhouettes in a compact PCA base space.
+
+After Zhao & Liu, "Tracking 3D Human Motion in Compact Base Space". See README.md and DESIGN notes.
+"""
+from motionbase.errors import (
+    CheckpointError,
+    ConfigError,
+    DataNotFoundError,
+    DeviceError,
+    DownloadError,
+    DTypeError,
+    InputError,
+    MotionbaseError,
+    ShapeError,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    "MotionbaseError",
+    "ShapeError",
+    "DeviceError",
+    "DTypeError",
+    "ConfigError",
+    "CheckpointError",
+    "DataNotFoundError",
+    "DownloadError",
+    "InputError",
+]
