@@ -1,0 +1,70 @@
+"""Forward-kinematics throughput (poses/s) at several batch sizes, against the numpy reference loop.
+
+    python benchmarks/fk.py [--subject 16] [--repeats 5]
+
+Prints a Markdown table for BENCHMARKS.md.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from motionbase.mocap import load_amc, load_asf  # noqa: E402
+from motionbase.mocap.cmu import data_root  # noqa: E402
+
+
+def timeit(fn, repeats: int) -> float:
+    fn()  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subject", default="16")
+    ap.add_argument("--trial", default="16_15")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    root = data_root()
+    asf = root / "subjects" / args.subject / f"{args.subject}.asf"
+    amc = root / "subjects" / args.subject / f"{args.trial}.amc"
+    skel = load_asf(asf)
+    poses = load_amc(amc, skel).poses
+
+    from tests._ref.numpy_fk import fk_frame, read_amc_frames, read_asf_minimal
+
+    frames = read_amc_frames(amc, 50)
+    parsed = read_asf_minimal(asf)
+    t_ref = timeit(lambda: [fk_frame(parsed, f) for f in frames], 3) / len(frames)
+
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"threads {torch.get_num_threads()}")
+    print(f"numpy per-pose reference loop: {1 / t_ref:,.0f} poses/s\n")
+    print("| B | float32 poses/s | float64 poses/s | float32 / numpy loop |")
+    print("|---:|---:|---:|---:|")
+    for B in (1, 100, 1000, 10000):
+        idx = torch.arange(B) % poses.shape[0]
+        row = []
+        for dt in (torch.float32, torch.float64):
+            s = skel.to(dt)
+            x = poses[idx].to(dt)
+            with torch.no_grad():
+                t = timeit(lambda: s(x), args.repeats)
+            row.append(B / t)
+        print(f"| {B} | {row[0]:,.0f} | {row[1]:,.0f} | {row[0] * t_ref:,.0f}× |")
+
+
+if __name__ == "__main__":
+    main()

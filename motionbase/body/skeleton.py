@@ -1,0 +1,285 @@
+"""The differentiable skeleton: an ASF hierarchy as a pytorch-kinematics chain in an ``nn.Module``.
+
+Forward kinematics follows DESIGN §3 (the ASF/AMC convention verified on the CMU data):
+
+* local rotation of a bone ``L = C · Rz(rz) · Ry(ry) · Rx(rx) · C⁻¹`` (C from the ASF ``axis``; the
+  DOF rotations are composed in reverse of their listed order, so ``dof rx ry rz`` gives Rz·Ry·Rx);
+* global rotation ``G = G_parent · L``;
+* bone end ``= parent end + length · G · direction``;
+* the root: translation (``position`` + TX TY TZ), then its ``orientation`` and the RX RY RZ
+  channels composed as given by its ``axis``/``order`` lines.
+
+Each bone becomes pytorch-kinematics frames ``fixed(C) → revolute z → revolute y → revolute x
+(only the bone's DOFs) → fixed(C⁻¹) → translation length·direction``. The translation is a
+*prismatic* joint along ``direction`` whose value is the bone length, read from the ``lengths``
+buffer: the body can be rescaled (``skel.lengths *= 1.1``, or :meth:`Skeleton.scaled`) without
+rebuilding the chain, and lengths are differentiable inputs like the angles.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import pytorch_kinematics as pk
+import pytorch_kinematics.transforms as pkt
+import torch
+from torch import nn
+
+from motionbase._validation import check_floating, check_tensor
+from motionbase.mocap.asf import AsfData, amc_channel_layout, amc_channel_names
+from motionbase.mocap.errors import MocapFormatError
+
+__all__ = ["Skeleton", "FKResult", "euler_matrix"]
+
+_ROT_DOFS = ("rx", "ry", "rz")
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+def euler_matrix(angles: dict[str, float], order: str, dtype=torch.float64) -> torch.Tensor:
+    """Rotation ``R_last · … · R_first`` of ASF-style Euler angles.
+
+    ``order`` lists the axes in application order (ASF ``axis XYZ`` → ``Rz · Ry · Rx``); ``angles``
+    maps ``"x"``/``"y"``/``"z"`` to radians. Uses pytorch-kinematics' Euler conversion.
+
+    Shapes:
+        returns (3, 3).
+    """
+    conv = order.upper()[::-1]  # pytorch3d convention: R = R_conv[0] @ R_conv[1] @ R_conv[2]
+    vals = torch.tensor([angles[c.lower()] for c in conv], dtype=dtype)
+    return pkt.euler_angles_to_matrix(vals, conv)
+
+
+@dataclass(frozen=True)
+class FKResult:
+    """Output of :meth:`Skeleton.forward_kinematics`.
+
+    Attributes:
+        joints: (..., J, 3) joint positions in metres, world frame (J = root + one per bone end).
+        rotations: (..., J, 3, 3) global rotations G of the joints' frames.
+    """
+
+    joints: torch.Tensor
+    rotations: torch.Tensor
+
+
+class Skeleton(nn.Module):
+    """An ASF skeleton with batched, differentiable forward kinematics.
+
+    ``forward(poses)`` takes AMC channels (degrees, ASF length units; see
+    :func:`~motionbase.mocap.asf.amc_channel_layout`) and returns joint positions in metres.
+
+    Attributes:
+        asf: the parsed ASF file (kept so the skeleton can be written back).
+        joint_names: ``["root", <bone names in ASF order>]``; a bone's joint is its end point.
+        parents: parent joint index per joint (-1 for the root).
+        channel_names: the C AMC channel names (62 for CMU), e.g. ``"lfemur.rx"``.
+
+    Buffers:
+        lengths: (S,) bone lengths in metres (S = number of bones); scale to change the body.
+        directions: (S, 3) unit bone directions (rest pose, world frame).
+        channel_to_si: (C,) factors turning AMC units into radians / metres.
+    """
+
+    def __init__(self, asf: AsfData, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu"):
+        super().__init__()
+        for b in asf.bones:
+            bad = [d for d in b.dof if d not in _ROT_DOFS]
+            if bad:
+                raise MocapFormatError(asf.path, None, f"rotational DOFs only (rx ry rz); bone {b.name!r} has {bad}")
+        self.asf = asf
+        self.channel_names: tuple[str, ...] = amc_channel_names(asf)
+        self.joint_names: tuple[str, ...] = ("root",) + tuple(b.name for b in asf.bones)
+        parent_of = asf.parents()
+        index = {n: i for i, n in enumerate(self.joint_names)}
+        self.parents: tuple[int, ...] = (-1,) + tuple(index[parent_of[b.name]] for b in asf.bones)
+        self.metres_per_unit = asf.metres_per_unit
+        deg = math.pi / 180.0 if asf.angles_in_degrees else 1.0
+        self._angle_unit = deg
+        self.register_buffer("channel_to_si", torch.empty(0))
+        self.register_buffer(
+            "lengths", torch.tensor([b.length * self.metres_per_unit for b in asf.bones], dtype=dtype, device=device)
+        )
+        self.register_buffer("directions", torch.empty(0))
+        self._set_constants()
+        self._build_chain()
+
+    # ------------------------------------------------------------------------------------- chain
+
+    @property
+    def n_channels(self) -> int:
+        """Number of AMC channels C."""
+        return len(self.channel_names)
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints J (root + bones)."""
+        return len(self.joint_names)
+
+    def _set_constants(self) -> None:
+        """Fill the constant buffers from the float64 ASF values on the dtype/device of ``lengths``."""
+        dtype, device = self.lengths.dtype, self.lengths.device
+        u = self._angle_unit
+        scale = [self.metres_per_unit if n.split(".")[1].startswith("t") else u for n in self.channel_names]
+        self.channel_to_si = torch.tensor(scale, dtype=dtype, device=device)
+        dirs = torch.tensor([b.direction for b in self.asf.bones], dtype=torch.float64)
+        norms = dirs.norm(dim=-1, keepdim=True)
+        # a zero direction (a degenerate bone) keeps a nominal axis; its length then carries no offset
+        dirs = torch.where(norms > 0, dirs / norms.clamp_min(1e-300), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        self.directions = dirs.to(dtype=dtype, device=device)
+
+    def _build_chain(self) -> None:
+        """(Re)build the pytorch-kinematics chain on the dtype/device of the buffers."""
+        asf, dtype, device = self.asf, self.lengths.dtype, self.lengths.device
+        s = self.metres_per_unit
+        u = self._angle_unit
+
+        def tf(rot=None, pos=None) -> pkt.Transform3d:
+            r = None if rot is None else rot.to(dtype=dtype, device=device)
+            p = None if pos is None else torch.as_tensor(pos, dtype=dtype, device=device)
+            return pkt.Transform3d(rot=r, pos=p, dtype=dtype, device=device)
+
+        def frame(name: str, joint_type: str, axis, offset=None) -> pk.Frame:
+            joint = pk.Joint(name=name, offset=offset, joint_type=joint_type, axis=axis, dtype=dtype, device=device)
+            return pk.Frame(name=name, link=pk.Link(name=name), joint=joint)  # children=None → []
+
+        sources: dict[str, tuple[str, int]] = {}  # pk joint name -> ("channel"|"length", index)
+        chan_index = {n: i for i, n in enumerate(self.channel_names)}
+        end_frame: dict[str, str] = {}
+
+        world = frame("world", "fixed", None, tf(pos=[v * s for v in asf.root.position]))
+        tip = world
+        root_order = [c.lower() for c in asf.root.order]
+        for c in root_order:  # translations first (they commute)
+            if c.startswith("t"):
+                f = frame(f"root.{c}", "prismatic", _AXES[c[1]])
+                sources[f.name] = ("channel", chan_index[f"root.{c}"])
+                tip.add_child(f)
+                tip = f
+        orient = euler_matrix({k: v * u for k, v in zip("xyz", asf.root.orientation)}, asf.root.axis)
+        rot_channels = [c for c in root_order if c.startswith("r")][::-1]  # outermost first
+        if not rot_channels:
+            f = frame("root.orientation", "fixed", None, tf(rot=orient))
+            tip.add_child(f)
+            tip = f
+        for i, c in enumerate(rot_channels):
+            f = frame(f"root.{c}", "revolute", _AXES[c[1]], tf(rot=orient) if i == 0 else None)
+            sources[f.name] = ("channel", chan_index[f"root.{c}"])
+            tip.add_child(f)
+            tip = f
+        end_frame["root"] = tip.name
+        frames = {"root": tip}
+
+        # bones in an order where each parent comes before its children
+        parent_of = asf.parents()
+        pending = list(asf.bones)
+        placed = {"root"}
+        ordered = []
+        while pending:
+            for b in list(pending):
+                if parent_of[b.name] in placed:
+                    ordered.append(b)
+                    placed.add(b.name)
+                    pending.remove(b)
+        bone_index = {b.name: i for i, b in enumerate(asf.bones)}
+        for b in ordered:
+            tip = frames[parent_of[b.name]]
+            C = euler_matrix({k: v * u for k, v in zip("xyz", b.axis)}, b.axis_order)
+            dofs = list(b.dof)[::-1]  # application order reversed: outermost rotation first
+            for i, d in enumerate(dofs):
+                f = frame(f"{b.name}.{d}", "revolute", _AXES[d[1]], tf(rot=C) if i == 0 else None)
+                sources[f.name] = ("channel", chan_index[f"{b.name}.{d}"])
+                tip.add_child(f)
+                tip = f
+            # C⁻¹ then the translation length · direction (a prismatic joint valued by the length)
+            offset = tf(rot=C.transpose(0, 1)) if dofs else None
+            f = frame(f"{b.name}.length", "prismatic", self.directions[bone_index[b.name]].detach().cpu(), offset)
+            sources[f.name] = ("length", bone_index[b.name])
+            tip.add_child(f)
+            frames[b.name] = f
+            end_frame[b.name] = f.name
+
+        self._chain = pk.Chain(world, dtype=dtype, device=device)
+        names = self._chain.get_joint_parameter_names()
+        n_c = self.n_channels
+        perm = [sources[n][1] + (n_c if sources[n][0] == "length" else 0) for n in names]
+        self._perm = torch.tensor(perm, dtype=torch.long, device=device)
+        idx = self._chain.frame_to_idx
+        self._joint_frames = torch.tensor([idx[end_frame[j]] for j in self.joint_names], dtype=torch.long, device=device)
+
+    def _apply(self, fn, recurse=True):
+        out = super()._apply(fn, recurse)
+        # pk.Chain is not an nn.Module: rebuild it, and the constant buffers, from the float64 ASF
+        # values on the new dtype/device (converting them would carry float32 rounding into float64).
+        # ``lengths`` is state like any parameter and follows the usual conversion.
+        self._set_constants()
+        self._build_chain()
+        return out
+
+    # ---------------------------------------------------------------------------------------- FK
+
+    def forward_kinematics(
+        self, poses: torch.Tensor, units: str = "amc", lengths: torch.Tensor | None = None
+    ) -> FKResult:
+        """Joint positions and global rotations of a batch of poses.
+
+        Args:
+            poses: AMC channels, ``units="amc"`` (degrees, ASF lengths) or ``"si"`` (radians, metres).
+            units: ``"amc"`` or ``"si"``.
+            lengths: optional bone lengths in metres overriding the buffer (differentiable), (S,)
+                or (..., S) broadcastable with the batch.
+
+        Shapes:
+            poses: (C,), (B, C) or (B, T, C) — any leading dims.
+            returns FKResult with joints (..., J, 3) and rotations (..., J, 3, 3).
+        """
+        check_tensor(poses, "poses", trailing=(self.n_channels,))
+        check_floating(poses, "poses")
+        if units not in ("amc", "si"):
+            raise ValueError(f"units must be 'amc' or 'si', got {units!r}")
+        lead = poses.shape[:-1]
+        x = poses.reshape(-1, self.n_channels).to(self.lengths.dtype)
+        if x.device != self.lengths.device:
+            from motionbase.errors import DeviceError
+
+            raise DeviceError(f"poses are on {x.device} but the skeleton is on {self.lengths.device}; call skel.to(device)")
+        if units == "amc":
+            x = x * self.channel_to_si
+        L = self.lengths if lengths is None else check_tensor(lengths, "lengths", trailing=(len(self.asf.bones),))
+        L = L.to(self.lengths.dtype).expand(*lead, L.shape[-1]).reshape(-1, L.shape[-1])
+        th = torch.cat([x, L], dim=-1)[:, self._perm]
+        T = self._chain.forward_kinematics_tensor(th)  # (frames, B, 4, 4)
+        Tj = T[self._joint_frames].transpose(0, 1)  # (B, J, 4, 4)
+        joints = Tj[..., :3, 3].reshape(*lead, self.n_joints, 3)
+        rots = Tj[..., :3, :3].reshape(*lead, self.n_joints, 3, 3)
+        return FKResult(joints=joints, rotations=rots)
+
+    def forward(self, poses: torch.Tensor, units: str = "amc") -> torch.Tensor:
+        """Joint positions in metres, world frame.
+
+        Shapes:
+            poses: (..., C) AMC channels → returns (..., J, 3).
+        """
+        return self.forward_kinematics(poses, units=units).joints
+
+    # -------------------------------------------------------------------------------- utilities
+
+    def joint_index(self, names: Sequence[str]) -> torch.Tensor:
+        """Indices of joints by name (KeyError names the unknown joint)."""
+        idx = {n: i for i, n in enumerate(self.joint_names)}
+        try:
+            return torch.tensor([idx[n] for n in names], dtype=torch.long)
+        except KeyError as e:
+            raise KeyError(f"unknown joint {e.args[0]!r}; joints are {list(self.joint_names)}") from None
+
+    def scaled(self, factor: float) -> "Skeleton":
+        """A copy whose bone lengths are multiplied by ``factor`` (a taller or shorter body)."""
+        import copy
+
+        other = copy.deepcopy(self)
+        with torch.no_grad():
+            other.lengths.mul_(factor)
+        return other
+
+    def extra_repr(self) -> str:
+        return f"name={self.asf.name!r}, joints={self.n_joints}, channels={self.n_channels}"

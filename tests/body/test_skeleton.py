@@ -1,0 +1,163 @@
+"""Forward kinematics against an independent numpy implementation, batching, gradients, devices."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from motionbase.errors import DeviceError, DTypeError, ShapeError
+from motionbase.mocap import load_amc, load_asf, read_asf
+from tests._ref.numpy_fk import fk_frame, read_amc_frames
+
+N_FRAMES = 50
+
+
+def first_trial(cmu_root: Path, subject: Path) -> Path:
+    return sorted(subject.glob("*.amc"))[0]
+
+
+def subjects(cmu_root: Path) -> list[Path]:
+    return sorted(p for p in (cmu_root / "subjects").iterdir() if p.is_dir())
+
+
+def test_fk_matches_numpy_reference_on_every_subject(cmu_root):
+    checked = 0
+    for subj in subjects(cmu_root):
+        asf_path = subj / f"{subj.name}.asf"
+        amc_path = first_trial(cmu_root, subj)
+        skel = load_asf(asf_path)
+        motion = load_amc(amc_path, skel)
+        joints = skel(motion.poses[:N_FRAMES])
+        assert joints.shape == (N_FRAMES, 31, 3) and joints.dtype == torch.float64
+        ref_frames = read_amc_frames(amc_path, N_FRAMES)
+        for t, fr in enumerate(ref_frames):
+            pos = fk_frame(asf_path, fr)
+            ref = np.stack([pos[n] for n in skel.joint_names])
+            np.testing.assert_allclose(joints[t].numpy(), ref, atol=1e-6, rtol=0)
+        checked += 1
+    assert checked == 13
+
+
+def test_float32_within_1e4(cmu_root):
+    skel = load_asf(cmu_root / "subjects/16/16.asf")
+    m = load_amc(cmu_root / "subjects/16/16_15.amc", skel)
+    j64 = skel(m.poses[:N_FRAMES])
+    skel32 = load_asf(cmu_root / "subjects/16/16.asf").to(torch.float32)
+    j32 = skel32(m.poses[:N_FRAMES].float())
+    assert j32.dtype == torch.float32
+    assert (j32.double() - j64).abs().max() < 1e-4
+
+
+def test_to_float32_and_back_keeps_float64_precision(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    m = load_amc(cmu_root / "subjects/07/07_01.amc", skel)
+    ref = skel(m.poses[:5])
+    consts = skel.directions.clone(), skel.channel_to_si.clone()
+    skel.to(torch.float32).to(torch.float64)
+    assert skel.lengths.dtype == torch.float64
+    # constants and the chain are rebuilt from the ASF exactly; lengths are rounded like any state
+    assert torch.equal(skel.directions, consts[0]) and torch.equal(skel.channel_to_si, consts[1])
+    torch.testing.assert_close(skel(m.poses[:5]), ref, atol=1e-6, rtol=0)
+    skel.lengths.copy_(torch.tensor([b.length * skel.metres_per_unit for b in skel.asf.bones], dtype=torch.float64))
+    torch.testing.assert_close(skel(m.poses[:5]), ref, atol=1e-12, rtol=0)
+
+
+def test_batched_equals_per_frame_and_any_leading_dims(cmu_root, device, dtype):
+    skel = load_asf(cmu_root / "subjects/07/07.asf").to(device=device, dtype=dtype)
+    poses = load_amc(cmu_root / "subjects/07/07_01.amc", skel).poses[:12].to(device, dtype)
+    batched = skel(poses)
+    loop = torch.stack([skel(p) for p in poses])
+    torch.testing.assert_close(batched, loop)
+    bt = skel(poses.reshape(3, 4, 62))
+    assert bt.shape == (3, 4, 31, 3)
+    torch.testing.assert_close(bt.reshape(12, 31, 3), batched)
+    assert skel(poses[0]).shape == (31, 3)
+
+
+def test_rotations_are_orthonormal_and_consistent(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    m = load_amc(cmu_root / "subjects/07/07_01.amc", skel)
+    out = skel.forward_kinematics(m.poses[:4])
+    R = out.rotations
+    eye = torch.eye(3, dtype=R.dtype).expand_as(R)
+    torch.testing.assert_close(R @ R.transpose(-1, -2), eye, atol=1e-12, rtol=0)
+    # bone end = parent end + length · G · direction  (DESIGN §3)
+    for j, p in enumerate(skel.parents):
+        if p < 0:
+            continue
+        b = j - 1
+        want = out.joints[:, p] + skel.lengths[b] * (R[:, j] @ skel.directions[b])
+        torch.testing.assert_close(out.joints[:, j], want, atol=1e-12, rtol=0)
+
+
+def test_si_units_equal_amc_units(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    poses = load_amc(cmu_root / "subjects/07/07_01.amc", skel).poses[:3]
+    torch.testing.assert_close(skel(poses * skel.channel_to_si, units="si"), skel(poses))
+
+
+def test_rescaled_body(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    poses = load_amc(cmu_root / "subjects/07/07_01.amc", skel).poses[:3].clone()
+    poses[:, :3] = 0  # root at the origin: every joint scales with the lengths
+    tall = skel.scaled(1.25)
+    torch.testing.assert_close(tall(poses), 1.25 * skel(poses))
+    torch.testing.assert_close(skel.forward_kinematics(poses, lengths=1.25 * skel.lengths).joints, tall(poses))
+
+
+def test_gradcheck_float64(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    poses = load_amc(cmu_root / "subjects/07/07_01.amc", skel).poses[:2].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: skel(x), (poses,), eps=1e-6, atol=1e-6)
+    lengths = skel.lengths.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda L: skel.forward_kinematics(poses.detach(), lengths=L).joints, (lengths,), eps=1e-6, atol=1e-6
+    )
+
+
+def test_joint_names_and_channels(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    assert skel.joint_names[0] == "root" and len(skel.joint_names) == 31
+    assert len(skel.channel_names) == 62 and skel.channel_names[:3] == ("root.tx", "root.ty", "root.tz")
+    assert skel.parents[skel.joint_names.index("lfemur")] == skel.joint_names.index("lhipjoint")
+    assert skel.joint_index(["head", "root"]).tolist() == [skel.joint_names.index("head"), 0]
+    with pytest.raises(KeyError, match="unknown joint 'nose'"):
+        skel.joint_index(["nose"])
+    buffers = dict(skel.named_buffers())
+    assert set(buffers) == {"channel_to_si", "lengths", "directions"}
+
+
+def test_errors(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    with pytest.raises(ShapeError, match=r"poses must have shape \(\.\.\., 62\), got \(4, 61\)"):
+        skel(torch.zeros(4, 61, dtype=torch.float64))
+    with pytest.raises(DTypeError, match="floating-point"):
+        skel(torch.zeros(4, 62, dtype=torch.long))
+    with pytest.raises(DTypeError, match="torch.Tensor"):
+        skel(np.zeros((4, 62)))
+    with pytest.raises(ValueError, match="units must be"):
+        skel(torch.zeros(1, 62, dtype=torch.float64), units="deg")
+    with pytest.raises(ShapeError, match="lengths"):
+        skel.forward_kinematics(torch.zeros(1, 62, dtype=torch.float64), lengths=torch.ones(3))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_device_mismatch(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    with pytest.raises(DeviceError, match="call skel.to"):
+        skel(torch.zeros(1, 62, dtype=torch.float64, device="cuda"))
+
+
+def test_translational_dofs_are_rejected(cmu_root):
+    from dataclasses import replace
+
+    from motionbase.body import Skeleton
+    from motionbase.mocap import MocapFormatError
+
+    asf = read_asf(cmu_root / "subjects/07/07.asf")
+    bones = list(asf.bones)
+    bones[1] = replace(bones[1], dof=("rx", "l"), limits=())
+    with pytest.raises(MocapFormatError, match="rotational DOFs only"):
+        Skeleton(replace(asf, bones=tuple(bones)))

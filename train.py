@@ -1,0 +1,8 @@
+#!/usr/bin/env python
+"""Train a motion model: ``python train.py configs/walking.yaml [key=value ...]`` (see motionbase.cli.train)."""
+import sys
+
+from motionbase.cli.train import main
+
+if __name__ == "__main__":
+    sys.exit(main())
