@@ -12,6 +12,8 @@ from motionbase.mocap.asf import (
     read_asf,
     save_asf,
 )
+from motionbase.mocap.bvh import BvhForwardKinematics, BvhMotion, bvh_forward_kinematics, load_bvh, parse_bvh
+from motionbase.mocap.cmu import data_root, parse_trial_name, subject_asf, trial_paths
 from motionbase.mocap.errors import MocapFormatError
 
 __all__ = [
@@ -32,4 +34,13 @@ __all__ = [
     "save_amc",
     "format_amc",
     "CMU_FPS",
+    "BvhMotion",
+    "parse_bvh",
+    "load_bvh",
+    "bvh_forward_kinematics",
+    "BvhForwardKinematics",
+    "data_root",
+    "parse_trial_name",
+    "subject_asf",
+    "trial_paths",
 ]
