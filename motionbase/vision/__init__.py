@@ -1,1 +1,48 @@
-"""motionbase.vision"""
+"""motionbase.vision: silhouettes from the world (mask files, videos, background subtraction)."""
+from motionbase.vision.masks import (
+    GIF_THRESHOLD,
+    IMAGE_EXTENSIONS,
+    JPEG_THRESHOLD,
+    LOSSLESS_THRESHOLD,
+    MaskCleaner,
+    clean_mask,
+    largest_component,
+    list_weizmann_sequences,
+    load_gif_masks,
+    load_mask_folder,
+    load_weizmann_masks,
+    natural_sort_key,
+    save_mask_folder,
+)
+from motionbase.vision.video import (
+    BACKGROUND_METHODS,
+    DECODE_TIMEOUT_S,
+    Video,
+    VideoDecodeError,
+    masks_from_frames,
+    masks_from_video,
+    read_video,
+)
+
+__all__ = [
+    "GIF_THRESHOLD",
+    "IMAGE_EXTENSIONS",
+    "JPEG_THRESHOLD",
+    "LOSSLESS_THRESHOLD",
+    "MaskCleaner",
+    "clean_mask",
+    "largest_component",
+    "list_weizmann_sequences",
+    "load_gif_masks",
+    "load_mask_folder",
+    "load_weizmann_masks",
+    "natural_sort_key",
+    "save_mask_folder",
+    "BACKGROUND_METHODS",
+    "DECODE_TIMEOUT_S",
+    "Video",
+    "VideoDecodeError",
+    "masks_from_frames",
+    "masks_from_video",
+    "read_video",
+]
