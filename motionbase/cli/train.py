@@ -1,10 +1,24 @@
-"""``python train.py CONFIG [key=value ...]``: learn a motion model from CMU motion capture."""
+"""``python train.py CONFIG [key=value ...]``: learn a motion model from CMU motion capture.
+
+Writes to ``output.dir`` (default ``runs/<name>/``): ``model.pt``, ``config.yaml`` (resolved),
+``report.md`` + ``report.json`` and the figures ``manifold.png`` (paper Fig. 2), ``clusters.png``
+(Fig. 3) and ``key_frames.png`` (Fig. 4).
+"""
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from pathlib import Path
 from typing import Sequence
 
+import torch
+import yaml
+
 from motionbase.cli._common import run_cli
+from motionbase.config import TrainConfig, config_to_dict, load_config
+
+__all__ = ["main", "run_training", "report_markdown"]
 
 DESCRIPTION = (
     "Learn a motion model (PCA base space, motion phases, mixture prior, AR(2) dynamics) "
@@ -12,13 +26,98 @@ DESCRIPTION = (
 )
 
 
+def output_dir(cfg: TrainConfig) -> Path:
+    return Path(cfg.output.dir) if cfg.output.dir else Path("runs") / cfg.name
+
+
+def report_markdown(report: dict) -> str:
+    """The human-readable training report."""
+    st = report["state"]
+    lines = [f"# Training report: {report['name']}", ""]
+    if report.get("description"):
+        lines += [report["description"], ""]
+    lines += [
+        f"- state vector: `{st}` ({report['state_dim']}-D), frame rate {report['fps']} fps",
+        f"- base space: p = {report['n_components']} bases keep {report['explained_variance_p']} % of the variance",
+        f"- skeleton: {report['skeleton']}",
+        "",
+        "## Cumulative covariance of the first 5 bases (%, as the paper's Table 1)",
+        "",
+        "| trial | frames | raw 59-D: 1 | 2 | 3 | 4 | 5 | " + st + ": 1 | 2 | 3 | 4 | 5 |",
+        "|---|---:|" + "---:|" * 10,
+    ]
+
+    def cells(v: list) -> str:
+        v = list(v) + [None] * (5 - len(v))
+        return " | ".join("" if x is None else f"{x:.2f}" for x in v[:5])
+
+    for t in report["trials"]:
+        lines.append(f"| {t['trial']} | {t['frames']} | {cells(t['table1_raw'])} | {cells(t['table1_' + st])} |")
+    mm = report["model"]
+    lines.append(f"| **all trials (model)** | {mm['frames']} | {cells(mm['table1_raw'])} | {cells(mm['table1_' + st])} |")
+    cl = report["clusters"]
+    lines += ["", f"## Motion phases (k = {cl['k']})", "", "| phase | frames | prior weight | key frame |", "|---:|---:|---:|---|"]
+    for i, (n, w, kf) in enumerate(zip(cl["sizes"], cl["weights"], cl["key_frames"])):
+        lines.append(f"| {i + 1} | {n} | {w:.3f} | {kf['trial']} row {kf['source_row']} |")
+    ar = report["ar2"]
+    lines += ["", "## AR(2) prediction error (RMS in base coordinates)", "", "| data | frames | one-step | k-step | hold-last one-step |",
+              "|---|---:|---:|---:|---:|"]
+    for part in ("train", "held_out"):
+        e = ar.get(part)
+        if not e:
+            lines.append(f"| {part} | 0 | – | – | – |")
+            continue
+        kkey = next(k for k in e if k.endswith("_step_rmse") and not k.startswith("one") and not k.startswith("constant"))
+
+        def f(v):
+            return "–" if v is None else f"{v:.4f}"
+
+        lines.append(f"| {part} | {e['frames']} | {f(e['one_step_rmse'])} | {f(e[kkey])} ({kkey.split('_')[0]} steps) | "
+                     f"{f(e.get('constant_one_step_rmse'))} |")
+    lines += ["", "## Time per stage (s)", "", "| stage | seconds |", "|---|---:|"]
+    lines += [f"| {k} | {v:.3f} |" for k, v in report.get("timings_s", {}).items()]
+    lines += ["", "Figures: `manifold.png` (Fig. 2), `clusters.png` (Fig. 3), `key_frames.png` (Fig. 4).", "",
+              "The data used in this project was obtained from mocap.cs.cmu.edu. "
+              "The database was created with funding from NSF EIA-0196217.", ""]
+    return "\n".join(lines)
+
+
+def run_training(cfg: TrainConfig, progress: bool = True, out: Path | None = None) -> Path:
+    """Train, then write the model, config, report and figures; returns the output folder."""
+    from motionbase.model import save_model
+    from motionbase.training import train
+
+    result = train(cfg, progress=progress)
+    out = out or output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    save_model(result.model, out / "model.pt")
+    (out / "config.yaml").write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+    (out / "report.json").write_text(json.dumps(result.report, indent=2))
+    (out / "report.md").write_text(report_markdown(result.report))
+    if cfg.output.figures:
+        from motionbase.viz.plots import plot_clusters, plot_key_frames, plot_manifold
+
+        names = [str(t.spec) for t in result.trials]
+        plot_manifold(result.train_coords, names, out / "manifold.png", title=f"{cfg.name}: base coordinates 1–3")
+        X = torch.cat(result.train_coords)
+        plot_clusters(X, result.labels, result.model.key_frames, out / "clusters.png", title=f"{cfg.name}: motion phases")
+        with torch.no_grad():
+            kj = result.model.joints(result.model.key_frames)
+        plot_key_frames(kj, result.model.skeleton.parents, out / "key_frames.png",
+                        titles=[f"phase {i + 1}" for i in range(kj.shape[0])])
+    return out
+
+
 def _main(argv: Sequence[str] | None) -> int:
     parser = argparse.ArgumentParser(prog="train.py", description=DESCRIPTION)
-    parser.add_argument("config", nargs="?", help="YAML config, e.g. configs/walking.yaml")
-    parser.add_argument("overrides", nargs="*", help="key=value overrides")
-    args = parser.parse_args(argv)
-    print(f"train.py: {DESCRIPTION}")
-    print("train.py: training is not available in this version of motionbase yet.")
+    parser.add_argument("config", help="YAML config, e.g. configs/walking.yaml")
+    parser.add_argument("overrides", nargs="*", metavar="key=value",
+                        help="overrides such as data.trials=[07_01,16_15] output.dir=runs/x model.n_components=4")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_intermixed_args(argv)
+    cfg = load_config(args.config, args.overrides)
+    out = run_training(cfg, progress=not args.no_progress and sys.stderr.isatty())
+    print(f"train.py: model written to {out / 'model.pt'} (report: {out / 'report.md'})")
     return 0
 
 

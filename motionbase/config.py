@@ -1,0 +1,326 @@
+"""Typed YAML configuration: dataclass schemas, strict loading and ``key=value`` overrides.
+
+Unknown keys and values of the wrong type are a :class:`~motionbase.errors.ConfigError` that names
+the key and the file. CMU trial names such as ``07_01`` stay strings: the YAML loader used here does
+not read digits with underscores as (octal) integers, as YAML 1.1 would.
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import yaml
+
+from motionbase.errors import ConfigError
+
+__all__ = [
+    "DataConfig",
+    "ModelConfig",
+    "DynamicsConfig",
+    "BodyConfig",
+    "OutputConfig",
+    "TrainConfig",
+    "load_config",
+    "config_from_dict",
+    "config_to_dict",
+    "apply_overrides",
+    "yaml_load",
+    "TrialSpec",
+    "parse_trial_spec",
+]
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader whose integers and floats have no underscores (``07_01`` stays a string)."""
+
+
+_Loader.yaml_implicit_resolvers = {k: [r for r in v if r[0] not in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")]
+                                   for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:int", re.compile(r"^(?:[-+]?0|[-+]?[1-9][0-9]*|0x[0-9a-fA-F]+)$"), list("-+0123456789")
+)
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^(?:[-+]?(?:[0-9][0-9]*)?\.[0-9]*(?:[eE][-+]?[0-9]+)?|[-+]?[0-9]+[eE][-+]?[0-9]+|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"),
+    list("-+0123456789."),
+)
+
+
+def yaml_load(text: str, source: str = "<string>") -> Any:
+    """Parse YAML with the project's loader; syntax errors become a ConfigError naming ``source``."""
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"{source}:{mark.line + 1}" if mark is not None else source
+        raise ConfigError(f"{where}: invalid YAML ({getattr(e, 'problem', None) or e})") from None
+
+
+# ------------------------------------------------------------------------------------------ schema
+
+
+@dataclass
+class DataConfig:
+    """Where the training motion comes from.
+
+    ``trials`` are CMU names ``SS_TT`` or paths to ``.amc`` files (their ASF is ``SS.asf`` beside
+    them), each optionally followed by a row range ``[start:stop]`` at the source rate, e.g.
+    ``09_10[4:]`` (skips the placeholder frames of that trial).
+    """
+
+    trials: list[str] = field(default_factory=list)
+    root: Optional[str] = None
+    download: bool = True
+    heldout_fraction: float = 0.2
+
+
+@dataclass
+class ModelConfig:
+    """Base space, phases and prior.
+
+    ``state`` is ``"canonical"`` (heading-free, used for tracking; DESIGN §3) or ``"raw"`` (the
+    paper's 59-D vector, as in its Table 1). p is ``n_components``, or, when ``variance`` (a
+    fraction of the variance to keep) is given, the smallest p that reaches it.
+    """
+
+    state: str = "canonical"
+    n_components: Optional[int] = 5
+    variance: Optional[float] = None
+    n_clusters: int = 4
+    kmeans_restarts: int = 10
+    prior_reg: float = 1e-3
+    em_iterations: int = 0
+    fps: float = 25.0
+
+
+@dataclass
+class DynamicsConfig:
+    """AR(2) dynamics: least squares, optional k-step fine-tuning, RLS forgetting factor."""
+
+    fine_tune: bool = False
+    horizon: int = 10
+    steps: int = 200
+    lr: float = 1e-3
+    forgetting: float = 0.995
+
+
+@dataclass
+class BodyConfig:
+    """The tracker's body: which subject's skeleton, a length scale and a width (build) factor."""
+
+    skeleton: Optional[str] = None
+    height_scale: float = 1.0
+    build: float = 1.0
+
+
+@dataclass
+class OutputConfig:
+    """Where training writes (default ``runs/<name>``) and whether it draws figures."""
+
+    dir: Optional[str] = None
+    figures: bool = True
+
+
+@dataclass
+class TrainConfig:
+    """A whole training run (``configs/*.yaml``)."""
+
+    name: str = "model"
+    description: str = ""
+    seed: int = 0
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    body: BodyConfig = field(default_factory=BodyConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+
+# ---------------------------------------------------------------------------------------- coercion
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return " or ".join(_type_name(a) for a in args) + " or null"
+    if origin is list:
+        return f"a list of {_type_name(typing.get_args(tp)[0])}"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(value, inner[0], key, source)
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            value = [value] if isinstance(value, (str, int, float)) and item is str else value
+        if not isinstance(value, list):
+            raise ConfigError(f"{source}: {key} must be {_type_name(tp)}, got {value!r}")
+        return [_coerce(v, item, f"{key}[{i}]", source) for i, v in enumerate(value)]
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{source}: {key} must be a mapping, got {value!r}")
+        return _from_dict(tp, value, source, key + ".")
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return str(value)
+    raise ConfigError(f"{source}: {key} must be {_type_name(tp)}, got {value!r}")
+
+
+def _from_dict(cls: type, data: dict, source: str, prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise ConfigError(f"{source}: unknown key {prefix}{unknown[0]} (known: {', '.join(sorted(names))})")
+    kwargs = {k: _coerce(v, hints[k], prefix + k, source) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict | None, source: str = "<dict>") -> TrainConfig:
+    """A validated :class:`TrainConfig` from a plain mapping."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the config must be a mapping of keys, got {type(data).__name__}")
+    cfg = _from_dict(TrainConfig, data, source)
+    _validate(cfg, source)
+    return cfg
+
+
+def config_to_dict(cfg: Any) -> dict:
+    """A plain mapping (for YAML/JSON) of a config dataclass."""
+    return dataclasses.asdict(cfg)
+
+
+def _validate(cfg: TrainConfig, source: str) -> None:
+    m = cfg.model
+    if m.state not in ("canonical", "raw"):
+        raise ConfigError(f"{source}: model.state must be 'canonical' or 'raw', got {m.state!r}")
+    if m.n_components is None and m.variance is None:
+        raise ConfigError(f"{source}: give model.n_components or model.variance")
+    if m.n_components is not None and m.n_components < 1:
+        raise ConfigError(f"{source}: model.n_components must be at least 1, got {m.n_components}")
+    if m.variance is not None and not 0 < m.variance <= 1:
+        raise ConfigError(f"{source}: model.variance must be a fraction in (0, 1], got {m.variance}")
+    if m.n_clusters < 1:
+        raise ConfigError(f"{source}: model.n_clusters must be at least 1, got {m.n_clusters}")
+    if not m.fps > 0:
+        raise ConfigError(f"{source}: model.fps must be positive, got {m.fps}")
+    if not 0 <= cfg.data.heldout_fraction < 1:
+        raise ConfigError(f"{source}: data.heldout_fraction must be in [0, 1), got {cfg.data.heldout_fraction}")
+    if not cfg.data.trials:
+        raise ConfigError(f"{source}: data.trials is empty: name at least one trial (e.g. 16_15)")
+    for t in cfg.data.trials:
+        parse_trial_spec(t, source)
+    if not 0 < cfg.dynamics.forgetting <= 1:
+        raise ConfigError(f"{source}: dynamics.forgetting must be in (0, 1], got {cfg.dynamics.forgetting}")
+    if cfg.dynamics.horizon < 1:
+        raise ConfigError(f"{source}: dynamics.horizon must be at least 1, got {cfg.dynamics.horizon}")
+    if not cfg.body.build > 0 or not cfg.body.height_scale > 0:
+        raise ConfigError(f"{source}: body.build and body.height_scale must be positive")
+
+
+# ------------------------------------------------------------------------------------------ trials
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """A training trial: a CMU name or a path to an AMC file, and a row range."""
+
+    name: str
+    path: Optional[str]
+    start: Optional[int]
+    stop: Optional[int]
+
+    def __str__(self) -> str:
+        rng = "" if self.start is None and self.stop is None else f"[{'' if self.start is None else self.start}:{'' if self.stop is None else self.stop}]"
+        return (self.path or self.name) + rng
+
+
+_RANGE = re.compile(r"^(?P<body>.+?)\[(?P<start>-?\d*):(?P<stop>-?\d*)\]$")
+_CMU = re.compile(r"^\d{2,3}_\d{2}$")
+
+
+def parse_trial_spec(text: str, source: str = "<config>") -> TrialSpec:
+    """``"07_01"``, ``"09_10[4:]"``, ``"path/to/07_01.amc[0:200]"`` → :class:`TrialSpec`."""
+    s = text.strip()
+    start = stop = None
+    m = _RANGE.match(s)
+    if m:
+        s = m["body"]
+        start = int(m["start"]) if m["start"] else None
+        stop = int(m["stop"]) if m["stop"] else None
+    elif "[" in s or "]" in s:
+        raise ConfigError(f"{source}: trial {text!r}: a frame range is written [start:stop], e.g. 09_10[4:]")
+    if _CMU.match(s):
+        return TrialSpec(name=s, path=None, start=start, stop=stop)
+    if s.lower().endswith(".amc"):
+        return TrialSpec(name=Path(s).stem, path=s, start=start, stop=stop)
+    raise ConfigError(f"{source}: trial {text!r} is neither a CMU name SS_TT (e.g. 07_01) nor a path to an .amc file")
+
+
+# ------------------------------------------------------------------------------------ loading files
+
+
+def apply_overrides(data: dict, overrides: Sequence[str], source: str = "command line") -> dict:
+    """Apply ``a.b.c=value`` overrides (values parsed as YAML) to a nested mapping, in place."""
+    for ov in overrides:
+        if "=" not in ov:
+            raise ConfigError(f"{source}: override {ov!r} must look like key=value (e.g. model.n_components=4)")
+        key, raw = ov.split("=", 1)
+        key = key.strip()
+        if not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"{source}: override {ov!r} has an empty key")
+        value = yaml_load(raw, f"{source} ({key})") if raw.strip() else None
+        node = data
+        parts = key.split(".")
+        for p in parts[:-1]:
+            if p not in node or node[p] is None:
+                node[p] = {}
+            if not isinstance(node[p], dict):
+                raise ConfigError(f"{source}: override {key}: {p} is not a section")
+            node = node[p]
+        node[parts[-1]] = value
+    return data
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> TrainConfig:
+    """Read a YAML config, apply ``key=value`` overrides and validate it.
+
+    Raises:
+        ConfigError: missing file, invalid YAML, unknown key, wrong type or invalid value; the
+            message names the key and the file.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {p}")
+    data = yaml_load(p.read_text(encoding="utf-8"), str(p))
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: the config must be a mapping of keys, got {type(data).__name__}")
+    apply_overrides(data, overrides, f"{p} (override)")
+    return config_from_dict(data, str(p))

@@ -1,0 +1,261 @@
+"""A trained motion model: skeleton, body geometry, base space, key frames, prior and dynamics.
+
+:class:`MotionModel` bundles everything the tracker needs in one ``nn.Module`` that moves with
+``.to(device, dtype)``; :func:`save_model` writes it as a checkpoint with its resolved config and
+:func:`load_model` reads it back on any device.
+"""
+from __future__ import annotations
+
+import io
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import pytorch_kinematics.transforms as pkt
+import torch
+from torch import nn
+
+from motionbase._validation import check_tensor
+from motionbase.body.geometry import BodyGeometry
+from motionbase.body.pose import (
+    PoseLayout,
+    _root_angles_from_matrix,
+    amc_to_canonical,
+    amc_to_state,
+    root_rotation,
+)
+from motionbase.body.skeleton import Skeleton
+from motionbase.errors import CheckpointError, ShapeError
+from motionbase.mocap.asf import format_asf, parse_asf
+from motionbase.space import AR2Dynamics, BaseSpace, MixturePrior
+
+__all__ = ["MotionModel", "save_model", "load_model", "CHECKPOINT_VERSION", "STATE_KINDS"]
+
+#: Version of the checkpoint layout; loading another version is an error.
+CHECKPOINT_VERSION = 1
+#: The pose vectors a base space can be fit on (DESIGN §3).
+STATE_KINDS = ("canonical", "raw")
+_FORMAT = "motionbase.MotionModel"
+
+
+def yaw_matrix(heading: torch.Tensor) -> torch.Tensor:
+    """Rotation about world +Y by ``heading`` radians.
+
+    Shapes:
+        heading: (...,) → (..., 3, 3).
+    """
+    z = torch.zeros_like(heading)
+    return pkt.euler_angles_to_matrix(torch.stack([z, heading, z], dim=-1), "XYZ")
+
+
+class MotionModel(nn.Module):
+    """Everything learnt about one motion type.
+
+    Args:
+        skeleton: the body's skeleton (its bone lengths set the body's proportions).
+        geometry: segment radii for rendering.
+        base: the fitted base space over the ``state`` vectors.
+        prior: the mixture prior over base coordinates (paper eq. 4).
+        dynamics: AR(2) dynamics in base coordinates (paper eq. 6).
+        key_frames: (c, p) cluster centres in base coordinates (the motion phases).
+        key_frame_poses: (c, C) AMC poses of the training frames nearest the centres.
+        fps: the frame rate the dynamics were learnt at.
+        state: ``"canonical"`` (heading-free, tracking) or ``"raw"`` (paper's 59-D vector).
+        config: the resolved training config (a plain mapping), kept in the checkpoint.
+
+    Shapes:
+        base_to_amc: x (..., p), heading (...,) → (..., C) AMC channels (root at the origin).
+        joints: x (..., p), heading (...,) → (..., J, 3) root-relative joints in metres.
+        amc_to_base: poses (..., C) → x (..., p), heading (...,).
+    """
+
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        geometry: BodyGeometry,
+        base: BaseSpace,
+        prior: MixturePrior,
+        dynamics: AR2Dynamics,
+        key_frames: torch.Tensor,
+        key_frame_poses: torch.Tensor,
+        fps: float,
+        state: str = "canonical",
+        config: dict | None = None,
+    ):
+        super().__init__()
+        if state not in STATE_KINDS:
+            raise ValueError(f"state must be one of {STATE_KINDS}, got {state!r}")
+        self.skeleton = skeleton
+        self.geometry = geometry
+        self.base = base
+        self.prior = prior
+        self.dynamics = dynamics
+        self.register_buffer("key_frames", key_frames)
+        self.register_buffer("key_frame_poses", key_frame_poses)
+        self.fps = float(fps)
+        self.state = state
+        self.config = dict(config or {})
+        self.layout = PoseLayout.from_skeleton(skeleton)
+        want = self.layout.canonical_dim if state == "canonical" else self.layout.state_dim
+        if base.is_fitted and base.dim != want:
+            raise ShapeError(f"a {state} base space must have dimension {want}, got {base.dim}")
+
+    # ---------------------------------------------------------------------------------- helpers
+
+    @property
+    def n_components(self) -> int:
+        """Base-space dimension p."""
+        return self.base.n_components
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.skeleton.lengths.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.skeleton.lengths.device
+
+    def state_vectors(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The model's state vectors of AMC poses and their headings.
+
+        For ``"canonical"`` models the heading is split off; for ``"raw"`` models it stays inside
+        the root rotation and the returned heading is 0.
+
+        Shapes:
+            poses: (..., C) → state (..., D), heading (...,).
+        """
+        if self.state == "canonical":
+            cp = amc_to_canonical(poses, self.layout)
+            return cp.state, cp.heading
+        s = amc_to_state(poses, self.layout)
+        return s, torch.zeros(s.shape[:-1], dtype=s.dtype, device=s.device)
+
+    def amc_to_base(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Base coordinates and heading of AMC poses (the root translation is dropped)."""
+        s, h = self.state_vectors(poses.to(self.dtype))
+        return self.base.project(s), h
+
+    def base_to_amc(self, x: torch.Tensor, heading: torch.Tensor | None = None, reference: torch.Tensor | None = None) -> torch.Tensor:
+        """AMC channels (degrees; root translation 0) of base coordinates turned by ``heading``.
+
+        ``reference``: AMC poses whose root Euler branch the result should follow (e.g. the previous
+        frame), see :func:`~motionbase.body.pose.canonical_to_amc`.
+        """
+        check_tensor(x, "x", trailing=(self.n_components,))
+        s = self.base.reconstruct(x)
+        L = self.layout
+        if heading is None:
+            heading = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+        if heading.shape != x.shape[:-1]:
+            raise ShapeError(f"heading must have shape {tuple(x.shape[:-1])}, got {tuple(heading.shape)}")
+        if self.state == "canonical":
+            # G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)
+            yxz = torch.cat([heading.unsqueeze(-1), s[..., :2]], dim=-1)
+            G = pkt.euler_angles_to_matrix(yxz, "YXZ")
+            dofs = s[..., 2:]
+        else:
+            # G = Ry(heading) · G_raw
+            G = yaw_matrix(heading) @ root_rotation(s[..., :3], L)
+            dofs = s[..., 3:]
+        ref = None
+        if reference is not None:
+            ref = reference[..., list(L.rotation)].to(s.dtype)
+            ref = torch.deg2rad(ref) if L.degrees else ref
+        ang = _root_angles_from_matrix(G, L, ref)
+        out = s.new_zeros(*s.shape[:-1], L.n_channels)
+        out[..., list(L.rotation)] = L._from_rad(ang)
+        out[..., list(L.dofs)] = L._from_rad(dofs)
+        return out
+
+    def joints(self, x: torch.Tensor, heading: torch.Tensor | None = None) -> torch.Tensor:
+        """Root-relative joint positions (metres, world frame) of base coordinates."""
+        return self.skeleton(self.base_to_amc(x, heading))
+
+    def extra_repr(self) -> str:
+        return f"state={self.state!r}, p={self.n_components}, clusters={self.key_frames.shape[0]}, fps={self.fps}"
+
+
+# ------------------------------------------------------------------------------------ checkpoints
+
+
+def save_model(model: MotionModel, path: str | Path) -> Path:
+    """Write ``model`` as a checkpoint: state dict, skeleton ASF text, sizes and the config.
+
+    The file is written to a temporary name and renamed, so an interrupted save leaves no
+    half-written checkpoint behind.
+    """
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": _FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "asf": format_asf(model.skeleton.asf),
+        "state": model.state,
+        "fps": model.fps,
+        "n_components": model.n_components,
+        "n_clusters": int(model.key_frames.shape[0]),
+        "segment_names": list(model.geometry.segment_names),
+        "config": model.config,
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+    }
+    tmp = p.with_name(p.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(p)
+    return p
+
+
+def _read_payload(p: Path) -> dict[str, Any]:
+    if not p.is_file():
+        raise CheckpointError(f"checkpoint not found: {p}")
+    try:
+        payload = torch.load(p, map_location="cpu", weights_only=False)
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, io.UnsupportedOperation) as e:
+        raise CheckpointError(f"{p}: not a readable motionbase checkpoint (corrupted or truncated: {e})") from None
+    except Exception as e:  # unpickling garbage can raise nearly anything
+        raise CheckpointError(f"{p}: not a readable motionbase checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+        raise CheckpointError(f"{p}: not a motionbase model checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{p}: checkpoint version {payload.get('version')!r} is not supported by this motionbase "
+            f"(expects version {CHECKPOINT_VERSION}); retrain the model with train.py"
+        )
+    return payload
+
+
+def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torch.dtype | None = None) -> MotionModel:
+    """Load a checkpoint written by :func:`save_model` onto ``device`` (and ``dtype``, default as saved).
+
+    Raises:
+        CheckpointError: missing, corrupted or truncated file, another format, or another version.
+    """
+    p = Path(path)
+    payload = _read_payload(p)
+    try:
+        skeleton = Skeleton(parse_asf(payload["asf"], f"{p} (skeleton)"))
+        sd = payload["state_dict"]
+        keep = set(payload["segment_names"])
+        excluded = [n for n in skeleton.joint_names[1:] if n not in keep]
+        geometry = BodyGeometry.from_skeleton(skeleton, exclude=excluded)
+        p_dim = int(payload["n_components"])
+        model = MotionModel(
+            skeleton=skeleton,
+            geometry=geometry,
+            base=BaseSpace(n_components=p_dim),
+            prior=MixturePrior(),
+            dynamics=AR2Dynamics(p_dim),
+            key_frames=torch.zeros_like(sd["key_frames"]),
+            key_frame_poses=torch.zeros_like(sd["key_frame_poses"]),
+            fps=float(payload["fps"]),
+            state=payload["state"],
+            config=payload.get("config") or {},
+        )
+        model.load_state_dict(sd)
+    except CheckpointError:
+        raise
+    except Exception as e:
+        raise CheckpointError(f"{p}: checkpoint content does not fit this motionbase ({type(e).__name__}: {e})") from None
+    model.to(device=device)
+    if dtype is not None:
+        model.to(dtype=dtype)
+    return model
