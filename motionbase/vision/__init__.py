@@ -46,3 +46,12 @@ __all__ = [
     "masks_from_video",
     "read_video",
 ]
+
+from motionbase.vision.contour import (  # noqa: E402
+    ContourBatch,
+    EmptySilhouetteError,
+    mask_contour_points,
+    mask_contour_points_batch,
+)
+
+__all__ += ["ContourBatch", "EmptySilhouetteError", "mask_contour_points", "mask_contour_points_batch"]

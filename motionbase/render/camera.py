@@ -1,0 +1,568 @@
+"""Cameras: pinhole and weak-perspective projection of world points to pixels.
+
+Conventions (DESIGN §3):
+
+- World frame: CMU's, **Y up** (metres).
+- Camera frame: OpenCV's, x right, **y down**, z forward (along the optical axis).
+- Extrinsics map world to camera: ``X_c = R X_w + t``; the camera centre is ``C = -R^T t``.
+- Pixels ``(u, v)``: u right, v down, pixel centres at integer coordinates (kornia's and OpenCV's
+  convention), so the centre of a ``(H, W)`` image is ``((W - 1) / 2, (H - 1) / 2)``.
+- Image sizes are ``(H, W)`` (height first, as torch images).
+- Batching: camera parameters may carry leading batch dimensions (``N`` cameras, e.g. one per
+  heading); they broadcast against the leading dimensions of the points ``(..., J, 3)`` as in
+  ``torch.matmul``: one body seen by ``N`` cameras, ``N`` bodies by one camera, or ``N`` bodies by
+  ``N`` cameras pairwise.
+- Camera parameters are cast to the points' dtype at projection time (so a float32 camera projects
+  float64 points in float64); they must be on the points' device.
+
+Upright cameras (:func:`upright_camera`): the optical axis is horizontal and the image v axis points
+along world -Y (world up is image up). The camera with ``heading = theta`` sits at
+``(d sin theta, h, d cos theta)`` looking at the point ``(0, h, 0)`` of the world's vertical axis:
+heading 0 is on the +Z axis looking along -Z, so it sees a CMU subject facing +Z **from the front**
+(image right = world +X, i.e. the subject's left hand appears on the image right, as in a face-to-face
+view); heading ``+pi/2`` is on the +X axis and sees that subject's left side. Rotating the world by
+``Ry(theta)`` (right-handed about +Y) and the camera heading by ``theta`` leaves the image unchanged,
+so a body turned by yaw ``phi`` looks, from heading 0, like the unturned body from heading ``-phi``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence, Union
+
+import torch
+from kornia.geometry.camera.perspective import project_points
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+from torch import nn
+
+from motionbase._validation import check_floating, check_same_device, check_tensor
+from motionbase.errors import ConfigError, ShapeError
+
+__all__ = [
+    "DEFAULT_VERTICAL_FOV",
+    "CameraPose",
+    "look_at",
+    "pinhole_intrinsics",
+    "world_to_camera",
+    "project_pinhole",
+    "project_weak_perspective",
+    "PinholeCamera",
+    "WeakPerspectiveCamera",
+    "upright_rotation",
+    "upright_camera",
+    "side_camera",
+]
+
+#: Vertical field of view (radians) of the pinhole camera that a weak-perspective
+#: :func:`upright_camera` (``focal=None``) approximates: at 5 m it frames 4.1 m of height.
+DEFAULT_VERTICAL_FOV = math.radians(45.0)
+#: Tolerance of the orthonormality check of rotation matrices.
+ROTATION_TOLERANCE = 1e-4
+#: World up of CMU data (Y).
+WORLD_UP = (0.0, 1.0, 0.0)
+
+_Number = Union[int, float]
+
+
+# ------------------------------------------------------------------------------------------------
+# helpers
+# ------------------------------------------------------------------------------------------------
+
+
+def _lead(*named: tuple[str, torch.Size]) -> torch.Size:
+    try:
+        return torch.broadcast_shapes(*(s for _, s in named))
+    except RuntimeError:
+        desc = ", ".join(f"{n} {tuple(s)}" for n, s in named)
+        raise ShapeError(f"leading (batch) dimensions do not broadcast: {desc}") from None
+
+
+def _check_points(points: object) -> torch.Tensor:
+    points = check_tensor(points, "points", min_ndim=2, trailing=(None, 3))
+    return check_floating(points, "points")
+
+
+def _check_rotation(R: object, name: str = "R") -> torch.Tensor:
+    R = check_tensor(R, name, min_ndim=2, trailing=(3, 3))
+    check_floating(R, name)
+    with torch.no_grad():
+        eye = torch.eye(3, dtype=R.dtype, device=R.device)
+        ortho = (R.transpose(-1, -2) @ R - eye).abs().amax() if R.numel() else R.new_zeros(())
+        det = torch.linalg.det(R) if R.numel() else R.new_ones(1)
+        if ortho > ROTATION_TOLERANCE or (det - 1).abs().amax() > ROTATION_TOLERANCE:
+            raise ConfigError(
+                f"{name} must hold rotation matrices (orthonormal, det +1): max |R^T R - I| = "
+                f"{float(ortho):.3g}, det in [{float(det.min()):.4g}, {float(det.max()):.4g}]"
+            )
+    return R
+
+
+def _check_intrinsics(K: object) -> torch.Tensor:
+    K = check_tensor(K, "K", min_ndim=2, trailing=(3, 3))
+    check_floating(K, "K")
+    with torch.no_grad():
+        zero_ok = bool((K[..., 0, 1] == 0).all() and (K[..., 1, 0] == 0).all())
+        last = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
+        last_ok = bool((K[..., 2, :] == last).all())
+        if not zero_ok:
+            raise ConfigError(
+                "K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]: K[..., 0, 1] (skew, which kornia's "
+                "projection ignores) and K[..., 1, 0] must be 0"
+            )
+        if not last_ok:
+            raise ConfigError(
+                "K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]: its last row must be (0, 0, 1)"
+            )
+        if not bool((K[..., 0, 0] > 0).all() and (K[..., 1, 1] > 0).all()):
+            raise ConfigError("K must have positive focal lengths fx = K[..., 0, 0], fy = K[..., 1, 1]")
+    return K
+
+
+def _check_image_size(image_size: Optional[Sequence[int]]) -> Optional[tuple[int, int]]:
+    if image_size is None:
+        return None
+    if (
+        len(tuple(image_size)) != 2
+        or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in image_size)
+    ):
+        raise ConfigError(f"image_size must be (H, W) with two positive integers, got {image_size!r}")
+    return (int(image_size[0]), int(image_size[1]))
+
+
+def _positive(name: str, x: _Number) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not (0.0 < x < math.inf):
+        raise ConfigError(f"{name} must be a positive finite number, got {x!r}")
+    return float(x)
+
+
+# ------------------------------------------------------------------------------------------------
+# functional core
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """World-to-camera extrinsics ``X_c = R X_w + t`` (OpenCV camera frame).
+
+    Shapes:
+        - R: ``(..., 3, 3)``
+        - t: ``(..., 3)``
+    """
+
+    R: torch.Tensor
+    t: torch.Tensor
+
+    @property
+    def center(self) -> torch.Tensor:
+        """Camera centre in world coordinates, ``C = -R^T t``, ``(..., 3)``."""
+        return -(self.R.transpose(-1, -2) @ self.t.unsqueeze(-1)).squeeze(-1)
+
+
+def look_at(
+    eye: torch.Tensor,
+    target: torch.Tensor,
+    up: Optional[torch.Tensor] = None,
+) -> CameraPose:
+    """Extrinsics of a camera at ``eye`` whose optical axis points at ``target``.
+
+    OpenCV axes: ``z = (target - eye) / |target - eye|``, ``x = z × up / |z × up|`` (image right),
+    ``y = z × x`` (image down, so ``up`` appears as image up). ``R`` has rows ``x, y, z`` and
+    ``t = -R eye``.
+
+    Args:
+        eye: camera centres (world).
+        target: points looked at (world).
+        up: world up, default +Y (CMU).
+
+    Shapes:
+        - eye, target, up: ``(..., 3)`` (broadcast)
+        - output: :class:`CameraPose` with ``R (..., 3, 3)``, ``t (..., 3)``
+
+    Raises:
+        ShapeError: last dimension not 3 or non-broadcasting shapes.
+        ConfigError: ``eye == target`` or the viewing direction is parallel to ``up``.
+    """
+    eye = check_floating(check_tensor(eye, "eye", trailing=(3,)), "eye")
+    target = check_floating(check_tensor(target, "target", trailing=(3,)), "target")
+    check_same_device(("eye", eye), ("target", target))
+    if up is None:
+        up = torch.tensor(WORLD_UP, dtype=eye.dtype, device=eye.device)
+    up = check_tensor(up, "up", trailing=(3,)).to(eye.dtype)
+    check_same_device(("eye", eye), ("up", up))
+    lead = _lead(("eye", eye.shape[:-1]), ("target", target.shape[:-1]), ("up", up.shape[:-1]))
+    eye, target, up = (x.expand(*lead, 3) for x in (eye, target, up))
+    forward = target - eye
+    f_norm = torch.linalg.vector_norm(forward, dim=-1, keepdim=True)
+    right = torch.linalg.cross(forward, up, dim=-1)
+    r_norm = torch.linalg.vector_norm(right, dim=-1, keepdim=True)
+    scale = f_norm * torch.linalg.vector_norm(up, dim=-1, keepdim=True)
+    if bool((f_norm == 0).any()):
+        raise ConfigError("look_at: eye and target coincide, the viewing direction is undefined")
+    if bool((r_norm <= 1e-9 * scale).any()):
+        raise ConfigError("look_at: the viewing direction is parallel to up; choose another up vector")
+    z = forward / f_norm
+    x = right / r_norm
+    y = torch.linalg.cross(z, x, dim=-1)
+    R = torch.stack([x, y, z], dim=-2)
+    # t = -R eye
+    t = -(R @ eye.unsqueeze(-1)).squeeze(-1)
+    return CameraPose(R=R, t=t)
+
+
+def pinhole_intrinsics(
+    focal: Union[_Number, torch.Tensor],
+    image_size: Sequence[int],
+    principal_point: Optional[Sequence[float]] = None,
+    *,
+    dtype: torch.dtype = torch.float32,
+    device: Optional[Union[torch.device, str]] = None,
+) -> torch.Tensor:
+    """Intrinsics ``K = [[f, 0, cx], [0, f, cy], [0, 0, 1]]`` (square pixels, no skew).
+
+    ``principal_point`` defaults to the image centre ``((W - 1) / 2, (H - 1) / 2)``.
+
+    Shapes:
+        - focal: scalar or ``(...)`` tensor (pixels)
+        - output: ``(3, 3)`` or ``(..., 3, 3)``
+    """
+    h, w = _check_image_size(image_size)  # type: ignore[misc]
+    f = torch.as_tensor(focal, dtype=dtype, device=device)
+    if not bool((f > 0).all()) or not bool(torch.isfinite(f).all()):
+        raise ConfigError(f"focal must be positive and finite, got {focal!r}")
+    cx, cy = ((w - 1) / 2.0, (h - 1) / 2.0) if principal_point is None else principal_point
+    K = torch.zeros(f.shape + (3, 3), dtype=dtype, device=device)
+    K[..., 0, 0] = f
+    K[..., 1, 1] = f
+    K[..., 0, 2] = float(cx)
+    K[..., 1, 2] = float(cy)
+    K[..., 2, 2] = 1.0
+    return K
+
+
+def world_to_camera(points: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Rigid transform of world points into the camera frame, ``X_c = R X_w + t``.
+
+    Shapes:
+        - points: ``(..., J, 3)``
+        - R: ``(*C, 3, 3)``; t: ``(*C, 3)`` (``*C`` broadcasts with ``...``)
+        - output: ``(broadcast(..., *C), J, 3)``
+    """
+    points = _check_points(points)
+    R = check_tensor(R, "R", min_ndim=2, trailing=(3, 3))
+    t = check_tensor(t, "t", min_ndim=1, trailing=(3,))
+    check_same_device(("points", points), ("R", R), ("t", t))
+    _lead(("points", points.shape[:-2]), ("R", R.shape[:-2]), ("t", t.shape[:-1]))
+    R, t = R.to(points.dtype), t.to(points.dtype)
+    # X_c = R X_w + t   (row vectors: X_w R^T + t)
+    return points @ R.transpose(-1, -2) + t.unsqueeze(-2)
+
+
+def project_pinhole(
+    points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor
+) -> torch.Tensor:
+    """Pinhole projection of world points to pixels: ``u = K (R X_w + t) / z_c``.
+
+    Points must lie in front of the camera (``z_c > 0``); kornia's projection mirrors points behind
+    it and returns ``fx x + cx`` undivided at ``|z_c| <= 1e-8``, without flagging either.
+
+    Shapes:
+        - points: ``(..., J, 3)``
+        - K: ``(*Ck, 3, 3)``; R: ``(*C, 3, 3)``; t: ``(*C, 3)`` (all leading dims broadcast)
+        - output: ``(broadcast(..., *C, *Ck), J, 2)``
+    """
+    K = check_tensor(K, "K", min_ndim=2, trailing=(3, 3))
+    X_c = world_to_camera(points, R, t)
+    check_same_device(("points", points), ("K", K))
+    lead = _lead(("points/R/t", X_c.shape[:-2]), ("K", K.shape[:-2]))
+    J = X_c.shape[-2]
+    X_c = X_c.expand(*lead, J, 3)
+    # fully broadcast K, with a singleton joint dim, so kornia pairs camera b with points[b]
+    K_b = K.to(X_c.dtype).expand(*lead, 3, 3).unsqueeze(-3)
+    # u = fx x / z + cx,  v = fy y / z + cy
+    return project_points(X_c, K_b)
+
+
+def project_weak_perspective(
+    points: torch.Tensor, scale: torch.Tensor, translation: torch.Tensor, R: torch.Tensor
+) -> torch.Tensor:
+    """Weak-perspective (scaled orthographic) projection ``u = s (R X_w)_{xy} + t``.
+
+    Shapes:
+        - points: ``(..., J, 3)``
+        - scale: ``(*C,)`` (``()`` for one camera); translation: ``(*C, 2)``; R: ``(*C, 3, 3)``
+        - output: ``(broadcast(..., *C), J, 2)``
+    """
+    points = _check_points(points)
+    scale = check_tensor(scale, "scale")
+    translation = check_tensor(translation, "translation", min_ndim=1, trailing=(2,))
+    R = check_tensor(R, "R", min_ndim=2, trailing=(3, 3))
+    check_same_device(("points", points), ("scale", scale), ("translation", translation), ("R", R))
+    _lead(("points", points.shape[:-2]), ("scale", scale.shape), ("translation", translation.shape[:-1]),
+          ("R", R.shape[:-2]))
+    dt = points.dtype
+    rotated = points @ R.to(dt).transpose(-1, -2)
+    # u = s (R X)_{xy} + t
+    return scale.to(dt)[..., None, None] * rotated[..., :2] + translation.to(dt).unsqueeze(-2)
+
+
+# ------------------------------------------------------------------------------------------------
+# modules
+# ------------------------------------------------------------------------------------------------
+
+
+class PinholeCamera(nn.Module):
+    """Pinhole camera: intrinsics ``K`` and world-to-camera extrinsics ``R, t`` as buffers.
+
+    Args:
+        K: intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` (pixels; no skew).
+        R: world-to-camera rotation(s).
+        t: world-to-camera translation(s), ``X_c = R X_w + t``.
+        image_size: optional ``(H, W)`` of the images this camera produces.
+
+    Shapes:
+        - K: ``(3, 3)`` or ``(*C, 3, 3)``; R: ``(3, 3)`` or ``(*C, 3, 3)``; t: ``(3,)`` or ``(*C, 3)``
+        - project: ``(..., J, 3)`` → ``(broadcast(..., *C), J, 2)``
+        - to_camera: ``(..., J, 3)`` → ``(broadcast(..., *C), J, 3)``
+
+    Raises:
+        ShapeError: wrong shapes or non-broadcasting batch dims.
+        ConfigError: ``R`` not a rotation, ``K`` with skew or non-positive focal length.
+    """
+
+    K: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+
+    def __init__(
+        self,
+        K: torch.Tensor,
+        R: torch.Tensor,
+        t: torch.Tensor,
+        image_size: Optional[Sequence[int]] = None,
+    ) -> None:
+        super().__init__()
+        K = _check_intrinsics(K)
+        R = _check_rotation(R)
+        t = check_floating(check_tensor(t, "t", min_ndim=1, trailing=(3,)), "t")
+        check_same_device(("K", K), ("R", R), ("t", t))
+        _lead(("K", K.shape[:-2]), ("R", R.shape[:-2]), ("t", t.shape[:-1]))
+        self.register_buffer("K", K.clone())
+        self.register_buffer("R", R.clone())
+        self.register_buffer("t", t.clone())
+        self.image_size = _check_image_size(image_size)
+
+    @classmethod
+    def from_pose(
+        cls, K: torch.Tensor, pose: CameraPose, image_size: Optional[Sequence[int]] = None
+    ) -> "PinholeCamera":
+        """Build from intrinsics and a :class:`CameraPose`."""
+        return cls(K, pose.R, pose.t, image_size)
+
+    @property
+    def pose(self) -> CameraPose:
+        """The extrinsics as a :class:`CameraPose`."""
+        return CameraPose(R=self.R, t=self.t)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        """Broadcast leading dimensions of ``K``, ``R`` and ``t``."""
+        return _lead(("K", self.K.shape[:-2]), ("R", self.R.shape[:-2]), ("t", self.t.shape[:-1]))
+
+    def to_camera(self, points: torch.Tensor) -> torch.Tensor:
+        """World points to the camera frame, ``X_c = R X_w + t`` (Shapes: see the class)."""
+        return world_to_camera(points, self.R, self.t)
+
+    def project(self, points: torch.Tensor) -> torch.Tensor:
+        """World points to pixels (Shapes: see the class)."""
+        return project_pinhole(points, self.K, self.R, self.t)
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        return self.project(points)
+
+    def extra_repr(self) -> str:
+        return f"batch_shape={tuple(self.batch_shape)}, image_size={self.image_size}"
+
+
+class WeakPerspectiveCamera(nn.Module):
+    """Weak-perspective camera ``u = s (R X_w)_{xy} + t`` with buffers ``scale, translation, R``.
+
+    ``R`` rotates world into the (OpenCV) camera frame; ``scale`` is in pixels per metre and
+    ``translation`` in pixels (it includes the principal point).
+
+    Shapes:
+        - scale: ``()`` or ``(*C,)``; translation: ``(2,)`` or ``(*C, 2)``; R: ``(3, 3)`` or ``(*C, 3, 3)``
+        - project: ``(..., J, 3)`` → ``(broadcast(..., *C), J, 2)``
+        - to_camera: ``(..., J, 3)`` → ``(broadcast(..., *C), J, 3)`` (``R X_w``; depth up to an offset)
+    """
+
+    scale: torch.Tensor
+    translation: torch.Tensor
+    R: torch.Tensor
+
+    def __init__(
+        self,
+        scale: Union[_Number, torch.Tensor],
+        translation: torch.Tensor,
+        R: torch.Tensor,
+        image_size: Optional[Sequence[int]] = None,
+    ) -> None:
+        super().__init__()
+        R = _check_rotation(R)
+        translation = check_floating(
+            check_tensor(translation, "translation", min_ndim=1, trailing=(2,)), "translation"
+        )
+        scale = torch.as_tensor(scale, dtype=R.dtype, device=R.device)
+        if not bool((scale > 0).all()) or not bool(torch.isfinite(scale).all()):
+            raise ConfigError("scale must be positive and finite")
+        check_same_device(("R", R), ("translation", translation), ("scale", scale))
+        _lead(("scale", scale.shape), ("translation", translation.shape[:-1]), ("R", R.shape[:-2]))
+        self.register_buffer("scale", scale.clone())
+        self.register_buffer("translation", translation.clone())
+        self.register_buffer("R", R.clone())
+        self.image_size = _check_image_size(image_size)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        """Broadcast leading dimensions of ``scale``, ``translation`` and ``R``."""
+        return _lead(("scale", self.scale.shape), ("translation", self.translation.shape[:-1]),
+                     ("R", self.R.shape[:-2]))
+
+    def to_camera(self, points: torch.Tensor) -> torch.Tensor:
+        """World points rotated into the camera axes, ``R X_w`` (Shapes: see the class)."""
+        return world_to_camera(points, self.R, torch.zeros(3, dtype=self.R.dtype, device=self.R.device))
+
+    def project(self, points: torch.Tensor) -> torch.Tensor:
+        """World points to pixels (Shapes: see the class)."""
+        return project_weak_perspective(points, self.scale, self.translation, self.R)
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        return self.project(points)
+
+    def extra_repr(self) -> str:
+        return f"batch_shape={tuple(self.batch_shape)}, image_size={self.image_size}"
+
+
+# ------------------------------------------------------------------------------------------------
+# upright cameras
+# ------------------------------------------------------------------------------------------------
+
+
+def upright_rotation(
+    heading: Union[_Number, torch.Tensor],
+    *,
+    dtype: Optional[torch.dtype] = None,
+    device: Optional[Union[torch.device, str]] = None,
+) -> torch.Tensor:
+    """World-to-camera rotation of the upright camera at azimuth ``heading`` (module docstring).
+
+    ``R(theta) = R_0 Ry(theta)^T`` with ``R_0 = diag(1, -1, -1)`` (heading 0: camera x = world +X,
+    camera y = world -Y, camera z = world -Z) and ``Ry`` the right-handed rotation about +Y.
+
+    ``dtype``/``device`` default to those of a tensor ``heading``, else the default dtype and CPU.
+
+    Shapes:
+        - heading: scalar or ``(*C,)`` tensor (radians)
+        - output: ``(3, 3)`` or ``(*C, 3, 3)``
+    """
+    if isinstance(heading, torch.Tensor):
+        theta = heading.to(device=device if device is not None else heading.device)
+        if dtype is not None or not theta.is_floating_point():
+            theta = theta.to(dtype or torch.get_default_dtype())
+    else:
+        theta = torch.as_tensor(float(heading), dtype=dtype or torch.get_default_dtype(), device=device)
+    axis = torch.zeros(theta.shape + (3,), dtype=theta.dtype, device=theta.device)
+    axis[..., 1] = 1.0
+    ry = axis_angle_to_rotation_matrix(axis * theta.unsqueeze(-1))  # Ry(theta)
+    r0 = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=theta.dtype, device=theta.device))
+    # R(theta) = R_0 Ry(theta)^T
+    return r0 @ ry.transpose(-1, -2)
+
+
+def upright_camera(
+    heading: Union[_Number, torch.Tensor],
+    distance: _Number,
+    height: _Number,
+    image_size: Sequence[int],
+    focal: Optional[_Number] = None,
+    *,
+    scale: Optional[_Number] = None,
+    dtype: Optional[torch.dtype] = None,
+    device: Optional[Union[torch.device, str]] = None,
+) -> Union[PinholeCamera, WeakPerspectiveCamera]:
+    """A horizontal, upright camera looking at the world's vertical axis from azimuth ``heading``.
+
+    The camera centre is ``(d sin theta, h, d cos theta)`` and it looks at ``(0, h, 0)`` (see the
+    module docstring: heading 0 sees a subject facing +Z from the front, ``+pi/2`` from its left).
+    The principal point is the image centre, so ``(0, h, 0)`` projects to it.
+
+    Args:
+        heading: azimuth(s) in radians (rotation about world +Y); a tensor ``(*C,)`` gives a batch.
+        distance: horizontal distance ``d`` from the vertical axis (metres).
+        height: height ``h`` of the optical centre and of the horizontal optical axis (metres).
+        image_size: ``(H, W)``.
+        focal: focal length in pixels → :class:`PinholeCamera`. ``None`` → the
+            :class:`WeakPerspectiveCamera` that equals that pinhole camera on the vertical plane
+            through the axis facing the camera (depth ``d``): ``s = f / d`` and
+            ``t = s (t_c)_{xy} + (cx, cy)``, with ``f`` the focal of :data:`DEFAULT_VERTICAL_FOV`
+            unless ``scale`` (pixels per metre) is given.
+        scale: weak-perspective scale (only with ``focal=None``).
+        dtype, device: of the camera buffers; default those of a tensor ``heading``, else the
+            default dtype and CPU.
+
+    Shapes:
+        - heading: ``()`` or ``(*C,)``
+        - output camera parameters: ``R (*C, 3, 3)``, ``t (*C, 3)`` (pinhole) or
+          ``scale (*C,)``, ``translation (*C, 2)`` (weak perspective)
+
+    Raises:
+        ConfigError: non-positive distance, focal, scale or image size; ``focal`` with ``scale``.
+    """
+    d = _positive("distance", distance)
+    if isinstance(height, bool) or not isinstance(height, (int, float)) or not math.isfinite(height):
+        raise ConfigError(f"height must be a finite number, got {height!r}")
+    size = _check_image_size(image_size)
+    if size is None:
+        raise ConfigError("image_size must be (H, W) with two positive integers, got None")
+    h_img, w_img = size
+    R = upright_rotation(heading, dtype=dtype, device=device)
+    batch = R.shape[:-2]
+    # t = -R C = (0, h, d) for every heading (R(theta) C(theta) = R_0 (0, h, d))
+    t = torch.tensor([0.0, float(height), d], dtype=R.dtype, device=R.device).expand(*batch, 3).clone()
+    cx, cy = (w_img - 1) / 2.0, (h_img - 1) / 2.0
+    if focal is not None:
+        if scale is not None:
+            raise ConfigError("give either focal (pinhole) or scale (weak perspective), not both")
+        f = _positive("focal", focal)
+        K = pinhole_intrinsics(f, size, dtype=R.dtype, device=R.device)
+        return PinholeCamera(K, R, t, image_size=size)
+    if scale is None:
+        # f = (H / 2) / tan(fov / 2)
+        f = 0.5 * h_img / math.tan(0.5 * DEFAULT_VERTICAL_FOV)
+        s = f / d
+    else:
+        s = _positive("scale", scale)
+    centre = torch.tensor([cx, cy], dtype=R.dtype, device=R.device)
+    # u = s (R X + t_c)_{xy} + c  =  s (R X)_{xy} + (s (t_c)_{xy} + c)
+    translation = s * t[..., :2] + centre
+    return WeakPerspectiveCamera(torch.full(batch, s, dtype=R.dtype, device=R.device), translation, R, size)
+
+
+def side_camera(
+    distance: _Number,
+    height: _Number,
+    image_size: Sequence[int],
+    focal: Optional[_Number] = None,
+    side: str = "left",
+    **kwargs,
+) -> Union[PinholeCamera, WeakPerspectiveCamera]:
+    """Upright camera seeing a subject that faces +Z from its ``"left"`` (heading ``+pi/2``, camera
+    on +X) or ``"right"`` side (heading ``-pi/2``, camera on -X). Other arguments as
+    :func:`upright_camera`.
+
+    Shapes:
+        - output: an unbatched camera (``R (3, 3)``)
+    """
+    headings = {"left": math.pi / 2.0, "right": -math.pi / 2.0}
+    if side not in headings:
+        raise ConfigError(f"side must be 'left' or 'right', got {side!r}")
+    return upright_camera(headings[side], distance, height, image_size, focal, **kwargs)
