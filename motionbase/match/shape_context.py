@@ -36,6 +36,7 @@ from typing import Optional
 import torch
 from torch import nn
 
+from motionbase.match import _chi2_cpu
 from motionbase._validation import check_floating, check_same_device, check_tensor
 from motionbase.errors import ConfigError, DTypeError, ShapeError
 
@@ -323,8 +324,13 @@ def matching_cost(
     chunk_size: Optional[int] = DEFAULT_CHUNK_SIZE,
     query_mask: Optional[torch.Tensor] = None,
     candidate_mask: Optional[torch.Tensor] = None,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """Shape-context matching cost of the paper (eq. 3) of one query against N candidates.
+
+    ``backend``: ``"torch"`` (vectorised, chunked, differentiable, any device), ``"compiled"`` (the
+    sparse numba kernel of :mod:`motionbase.match._chi2_cpu`: CPU, no autograd, no temporaries) or
+    ``"auto"`` (compiled for CPU tensors without autograd when numba is available, else torch).
 
     ``C_i = sum_j min_u chi2(SC_query^j, SC_i^u)``: every query point is matched to its best
     candidate point (not a one-to-one assignment). Padded query points (``query_mask`` False) add
@@ -381,6 +387,17 @@ def matching_cost(
     cm = candidate_mask.expand(*lead, n, m).reshape(n_lead * n, m)
     total = n_lead * n
     needs_grad = torch.is_grad_enabled() and (sc_query.requires_grad or sc_candidates.requires_grad)
+    if backend not in ("auto", "torch", "compiled"):
+        raise ConfigError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
+    use_compiled = backend == "compiled" or (
+        backend == "auto" and _chi2_cpu.AVAILABLE and q.device.type == "cpu" and not needs_grad
+    )
+    if use_compiled:
+        if not _chi2_cpu.AVAILABLE or q.device.type != "cpu" or needs_grad:
+            raise ConfigError("the compiled backend needs numba, CPU tensors and no autograd")
+        parts = [_chi2_cpu.matching_cost_cpu(q[b], qm[b], c[b * n : (b + 1) * n], cm[b * n : (b + 1) * n])
+                 for b in range(n_lead)]
+        return torch.stack(parts).reshape(tuple(lead) + (n,)) if parts else sc_candidates.new_zeros(tuple(lead) + (n,))
     step = total if chunk_size is None else chunk_size
     out = []
     for start in range(0, total, max(step, 1)):

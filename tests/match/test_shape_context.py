@@ -471,3 +471,53 @@ def test_errors_loss():
         shape_context_loss(torch.rand(4, 2), torch.rand(4, 3))
     with pytest.raises(ShapeError, match="do not broadcast"):
         shape_context_loss(torch.rand(2, 4, 2), torch.rand(3, 4, 2))
+
+
+# ------------------------------------------------------------------------------ compiled CPU kernel
+
+
+@pytest.mark.parametrize("dt", [torch.float32, torch.float64])
+def test_compiled_backend_equals_torch_and_naive(dt):
+    from motionbase.match import _chi2_cpu
+
+    assert _chi2_cpu.AVAILABLE
+    g = torch.Generator().manual_seed(3)
+    q = torch.rand(24, 2, generator=g, dtype=torch.float64) * 50
+    c = torch.rand(9, 20, 2, generator=g, dtype=torch.float64) * 50
+    sq, sc = shape_context(q.to(dt)), shape_context(c.to(dt))
+    qm = torch.rand(24, generator=g) > 0.2
+    cm = torch.rand(9, 20, generator=g) > 0.3
+    cm[4] = False  # a candidate without real points
+    fast = matching_cost(sq, sc, query_mask=qm, candidate_mask=cm, backend="compiled")
+    ref = matching_cost(sq, sc, query_mask=qm, candidate_mask=cm, backend="torch")
+    tol = 1e-5 if dt == torch.float32 else 1e-12
+    torch.testing.assert_close(fast, ref, atol=tol, rtol=tol)
+    # and against the plain triple loop of eq. 3
+    S, C = sq.double(), sc.double()
+    for i in range(9):
+        want = 0.0
+        for j in range(24):
+            if not qm[j]:
+                continue
+            best = None
+            for u in range(20):
+                if not cm[i, u]:
+                    continue
+                num = (S[j] - C[i, u]) ** 2
+                den = S[j] + C[i, u]
+                chi = 0.5 * float(torch.where(den > 0, num / den.clamp_min(1e-300), 0.0).sum())
+                best = chi if best is None else min(best, chi)
+            want += 1.0 if best is None else best
+        assert float(fast[i]) == pytest.approx(want, abs=10 * tol)
+
+
+def test_compiled_backend_self_cost_zero_and_errors():
+    g = torch.Generator().manual_seed(4)
+    pts = torch.rand(3, 30, 2, generator=g, dtype=torch.float64)
+    sc = shape_context(pts)
+    cost = matching_cost(sc[1], sc, backend="compiled")
+    assert cost[1].item() == pytest.approx(0.0, abs=1e-12) and (cost[[0, 2]] > 0).all()
+    with pytest.raises(ConfigError, match="backend must be"):
+        matching_cost(sc[1], sc, backend="cuda")
+    with pytest.raises(ConfigError, match="needs numba, CPU tensors and no autograd"):
+        matching_cost(sc[1], sc.clone().requires_grad_(True), backend="compiled")
