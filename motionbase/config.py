@@ -111,11 +111,13 @@ class DynamicsConfig:
 
 @dataclass
 class BodyConfig:
-    """The tracker's body: which subject's skeleton, a length scale and a width (build) factor."""
+    """The tracker's body: which subject's skeleton, a length scale, a width (build) factor, and
+    the bones left out of its silhouette (fingers and thumbs are too thin to see)."""
 
     skeleton: Optional[str] = None
     height_scale: float = 1.0
     build: float = 1.0
+    exclude: list[str] = field(default_factory=lambda: ["lfingers", "rfingers", "lthumb", "rthumb"])
 
 
 @dataclass

@@ -223,7 +223,10 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     done("AR(2) dynamics")
 
     # ---- model + report
-    geometry = BodyGeometry.from_skeleton(skeleton, build=cfg.body.build)
+    unknown = [b for b in cfg.body.exclude if b not in skeleton.joint_names[1:]]
+    if unknown:
+        raise ConfigError(f"body.exclude names bones the skeleton does not have: {unknown}")
+    geometry = BodyGeometry.from_skeleton(skeleton, build=cfg.body.build, exclude=cfg.body.exclude)
     model = MotionModel(
         skeleton=skeleton,
         geometry=geometry,

@@ -188,6 +188,10 @@ def _axis(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
     return length, e
 
 
+#: Elements per temporary of the vectorised keep test (bounds its memory).
+KEEP_TEST_CHUNK = 4_000_000
+
+
 def _capsule_point(a: torch.Tensor, b: torch.Tensor, rho: torch.Tensor, ell: torch.Tensor) -> torch.Tensor:
     """Point at arc length ``ell`` ∈ [0, P) along a capsule outline, P = 2L + 2πρ.
 
@@ -222,9 +226,12 @@ def _perimeter(a: torch.Tensor, b: torch.Tensor, rho: torch.Tensor) -> torch.Ten
 
 
 def _point_segment_dist2(px: torch.Tensor, py: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Squared distance from points (px, py) (N, P) to one segment per row, a, b (N, 2)."""
-    ax, ay = a[:, 0:1], a[:, 1:2]
-    dx, dy = b[:, 0:1] - ax, b[:, 1:2] - ay
+    """Squared distance from points (px, py) to segments a → b, broadcasting.
+
+    Shapes: px, py (N, P, 1); a, b (N, 1, S, 2) → (N, P, S).
+    """
+    ax, ay = a[..., 0], a[..., 1]
+    dx, dy = b[..., 0] - ax, b[..., 1] - ay
     len2 = dx * dx + dy * dy
     wx, wy = px - ax, py - ay
     # t* = clamp((p − a)·d / |d|², 0, 1)   (t* = 0 for a point segment)
@@ -290,12 +297,16 @@ def _outline_samples(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, m: 
         # and ρ_j − margin for higher ones; a sample is never tested against its own segment
         lim_low = (rd + margin) ** 2
         lim_high = (rd - margin).clamp_min(0.0) ** 2
-        for j in range(s):
-            d2 = _point_segment_dist2(px, py, ad[:, j], bd[:, j])  # (N, S·M)
-            limit2 = torch.where(seg_of > j, lim_low[:, j:j + 1], lim_high[:, j:j + 1])
-            inside = d2 < limit2
-            inside[:, j * m:(j + 1) * m] = False
-            kept &= ~inside
+        own = seg_of[:, None] == torch.arange(s, device=a.device)  # (S·M, S): a sample's own segment
+        higher = seg_of[:, None] > torch.arange(s, device=a.device)  # tested segment has a lower index
+        # all segments at once, in chunks of particles: temporaries of KEEP_TEST_CHUNK·S·M·S elements
+        step = max(1, KEEP_TEST_CHUNK // max(s * m * s, 1))
+        for i in range(0, n, step):
+            sl = slice(i, i + step)
+            d2 = _point_segment_dist2(px[sl, :, None], py[sl, :, None], ad[sl, None], bd[sl, None])  # (n', S·M, S)
+            limit2 = torch.where(higher, lim_low[sl, None, :], lim_high[sl, None, :])
+            inside = (d2 < limit2) & ~own
+            kept[sl] = ~inside.any(dim=-1)
     return OutlineSamples(points=pts, weights=weights, kept=kept, param=frac.repeat(s))
 
 

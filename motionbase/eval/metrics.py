@@ -1,0 +1,123 @@
+"""Accuracy metrics of DESIGN §6 (batched torch functions; results in metres/radians unless named).
+
+* :func:`mpjpe` — mean per-joint position error (root-relative joints).
+* :func:`pa_mpjpe` — the same after a per-frame similarity Procrustes alignment.
+* :func:`joint_angle_error` — mean absolute joint-angle error over DOFs, angles wrapped.
+* :func:`heading_error` — absolute heading difference wrapped to [0, π].
+* :func:`mirror_rate` — fraction of frames whose heading error is near π (front/back mirror).
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+
+from motionbase._validation import check_tensor
+from motionbase.errors import ShapeError
+
+__all__ = [
+    "EVAL_JOINTS",
+    "mpjpe",
+    "pa_mpjpe",
+    "procrustes_align",
+    "joint_angle_error",
+    "heading_error",
+    "mirror_rate",
+    "MIRROR_THRESHOLD",
+]
+
+#: The 15 joints reported (ASF bone end points), DESIGN §6.
+EVAL_JOINTS = ("lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot", "lhumerus", "lradius", "rhumerus",
+               "rradius", "head", "thorax", "lclavicle", "rclavicle", "lowerback")
+#: A heading error above this (radians, 150°) counts as a front/back mirror.
+MIRROR_THRESHOLD = math.radians(150.0)
+
+
+def _pair(pred: torch.Tensor, gt: torch.Tensor) -> None:
+    check_tensor(pred, "pred", trailing=(None, 3))
+    check_tensor(gt, "gt", trailing=(None, 3))
+    if pred.shape != gt.shape:
+        raise ShapeError(f"pred and gt must have the same shape, got {tuple(pred.shape)} and {tuple(gt.shape)}")
+
+
+def mpjpe(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Mean over joints of ``‖pred_j − gt_j‖`` (both already root-relative, same frame).
+
+    Shapes:
+        pred, gt: (..., J, 3) → (...).
+    """
+    _pair(pred, gt)
+    return (pred - gt).norm(dim=-1).mean(-1)
+
+
+def procrustes_align(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """``pred`` after the similarity (scale s, rotation R, translation t) best fitting it to ``gt``.
+
+    Umeyama's closed form: with centred X (pred) and Y (gt), ``U Σ Vᵀ = svd(Yᵀ X)``,
+    ``R = U D Vᵀ`` (D fixes a reflection), ``s = tr(Σ D) / ‖X‖²``.
+
+    Shapes:
+        pred, gt: (..., J, 3) → (..., J, 3).
+    """
+    _pair(pred, gt)
+    mx, my = pred.mean(-2, keepdim=True), gt.mean(-2, keepdim=True)
+    X, Y = pred - mx, gt - my
+    U, S, Vh = torch.linalg.svd(Y.transpose(-1, -2) @ X)
+    d = torch.sign(torch.linalg.det(U @ Vh))
+    D = torch.ones_like(S)
+    D[..., -1] = d
+    R = U @ torch.diag_embed(D) @ Vh
+    # s = tr(Σ D) / ‖X‖²
+    s = (S * D).sum(-1) / X.pow(2).sum((-1, -2)).clamp_min(1e-30)
+    return s[..., None, None] * X @ R.transpose(-1, -2) + my
+
+
+def pa_mpjpe(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """MPJPE after per-frame similarity Procrustes alignment of ``pred`` to ``gt``.
+
+    Shapes:
+        pred, gt: (..., J, 3) → (...).
+    """
+    return mpjpe(procrustes_align(pred, gt), gt)
+
+
+def _wrap(d: torch.Tensor, period: float) -> torch.Tensor:
+    return torch.remainder(d + period / 2, period) - period / 2
+
+
+def joint_angle_error(pred: torch.Tensor, gt: torch.Tensor, dofs: Sequence[int] | torch.Tensor | None = None,
+                      degrees: bool = True) -> torch.Tensor:
+    """Mean absolute angle difference over the chosen channels, wrapped to [−180°, 180°).
+
+    Args:
+        pred, gt: angle channels (AMC poses in degrees when ``degrees``; else radians).
+        dofs: channel indices to average (default: all).
+
+    Shapes:
+        pred, gt: (..., C) → (...).
+    """
+    check_tensor(pred, "pred", min_ndim=1)
+    if pred.shape != gt.shape:
+        raise ShapeError(f"pred and gt must have the same shape, got {tuple(pred.shape)} and {tuple(gt.shape)}")
+    if dofs is not None:
+        idx = torch.as_tensor(dofs, device=pred.device)
+        pred, gt = pred[..., idx], gt[..., idx]
+    return _wrap(pred - gt, 360.0 if degrees else 2 * math.pi).abs().mean(-1)
+
+
+def heading_error(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """``|pred − gt|`` wrapped to [0, π] (radians).
+
+    Shapes:
+        pred, gt: (...) → (...).
+    """
+    if pred.shape != gt.shape:
+        raise ShapeError(f"pred and gt must have the same shape, got {tuple(pred.shape)} and {tuple(gt.shape)}")
+    return _wrap(pred - gt, 2 * math.pi).abs()
+
+
+def mirror_rate(pred: torch.Tensor, gt: torch.Tensor, threshold: float = MIRROR_THRESHOLD) -> float:
+    """Fraction of frames whose heading error exceeds ``threshold`` (near-π: front/back mirrored)."""
+    e = heading_error(pred, gt)
+    return float((e > threshold).to(torch.float64).mean()) if e.numel() else 0.0

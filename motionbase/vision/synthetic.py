@@ -1,0 +1,119 @@
+"""Synthetic silhouettes with known 3D ground truth: a CMU trial rendered from a chosen heading.
+
+The trial is turned so that its mean walking direction is world +Z, its horizontal root motion is
+removed (the person stays in view; the vertical bob is kept), and it is seen by a horizontal,
+upright camera at azimuth ``−heading``: ``heading`` is then the body's yaw relative to the camera
+(0 = facing the camera, π/2 = walking to the image right). The masks are the convolution-curve
+silhouettes of :mod:`motionbase.render.silhouette` thresholded at the iso-level, with the body's own
+geometry (which need not be the tracker's: pass another build or a rescaled skeleton).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from motionbase.body.geometry import BodyGeometry
+from motionbase.body.pose import PoseLayout, amc_to_canonical, canonical_to_amc, unwrap_angles
+from motionbase.body.skeleton import Skeleton
+from motionbase.render.camera import upright_camera
+from motionbase.render.silhouette import render_silhouette
+
+__all__ = ["SyntheticSequence", "render_sequence", "DEFAULT_IMAGE_SIZE", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
+
+#: (H, W) of synthetic frames.
+DEFAULT_IMAGE_SIZE = (240, 240)
+#: Camera distance from the person's vertical axis, metres.
+DEFAULT_DISTANCE = 5.0
+#: Height of the camera's optical axis, metres (about the pelvis of an adult).
+DEFAULT_CAMERA_HEIGHT = 0.95
+
+
+@dataclass(frozen=True)
+class SyntheticSequence:
+    """Rendered masks and their ground truth.
+
+    Attributes:
+        masks: (T, H, W) bool silhouettes.
+        poses: (T, C) AMC poses as rendered (turned, horizontal translation removed).
+        heading: (T,) true body yaw relative to the camera, radians (unwrapped).
+        joints_world: (T, J, 3) joints in the world frame, metres.
+        joints_camera: (T, J, 3) joints in the OpenCV camera frame, metres.
+        root_relative_camera: (T, J, 3) joints minus the root, camera frame.
+        fps: frame rate of the sequence.
+    """
+
+    masks: torch.Tensor
+    poses: torch.Tensor
+    heading: torch.Tensor
+    joints_world: torch.Tensor
+    joints_camera: torch.Tensor
+    root_relative_camera: torch.Tensor
+    fps: float
+
+
+def _circular_mean(h: torch.Tensor) -> torch.Tensor:
+    return torch.atan2(torch.sin(h).mean(), torch.cos(h).mean())
+
+
+def render_sequence(
+    skeleton: Skeleton,
+    poses: torch.Tensor,
+    heading: float,
+    fps: float,
+    geometry: BodyGeometry | None = None,
+    image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
+    distance: float = DEFAULT_DISTANCE,
+    camera_height: float = DEFAULT_CAMERA_HEIGHT,
+    focal: float | None = None,
+    threshold: float = 0.5,
+    chunk_size: int = 8,
+) -> SyntheticSequence:
+    """Render AMC poses of ``skeleton`` as silhouettes seen at body yaw ``heading`` (radians).
+
+    Shapes:
+        poses: (T, C) AMC channels → SyntheticSequence with masks (T, H, W).
+    """
+    layout = PoseLayout.from_skeleton(skeleton)
+    geometry = geometry or BodyGeometry.from_skeleton(skeleton)
+    poses = poses.to(skeleton.lengths.dtype)
+    cp = amc_to_canonical(poses, layout)
+    h = unwrap_angles(cp.heading, 0)
+    # turn the trial so that its mean heading is 0 (facing +Z), keep the vertical root motion
+    h0 = _circular_mean(h)
+    h_rel = h - h0
+    trans = cp.translation.clone()
+    trans[:, 0] = 0.0
+    trans[:, 2] = 0.0
+    turned = canonical_to_amc(h_rel, cp.state, layout, trans)
+    # world: the camera at azimuth −heading sees the body at yaw (h_rel + heading) relative to it
+    cam = upright_camera(-float(heading), distance, camera_height, image_size, focal, dtype=poses.dtype)
+    with torch.no_grad():
+        joints = skeleton(turned)
+        uv = cam.project(joints)
+        cam_pts = cam.to_camera(joints)
+        g = geometry.to(poses.dtype)
+        a, b = uv[:, g.start], uv[:, g.end]
+        if focal is None:
+            rad = g.radius * cam.scale
+            rad = rad.expand(a.shape[:2])
+        else:
+            z = 0.5 * (cam_pts[:, g.start, 2] + cam_pts[:, g.end, 2])
+            rad = g.radius * float(focal) / z.clamp_min(1e-6)
+        masks = []
+        for i in range(0, a.shape[0], chunk_size):
+            soft = render_silhouette(a[i : i + chunk_size], b[i : i + chunk_size], rad[i : i + chunk_size],
+                                     image_size, threshold=threshold)
+            masks.append(soft > 0.5)
+    heading_true = unwrap_angles(h_rel + float(heading), 0)
+    heading_true = heading_true - 2 * math.pi * torch.round(heading_true.mean() / (2 * math.pi))
+    return SyntheticSequence(
+        masks=torch.cat(masks),
+        poses=turned,
+        heading=heading_true,
+        joints_world=joints,
+        joints_camera=cam_pts,
+        root_relative_camera=cam_pts - cam_pts[:, :1],
+        fps=float(fps),
+    )
