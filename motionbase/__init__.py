@@ -28,3 +28,13 @@ __all__ = [
     "DownloadError",
     "InputError",
 ]
+
+
+def load_model(path, device="cpu", dtype=None):
+    """Load a trained :class:`~motionbase.model.MotionModel` checkpoint (see :func:`motionbase.model.load_model`)."""
+    from motionbase.model import load_model as _load
+
+    return _load(path, device=device, dtype=dtype)
+
+
+__all__.append("load_model")

@@ -49,3 +49,33 @@ def cmu_root() -> Path:
 def real_root() -> Path:
     """``../shared/data/real`` (Weizmann and CASIA-B-style silhouettes)."""
     return _data_dir("real")
+
+
+@pytest.fixture(scope="session")
+def walk_model(cmu_root):
+    """A walking model (five straight walks of subject 16) trained once per session."""
+    from motionbase.config import config_from_dict
+    from motionbase.training import train
+
+    cfg = config_from_dict({
+        "name": "walk-test",
+        "data": {"trials": ["16_15", "16_16", "16_21", "16_22", "16_31"], "root": str(cmu_root), "download": False},
+        "model": {"n_components": 5, "n_clusters": 4, "fps": 25},
+        "output": {"figures": False},
+    })
+    return train(cfg, progress=False).model
+
+
+@pytest.fixture(scope="session")
+def walk_model_path(walk_model, tmp_path_factory):
+    from motionbase.model import save_model
+
+    return save_model(walk_model, tmp_path_factory.mktemp("model") / "walking.pt")
+
+
+@pytest.fixture(scope="session")
+def heldout_walk(cmu_root):
+    """CMU 16_32 (a straight walk not used for training) at 25 fps."""
+    from motionbase.training import load_trial
+
+    return load_trial("16_32", str(cmu_root), 25)

@@ -1,23 +1,230 @@
-"""``python track.py``: recover 3D motion from a silhouette sequence."""
+"""``python track.py``: recover 3D motion from a silhouette sequence.
+
+With no arguments it runs the demo: the walking model (``runs/walking/model.pt``, trained from
+``configs/walking.yaml`` first when missing) tracks the held-out CMU walk 16_32 rendered from the
+side, and the outputs are compared with the ground truth.
+
+Outputs in ``--out``: ``poses.npz`` (joints, poses, base coordinates, heading, cost), ``motion.amc``
++ ``skeleton.asf``, ``overlay.mp4`` (or PNG frames), ``summary.json``.
+"""
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import sys
+import warnings
+from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+import torch
+
 from motionbase.cli._common import run_cli
+from motionbase.errors import ConfigError, InputError
+
+__all__ = ["main", "DEMO_MODEL", "DEMO_CONFIG", "DEMO_TRIAL", "DEMO_HEADING_DEG", "DEMO_FRAMES"]
 
 DESCRIPTION = (
     "Track 3D human motion in a monocular silhouette sequence (masks, video or a rendered CMU trial) "
     "with a trained motion model and a particle filter."
 )
+#: The demo's model, its training config, trial, heading and frame range.
+DEMO_MODEL = Path("runs/walking/model.pt")
+DEMO_CONFIG = Path("configs/walking.yaml")
+DEMO_TRIAL = "16_32"
+DEMO_HEADING_DEG = 90.0
+DEMO_FRAMES = "0:75"
+#: Frame rate assumed for a mask folder when --fps is not given.
+DEFAULT_MASK_FPS = 25.0
+
+
+def _frames(spec: str | None, n: int) -> range:
+    if not spec:
+        return range(n)
+    try:
+        a, b = (spec.split(":") + [""])[:2]
+        rng = range(n)[slice(int(a) if a else None, int(b) if b else None)]
+    except ValueError:
+        raise ConfigError(f"--frames must look like START:STOP, got {spec!r}") from None
+    if len(rng) == 0:
+        raise ConfigError(f"--frames {spec} selects no frame of the {n} available")
+    return rng
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="track.py", description=DESCRIPTION,
+                                epilog="With no input the demo runs (a held-out CMU walk rendered from the side).")
+    p.add_argument("--model", type=Path, help=f"trained model (default {DEMO_MODEL}, trained if missing)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--masks", type=Path, help="folder of PNG/JPEG silhouettes (non-zero = person)")
+    src.add_argument("--video", type=Path, help="video file; silhouettes by background subtraction")
+    src.add_argument("--trial", help="CMU trial SS_TT rendered as synthetic silhouettes (with ground truth)")
+    p.add_argument("--heading", type=float, default=DEMO_HEADING_DEG,
+                   help="with --trial: body yaw relative to the camera, degrees (default 90: side view)")
+    p.add_argument("--frames", help="frame range START:STOP of the input (default: all; demo 0:75)")
+    p.add_argument("--out", type=Path, help="output folder (default runs/track/<input name>)")
+    p.add_argument("--particles", type=int, default=200, help="particles (default 200)")
+    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--fps", type=float, help="frame rate of the input (default: the video's, 25 for masks)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--data", help="CMU data root (default: MOTIONBASE_DATA or the cache)")
+    p.add_argument("--background", default="median", choices=("median", "mog2", "knn"),
+                   help="background subtraction for --video (default median)")
+    p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _load_or_train_model(path: Path | None, device: str, progress: bool):
+    from motionbase.model import load_model
+
+    if path is not None:
+        return load_model(path, device=device)
+    if not DEMO_MODEL.is_file():
+        from motionbase.cli.train import run_training
+        from motionbase.config import load_config
+
+        if not DEMO_CONFIG.is_file():
+            raise ConfigError(f"no model at {DEMO_MODEL} and no {DEMO_CONFIG} to train one: pass --model")
+        print(f"track.py: no model at {DEMO_MODEL}; training it from {DEMO_CONFIG} first", file=sys.stderr)
+        run_training(load_config(DEMO_CONFIG), progress=progress, out=DEMO_MODEL.parent)
+    return load_model(DEMO_MODEL, device=device)
+
+
+def _truth_metrics(model, tracked, truth, likelihood) -> dict:
+    """Errors against the synthetic ground truth, next to the PCA-oracle floor."""
+    from motionbase.eval.metrics import EVAL_JOINTS, heading_error, joint_angle_error, mirror_rate, mpjpe, pa_mpjpe
+
+    idx = model.skeleton.joint_index(EVAL_JOINTS)
+    gt = truth.root_relative_camera.to(tracked.joints)
+    pred = tracked.joints
+    with torch.no_grad():
+        x, _ = model.amc_to_base(truth.poses.to(model.dtype))
+        oracle = model.skeleton(model.base_to_amc(x, truth.heading.to(model.dtype)))
+        oracle = (oracle - oracle[:, :1]) @ likelihood.camera.R.to(oracle).transpose(-1, -2)
+    dofs = list(model.layout.dofs)
+    return {
+        "mpjpe_mm": 1000 * float(mpjpe(pred[:, idx], gt[:, idx]).mean()),
+        "pa_mpjpe_mm": 1000 * float(pa_mpjpe(pred[:, idx], gt[:, idx]).mean()),
+        "oracle_mpjpe_mm": 1000 * float(mpjpe(oracle[:, idx], gt[:, idx]).mean()),
+        "joint_angle_error_deg": float(joint_angle_error(tracked.poses, truth.poses.to(tracked.poses), dofs).mean()),
+        "heading_error_deg": math.degrees(float(heading_error(tracked.heading, truth.heading.to(tracked.heading)).mean())),
+        "mirror_rate": mirror_rate(tracked.heading, truth.heading.to(tracked.heading)),
+    }
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    parser = argparse.ArgumentParser(prog="track.py", description=DESCRIPTION)
-    parser.parse_args(argv)
-    print(f"track.py: {DESCRIPTION}")
-    print("track.py: tracking is not available in this version of motionbase yet.")
+    args = _parser().parse_args(argv)
+    progress = not args.no_progress and sys.stderr.isatty()
+    if args.particles < 1:
+        raise ConfigError(f"--particles must be at least 1, got {args.particles}")
+    demo = args.masks is None and args.video is None and args.trial is None
+    try:
+        device = torch.device(args.device)
+        torch.empty(0, device=device)
+    except (RuntimeError, ValueError) as e:
+        raise ConfigError(f"--device {args.device!r} is not available here ({e})") from None
+
+    from motionbase.track.particle_filter import FilterSettings
+    from motionbase.track.tracker import Tracker, TrackerSettings
+
+    model = _load_or_train_model(args.model, args.device, progress)
+    truth = None
+    if demo or args.trial:
+        from motionbase.training import load_trial
+        from motionbase.body.skeleton import Skeleton
+        from motionbase.vision.synthetic import render_sequence
+
+        name = args.trial or DEMO_TRIAL
+        tr = load_trial(name, args.data, model.fps)
+        rng = _frames(args.frames if args.frames else (DEMO_FRAMES if demo else None), tr.motion.n_frames)
+        truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(args.heading),
+                                model.fps)
+        masks, fps, label = truth.masks, model.fps, f"{name}_h{args.heading:g}"
+    elif args.masks is not None:
+        from motionbase.vision.masks import load_mask_folder
+
+        masks = load_mask_folder(args.masks)
+        rng = _frames(args.frames, masks.shape[0])
+        masks, fps, label = masks[rng.start : rng.stop], args.fps or DEFAULT_MASK_FPS, args.masks.name
+    else:
+        from motionbase.vision.video import masks_from_video, read_video
+
+        if not args.video.is_file():
+            raise InputError(f"video not found: {args.video}")
+        masks = masks_from_video(args.video, method=args.background)
+        rng = _frames(args.frames, masks.shape[0])
+        fps = args.fps or read_video(args.video, max_frames=1).fps
+        masks, label = masks[rng.start : rng.stop], args.video.stem
+    if abs(fps - model.fps) > 1e-6:
+        warnings.warn(f"input at {fps:g} fps but the model's dynamics were learnt at {model.fps:g} fps", stacklevel=1)
+    out = args.out or (Path("runs/demo") if demo else Path("runs/track") / label)
+    out.mkdir(parents=True, exist_ok=True)
+
+    settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
+    tracker = Tracker(model, settings)
+    result = tracker.track(masks, torch.Generator().manual_seed(args.seed), progress=progress)
+    _write_outputs(out, model, tracker, result, masks, fps, args, truth, label)
+    summary = json.loads((out / "summary.json").read_text())
+    line = (f"track.py: tracked {result.n_frames} frames at {result.fps:.1f} fps with {args.particles} particles; "
+            f"outputs in {out}/")
+    print(line)
+    if "metrics" in summary:
+        mt = summary["metrics"]
+        print(f"track.py: MPJPE {mt['mpjpe_mm']:.1f} mm (PCA-oracle floor {mt['oracle_mpjpe_mm']:.1f} mm), "
+              f"PA-MPJPE {mt['pa_mpjpe_mm']:.1f} mm, heading error {mt['heading_error_deg']:.1f} deg")
     return 0
+
+
+def _write_outputs(out: Path, model, tracker, result, masks, fps: float, args, truth, label: str) -> None:
+    from motionbase.mocap.amc import save_amc
+    from motionbase.mocap.asf import save_asf
+    from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou, write_video
+
+    np.savez(
+        out / "poses.npz",
+        joints=result.joints.cpu().numpy(),
+        joint_names=np.array(model.skeleton.joint_names),
+        poses=result.poses.cpu().numpy(),
+        channel_names=np.array(model.skeleton.channel_names),
+        base=result.base.cpu().numpy(),
+        heading=result.heading.cpu().numpy(),
+        cost=result.cost.cpu().numpy(),
+        valid=result.valid.cpu().numpy(),
+    )
+    save_asf(model.skeleton.asf, out / "skeleton.asf")
+    save_amc(result.poses.detach().cpu().to(torch.float64), out / "motion.amc", model.skeleton.asf)
+    ious, frames = [], []
+    for t in range(result.n_frames):
+        aligned = align_model(tracker.likelihood, result.base[t], result.heading[t], masks[t]) if bool(result.valid[t]) else None
+        ious.append(silhouette_iou(aligned, masks[t]) if aligned is not None else float("nan"))
+        if not args.no_overlay:
+            frames.append(overlay_frame(masks[t], aligned, model.skeleton.parents))
+    video = write_video(frames, out / "overlay.mp4", fps).name if frames else None
+    iou = np.array(ious, dtype=float)
+    summary = {
+        "input": label,
+        "frames": result.n_frames,
+        "input_fps": fps,
+        "model_fps": model.fps,
+        "fps_achieved": result.fps,
+        "seconds": result.seconds,
+        "particles": args.particles,
+        "seed": args.seed,
+        "mean_cost": float(np.nanmean(result.cost.numpy())) if bool(result.valid.any()) else None,
+        "mean_iou": float(np.nanmean(iou)) if np.isfinite(iou).any() else None,
+        "reinits": int(result.reinit.sum()) - (1 if bool(result.reinit.any()) else 0),
+        "initialisations": result.inits,
+        "blank_frames": int((~result.valid).sum()),
+        "lost_frames": int(result.lost.sum()),
+        "temperature": result.temperature,
+        "overlay": video,
+    }
+    if truth is not None:
+        summary["metrics"] = _truth_metrics(model, result, truth, tracker.likelihood)
+        summary["heading_deg"] = args.heading
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,83 @@
+"""Likelihood throughput: pose batch → cost (evaluations/s), against a per-particle reference.
+
+    python benchmarks/likelihood.py [--model runs/walking/model.pt] [--reference-particles 16]
+
+The reference is the straightforward implementation: for each particle alone, forward kinematics, a
+dense render of the soft silhouette on the canvas, OpenCV contour points of the thresholded image,
+shape contexts and the eq. 3 cost (torch path). Prints Markdown tables for BENCHMARKS.md.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import resource
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_of, machine  # noqa: E402
+
+from motionbase.match.shape_context import matching_cost, shape_context  # noqa: E402
+from motionbase.model import load_model  # noqa: E402
+from motionbase.render.silhouette import render_silhouette  # noqa: E402
+from motionbase.track.likelihood import ShapeContextLikelihood  # noqa: E402
+from motionbase.training import load_trial  # noqa: E402
+from motionbase.vision.contour import mask_contour_points  # noqa: E402
+from motionbase.vision.synthetic import render_sequence  # noqa: E402
+
+
+def reference_cost(lk: ShapeContextLikelihood, x: torch.Tensor, h: torch.Tensor, query) -> torch.Tensor:
+    """One particle at a time, through a dense image."""
+    out = []
+    H, W = lk.settings.canvas
+    for i in range(x.shape[0]):
+        a, b, r = lk.segments(x[i : i + 1], h[i : i + 1])
+        img = render_silhouette(a, b, r, (H, W))[0] > 0.5
+        pts = mask_contour_points(img, r=lk.settings.n_points, dtype=x.dtype)
+        out.append(matching_cost(query.descriptors, shape_context(pts)[None], backend="torch")[0])
+    return torch.stack(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default="runs/walking/model.pt")
+    ap.add_argument("--reference-particles", type=int, default=16)
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args()
+    print(f"machine: {machine()}\n")
+    rows = []
+    for dtype in (torch.float32, torch.float64):
+        model = load_model(args.model, device=args.device, dtype=dtype)
+        trial = load_trial("16_32", None, model.fps)
+        seq = render_sequence(model.skeleton, trial.motion.poses[:64].to(dtype), math.pi / 2, model.fps)
+        lk = ShapeContextLikelihood(model)
+        q = lk.encode_mask(seq.masks[0])
+        x, _ = model.amc_to_base(seq.poses)
+        g = torch.Generator().manual_seed(0)
+        for n in (64, 256, 1024):
+            idx = torch.randint(0, x.shape[0], (n,), generator=g)
+            xx, hh = x[idx].to(args.device), seq.heading[idx].to(args.device, dtype)
+            with torch.no_grad():
+                t = best_of(lambda: lk.cost(xx, hh, q), repeats=3)
+            rows.append((str(dtype).replace("torch.", ""), n, n / t, t))
+        m = args.reference_particles
+        with torch.no_grad():
+            t_ref = best_of(lambda: reference_cost(lk, x[:m], seq.heading[:m].to(dtype), q), repeats=1) / m
+            fast = lk.cost(x[:m], seq.heading[:m].to(dtype), q)
+            ref = reference_cost(lk, x[:m], seq.heading[:m].to(dtype), q)
+        rows.append((str(dtype).replace("torch.", ""), f"reference ({m} particles)", 1 / t_ref, t_ref * m))
+        print(f"{dtype}: batched vs reference cost, mean |difference| {float((fast - ref).abs().mean()):.3f} "
+              f"(mean cost {float(ref.mean()):.3f}; the reference thresholds a pixel image)")
+    print("\n| dtype | N | evaluations/s | seconds per batch | × reference |")
+    print("|---|---:|---:|---:|---:|")
+    ref_rate = {r[0]: r[2] for r in rows if isinstance(r[1], str)}
+    for dt, n, rate, sec in rows:
+        ratio = "1×" if isinstance(n, str) else f"{rate / ref_rate[dt]:,.0f}×"
+        print(f"| {dt} | {n} | {rate:,.0f} | {sec:.3f} | {ratio} |")
+    print(f"\nmax RSS of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()

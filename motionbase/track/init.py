@@ -1,0 +1,185 @@
+"""Automatic initialisation from the mixture prior (paper Sec. 5.1).
+
+1. Global rotation: split the heading range into ``n_bins`` bins (8); in every bin draw
+   ``samples_per_gaussian`` (N = 3) samples from each Gaussian of the prior (headings uniform in the
+   bin); score all of them against the first frame in one batch; the bin holding the minimum cost
+   wins, and every sample's cost is recorded.
+2. Pose: take each Gaussian's minimum cost in the winning bin and normalise these to [0, 1] (lower
+   cost → more weight: ``ω_i = (m_max − m_i) / (m_max − m_min)``, then ``ω / Σω``); draw
+   ``n_candidates`` samples from the re-weighted mixture (eq. 4) in the winning bin; score them; keep
+   the ``shortlist`` with the lowest costs; the initial pose is their cost-weighted mean, weights
+   ``exp(−(C − C_min)/λ)`` with λ set from the spread of all the costs of this procedure.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+from motionbase.errors import ConfigError
+from motionbase.track.likelihood import temperature_from_costs
+
+__all__ = ["InitSettings", "InitResult", "auto_initialise", "heading_bins", "normalise_costs_to_weights",
+           "circular_mean"]
+
+
+@dataclass(frozen=True)
+class InitSettings:
+    """Counts of the initialisation; defaults are the paper's (8 bins, N = 3) where it gives them.
+
+    Attributes:
+        n_bins: heading bins over [−π, π).
+        samples_per_gaussian: N, samples drawn from each Gaussian in every bin.
+        n_candidates: samples drawn from the re-weighted mixture in the winning bin.
+        shortlist: n, the lowest-cost candidates averaged into the initial pose.
+        temperature_scale: λ = this × the robust spread of the procedure's costs.
+    """
+
+    n_bins: int = 8
+    samples_per_gaussian: int = 3
+    n_candidates: int = 120
+    shortlist: int = 10
+    temperature_scale: float = 0.25
+
+    def __post_init__(self) -> None:
+        for name in ("n_bins", "samples_per_gaussian", "n_candidates", "shortlist"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {v!r}")
+        if self.shortlist > self.n_candidates:
+            raise ConfigError(f"shortlist ({self.shortlist}) cannot exceed n_candidates ({self.n_candidates})")
+        if not self.temperature_scale > 0:
+            raise ConfigError(f"temperature_scale must be positive, got {self.temperature_scale}")
+
+
+@dataclass(frozen=True)
+class InitResult:
+    """Outcome of :func:`auto_initialise`.
+
+    Attributes:
+        x: (p,) initial base coordinates; heading: () initial heading (radians).
+        cost: () cost of the initial pose itself.
+        bin: index of the winning heading bin; bin_costs: (n_bins,) minimum cost per bin.
+        gaussian_costs: (c,) each Gaussian's minimum cost in the winning bin.
+        weights: (c,) the re-weighted mixture weights.
+        shortlist_x: (n, p), shortlist_heading: (n,), shortlist_cost: (n,).
+        candidates_x: (n_candidates, p), candidates_heading, candidates_cost: all scored candidates.
+        temperature: λ used for the weighted mean (and a sensible λ for the filter).
+        n_evaluations: poses scored.
+    """
+
+    x: torch.Tensor
+    heading: torch.Tensor
+    cost: torch.Tensor
+    bin: int
+    bin_costs: torch.Tensor
+    gaussian_costs: torch.Tensor
+    weights: torch.Tensor
+    shortlist_x: torch.Tensor
+    shortlist_heading: torch.Tensor
+    shortlist_cost: torch.Tensor
+    candidates_x: torch.Tensor
+    candidates_heading: torch.Tensor
+    candidates_cost: torch.Tensor
+    temperature: float
+    n_evaluations: int
+
+
+def heading_bins(n_bins: int, dtype=torch.float64) -> torch.Tensor:
+    """Bin edges over [−π, π).
+
+    Shapes:
+        returns (n_bins + 1,).
+    """
+    return torch.linspace(-math.pi, math.pi, n_bins + 1, dtype=dtype)
+
+
+def normalise_costs_to_weights(costs: torch.Tensor) -> torch.Tensor:
+    """Paper Sec. 5.1 step 2(a): costs → weights in [0, 1], lower cost more weight, summing to 1.
+
+    ``ω_i = (m_max − m_i) / (m_max − m_min)`` then ``ω / Σ ω``; equal costs give equal weights.
+
+    Shapes:
+        costs: (c,) → (c,).
+    """
+    lo, hi = costs.min(), costs.max()
+    if not bool(torch.isfinite(costs).all()) or float(hi - lo) <= 0:
+        finite = torch.isfinite(costs)
+        w = finite.to(costs.dtype) if bool(finite.any()) else torch.ones_like(costs)
+        return w / w.sum()
+    # ω_i = (m_max − m_i) / (m_max − m_min)
+    w = (hi - costs) / (hi - lo)
+    return w / w.sum()
+
+
+def circular_mean(angles: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Weighted circular mean ``atan2(Σ w sin θ, Σ w cos θ)``.
+
+    Shapes:
+        angles: (n,), weights: (n,) → ().
+    """
+    w = torch.ones_like(angles) if weights is None else weights
+    return torch.atan2((w * torch.sin(angles)).sum(), (w * torch.cos(angles)).sum())
+
+
+def auto_initialise(
+    prior,
+    cost_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    generator: torch.Generator,
+    settings: InitSettings = InitSettings(),
+) -> InitResult:
+    """Find the pose of the first frame from the mixture prior (paper Sec. 5.1).
+
+    Args:
+        prior: a :class:`~motionbase.space.MixturePrior` over base coordinates.
+        cost_fn: ``cost_fn(x (M, p), heading (M,)) → (M,)`` matching costs against the frame.
+        generator: the only source of randomness.
+        settings: counts (paper defaults).
+    """
+    s = settings
+    c = prior.n_components
+    dtype = prior.means.dtype
+    edges = heading_bins(s.n_bins, dtype)
+    width = edges[1] - edges[0]
+
+    # ---- step 1: N samples of every Gaussian in every bin, scored in one batch
+    xs, hs, comp, bins = [], [], [], []
+    for i in range(c):
+        xi = prior.sample_component(i, s.n_bins * s.samples_per_gaussian, generator)  # (n_bins·N, p)
+        u = torch.rand(s.n_bins * s.samples_per_gaussian, generator=generator, dtype=dtype)
+        b = torch.arange(s.n_bins).repeat_interleave(s.samples_per_gaussian)
+        xs.append(xi)
+        hs.append(edges[b] + u * width)
+        comp.append(torch.full_like(b, i))
+        bins.append(b)
+    X1, H1, comp1, bin1 = torch.cat(xs), torch.cat(hs), torch.cat(comp), torch.cat(bins)
+    C1 = cost_fn(X1.to(prior.means.device), H1.to(prior.means.device)).detach().to("cpu", dtype)
+    X1 = X1.cpu()
+    bin_costs = torch.full((s.n_bins,), float("inf"), dtype=dtype).scatter_reduce(0, bin1, C1, reduce="amin")
+    win = int(torch.argmin(bin_costs))
+
+    # ---- step 2: re-weighted mixture in the winning bin
+    in_win = bin1 == win
+    g_costs = torch.full((c,), float("inf"), dtype=dtype).scatter_reduce(0, comp1[in_win], C1[in_win], reduce="amin")
+    weights = normalise_costs_to_weights(g_costs)
+    mix = prior.with_weights(weights.to(prior.weights.device, prior.weights.dtype))
+    X2 = mix.sample(s.n_candidates, generator).cpu()
+    H2 = edges[win] + torch.rand(s.n_candidates, generator=generator, dtype=dtype) * width
+    C2 = cost_fn(X2.to(prior.means.device), H2.to(prior.means.device)).detach().to("cpu", dtype)
+    order = torch.argsort(C2)[: s.shortlist]
+    lam = temperature_from_costs(torch.cat([C1, C2]), s.temperature_scale)
+    cs = C2[order]
+    # w_j ∝ exp(−(C_j − C_min) / λ)
+    w = torch.exp(-(cs - cs.min()) / lam)
+    w = w / w.sum()
+    x0 = (w.unsqueeze(-1) * X2[order]).sum(0)
+    h0 = circular_mean(H2[order], w)
+    c0 = cost_fn(x0.unsqueeze(0).to(prior.means.device), h0.reshape(1).to(prior.means.device)).detach().cpu()[0]
+    return InitResult(
+        x=x0, heading=h0, cost=c0, bin=win, bin_costs=bin_costs, gaussian_costs=g_costs, weights=weights,
+        shortlist_x=X2[order], shortlist_heading=H2[order], shortlist_cost=cs,
+        candidates_x=X2, candidates_heading=H2, candidates_cost=C2, temperature=lam,
+        n_evaluations=int(C1.numel() + C2.numel() + 1),
+    )

@@ -1,0 +1,277 @@
+"""The image likelihood of the paper (Sec. 4): pose → convolution-curve contour → shape contexts → χ².
+
+A batch of particle states (base coordinates + heading) is turned into root-relative joints by the
+model, projected by an upright camera, reduced to body segments with pixel radii, and outlined by
+``r`` points on the iso-curve of the convolution field — without rendering an image (DESIGN §4).
+Their shape contexts are matched against the query silhouette's with the cost of eq. 3,
+``C = Σ_j min_u χ²(SC_query^j, SC_i^u)``, and ``log p(O | x) = −C / λ``.
+
+Shape contexts are normalised by the mean pairwise distance of each point set, so the cost does not
+depend on where the person stands in the image or how large they appear: the model is rendered on
+a fixed canvas and only the articulation and the heading matter.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Optional
+
+import numpy as np
+import torch
+from torch import nn
+
+from motionbase._validation import check_tensor
+from motionbase.errors import ConfigError, ShapeError
+from motionbase.match.shape_context import matching_cost, shape_context
+from motionbase.render.camera import PinholeCamera, WeakPerspectiveCamera, upright_camera
+from motionbase.render.contour import model_contour_points
+from motionbase.vision.contour import mask_contour_points
+
+__all__ = [
+    "LikelihoodSettings",
+    "Query",
+    "ShapeContextLikelihood",
+    "project_segments",
+    "temperature_from_costs",
+    "MAD_TO_SIGMA",
+]
+
+#: Scale of the median absolute deviation that gives the standard deviation of a normal sample.
+MAD_TO_SIGMA = 1.4826
+#: Smallest temperature allowed, relative to the median cost (guards a degenerate cost spread).
+MIN_RELATIVE_TEMPERATURE = 1e-3
+
+
+@dataclass(frozen=True)
+class LikelihoodSettings:
+    """How poses are rendered and matched.
+
+    Attributes:
+        n_points: r, contour points per shape (query and candidates).
+        canvas: (H, W) of the virtual image the model is rendered in.
+        camera_distance: metres from the camera to the body's vertical axis.
+        focal: pinhole focal length in pixels; ``None`` renders with weak perspective.
+        samples_per_segment: capsule-outline samples per body segment (contour step i).
+        newton_steps: Newton steps onto the iso-curve F = T.
+        chunk_size: particles processed together (bounds memory).
+        temperature: λ of ``log p = −C/λ``; ``None``: set from the data by the caller
+            (:func:`temperature_from_costs`).
+    """
+
+    n_points: int = 64
+    canvas: tuple[int, int] = (256, 256)
+    camera_distance: float = 5.0
+    focal: Optional[float] = None
+    samples_per_segment: int = 8
+    newton_steps: int = 1
+    chunk_size: int = 512
+    temperature: Optional[float] = None
+
+    def __post_init__(self) -> None:
+        if self.n_points < 8:
+            raise ConfigError(f"n_points must be at least 8, got {self.n_points}")
+        if self.chunk_size < 1:
+            raise ConfigError(f"chunk_size must be positive, got {self.chunk_size}")
+        if self.temperature is not None and not self.temperature > 0:
+            raise ConfigError(f"temperature must be positive, got {self.temperature}")
+
+
+@dataclass(frozen=True)
+class Query:
+    """The observed shape of one frame (or a batch of frames).
+
+    Attributes:
+        points: (..., r, 2) contour points of the silhouette, pixels.
+        descriptors: (..., r, K) their shape contexts.
+        area: (...,) silhouette area in pixels² (0 for a blank frame).
+    """
+
+    points: torch.Tensor
+    descriptors: torch.Tensor
+    area: torch.Tensor
+
+
+def temperature_from_costs(costs: torch.Tensor, scale: float = 1.0) -> float:
+    """λ from a sample of costs: ``scale`` × the robust standard deviation (MAD · 1.4826).
+
+    Shapes:
+        costs: (N,) → a float.
+    """
+    c = costs.detach().flatten()
+    c = c[torch.isfinite(c)]
+    if c.numel() < 2:
+        raise ValueError("need at least two finite costs to set the temperature")
+    med = c.median()
+    # σ ≈ 1.4826 · median |C − median C|
+    sigma = MAD_TO_SIGMA * (c - med).abs().median()
+    return float(scale * torch.clamp(sigma, min=MIN_RELATIVE_TEMPERATURE * med.abs().clamp_min(1e-12)))
+
+
+def project_segments(
+    joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, radius: torch.Tensor, camera
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Body segments in pixels: endpoints and radii.
+
+    For a pinhole camera a segment's radius is ``ρ · f / z`` at the depth of its midpoint; for weak
+    perspective it is ``ρ · s``.
+
+    Shapes:
+        joints: (N, J, 3) metres (world); start, end: (S,); radius: (S,) metres
+        → a, b: (N, S, 2), radius_px: (N, S).
+    """
+    check_tensor(joints, "joints", trailing=(None, 3))
+    uv = camera.project(joints)
+    a, b = uv[..., start, :], uv[..., end, :]
+    if isinstance(camera, WeakPerspectiveCamera):
+        s = camera.scale.to(joints.dtype)
+        r_px = radius.to(joints.dtype) * s.reshape(*s.shape, *([1] * (a.ndim - 1 - s.ndim))).squeeze(-1) if s.ndim else radius.to(joints.dtype) * s
+        r_px = r_px.expand(a.shape[:-1]) if r_px.ndim < a.ndim - 1 else r_px
+    elif isinstance(camera, PinholeCamera):
+        cam = camera.to_camera(joints)
+        z = 0.5 * (cam[..., start, 2] + cam[..., end, 2])
+        f = camera.K[..., 1, 1].to(joints.dtype)
+        r_px = radius.to(joints.dtype) * f.unsqueeze(-1) / z.clamp_min(1e-6) if f.ndim else radius.to(joints.dtype) * f / z.clamp_min(1e-6)
+    else:
+        raise TypeError(f"camera must be a PinholeCamera or WeakPerspectiveCamera, got {type(camera).__name__}")
+    return a, b, r_px.expand(a.shape[:-1]).contiguous()
+
+
+class ShapeContextLikelihood(nn.Module):
+    """Score particle poses against a silhouette with shape contexts (paper eq. 3).
+
+    Args:
+        model: a :class:`~motionbase.model.MotionModel` (skeleton, geometry, base space).
+        settings: rendering and matching settings.
+
+    Shapes:
+        contour: x (N, p), heading (N,) → (N, r, 2) pixels on the canvas.
+        cost: x (N, p), heading (N,), query with descriptors (r, K) → (N,).
+    """
+
+    def __init__(self, model, settings: LikelihoodSettings = LikelihoodSettings()):
+        super().__init__()
+        self.model = model
+        self.settings = settings
+        H, W = settings.canvas
+        self.camera = upright_camera(
+            0.0, settings.camera_distance, 0.0, (H, W), settings.focal, dtype=model.dtype, device=model.device
+        )
+
+    def _apply(self, fn, recurse=True):
+        out = super()._apply(fn, recurse)
+        H, W = self.settings.canvas
+        self.camera = upright_camera(0.0, self.settings.camera_distance, 0.0, (H, W), self.settings.focal,
+                                     dtype=self.model.dtype, device=self.model.device)
+        return out
+
+    # ------------------------------------------------------------------------------------ query
+
+    def encode_points(self, points: torch.Tensor, area: torch.Tensor | float | None = None) -> Query:
+        """Shape contexts of given contour points (e.g. from another tracker or a test).
+
+        Shapes:
+            points: (..., r, 2) → Query.
+        """
+        check_tensor(points, "points", trailing=(None, 2))
+        pts = points.to(self.model.dtype)
+        a = torch.as_tensor(0.0 if area is None else area, dtype=pts.dtype)
+        return Query(points=pts, descriptors=shape_context(pts), area=a)
+
+    def encode_mask(self, mask, min_area: float = 50.0) -> Query:
+        """Contour points (OpenCV, largest external contour) and shape contexts of a binary mask.
+
+        Raises:
+            EmptySilhouetteError: blank or tiny mask (callers that track sequences check ``area``
+                first or catch it).
+
+        Shapes:
+            mask: (H, W) → Query with points (r, 2), descriptors (r, K).
+        """
+        pts = mask_contour_points(mask, r=self.settings.n_points, min_area=min_area, dtype=self.model.dtype)
+        pts = pts.to(self.model.device)
+        m = mask.detach().cpu().numpy() if isinstance(mask, torch.Tensor) else np.asarray(mask)
+        return self.encode_points(pts, float((m != 0).sum()))
+
+    # ----------------------------------------------------------------------------------- render
+
+    def segments(self, x: torch.Tensor, heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Projected segments of particle poses: a, b (N, S, 2) and radii (N, S) in canvas pixels."""
+        return self.segments_of_joints(self.model.joints(x, heading))
+
+    def segments_of_joints(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Projected segments of world joints (N, J, 3) (root-relative, the body's yaw included)."""
+        g = self.model.geometry
+        joints = joints - joints[:, :1]
+        return project_segments(joints, g.start, g.end, g.radius.to(joints.dtype), self.camera)
+
+    def contour(self, x: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        """Model contour points of particle poses (differentiable in x and heading).
+
+        Shapes:
+            x: (N, p), heading: (N,) → (N, r, 2).
+        """
+        return self.contour_of_joints(self.model.joints(x, heading))
+
+    def contour_of_joints(self, joints: torch.Tensor) -> torch.Tensor:
+        """Model contour points of world joints (N, J, 3), e.g. of ground-truth poses.
+
+        Shapes:
+            joints: (N, J, 3) → (N, r, 2).
+        """
+        a, b, rad = self.segments_of_joints(joints)
+        s = self.settings
+        cp = model_contour_points(a, b, rad, r=s.n_points, samples_per_segment=s.samples_per_segment,
+                                  newton_steps=s.newton_steps)
+        return cp.points
+
+    # ------------------------------------------------------------------------------------- cost
+
+    def cost(self, x: torch.Tensor, heading: torch.Tensor, query: Query) -> torch.Tensor:
+        """Matching cost of eq. 3 of every particle against the query, in chunks.
+
+        Shapes:
+            x: (N, p), heading: (N,), query.descriptors: (r, K) → (N,).
+        """
+        check_tensor(x, "x", trailing=(self.model.n_components,))
+        if x.ndim != 2:
+            raise ShapeError(f"x must have shape (N, {self.model.n_components}), got {tuple(x.shape)}")
+        if heading.shape != x.shape[:1]:
+            raise ShapeError(f"heading must have shape ({x.shape[0]},), got {tuple(heading.shape)}")
+        if query.descriptors.ndim != 2:
+            raise ShapeError(f"query.descriptors must have shape (r, K), got {tuple(query.descriptors.shape)}")
+        x = x.to(self.model.dtype)
+        heading = heading.to(self.model.dtype)
+        out = []
+        cs = self.settings.chunk_size
+        for i in range(0, x.shape[0], cs):
+            pts = self.contour(x[i : i + cs], heading[i : i + cs])
+            sc = shape_context(pts)
+            out.append(matching_cost(query.descriptors, sc, chunk_size=None))
+        return torch.cat(out)
+
+    def cost_of_joints(self, joints: torch.Tensor, query: Query) -> torch.Tensor:
+        """Matching cost of eq. 3 of arbitrary world joints (N, J, 3) against the query → (N,)."""
+        check_tensor(joints, "joints", trailing=(self.model.skeleton.n_joints, 3))
+        sc = shape_context(self.contour_of_joints(joints.to(self.model.dtype)))
+        return matching_cost(query.descriptors, sc, chunk_size=None)
+
+    def log_likelihood(self, cost: torch.Tensor, temperature: float | None = None) -> torch.Tensor:
+        """``log p(O | x) = −C / λ`` (λ from the argument, else the settings).
+
+        Shapes:
+            cost: (...) → (...).
+        """
+        lam = temperature if temperature is not None else self.settings.temperature
+        if lam is None:
+            raise ConfigError("no temperature: pass one, set LikelihoodSettings.temperature, or use temperature_from_costs")
+        if not lam > 0:
+            raise ConfigError(f"temperature must be positive, got {lam}")
+        # log p(O | x) = −C / λ
+        return -cost / lam
+
+    def forward(self, x: torch.Tensor, heading: torch.Tensor, query: Query) -> torch.Tensor:
+        """The costs (N,) of :meth:`cost`."""
+        return self.cost(x, heading, query)
+
+    def with_settings(self, **changes) -> "ShapeContextLikelihood":
+        """The same model with some settings changed."""
+        return ShapeContextLikelihood(self.model, replace(self.settings, **changes))

@@ -1,0 +1,255 @@
+"""The tracker of the paper (Sec. 5): auto-initialisation, then an AR(2)-driven particle filter.
+
+For every frame the silhouette's contour points and shape contexts are the query; particles
+(heading + base coordinates) are predicted by the per-sequence AR(2) model (corrected online by
+RLS), weighted by ``log p(O | x) = −C / λ`` (λ set from the initialisation's costs) and resampled
+when their effective sample size drops. A blank frame (no usable silhouette) or a frame where even
+the best particle's cost is far above its running level marks the track lost; the filter keeps
+predicting without NaNs, and the initialisation runs again as soon as a silhouette is back.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+from motionbase.render.camera import upright_rotation
+from motionbase.track.init import InitResult, InitSettings, auto_initialise
+from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
+from motionbase.track.particle_filter import FilterSettings, ParticleFilter
+from motionbase.vision.contour import EmptySilhouetteError
+
+__all__ = ["TrackerSettings", "TrackResult", "Tracker", "wrap_angle"]
+
+#: Smoothing of the running cost level (exponential moving average weight of a new frame).
+COST_LEVEL_RATE = 0.1
+
+
+def wrap_angle(h: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [−π, π)."""
+    return torch.remainder(h + math.pi, 2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Settings of :class:`Tracker`.
+
+    Attributes:
+        filter: particle-filter settings (particles, resampling, noise, RLS).
+        init: automatic-initialisation settings (paper Sec. 5.1).
+        likelihood: rendering and matching settings.
+        lost_factor: a frame is lost when the best particle's cost exceeds this × the running level.
+        min_area: smallest silhouette area (pixels²) treated as a person.
+    """
+
+    filter: FilterSettings = field(default_factory=FilterSettings)
+    init: InitSettings = field(default_factory=InitSettings)
+    likelihood: LikelihoodSettings = field(default_factory=LikelihoodSettings)
+    lost_factor: float = 2.0
+    min_area: float = 50.0
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """Per-frame output of :meth:`Tracker.track`.
+
+    Attributes:
+        base: (T, p) base coordinates (weighted mean of the particles).
+        heading: (T,) body yaw relative to the camera, radians (unwrapped over time).
+        poses: (T, C) AMC channels in degrees with the heading in the root rotation (root at 0).
+        joints: (T, J, 3) root-relative joints in metres in the camera frame (OpenCV axes).
+        joints_world: (T, J, 3) root-relative joints in the world frame (Y up).
+        cost: (T,) matching cost of the estimate (NaN on blank frames).
+        best_cost: (T,) the lowest particle cost of the frame (NaN on blank frames).
+        ess: (T,) effective sample size after weighting.
+        valid: (T,) frame had a usable silhouette.
+        lost: (T,) frame flagged lost (blank, or cost far above its running level).
+        reinit: (T,) the initialisation ran at this frame.
+        temperature: λ of the likelihood (of the last initialisation).
+        seconds: wall-clock time of the tracking loop.
+    """
+
+    base: torch.Tensor
+    heading: torch.Tensor
+    poses: torch.Tensor
+    joints: torch.Tensor
+    joints_world: torch.Tensor
+    cost: torch.Tensor
+    best_cost: torch.Tensor
+    ess: torch.Tensor
+    valid: torch.Tensor
+    lost: torch.Tensor
+    reinit: torch.Tensor
+    temperature: float
+    seconds: float
+    inits: list = field(default_factory=list, repr=False)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.base.shape[0])
+
+    @property
+    def fps(self) -> float:
+        """Frames tracked per second of wall-clock time."""
+        return self.n_frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+class Tracker:
+    """Track a silhouette sequence with a trained :class:`~motionbase.model.MotionModel`.
+
+    Args:
+        model: the trained model (on the device and dtype to track with).
+        settings: tracker settings.
+    """
+
+    def __init__(self, model, settings: TrackerSettings = TrackerSettings()):
+        self.model = model
+        self.settings = settings
+        self.likelihood = ShapeContextLikelihood(model, settings.likelihood)
+        self.filter = ParticleFilter(model.dynamics, settings.filter)
+        # world → camera rotation of the tracking camera (azimuth 0, OpenCV axes)
+        self._R = upright_rotation(0.0, dtype=model.dtype, device=model.device)
+
+    # ----------------------------------------------------------------------------------- pieces
+
+    def query(self, mask) -> Optional[Query]:
+        """The frame's query, or ``None`` when it has no usable silhouette."""
+        try:
+            return self.likelihood.encode_mask(mask, min_area=self.settings.min_area)
+        except EmptySilhouetteError:
+            return None
+
+    def initialise(self, query: Query, generator: torch.Generator) -> InitResult:
+        """Paper Sec. 5.1 on one frame."""
+        return auto_initialise(
+            self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator, self.settings.init
+        )
+
+    # ------------------------------------------------------------------------------------ track
+
+    def track(
+        self,
+        masks,
+        generator: torch.Generator | None = None,
+        progress: bool = False,
+        on_frame: Callable[[int, dict], None] | None = None,
+    ) -> TrackResult:
+        """Track a sequence of binary masks.
+
+        Args:
+            masks: (T, H, W) masks (tensor or numpy; non-zero = person) or a sequence of (H, W) masks.
+            generator: the only source of randomness (default: seeded with 0).
+            progress: show a progress bar.
+            on_frame: called after every frame with its index and a dict of that frame's outputs
+                (used to stream results to disk).
+        """
+        from tqdm.auto import tqdm
+
+        g = generator if generator is not None else torch.Generator().manual_seed(0)
+        model, lk, pf = self.model, self.likelihood, self.filter
+        dtype, device = model.dtype, model.device
+        T = len(masks)
+        p = model.n_components
+        out = {k: [] for k in ("base", "heading", "cost", "best_cost", "ess", "valid", "lost", "reinit")}
+        state = None
+        lam = None
+        level = None
+        need_init = True
+        inits = []
+        last_x = torch.zeros(p, dtype=dtype, device=device)
+        last_h = torch.zeros((), dtype=dtype, device=device)
+        t0 = time.perf_counter()
+        for t in tqdm(range(T), desc="track", unit="frame", disable=not progress, leave=False):
+            q = self.query(masks[t])
+            reinit = False
+            if q is None:
+                # blank frame: predict only (an all −inf likelihood keeps the prior weights), flag it
+                lost, cost, best = True, float("nan"), float("nan")
+                if state is not None:
+                    step = pf.step(state, lambda x, h: torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device), g)
+                    state = step.state
+                    last_x, last_h = step.mean[0], step.heading_mean[0]
+                    ess = float(step.ess[0])
+                else:
+                    ess = float("nan")
+                need_init = True
+            else:
+                if need_init:
+                    init = self.initialise(q, g)
+                    inits.append({"frame": t, "bin": init.bin, "cost": float(init.cost), "temperature": init.temperature,
+                                  "evaluations": init.n_evaluations})
+                    lam = init.temperature
+                    state = pf.init(init.x.to(device, dtype).unsqueeze(0), init.heading.to(device, dtype).reshape(1),
+                                    generator=g)
+                    level = float(init.cost)
+                    need_init, reinit = False, True
+                    last_x, last_h = init.x.to(device, dtype), init.heading.to(device, dtype)
+                    cost = float(init.cost)
+                    best = float(init.shortlist_cost.min())
+                    ess = float(pf.settings.n_particles)
+                    lost = False
+                else:
+                    costs_holder = {}
+
+                    def loglik(x, h, _q=q, _holder=costs_holder):
+                        c = lk.cost(x[0], h[0], _q)
+                        _holder["c"] = c
+                        return lk.log_likelihood(c, lam).unsqueeze(0)
+
+                    step = pf.step(state, loglik, g)
+                    state = step.state
+                    last_x, last_h = step.mean[0], step.heading_mean[0]
+                    best = float(costs_holder["c"].min())
+                    cost = float(lk.cost(last_x.unsqueeze(0), last_h.reshape(1), q)[0])
+                    ess = float(step.ess[0])
+                    lost = bool(best > self.settings.lost_factor * level)
+                    if lost:
+                        need_init = True
+                    else:
+                        level = (1 - COST_LEVEL_RATE) * level + COST_LEVEL_RATE * best
+            out["base"].append(last_x.detach().clone())
+            out["heading"].append(last_h.detach().clone())
+            out["cost"].append(cost)
+            out["best_cost"].append(best)
+            out["ess"].append(ess)
+            out["valid"].append(q is not None)
+            out["lost"].append(lost)
+            out["reinit"].append(reinit)
+            if on_frame is not None:
+                on_frame(t, {"base": last_x, "heading": last_h, "cost": cost, "valid": q is not None, "lost": lost,
+                             "reinit": reinit})
+        seconds = time.perf_counter() - t0
+        return self._result(out, lam, seconds, inits)
+
+    def _result(self, out: dict, lam, seconds: float, inits: list) -> TrackResult:
+        model = self.model
+        dtype = model.dtype
+        base = torch.stack(out["base"]) if out["base"] else torch.zeros(0, model.n_components, dtype=dtype)
+        heading = torch.stack(out["heading"]) if out["heading"] else torch.zeros(0, dtype=dtype)
+        heading = torch.from_numpy(np.unwrap(heading.cpu().numpy())).to(heading) if heading.numel() else heading
+        with torch.no_grad():
+            poses = _continuous_poses(model, base, heading)
+            joints_world = model.skeleton(poses) if poses.shape[0] else torch.zeros(0, model.skeleton.n_joints, 3, dtype=dtype)
+            joints_world = joints_world - joints_world[:, :1]
+            joints_cam = joints_world @ self._R.transpose(0, 1)
+        f = lambda k, dt=torch.float64: torch.tensor(out[k], dtype=dt)  # noqa: E731
+        return TrackResult(
+            base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
+            cost=f("cost"), best_cost=f("best_cost"), ess=f("ess"), valid=f("valid", torch.bool),
+            lost=f("lost", torch.bool), reinit=f("reinit", torch.bool),
+            temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=inits,
+        )
+
+
+def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+    """AMC poses of the estimates with the root Euler angles continuous over time."""
+    if base.shape[0] == 0:
+        return torch.zeros(0, model.layout.n_channels, dtype=base.dtype, device=base.device)
+    rows = [model.base_to_amc(base[:1], heading[:1])]
+    for t in range(1, base.shape[0]):
+        rows.append(model.base_to_amc(base[t : t + 1], heading[t : t + 1], reference=rows[-1]))
+    return torch.cat(rows)

@@ -1,0 +1,75 @@
+"""python track.py: outputs, inputs (trial, mask folder) and user errors."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from motionbase.cli.track import main as track_main
+from motionbase.mocap import load_amc, load_asf
+
+
+def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
+    out = tmp_path / "trial"
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
+                     "--data", str(cmu_root), "--out", str(out), "--no-progress"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "tracked 8 frames" in printed and "MPJPE" in printed
+    z = np.load(out / "poses.npz")
+    assert z["joints"].shape == (8, 31, 3) and z["poses"].shape == (8, 62) and z["heading"].shape == (8,)
+    assert z["base"].shape == (8, 5) and z["cost"].shape == (8,)
+    assert list(z["joint_names"])[0] == "root" and len(z["channel_names"]) == 62
+    skel = load_asf(out / "skeleton.asf")
+    motion = load_amc(out / "motion.amc", skel)
+    np.testing.assert_allclose(motion.poses.numpy(), z["poses"], atol=1e-9)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 8 and summary["particles"] == 30 and summary["reinits"] == 0
+    assert set(summary["metrics"]) >= {"mpjpe_mm", "pa_mpjpe_mm", "oracle_mpjpe_mm", "heading_error_deg"}
+    assert 0 < summary["mean_iou"] <= 1
+    assert (out / summary["overlay"]).exists()
+
+
+def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    masks = load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_walk")[:10]
+    save_mask_folder(masks, tmp_path / "masks")
+    out = tmp_path / "out"
+    rc = track_main(["--model", str(walk_model_path), "--masks", str(tmp_path / "masks"), "--particles", "30",
+                     "--out", str(out), "--no-progress", "--no-overlay"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 10 and summary["mean_iou"] > 0.3
+    assert np.isfinite(np.load(out / "poses.npz")["joints"]).all()
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["--masks", "/nonexistent/masks"], "does not exist"),
+        (["--trial", "16_32", "--frames", "5:5"], "selects no frame"),
+        (["--trial", "16_32", "--particles", "0"], "--particles must be at least 1"),
+        (["--trial", "1632"], "1632"),
+        (["--trial", "16_32", "--device", "nodevice"], "--device 'nodevice' is not available"),
+    ],
+)
+def test_user_errors_exit_nonzero_with_one_line(walk_model_path, cmu_root, tmp_path, capsys, args, match):
+    rc = track_main(["--model", str(walk_model_path), "--data", str(cmu_root), "--out", str(tmp_path), "--no-progress",
+                     *args])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    lines = [ln for ln in err.strip().splitlines() if ln]
+    assert len(lines) == 1 and lines[0].startswith("track.py: error: ") and match in lines[0]
+
+
+def test_missing_model_and_bad_video(walk_model_path, tmp_path, capsys):
+    assert track_main(["--model", str(tmp_path / "none.pt"), "--trial", "16_32"]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
+    bad = tmp_path / "bad.avi"
+    bad.write_bytes(b"\x00" * 1000)
+    assert track_main(["--model", str(walk_model_path), "--video", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.avi" in err[0]

@@ -1,0 +1,75 @@
+"""Accuracy metrics on hand-computed cases."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import pytorch_kinematics.transforms as pkt
+import torch
+
+from motionbase.errors import ShapeError
+from motionbase.eval.metrics import heading_error, joint_angle_error, mirror_rate, mpjpe, pa_mpjpe, procrustes_align
+
+
+def test_mpjpe_hand_case():
+    gt = torch.zeros(2, 3, 3, dtype=torch.float64)
+    pred = gt.clone()
+    pred[0, 0, 0] = 3.0  # one joint 3 m off in frame 0
+    pred[1, :, 2] = 1.0  # every joint 1 m off in frame 1
+    torch.testing.assert_close(mpjpe(pred, gt), torch.tensor([1.0, 1.0], dtype=torch.float64))
+
+
+def test_procrustes_of_a_scaled_rotated_copy_is_zero():
+    g = torch.Generator().manual_seed(0)
+    gt = torch.randn(4, 15, 3, generator=g, dtype=torch.float64)
+    R = pkt.euler_angles_to_matrix(torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64), "XYZ")
+    pred = 1.7 * gt @ R.T + torch.tensor([0.5, -2.0, 1.0], dtype=torch.float64)
+    assert mpjpe(pred, gt).min() > 0.1
+    assert pa_mpjpe(pred, gt).max() < 1e-10
+    torch.testing.assert_close(procrustes_align(pred, gt), gt, atol=1e-10, rtol=0)
+
+
+def test_procrustes_does_not_reflect():
+    gt = torch.tensor([[1.0, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0]], dtype=torch.float64)
+    mirrored = gt * torch.tensor([-1.0, 1, 1], dtype=torch.float64)
+    assert pa_mpjpe(mirrored, gt) > 0.05  # a reflection is not a rotation
+
+
+def test_procrustes_matches_numpy_umeyama():
+    g = torch.Generator().manual_seed(1)
+    X = torch.randn(10, 3, generator=g, dtype=torch.float64)
+    Y = torch.randn(10, 3, generator=g, dtype=torch.float64)
+    x, y = X.numpy() - X.numpy().mean(0), Y.numpy() - Y.numpy().mean(0)
+    U, S, Vt = np.linalg.svd(y.T @ x)
+    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    s = np.trace(np.diag(S) @ D) / (x**2).sum()
+    want = s * x @ R.T + Y.numpy().mean(0)
+    np.testing.assert_allclose(procrustes_align(X, Y).numpy(), want, atol=1e-12)
+
+
+def test_angles_wrap_at_180():
+    pred = torch.tensor([[179.0, -170.0, 10.0]], dtype=torch.float64)
+    gt = torch.tensor([[-179.0, 170.0, 10.0]], dtype=torch.float64)
+    torch.testing.assert_close(joint_angle_error(pred, gt), torch.tensor([(2 + 20 + 0) / 3], dtype=torch.float64))
+    torch.testing.assert_close(joint_angle_error(pred, gt, dofs=[2]), torch.tensor([0.0], dtype=torch.float64))
+    r = joint_angle_error(torch.deg2rad(pred), torch.deg2rad(gt), degrees=False)
+    assert float(r) == pytest.approx(math.radians(22 / 3))
+
+
+def test_heading_error_and_mirror_rate():
+    pred = torch.tensor([0.1, math.pi - 0.05, -3.1, 1.0], dtype=torch.float64)
+    gt = torch.tensor([-0.1, -math.pi + 0.05, 0.0, 1.0], dtype=torch.float64)
+    e = heading_error(pred, gt)
+    torch.testing.assert_close(e, torch.tensor([0.2, 0.1, 3.1, 0.0], dtype=torch.float64), atol=1e-12, rtol=0)
+    assert mirror_rate(pred, gt) == pytest.approx(0.25)
+
+
+def test_errors():
+    with pytest.raises(ShapeError, match="same shape"):
+        mpjpe(torch.zeros(2, 3, 3), torch.zeros(2, 4, 3))
+    with pytest.raises(ShapeError, match=r"pred must have shape \(\.\.\., \*, 3\)"):
+        mpjpe(torch.zeros(2, 3, 2), torch.zeros(2, 3, 2))
+    with pytest.raises(ShapeError, match="same shape"):
+        heading_error(torch.zeros(2), torch.zeros(3))

@@ -1,0 +1,128 @@
+"""Automatic initialisation (paper Sec. 5.1): each step, then the heading bin on real renderings."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from motionbase.errors import ConfigError
+from motionbase.space import MixturePrior
+from motionbase.track.init import (
+    InitSettings,
+    auto_initialise,
+    circular_mean,
+    heading_bins,
+    normalise_costs_to_weights,
+)
+from motionbase.track.likelihood import ShapeContextLikelihood
+from motionbase.vision.synthetic import render_sequence
+
+
+def test_weights_from_costs():
+    w = normalise_costs_to_weights(torch.tensor([2.0, 4.0, 3.0, 6.0], dtype=torch.float64))
+    # (6 − m) / (6 − 2) = 1, 0.5, 0.75, 0 → normalised by 2.25
+    torch.testing.assert_close(w, torch.tensor([1.0, 0.5, 0.75, 0.0], dtype=torch.float64) / 2.25)
+    torch.testing.assert_close(normalise_costs_to_weights(torch.ones(3)), torch.full((3,), 1 / 3))
+    w = normalise_costs_to_weights(torch.tensor([1.0, float("inf"), 2.0]))
+    assert w[1] == 0 and torch.isclose(w.sum(), torch.tensor(1.0))
+
+
+def test_bins_and_circular_mean():
+    e = heading_bins(8)
+    assert e.shape == (9,) and e[0] == -math.pi and torch.isclose(e[-1], torch.tensor(math.pi, dtype=e.dtype))
+    a = torch.tensor([math.pi - 0.1, -math.pi + 0.1], dtype=torch.float64)
+    assert abs(abs(float(circular_mean(a))) - math.pi) < 1e-9
+    assert float(circular_mean(torch.tensor([0.2, 0.4]), torch.tensor([1.0, 0.0]))) == pytest.approx(0.2)
+
+
+def _toy_prior():
+    means = torch.tensor([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0], [3.0, 3.0]], dtype=torch.float64)
+    covs = 0.05 * torch.eye(2, dtype=torch.float64).expand(4, 2, 2).clone()
+    return MixturePrior(torch.full((4,), 0.25, dtype=torch.float64), means, covs)
+
+
+def test_procedure_step_by_step_on_a_known_cost():
+    prior = _toy_prior()
+    target_x = torch.tensor([3.0, 0.0], dtype=torch.float64)
+    target_h = 1.0  # inside bin 5 of 8 ([0.785, 1.571))
+    calls = []
+
+    def cost(x, h):
+        calls.append(x.shape[0])
+        dh = torch.remainder(h - target_h + math.pi, 2 * math.pi) - math.pi
+        return (x - target_x).norm(dim=-1) + 2 * dh.abs()
+
+    s = InitSettings()
+    res = auto_initialise(prior, cost, torch.Generator().manual_seed(0), s)
+    # step 1 scores 8 bins × 4 Gaussians × 3 samples in one batch; step 2 the candidates; then the result
+    assert calls == [96, s.n_candidates, 1]
+    assert res.n_evaluations == 96 + s.n_candidates + 1
+    edges = heading_bins(8)
+    assert res.bin == 5 and edges[5] <= target_h < edges[6]
+    assert int(torch.argmin(res.bin_costs)) == 5
+    # the Gaussian at the target gets the largest weight, the farthest one none
+    assert int(torch.argmax(res.weights)) == 1 and float(res.weights[2]) == 0.0
+    # shortlist = the n cheapest candidates, in order
+    order = torch.argsort(res.candidates_cost)[: s.shortlist]
+    torch.testing.assert_close(res.shortlist_cost, res.candidates_cost[order])
+    assert edges[5] <= res.shortlist_heading.min() and res.shortlist_heading.max() < edges[6]
+    # the estimate is the cost-weighted mean of the shortlist
+    w = torch.exp(-(res.shortlist_cost - res.shortlist_cost.min()) / res.temperature)
+    torch.testing.assert_close(res.x, (w[:, None] * res.shortlist_x).sum(0) / w.sum())
+    assert (res.x - target_x).norm() < 0.5 and abs(float(res.heading) - target_h) < 0.4
+
+
+def test_same_generator_same_result():
+    prior = _toy_prior()
+
+    def cost(x, h):
+        return x.norm(dim=-1) + h.abs()
+
+    a = auto_initialise(prior, cost, torch.Generator().manual_seed(5))
+    b = auto_initialise(prior, cost, torch.Generator().manual_seed(5))
+    assert torch.equal(a.x, b.x) and torch.equal(a.heading, b.heading) and a.bin == b.bin
+
+
+def test_settings_errors():
+    with pytest.raises(ConfigError, match="n_bins must be a positive integer"):
+        InitSettings(n_bins=0)
+    with pytest.raises(ConfigError, match="shortlist .* cannot exceed n_candidates"):
+        InitSettings(n_candidates=5, shortlist=6)
+
+
+def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
+    """100 random frames at random headings: the winning bin is the true one, or its depth mirror.
+
+    A silhouette cannot tell a pose from its reflection through the image plane: yaw h with the
+    limbs swapped looks the same as yaw π − h (front/back), and for a gait the swapped limbs are the
+    same pose half a cycle later, which the prior contains. That mirror is counted as its own class.
+    """
+    g = torch.Generator().manual_seed(1)
+    poses = heldout_walk.motion.poses
+    frames = torch.randint(0, poses.shape[0], (100,), generator=g)
+    headings = (torch.rand(100, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+    lk = ShapeContextLikelihood(walk_model)
+    edges = heading_bins(8)
+    right = mirror = near = 0
+    for f, h in zip(frames.tolist(), headings.tolist()):
+        seq = render_sequence(walk_model.skeleton, poses[f : f + 1], h, 25, image_size=(160, 160))
+        q = lk.encode_mask(seq.masks[0])
+        res = auto_initialise(walk_model.prior, lambda x, hh: lk.cost(x, hh, q), g)
+        true_h = float(seq.heading[0])
+        true_bin = int(torch.bucketize(torch.tensor(true_h), edges, right=True)) - 1
+        # the depth mirror: the bin of π − h
+        mirror_bin = int(torch.bucketize(torch.tensor(math.remainder(math.pi - true_h, 2 * math.pi)), edges, right=True)) - 1
+
+        def dist(a, b):
+            return min((a - b) % 8, (b - a) % 8)
+
+        right += res.bin == true_bin
+        mirror += res.bin != true_bin and res.bin == mirror_bin
+        near += min(dist(res.bin, true_bin), dist(res.bin, mirror_bin)) == 1
+    print(f"heading bin right {right}/100, depth-mirrored {mirror}/100, one bin off {near}/100, "
+          f"other {100 - right - mirror - near}/100")
+    # measured with this seed: 42 right, 36 mirrored, 21 one bin off, 1 other (see the issue note)
+    assert right >= 35
+    assert right + mirror >= 70
+    assert right + mirror + near >= 95
