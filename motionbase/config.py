@@ -170,6 +170,14 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
         if not isinstance(value, list):
             raise ConfigError(f"{source}: {key} must be {_type_name(tp)}, got {value!r}")
         return [_coerce(v, item, f"{key}[{i}]", source) for i, v in enumerate(value)]
+    if tp is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{source}: {key} must be a mapping, got {value!r}")
+        args = typing.get_args(tp)
+        if not args:
+            return dict(value)
+        return {_coerce(k, args[0], f"{key} (key)", source): _coerce(v, args[1], f"{key}.{k}", source)
+                for k, v in value.items()}
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{source}: {key} must be a mapping, got {value!r}")

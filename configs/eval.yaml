@@ -1,0 +1,29 @@
+# The full accuracy benchmark (python -m motionbase.eval configs/eval.yaml): about 25 minutes on 2 cores.
+name: eval
+seed: 0
+models:
+  walking: configs/walking.yaml
+  running: configs/running.yaml
+sequences:
+  - {trial: 16_32, model: walking, split: same-subject}
+  - {trial: 16_47, model: walking, split: same-subject}
+  - {trial: 07_01, model: walking, split: unseen-subject}
+  - {trial: 35_01, model: walking, split: unseen-subject}
+  - {trial: 16_55, model: running, split: same-subject-run}
+  - {trial: "09_01", model: running, split: unseen-subject-run}
+headings_deg: [90, 45]
+builds:
+  - {name: slim-short, height: 0.94, build: 0.85}
+  - {name: heavy-tall, height: 1.06, build: 1.2}
+frames: 40
+particles: 200
+particle_sweep: [50, 100, 200, 500]
+sweep_sequences: 1
+methods: [tracker, no_dynamics, full_state]
+real:
+  weizmann: [daria_walk, denis_walk, eli_walk, ido_walk, ira_walk, lena_walk1, lyova_walk, moshe_walk, shahar_walk,
+             daria_run, denis_run, ido_run, lyova_run, shahar_run]
+  weizmann_model: {walk: walking, run: running}
+  casia: [nm, bg, cl]
+  frames: 40
+output: runs/eval

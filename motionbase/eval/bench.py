@@ -1,0 +1,289 @@
+"""The accuracy benchmark (DESIGN §6): synthetic sequences with ground truth, and real silhouettes.
+
+``python -m motionbase.eval configs/eval.yaml [key=value …]`` trains (or loads) the models, renders
+held-out trials of the training subjects and of unseen subjects at several headings with body builds
+different from the tracker's, tracks them with motionbase and the baselines on the same frames, and
+tracks the real Weizmann and CASIA-B-style silhouettes. It writes ``results.json``, ``report.md``
+and figures into the output folder. Seeds are fixed: a repeated run gives the same numbers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+
+from motionbase.config import _from_dict, apply_overrides, yaml_load
+from motionbase.errors import ConfigError
+
+__all__ = ["EvalConfig", "load_eval_config", "run_benchmark"]
+
+
+@dataclass
+class SequenceSpec:
+    """A held-out trial to render: which model tracks it and whose motion it is."""
+
+    trial: str = "16_32"
+    model: str = "walking"
+    split: str = "same-subject"
+
+
+@dataclass
+class BuildSpec:
+    """A rendered body differing from the tracker's: bone-length scale and width factor."""
+
+    name: str = "default"
+    height: float = 1.0
+    build: float = 1.0
+
+
+@dataclass
+class RealSpec:
+    """Real silhouettes: Weizmann sequences from the .mat file and CASIA-B-style GIFs."""
+
+    weizmann: list[str] = field(default_factory=list)
+    weizmann_model: dict[str, str] = field(default_factory=dict)
+    casia: list[str] = field(default_factory=list)
+    frames: int = 0
+
+
+@dataclass
+class EvalConfig:
+    """The benchmark's settings (``configs/eval.yaml``)."""
+
+    name: str = "eval"
+    seed: int = 0
+    models: dict[str, str] = field(default_factory=lambda: {"walking": "configs/walking.yaml"})
+    sequences: list[SequenceSpec] = field(default_factory=list)
+    headings_deg: list[float] = field(default_factory=lambda: [90.0])
+    builds: list[BuildSpec] = field(default_factory=lambda: [BuildSpec()])
+    frames: int = 40
+    particles: int = 200
+    particle_sweep: list[int] = field(default_factory=list)
+    sweep_sequences: int = 1
+    methods: list[str] = field(default_factory=lambda: ["tracker", "no_dynamics", "full_state"])
+    real: RealSpec = field(default_factory=RealSpec)
+    data_root: Optional[str] = None
+    real_root: Optional[str] = None
+    output: str = "runs/eval"
+    figures: bool = True
+
+
+METHODS = ("tracker", "no_dynamics", "full_state")
+
+
+def load_eval_config(path: str | Path, overrides: Sequence[str] = ()) -> EvalConfig:
+    """Read and validate an evaluation YAML (unknown keys and wrong types are ConfigErrors)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {p}")
+    data = yaml_load(p.read_text(), str(p)) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: the config must be a mapping of keys")
+    apply_overrides(data, overrides, f"{p} (override)")
+    cfg = _from_dict(EvalConfig, data, str(p))
+    bad = [m for m in cfg.methods if m not in METHODS]
+    if bad:
+        raise ConfigError(f"{p}: unknown methods {bad}; known: {list(METHODS)}")
+    for s in cfg.sequences:
+        if s.model not in cfg.models:
+            raise ConfigError(f"{p}: sequence {s.trial} names model {s.model!r}, not in models {list(cfg.models)}")
+    if cfg.frames < 3:
+        raise ConfigError(f"{p}: frames must be at least 3, got {cfg.frames}")
+    return cfg
+
+
+# ------------------------------------------------------------------------------------------ models
+
+
+def _model(name: str, config_path: str, out: Path, data_root: Optional[str]):
+    from motionbase.cli.train import run_training
+    from motionbase.config import load_config
+    from motionbase.model import load_model
+
+    cfg = load_config(config_path, [f"data.root={data_root}"] if data_root else [])
+    folder = out / "models" / name
+    run_training(dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, dir=str(folder), figures=False)),
+                 progress=False, out=folder)
+    return load_model(folder / "model.pt"), cfg
+
+
+def _train_states(cfg, model):
+    from motionbase.training import _state_of, load_trial
+
+    return [_state_of(load_trial(t, cfg.data.root, model.fps, cfg.data.download).motion.poses, model.layout, "canonical")
+            for t in cfg.data.trials]
+
+
+# ------------------------------------------------------------------------------------------ metrics
+
+
+def _metrics(model, est, truth, frames: slice | None = None) -> dict:
+    from motionbase.eval.metrics import EVAL_JOINTS, heading_error, joint_angle_error, mirror_rate, mpjpe, pa_mpjpe
+
+    idx = model.skeleton.joint_index(EVAL_JOINTS)
+    gt = truth.root_relative_camera.to(est.joints)[:, idx]
+    pred = est.joints[:, idx]
+    dofs = list(model.layout.dofs)
+    per_frame = 1000 * mpjpe(pred, gt)
+    return {
+        "mpjpe_mm": float(per_frame.mean()),
+        "pa_mpjpe_mm": float(1000 * pa_mpjpe(pred, gt).mean()),
+        "angle_error_deg": float(joint_angle_error(est.poses, truth.poses.to(est.poses), dofs).mean()),
+        "heading_error_deg": math.degrees(float(heading_error(est.heading, truth.heading.to(est.heading)).mean())),
+        "mirror_rate": mirror_rate(est.heading, truth.heading.to(est.heading)),
+        "per_frame_mpjpe_mm": [round(float(v), 2) for v in per_frame],
+        "per_joint_mpjpe_mm": {n: round(float(v), 2) for n, v in zip(EVAL_JOINTS, 1000 * (pred - gt).norm(dim=-1).mean(0))},
+        "fps": est.fps,
+    }
+
+
+# ------------------------------------------------------------------------------------------ running
+
+
+def _render(trial, heading_deg: float, build, frames: int, fps: float):
+    from motionbase.body.geometry import BodyGeometry
+    from motionbase.body.skeleton import Skeleton
+    from motionbase.vision.synthetic import render_sequence
+
+    skel = Skeleton(trial.asf)
+    if build.height != 1.0:
+        skel = skel.scaled(build.height)
+    geom = BodyGeometry.from_skeleton(skel, build=build.build, exclude=["lfingers", "rfingers", "lthumb", "rthumb"])
+    return render_sequence(skel, trial.motion.poses[:frames], math.radians(heading_deg), fps, geometry=geom)
+
+
+def _track(method: str, model, masks, seed: int, particles: int, rw):
+    from motionbase.eval.baselines import Estimate, track_full_state, track_no_dynamics
+    from motionbase.track.particle_filter import FilterSettings
+    from motionbase.track.tracker import Tracker, TrackerSettings
+
+    tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles)))
+    g = torch.Generator().manual_seed(seed)
+    if method == "tracker":
+        r = tracker.track(masks, g)
+        return Estimate(heading=r.heading, poses=r.poses, joints=r.joints, cost=r.cost, seconds=r.seconds)
+    if method == "no_dynamics":
+        return track_no_dynamics(tracker, masks, g)
+    return track_full_state(tracker, masks, g, rw, particles)
+
+
+def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
+    """Run the whole benchmark; returns the results (also written to ``cfg.output``)."""
+    from tqdm.auto import tqdm
+
+    from motionbase.eval.baselines import oracle_joints
+    from motionbase.training import load_trial
+
+    out = Path(cfg.output)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    models, rws = {}, {}
+    for name, path in cfg.models.items():
+        model, tcfg = _model(name, path, out, cfg.data_root)
+        models[name] = model
+        rws[name] = _random_walk(tcfg, model) if "full_state" in cfg.methods else None
+    rows = []
+    jobs = [(s, h, b) for s in cfg.sequences for h in cfg.headings_deg for b in cfg.builds]
+    bar = tqdm(total=len(jobs) * len(cfg.methods), desc="synthetic", disable=not progress)
+    examples = {}
+    for k, (spec, heading, build) in enumerate(jobs):
+        model = models[spec.model]
+        trial = load_trial(spec.trial, cfg.data_root, model.fps)
+        truth = _render(trial, heading, build, cfg.frames, model.fps)
+        oracle = _metrics(model, oracle_joints(model, truth.poses, truth.heading), truth)
+        for method in cfg.methods:
+            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model])
+            m = _metrics(model, est, truth)
+            rows.append({"trial": spec.trial, "model": spec.model, "split": spec.split, "heading_deg": heading,
+                         "build": build.name, "method": method, "particles": cfg.particles,
+                         "oracle_mpjpe_mm": oracle["mpjpe_mm"], "oracle_angle_error_deg": oracle["angle_error_deg"], **m})
+            if method == "tracker" and k == 0:
+                examples["sequence"] = {"trial": spec.trial, "heading_deg": heading, "build": build.name,
+                                        "per_frame_mpjpe_mm": m["per_frame_mpjpe_mm"],
+                                        "oracle_per_frame_mpjpe_mm": oracle["per_frame_mpjpe_mm"]}
+            bar.update(1)
+    bar.close()
+    sweep = []
+    for spec, heading, build in jobs[: cfg.sweep_sequences]:
+        model = models[spec.model]
+        truth = _render(load_trial(spec.trial, cfg.data_root, model.fps), heading, build, cfg.frames, model.fps)
+        for n in cfg.particle_sweep:
+            for method in [m for m in cfg.methods if m != "no_dynamics"]:
+                m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model]), truth)
+                sweep.append({"trial": spec.trial, "heading_deg": heading, "build": build.name, "method": method,
+                              "particles": n, **{k: m[k] for k in ("mpjpe_mm", "pa_mpjpe_mm", "angle_error_deg",
+                                                                   "heading_error_deg", "fps")}})
+    real = _real(cfg, models, out) if (cfg.real.weizmann or cfg.real.casia) else []
+    results = {"config": dataclasses.asdict(cfg), "synthetic": rows, "particle_sweep": sweep, "real": real,
+               "examples": examples, "seconds": time.perf_counter() - t_start}
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    from motionbase.eval.report import write_report
+
+    write_report(results, out, figures=cfg.figures)
+    return results
+
+
+def _random_walk(tcfg, model):
+    from motionbase.eval.baselines import random_walk_dynamics
+
+    return random_walk_dynamics(_train_states(tcfg, model))
+
+
+def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
+    from motionbase.track.particle_filter import FilterSettings
+    from motionbase.track.tracker import Tracker, TrackerSettings
+    from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou
+    from motionbase.vision.masks import load_gif_masks, load_weizmann_masks
+
+    root = Path(cfg.real_root) if cfg.real_root else Path("../shared/data/real")
+    seqs = [(n, "weizmann", lambda n=n: load_weizmann_masks(root / "weizmann/original_masks.mat", n)) for n in cfg.real.weizmann]
+    seqs += [(n, "casia", lambda n=n: load_gif_masks(root / "casia_b_opengait" / f"{n}.gif")) for n in cfg.real.casia]
+    rows, sheet = [], []
+    for i, (name, source, loader) in enumerate(seqs):
+        masks = loader()
+        if cfg.real.frames:
+            masks = masks[: cfg.real.frames]
+        kind = next((k for k, v in cfg.real.weizmann_model.items() if k in name), None) if source == "weizmann" else None
+        model_name = cfg.real.weizmann_model.get(kind, "walking") if kind else "walking"
+        model = models[model_name]
+        tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=cfg.particles)))
+        res = tracker.track(masks, torch.Generator().manual_seed(cfg.seed + i))
+        ious, tiles = [], []
+        for t in range(res.n_frames):
+            al = align_model(tracker.likelihood, res.base[t], res.heading[t], masks[t]) if bool(res.valid[t]) else None
+            ious.append(silhouette_iou(al, masks[t]) if al is not None else float("nan"))
+            if t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4):
+                tiles.append(overlay_frame(masks[t], al, model.skeleton.parents))
+        sheet.append((name, tiles))
+        rows.append({"sequence": name, "source": source, "model": model_name, "frames": res.n_frames,
+                     "mean_iou": float(np.nanmean(ious)), "mean_cost": float(np.nanmean(res.cost.numpy())),
+                     "reinits": int(res.reinit.sum()) - 1, "fps": res.fps})
+    if sheet:
+        _contact_sheet(sheet, out / "real_contact_sheet.png")
+    return rows
+
+
+def _contact_sheet(sheet, path: Path) -> None:
+    import cv2
+
+    rows = []
+    for name, tiles in sheet:
+        if not tiles:
+            continue
+        h = max(t.shape[0] for t in tiles)
+        tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, 4, cv2.BORDER_CONSTANT) for t in tiles]
+        row = np.concatenate(tiles, axis=1)
+        cv2.putText(row, name, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        rows.append(row)
+    if not rows:
+        return
+    w = max(r.shape[1] for r in rows)
+    rows = [cv2.copyMakeBorder(r, 0, 4, 0, w - r.shape[1], cv2.BORDER_CONSTANT) for r in rows]
+    cv2.imwrite(str(path), np.concatenate(rows, axis=0))

@@ -1,0 +1,79 @@
+"""The reduced accuracy benchmark (configs/eval_ci.yaml) and the baselines."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from motionbase.errors import ConfigError
+from motionbase.eval.baselines import oracle_joints, random_walk_dynamics, track_full_state, track_no_dynamics
+from motionbase.eval.bench import load_eval_config, run_benchmark
+from motionbase.track.particle_filter import FilterSettings
+from motionbase.track.tracker import Tracker, TrackerSettings
+from motionbase.vision.synthetic import render_sequence
+
+#: The tracker must stay within this factor of the PCA-oracle floor on the CI walk.
+ORACLE_FACTOR = 2.0
+
+
+@pytest.fixture(scope="module")
+def ci_results(cmu_root, real_root, tmp_path_factory):
+    cfg = load_eval_config("configs/eval_ci.yaml", [f"data_root={cmu_root}", f"real_root={real_root}",
+                                                    f"output={tmp_path_factory.mktemp('eval')}"])
+    return cfg, run_benchmark(cfg, progress=False)
+
+
+def test_tracker_beats_no_dynamics_and_stays_near_the_oracle(ci_results):
+    cfg, res = ci_results
+    rows = {r["method"]: r for r in res["synthetic"]}
+    tr, nd = rows["tracker"], rows["no_dynamics"]
+    print(f"tracker {tr['mpjpe_mm']:.1f} mm, no dynamics {nd['mpjpe_mm']:.1f} mm, oracle {tr['oracle_mpjpe_mm']:.1f} mm")
+    assert tr["mpjpe_mm"] < nd["mpjpe_mm"]
+    assert tr["mpjpe_mm"] <= ORACLE_FACTOR * tr["oracle_mpjpe_mm"]
+
+
+def test_outputs_written_and_repeatable(ci_results, cmu_root, real_root, tmp_path):
+    cfg, res = ci_results
+    from pathlib import Path
+
+    out = Path(cfg.output)
+    saved = json.loads((out / "results.json").read_text())
+    assert len(saved["synthetic"]) == 2 and len(saved["real"]) == 1
+    assert 0 < saved["real"][0]["mean_iou"] <= 1
+    assert "## Synthetic sequences" in (out / "report.md").read_text()
+    assert (out / "real_contact_sheet.png").is_file()
+    again = run_benchmark(load_eval_config("configs/eval_ci.yaml", [f"data_root={cmu_root}", f"real_root={real_root}",
+                                                                     f"output={tmp_path}", "methods=[tracker]",
+                                                                     "real.weizmann=[]"]), progress=False)
+    first = next(r for r in res["synthetic"] if r["method"] == "tracker")
+    # equal to round-off: LAPACK least squares in the AR(2) fit is not bit-reproducible across calls
+    assert again["synthetic"][0]["mpjpe_mm"] == pytest.approx(first["mpjpe_mm"], rel=1e-9)
+
+
+def test_baselines_run_and_oracle_is_exact_in_the_base_space(walk_model, heldout_walk):
+    seq = render_sequence(walk_model.skeleton, heldout_walk.motion.poses[:6], math.pi / 2, 25, image_size=(160, 160))
+    tracker = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20)))
+    nd = track_no_dynamics(tracker, seq.masks, torch.Generator().manual_seed(0))
+    assert nd.joints.shape == (6, 31, 3) and torch.isfinite(nd.joints).all()
+    rw = random_walk_dynamics([walk_model.base.reconstruct(walk_model.key_frames)])
+    assert torch.equal(rw.M1.detach(), torch.eye(58, dtype=rw.M1.dtype)) and (rw.M2 == 0).all()
+    fs = track_full_state(tracker, seq.masks, torch.Generator().manual_seed(0), rw, 20)
+    assert fs.poses.shape == (6, 62) and torch.isfinite(fs.joints).all()
+    o = oracle_joints(walk_model, seq.poses, seq.heading)
+    x, _ = walk_model.amc_to_base(seq.poses)
+    torch.testing.assert_close(walk_model.amc_to_base(o.poses)[0], x, atol=1e-9, rtol=0)
+
+
+def test_config_errors(tmp_path):
+    p = tmp_path / "e.yaml"
+    p.write_text("methods: [tracker, magic]\n")
+    with pytest.raises(ConfigError, match=r"unknown methods \['magic'\]"):
+        load_eval_config(p)
+    p.write_text("sequences: [{trial: 16_32, model: running}]\n")
+    with pytest.raises(ConfigError, match="names model 'running'"):
+        load_eval_config(p)
+    p.write_text("frame: 3\n")
+    with pytest.raises(ConfigError, match="unknown key frame"):
+        load_eval_config(p)
