@@ -28,15 +28,20 @@ from motionbase.vision.contour import mask_contour_points  # noqa: E402
 from motionbase.vision.synthetic import render_sequence  # noqa: E402
 
 
-def reference_cost(lk: ShapeContextLikelihood, x: torch.Tensor, h: torch.Tensor, query) -> torch.Tensor:
-    """One particle at a time, through a dense image."""
-    out = []
+def reference_points(lk: ShapeContextLikelihood, x: torch.Tensor, h: torch.Tensor) -> list[torch.Tensor]:
+    """Contour points of each particle from a dense image (OpenCV on the thresholded render)."""
     H, W = lk.settings.canvas
+    pts = []
     for i in range(x.shape[0]):
         a, b, r = lk.segments(x[i : i + 1], h[i : i + 1])
         img = render_silhouette(a, b, r, (H, W))[0] > 0.5
-        pts = mask_contour_points(img, r=lk.settings.n_points, dtype=x.dtype)
-        out.append(matching_cost(query.descriptors, shape_context(pts)[None], backend="torch")[0])
+        pts.append(mask_contour_points(img, r=lk.settings.n_points, dtype=x.dtype))
+    return pts
+
+
+def reference_cost(lk: ShapeContextLikelihood, x: torch.Tensor, h: torch.Tensor, query) -> torch.Tensor:
+    """One particle at a time, through a dense image."""
+    out = [matching_cost(query.descriptors, shape_context(p)[None], backend="torch")[0] for p in reference_points(lk, x, h)]
     return torch.stack(out)
 
 
@@ -65,11 +70,12 @@ def main() -> None:
         m = args.reference_particles
         with torch.no_grad():
             t_ref = best_of(lambda: reference_cost(lk, x[:m], seq.heading[:m].to(dtype), q), repeats=1) / m
-            fast = lk.cost(x[:m], seq.heading[:m].to(dtype), q)
-            ref = reference_cost(lk, x[:m], seq.heading[:m].to(dtype), q)
+            fast_pts = lk.contour(x[:m], seq.heading[:m].to(dtype))
+            ref_pts = reference_points(lk, x[:m], seq.heading[:m].to(dtype))
         rows.append((str(dtype).replace("torch.", ""), f"reference ({m} particles)", 1 / t_ref, t_ref * m))
-        print(f"{dtype}: batched vs reference cost, mean |difference| {float((fast - ref).abs().mean()):.3f} "
-              f"(mean cost {float(ref.mean()):.3f}; the reference thresholds a pixel image)")
+        gap = torch.stack([torch.cdist(f, r).min(dim=1).values.mean() for f, r in zip(fast_pts, ref_pts)])
+        print(f"{dtype}: image-free contour points lie {float(gap.mean()):.2f} px (mean) from the dense-image "
+              f"outline's points (the body is about 105 px tall)")
     print("\n| dtype | N | evaluations/s | seconds per batch | × reference |")
     print("|---|---:|---:|---:|---:|")
     ref_rate = {r[0]: r[2] for r in rows if isinstance(r[1], str)}

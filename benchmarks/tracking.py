@@ -29,7 +29,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=50)
     ap.add_argument("--heading", type=float, default=90.0)
     ap.add_argument("--particles", default="50,100,200,500")
-    ap.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    ap.add_argument("--dtype", default="float64", choices=("float32", "float64"))
     args = ap.parse_args()
     dtype = getattr(torch, args.dtype)
     model = load_model(args.model, dtype=dtype)

@@ -61,8 +61,8 @@ class LikelihoodSettings:
     canvas: tuple[int, int] = (256, 256)
     camera_distance: float = 5.0
     focal: Optional[float] = None
-    samples_per_segment: int = 8
-    newton_steps: int = 1
+    samples_per_segment: int = 12
+    newton_steps: int = 2
     chunk_size: int = 512
     temperature: Optional[float] = None
 
