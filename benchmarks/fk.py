@@ -7,28 +7,18 @@ Prints a Markdown table for BENCHMARKS.md.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import best_of, machine  # noqa: E402
 
 from motionbase.mocap import load_amc, load_asf  # noqa: E402
 from motionbase.mocap.cmu import data_root  # noqa: E402
-
-
-def timeit(fn, repeats: int) -> float:
-    fn()  # warm-up
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def main() -> None:
@@ -47,10 +37,9 @@ def main() -> None:
 
     frames = read_amc_frames(amc, 50)
     parsed = read_asf_minimal(asf)
-    t_ref = timeit(lambda: [fk_frame(parsed, f) for f in frames], 3) / len(frames)
+    t_ref = best_of(lambda: [fk_frame(parsed, f) for f in frames], 3) / len(frames)
 
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-          f"threads {torch.get_num_threads()}")
+    print(f"machine: {machine()}")
     print(f"numpy per-pose reference loop: {1 / t_ref:,.0f} poses/s\n")
     print("| B | float32 poses/s | float64 poses/s | float32 / numpy loop |")
     print("|---:|---:|---:|---:|")
@@ -61,7 +50,7 @@ def main() -> None:
             s = skel.to(dt)
             x = poses[idx].to(dt)
             with torch.no_grad():
-                t = timeit(lambda: s(x), args.repeats)
+                t = best_of(lambda: s(x), args.repeats)
             row.append(B / t)
         print(f"| {B} | {row[0]:,.0f} | {row[1]:,.0f} | {row[0] * t_ref:,.0f}× |")
 
