@@ -73,3 +73,23 @@ def test_missing_model_and_bad_video(walk_model_path, tmp_path, capsys):
     assert track_main(["--model", str(walk_model_path), "--video", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bad.avi" in err[0]
+
+
+def test_demo_trains_the_model_when_missing(cmu_root, tmp_path, monkeypatch, capsys):
+    """``python track.py`` with no input: trains runs/walking from configs/walking.yaml, then the demo."""
+    from pathlib import Path
+
+    import motionbase.cli.track as cli
+
+    repo = Path(__file__).resolve().parents[2]
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "walking.yaml").write_text((repo / "configs" / "walking.yaml").read_text())
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MOTIONBASE_DATA", str(cmu_root))
+    monkeypatch.setattr(cli, "DEMO_FRAMES", "0:5")
+    assert cli.main(["--particles", "20", "--no-progress", "--no-overlay"]) == 0
+    captured = capsys.readouterr()
+    assert "training it from configs/walking.yaml first" in captured.err
+    assert (tmp_path / "runs/walking/model.pt").is_file() and (tmp_path / "runs/walking/report.md").is_file()
+    summary = json.loads((tmp_path / "runs/demo/summary.json").read_text())
+    assert summary["input"] == "16_32_h90" and summary["frames"] == 5 and "metrics" in summary
