@@ -30,7 +30,12 @@ def test_shipped_configs_load():
     root = Path(__file__).resolve().parents[1] / "configs"
     names = sorted(p.name for p in root.glob("*.yaml"))
     assert {"walking.yaml", "running.yaml", "boxing.yaml"} <= set(names)
+    from motionbase.eval.bench import EvalConfig, load_eval_config
+
     for p in root.glob("*.yaml"):
+        if p.name.startswith("eval"):  # accuracy-benchmark configs (python -m motionbase.eval)
+            assert isinstance(load_eval_config(p), EvalConfig)
+            continue
         cfg = load_config(p)
         assert isinstance(cfg, TrainConfig) and cfg.data.trials
 

@@ -125,7 +125,16 @@ def _train_states(cfg, model):
 
 
 def _metrics(model, est, truth, frames: slice | None = None) -> dict:
-    from motionbase.eval.metrics import EVAL_JOINTS, heading_error, joint_angle_error, mirror_rate, mpjpe, pa_mpjpe
+    from motionbase.eval.metrics import (
+        EVAL_JOINTS,
+        depth_ambiguous_mpjpe,
+        heading_error,
+        joint_angle_error,
+        left_right_swap,
+        mirror_rate,
+        mpjpe,
+        pa_mpjpe,
+    )
 
     idx = model.skeleton.joint_index(EVAL_JOINTS)
     gt = truth.root_relative_camera.to(est.joints)[:, idx]
@@ -135,6 +144,7 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
     return {
         "mpjpe_mm": float(per_frame.mean()),
         "pa_mpjpe_mm": float(1000 * pa_mpjpe(pred, gt).mean()),
+        "ambiguous_mpjpe_mm": float(1000 * depth_ambiguous_mpjpe(pred, gt, left_right_swap(EVAL_JOINTS)).mean()),
         "angle_error_deg": float(joint_angle_error(est.poses, truth.poses.to(est.poses), dofs).mean()),
         "heading_error_deg": math.degrees(float(heading_error(est.heading, truth.heading.to(est.heading)).mean())),
         "mirror_rate": mirror_rate(est.heading, truth.heading.to(est.heading)),
@@ -203,7 +213,8 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
             m = _metrics(model, est, truth)
             rows.append({"trial": spec.trial, "model": spec.model, "split": spec.split, "heading_deg": heading,
                          "build": build.name, "method": method, "particles": cfg.particles,
-                         "oracle_mpjpe_mm": oracle["mpjpe_mm"], "oracle_angle_error_deg": oracle["angle_error_deg"], **m})
+                         "oracle_mpjpe_mm": oracle["mpjpe_mm"], "oracle_angle_error_deg": oracle["angle_error_deg"],
+                         "oracle_ambiguous_mpjpe_mm": oracle["ambiguous_mpjpe_mm"], **m})
             if method == "tracker" and k == 0:
                 examples["sequence"] = {"trial": spec.trial, "heading_deg": heading, "build": build.name,
                                         "per_frame_mpjpe_mm": m["per_frame_mpjpe_mm"],
@@ -218,7 +229,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
             for method in [m for m in cfg.methods if m != "no_dynamics"]:
                 m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model]), truth)
                 sweep.append({"trial": spec.trial, "heading_deg": heading, "build": build.name, "method": method,
-                              "particles": n, **{k: m[k] for k in ("mpjpe_mm", "pa_mpjpe_mm", "angle_error_deg",
+                              "particles": n, **{k: m[k] for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "angle_error_deg",
                                                                    "heading_error_deg", "fps")}})
     real = _real(cfg, models, out) if (cfg.real.weizmann or cfg.real.casia) else []
     results = {"config": dataclasses.asdict(cfg), "synthetic": rows, "particle_sweep": sweep, "real": real,

@@ -5,6 +5,10 @@
 * :func:`joint_angle_error` — mean absolute joint-angle error over DOFs, angles wrapped.
 * :func:`heading_error` — absolute heading difference wrapped to [0, π].
 * :func:`mirror_rate` — fraction of frames whose heading error is near π (front/back mirror).
+* :func:`depth_ambiguous_mpjpe` — MPJPE up to the silhouette's depth ambiguity: against the ground
+  truth or its reflection through the image plane (with left and right swapped), whichever is closer
+  per frame. A silhouette cannot tell these two apart, so this is the error a silhouette tracker can
+  be held to; report it next to the plain MPJPE, never instead of it.
 """
 from __future__ import annotations
 
@@ -25,6 +29,9 @@ __all__ = [
     "heading_error",
     "mirror_rate",
     "MIRROR_THRESHOLD",
+    "depth_mirror",
+    "depth_ambiguous_mpjpe",
+    "left_right_swap",
 ]
 
 #: The 15 joints reported (ASF bone end points), DESIGN §6.
@@ -121,3 +128,35 @@ def mirror_rate(pred: torch.Tensor, gt: torch.Tensor, threshold: float = MIRROR_
     """Fraction of frames whose heading error exceeds ``threshold`` (near-π: front/back mirrored)."""
     e = heading_error(pred, gt)
     return float((e > threshold).to(torch.float64).mean()) if e.numel() else 0.0
+
+
+def left_right_swap(names: Sequence[str]) -> list[int]:
+    """Index permutation exchanging left and right joints (``lfemur`` ↔ ``rfemur``; others fixed)."""
+    pos = {n: i for i, n in enumerate(names)}
+    out = []
+    for n in names:
+        other = ("r" + n[1:]) if n.startswith("l") else ("l" + n[1:]) if n.startswith("r") else n
+        out.append(pos.get(other, pos[n]))
+    return out
+
+
+def depth_mirror(joints: torch.Tensor, swap: Sequence[int]) -> torch.Tensor:
+    """The pose whose silhouette equals ``joints``': reflected through the image plane (z → −z in the
+    camera frame, root-relative) with left and right exchanged (a reflected body is a real body of the
+    other handedness).
+
+    Shapes:
+        joints: (..., J, 3) root-relative camera frame → (..., J, 3).
+    """
+    check_tensor(joints, "joints", trailing=(None, 3))
+    flip = torch.tensor([1.0, 1.0, -1.0], dtype=joints.dtype, device=joints.device)
+    return (joints * flip)[..., list(swap), :]
+
+
+def depth_ambiguous_mpjpe(pred: torch.Tensor, gt: torch.Tensor, swap: Sequence[int]) -> torch.Tensor:
+    """Per frame ``min(MPJPE(pred, gt), MPJPE(pred, depth_mirror(gt)))``.
+
+    Shapes:
+        pred, gt: (..., J, 3) → (...).
+    """
+    return torch.minimum(mpjpe(pred, gt), mpjpe(pred, depth_mirror(gt, swap)))

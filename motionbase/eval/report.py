@@ -31,11 +31,14 @@ def summarise(rows: list[dict]) -> dict:
     for (split, method), rs in sorted(groups.items()):
         out[f"{split}/{method}"] = {
             "sequences": len(rs),
-            **{k: _mean(rs, k) for k in ("mpjpe_mm", "pa_mpjpe_mm", "angle_error_deg", "heading_error_deg",
-                                          "mirror_rate", "oracle_mpjpe_mm", "oracle_angle_error_deg", "fps")},
+            **{k: _mean(rs, k) for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "angle_error_deg",
+                                          "heading_error_deg", "mirror_rate", "oracle_mpjpe_mm",
+                                          "oracle_ambiguous_mpjpe_mm", "oracle_angle_error_deg", "fps")},
         }
         o = out[f"{split}/{method}"]
         o["oracle_ratio"] = o["mpjpe_mm"] / o["oracle_mpjpe_mm"] if o["oracle_mpjpe_mm"] else float("nan")
+        oa = o["oracle_ambiguous_mpjpe_mm"]
+        o["ambiguous_oracle_ratio"] = o["ambiguous_mpjpe_mm"] / oa if oa and np.isfinite(oa) else float("nan")
     return out
 
 
@@ -72,24 +75,29 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
          f"{len(rows)} synthetic runs, {len(real)} real sequences, {results['seconds']:.0f} s in all.", ""]
     if summary:
         L += ["## Synthetic sequences (mean over sequences, headings and builds)", "",
-              "| split / method | runs | MPJPE mm | PA-MPJPE mm | angle err ° | heading err ° | mirror rate | oracle mm | MPJPE / oracle | fps |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              "| split / method | runs | MPJPE mm | PA-MPJPE mm | depth-ambiguous MPJPE mm | angle err ° | heading err ° | "
+              "mirror rate | oracle mm | MPJPE / oracle | ambiguous / oracle | fps |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for k, v in summary.items():
-            L.append(f"| {k} | {v['sequences']} | {v['mpjpe_mm']:.1f} | {v['pa_mpjpe_mm']:.1f} | {v['angle_error_deg']:.2f} | "
-                     f"{v['heading_error_deg']:.1f} | {v['mirror_rate']:.2f} | {v['oracle_mpjpe_mm']:.1f} | "
-                     f"{v['oracle_ratio']:.2f} | {v['fps']:.1f} |")
+            L.append(f"| {k} | {v['sequences']} | {v['mpjpe_mm']:.1f} | {v['pa_mpjpe_mm']:.1f} | {v['ambiguous_mpjpe_mm']:.1f} | "
+                     f"{v['angle_error_deg']:.2f} | {v['heading_error_deg']:.1f} | {v['mirror_rate']:.2f} | "
+                     f"{v['oracle_mpjpe_mm']:.1f} | {v['oracle_ratio']:.2f} | {v['ambiguous_oracle_ratio']:.2f} | {v['fps']:.1f} |")
+        L += ["", "Depth-ambiguous MPJPE: per frame the smaller of the errors against the ground truth and "
+              "against its reflection through the image plane with left and right exchanged (the two have "
+              "the same silhouette); the plain MPJPE is the headline figure."]
         L += ["", "### Targets", ""] + _target_lines(summary, real)
-        L += ["", "### Every run", "", "| trial | split | heading ° | build | method | MPJPE mm | PA mm | angle ° | heading ° | oracle mm |",
-              "|---|---|---:|---|---|---:|---:|---:|---:|---:|"]
+        L += ["", "### Every run", "", "| trial | split | heading ° | build | method | MPJPE mm | PA mm | ambiguous mm | angle ° | heading ° | oracle mm |",
+              "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|"]
         for r in rows:
             L.append(f"| {r['trial']} | {r['split']} | {r['heading_deg']:g} | {r['build']} | {r['method']} | {r['mpjpe_mm']:.1f} | "
-                     f"{r['pa_mpjpe_mm']:.1f} | {r['angle_error_deg']:.2f} | {r['heading_error_deg']:.1f} | {r['oracle_mpjpe_mm']:.1f} |")
+                     f"{r['pa_mpjpe_mm']:.1f} | {r['ambiguous_mpjpe_mm']:.1f} | {r['angle_error_deg']:.2f} | "
+                     f"{r['heading_error_deg']:.1f} | {r['oracle_mpjpe_mm']:.1f} |")
     if sweep:
-        L += ["", "## Error against particle count", "", "| method | particles | MPJPE mm | PA-MPJPE mm | angle ° | heading ° | fps |",
-              "|---|---:|---:|---:|---:|---:|---:|"]
+        L += ["", "## Error against particle count", "", "| method | particles | MPJPE mm | PA-MPJPE mm | ambiguous mm | angle ° | heading ° | fps |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for r in sweep:
-            L.append(f"| {r['method']} | {r['particles']} | {r['mpjpe_mm']:.1f} | {r['pa_mpjpe_mm']:.1f} | {r['angle_error_deg']:.2f} | "
-                     f"{r['heading_error_deg']:.1f} | {r['fps']:.1f} |")
+            L.append(f"| {r['method']} | {r['particles']} | {r['mpjpe_mm']:.1f} | {r['pa_mpjpe_mm']:.1f} | {r['ambiguous_mpjpe_mm']:.1f} | "
+                     f"{r['angle_error_deg']:.2f} | {r['heading_error_deg']:.1f} | {r['fps']:.1f} |")
     if real:
         L += ["", "## Real silhouettes (no 3D ground truth)", "", "| sequence | source | model | frames | mean IoU | mean cost | re-inits | fps |",
               "|---|---|---|---:|---:|---:|---:|---:|"]

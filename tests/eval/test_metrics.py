@@ -73,3 +73,26 @@ def test_errors():
         mpjpe(torch.zeros(2, 3, 2), torch.zeros(2, 3, 2))
     with pytest.raises(ShapeError, match="same shape"):
         heading_error(torch.zeros(2), torch.zeros(3))
+
+
+def test_depth_mirror_and_ambiguous_mpjpe():
+    from motionbase.eval.metrics import EVAL_JOINTS, depth_ambiguous_mpjpe, depth_mirror, left_right_swap
+
+    swap = left_right_swap(EVAL_JOINTS)
+    names = list(EVAL_JOINTS)
+    assert names[swap[names.index("lfemur")]] == "rfemur" and names[swap[names.index("head")]] == "head"
+    assert names[swap[names.index("lowerback")]] == "lowerback"
+    assert sorted(swap) == list(range(len(names)))
+    g = torch.Generator().manual_seed(2)
+    gt = torch.randn(3, len(names), 3, generator=g, dtype=torch.float64)
+    m = depth_mirror(gt, swap)
+    # reflecting twice gives the pose back; a reflected pose keeps the image-plane coordinates of the
+    # swapped joints
+    torch.testing.assert_close(depth_mirror(m, swap), gt)
+    torch.testing.assert_close(m[..., 0], gt[..., swap, 0])
+    torch.testing.assert_close(m[..., 2], -gt[..., swap, 2])
+    # the mirrored truth is "right" under the ambiguous metric, not under the plain one
+    assert depth_ambiguous_mpjpe(m, gt, swap).abs().max() < 1e-12
+    assert (mpjpe(m, gt) > 0).all()
+    e = depth_ambiguous_mpjpe(gt + 0.1, gt, swap)
+    assert e.max() <= mpjpe(gt + 0.1, gt).max() + 1e-12
