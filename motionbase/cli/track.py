@@ -5,7 +5,10 @@ With no arguments it runs the demo: the walking model (``runs/walking/model.pt``
 side, and the outputs are compared with the ground truth.
 
 Outputs in ``--out``: ``poses.npz`` (joints, poses, base coordinates, heading, cost), ``motion.amc``
-+ ``skeleton.asf``, ``overlay.mp4`` (or PNG frames), ``summary.json``.
++ ``skeleton.asf``, ``overlay.mp4`` (or PNG frames), ``summary.json``, and ``frames.jsonl`` (one line
+per finished frame). ``motion.amc`` and ``frames.jsonl`` grow frame by frame and ``poses.npz`` is
+rewritten every 25 frames, so an interrupted run keeps its finished frames; ``--resume`` continues
+after them.
 """
 from __future__ import annotations
 
@@ -72,6 +75,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--background", default="median", choices=("median", "mog2", "knn"),
                    help="background subtraction for --video (default median)")
     p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run in --out after its last finished frame (re-initialising there)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -162,12 +167,25 @@ def _main(argv: Sequence[str] | None) -> int:
     out = args.out or (Path("runs/demo") if demo else Path("runs/track") / label)
     out.mkdir(parents=True, exist_ok=True)
 
+    from motionbase.track.stream import TrackStream
+
     settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
     tracker = Tracker(model, settings)
-    result = tracker.track(masks, torch.Generator().manual_seed(args.seed), progress=progress)
-    _write_outputs(out, model, tracker, result, masks, fps, args, truth, label)
+    stream = TrackStream(out, model, resume=args.resume)
+    done = stream.n_frames
+    if done > len(masks):
+        raise InputError(f"{out} holds {done} tracked frames but the input has only {len(masks)}: not the same input?")
+    if done:
+        print(f"track.py: resuming after {done} finished frames in {out}/", file=sys.stderr)
+    result = None
+    if done < len(masks):
+        g = torch.Generator().manual_seed(args.seed + done)
+        result = tracker.track(masks[done:], g, progress=progress, on_frame=lambda t, d: stream.write(d))
+    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label)
     summary = json.loads((out / "summary.json").read_text())
-    line = (f"track.py: tracked {result.n_frames} frames at {result.fps:.1f} fps with {args.particles} particles; "
+    n_new = result.n_frames if result is not None else 0
+    rate = result.fps if result is not None else float("nan")
+    line = (f"track.py: tracked {n_new} frames at {rate:.1f} fps with {args.particles} particles; "
             f"outputs in {out}/")
     print(line)
     if "metrics" in summary:
@@ -177,52 +195,49 @@ def _main(argv: Sequence[str] | None) -> int:
     return 0
 
 
-def _write_outputs(out: Path, model, tracker, result, masks, fps: float, args, truth, label: str) -> None:
-    from motionbase.mocap.amc import save_amc
+def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str) -> None:
+    from types import SimpleNamespace
+
     from motionbase.mocap.asf import save_asf
     from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou, write_video
 
-    np.savez(
-        out / "poses.npz",
-        joints=result.joints.cpu().numpy(),
-        joint_names=np.array(model.skeleton.joint_names),
-        poses=result.poses.cpu().numpy(),
-        channel_names=np.array(model.skeleton.channel_names),
-        base=result.base.cpu().numpy(),
-        heading=result.heading.cpu().numpy(),
-        cost=result.cost.cpu().numpy(),
-        valid=result.valid.cpu().numpy(),
-    )
+    stream.write_npz()
+    A = stream.arrays()
     save_asf(model.skeleton.asf, out / "skeleton.asf")
-    save_amc(result.poses.detach().cpu().to(torch.float64), out / "motion.amc", model.skeleton.asf)
+    base = torch.as_tensor(A["base"], dtype=model.dtype)
+    heading = torch.as_tensor(A["heading"], dtype=model.dtype)
     ious, frames = [], []
-    for t in range(result.n_frames):
-        aligned = align_model(tracker.likelihood, result.base[t], result.heading[t], masks[t]) if bool(result.valid[t]) else None
+    for t in range(base.shape[0]):
+        aligned = align_model(tracker.likelihood, base[t], heading[t], masks[t]) if bool(A["valid"][t]) else None
         ious.append(silhouette_iou(aligned, masks[t]) if aligned is not None else float("nan"))
         if not args.no_overlay:
             frames.append(overlay_frame(masks[t], aligned, model.skeleton.parents))
     video = write_video(frames, out / "overlay.mp4", fps).name if frames else None
     iou = np.array(ious, dtype=float)
+    n_reinit = int(A["reinit"].sum())
     summary = {
         "input": label,
-        "frames": result.n_frames,
+        "frames": int(base.shape[0]),
         "input_fps": fps,
         "model_fps": model.fps,
-        "fps_achieved": result.fps,
-        "seconds": result.seconds,
+        "fps_achieved": result.fps if result is not None else None,
+        "seconds": result.seconds if result is not None else 0.0,
         "particles": args.particles,
         "seed": args.seed,
-        "mean_cost": float(np.nanmean(result.cost.numpy())) if bool(result.valid.any()) else None,
+        "mean_cost": float(np.nanmean(A["cost"])) if bool(A["valid"].any()) else None,
         "mean_iou": float(np.nanmean(iou)) if np.isfinite(iou).any() else None,
-        "reinits": int(result.reinit.sum()) - (1 if bool(result.reinit.any()) else 0),
-        "initialisations": result.inits,
-        "blank_frames": int((~result.valid).sum()),
-        "lost_frames": int(result.lost.sum()),
-        "temperature": result.temperature,
+        "reinits": n_reinit - (1 if n_reinit else 0),
+        "initialisations": result.inits if result is not None else [],
+        "blank_frames": int((~A["valid"]).sum()),
+        "lost_frames": int(A["lost"].sum()),
+        "temperature": result.temperature if result is not None else None,
         "overlay": video,
+        "resumed_after": int(base.shape[0] - (result.n_frames if result is not None else 0)),
     }
     if truth is not None:
-        summary["metrics"] = _truth_metrics(model, result, truth, tracker.likelihood)
+        tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
+                                  poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)
+        summary["metrics"] = _truth_metrics(model, tracked, truth, tracker.likelihood)
         summary["heading_deg"] = args.heading
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
 

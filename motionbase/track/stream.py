@@ -1,0 +1,160 @@
+"""Streaming tracking results to disk, so an interrupted run keeps every finished frame.
+
+:class:`TrackStream` appends one JSON line per tracked frame to ``frames.jsonl`` (flushed and
+fsynced), appends the frame to ``motion.amc`` (readable at any time: every frame is complete before
+the next starts) and rewrites ``poses.npz`` atomically every ``npz_every`` frames. A later run with
+``resume=True`` reads the finished frames back and continues after them.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from motionbase.errors import InputError
+from motionbase.mocap.amc import format_amc
+
+__all__ = ["TrackStream", "STREAM_FILE", "NPZ_EVERY"]
+
+#: Per-frame records of a tracking run.
+STREAM_FILE = "frames.jsonl"
+#: Frames between two rewrites of ``poses.npz`` while tracking.
+NPZ_EVERY = 25
+
+
+class TrackStream:
+    """Per-frame writer of a tracking run in ``out``.
+
+    Args:
+        out: the output folder.
+        model: the :class:`~motionbase.model.MotionModel` tracking (for AMC poses and joints).
+        resume: keep the frames already in ``out`` (else start a new stream).
+        npz_every: rewrite ``poses.npz`` every this many frames.
+    """
+
+    def __init__(self, out: str | Path, model, resume: bool = False, npz_every: int = NPZ_EVERY):
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.model = model
+        self.npz_every = int(npz_every)
+        self.path = self.out / STREAM_FILE
+        self.amc = self.out / "motion.amc"
+        self.records: list[dict] = []
+        self._poses: list[torch.Tensor] = []
+        if resume and self.path.is_file():
+            self.records = self._read()
+            self._poses = [self._pose(r, self._poses[-1] if self._poses else None) for r in self.records]
+            self._rewrite_amc()
+        else:
+            self.path.write_text("")
+            self.amc.write_text(format_amc(torch.zeros(0, model.layout.n_channels, dtype=torch.float64), model.skeleton.asf))
+
+    # ------------------------------------------------------------------------------------- read
+
+    def _read(self) -> list[dict]:
+        records = []
+        with open(self.path, encoding="utf-8") as f:
+            for n, line in enumerate(f, 1):
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    # an interrupted write leaves at most one partial last line: drop it
+                    break
+                if rec.get("frame") != len(records):
+                    raise InputError(f"{self.path}:{n}: frame {len(records)} expected, got {rec.get('frame')!r}")
+                records.append(rec)
+        return records
+
+    @property
+    def n_frames(self) -> int:
+        """Frames finished so far."""
+        return len(self.records)
+
+    # ------------------------------------------------------------------------------------ write
+
+    def _pose(self, rec: dict, previous: torch.Tensor | None) -> torch.Tensor:
+        m = self.model
+        x = torch.tensor(rec["base"], dtype=m.dtype, device=m.device).unsqueeze(0)
+        h = torch.tensor([rec["heading"]], dtype=m.dtype, device=m.device)
+        with torch.no_grad():
+            return m.base_to_amc(x, h, reference=previous)[0].detach().cpu().to(torch.float64)
+
+    def write(self, frame: dict) -> None:
+        """Append one finished frame (keys: base, heading, cost, valid, lost, reinit)."""
+        rec = {
+            "frame": len(self.records),
+            "base": [float(v) for v in torch.as_tensor(frame["base"]).flatten().tolist()],
+            "heading": float(frame["heading"]),
+            "cost": None if frame["cost"] is None or not math.isfinite(frame["cost"]) else float(frame["cost"]),
+            "valid": bool(frame["valid"]),
+            "lost": bool(frame["lost"]),
+            "reinit": bool(frame["reinit"]),
+        }
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        pose = self._pose(rec, self._poses[-1] if self._poses else None)
+        self.records.append(rec)
+        self._poses.append(pose)
+        self._append_amc(len(self.records), pose)
+        if self.npz_every > 0 and len(self.records) % self.npz_every == 0:
+            self.write_npz()
+
+    def _append_amc(self, number: int, pose: torch.Tensor) -> None:
+        body = format_amc(pose.unsqueeze(0), self.model.skeleton.asf).split("\n")
+        start = next(i for i, ln in enumerate(body) if ln.strip() == "1")
+        lines = [str(number)] + [ln for ln in body[start + 1 :] if ln]
+        with open(self.amc, "a", encoding="latin-1") as f:
+            f.write("\n".join(lines) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def _rewrite_amc(self) -> None:
+        poses = torch.stack(self._poses) if self._poses else torch.zeros(0, self.model.layout.n_channels, dtype=torch.float64)
+        tmp = self.amc.with_name(self.amc.name + ".tmp")
+        tmp.write_text(format_amc(poses, self.model.skeleton.asf), encoding="latin-1")
+        tmp.replace(self.amc)
+
+    # -------------------------------------------------------------------------------- summaries
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything finished so far as arrays (poses, joints in the camera frame, base, heading, …)."""
+        from motionbase.render.camera import upright_rotation
+
+        m = self.model
+        n = len(self.records)
+        poses = torch.stack(self._poses) if n else torch.zeros(0, m.layout.n_channels, dtype=torch.float64)
+        with torch.no_grad():
+            j = m.skeleton(poses.to(m.device, m.dtype)) if n else torch.zeros(0, m.skeleton.n_joints, 3, dtype=m.dtype)
+            j = j - j[:, :1] if n else j
+            R = upright_rotation(0.0, dtype=j.dtype, device=j.device)
+            cam = j @ R.transpose(0, 1)
+        heading = np.unwrap(np.array([r["heading"] for r in self.records], dtype=float)) if n else np.zeros(0)
+        return {
+            "joints": cam.cpu().numpy(),
+            "joint_names": np.array(m.skeleton.joint_names),
+            "poses": poses.numpy(),
+            "channel_names": np.array(m.skeleton.channel_names),
+            "base": np.array([r["base"] for r in self.records], dtype=float).reshape(n, m.n_components),
+            "heading": heading,
+            "cost": np.array([np.nan if r["cost"] is None else r["cost"] for r in self.records], dtype=float),
+            "valid": np.array([r["valid"] for r in self.records], dtype=bool),
+            "lost": np.array([r["lost"] for r in self.records], dtype=bool),
+            "reinit": np.array([r["reinit"] for r in self.records], dtype=bool),
+        }
+
+    def write_npz(self) -> Path:
+        """Rewrite ``poses.npz`` atomically with the frames finished so far."""
+        tmp = self.out / "poses.tmp.npz"
+        np.savez(tmp, **self.arrays())
+        target = self.out / "poses.npz"
+        tmp.replace(target)
+        return target

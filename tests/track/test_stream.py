@@ -1,0 +1,74 @@
+"""Streaming outputs: every finished frame is on disk, and --resume continues after them."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from motionbase.cli.track import main as track_main
+from motionbase.errors import InputError
+from motionbase.mocap import load_amc, load_asf
+from motionbase.track.stream import STREAM_FILE, TrackStream
+
+
+def _frame(model, k):
+    return {"base": model.key_frames[k % 4], "heading": 0.1 * k, "cost": 3.0 + k, "valid": True, "lost": False,
+            "reinit": k == 0}
+
+
+def test_every_written_frame_is_readable(walk_model, tmp_path):
+    s = TrackStream(tmp_path, walk_model, npz_every=2)
+    for k in range(3):
+        s.write(_frame(walk_model, k))
+        m = load_amc(tmp_path / "motion.amc", walk_model.skeleton)
+        assert m.n_frames == k + 1
+        assert len((tmp_path / STREAM_FILE).read_text().splitlines()) == k + 1
+    assert np.load(tmp_path / "poses.npz")["poses"].shape == (2, 62)  # rewritten at frame 2
+    a = s.arrays()
+    np.testing.assert_allclose(a["poses"], load_amc(tmp_path / "motion.amc", walk_model.skeleton).poses.numpy(), atol=1e-9)
+    assert a["joints"].shape == (3, 31, 3) and a["cost"].tolist() == [3.0, 4.0, 5.0]
+
+
+def test_resume_reads_back_and_drops_a_torn_line(walk_model, tmp_path):
+    s = TrackStream(tmp_path, walk_model)
+    for k in range(4):
+        s.write(_frame(walk_model, k))
+    with open(tmp_path / STREAM_FILE, "a") as f:
+        f.write('{"frame": 4, "base": [0.1, ')  # interrupted mid-line
+    again = TrackStream(tmp_path, walk_model, resume=True)
+    assert again.n_frames == 4
+    assert load_amc(tmp_path / "motion.amc", walk_model.skeleton).n_frames == 4
+    np.testing.assert_allclose(again.arrays()["poses"], s.arrays()["poses"], atol=1e-12)
+    fresh = TrackStream(tmp_path, walk_model, resume=False)
+    assert fresh.n_frames == 0
+
+
+def test_resume_rejects_a_gap(walk_model, tmp_path):
+    s = TrackStream(tmp_path, walk_model)
+    s.write(_frame(walk_model, 0))
+    with open(tmp_path / STREAM_FILE, "a") as f:
+        f.write(json.dumps({"frame": 5, "base": [0] * 5, "heading": 0, "cost": 1, "valid": True, "lost": False,
+                            "reinit": False}) + "\n")
+    with pytest.raises(InputError, match="frame 1 expected, got 5"):
+        TrackStream(tmp_path, walk_model, resume=True)
+
+
+def test_track_cli_resumes_an_interrupted_run(walk_model_path, cmu_root, tmp_path, capsys):
+    out = tmp_path / "run"
+    common = ["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "20",
+              "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay"]
+    assert track_main(common) == 0
+    lines = (out / STREAM_FILE).read_text().splitlines()
+    assert len(lines) == 8
+    (out / STREAM_FILE).write_text("\n".join(lines[:5]) + "\n")  # as if killed after frame 5
+    assert track_main(common + ["--resume"]) == 0
+    assert "resuming after 5 finished frames" in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 8 and summary["resumed_after"] == 5
+    z = np.load(out / "poses.npz")
+    assert z["poses"].shape == (8, 62)
+    assert load_amc(out / "motion.amc", load_asf(out / "skeleton.asf")).n_frames == 8
+    new = [json.loads(x) for x in (out / STREAM_FILE).read_text().splitlines()]
+    assert [r["frame"] for r in new] == list(range(8)) and new[5]["reinit"]
