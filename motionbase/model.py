@@ -255,7 +255,12 @@ def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torc
         raise
     except Exception as e:
         raise CheckpointError(f"{p}: checkpoint content does not fit this motionbase ({type(e).__name__}: {e})") from None
-    model.to(device=device)
+    try:
+        model.to(device=device)
+    except (RuntimeError, AssertionError, ValueError) as e:
+        from motionbase.errors import DeviceError
+
+        raise DeviceError(f"cannot load {p} onto device {device!r}: {e}") from None
     if dtype is not None:
         model.to(dtype=dtype)
     return model

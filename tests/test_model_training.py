@@ -106,6 +106,15 @@ def test_bad_checkpoints(trained, tmp_path):
         load_model(tmp_path / "none.pt")
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_loading_onto_a_missing_device_is_a_clear_error(trained, tmp_path):
+    from motionbase.errors import DeviceError
+
+    p = save_model(trained.model, tmp_path / "m.pt")
+    with pytest.raises(DeviceError, match="cannot load .* onto device 'cuda'"):
+        load_model(p, device="cuda")
+
+
 def test_raw_state_model(cmu_root):
     res = train(small_cfg(cmu_root, state="raw"), progress=False)
     assert res.model.base.dim == 59
