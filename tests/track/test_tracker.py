@@ -75,3 +75,17 @@ def test_same_seed_same_track(walk_model, side_walk):
     a = _tracker(walk_model, 30).track(side_walk.masks[:6], torch.Generator().manual_seed(3))
     b = _tracker(walk_model, 30).track(side_walk.masks[:6], torch.Generator().manual_seed(3))
     assert torch.equal(a.base, b.base) and torch.equal(a.heading, b.heading) and torch.equal(a.poses, b.poses)
+
+
+def test_a_bystander_blob_is_ignored_and_noise_is_survived(walk_model, side_walk):
+    masks = side_walk.masks[:10]
+    clean = _tracker(walk_model, 30).track(masks, torch.Generator().manual_seed(4))
+    H, W = masks.shape[1:]
+    crowd = masks.clone()
+    crowd[3:7, H // 2 - 20 : H // 2 + 5, 5:20] = True  # a smaller second person
+    with_bystander = _tracker(walk_model, 30).track(crowd, torch.Generator().manual_seed(4))
+    assert torch.equal(clean.base, with_bystander.base) and torch.equal(clean.heading, with_bystander.heading)
+    g = torch.Generator().manual_seed(5)
+    noisy = masks ^ (torch.rand(masks.shape, generator=g) < 0.01)
+    res = _tracker(walk_model, 30).track(noisy, torch.Generator().manual_seed(4))
+    assert res.valid.all() and torch.isfinite(res.joints).all() and torch.isfinite(res.cost).all()
