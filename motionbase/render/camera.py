@@ -51,11 +51,14 @@ __all__ = [
     "upright_rotation",
     "upright_camera",
     "side_camera",
+    "project_segments",
 ]
 
 #: Vertical field of view (radians) of the pinhole camera that a weak-perspective
 #: :func:`upright_camera` (``focal=None``) approximates: at 5 m it frames 4.1 m of height.
 DEFAULT_VERTICAL_FOV = math.radians(45.0)
+#: Smallest depth (metres) used when scaling a segment's radius by f / z.
+MIN_DEPTH = 1e-6
 #: Tolerance of the orthonormality check of rotation matrices.
 ROTATION_TOLERANCE = 1e-4
 #: World up of CMU data (Y).
@@ -566,3 +569,36 @@ def side_camera(
     if side not in headings:
         raise ConfigError(f"side must be 'left' or 'right', got {side!r}")
     return upright_camera(headings[side], distance, height, image_size, focal, **kwargs)
+
+
+def project_segments(
+    joints: torch.Tensor,
+    start: torch.Tensor,
+    end: torch.Tensor,
+    radius: torch.Tensor,
+    camera: Union[PinholeCamera, WeakPerspectiveCamera],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Body segments in pixels for one (unbatched) camera: endpoints and radii.
+
+    A segment's radius is ``ρ · s`` under weak perspective and ``ρ · f / z`` for a pinhole camera,
+    with ``z`` the depth of the segment's midpoint.
+
+    Shapes:
+        joints: (N, J, 3) metres (world); start, end: (S,) joint indices; radius: (S,) metres
+        → a, b: (N, S, 2), radius_px: (N, S).
+    """
+    check_tensor(joints, "joints", trailing=(None, 3))
+    if camera.batch_shape != torch.Size([]):
+        raise ShapeError(f"project_segments needs one camera, got a batch of shape {tuple(camera.batch_shape)}")
+    uv = camera.project(joints)
+    a, b = uv[..., start, :], uv[..., end, :]
+    rho = radius.to(joints.dtype)
+    if isinstance(camera, WeakPerspectiveCamera):
+        # ρ_px = ρ · s
+        r_px = rho * camera.scale.to(joints.dtype)
+    else:
+        cam = camera.to_camera(joints)
+        z = 0.5 * (cam[..., start, 2] + cam[..., end, 2])
+        # ρ_px = ρ · f / z
+        r_px = rho * camera.K[1, 1].to(joints.dtype) / z.clamp_min(MIN_DEPTH)
+    return a, b, r_px.expand(a.shape[:-1]).contiguous()

@@ -22,7 +22,7 @@ from torch import nn
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.match.shape_context import matching_cost, shape_context
-from motionbase.render.camera import PinholeCamera, WeakPerspectiveCamera, upright_camera
+from motionbase.render.camera import project_segments, upright_camera
 from motionbase.render.contour import model_contour_points
 from motionbase.vision.contour import mask_contour_points
 
@@ -30,7 +30,6 @@ __all__ = [
     "LikelihoodSettings",
     "Query",
     "ShapeContextLikelihood",
-    "project_segments",
     "temperature_from_costs",
     "MAD_TO_SIGMA",
 ]
@@ -104,35 +103,6 @@ def temperature_from_costs(costs: torch.Tensor, scale: float = 1.0) -> float:
     # σ ≈ 1.4826 · median |C − median C|
     sigma = MAD_TO_SIGMA * (c - med).abs().median()
     return float(scale * torch.clamp(sigma, min=MIN_RELATIVE_TEMPERATURE * med.abs().clamp_min(1e-12)))
-
-
-def project_segments(
-    joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, radius: torch.Tensor, camera
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Body segments in pixels: endpoints and radii.
-
-    For a pinhole camera a segment's radius is ``ρ · f / z`` at the depth of its midpoint; for weak
-    perspective it is ``ρ · s``.
-
-    Shapes:
-        joints: (N, J, 3) metres (world); start, end: (S,); radius: (S,) metres
-        → a, b: (N, S, 2), radius_px: (N, S).
-    """
-    check_tensor(joints, "joints", trailing=(None, 3))
-    uv = camera.project(joints)
-    a, b = uv[..., start, :], uv[..., end, :]
-    if isinstance(camera, WeakPerspectiveCamera):
-        s = camera.scale.to(joints.dtype)
-        r_px = radius.to(joints.dtype) * s.reshape(*s.shape, *([1] * (a.ndim - 1 - s.ndim))).squeeze(-1) if s.ndim else radius.to(joints.dtype) * s
-        r_px = r_px.expand(a.shape[:-1]) if r_px.ndim < a.ndim - 1 else r_px
-    elif isinstance(camera, PinholeCamera):
-        cam = camera.to_camera(joints)
-        z = 0.5 * (cam[..., start, 2] + cam[..., end, 2])
-        f = camera.K[..., 1, 1].to(joints.dtype)
-        r_px = radius.to(joints.dtype) * f.unsqueeze(-1) / z.clamp_min(1e-6) if f.ndim else radius.to(joints.dtype) * f / z.clamp_min(1e-6)
-    else:
-        raise TypeError(f"camera must be a PinholeCamera or WeakPerspectiveCamera, got {type(camera).__name__}")
-    return a, b, r_px.expand(a.shape[:-1]).contiguous()
 
 
 class ShapeContextLikelihood(nn.Module):

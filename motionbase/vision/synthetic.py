@@ -17,7 +17,7 @@ import torch
 from motionbase.body.geometry import BodyGeometry
 from motionbase.body.pose import PoseLayout, amc_to_canonical, canonical_to_amc, unwrap_angles
 from motionbase.body.skeleton import Skeleton
-from motionbase.render.camera import upright_camera
+from motionbase.render.camera import project_segments, upright_camera
 from motionbase.render.silhouette import render_silhouette
 
 __all__ = ["SyntheticSequence", "render_sequence", "DEFAULT_IMAGE_SIZE", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
@@ -91,16 +91,9 @@ def render_sequence(
     cam = upright_camera(-float(heading), distance, camera_height, image_size, focal, dtype=poses.dtype)
     with torch.no_grad():
         joints = skeleton(turned)
-        uv = cam.project(joints)
         cam_pts = cam.to_camera(joints)
         g = geometry.to(poses.dtype)
-        a, b = uv[:, g.start], uv[:, g.end]
-        if focal is None:
-            rad = g.radius * cam.scale
-            rad = rad.expand(a.shape[:2])
-        else:
-            z = 0.5 * (cam_pts[:, g.start, 2] + cam_pts[:, g.end, 2])
-            rad = g.radius * float(focal) / z.clamp_min(1e-6)
+        a, b, rad = project_segments(joints, g.start, g.end, g.radius, cam)
         masks = []
         for i in range(0, a.shape[0], chunk_size):
             soft = render_silhouette(a[i : i + chunk_size], b[i : i + chunk_size], rad[i : i + chunk_size],

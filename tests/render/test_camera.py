@@ -324,3 +324,23 @@ def test_errors():
         WeakPerspectiveCamera(0.0, torch.zeros(2), torch.eye(3))
     with pytest.raises(ShapeError, match=r"translation must have shape \(\.\.\., 2\), got \(3,\)"):
         project_weak_perspective(torch.zeros(2, 3), torch.ones(()), torch.zeros(3), torch.eye(3))
+
+
+def test_project_segments_radii_follow_the_camera():
+    from motionbase.render.camera import project_segments, upright_camera
+
+    joints = torch.tensor([[[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 1.0]]], dtype=torch.float64)
+    start, end = torch.tensor([0, 1]), torch.tensor([1, 2])
+    radius = torch.tensor([0.1, 0.05], dtype=torch.float64)
+    weak = upright_camera(0.0, 5.0, 0.0, (100, 100), dtype=torch.float64)
+    a, b, r = project_segments(joints, start, end, radius, weak)
+    torch.testing.assert_close(a, weak.project(joints)[:, start])
+    torch.testing.assert_close(r, (radius * weak.scale).expand(1, 2))
+    pin = upright_camera(0.0, 5.0, 0.0, (100, 100), focal=200.0, dtype=torch.float64)
+    _, _, r = project_segments(joints, start, end, radius, pin)
+    z = pin.to_camera(joints)[0, :, 2]
+    want = radius * 200.0 / (0.5 * (z[start] + z[end]))
+    torch.testing.assert_close(r[0], want)
+    batch = upright_camera(torch.zeros(2, dtype=torch.float64), 5.0, 0.0, (100, 100))
+    with pytest.raises(ShapeError, match="needs one camera"):
+        project_segments(joints, start, end, radius, batch)
