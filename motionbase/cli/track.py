@@ -154,13 +154,14 @@ def _main(argv: Sequence[str] | None) -> int:
         rng = _frames(args.frames, masks.shape[0])
         masks, fps, label = masks[rng.start : rng.stop], args.fps or DEFAULT_MASK_FPS, args.masks.name
     else:
-        from motionbase.vision.video import masks_from_video, read_video
+        from motionbase.vision.video import masks_from_frames, read_video
 
         if not args.video.is_file():
             raise InputError(f"video not found: {args.video}")
-        masks = masks_from_video(args.video, method=args.background)
+        video = read_video(args.video)  # decoded once, in a child process
+        masks = masks_from_frames(video.frames, method=args.background)
         rng = _frames(args.frames, masks.shape[0])
-        fps = args.fps or read_video(args.video, max_frames=1).fps
+        fps = args.fps or video.fps
         masks, label = masks[rng.start : rng.stop], args.video.stem
     if abs(fps - model.fps) > 1e-6:
         warnings.warn(f"input at {fps:g} fps but the model's dynamics were learnt at {model.fps:g} fps", stacklevel=1)

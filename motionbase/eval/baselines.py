@@ -11,15 +11,13 @@ import math
 import time
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from motionbase.body.pose import canonical_to_amc
-from motionbase.render.camera import upright_rotation
 from motionbase.space import AR2Dynamics
 from motionbase.track.init import auto_initialise
 from motionbase.track.particle_filter import FilterSettings, ParticleFilter
-from motionbase.track.tracker import Tracker
+from motionbase.track.tracker import Tracker, root_relative_joints, unwrap_heading
 
 __all__ = ["Estimate", "track_no_dynamics", "track_full_state", "oracle_joints", "random_walk_dynamics"]
 
@@ -44,14 +42,7 @@ class Estimate:
 
 
 def _camera_joints(model, poses: torch.Tensor) -> torch.Tensor:
-    R = upright_rotation(0.0, dtype=poses.dtype, device=poses.device)
-    with torch.no_grad():
-        j = model.skeleton(poses)
-    return (j - j[:, :1]) @ R.transpose(0, 1)
-
-
-def _unwrap(h: torch.Tensor) -> torch.Tensor:
-    return torch.from_numpy(np.unwrap(h.cpu().numpy())).to(h) if h.numel() else h
+    return root_relative_joints(model, poses)[1]
 
 
 def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator) -> Estimate:
@@ -72,7 +63,7 @@ def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator) -> Es
         cs.append(c)
     seconds = time.perf_counter() - t0
     base = torch.stack(xs).to(model.device, model.dtype)
-    heading = _unwrap(torch.stack(hs).to(model.device, model.dtype))
+    heading = unwrap_heading(torch.stack(hs).to(model.device, model.dtype))
     with torch.no_grad():
         poses = model.base_to_amc(base, heading)
     return Estimate(heading=heading, poses=poses, joints=_camera_joints(model, poses),
@@ -139,7 +130,7 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
         ss.append(s_est)
         cs.append(c)
     seconds = time.perf_counter() - t0
-    heading = _unwrap(torch.stack(hs))
+    heading = unwrap_heading(torch.stack(hs))
     with torch.no_grad():
         poses = canonical_to_amc(heading, torch.stack(ss), layout)
     return Estimate(heading=heading, poses=poses, joints=_camera_joints(model, poses),

@@ -159,13 +159,14 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
 
 def _render(trial, heading_deg: float, build, frames: int, fps: float):
     from motionbase.body.geometry import BodyGeometry
+    from motionbase.config import BodyConfig
     from motionbase.body.skeleton import Skeleton
     from motionbase.vision.synthetic import render_sequence
 
     skel = Skeleton(trial.asf)
     if build.height != 1.0:
         skel = skel.scaled(build.height)
-    geom = BodyGeometry.from_skeleton(skel, build=build.build, exclude=["lfingers", "rfingers", "lthumb", "rthumb"])
+    geom = BodyGeometry.from_skeleton(skel, build=build.build, exclude=BodyConfig().exclude)
     return render_sequence(skel, trial.motion.poses[:frames], math.radians(heading_deg), fps, geometry=geom)
 
 

@@ -146,7 +146,8 @@ def parse_amc(text: str, skeleton: SkeletonLike, path: str | Path = "<string>", 
                 path, at_line, f"frame {frame_no} (started at line {frame_line}) to list every DOF bone; missing {missing}"
             )
 
-    for lineno, raw in enumerate(text.splitlines(), 1):
+    lines = text.splitlines()
+    for lineno, raw in enumerate(lines, 1):
         s = raw.strip()
         if not s or s[0] == "#":
             continue
@@ -192,7 +193,7 @@ def parse_amc(text: str, skeleton: SkeletonLike, path: str | Path = "<string>", 
             raise MocapFormatError(path, lineno, f"finite numbers for {bone!r}, got {' '.join(tok[1:])!r}")
         row[start : start + count] = vals
         seen.add(bone)
-    close_frame(len(text.splitlines()))
+    close_frame(len(lines))
     if not rows:
         raise MocapFormatError(path, None, "at least one frame")
     poses = torch.from_numpy(np.asarray(rows, dtype=np.float64))

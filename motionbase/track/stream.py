@@ -127,17 +127,13 @@ class TrackStream:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Everything finished so far as arrays (poses, joints in the camera frame, base, heading, …)."""
-        from motionbase.render.camera import upright_rotation
+        from motionbase.track.tracker import root_relative_joints, unwrap_heading
 
         m = self.model
         n = len(self.records)
         poses = torch.stack(self._poses) if n else torch.zeros(0, m.layout.n_channels, dtype=torch.float64)
-        with torch.no_grad():
-            j = m.skeleton(poses.to(m.device, m.dtype)) if n else torch.zeros(0, m.skeleton.n_joints, 3, dtype=m.dtype)
-            j = j - j[:, :1] if n else j
-            R = upright_rotation(0.0, dtype=j.dtype, device=j.device)
-            cam = j @ R.transpose(0, 1)
-        heading = np.unwrap(np.array([r["heading"] for r in self.records], dtype=float)) if n else np.zeros(0)
+        _, cam = root_relative_joints(m, poses)
+        heading = unwrap_heading(torch.tensor([r["heading"] for r in self.records], dtype=torch.float64)).numpy()
         return {
             "joints": cam.cpu().numpy(),
             "joint_names": np.array(m.skeleton.joint_names),

@@ -14,24 +14,47 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import numpy as np
 import torch
 
+from motionbase.body.pose import unwrap_angles
 from motionbase.render.camera import upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
 from motionbase.track.particle_filter import FilterSettings, ParticleFilter
 from motionbase.vision.contour import EmptySilhouetteError
 
-__all__ = ["TrackerSettings", "TrackResult", "Tracker", "wrap_angle"]
+__all__ = ["TrackerSettings", "TrackResult", "Tracker", "root_relative_joints", "unwrap_heading"]
 
 #: Smoothing of the running cost level (exponential moving average weight of a new frame).
 COST_LEVEL_RATE = 0.1
 
 
-def wrap_angle(h: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [−π, π)."""
-    return torch.remainder(h + math.pi, 2 * math.pi) - math.pi
+def root_relative_joints(model, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Root-relative joints of AMC poses in the world frame and in the tracking camera's frame.
+
+    The tracking camera is the likelihood's: upright at azimuth 0 (OpenCV axes), so the camera
+    frame is the world frame turned by ``upright_rotation(0)``.
+
+    Shapes:
+        poses: (T, C) → world (T, J, 3), camera (T, J, 3).
+    """
+    R = upright_rotation(0.0, dtype=model.dtype, device=model.device)
+    if poses.shape[0] == 0:
+        empty = torch.zeros(0, model.skeleton.n_joints, 3, dtype=model.dtype, device=model.device)
+        return empty, empty
+    with torch.no_grad():
+        j = model.skeleton(poses.to(model.device, model.dtype))
+    world = j - j[:, :1]
+    return world, world @ R.transpose(0, 1)
+
+
+def unwrap_heading(heading: torch.Tensor) -> torch.Tensor:
+    """A heading sequence without ±π jumps (empty stays empty).
+
+    Shapes:
+        heading: (T,) → (T,).
+    """
+    return unwrap_angles(heading, 0) if heading.numel() else heading
 
 
 @dataclass(frozen=True)
@@ -111,8 +134,6 @@ class Tracker:
         self.settings = settings
         self.likelihood = ShapeContextLikelihood(model, settings.likelihood)
         self.filter = ParticleFilter(model.dynamics, settings.filter)
-        # world → camera rotation of the tracking camera (azimuth 0, OpenCV axes)
-        self._R = upright_rotation(0.0, dtype=model.dtype, device=model.device)
 
     # ----------------------------------------------------------------------------------- pieces
 
@@ -230,12 +251,10 @@ class Tracker:
         dtype = model.dtype
         base = torch.stack(out["base"]) if out["base"] else torch.zeros(0, model.n_components, dtype=dtype)
         heading = torch.stack(out["heading"]) if out["heading"] else torch.zeros(0, dtype=dtype)
-        heading = torch.from_numpy(np.unwrap(heading.cpu().numpy())).to(heading) if heading.numel() else heading
+        heading = unwrap_heading(heading)
         with torch.no_grad():
             poses = _continuous_poses(model, base, heading)
-            joints_world = model.skeleton(poses) if poses.shape[0] else torch.zeros(0, model.skeleton.n_joints, 3, dtype=dtype)
-            joints_world = joints_world - joints_world[:, :1]
-            joints_cam = joints_world @ self._R.transpose(0, 1)
+        joints_world, joints_cam = root_relative_joints(model, poses)
         f = lambda k, dt=torch.float64: torch.tensor(out[k], dtype=dt)  # noqa: E731
         return TrackResult(
             base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
