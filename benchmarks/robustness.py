@@ -1,7 +1,13 @@
 """Fault scenarios and a long run: recovery after blank frames, noisy or cut masks, a bystander,
+the person leaving and re-entering the frame, sudden 90° turns, float32 vs float64, determinism,
 and memory over a looped sequence.
 
-    python benchmarks/robustness.py [--long-frames 2000] [--particles 100]
+    python benchmarks/robustness.py [--long-frames 10000] [--particles 100]
+
+Errors are depth-ambiguous MPJPE (mm; a silhouette cannot tell a pose from its reflection through
+the image plane). "Frames to recover" counts frames after the silhouette is back until the error
+(3-frame mean) is within 1.5× the fault-free run's error on the same frames; the issue's stricter
+reading (within 1.5× the error of the 10 frames before the fault) is the next column.
 """
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
-from motionbase.eval.metrics import EVAL_JOINTS, mpjpe  # noqa: E402
+from motionbase.eval.metrics import EVAL_JOINTS, depth_ambiguous_mpjpe, left_right_swap  # noqa: E402
 from motionbase.model import load_model  # noqa: E402
 from motionbase.track.particle_filter import FilterSettings  # noqa: E402
 from motionbase.track.tracker import Tracker, TrackerSettings  # noqa: E402
@@ -26,6 +32,19 @@ from motionbase.vision.synthetic import render_sequence  # noqa: E402
 
 FAULT_AT = 20
 FAULT_LEN = 10
+
+
+class Looped:
+    """``n`` frames of a mask sequence played in a loop, without copying it."""
+
+    def __init__(self, masks, n):
+        self.masks, self.n = masks, n
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, t):
+        return self.masks[t % self.masks.shape[0]]
 
 
 def rss_mib() -> float:
@@ -37,36 +56,65 @@ def rss_mib() -> float:
     return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) / 1024
 
 
-def errors(model, res, seq):
+def errors(model, res, gt):
     idx = model.skeleton.joint_index(EVAL_JOINTS)
-    return (1000 * mpjpe(res.joints[:, idx], seq.root_relative_camera[:, idx].to(res.joints))).numpy()
+    swap = left_right_swap([model.skeleton.joint_names[i] for i in idx])
+    return (1000 * depth_ambiguous_mpjpe(res.joints[:, idx], gt[:, idx].to(res.joints), swap)).numpy()
 
 
-def recovery(err, pre, start, factor=1.5):
-    for k in range(start, len(err)):
-        if err[k] <= factor * pre:
+def recovery(err, ref, start, factor=1.5):
+    """Frames after ``start`` until the 3-frame mean error is within ``factor`` × ``ref``'s."""
+    for k in range(start, len(err) - 2):
+        if err[k : k + 3].mean() <= factor * ref[k : k + 3].mean():
             return k - start
     return None
+
+
+def mirror_heading_error(h, g):
+    """Heading error up to the depth mirror π − h, degrees."""
+    d = lambda a: torch.remainder(a + math.pi, 2 * math.pi) - math.pi  # noqa: E731
+    return torch.rad2deg(torch.minimum(d(h - g).abs(), d(h - (math.pi - g)).abs()))
+
+
+def shift(mask, dx):
+    out = torch.zeros_like(mask)
+    W = mask.shape[-1]
+    if abs(dx) < W:
+        if dx >= 0:
+            out[:, dx:] = mask[:, : W - dx]
+        else:
+            out[:, : W + dx] = mask[:, -dx:]
+    return out
+
+
+def cut_by_border(mask, fraction, side):
+    cols = mask.any(0).nonzero().flatten()
+    lo, hi = int(cols.min()), int(cols.max())
+    if side == "right":
+        return shift(mask, mask.shape[-1] - 1 - hi + round(fraction * (hi - lo)))
+    return shift(mask, -lo - round(fraction * (hi - lo)))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="runs/walking/model.pt")
     ap.add_argument("--particles", type=int, default=100)
-    ap.add_argument("--long-frames", type=int, default=2000)
+    ap.add_argument("--long-frames", type=int, default=10000)
     args = ap.parse_args()
     model = load_model(args.model)
     trial = load_trial("16_32", None, model.fps)
-    seq = render_sequence(model.skeleton, trial.motion.poses[:60], math.pi / 2, model.fps)
-    print(f"machine: {machine()}; 16_32 side view, 60 frames, {args.particles} particles, faults at frame {FAULT_AT}\n")
+    T = 60
+    seq = render_sequence(model.skeleton, trial.motion.poses[:T], math.pi / 2, model.fps)
+    front = render_sequence(model.skeleton, trial.motion.poses[:T], 0.0, model.fps)
+    print(f"machine: {machine()}; 16_32 side view, {T} frames, {args.particles} particles, faults at frame {FAULT_AT}\n")
     g = torch.Generator().manual_seed(0)
     noise = torch.rand(seq.masks.shape, generator=g)
     H, W = seq.masks.shape[1:]
-    scenarios = {"none": lambda m: m}
+    sl = slice(FAULT_AT, FAULT_AT + FAULT_LEN)
 
     def blank(m):
         m = m.clone()
-        m[FAULT_AT : FAULT_AT + FAULT_LEN] = False
+        m[sl] = False
         return m
 
     def cut(m):
@@ -76,46 +124,91 @@ def main() -> None:
 
     def salt_pepper(m):
         m = m.clone()
-        sl = slice(FAULT_AT, FAULT_AT + FAULT_LEN)
         m[sl] = m[sl] ^ (noise[sl] < 0.01)
         return m
 
     def holes(m):
         m = m.clone()
-        sl = slice(FAULT_AT, FAULT_AT + FAULT_LEN)
         m[sl] = m[sl] & ~(noise[sl] < 0.15)
         return m
 
     def bystander(m):
         m = m.clone()
-        m[FAULT_AT : FAULT_AT + FAULT_LEN, H // 2 - 30 : H // 2 + 10, 10:30] = True  # a smaller second blob
+        m[sl, H // 2 - 30 : H // 2 + 10, 10:30] = True  # a smaller second blob
         return m
 
-    scenarios.update(blank=blank, cut=cut, salt_pepper=salt_pepper, holes=holes, bystander=bystander)
-    print("| scenario | MPJPE before (frames 10–19) | during | after (30–59) | frames to recover (≤ 1.5× before) | flagged lost | re-inits | NaN |")
-    print("|---|---:|---:|---:|---:|---:|---:|---|")
+    def leave(m):
+        m = m.clone()
+        for k, t in enumerate(range(FAULT_AT, FAULT_AT + 4)):  # out through the right border
+            m[t] = cut_by_border(m[t], 0.2 * (k + 1), "right")
+        m[FAULT_AT + 4 : FAULT_AT + 6] = False
+        for k, t in enumerate(range(FAULT_AT + 6, FAULT_AT + FAULT_LEN)):  # back in from the left
+            m[t] = cut_by_border(m[t], 0.8 - 0.2 * k, "left")
+        return m
+
+    scenarios = {"none": lambda m: m, "blank": blank, "cut": cut, "salt_pepper": salt_pepper, "holes": holes,
+                 "bystander": bystander, "leave_and_reenter": leave}
+    settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
+    print("| scenario | error before (frames 10–19) | during | after (30–59) | fault-free after | frames to recover "
+          "(≤ 1.5× fault-free) | (≤ 1.5× before) | flagged lost | clipped | re-inits (reasons) | NaN |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|")
+    ref = None
     for name, f in scenarios.items():
-        trk = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=args.particles)))
-        res = trk.track(f(seq.masks), torch.Generator().manual_seed(1))
-        e = errors(model, res, seq)
+        res = Tracker(model, settings).track(f(seq.masks), torch.Generator().manual_seed(1))
+        e = errors(model, res, seq.root_relative_camera)
+        if ref is None:
+            ref = e
         pre = float(e[10:20].mean())
-        rec = recovery(e, pre, FAULT_AT + FAULT_LEN)
+        end = FAULT_AT + 1 if name == "cut" else FAULT_AT + FAULT_LEN
+        rec = recovery(e, ref, end)
+        strict = recovery(e, np.full_like(e, pre), end)
         nan = any(not torch.isfinite(t).all() for t in (res.base, res.heading, res.joints))
-        print(f"| {name} | {pre:.1f} | {e[FAULT_AT:FAULT_AT + FAULT_LEN].mean():.1f} | {e[30:].mean():.1f} | "
-              f"{'–' if rec is None else rec} | {int(res.lost.sum())} | {int(res.reinit.sum()) - 1} | {'yes' if nan else 'no'} |")
+        reasons = ", ".join(f"{i['reason']}@{i['frame']}" for i in res.inits[1:]) or "–"
+        print(f"| {name} | {pre:.1f} | {e[sl].mean():.1f} | {e[30:].mean():.1f} | {ref[30:].mean():.1f} | "
+              f"{'–' if rec is None else rec} | {'–' if strict is None else strict} | {int(res.lost.sum())} | "
+              f"{int(res.clipped.sum())} | {len(res.inits) - 1} ({reasons}) | {'yes' if nan else 'no'} |")
+
+    print("\nSudden 90° turns at frame 30 (heading error up to the depth mirror, degrees, frames 40–59):\n")
+    print("| turn | error to the new heading | error to the old heading | re-inits (reasons) |")
+    print("|---|---:|---:|---|")
+    for (a, an), (b, bn) in (((front, "front"), (seq, "side")), ((seq, "side"), (front, "front"))):
+        masks = torch.cat([a.masks[:30], b.masks[30:]])
+        res = Tracker(model, settings).track(masks, torch.Generator().manual_seed(1))
+        h = res.heading[40:]
+        new = float(mirror_heading_error(h, b.heading[40:].to(h)).mean())
+        old = float(mirror_heading_error(h, a.heading[40:].to(h)).mean())
+        reasons = ", ".join(f"{i['reason']}@{i['frame']}" for i in res.inits[1:]) or "–"
+        print(f"| {an} → {bn} | {new:.1f} | {old:.1f} | {len(res.inits) - 1} ({reasons}) |")
+
+    # float32 vs float64 over 100 frames, same seed; and determinism
+    seq100 = render_sequence(model.skeleton, trial.motion.poses[:100], math.pi / 2, model.fps)
+    runs = {}
+    for dt in (torch.float64, torch.float32):
+        m = load_model(args.model, dtype=dt)
+        runs[dt] = Tracker(m, settings).track(seq100.masks, torch.Generator().manual_seed(1))
+    a, b = runs[torch.float64], runs[torch.float32]
+    d = (1000 * (a.joints - b.joints.to(a.joints)).norm(dim=-1).mean(-1)).numpy()
+    first = next((k for k in range(len(d)) if d[k] > 1.0), None)
+    print(f"\nfloat32 vs float64, 100 frames, same seed: joint difference mean {d.mean():.2f} mm, max {d.max():.2f} mm; "
+          f"first frame differing by > 1 mm: {first if first is not None else 'none'}; error float64 "
+          f"{errors(model, a, seq100.root_relative_camera).mean():.1f} mm, float32 "
+          f"{errors(model, b, seq100.root_relative_camera).mean():.1f} mm")
+    again = Tracker(model, settings).track(seq100.masks, torch.Generator().manual_seed(1))
+    same = all(torch.equal(getattr(a, k), getattr(again, k)) for k in ("base", "heading", "poses", "joints"))
+    print(f"determinism: the same seed twice gives bit-identical poses: {'yes' if same else 'no'}")
 
     # long run: the 60 frames looped, memory measured as it goes
     n = args.long_frames
-    masks = seq.masks[torch.arange(n) % seq.masks.shape[0]]
+    masks = Looped(seq.masks, n)
     rss = []
     trk = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=50)))
 
     def on_frame(t, d):
-        if t % max(n // 10, 1) == 0 or t == n - 1:
+        if t % 1000 == 0 or t == n - 1:
             rss.append((t, rss_mib()))
 
     res = trk.track(masks, torch.Generator().manual_seed(2), on_frame=on_frame)
-    print(f"\nlong run: {n} frames (the 60 looped), 50 particles, {res.fps:.1f} frames/s, NaN: "
+    print(f"\nlong run: {n} frames (the {T} looped), 50 particles, {res.fps:.1f} frames/s, NaN: "
           f"{'yes' if not torch.isfinite(res.joints).all() else 'no'}, re-inits {int(res.reinit.sum()) - 1}")
     print("| frame | RSS MiB |\n|---:|---:|")
     for t, r in rss:

@@ -319,7 +319,7 @@ class AR2Dynamics(_ResizeOnLoad):
         """
         mean = self.predict(x_prev, x_prev2)
         _check_generator(generator)
-        eps = torch.randn(mean.shape, generator=generator, device=generator.device, dtype=mean.dtype)
+        eps = torch.randn(mean.shape, generator=generator, device=generator.device, dtype=torch.float64).to(mean.dtype)
         # x_t = M1 x_{t−1} + M2 x_{t−2} + v_t,  v_t = L_Q ε               (paper eq. 6)
         return mean + eps.to(mean.device) @ self.noise_scale_tril.transpose(0, 1)
 

@@ -315,8 +315,9 @@ class MixturePrior(_ResizeOnLoad):
     # ---------------------------------------------------------------- sampling
     def _normals(self, n: int, generator: torch.Generator) -> torch.Tensor:
         gdev = generator.device
-        eps = torch.randn(n, self.dim, generator=generator, device=gdev, dtype=self.means.dtype)
-        return eps.to(self.means.device)
+        # drawn in float64 whatever the prior's dtype, so float32 and float64 runs see the same draws
+        eps = torch.randn(n, self.dim, generator=generator, device=gdev, dtype=torch.float64)
+        return eps.to(self.means.device, self.means.dtype)
 
     def sample(self, n: int, generator: torch.Generator) -> torch.Tensor:
         """``n`` draws from the mixture: a component by its weight, then its Gaussian.

@@ -6,9 +6,17 @@
    wins, and every sample's cost is recorded.
 2. Pose: take each Gaussian's minimum cost in the winning bin and normalise these to [0, 1] (lower
    cost → more weight: ``ω_i = (m_max − m_i) / (m_max − m_min)``, then ``ω / Σω``); draw
-   ``n_candidates`` samples from the re-weighted mixture (eq. 4) in the winning bin; score them; keep
+   ``n_candidates`` samples from the re-weighted mixture (eq. 4) in the winning bin (widened by
+   ``candidate_margin`` of a bin on each side — our addition, see below); score them; keep
    the ``shortlist`` with the lowest costs; the initial pose is their cost-weighted mean, weights
    ``exp(−(C − C_min)/λ)`` with λ set from the spread of all the costs of this procedure.
+
+Departure from the paper: with the candidates' headings confined to the winning bin, a person whose
+heading lies near a bin edge (a walker seen exactly from the side, at 90°, sits on the edge of the
+[45°, 90°) and [90°, 135°) bins) is initialised up to half a bin away from the truth, because the
+shortlist's mean lies inside the bin. Drawing the candidates' headings from the bin widened by
+``candidate_margin`` bins on each side lets the shortlist straddle the edge; ``candidate_margin = 0``
+is the paper's procedure.
 """
 from __future__ import annotations
 
@@ -35,6 +43,8 @@ class InitSettings:
         n_candidates: samples drawn from the re-weighted mixture in the winning bin.
         shortlist: n, the lowest-cost candidates averaged into the initial pose.
         temperature_scale: λ = this × the robust spread of the procedure's costs.
+        candidate_margin: the candidates' heading range is the winning bin widened by this fraction
+            of a bin on each side (0: the paper's procedure, the winning bin only).
     """
 
     n_bins: int = 8
@@ -42,6 +52,7 @@ class InitSettings:
     n_candidates: int = 120
     shortlist: int = 10
     temperature_scale: float = 0.25
+    candidate_margin: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("n_bins", "samples_per_gaussian", "n_candidates", "shortlist"):
@@ -52,6 +63,9 @@ class InitSettings:
             raise ConfigError(f"shortlist ({self.shortlist}) cannot exceed n_candidates ({self.n_candidates})")
         if not self.temperature_scale > 0:
             raise ConfigError(f"temperature_scale must be positive, got {self.temperature_scale}")
+        m = self.candidate_margin
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1:
+            raise ConfigError(f"candidate_margin must be in [0, 1], got {m!r}")
 
 
 @dataclass(frozen=True)
@@ -148,7 +162,7 @@ def auto_initialise(
     xs, hs, comp, bins = [], [], [], []
     for i in range(c):
         xi = prior.sample_component(i, s.n_bins * s.samples_per_gaussian, generator)  # (n_bins·N, p)
-        u = torch.rand(s.n_bins * s.samples_per_gaussian, generator=generator, dtype=dtype)
+        u = torch.rand(s.n_bins * s.samples_per_gaussian, generator=generator, dtype=torch.float64).to(dtype)
         b = torch.arange(s.n_bins).repeat_interleave(s.samples_per_gaussian)
         xs.append(xi)
         hs.append(edges[b] + u * width)
@@ -166,7 +180,9 @@ def auto_initialise(
     weights = normalise_costs_to_weights(g_costs)
     mix = prior.with_weights(weights.to(prior.weights.device, prior.weights.dtype))
     X2 = mix.sample(s.n_candidates, generator).cpu()
-    H2 = edges[win] + torch.rand(s.n_candidates, generator=generator, dtype=dtype) * width
+    # headings uniform in the winning bin widened by the margin on each side
+    lo = edges[win] - s.candidate_margin * width
+    H2 = lo + torch.rand(s.n_candidates, generator=generator, dtype=torch.float64).to(dtype) * (1 + 2 * s.candidate_margin) * width
     C2 = cost_fn(X2.to(prior.means.device), H2.to(prior.means.device)).detach().to("cpu", dtype)
     order = torch.argsort(C2)[: s.shortlist]
     lam = temperature_from_costs(torch.cat([C1, C2]), s.temperature_scale)

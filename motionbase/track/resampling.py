@@ -20,8 +20,9 @@ not sum to one; NaN entries count as ``−inf`` and a row without any finite wei
 Generator consumption (documented so that results can be reproduced exactly):
 
 * **one generator**: each call draws one block ``torch.rand(*batch, k)`` with ``k = 1``
-  (systematic) or ``k = N`` (stratified, multinomial, residual), on the generator's device in the
-  weights' dtype, rows in row-major order. Guaranteed: the same generator state gives the same
+  (systematic) or ``k = N`` (stratified, multinomial, residual), on the generator's device in
+  float64 (then cast to the weights' dtype, so float32 and float64 runs see the same numbers),
+  rows in row-major order. Guaranteed: the same generator state gives the same
   output, on every device. Not guaranteed: that a batch equals row-by-row calls that share one
   generator (how torch splits one block of random numbers across elements is its own business).
 * **one generator per row** (a sequence of ``prod(batch)`` generators, row-major over the batch
@@ -38,6 +39,10 @@ import math
 from typing import Callable, Sequence
 
 import torch
+
+#: Random numbers are drawn in this dtype and cast, so a run's random stream does not depend on the
+#: dtype it computes in (float32 and float64 trackers see the same draws).
+RANDOM_DTYPE = torch.float64
 from torch import nn
 
 from motionbase._validation import check_floating, check_tensor
@@ -148,8 +153,8 @@ def _draw(
     """
     batch = tuple(batch)
     if isinstance(generator, torch.Generator):
-        out = sampler((*batch, *shape), generator=generator, device=generator.device, dtype=like.dtype)
-        return out.to(like.device)
+        out = sampler((*batch, *shape), generator=generator, device=generator.device, dtype=RANDOM_DTYPE)
+        return out.to(like.device, like.dtype)
     if isinstance(generator, (str, bytes)) or not isinstance(generator, Sequence):
         raise DTypeError(
             "generator must be a torch.Generator or a sequence of torch.Generator (one per row; "
@@ -165,7 +170,7 @@ def _draw(
     for i, g in enumerate(generator):
         if not isinstance(g, torch.Generator):
             raise DTypeError(f"generator[{i}] must be a torch.Generator, got {type(g).__name__}")
-        draws.append(sampler(shape, generator=g, device=g.device, dtype=like.dtype).to(like.device))
+        draws.append(sampler(shape, generator=g, device=g.device, dtype=RANDOM_DTYPE).to(like.device, like.dtype))
     if not draws:
         return like.new_empty((*batch, *shape))
     return torch.stack(draws).reshape(*batch, *shape)
@@ -177,7 +182,9 @@ def _uniforms(generator: GeneratorArg, batch: torch.Size, k: int, like: torch.Te
     Shapes:
         -> (*batch, k)
     """
-    return _draw(torch.rand, generator, batch, (k,), like)
+    u = _draw(torch.rand, generator, batch, (k,), like)
+    # a float64 uniform just below 1 may round up to 1 in the weights' dtype: keep u in [0, 1)
+    return u.clamp_(max=1.0 - torch.finfo(like.dtype).eps / 2)
 
 
 def _weights(log_weights: torch.Tensor) -> torch.Tensor:

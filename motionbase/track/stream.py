@@ -87,7 +87,7 @@ class TrackStream:
             return m.base_to_amc(x, h, reference=previous)[0].detach().cpu().to(torch.float64)
 
     def write(self, frame: dict) -> None:
-        """Append one finished frame (keys: base, heading, cost, valid, lost, reinit)."""
+        """Append one finished frame (keys: base, heading, cost, valid, lost, reinit; optional clipped)."""
         rec = {
             "frame": len(self.records),
             "base": [float(v) for v in torch.as_tensor(frame["base"]).flatten().tolist()],
@@ -96,6 +96,7 @@ class TrackStream:
             "valid": bool(frame["valid"]),
             "lost": bool(frame["lost"]),
             "reinit": bool(frame["reinit"]),
+            "clipped": bool(frame.get("clipped", False)),
         }
         with open(self.path, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
@@ -145,6 +146,7 @@ class TrackStream:
             "valid": np.array([r["valid"] for r in self.records], dtype=bool),
             "lost": np.array([r["lost"] for r in self.records], dtype=bool),
             "reinit": np.array([r["reinit"] for r in self.records], dtype=bool),
+            "clipped": np.array([r.get("clipped", False) for r in self.records], dtype=bool),
         }
 
     def write_npz(self) -> Path:

@@ -5,7 +5,16 @@ For every frame the silhouette's contour points and shape contexts are the query
 RLS), weighted by ``log p(O | x) = −C / λ`` (λ set from the initialisation's costs) and resampled
 when their effective sample size drops. A blank frame (no usable silhouette) or a frame where even
 the best particle's cost is far above its running level marks the track lost; the filter keeps
-predicting without NaNs, and the initialisation runs again as soon as a silhouette is back.
+predicting without NaNs. When a silhouette is back after a gap, the predicted particles are
+weighed against it first and the initialisation runs again only if they lost the person (their best
+cost far above the running level). A single frame far above the level is an outlier (an occluder, a
+bad mask) and is predicted through; ``lost_patience`` such frames in a row re-initialise. Every
+``propose_every`` frames the initialisation also runs as a proposal and takes over when it fits
+clearly better (a sudden turn that raised the cost too little to be flagged).
+
+A silhouette whose outline runs along the image border (the person partly out of the frame) is
+*clipped*: its shape contexts describe a cut body, so by default it is treated like a blank frame
+(predicted through, flagged) rather than matched or used to initialise.
 """
 from __future__ import annotations
 
@@ -17,6 +26,7 @@ from typing import Callable, Optional
 import torch
 
 from motionbase.body.pose import unwrap_angles
+from motionbase.errors import ConfigError
 from motionbase.render.camera import upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
@@ -27,6 +37,9 @@ __all__ = ["TrackerSettings", "TrackResult", "Tracker", "root_relative_joints", 
 
 #: Smoothing of the running cost level (exponential moving average weight of a new frame).
 COST_LEVEL_RATE = 0.1
+#: A silhouette is clipped when at least this many of its contour points lie within
+#: ``TrackerSettings.border`` pixels of the image border.
+CLIPPED_MIN_POINTS = 2
 
 
 def root_relative_joints(model, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,14 +79,51 @@ class TrackerSettings:
         init: automatic-initialisation settings (paper Sec. 5.1).
         likelihood: rendering and matching settings.
         lost_factor: a frame is lost when the best particle's cost exceeds this × the running level.
+        lost_patience: frames lost in a row (on their cost) before the initialisation runs again; a
+            lost frame in between is predicted through, not weighed.
         min_area: smallest silhouette area (pixels²) treated as a person.
+        skip_clipped: treat silhouettes that touch the image border as blank frames.
+        border: distance (pixels) from the border within which a contour point counts as touching it.
+        max_gap: after more than this many blank (or clipped) frames in a row the returning
+            silhouette is re-initialised at once; after a shorter gap the predicted particles are
+            weighed first and re-initialise only if they lost the person.
+        propose_every: every this many frames (0: never) the initialisation also runs on a tracked
+            frame as a proposal, and replaces the track when its cost is below ``propose_ratio`` ×
+            the estimate's (a sudden turn, or a track that settled on a wrong heading, whose cost
+            rose too slowly to be flagged lost).
+        propose_ratio: how much better (cost ratio) a proposal must be to replace the track.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
     init: InitSettings = field(default_factory=InitSettings)
     likelihood: LikelihoodSettings = field(default_factory=LikelihoodSettings)
     lost_factor: float = 2.0
+    lost_patience: int = 2
     min_area: float = 50.0
+    skip_clipped: bool = True
+    border: float = 1.0
+    max_gap: int = 15
+    propose_every: int = 10
+    propose_ratio: float = 0.75
+
+    def __post_init__(self) -> None:
+        for name in ("lost_factor", "min_area", "border"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"TrackerSettings.{name} must be a finite number >= 0, got {v!r}")
+        if self.lost_factor <= 1:
+            raise ConfigError(f"TrackerSettings.lost_factor must be > 1, got {self.lost_factor!r}")
+        if isinstance(self.lost_patience, bool) or not isinstance(self.lost_patience, int) or self.lost_patience < 1:
+            raise ConfigError(f"TrackerSettings.lost_patience must be an int >= 1, got {self.lost_patience!r}")
+        for name in ("max_gap", "propose_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ConfigError(f"TrackerSettings.{name} must be an int >= 0, got {v!r}")
+        r = self.propose_ratio
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r <= 1:
+            raise ConfigError(f"TrackerSettings.propose_ratio must be in (0, 1], got {r!r}")
+        if not isinstance(self.skip_clipped, bool):
+            raise ConfigError(f"TrackerSettings.skip_clipped must be a bool, got {self.skip_clipped!r}")
 
 
 @dataclass(frozen=True)
@@ -89,8 +139,9 @@ class TrackResult:
         cost: (T,) matching cost of the estimate (NaN on blank frames).
         best_cost: (T,) the lowest particle cost of the frame (NaN on blank frames).
         ess: (T,) effective sample size after weighting.
-        valid: (T,) frame had a usable silhouette.
-        lost: (T,) frame flagged lost (blank, or cost far above its running level).
+        valid: (T,) frame had a usable silhouette (not blank, not clipped when clipped ones are skipped).
+        lost: (T,) frame flagged lost (blank, clipped, or cost far above its running level).
+        clipped: (T,) the silhouette touched the image border.
         reinit: (T,) the initialisation ran at this frame.
         temperature: λ of the likelihood (of the last initialisation).
         seconds: wall-clock time of the tracking loop.
@@ -107,6 +158,7 @@ class TrackResult:
     valid: torch.Tensor
     lost: torch.Tensor
     reinit: torch.Tensor
+    clipped: torch.Tensor
     temperature: float
     seconds: float
     inits: list = field(default_factory=list, repr=False)
@@ -144,6 +196,18 @@ class Tracker:
         except EmptySilhouetteError:
             return None
 
+    def is_clipped(self, query: Query, image_size: tuple[int, int]) -> bool:
+        """Whether the silhouette's outline runs along the image border (person partly out of view).
+
+        Shapes:
+            query.points: (r, 2) pixel (x, y); image_size: (H, W).
+        """
+        H, W = image_size
+        x, y = query.points[:, 0], query.points[:, 1]
+        b = self.settings.border
+        near = (x <= b) | (y <= b) | (x >= W - 1 - b) | (y >= H - 1 - b)
+        return int(near.sum()) >= CLIPPED_MIN_POINTS
+
     def initialise(self, query: Query, generator: torch.Generator) -> InitResult:
         """Paper Sec. 5.1 on one frame."""
         return auto_initialise(
@@ -175,43 +239,56 @@ class Tracker:
         dtype, device = model.dtype, model.device
         T = len(masks)
         p = model.n_components
-        out = {k: [] for k in ("base", "heading", "cost", "best_cost", "ess", "valid", "lost", "reinit")}
+        out = {k: [] for k in ("base", "heading", "cost", "best_cost", "ess", "valid", "lost", "reinit", "clipped")}
         state = None
         lam = None
         level = None
-        need_init = True
+        need_init = True  # no track yet, or the last frame lost it on its cost
+        gap = 0  # blank or clipped frames in a row
+        n_lost = 0  # frames in a row lost on their cost
         inits = []
         last_x = torch.zeros(p, dtype=dtype, device=device)
         last_h = torch.zeros((), dtype=dtype, device=device)
+        blank_loglik = lambda x, h: torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device)  # noqa: E731
+
+        def adopt(init: InitResult, t: int, reason: str) -> None:
+            """Start the filter (again) from an initialisation."""
+            nonlocal state, lam, level, need_init, reinit, n_lost, last_x, last_h, cost, best, ess
+            inits.append({"frame": t, "reason": reason, "bin": init.bin, "cost": float(init.cost),
+                          "temperature": init.temperature, "evaluations": init.n_evaluations})
+            lam = init.temperature
+            x0, h0 = init.x.to(device, dtype), init.heading.to(device, dtype)
+            state = pf.init(x0.unsqueeze(0), h0.reshape(1), generator=g)
+            level = float(init.cost)
+            need_init, reinit, n_lost = False, True, 0
+            last_x, last_h = x0, h0
+            cost, best = float(init.cost), float(init.shortlist_cost.min())
+            ess = float(pf.settings.n_particles)
+
+        cost = best = ess = float("nan")
+        reinit = False
         t0 = time.perf_counter()
         for t in tqdm(range(T), desc="track", unit="frame", disable=not progress, leave=False):
-            q = self.query(masks[t])
+            mask = masks[t]
+            q = self.query(mask)
+            clipped = q is not None and self.is_clipped(q, tuple(mask.shape[-2:]))
+            usable = q is not None and not (clipped and self.settings.skip_clipped)
             reinit = False
-            if q is None:
-                # blank frame: predict only (an all −inf likelihood keeps the prior weights), flag it
+            if not usable:
+                # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
                 lost, cost, best = True, float("nan"), float("nan")
                 if state is not None:
-                    step = pf.step(state, lambda x, h: torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device), g)
+                    step = pf.step(state, blank_loglik, g)
                     state = step.state
                     last_x, last_h = step.mean[0], step.heading_mean[0]
                     ess = float(step.ess[0])
                 else:
                     ess = float("nan")
-                need_init = True
+                gap += 1
             else:
-                if need_init:
+                if need_init or gap > self.settings.max_gap:
                     init = self.initialise(q, g)
-                    inits.append({"frame": t, "bin": init.bin, "cost": float(init.cost), "temperature": init.temperature,
-                                  "evaluations": init.n_evaluations})
-                    lam = init.temperature
-                    state = pf.init(init.x.to(device, dtype).unsqueeze(0), init.heading.to(device, dtype).reshape(1),
-                                    generator=g)
-                    level = float(init.cost)
-                    need_init, reinit = False, True
-                    last_x, last_h = init.x.to(device, dtype), init.heading.to(device, dtype)
-                    cost = float(init.cost)
-                    best = float(init.shortlist_cost.min())
-                    ess = float(pf.settings.n_particles)
+                    adopt(init, t, "lost" if inits else "start")
                     lost = False
                 else:
                     costs_holder = {}
@@ -222,27 +299,39 @@ class Tracker:
                         return lk.log_likelihood(c, lam).unsqueeze(0)
 
                     step = pf.step(state, loglik, g)
-                    state = step.state
-                    last_x, last_h = step.mean[0], step.heading_mean[0]
                     best = float(costs_holder["c"].min())
-                    cost = float(lk.cost(last_x.unsqueeze(0), last_h.reshape(1), q)[0])
-                    ess = float(step.ess[0])
                     lost = bool(best > self.settings.lost_factor * level)
                     if lost:
-                        need_init = True
-                    else:
+                        # an outlier frame (occlusion, a bad mask, or the track lost): predict
+                        # through it instead of weighing; re-initialise after lost_patience in a row
+                        step = pf.step(state, blank_loglik, g)
+                        n_lost += 1
+                        need_init = n_lost >= self.settings.lost_patience
+                    state = step.state
+                    last_x, last_h = step.mean[0], step.heading_mean[0]
+                    cost = float(lk.cost(last_x.unsqueeze(0), last_h.reshape(1), q)[0])
+                    ess = float(step.ess[0])
+                    if not lost:
+                        n_lost = 0
                         level = (1 - COST_LEVEL_RATE) * level + COST_LEVEL_RATE * best
+                        every = self.settings.propose_every
+                        if every and t - inits[-1]["frame"] >= every and (t - inits[-1]["frame"]) % every == 0:
+                            proposal = self.initialise(q, g)
+                            if float(proposal.cost) < self.settings.propose_ratio * cost:
+                                adopt(proposal, t, "proposal")
+                gap = 0
             out["base"].append(last_x.detach().clone())
             out["heading"].append(last_h.detach().clone())
             out["cost"].append(cost)
             out["best_cost"].append(best)
             out["ess"].append(ess)
-            out["valid"].append(q is not None)
+            out["valid"].append(usable)
             out["lost"].append(lost)
             out["reinit"].append(reinit)
+            out["clipped"].append(clipped)
             if on_frame is not None:
-                on_frame(t, {"base": last_x, "heading": last_h, "cost": cost, "valid": q is not None, "lost": lost,
-                             "reinit": reinit})
+                on_frame(t, {"base": last_x, "heading": last_h, "cost": cost, "valid": usable, "lost": lost,
+                             "reinit": reinit, "clipped": clipped})
         seconds = time.perf_counter() - t0
         return self._result(out, lam, seconds, inits)
 
@@ -259,7 +348,7 @@ class Tracker:
         return TrackResult(
             base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
             cost=f("cost"), best_cost=f("best_cost"), ess=f("ess"), valid=f("valid", torch.bool),
-            lost=f("lost", torch.bool), reinit=f("reinit", torch.bool),
+            lost=f("lost", torch.bool), reinit=f("reinit", torch.bool), clipped=f("clipped", torch.bool),
             temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=inits,
         )
 

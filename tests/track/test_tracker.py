@@ -59,18 +59,6 @@ def test_joints_follow_the_poses(tracked, walk_model):
     torch.testing.assert_close(tracked.joints_world, j, atol=1e-9, rtol=0)
 
 
-def test_blank_frames_flagged_then_reinitialised(walk_model, side_walk):
-    masks = side_walk.masks[:20].clone()
-    masks[8:12] = False
-    res = _tracker(walk_model, 40).track(masks, torch.Generator().manual_seed(1))
-    assert res.valid.tolist() == [True] * 8 + [False] * 4 + [True] * 8
-    assert res.lost[8:12].all()
-    assert res.reinit[0] and res.reinit[12] and int(res.reinit.sum()) >= 2
-    for t in (res.base, res.heading, res.poses, res.joints):
-        assert torch.isfinite(t).all()
-    assert torch.isnan(res.cost[8:12]).all() and torch.isfinite(res.cost[12:]).all()
-
-
 def test_same_seed_same_track(walk_model, side_walk):
     a = _tracker(walk_model, 30).track(side_walk.masks[:6], torch.Generator().manual_seed(3))
     b = _tracker(walk_model, 30).track(side_walk.masks[:6], torch.Generator().manual_seed(3))

@@ -1,0 +1,202 @@
+"""Fault scenarios on rendered held-out walks (issue: robustness): blank frames, a person leaving and
+re-entering the frame, a sudden 90° turn, float32 vs float64, and determinism.
+
+Errors are the depth-ambiguous MPJPE: a silhouette cannot tell a pose from its reflection through
+the image plane (DESIGN §6), so a track that settles on the reflected pose has not lost the person.
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from motionbase.errors import ConfigError
+from motionbase.model import load_model
+from motionbase.eval.metrics import EVAL_JOINTS, depth_ambiguous_mpjpe, left_right_swap
+from motionbase.track.particle_filter import FilterSettings
+from motionbase.track.tracker import Tracker, TrackerSettings
+from motionbase.vision.synthetic import render_sequence
+
+N_FRAMES = 40
+SIZE = (200, 200)
+PARTICLES = 40
+SEED = 1
+
+
+@pytest.fixture(scope="module")
+def side(walk_model, heldout_walk):
+    return render_sequence(walk_model.skeleton, heldout_walk.motion.poses[:N_FRAMES], math.pi / 2, 25, image_size=SIZE)
+
+
+@pytest.fixture(scope="module")
+def front(walk_model, heldout_walk):
+    return render_sequence(walk_model.skeleton, heldout_walk.motion.poses[:N_FRAMES], 0.0, 25, image_size=SIZE)
+
+
+def _tracker(model, n=PARTICLES, **kw):
+    return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=n), **kw))
+
+
+def _errors(model, res, gt):
+    idx = model.skeleton.joint_index(EVAL_JOINTS)
+    swap = left_right_swap([model.skeleton.joint_names[i] for i in idx])
+    return 1000 * depth_ambiguous_mpjpe(res.joints[:, idx], gt[:, idx].to(res.joints), swap)
+
+
+def _mirror_heading_error(h, g):
+    """Heading error up to the depth mirror π − h, degrees."""
+    d = lambda a: torch.remainder(a + math.pi, 2 * math.pi) - math.pi  # noqa: E731
+    return torch.rad2deg(torch.minimum(d(h - g).abs(), d(h - (math.pi - g)).abs()))
+
+
+def _shift(mask: torch.Tensor, dx: int) -> torch.Tensor:
+    """The mask moved ``dx`` pixels right (negative: left), empty where it came from."""
+    out = torch.zeros_like(mask)
+    W = mask.shape[-1]
+    if abs(dx) >= W:
+        return out
+    if dx >= 0:
+        out[:, dx:] = mask[:, : W - dx]
+    else:
+        out[:, : W + dx] = mask[:, -dx:]
+    return out
+
+
+def _cut_by_border(mask: torch.Tensor, fraction: float, side: str = "right") -> torch.Tensor:
+    """The mask moved so that the image's ``side`` border cuts off ``fraction`` of the body's width."""
+    cols = mask.any(0).nonzero().flatten()
+    lo, hi = int(cols.min()), int(cols.max())
+    if side == "right":
+        return _shift(mask, mask.shape[-1] - 1 - hi + round(fraction * (hi - lo)))
+    return _shift(mask, -lo - round(fraction * (hi - lo)))
+
+
+def _frames_to_recover(err: torch.Tensor, ref: torch.Tensor, start: int, factor: float = 1.5) -> int | None:
+    """Frames after ``start`` until the error (3-frame mean) is within ``factor`` × the fault-free
+    run's error on the same frames: the sequence's own difficulty varies along it (16_32 is harder
+    around frames 20–40 for every filter setting), so the fault-free run is the reference."""
+    for k in range(start, err.shape[0] - 2):
+        if float(err[k : k + 3].mean()) <= factor * float(ref[k : k + 3].mean()):
+            return k - start
+    return None
+
+
+@pytest.fixture(scope="module")
+def clean_errors(walk_model, side):
+    res = _tracker(walk_model).track(side.masks, torch.Generator().manual_seed(SEED))
+    return _errors(walk_model, res, side.root_relative_camera)
+
+
+def test_short_blank_gap_is_predicted_through_and_recovers(walk_model, side, clean_errors):
+    masks = side.masks.clone()
+    masks[12:20] = False  # 8 frames occluded
+    res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(SEED))
+    assert res.valid.tolist() == [True] * 12 + [False] * 8 + [True] * 20
+    assert res.lost[12:20].all() and not res.clipped.any()
+    assert not res.reinit[1:22].any()  # the prediction kept the person
+    assert [i["reason"] for i in res.inits if i["reason"] != "proposal"] == ["start"]
+    for t in (res.base, res.heading, res.poses, res.joints):
+        assert torch.isfinite(t).all()
+    assert torch.isnan(res.cost[12:20]).all() and torch.isfinite(res.cost[20:]).all()
+    err = _errors(walk_model, res, side.root_relative_camera)
+    torch.testing.assert_close(err[:12], clean_errors[:12])  # identical until the fault
+    rec = _frames_to_recover(err, clean_errors, 20)
+    print(f"recovered after {rec} frames; after the gap {float(err[20:].mean()):.1f} mm, "
+          f"fault-free {float(clean_errors[20:].mean()):.1f} mm")
+    assert rec is not None and rec <= 15
+
+
+def test_a_long_gap_reinitialises_when_the_silhouette_returns(walk_model, side):
+    masks = side.masks[:20].clone()
+    masks[8:12] = False
+    res = _tracker(walk_model, 30, max_gap=2).track(masks, torch.Generator().manual_seed(1))
+    assert res.reinit.nonzero().flatten().tolist() == [0, 12]
+    assert res.lost[8:12].all() and torch.isfinite(res.joints).all()
+
+
+def test_leaving_and_reentering_the_frame(walk_model, side, clean_errors):
+    """The person walks out of the right edge, is gone, and comes back in from the left."""
+    masks = side.masks.clone()
+    for k, t in enumerate(range(10, 14)):  # leaving: the right border cuts 20 %, 40 %, 60 %, 80 % of the body
+        masks[t] = _cut_by_border(masks[t], 0.2 * (k + 1), "right")
+    masks[14:18] = False  # gone
+    for k, t in enumerate(range(18, 22)):  # re-entering from the left: 80 %, 60 %, 40 %, 20 % cut off
+        masks[t] = _cut_by_border(masks[t], 0.8 - 0.2 * k, "left")
+    res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(SEED))
+    clipped = res.clipped.nonzero().flatten().tolist()
+    # every frame with a cut body is flagged clipped, and none is used to match or initialise
+    assert set(clipped) >= {10, 11, 12, 19, 20, 21}
+    assert not res.valid[clipped].any() and res.lost[clipped].all()
+    assert not res.reinit[1:22].any()
+    assert [i["reason"] for i in res.inits if i["reason"] != "proposal"] == ["start"]
+    assert torch.isfinite(res.joints).all()
+    err = _errors(walk_model, res, side.root_relative_camera)
+    back = max(t for t in range(N_FRAMES) if not bool(res.valid[t])) + 1
+    rec = _frames_to_recover(err, clean_errors, back)
+    print(f"back at {back}: recovered after {rec} frames; afterwards {float(err[back:].mean()):.1f} mm, "
+          f"fault-free {float(clean_errors[back:].mean()):.1f} mm")
+    assert rec is not None and rec <= 15
+
+
+def test_clipped_silhouettes_are_used_when_asked(walk_model, side):
+    masks = side.masks[:6].clone()
+    masks[3] = _cut_by_border(masks[3], 0.5)
+    skip = _tracker(walk_model, 20).track(masks, torch.Generator().manual_seed(0))
+    use = _tracker(walk_model, 20, skip_clipped=False).track(masks, torch.Generator().manual_seed(0))
+    assert skip.clipped[3] and use.clipped[3] and skip.clipped.sum() == 1
+    assert not skip.valid[3] and use.valid[3] and math.isfinite(float(use.cost[3]))
+
+
+@pytest.mark.parametrize("first, then", [("front", "side"), ("side", "front")])
+def test_a_sudden_90_degree_turn_is_followed(walk_model, front, side, first, then):
+    """One view for 15 frames, then a yaw 90° away. Side → front is flagged lost at once; front →
+    side fits well enough not to be, and the periodic initialisation proposal catches it. Headings
+    are compared up to the depth mirror π − h, and a frontal view pins the heading only to about
+    ±30° (its silhouette barely changes with small turns)."""
+    views = {"front": front, "side": side}
+    a, b = views[first], views[then]
+    masks = torch.cat([a.masks[:15], b.masks[15:]])
+    res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(3))
+    h = res.heading[25:]
+    to_new = float(_mirror_heading_error(h, b.heading[25:].to(h)).mean())
+    to_old = float(_mirror_heading_error(h, a.heading[25:].to(h)).mean())
+    print(f"{first} → {then}: heading error {to_new:.1f} deg to the new heading, {to_old:.1f} to the old; "
+          f"inits {res.inits}")
+    assert to_new < 45.0 and to_new < to_old
+    assert int(res.reinit[15:].sum()) >= 1 and torch.isfinite(res.joints).all()
+
+
+def test_float32_and_float64_trackers_agree(walk_model, walk_model_path, side):
+    """Random draws are made in float64 whatever the dtype, so both dtypes follow the same path."""
+    T = 25
+    a = _tracker(walk_model, 30).track(side.masks[:T], torch.Generator().manual_seed(5))
+    m32 = load_model(walk_model_path, dtype=torch.float32)
+    b = _tracker(m32, 30).track(side.masks[:T], torch.Generator().manual_seed(5))
+    diff = 1000 * (a.joints - b.joints.to(a.joints)).norm(dim=-1).mean(-1)
+    print(f"float32 vs float64: mean {float(diff.mean()):.3f} mm, max {float(diff.max()):.3f} mm")
+    assert float(diff.max()) < 1.0
+    assert float((a.heading - b.heading.to(a.heading)).abs().max()) < 1e-3
+
+
+def test_same_seed_bit_identical_over_a_fault(walk_model, side):
+    masks = side.masks[:16].clone()
+    masks[6:9] = False
+    runs = [_tracker(walk_model, 20).track(masks, torch.Generator().manual_seed(7)) for _ in range(2)]
+    for name in ("base", "heading", "poses", "joints", "cost", "ess"):
+        assert torch.equal(getattr(runs[0], name).nan_to_num(), getattr(runs[1], name).nan_to_num()), name
+
+
+@pytest.mark.parametrize("kw, msg", [
+    ({"lost_factor": 1.0}, "lost_factor must be > 1"),
+    ({"min_area": -1.0}, "min_area must be a finite number >= 0"),
+    ({"border": float("nan")}, "border must be a finite number"),
+    ({"max_gap": 1.5}, "max_gap must be an int >= 0"),
+    ({"lost_patience": 0}, "lost_patience must be an int >= 1"),
+    ({"propose_every": -1}, "propose_every must be an int >= 0"),
+    ({"propose_ratio": 1.5}, "propose_ratio must be in"),
+    ({"skip_clipped": "yes"}, "skip_clipped must be a bool"),
+])
+def test_bad_tracker_settings(kw, msg):
+    with pytest.raises(ConfigError, match=msg):
+        TrackerSettings(**kw)
