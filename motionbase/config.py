@@ -1,12 +1,16 @@
 """Typed YAML configuration: dataclass schemas, strict loading and ``key=value`` overrides.
 
-Unknown keys and values of the wrong type are a :class:`~motionbase.errors.ConfigError` that names
-the key and the file. CMU trial names such as ``07_01`` stay strings: the YAML loader used here does
-not read digits with underscores as (octal) integers, as YAML 1.1 would.
+Unknown keys, values of the wrong type and values out of range (a negative count, a NaN or infinite
+rate, an integer beyond 64 bits) are a :class:`~motionbase.errors.ConfigError` that names the key
+and the file; so are a file that is not UTF-8, not YAML or nested too deeply for the parser.
+
+CMU trial names such as ``07_01`` stay strings: the YAML loader used here does not read digits with
+underscores as (octal) integers, as YAML 1.1 would.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import types
 import typing
@@ -16,7 +20,7 @@ from typing import Any, Optional, Sequence
 
 import yaml
 
-from motionbase.errors import ConfigError
+from motionbase.errors import ConfigError, MotionbaseError
 
 __all__ = [
     "DataConfig",
@@ -33,6 +37,14 @@ __all__ = [
     "TrialSpec",
     "parse_trial_spec",
 ]
+
+
+#: Integers in a config must fit in 64 bits (torch and numpy hold them as int64).
+INT_MIN = -(2**63)
+INT_MAX = 2**63 - 1
+#: Highest ``model.fps``: above the 120 fps of the CMU data (and any camera's rate) there is nothing
+#: to learn, and a typo such as 25000 would resample every trial to millions of frames.
+MAX_MODEL_FPS = 1000.0
 
 
 class _Loader(yaml.SafeLoader):
@@ -59,6 +71,10 @@ def yaml_load(text: str, source: str = "<string>") -> Any:
         mark = getattr(e, "problem_mark", None)
         where = f"{source}:{mark.line + 1}" if mark is not None else source
         raise ConfigError(f"{where}: invalid YAML ({getattr(e, 'problem', None) or e})") from None
+    except RecursionError:  # PyYAML composes nested collections recursively
+        raise ConfigError(f"{source}: invalid YAML (collections nested too deeply)") from None
+    except ValueError as e:  # e.g. an integer with more digits than int() accepts
+        raise ConfigError(f"{source}: invalid YAML value ({e})") from None
 
 
 # ------------------------------------------------------------------------------------------ schema
@@ -187,10 +203,19 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
             return value
     elif tp is int:
         if isinstance(value, int) and not isinstance(value, bool):
+            if not INT_MIN <= value <= INT_MAX:
+                raise ConfigError(f"{source}: {key} must be an integer that fits in 64 bits, got one of "
+                                  f"{value.bit_length()} bits")
             return value
     elif tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
+        if isinstance(value, float):
+            return value
+        if isinstance(value, int) and not isinstance(value, bool):
+            try:
+                return float(value)
+            except OverflowError:
+                raise ConfigError(f"{source}: {key} must be {_type_name(tp)}, got an integer too large for a "
+                                  f"float ({value.bit_length()} bits)") from None
     elif tp is str:
         if isinstance(value, str):
             return value
@@ -226,31 +251,55 @@ def config_to_dict(cfg: Any) -> dict:
 
 
 def _validate(cfg: TrainConfig, source: str) -> None:
+    def positive_finite(value: float, key: str) -> None:
+        if not (value > 0 and math.isfinite(value)):
+            raise ConfigError(f"{source}: {key} must be a positive, finite number, got {value}")
+
+    def at_least(value: int, low: int, key: str) -> None:
+        if value < low:
+            raise ConfigError(f"{source}: {key} must be at least {low}, got {value}")
+
     m = cfg.model
     if m.state not in ("canonical", "raw"):
         raise ConfigError(f"{source}: model.state must be 'canonical' or 'raw', got {m.state!r}")
     if m.n_components is None and m.variance is None:
         raise ConfigError(f"{source}: give model.n_components or model.variance")
-    if m.n_components is not None and m.n_components < 1:
-        raise ConfigError(f"{source}: model.n_components must be at least 1, got {m.n_components}")
+    if m.n_components is not None:
+        at_least(m.n_components, 1, "model.n_components")
     if m.variance is not None and not 0 < m.variance <= 1:
         raise ConfigError(f"{source}: model.variance must be a fraction in (0, 1], got {m.variance}")
-    if m.n_clusters < 1:
-        raise ConfigError(f"{source}: model.n_clusters must be at least 1, got {m.n_clusters}")
-    if not m.fps > 0:
-        raise ConfigError(f"{source}: model.fps must be positive, got {m.fps}")
+    at_least(m.n_clusters, 1, "model.n_clusters")
+    at_least(m.kmeans_restarts, 1, "model.kmeans_restarts")
+    if not (m.prior_reg >= 0 and math.isfinite(m.prior_reg)):
+        raise ConfigError(f"{source}: model.prior_reg must be a finite number >= 0, got {m.prior_reg}")
+    at_least(m.em_iterations, 0, "model.em_iterations")
+    positive_finite(m.fps, "model.fps")
+    if m.fps > MAX_MODEL_FPS:
+        raise ConfigError(f"{source}: model.fps must be at most {MAX_MODEL_FPS:g} (the tracking frame rate), "
+                          f"got {m.fps}")
     if not 0 <= cfg.data.heldout_fraction < 1:
         raise ConfigError(f"{source}: data.heldout_fraction must be in [0, 1), got {cfg.data.heldout_fraction}")
     if not cfg.data.trials:
         raise ConfigError(f"{source}: data.trials is empty: name at least one trial (e.g. 16_15)")
     for t in cfg.data.trials:
         parse_trial_spec(t, source)
-    if not 0 < cfg.dynamics.forgetting <= 1:
-        raise ConfigError(f"{source}: dynamics.forgetting must be in (0, 1], got {cfg.dynamics.forgetting}")
-    if cfg.dynamics.horizon < 1:
-        raise ConfigError(f"{source}: dynamics.horizon must be at least 1, got {cfg.dynamics.horizon}")
-    if not cfg.body.build > 0 or not cfg.body.height_scale > 0:
-        raise ConfigError(f"{source}: body.build and body.height_scale must be positive")
+    d = cfg.dynamics
+    if not 0 < d.forgetting <= 1:
+        raise ConfigError(f"{source}: dynamics.forgetting must be in (0, 1], got {d.forgetting}")
+    at_least(d.horizon, 1, "dynamics.horizon")
+    at_least(d.steps, 0, "dynamics.steps")
+    positive_finite(d.lr, "dynamics.lr")
+    sk = cfg.body.skeleton
+    if sk is not None and not sk.lower().endswith(".asf"):
+        from motionbase.mocap.cmu import parse_subject
+
+        try:
+            parse_subject(sk)
+        except MotionbaseError as e:
+            raise ConfigError(f"{source}: body.skeleton must be a CMU subject such as 16 or a path to an .asf "
+                              f"file, got {sk!r} ({e})") from None
+    positive_finite(cfg.body.height_scale, "body.height_scale")
+    positive_finite(cfg.body.build, "body.build")
 
 
 # ------------------------------------------------------------------------------------------ trials
@@ -270,8 +319,8 @@ class TrialSpec:
         return (self.path or self.name) + rng
 
 
-_RANGE = re.compile(r"^(?P<body>.+?)\[(?P<start>-?\d*):(?P<stop>-?\d*)\]$")
-_CMU = re.compile(r"^\d{2,3}_\d{2}$")
+_RANGE = re.compile(r"^(?P<body>.+?)\[(?P<start>-?[0-9]*):(?P<stop>-?[0-9]*)\]$")
+_CMU = re.compile(r"^[0-9]{2,3}_[0-9]{2}$")
 
 
 def parse_trial_spec(text: str, source: str = "<config>") -> TrialSpec:
@@ -281,8 +330,11 @@ def parse_trial_spec(text: str, source: str = "<config>") -> TrialSpec:
     m = _RANGE.match(s)
     if m:
         s = m["body"]
-        start = int(m["start"]) if m["start"] else None
-        stop = int(m["stop"]) if m["stop"] else None
+        try:
+            start = int(m["start"]) if m["start"] else None
+            stop = int(m["stop"]) if m["stop"] else None
+        except ValueError:  # more digits than int() accepts
+            raise ConfigError(f"{source}: trial {text[:60]!r}…: the frame range has too many digits") from None
     elif "[" in s or "]" in s:
         raise ConfigError(f"{source}: trial {text!r}: a frame range is written [start:stop], e.g. 09_10[4:]")
     if _CMU.match(s):
@@ -321,13 +373,20 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> TrainConfig:
     """Read a YAML config, apply ``key=value`` overrides and validate it.
 
     Raises:
-        ConfigError: missing file, invalid YAML, unknown key, wrong type or invalid value; the
-            message names the key and the file.
+        ConfigError: missing or unreadable file, text that is not UTF-8, invalid YAML, unknown key,
+            wrong type or invalid value; the message names the file (and the key or line).
     """
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config file not found: {p}")
-    data = yaml_load(p.read_text(encoding="utf-8"), str(p))
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        line = e.object[: e.start].count(b"\n") + 1
+        raise ConfigError(f"{p}:{line}: not UTF-8 text (byte 0x{e.object[e.start]:02x})") from None
+    except OSError as e:  # no permission, an I/O error
+        raise ConfigError(f"cannot read config file {p}: {e.strerror or e}") from None
+    data = yaml_load(text, str(p))
     if data is None:
         data = {}
     if not isinstance(data, dict):

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import io
+import math
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -208,7 +209,7 @@ def _read_payload(p: Path) -> dict[str, Any]:
     if not p.is_file():
         raise CheckpointError(f"checkpoint not found: {p}")
     try:
-        payload = torch.load(p, map_location="cpu", weights_only=False)
+        payload = torch.load(p, map_location="cpu", weights_only=True)  # no code runs from a pickle
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, io.UnsupportedOperation) as e:
         raise CheckpointError(f"{p}: not a readable motionbase checkpoint (corrupted or truncated: {e})") from None
     except Exception as e:  # unpickling garbage can raise nearly anything
@@ -221,6 +222,39 @@ def _read_payload(p: Path) -> dict[str, Any]:
             f"(expects version {CHECKPOINT_VERSION}); retrain the model with train.py"
         )
     return payload
+
+
+def _check_contents(p: Path, sd: dict, payload: dict, n_channels: int) -> None:
+    """Shapes and values of a checkpoint's tensors, before any module is built from them.
+
+    The modules take their sizes from the state dict, so without this a checkpoint with a tensor of
+    the wrong shape, or NaN in it, would load and fail later far from the file.
+    """
+    fps = payload.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
+        raise CheckpointError(f"{p}: fps must be a finite number > 0, got {fps!r}")
+    for name in ("n_components", "n_clusters"):
+        v = payload.get(name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise CheckpointError(f"{p}: {name} must be an int >= 1, got {v!r}")
+    for k, v in sd.items():
+        if not isinstance(v, torch.Tensor):
+            raise CheckpointError(f"{p}: state_dict[{k!r}] is a {type(v).__name__}, not a tensor")
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise CheckpointError(f"{p}: state_dict[{k!r}] contains NaN or infinite values")
+    pd, c = payload["n_components"], payload["n_clusters"]
+    D = sd["base.mean"].shape[0] if isinstance(sd.get("base.mean"), torch.Tensor) and sd["base.mean"].ndim == 1 else None
+    expected = {
+        "key_frames": (c, pd), "key_frame_poses": (c, n_channels), "base.mean": (D,), "base.basis": (pd, D),
+        "base.explained_variance": (D,), "base.explained_variance_ratio": (D,), "prior.weights": (c,),
+        "prior.means": (c, pd), "prior.covariances": (c, pd, pd),
+    }
+    for k, shape in expected.items():
+        if k not in sd:
+            raise CheckpointError(f"{p}: state_dict has no {k!r}")
+        if D is None or tuple(sd[k].shape) != shape:
+            raise CheckpointError(f"{p}: state_dict[{k!r}] has shape {tuple(sd[k].shape)}, expected {shape} "
+                                  f"(p={pd}, clusters={c}, channels={n_channels}, state dim={D})")
 
 
 def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torch.dtype | None = None) -> MotionModel:
@@ -250,6 +284,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torc
             state=payload["state"],
             config=payload.get("config") or {},
         )
+        _check_contents(p, sd, payload, len(skeleton.channel_names))
         model.load_state_dict(sd)
     except CheckpointError:
         raise

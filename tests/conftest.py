@@ -7,6 +7,9 @@ from pathlib import Path
 import pytest
 import torch
 
+# a bug inside a CLI called in-process should fail its test with the traceback, not as "exit 70"
+os.environ.setdefault("MOTIONBASE_TRACEBACK", "1")
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 

@@ -109,3 +109,72 @@ def test_defaults_round_trip():
 
     cfg = config_from_dict({"data": {"trials": ["16_15"]}})
     assert config_from_dict(config_to_dict(cfg)) == cfg
+
+
+# ------------------------------------------------------------------ bad input (issue #7): one typed error each
+
+BASE = "name: w\ndata:\n  trials: [16_15]\n"
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("model.fps=.inf", r"model.fps must be a positive, finite number, got inf"),
+        ("model.fps=1e400", r"model.fps must be a positive, finite number, got inf"),
+        ("model.fps=25000", r"model.fps must be at most 1000"),
+        ("model.fps=" + "9" * 400, r"model.fps must be float, got an integer too large for a float \(1329 bits\)"),
+        ("model.kmeans_restarts=0", r"model.kmeans_restarts must be at least 1, got 0"),
+        ("model.em_iterations=-1", r"model.em_iterations must be at least 0, got -1"),
+        ("model.prior_reg=-1", r"model.prior_reg must be a finite number >= 0, got -1.0"),
+        ("model.prior_reg=.nan", r"model.prior_reg must be a finite number >= 0, got nan"),
+        ("dynamics.steps=-1", r"dynamics.steps must be at least 0, got -1"),
+        ("dynamics.lr=0", r"dynamics.lr must be a positive, finite number, got 0.0"),
+        ("dynamics.lr=.nan", r"dynamics.lr must be a positive, finite number, got nan"),
+        ("body.build=.inf", r"body.build must be a positive, finite number, got inf"),
+        ("body.height_scale=-1", r"body.height_scale must be a positive, finite number, got -1.0"),
+        ("seed=99999999999999999999", r"seed must be an integer that fits in 64 bits, got one of 67 bits"),
+        ("model.n_clusters=-99999999999999999999", r"model.n_clusters must be an integer that fits in 64 bits"),
+        ("seed=" + "9" * 5000, r"\(seed\): invalid YAML value \(Exceeds the limit"),
+        ("body.skeleton=1.5", r"body.skeleton must be a CMU subject such as 16 or a path to an .asf file, got '1.5'"),
+        ("data.trials=['16_15[" + "9" * 5000 + ":]']", r"the frame range has too many digits"),
+    ],
+)
+def test_out_of_range_values_name_key_and_file(tmp_path, override, match):
+    with pytest.raises(ConfigError, match=match) as info:
+        load_config(write(tmp_path, BASE), [override])
+    assert "c.yaml" in str(info.value)
+
+
+@pytest.mark.parametrize("override", ["seed=-1", "seed=9223372036854775807", "model.fps=120", "model.prior_reg=0",
+                                      "dynamics.steps=0", "model.em_iterations=0", "body.skeleton=07",
+                                      "body.skeleton=some/where/07.asf"])
+def test_values_at_the_edges_are_accepted(tmp_path, override):
+    load_config(write(tmp_path, BASE), [override])
+
+
+def test_non_utf8_file_names_its_line(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_bytes(BASE.encode() + b"description: caf\xe9\n")
+    with pytest.raises(ConfigError, match=r"c.yaml:4: not UTF-8 text \(byte 0xe9\)"):
+        load_config(p)
+
+
+def test_deeply_nested_yaml_is_a_config_error(tmp_path):
+    """PyYAML composes nested collections recursively: 5000 levels raise RecursionError inside it."""
+    with pytest.raises(ConfigError, match=r"c.yaml: invalid YAML \(collections nested too deeply\)"):
+        load_config(write(tmp_path, "data: " + "[" * 5000 + "]" * 5000 + "\n"))
+    with pytest.raises(ConfigError, match=r"<string>: invalid YAML \(collections nested too deeply\)"):
+        yaml_load("{a: " * 5000 + "1" + "}" * 5000)
+
+
+def test_unreadable_config_is_a_config_error(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    p = write(tmp_path, BASE)
+
+    def denied(self, *a, **k):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "read_text", denied)
+    with pytest.raises(ConfigError, match=r"cannot read config file .*c.yaml: Permission denied"):
+        load_config(p)

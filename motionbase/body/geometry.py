@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from motionbase._validation import check_tensor
+from motionbase.errors import ConfigError
 
 __all__ = ["BodyGeometry", "CMU_SEGMENT_RADII", "segment_endpoints"]
 
@@ -82,9 +83,9 @@ class BodyGeometry(nn.Module):
             raise KeyError(f"radius given for unknown bones {bad}")
         keep = [j for j, p in enumerate(parents) if p >= 0 and joint_names[j] not in set(exclude)]
         if not keep:
-            raise ValueError("the body has no segments (every bone excluded)")
+            raise ConfigError("the body has no segments: every bone is excluded (check body.exclude)")
         if not build > 0:
-            raise ValueError(f"build must be positive, got {build}")
+            raise ConfigError(f"build must be positive, got {build}")
         self.segment_names: tuple[str, ...] = tuple(joint_names[j] for j in keep)
         self.register_buffer("start", torch.tensor([parents[j] for j in keep], dtype=torch.long))
         self.register_buffer("end", torch.tensor(keep, dtype=torch.long))
@@ -112,7 +113,7 @@ class BodyGeometry(nn.Module):
 
         other = copy.deepcopy(self)
         if not build > 0:
-            raise ValueError(f"build must be positive, got {build}")
+            raise ConfigError(f"build must be positive, got {build}")
         other.build.fill_(float(build))
         return other
 

@@ -1,26 +1,71 @@
-"""What every motionbase CLI shares: one readable line and a non-zero exit for a user's mistake."""
+"""What every motionbase CLI shares: one readable line and a non-zero exit for a user's mistake.
+
+:func:`run_cli` is the only place that turns exceptions into exit statuses:
+
+- a :class:`~motionbase.errors.MotionbaseError` (bad config, unreadable mask, corrupt checkpoint,
+  …) or an ``OSError`` (missing file, no permission, disk full) prints ``PROG: error: MESSAGE`` and
+  exits with :data:`EXIT_ERROR`;
+- running out of memory prints ``PROG: error: out of memory …`` and exits with :data:`EXIT_ERROR`;
+- Ctrl-C prints ``PROG: interrupted`` and exits with 130 (the shell's 128 + SIGINT);
+- any other exception is a bug in motionbase, not the user's doing: it prints ``PROG: internal
+  error: TYPE at FILE:LINE: MESSAGE`` and exits with :data:`EXIT_INTERNAL`; with the environment variable
+  :data:`TRACEBACK_ENV` set to ``1`` it is re-raised instead, traceback and all.
+
+The message is always one line: line breaks inside it (a state-dict mismatch lists one key per
+line, decoders print several) are joined with ``" | "``.
+"""
 from __future__ import annotations
 
+import os
+import re
 import sys
+import traceback
 from typing import Callable, Sequence
 
 from motionbase.errors import MotionbaseError
 
-__all__ = ["run_cli", "EXIT_USAGE", "EXIT_ERROR"]
+__all__ = ["run_cli", "one_line", "EXIT_USAGE", "EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "TRACEBACK_ENV"]
 
 #: Exit status for a user error (bad config, missing file, unreadable input).
 EXIT_ERROR = 2
 #: Exit status argparse uses for bad command lines.
 EXIT_USAGE = 2
+#: Exit status for an unexpected exception, i.e. a bug (``EX_SOFTWARE`` of BSD's sysexits.h).
+EXIT_INTERNAL = 70
+#: Exit status after Ctrl-C (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
+#: Environment variable: ``1`` re-raises unexpected exceptions with their traceback (for debugging).
+TRACEBACK_ENV = "MOTIONBASE_TRACEBACK"
+
+_LINE_BREAK = re.compile(r"\s*[\r\n]+\s*")
+
+
+def one_line(text: str) -> str:
+    """``text`` with its line breaks (and the blanks around them) replaced by ``" | "``."""
+    return _LINE_BREAK.sub(" | ", str(text).strip())
 
 
 def run_cli(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None, prog: str) -> int:
-    """Run ``main(argv)``; a :class:`MotionbaseError`, missing file or Ctrl-C becomes one line on stderr."""
+    """Run ``main(argv)`` and return its exit status; exceptions become one line on stderr.
+
+    See the module docstring for which exception gives which status.
+    """
     try:
         return main(argv)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
-    except (MotionbaseError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (MotionbaseError, OSError) as e:
+        print(f"{prog}: error: {one_line(str(e))}", file=sys.stderr)
         return EXIT_ERROR
+    except MemoryError:
+        print(f"{prog}: error: out of memory (try fewer frames or particles)", file=sys.stderr)
+        return EXIT_ERROR
+    except Exception as e:  # noqa: BLE001 - the last line of defence of a command-line program
+        if os.environ.get(TRACEBACK_ENV) == "1":
+            raise
+        frames = traceback.extract_tb(e.__traceback__)
+        where = f" at {os.path.basename(frames[-1].filename)}:{frames[-1].lineno}" if frames else ""
+        print(f"{prog}: internal error: {type(e).__name__}{where}: {one_line(str(e))} (a bug in motionbase: please "
+              f"report it; set {TRACEBACK_ENV}=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL

@@ -7,6 +7,7 @@ ASF order), whatever the bone order inside the file's frames.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Union
@@ -14,8 +15,8 @@ from typing import TYPE_CHECKING, Union
 import numpy as np
 import torch
 
-from motionbase.errors import DataNotFoundError, ShapeError
-from motionbase.mocap.asf import AsfData, amc_channel_layout, amc_channel_names
+from motionbase.errors import ConfigError, DataNotFoundError, InputError, ShapeError
+from motionbase.mocap.asf import AsfData, _ascii_int, amc_channel_layout, amc_channel_names
 from motionbase.mocap.errors import MocapFormatError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -67,10 +68,14 @@ class Motion:
         return self.n_frames / self.fps
 
     def frames(self, start: int | None = None, stop: int | None = None) -> "Motion":
-        """Rows ``start:stop`` (0-based, like Python slicing); ``first_frame`` follows."""
+        """Rows ``start:stop`` (0-based, like Python slicing); ``first_frame`` follows.
+
+        Raises:
+            InputError: the range selects no frame.
+        """
         idx = range(self.n_frames)[slice(start, stop)]
         if len(idx) == 0:
-            raise ValueError(f"frame range {start}:{stop} of a {self.n_frames}-frame motion is empty")
+            raise InputError(f"frame range {start}:{stop} of a {self.n_frames}-frame motion is empty")
         return replace(self, poses=self.poses[idx.start : idx.stop], first_frame=self.first_frame + idx.start)
 
     def resample(self, fps: float) -> "Motion":
@@ -81,9 +86,12 @@ class Motion:
 
         Shapes:
             poses: (T, C) → (T', C) with T' = floor((T − 1) · fps / self.fps) + 1.
+
+        Raises:
+            ConfigError: ``fps`` is not a positive, finite number.
         """
-        if not (fps > 0 and math.isfinite(fps)):
-            raise ValueError(f"fps must be positive and finite, got {fps}")
+        if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not (fps > 0 and math.isfinite(fps)):
+            raise ConfigError(f"fps must be positive and finite, got {fps}")
         ratio = self.fps / fps
         if abs(ratio - round(ratio)) < 1e-9:
             return replace(self, poses=self.poses[:: int(round(ratio))].clone(), fps=float(fps))
@@ -161,9 +169,11 @@ def parse_amc(text: str, skeleton: SkeletonLike, path: str | Path = "<string>", 
                 raise MocapFormatError(path, lineno, f"':FULLY-SPECIFIED', ':DEGREES' or ':RADIANS', got {s!r}")
             continue
         tok = s.split()
-        if len(tok) == 1 and tok[0].isdigit():
+        if len(tok) == 1 and tok[0].isascii() and tok[0].isdigit():
+            n = _ascii_int(tok[0])
+            if n is None:
+                raise MocapFormatError(path, lineno, f"a frame number, got a {len(tok[0])}-digit number")
             close_frame(lineno)
-            n = int(tok[0])
             if frame_no is None:
                 first_frame = n
             elif n != frame_no + 1:
@@ -209,12 +219,19 @@ def load_amc(path: str | Path, skeleton: SkeletonLike, fps: float = CMU_FPS) -> 
 
     Shapes:
         returns Motion with poses (T, C) float64, C = len(skeleton.channel_names) (62 for CMU).
+
+    Raises:
+        DataNotFoundError: the file does not exist.
+        InputError: it cannot be read (a folder, no permission); the message names it.
+        MocapFormatError: it is not a valid AMC file for ``skeleton``.
     """
     p = Path(path)
     try:
         text = p.read_text(encoding="latin-1")
     except FileNotFoundError:
         raise DataNotFoundError(f"AMC file not found: {p}") from None
+    except OSError as e:  # a folder, no permission, an I/O error
+        raise InputError(f"cannot read AMC file {p}: {e.strerror or e}") from None
     return parse_amc(text, skeleton, p, fps=fps)
 
 

@@ -10,10 +10,12 @@ expected.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
 
+from motionbase.errors import DataNotFoundError, InputError
 from motionbase.mocap.errors import MocapFormatError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -30,6 +32,9 @@ BONE_DOFS = ("rx", "ry", "rz", "tx", "ty", "tz", "l")
 ROOT_CHANNELS = ("TX", "TY", "TZ", "RX", "RY", "RZ")
 #: Sections that must be present.
 REQUIRED_SECTIONS = (":units", ":root", ":bonedata", ":hierarchy")
+#: An integer as the formats write it: optional minus sign and ASCII digits only (``str.isdigit``
+#: also accepts "²" and other characters that ``int`` rejects).
+_ASCII_INT = re.compile(r"-?[0-9]+")
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,20 @@ class AsfData:
 # ----------------------------------------------------------------------------------------- parsing
 
 
+def _ascii_int(token: str) -> int | None:
+    """``int(token)`` for an integer written with ASCII digits; ``None`` for anything else.
+
+    ``None`` also for integers too long for ``int`` (more than ``sys.get_int_max_str_digits()``
+    digits), which no motion-capture file has.
+    """
+    if _ASCII_INT.fullmatch(token) is None:
+        return None
+    try:
+        return int(token)
+    except ValueError:  # beyond Python's limit on digits of int(str)
+        return None
+
+
 class _Lines:
     """Iterator over (line number, stripped text) that skips comments and blank lines."""
 
@@ -189,9 +208,10 @@ def _parse_bone(lines: _Lines, begin_line: int, path: str) -> AsfBone:
         if key == "begin":
             raise MocapFormatError(path, n, f"'end' closing the bone block opened at line {begin_line}, got 'begin'")
         if key == "id":
-            if len(tok) != 2 or not tok[1].lstrip("-").isdigit():
+            bone_id = _ascii_int(tok[1]) if len(tok) == 2 else None
+            if bone_id is None:
                 raise MocapFormatError(path, n, f"'id <integer>', got {s!r}")
-            values["id"] = int(tok[1])
+            values["id"] = bone_id
         elif key == "name":
             if len(tok) != 2:
                 raise MocapFormatError(path, n, f"'name <bone>', got {s!r}")
@@ -391,14 +411,20 @@ def parse_asf(text: str, path: str | Path = "<string>") -> AsfData:
 
 
 def read_asf(path: str | Path) -> AsfData:
-    """Read an ASF file into :class:`AsfData` (see :func:`parse_asf`)."""
+    """Read an ASF file into :class:`AsfData` (see :func:`parse_asf`).
+
+    Raises:
+        DataNotFoundError: the file does not exist.
+        InputError: it cannot be read (a folder, no permission); the message names it.
+        MocapFormatError: it is not a valid ASF file.
+    """
     p = Path(path)
     try:
         text = p.read_text(encoding="latin-1")
     except FileNotFoundError:
-        from motionbase.errors import DataNotFoundError
-
         raise DataNotFoundError(f"ASF file not found: {p}") from None
+    except OSError as e:  # a folder, no permission, an I/O error
+        raise InputError(f"cannot read ASF file {p}: {e.strerror or e}") from None
     return parse_asf(text, p)
 
 

@@ -48,7 +48,7 @@ from pytorch_kinematics.transforms import axis_and_angle_to_matrix_33
 from torch import nn
 
 from motionbase._validation import check_floating, check_same_device, check_tensor
-from motionbase.errors import DataNotFoundError
+from motionbase.errors import DataNotFoundError, InputError
 from motionbase.mocap.errors import MocapFormatError
 
 __all__ = [
@@ -496,12 +496,16 @@ def load_bvh(path: str | Path) -> BvhMotion:
 
     Raises:
         DataNotFoundError: the file does not exist.
+        InputError: it cannot be read (a folder, no permission); the message names it.
         MocapFormatError: the file is not valid BVH (including non-UTF-8 bytes).
     """
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise DataNotFoundError(f"BVH file not found: {p}")
-    raw = p.read_bytes()
+    try:
+        raw = p.read_bytes()
+    except OSError as e:  # a folder, no permission, an I/O error
+        raise InputError(f"cannot read BVH file {p}: {e.strerror or e}") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:

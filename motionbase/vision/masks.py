@@ -8,7 +8,9 @@ Image folders (:func:`load_mask_folder`):
 
 - Files are taken in *natural* order of their names (``frame2`` before ``frame10``); files without
   an image extension (:data:`IMAGE_EXTENSIONS`), hidden files (name starting with ``.``) and
-  sub-folders are ignored; a file with an image extension that does not decode is an error.
+  sub-folders are ignored; a file with an image extension that does not decode is an error
+  (:class:`~motionbase.errors.InputError` naming the file; what the image codecs print about it
+  goes into that message, not onto the terminal).
 - Images are read unchanged (``cv2.IMREAD_UNCHANGED``), so 16-bit PNGs keep their values. The
   threshold is given on the 8-bit scale 0–255; for a 16-bit image it is multiplied by
   :data:`UINT16_SCALE` (65535 / 255 = 257), so the same threshold selects the same fraction of the
@@ -24,7 +26,10 @@ Image folders (:func:`load_mask_folder`):
 from __future__ import annotations
 
 import difflib
+import os
 import re
+import sys
+import tempfile
 from pathlib import Path
 
 import cv2
@@ -76,6 +81,8 @@ MIN_INDEX_DIGITS = 4
 WEIZMANN_VARIABLE = "original_masks"
 #: How many valid names an "unknown sequence" error lists.
 _NAMES_IN_ERROR = 8
+#: How many characters of the codecs' own messages an error about an undecodable image quotes.
+_DECODER_TEXT_CHARS = 300
 #: Pixel connectivity of connected components (8 = diagonal neighbours are connected).
 CONNECTIVITY = 8
 
@@ -116,13 +123,48 @@ def _read_image(path: Path) -> np.ndarray:
         raise InputError(f"cannot read mask image {path}: {exc}") from exc
     if data.size == 0:
         raise InputError(f"cannot decode mask image {path}: the file is empty")
-    try:
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    except cv2.error as exc:
-        raise InputError(f"cannot decode mask image {path}: {exc}") from exc
+    image, said = _imdecode_quietly(data)
     if image is None:
-        raise InputError(f"cannot decode mask image {path}: not a valid {path.suffix} image")
+        why = f"not a valid {path.suffix} image" + (f" (the decoder said: {said})" if said else "")
+        raise InputError(f"cannot decode mask image {path}: {why}")
     return image
+
+
+def _imdecode_quietly(data: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """``cv2.imdecode(data, IMREAD_UNCHANGED)``, keeping what the codecs print off the terminal.
+
+    libpng and libjpeg write their complaints ("libpng error: PNG input buffer is incomplete")
+    straight to file descriptor 2, so a bad mask would print stray lines above the error that
+    names the file. The descriptor is pointed at a temporary file for the call and restored
+    afterwards; the text comes back (one line, at most :data:`_DECODER_TEXT_CHARS` characters) for
+    the error message. It is dropped when the image decodes. Not for use from several threads at
+    once: another thread's writes to descriptor 2 during the call land in the same file.
+
+    Returns:
+        ``(image or None, what the decoder said)``.
+    """
+    if sys.stderr is not None:
+        sys.stderr.flush()  # Python's own pending text goes out before the descriptor is moved
+    try:
+        saved = os.dup(2)
+    except OSError:  # no descriptor 2 at all: nothing to keep quiet
+        saved = None
+    with tempfile.TemporaryFile() as sink:
+        if saved is not None:
+            os.dup2(sink.fileno(), 2)
+        try:
+            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+            problem = ""
+        except cv2.error as exc:  # e.g. more pixels than OpenCV's CV_IO_MAX_IMAGE_PIXELS
+            image, problem = None, f"OpenCV: {exc.err}" if getattr(exc, "err", "") else str(exc)
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+        sink.seek(0)
+        printed = sink.read(_DECODER_TEXT_CHARS).decode("utf-8", errors="replace")
+    lines = [ln.strip() for ln in (printed + "\n" + problem).splitlines()]
+    return image, " | ".join(ln for ln in lines if ln)[:_DECODER_TEXT_CHARS]
 
 
 def _image_to_mask(image: np.ndarray, threshold: float, path: Path) -> np.ndarray:

@@ -161,6 +161,17 @@ def _check_max_frames(max_frames: int | None) -> int | None:
     return int(max_frames)
 
 
+def _to_rgb(frame: np.ndarray, index: int, path: Path) -> np.ndarray:
+    """A decoded OpenCV frame (grey, BGR or BGRA; 8-bit) as ``(H, W, 3)`` uint8 RGB."""
+    if frame.dtype != np.uint8:
+        raise VideoDecodeError(path, f"frame {index} has pixel type {frame.dtype}; only 8-bit video is read")
+    channels = 1 if frame.ndim == 2 else frame.shape[2]
+    codes = {1: cv2.COLOR_GRAY2RGB, 3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGB}
+    if frame.ndim not in (2, 3) or channels not in codes:
+        raise VideoDecodeError(path, f"frame {index} has an unsupported layout {frame.shape}")
+    return cv2.cvtColor(frame, codes[channels])
+
+
 def _decode(path: Path, max_frames: int | None) -> Video:
     """Decode in this process with ``cv2.VideoCapture``; BGR -> RGB."""
     capture = cv2.VideoCapture(str(path))
@@ -175,8 +186,15 @@ def _decode(path: Path, max_frames: int | None) -> Video:
             ok, frame = capture.read()
             if not ok or frame is None:
                 break
-            code = cv2.COLOR_GRAY2RGB if frame.ndim == 2 else cv2.COLOR_BGR2RGB
-            frames.append(cv2.cvtColor(frame, code))
+            frames.append(_to_rgb(frame, len(frames), path))
+            if frames[-1].shape != frames[0].shape:
+                raise VideoDecodeError(
+                    path,
+                    f"frame {len(frames) - 1} has shape {frames[-1].shape} but frame 0 has "
+                    f"{frames[0].shape} (the size changes within the stream)",
+                )
+    except cv2.error as exc:
+        raise VideoDecodeError(path, f"OpenCV failed while decoding: {exc}".replace("\n", " ")) from None
     finally:
         capture.release()
     if not frames:
@@ -202,13 +220,20 @@ def _main(argv: Sequence[str] | None = None) -> int:
     except (VideoDecodeError, ConfigError) as exc:
         print(getattr(exc, "reason", str(exc)), file=sys.stderr)
         return EXIT_DECODE_FAILED
-    args.out.mkdir(parents=True, exist_ok=True)
-    np.save(args.out / FRAMES_FILE, video.frames)
+    except Exception as exc:  # noqa: BLE001 - OpenCV/numpy on a bad file (cv2.error, frames of two sizes, ...)
+        print(f"the decoder failed ({type(exc).__name__}: {exc})", file=sys.stderr)
+        return EXIT_DECODE_FAILED
     meta = {
         "fps": None if math.isnan(video.fps) else video.fps,
         "frames": int(video.frames.shape[0]),
     }
-    (args.out / META_FILE).write_text(json.dumps(meta))
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        np.save(args.out / FRAMES_FILE, video.frames)
+        (args.out / META_FILE).write_text(json.dumps(meta))
+    except OSError as exc:  # e.g. the temporary folder's disk is full
+        print(f"cannot write the decoded frames to {args.out}: {exc}", file=sys.stderr)
+        return EXIT_DECODE_FAILED
     return 0
 
 
@@ -223,7 +248,13 @@ def _describe_status(code: int) -> str:
 
 
 def _tail(text: bytes) -> str:
-    s = text.decode("utf-8", errors="replace").strip()
+    """The end of the child's stderr as one line: its non-blank lines joined with ``" | "``.
+
+    Error messages stay one line (the CLI prints them as one); FFmpeg's and OpenCV's multi-line
+    chatter is kept, in order, within :data:`STDERR_TAIL_CHARS`.
+    """
+    lines = [ln.strip() for ln in text.decode("utf-8", errors="replace").splitlines()]
+    s = " | ".join(ln for ln in lines if ln)
     return s[-STDERR_TAIL_CHARS:]
 
 
@@ -279,6 +310,8 @@ def _decode_in_child(
             frames = np.load(frames_file)
         except (OSError, ValueError) as exc:
             raise VideoDecodeError(path, f"the decoder's output is unreadable: {exc}", 0) from exc
+    if not isinstance(meta, dict):
+        raise VideoDecodeError(path, f"the decoder's metadata is not a JSON object: {meta!r:.80}", 0)
     if (
         frames.dtype != np.uint8
         or frames.ndim != 4

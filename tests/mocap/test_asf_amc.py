@@ -9,7 +9,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from motionbase.errors import DataNotFoundError, ShapeError
+from motionbase.errors import ConfigError, DataNotFoundError, InputError, ShapeError
 from motionbase.mocap import (
     MocapFormatError,
     amc_channel_names,
@@ -327,6 +327,61 @@ def test_missing_files_raise_data_not_found(tmp_path):
         load_amc(tmp_path / "none.amc", parse_asf(MINI_ASF))
 
 
+@pytest.mark.parametrize("token", ["\u00b2", "-\u00b3", "1\u00b9", "9" * 5000, "\u0663", "+1"])
+def test_asf_id_must_be_an_ascii_integer(token):
+    """'²' passes str.isdigit() but not int(); a 5000-digit id passes both checks but int() refuses
+    it (Python's limit on digits): each is a MocapFormatError at the id line, not a ValueError."""
+    text = MINI_ASF.replace("     id 1\n", f"     id {token}\n", 1)
+    with pytest.raises(MocapFormatError, match="'id <integer>'") as info:
+        parse_asf(text, "mini.asf")
+    assert (info.value.path, info.value.line) == ("mini.asf", 14)
+
+
+def test_asf_negative_id_still_reads():
+    assert parse_asf(MINI_ASF.replace("     id 1\n", "     id -1\n", 1)).bone("a").id == -1
+
+
+@pytest.mark.parametrize(
+    "frame,line,match",
+    [
+        ("\u00b2", 7, r"a bone with DOFs, got '\u00b2', which is not in the ASF"),
+        ("9" * 5000, 7, "a frame number, got a 5000-digit number"),
+    ],
+)
+def test_amc_frame_number_must_be_an_ascii_integer(frame, line, match):
+    asf = parse_asf(MINI_ASF)
+    with pytest.raises(MocapFormatError, match=match) as info:
+        parse_amc(MINI_AMC.replace("2\n", f"{frame}\n", 1), asf, "mini.amc")
+    assert (info.value.path, info.value.line) == ("mini.amc", line)
+
+
+def test_amc_leading_superscript_is_not_a_frame_number():
+    with pytest.raises(MocapFormatError, match="a frame number before bone data, got '\u00b2'"):
+        parse_amc(MINI_AMC.replace("1\nroot", "\u00b2\nroot", 1), parse_asf(MINI_ASF), "mini.amc")
+
+
+def test_unreadable_files_raise_input_error(tmp_path):
+    (tmp_path / "x.asf").mkdir()
+    (tmp_path / "x.amc").mkdir()
+    with pytest.raises(InputError, match=r"cannot read ASF file .*x\.asf"):
+        read_asf(tmp_path / "x.asf")
+    with pytest.raises(InputError, match=r"cannot read AMC file .*x\.amc"):
+        load_amc(tmp_path / "x.amc", parse_asf(MINI_ASF))
+
+
+@pytest.mark.parametrize("fps", [0, -25.0, float("nan"), float("inf"), "25", True])
+def test_resample_rejects_bad_rates_with_a_config_error(fps):
+    m = parse_amc(MINI_AMC, parse_asf(MINI_ASF))
+    with pytest.raises(ConfigError, match="fps must be positive and finite"):
+        m.resample(fps)
+
+
+def test_empty_frame_range_is_an_input_error():
+    m = parse_amc(MINI_AMC, parse_asf(MINI_ASF))
+    with pytest.raises(InputError, match="frame range 1:1 of a 2-frame motion is empty"):
+        m.frames(1, 1)
+
+
 def test_format_amc_checks_shape():
     with pytest.raises(ShapeError, match=r"shape \(T, 8\) .* got \(3, 7\)"):
         format_amc(torch.zeros(3, 7), parse_asf(MINI_ASF))
@@ -337,7 +392,9 @@ def test_format_amc_checks_shape():
 
 def _mutations():
     garbage = st.sampled_from(["", "(", ")", "begin", "end", ":bonedata", "1", "-", "x y z", "limits (1 2)", "root 1 2",
-                               "dof rx", "axis 0 0 0 ABC", ":hierarchy", "lfemur 1 2 3", "99", "nan", "1e999"])
+                               "dof rx", "axis 0 0 0 ABC", ":hierarchy", "lfemur 1 2 3", "99", "nan", "1e999",
+                               # str.isdigit() is true for these but int() refuses them (issue #7)
+                               "\u00b2", "id \u00b2", "id -\u00b3", "9" * 5000, "id " + "9" * 5000])
     return st.lists(
         st.tuples(st.sampled_from(["truncate", "delete", "insert", "replace"]), st.integers(0, 10_000), garbage),
         min_size=1,

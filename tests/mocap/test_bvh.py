@@ -10,7 +10,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from motionbase.errors import DataNotFoundError, DeviceError, DTypeError, ShapeError
+from motionbase.errors import DataNotFoundError, DeviceError, DTypeError, InputError, ShapeError
 from motionbase.mocap.bvh import (
     BvhForwardKinematics,
     BvhMotion,
@@ -262,6 +262,12 @@ def test_load_bvh_missing_and_binary(tmp_path):
     with pytest.raises(MocapFormatError, match=r"bad\.bvh:3: expected UTF-8/ASCII text, got byte 0xff") as e:
         load_bvh(bad)
     assert e.value.path == str(bad) and e.value.line == 3
+
+
+def test_load_bvh_of_a_folder_is_an_input_error(tmp_path):
+    (tmp_path / "take.bvh").mkdir()
+    with pytest.raises(InputError, match=r"cannot read BVH file .*take\.bvh"):
+        load_bvh(tmp_path / "take.bvh")
 
 
 # --------------------------------------------------------------------------------------------------

@@ -259,6 +259,41 @@ def test_corrupt_png_error_names_file(tmp_path):
         load_mask_folder(tmp_path)
 
 
+def test_truncated_png_prints_nothing_and_quotes_the_decoder(tmp_path, capfd):
+    """libpng writes "libpng error: ..." straight to file descriptor 2: the loader keeps that off
+    the terminal (a CLI prints exactly one line) and quotes it in the error instead."""
+    save_mask_folder(_random_masks((3, 8, 8), 0.5, seed=6), tmp_path)
+    whole = (tmp_path / "frame0001.png").read_bytes()
+    (tmp_path / "frame0001.png").write_bytes(whole[: len(whole) - 20])
+    capfd.readouterr()
+    with pytest.raises(InputError, match=r"frame0001\.png: not a valid \.png image \(the decoder said: libpng error: "
+                                         r"PNG input buffer is incomplete\)"):
+        load_mask_folder(tmp_path)
+    out, err = capfd.readouterr()
+    assert (out, err) == ("", "")
+    # file descriptor 2 works again afterwards (it was restored, not left pointing at a file)
+    import os
+
+    os.write(2, b"still here\n")
+    assert capfd.readouterr().err == "still here\n"
+
+
+def test_image_too_large_for_opencv_is_an_input_error(tmp_path, capfd):
+    """A 100-byte PNG whose header claims 40000 x 40000 pixels: OpenCV refuses it (cv2.error)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", 40000, 40000, 8, 0, 0, 0, 0)
+    (tmp_path / "f.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0"))
+                                     + chunk(b"IEND", b""))
+    with pytest.raises(InputError, match=r"f\.png: not a valid \.png image \(the decoder said: .*CV_IO_MAX_IMAGE_PIXELS"):
+        load_mask_folder(tmp_path)
+    assert capfd.readouterr().err == ""
+
+
 def test_empty_image_file_error(tmp_path):
     (tmp_path / "frame5.jpg").write_bytes(b"")
     with pytest.raises(InputError, match=r"frame5\.jpg: the file is empty"):

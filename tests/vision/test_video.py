@@ -209,6 +209,88 @@ def test_read_video_argument_errors(ido_path):
         read_video(ido_path, timeout_s=-1)
 
 
+def test_decoder_messages_become_one_line(tmp_path):
+    """FFmpeg prints several lines for a broken file; the error (one CLI line) joins them."""
+    bad = tmp_path / "riff.avi"  # an AVI header without its header list: OpenCV's AVI reader complains first
+    bad.write_bytes(b"RIFF\x00\x00\x00\x00AVI LIST" + b"\x00" * 100)
+    with pytest.raises(VideoDecodeError, match=r"riff\.avi: Unexpected list type.* \| OpenCV cannot open") as info:
+        read_video(bad)
+    assert "\n" not in str(info.value)
+    script = "import sys; sys.stderr.write('first\\n\\n  second  \\nthird\\n'); sys.exit(9)"
+    with pytest.raises(VideoDecodeError, match=r"its stderr ends with: first \| second \| third$") as info:
+        read_video(bad, decoder_command=[sys.executable, "-c", script])
+    assert info.value.exit_status == 9
+
+
+def test_child_reports_an_unexpected_exception_as_one_line(tmp_path, monkeypatch, capsys):
+    """An exception other than VideoDecodeError in the decoder (OpenCV on a bad stream) is a typed
+    failure of the child, EXIT_DECODE_FAILED and one line, not a traceback in the message."""
+
+    def explode(path, max_frames):
+        raise cv2.error("OpenCV(4.10.0) bad stream\nsecond line")
+
+    monkeypatch.setattr(V, "_decode", explode)
+    assert V._main(["--decode", str(tmp_path / "x.avi"), "--out", str(tmp_path / "o")]) == V.EXIT_DECODE_FAILED
+    err = capsys.readouterr().err
+    assert err.startswith("the decoder failed (error: OpenCV(4.10.0) bad stream") and "Traceback" not in err
+
+
+def test_frames_of_changing_size_and_odd_layouts(tmp_path, monkeypatch):
+    """In-process decoding checks every frame: a size change or a frame that is not 8-bit
+    grey/BGR/BGRA is a VideoDecodeError naming the file and the frame (np.stack would raise a
+    bare ValueError; cvtColor a cv2.error)."""
+
+    def capture_of(frames):
+        class _Capture:
+            def __init__(self, *_):
+                self.frames = list(frames)
+
+            def isOpened(self):
+                return True
+
+            def get(self, _):
+                return 25.0
+
+            def read(self):
+                return (True, self.frames.pop(0)) if self.frames else (False, None)
+
+            def release(self):
+                pass
+
+        return _Capture
+
+    file = tmp_path / "odd.avi"
+    file.write_bytes(b"x")
+    bgr = np.zeros((4, 6, 3), np.uint8)
+    cases = [
+        ([bgr, np.zeros((4, 7, 3), np.uint8)], r"odd\.avi: frame 1 has shape \(4, 7, 3\) but frame 0 has \(4, 6, 3\)"),
+        ([np.zeros((4, 6), np.float32)], r"odd\.avi: frame 0 has pixel type float32"),
+        ([np.zeros((4, 6, 2), np.uint8)], r"odd\.avi: frame 0 has an unsupported layout \(4, 6, 2\)"),
+    ]
+    for frames, match in cases:
+        monkeypatch.setattr(V.cv2, "VideoCapture", capture_of(frames))
+        with pytest.raises(VideoDecodeError, match=match):
+            read_video(file, in_process=True)
+    # grey and BGRA frames come back as RGB
+    bgra = np.zeros((4, 6, 4), np.uint8)
+    bgra[..., 0] = 200  # blue
+    monkeypatch.setattr(V.cv2, "VideoCapture", capture_of([bgra, np.full((4, 6), 7, np.uint8)]))
+    frames, fps = read_video(file, in_process=True)
+    assert frames.shape == (2, 4, 6, 3) and fps == 25.0
+    assert (frames[0, ..., 2] == 200).all() and (frames[0, ..., :2] == 0).all() and (frames[1] == 7).all()
+
+
+def test_child_metadata_that_is_not_an_object(ido_path):
+    script = (
+        "import sys, json, numpy as np; from pathlib import Path\n"
+        "out = Path(sys.argv[sys.argv.index('--out') + 1])\n"
+        "np.save(out / 'frames.npy', np.zeros((2, 4, 4, 3), np.uint8))\n"
+        "(out / 'meta.json').write_text('[1, 2]')\n"
+    )
+    with pytest.raises(VideoDecodeError, match="metadata is not a JSON object"):
+        read_video(ido_path, decoder_command=[sys.executable, "-c", script])
+
+
 def test_decode_error_pickles():
     err = VideoDecodeError("/x/a.avi", "boom", -6)
     back = pickle.loads(pickle.dumps(err))
