@@ -128,7 +128,7 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         device = torch.device(args.device)
         torch.empty(0, device=device)
-    except (RuntimeError, ValueError) as e:
+    except (RuntimeError, ValueError, AssertionError) as e:  # torch asserts on a CUDA-less build
         raise ConfigError(f"--device {args.device!r} is not available here ({e})") from None
 
     from motionbase.track.particle_filter import FilterSettings

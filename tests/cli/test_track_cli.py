@@ -54,6 +54,8 @@ def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
         (["--trial", "16_32", "--particles", "0"], "--particles must be at least 1"),
         (["--trial", "1632"], "1632"),
         (["--trial", "16_32", "--device", "nodevice"], "--device 'nodevice' is not available"),
+        pytest.param(["--trial", "16_32", "--device", "cuda"], "--device 'cuda' is not available",
+                     marks=pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")),
     ],
 )
 def test_user_errors_exit_nonzero_with_one_line(walk_model_path, cmu_root, tmp_path, capsys, args, match):
