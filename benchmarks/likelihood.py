@@ -4,7 +4,9 @@
 
 The reference is the straightforward implementation: for each particle alone, forward kinematics, a
 dense render of the soft silhouette on the canvas, OpenCV contour points of the thresholded image,
-shape contexts and the eq. 3 cost (torch path). Prints Markdown tables for BENCHMARKS.md.
+shape contexts and the eq. 3 cost (torch path). Prints Markdown tables for BENCHMARKS.md, the last
+one a breakdown of a batch of 1024 particles into its stages, with the default backends (compiled
+on the CPU) and the torch backends of each stage.
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from _common import best_of, machine  # noqa: E402
 
 from motionbase.match.shape_context import matching_cost, shape_context  # noqa: E402
 from motionbase.model import load_model  # noqa: E402
+from motionbase.render.contour import model_contour_points  # noqa: E402
 from motionbase.render.silhouette import render_silhouette  # noqa: E402
 from motionbase.track.likelihood import ShapeContextLikelihood  # noqa: E402
 from motionbase.training import load_trial  # noqa: E402
@@ -45,6 +48,32 @@ def reference_cost(lk: ShapeContextLikelihood, x: torch.Tensor, h: torch.Tensor,
     return torch.stack(out)
 
 
+#: Particles of the per-stage breakdown.
+BREAKDOWN_PARTICLES = 1024
+
+
+def stage_times(lk: ShapeContextLikelihood, x: torch.Tensor, h: torch.Tensor, query, backend: str) -> dict[str, float]:
+    """Seconds of each stage of ``lk.cost`` for one batch (best of 3), with the given backend."""
+    s = lk.settings
+    with torch.no_grad():
+        a, b, rad = lk.segments(x, h)
+        pts = model_contour_points(a, b, rad, r=s.n_points, samples_per_segment=s.samples_per_segment,
+                                   newton_steps=s.newton_steps, backend=backend).points
+        sc = shape_context(pts, backend=backend)
+
+        def contour():
+            return model_contour_points(a, b, rad, r=s.n_points, samples_per_segment=s.samples_per_segment,
+                                        newton_steps=s.newton_steps, backend=backend)
+
+        # the torch χ² runs in its default chunks (the compiled kernel has no temporaries to bound)
+        return {
+            "FK + projection": best_of(lambda: lk.segments(x, h), repeats=3),
+            "contour points": best_of(contour, repeats=3),
+            "shape contexts": best_of(lambda: shape_context(pts, backend=backend), repeats=3),
+            "χ² cost (eq. 3)": best_of(lambda: matching_cost(query.descriptors, sc, backend=backend), repeats=3),
+        }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="runs/walking/model.pt")
@@ -53,6 +82,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"machine: {machine()}\n")
     rows = []
+    stages = {}
     for dtype in (torch.float32, torch.float64):
         model = load_model(args.model, device=args.device, dtype=dtype)
         trial = load_trial("16_32", None, model.fps)
@@ -73,6 +103,10 @@ def main() -> None:
             fast_pts = lk.contour(x[:m], seq.heading[:m].to(dtype))
             ref_pts = reference_points(lk, x[:m], seq.heading[:m].to(dtype))
         rows.append((str(dtype).replace("torch.", ""), f"reference ({m} particles)", 1 / t_ref, t_ref * m))
+        idx = torch.randint(0, x.shape[0], (BREAKDOWN_PARTICLES,), generator=g)
+        xx, hh = x[idx].to(args.device), seq.heading[idx].to(args.device, dtype)
+        for backend in ("auto", "torch"):
+            stages[(str(dtype).replace("torch.", ""), backend)] = stage_times(lk, xx, hh, q, backend)
         gap = torch.stack([torch.cdist(f, r).min(dim=1).values.mean() for f, r in zip(fast_pts, ref_pts)])
         print(f"{dtype}: image-free contour points lie {float(gap.mean()):.2f} px (mean) from the dense-image "
               f"outline's points (the body is about 105 px tall)")
@@ -82,6 +116,13 @@ def main() -> None:
     for dt, n, rate, sec in rows:
         ratio = "1×" if isinstance(n, str) else f"{rate / ref_rate[dt]:,.0f}×"
         print(f"| {dt} | {n} | {rate:,.0f} | {sec:.3f} | {ratio} |")
+    print(f"\nStages of one batch of {BREAKDOWN_PARTICLES} particles, seconds (auto: compiled kernels on the CPU; "
+          "torch: the torch path of every stage):\n")
+    names = list(next(iter(stages.values())))
+    print("| dtype | backend | " + " | ".join(names) + " | sum |")
+    print("|---|---|" + "---:|" * (len(names) + 1))
+    for (dt, backend), t in stages.items():
+        print(f"| {dt} | {backend} | " + " | ".join(f"{t[k]:.3f}" for k in names) + f" | {sum(t.values()):.3f} |")
     print(f"\nmax RSS of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

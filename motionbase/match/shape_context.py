@@ -36,7 +36,7 @@ from typing import Optional
 import torch
 from torch import nn
 
-from motionbase.match import _chi2_cpu
+from motionbase.match import _chi2_cpu, _histogram_cpu
 from motionbase._validation import check_floating, check_same_device, check_tensor
 from motionbase.errors import ConfigError, DTypeError, ShapeError
 
@@ -92,6 +92,7 @@ DEFAULT_CHI2_EPS = 1e-10
 SOFT_DISTANCE_EPS = 1e-2
 
 _REDUCTIONS = ("none", "mean", "sum")
+_BACKENDS = ("auto", "torch", "compiled")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -207,11 +208,17 @@ def shape_context(
     r_inner: float = DEFAULT_R_INNER,
     r_outer: float = DEFAULT_R_OUTER,
     mask: Optional[torch.Tensor] = None,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """Log-polar shape-context histograms of every point of a (batch of) point set(s).
 
     See the module docstring for the binning conventions. Hard binning: the result does not carry
     gradients to ``points`` (use :func:`soft_shape_context` for that).
+
+    ``backend``: ``"torch"`` (vectorised, any device), ``"compiled"`` (the numba kernel of
+    :mod:`motionbase.match._histogram_cpu`: float32/float64 CPU tensors, no (..., r, r) temporaries)
+    or ``"auto"`` (compiled where it applies, else torch). The two agree bin for bin except for a
+    pair within an ulp of a bin edge (see that module).
 
     Args:
         points: point sets in pixel coordinates ``(x, y)``.
@@ -233,12 +240,23 @@ def shape_context(
     Raises:
         ShapeError: ``points`` is not ``(..., r, 2)`` with ``r >= 2``, or ``mask`` has another shape.
         DTypeError: ``points`` is not floating point or ``mask`` is not bool.
-        ConfigError: invalid bin parameters.
+        ConfigError: invalid bin parameters or backend (or a compiled backend that does not apply).
     """
     _check_bins(n_radial, n_angular, r_inner, r_outer)
     points, mask = _check_points(points, "points", mask, "mask")
     dtype = points.dtype
     points = points.detach()
+    if backend not in _BACKENDS:
+        raise ConfigError(f"backend must be one of {_BACKENDS}, got {backend!r}")
+    applies = _histogram_cpu.AVAILABLE and points.device.type == "cpu" and dtype in (torch.float32, torch.float64)
+    if backend == "compiled" and not applies:
+        raise ConfigError("the compiled shape-context backend needs numba and float32/float64 CPU tensors")
+    if backend != "torch" and applies:
+        edges = radial_bin_edges(n_radial, r_inner, r_outer, dtype=dtype)
+        lead = points.shape[:-2]
+        r = points.shape[-2]
+        hist = _histogram_cpu.shape_context_cpu(points.reshape(-1, r, 2), mask.reshape(-1, r), edges, n_angular)
+        return hist.reshape(lead + (r, n_radial * n_angular))
     diff, pair_valid = _pairwise(points, mask)
     dist = torch.linalg.vector_norm(diff, dim=-1)  # (..., r, r)
     alpha = _mean_distance(dist, pair_valid)

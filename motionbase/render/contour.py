@@ -32,6 +32,11 @@ Order of the output: points follow the cumulative arc length, i.e. they are grou
 shape contexts do not need an order.
 
 Coordinates are pixels ``(x, y)``, x right, y down (see :mod:`motionbase.render.silhouette`).
+
+Backends (:data:`BACKENDS`): the torch code of this module is the reference, runs on any device and
+is differentiable; for float32/float64 CPU inputs that need no gradient, ``backend="auto"`` runs the
+fused numba kernel of :mod:`motionbase.render._contour_cpu` instead (the same samples, keep mask
+and selection; points equal to about an ulp of the coordinates).
 """
 from __future__ import annotations
 
@@ -43,6 +48,7 @@ import torch
 from torch import nn
 
 from motionbase.errors import ConfigError, ShapeError
+from motionbase.render import _contour_cpu
 from motionbase.render.silhouette import (
     DEFAULT_THRESHOLD,
     _check_per_segment,
@@ -62,6 +68,7 @@ __all__ = [
     "DEFAULT_NEWTON_STEPS",
     "DEFAULT_MAX_STEP_PX",
     "DEFAULT_KEEP_MARGIN_PX",
+    "BACKENDS",
     "OutlineSamples",
     "ContourPoints",
     "ContourSettings",
@@ -84,6 +91,10 @@ DEFAULT_KEEP_MARGIN_PX = 1e-3
 DEGENERATE_LENGTH_PX = 1e-6
 #: |∇F|² below this (field²/pixel²) is treated as zero in the Newton step (the clamp takes over).
 GRAD_NORM2_EPS = 1e-20
+#: Implementations of the contour: ``"torch"`` (vectorised, differentiable, any device),
+#: ``"compiled"`` (the fused numba kernels of :mod:`motionbase.render._contour_cpu`: CPU float32/float64,
+#: no autograd) and ``"auto"`` (compiled where it applies, else torch).
+BACKENDS = ("auto", "torch", "compiled")
 
 
 @dataclass(frozen=True)
@@ -171,6 +182,22 @@ def _check_number(value: object, name: str, strictly_positive: bool) -> float:
     return float(value)
 
 
+def _use_compiled(backend: str, *tensors: torch.Tensor) -> bool:
+    """Whether ``backend`` selects the compiled kernels for these inputs (ConfigError if it cannot)."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "torch":
+        return False
+    applies = (
+        _contour_cpu.AVAILABLE
+        and all(t.device.type == "cpu" and t.dtype in (torch.float32, torch.float64) for t in tensors)
+        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+    )
+    if backend == "compiled" and not applies:
+        raise ConfigError("the compiled backend needs numba, float32/float64 CPU tensors and no autograd")
+    return applies
+
+
 # --------------------------------------------------------------------------------------------------
 # Capsule geometry
 # --------------------------------------------------------------------------------------------------
@@ -246,6 +273,8 @@ def union_outline_samples(
     radius: torch.Tensor,
     samples_per_segment: int = DEFAULT_SAMPLES_PER_SEGMENT,
     margin: float = DEFAULT_KEEP_MARGIN_PX,
+    *,
+    backend: str = "auto",
 ) -> OutlineSamples:
     """Sample every segment's capsule outline and mark the samples on the union's outline.
 
@@ -259,6 +288,8 @@ def union_outline_samples(
         radius: capsule radius ρ_s > 0 in pixels.
         samples_per_segment: M, samples per capsule outline.
         margin: tolerance of the keep test in pixels.
+        backend: one of :data:`BACKENDS`; the compiled kernel gives the same samples (up to an ulp
+            of cos/sin) and keep mask, without gradients.
 
     Shapes:
         a, b: (N, S, 2).
@@ -268,7 +299,8 @@ def union_outline_samples(
     Raises:
         ShapeError, DTypeError, DeviceError: wrong shapes, non-float or mixed dtypes/devices.
         InputError: a non-positive radius.
-        ConfigError: bad samples_per_segment or margin.
+        ConfigError: bad samples_per_segment, margin or backend (or a compiled backend that does not
+            apply: no numba, not CPU float32/float64, or autograd).
     """
     a, b = _check_segments(a, b)
     n, s, _ = a.shape
@@ -276,6 +308,9 @@ def union_outline_samples(
     _check_positive(radius, "radius")
     m = _check_int(samples_per_segment, "samples_per_segment", 1)
     margin = _check_number(margin, "margin", strictly_positive=False)
+    if _use_compiled(backend, a, b, radius):
+        pts, weights, kept, param = _contour_cpu.outline_samples_cpu(a, b, radius, m, margin)
+        return OutlineSamples(points=pts, weights=weights, kept=kept, param=param)
     return _outline_samples(a, b, radius, m, margin)
 
 
@@ -323,6 +358,8 @@ def model_contour_points(
     threshold: float = DEFAULT_THRESHOLD,
     max_step: float = DEFAULT_MAX_STEP_PX,
     margin: float = DEFAULT_KEEP_MARGIN_PX,
+    *,
+    backend: str = "auto",
 ) -> ContourPoints:
     """``r`` points on the convolution-curve outline of each particle, without rendering an image.
 
@@ -339,6 +376,11 @@ def model_contour_points(
         threshold: iso-level T in (0, 1).
         max_step: largest Newton step in pixels.
         margin: tolerance of the keep test in pixels.
+        backend: one of :data:`BACKENDS`. ``"auto"`` runs the fused compiled kernel for float32/float64
+            CPU inputs when no gradient is needed (autograd off, or no input requires grad), else
+            the torch path. Both give the same samples, keep mask and selection, and points that
+            agree to about an ulp of the coordinates (libm vs torch transcendentals, and the field
+            summed in float64 there).
 
     Returns:
         :class:`ContourPoints`.
@@ -352,7 +394,8 @@ def model_contour_points(
         ShapeError, DTypeError, DeviceError: wrong shapes (including S = 0), non-float or mixed
             dtypes/devices.
         InputError: a non-positive radius.
-        ConfigError: bad r, samples_per_segment, newton_steps, threshold, max_step or margin.
+        ConfigError: bad r, samples_per_segment, newton_steps, threshold, max_step, margin or
+            backend (or a compiled backend that does not apply).
     """
     settings = ContourSettings(r, samples_per_segment, newton_steps, threshold, max_step, margin)
     a, b = _check_segments(a, b)
@@ -361,7 +404,23 @@ def model_contour_points(
         raise ShapeError(f"a and b need at least one segment, got shape {tuple(a.shape)}")
     radius = _check_per_segment(radius, "radius", n, s, a)
     _check_positive(radius, "radius")
+    if _use_compiled(backend, a, b, radius):
+        return _contour_compiled(a, b, radius, settings)
     return _contour(a, b, radius, settings)
+
+
+def _contour_compiled(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cfg: ContourSettings) -> ContourPoints:
+    out = _contour_cpu.contour_points_cpu(a, b, radius, cfg.r, cfg.samples_per_segment, cfg.newton_steps,
+                                          cfg.threshold, cfg.max_step, cfg.margin)
+    n = a.shape[0]
+    return ContourPoints(
+        points=out["points"],
+        valid=out["valid"][:, None].expand(n, cfg.r).clone(),
+        segment=out["segment"],
+        initial=out["initial"],
+        outline_length=out["outline_length"],
+        num_kept=out["num_kept"],
+    )
 
 
 def _contour(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cfg: ContourSettings) -> ContourPoints:

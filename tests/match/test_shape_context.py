@@ -521,3 +521,106 @@ def test_compiled_backend_self_cost_zero_and_errors():
         matching_cost(sc[1], sc, backend="cuda")
     with pytest.raises(ConfigError, match="needs numba, CPU tensors and no autograd"):
         matching_cost(sc[1], sc.clone().requires_grad_(True), backend="compiled")
+
+
+# ------------------------------------------------------------------------------ compiled histograms
+
+
+def _both(points, **kw):
+    return shape_context(points, backend="compiled", **kw), shape_context(points, backend="torch", **kw)
+
+
+@pytest.mark.parametrize("dt", [torch.float32, torch.float64])
+def test_compiled_shape_context_equals_torch(dt):
+    from motionbase.match import _histogram_cpu
+
+    assert _histogram_cpu.AVAILABLE
+    # real-valued sets, batched with two leading dims, with padding
+    pts = _points(2, 3, 40, seed=11, dtype=dt)
+    mask = torch.rand(2, 3, 40, generator=_gen(12)) > 0.25
+    mask[1, 2] = False  # a set without any real point
+    mask[0, 1, 1:] = False  # a set with one real point (no pair)
+    fast, ref = _both(pts, mask=mask)
+    assert fast.shape == ref.shape == (2, 3, 40, 60) and fast.dtype == dt
+    assert torch.equal(fast, ref)
+    # integer coordinates: axis-aligned, diagonal and coincident pairs (the exact-atan2 path)
+    grid = torch.randint(0, 12, (16, 48, 2), generator=_gen(13)).to(dt)
+    fast, ref = _both(grid)
+    assert torch.equal(fast, ref)
+    # other bin layouts: odd angular counts, one radial bin, more than 64 bins (two words)
+    for kw in (dict(n_radial=3, n_angular=7), dict(n_radial=1, n_angular=5), dict(n_radial=7, n_angular=16),
+               dict(r_inner=0.05, r_outer=5.0)):
+        fast, ref = _both(pts[0], **kw)
+        assert torch.equal(fast, ref), kw
+    # and against the naive loop
+    fast = shape_context(pts[0, 0].double(), mask=mask[0, 0], backend="compiled")
+    torch.testing.assert_close(fast, naive_shape_context(pts[0, 0].double(), mask[0, 0]), atol=1e-12, rtol=0)
+
+
+def test_compiled_shape_context_directions_at_bin_edges():
+    # neighbours in directions 1e-9 rad and 1e-4 rad to either side of every angular edge: the guard
+    # band sends them through atan2 exactly as the torch path bins them
+    # (float32: only directions an ulp of atan2 cannot move across an edge, i.e. 1e-4 rad off it)
+    n_a = 12
+    edges = torch.arange(n_a, dtype=F64) * (2 * math.pi / n_a)
+    offsets = {torch.float64: (1e-9, -1e-9, 1e-4, -1e-4), torch.float32: (1e-4, -1e-4)}
+    for dt, offs in offsets.items():
+        ang = torch.cat([edges + o for o in offs])
+        for radius in (1.0, 37.5):
+            ring = torch.cat([torch.zeros(1, 2, dtype=F64), radius * torch.stack([ang.cos(), ang.sin()], -1)])
+            fast, ref = _both(ring.to(dt).unsqueeze(0))
+            assert torch.equal(fast, ref), (radius, dt)
+    # exactly axis-aligned and opposite pairs, signed zeros included
+    pts = torch.tensor([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-0.0, -0.0], [1.0, 1.0]],
+                       dtype=F64)
+    for dt in (torch.float64, torch.float32):
+        fast, ref = _both(pts.to(dt))
+        assert torch.equal(fast, ref), dt
+
+
+def test_compiled_angle_approximation_within_guard():
+    from motionbase.match import _histogram_cpu as H
+
+    gen = _gen(14)
+    d = torch.randn(20000, 2, generator=gen, dtype=F64)
+    d = torch.cat([d, torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 1.0], [-1.0, 1e-300]])])
+    exact = torch.remainder(torch.atan2(d[:, 1], d[:, 0]), 2 * math.pi) * (12 / (2 * math.pi))
+    approx = torch.tensor([H._angle_coord(float(x), float(y), 12) for x, y in d.tolist()], dtype=F64)
+    err = (approx - exact).abs()
+    err = torch.minimum(err, 12 - err)  # the wrap at 0 = 12
+    assert err.max().item() < H.ATAN_MAX_ERROR * 12 / (2 * math.pi) < H.BIN_GUARD / 10
+
+
+def test_shape_context_backend_errors():
+    pts = _points(10)
+    with pytest.raises(ConfigError, match=r"backend must be one of \('auto', 'torch', 'compiled'\), got 'gpu'"):
+        shape_context(pts, backend="gpu")
+    with pytest.raises(ConfigError, match="compiled shape-context backend needs numba and float32/float64 CPU tensors"):
+        shape_context(pts.half(), backend="compiled")
+    # auto = compiled on the CPU: the same result as either backend, and never a gradient
+    assert torch.equal(shape_context(pts), shape_context(pts, backend="compiled"))
+    assert not shape_context(pts.clone().requires_grad_(True)).requires_grad
+
+
+@pytest.mark.parametrize("dt", [torch.float32, torch.float64])
+def test_compiled_matching_cost_on_contour_like_sets(dt):
+    """Many similar candidates (where the lower-bound skip is active) and K > 64 bins (two words)."""
+    t = torch.linspace(0, 2 * math.pi, 65, dtype=F64)[:-1]
+    base = torch.stack([40 * t.cos() + 6 * (3 * t).sin(), 60 * t.sin()], -1)
+    q = base + torch.randn(base.shape, generator=_gen(15), dtype=F64) * 0.5
+    noise = torch.linspace(0.1, 8.0, 48, dtype=F64)[:, None, None]
+    cands = base + torch.randn(48, 64, 2, generator=_gen(16), dtype=F64) * noise
+    cm = torch.rand(48, 64, generator=_gen(17)) > 0.1
+    qm = torch.rand(64, generator=_gen(18)) > 0.1
+    tol = 1e-5 if dt == torch.float32 else 1e-12
+    for kw in (dict(), dict(n_radial=7, n_angular=12)):
+        sq = shape_context(q.to(dt), mask=qm, **kw)
+        sc = shape_context(cands.to(dt), mask=cm, **kw)
+        fast = matching_cost(sq, sc, query_mask=qm, candidate_mask=cm, backend="compiled")
+        ref = matching_cost(sq, sc, query_mask=qm, candidate_mask=cm, backend="torch")
+        torch.testing.assert_close(fast, ref, atol=tol, rtol=tol)
+        assert (fast[1:] >= fast[:1]).float().mean() > 0.9  # noisier candidates cost more
+    # the same query among the candidates costs exactly 0
+    sc = shape_context(torch.cat([cands[:5], q[None]]).to(dt))
+    cost = matching_cost(shape_context(q.to(dt)), sc, backend="compiled")
+    assert cost[5].item() == 0.0 and (cost[:5] > 0).all()

@@ -394,3 +394,142 @@ def test_input_errors():
         union_outline_samples(a, b[0], rad)
     with pytest.raises(ConfigError, match="samples_per_segment must be an integer >= 1"):
         union_outline_samples(a, b, rad, samples_per_segment=0)
+
+
+# --------------------------------------------------------------------------------------------------
+# Compiled CPU backend (numba) against the torch path
+# --------------------------------------------------------------------------------------------------
+# A 2D stick figure: (start joint, end joint, radius px) per segment, joints shared like a body's
+_FIGURE_SEGMENTS = [
+    (0, 1, 9.0), (1, 2, 8.0), (2, 3, 4.0), (3, 4, 6.5),  # pelvis → chest → neck → head top
+    (2, 5, 4.0), (5, 6, 3.5), (6, 7, 3.0), (7, 8, 3.0),  # right arm (hand: a short segment)
+    (2, 9, 4.0), (9, 10, 3.5), (10, 11, 3.0), (11, 11, 3.2),  # left arm (hand: a disc)
+    (0, 12, 6.0), (12, 13, 5.0), (13, 14, 4.0),  # right leg
+    (0, 15, 6.0), (15, 16, 5.0), (16, 17, 4.0),  # left leg
+]
+_FIGURE_JOINTS = [
+    (0, 0), (0, -22), (0, -42), (0, -48), (0, -62),
+    (-8, -40), (-12, -20), (-14, -2), (-14.3, -2.1),
+    (8, -40), (12, -20), (14, -2),
+    (-5, 2), (-7, 28), (-8, 52), (5, 2), (7, 28), (8, 52),
+]
+
+
+def stick_figures(n: int, dtype: torch.dtype, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """n randomly articulated, rotated and placed stick figures (a, b (n, S, 2), radius (n, S))."""
+    gen = torch.Generator().manual_seed(seed)
+    joints = torch.tensor(_FIGURE_JOINTS, dtype=F64).expand(n, -1, -1).clone()
+    joints = joints + torch.randn(joints.shape, generator=gen, dtype=F64) * 4.0  # articulation
+    ang = torch.rand(n, generator=gen, dtype=F64) * 2 * math.pi
+    rot = torch.stack([torch.stack([ang.cos(), -ang.sin()], -1), torch.stack([ang.sin(), ang.cos()], -1)], -2)
+    joints = joints @ rot.transpose(-1, -2) + 60.0 + torch.rand(n, 1, 2, generator=gen, dtype=F64) * 20
+    start = torch.tensor([s for s, _, _ in _FIGURE_SEGMENTS])
+    end = torch.tensor([e for _, e, _ in _FIGURE_SEGMENTS])
+    scale = 0.8 + 0.4 * torch.rand(n, 1, generator=gen, dtype=F64)
+    rad = torch.tensor([r for _, _, r in _FIGURE_SEGMENTS], dtype=F64) * scale
+    a, b = joints[:, start], joints[:, end]
+    b[:, 11] = a[:, 11]  # keep the disc exactly degenerate after the articulation noise
+    b[:, 7] = a[:, 7] + 0.2  # and the short segment short (β < SHORT_SEGMENT_BETA: Taylor branch)
+    return a.to(dtype), b.to(dtype), rad.to(dtype)
+
+
+def _assert_same_contour(fast: ContourPoints, ref: ContourPoints, dtype: torch.dtype, inputs=None, kw=None) -> None:
+    """The compiled result equals the torch one: the same discrete selection, and points equal to
+    1e-9 px in float64; in float32 (libm vs torch cos/sin/erf/erfc/exp, the field summed in float64)
+    nearly all points agree to two ulps of ~100 px coordinates, and the rest are no farther from the
+    float64 result than the torch path's own float32 points (ill-conditioned points near junctions)."""
+    for name in ("segment", "valid", "num_kept"):
+        assert torch.equal(getattr(fast, name), getattr(ref, name)), name
+    assert fast.points.dtype == ref.points.dtype == dtype and fast.segment.dtype == torch.long
+    torch.testing.assert_close(fast.outline_length, ref.outline_length, atol=0, rtol=4 * torch.finfo(dtype).eps)
+    if dtype == torch.float64:
+        torch.testing.assert_close(fast.initial, ref.initial, atol=1e-12, rtol=0)
+        torch.testing.assert_close(fast.points, ref.points, atol=1e-9, rtol=0)
+        return
+    torch.testing.assert_close(fast.initial, ref.initial, atol=4e-5, rtol=0)
+    close = (fast.points - ref.points).abs().amax(-1) <= 2e-5
+    assert close.double().mean() > 0.98
+    a, b, rad = (x.double() for x in inputs)
+    truth = model_contour_points(a, b, rad, backend="torch", **kw).points
+    err_fast = (fast.points.double() - truth).abs().max().item()
+    err_torch = (ref.points.double() - truth).abs().max().item()
+    assert err_fast <= 1.5 * err_torch + 2e-5, (err_fast, err_torch)
+
+
+@pytest.mark.parametrize("newton_steps", [0, 2, 4])
+def test_compiled_contour_equals_torch_on_stick_figures(dtype, newton_steps):
+    a, b, rad = stick_figures(24, dtype, seed=newton_steps)
+    kw = dict(r=64, samples_per_segment=12, newton_steps=newton_steps)
+    fast = model_contour_points(a, b, rad, backend="compiled", **kw)
+    ref = model_contour_points(a, b, rad, backend="torch", **kw)
+    _assert_same_contour(fast, ref, dtype, (a, b, rad), kw)
+    assert 0 < int(fast.num_kept.min()) and int(fast.num_kept.max()) < 18 * 12  # shared joints dropped samples
+    if newton_steps == 0:
+        assert torch.equal(fast.points, fast.initial)
+
+
+def test_compiled_contour_equals_torch_on_random_segments(dtype):
+    gen = torch.Generator().manual_seed(5)
+    a = torch.rand(16, 7, 2, generator=gen, dtype=F64) * 50
+    b = a + torch.randn(16, 7, 2, generator=gen, dtype=F64) * 12
+    b[3, 1] = a[3, 1]  # a disc
+    b[5, 2] = a[5, 2] + 1e-3  # a short segment (Taylor branch of the field)
+    rad = torch.rand(16, 7, generator=gen, dtype=F64) * 3 + 1.0
+    a, b, rad = a.to(dtype), b.to(dtype), rad.to(dtype)
+    for kw in (dict(r=40), dict(r=200, samples_per_segment=5), dict(r=16, samples_per_segment=3, max_step=0.2),
+               dict(r=24, threshold=0.3, margin=0.0)):
+        fast = model_contour_points(a, b, rad, backend="compiled", **kw)
+        ref = model_contour_points(a, b, rad, backend="torch", **kw)
+        _assert_same_contour(fast, ref, dtype, (a, b, rad), kw)
+
+
+def test_compiled_contour_no_kept_samples_and_shared_radius():
+    # the fallback of test_no_kept_samples_falls_back_and_flags_invalid, and radius given as (S,)
+    a = torch.tensor([[[-10.0, 0.0], [10.0, -3.0]]], dtype=F64).expand(3, 2, 2)
+    b = torch.tensor([[[10.0, 0.0], [10.0, -0.5]]], dtype=F64).expand(3, 2, 2)
+    rad = torch.tensor([1.0, 0.5], dtype=F64)
+    fast = model_contour_points(a, b, rad, r=6, samples_per_segment=1, backend="compiled")
+    ref = model_contour_points(a, b, rad, r=6, samples_per_segment=1, backend="torch")
+    _assert_same_contour(fast, ref, F64)
+    assert not fast.valid.any() and (fast.outline_length == 0).all()
+
+
+def test_compiled_outline_samples_equal_torch(dtype):
+    a, b, rad = stick_figures(8, dtype, seed=3)
+    for margin in (DEFAULT_KEEP_MARGIN_PX, 0.0, 0.5):
+        fast = union_outline_samples(a, b, rad, samples_per_segment=16, margin=margin, backend="compiled")
+        ref = union_outline_samples(a, b, rad, samples_per_segment=16, margin=margin, backend="torch")
+        assert torch.equal(fast.kept, ref.kept) and torch.equal(fast.param, ref.param)
+        torch.testing.assert_close(fast.points, ref.points, atol=4e-5 if dtype == torch.float32 else 1e-12, rtol=0)
+        torch.testing.assert_close(fast.weights, ref.weights, atol=0, rtol=2 * torch.finfo(dtype).eps)
+
+
+def test_backend_auto_dispatch(monkeypatch):
+    from motionbase.render import _contour_cpu
+
+    calls = []
+    real = _contour_cpu.contour_points_cpu
+    monkeypatch.setattr(_contour_cpu, "contour_points_cpu", lambda *args: calls.append(1) or real(*args))
+    a, b, rad = bent_limb()
+    out = model_contour_points(a, b, rad)  # nothing requires grad: compiled
+    assert len(calls) == 1 and out.points.grad_fn is None
+    a_req = a.clone().requires_grad_(True)
+    out = model_contour_points(a_req, b, rad)  # gradient needed: torch (differentiable)
+    assert len(calls) == 1 and out.points.requires_grad
+    with torch.no_grad():
+        model_contour_points(a_req, b, rad)  # autograd off: compiled
+    assert len(calls) == 2
+    model_contour_points(a, b, rad, backend="torch")
+    assert len(calls) == 2
+
+
+def test_backend_errors():
+    a, b, rad = bent_limb()
+    with pytest.raises(ConfigError, match=r"backend must be one of \('auto', 'torch', 'compiled'\), got 'cuda'"):
+        model_contour_points(a, b, rad, backend="cuda")
+    with pytest.raises(ConfigError, match="backend must be one of"):
+        union_outline_samples(a, b, rad, backend="numba")
+    with pytest.raises(ConfigError, match="compiled backend needs numba, float32/float64 CPU tensors and no autograd"):
+        model_contour_points(a.clone().requires_grad_(True), b, rad, backend="compiled")
+    with pytest.raises(ConfigError, match="the compiled backend needs"):
+        union_outline_samples(a.half(), b.half(), rad.half(), backend="compiled")
