@@ -95,3 +95,11 @@ def test_demo_trains_the_model_when_missing(cmu_root, tmp_path, monkeypatch, cap
     assert (tmp_path / "runs/walking/model.pt").is_file() and (tmp_path / "runs/walking/report.md").is_file()
     summary = json.loads((tmp_path / "runs/demo/summary.json").read_text())
     assert summary["input"] == "16_32_h90" and summary["frames"] == 5 and "metrics" in summary
+
+
+def test_dtype_option_loads_the_model_in_that_precision(walk_model_path):
+    from motionbase.cli.track import _load_or_train_model, _parser
+
+    assert _parser().parse_args([]).dtype == "float32"
+    assert _load_or_train_model(walk_model_path, "cpu", False).dtype == torch.float32
+    assert _load_or_train_model(walk_model_path, "cpu", False, "float64").dtype == torch.float64
