@@ -105,6 +105,8 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
     lk = ShapeContextLikelihood(walk_model)
     edges = heading_bins(8)
     right = mirror = near = 0
+    final_right = final_mirror = 0
+    final_err = []
     for f, h in zip(frames.tolist(), headings.tolist()):
         seq = render_sequence(walk_model.skeleton, poses[f : f + 1], h, 25, image_size=(160, 160))
         q = lk.encode_mask(seq.masks[0])
@@ -119,10 +121,21 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
 
         right += res.bin == true_bin
         mirror += res.bin != true_bin and res.bin == mirror_bin
+        # the initial heading itself (its candidates may straddle the winning bin's edges)
+        h0 = math.remainder(float(res.heading), 2 * math.pi)
+        final_bin = int(torch.bucketize(torch.tensor(h0), edges, right=True)) - 1
+        final_right += final_bin == true_bin
+        final_mirror += final_bin != true_bin and final_bin == mirror_bin
+        final_err.append(min(abs(math.remainder(h0 - true_h, 2 * math.pi)),
+                             abs(math.remainder(h0 - (math.pi - true_h), 2 * math.pi))))
         near += min(dist(res.bin, true_bin), dist(res.bin, mirror_bin)) == 1
     print(f"heading bin right {right}/100, depth-mirrored {mirror}/100, one bin off {near}/100, "
-          f"other {100 - right - mirror - near}/100")
-    # measured with this seed: 42 right, 36 mirrored, 21 one bin off, 1 other (see the issue note)
+          f"other {100 - right - mirror - near}/100; the initial heading's bin: right {final_right}/100, "
+          f"depth-mirrored {final_mirror}/100; its error up to the mirror: median "
+          f"{math.degrees(sorted(final_err)[50]):.1f} deg, within 22.5 deg {sum(e <= math.pi / 8 for e in final_err)}/100")
+    # measured with this seed: winning bin 40 right, 40 mirrored, 19 one bin off, 1 other; the initial
+    # heading within 22.5° of the truth or its mirror in 93 of 100 frames, median 7.8°
+    assert sum(e <= math.pi / 8 for e in final_err) >= 85
     assert right >= 35
     assert right + mirror >= 70
     assert right + mirror + near >= 95
