@@ -40,6 +40,8 @@ COST_LEVEL_RATE = 0.1
 #: A silhouette is clipped when at least this many of its contour points lie within
 #: ``TrackerSettings.border`` pixels of the image border.
 CLIPPED_MIN_POINTS = 2
+#: Image borders a silhouette can be clipped by.
+CLIP_SIDES = ("left", "right", "top", "bottom")
 
 
 def root_relative_joints(model, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,6 +86,10 @@ class TrackerSettings:
         min_area: smallest silhouette area (pixels²) treated as a person.
         skip_clipped: treat silhouettes that touch the image border as blank frames.
         border: distance (pixels) from the border within which a contour point counts as touching it.
+        clip_sides: the image borders that clip: by default the left and right ones, through which
+            people leave a frame. Top and bottom are off by default because silhouettes that touch
+            them usually do so for the whole sequence (gait datasets crop silhouettes to the image
+            height, a close camera cuts the feet), where skipping would skip everything.
         max_gap: after more than this many blank (or clipped) frames in a row the returning
             silhouette is re-initialised at once; after a shorter gap the predicted particles are
             weighed first and re-initialise only if they lost the person.
@@ -102,6 +108,7 @@ class TrackerSettings:
     min_area: float = 50.0
     skip_clipped: bool = True
     border: float = 1.0
+    clip_sides: tuple = ("left", "right")
     max_gap: int = 15
     propose_every: int = 10
     propose_ratio: float = 0.75
@@ -122,6 +129,9 @@ class TrackerSettings:
         r = self.propose_ratio
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r <= 1:
             raise ConfigError(f"TrackerSettings.propose_ratio must be in (0, 1], got {r!r}")
+        sides = self.clip_sides
+        if isinstance(sides, str) or not isinstance(sides, (tuple, list)) or not set(sides) <= set(CLIP_SIDES):
+            raise ConfigError(f"TrackerSettings.clip_sides must be a tuple of {CLIP_SIDES}, got {sides!r}")
         if not isinstance(self.skip_clipped, bool):
             raise ConfigError(f"TrackerSettings.skip_clipped must be a bool, got {self.skip_clipped!r}")
 
@@ -205,8 +215,8 @@ class Tracker:
         H, W = image_size
         x, y = query.points[:, 0], query.points[:, 1]
         b = self.settings.border
-        near = (x <= b) | (y <= b) | (x >= W - 1 - b) | (y >= H - 1 - b)
-        return int(near.sum()) >= CLIPPED_MIN_POINTS
+        tests = {"left": x <= b, "right": x >= W - 1 - b, "top": y <= b, "bottom": y >= H - 1 - b}
+        return any(int(tests[side].sum()) >= CLIPPED_MIN_POINTS for side in self.settings.clip_sides)
 
     def initialise(self, query: Query, generator: torch.Generator) -> InitResult:
         """Paper Sec. 5.1 on one frame."""

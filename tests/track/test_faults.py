@@ -187,6 +187,19 @@ def test_same_seed_bit_identical_over_a_fault(walk_model, side):
         assert torch.equal(getattr(runs[0], name).nan_to_num(), getattr(runs[1], name).nan_to_num()), name
 
 
+def test_only_the_chosen_borders_clip(walk_model, side):
+    """A silhouette cropped to the image height (as gait datasets store them) is not clipped by
+    default; it is when the top and bottom borders are asked for."""
+    mask = side.masks[5]
+    rows = mask.any(1).nonzero().flatten()
+    tall = mask[int(rows.min()) : int(rows.max()) + 1]  # touches top and bottom
+    default = _tracker(walk_model, 10)
+    q = default.query(tall)
+    assert not default.is_clipped(q, tuple(tall.shape))
+    assert _tracker(walk_model, 10, clip_sides=("top",)).is_clipped(q, tuple(tall.shape))
+    assert _tracker(walk_model, 10, clip_sides=("bottom",)).is_clipped(q, tuple(tall.shape))
+
+
 @pytest.mark.parametrize("kw, msg", [
     ({"lost_factor": 1.0}, "lost_factor must be > 1"),
     ({"min_area": -1.0}, "min_area must be a finite number >= 0"),
@@ -196,7 +209,18 @@ def test_same_seed_bit_identical_over_a_fault(walk_model, side):
     ({"propose_every": -1}, "propose_every must be an int >= 0"),
     ({"propose_ratio": 1.5}, "propose_ratio must be in"),
     ({"skip_clipped": "yes"}, "skip_clipped must be a bool"),
+    ({"clip_sides": "left"}, "clip_sides must be a tuple of"),
+    ({"clip_sides": ("up",)}, "clip_sides must be a tuple of"),
 ])
 def test_bad_tracker_settings(kw, msg):
     with pytest.raises(ConfigError, match=msg):
         TrackerSettings(**kw)
+
+
+def test_height_aligned_gait_silhouettes_are_tracked(walk_model, real_root):
+    """CASIA-B-style silhouettes fill the image height in every frame: none may be skipped."""
+    from motionbase.vision.masks import load_gif_masks
+
+    masks = load_gif_masks(real_root / "casia_b_opengait" / "nm.gif")[:5]
+    res = _tracker(walk_model, 10).track(masks, torch.Generator().manual_seed(0))
+    assert res.valid.all() and not res.clipped.any() and torch.isfinite(res.cost).all()
