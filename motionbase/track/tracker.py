@@ -301,22 +301,18 @@ class Tracker:
                     adopt(init, t, "lost" if inits else "start")
                     lost = False
                 else:
-                    costs_holder = {}
-
-                    def loglik(x, h, _q=q, _holder=costs_holder):
-                        c = lk.cost(x[0], h[0], _q)
-                        _holder["c"] = c
-                        return lk.log_likelihood(c, lam).unsqueeze(0)
-
-                    step = pf.step(state, loglik, g)
-                    best = float(costs_holder["c"].min())
+                    pred = pf.predict(state, g)
+                    c = lk.cost(pred.x_prev[0], pred.heading[0], q)
+                    best = float(c.min())
                     lost = bool(best > self.settings.lost_factor * level)
                     if lost:
                         # an outlier frame (occlusion, a bad mask, or the track lost): predict
                         # through it instead of weighing; re-initialise after lost_patience in a row
-                        step = pf.step(state, blank_loglik, g)
                         n_lost += 1
                         need_init = n_lost >= self.settings.lost_patience
+                        step = pf.update(pred, blank_loglik(pred.x_prev, pred.heading), g)
+                    else:
+                        step = pf.update(pred, lk.log_likelihood(c, lam).unsqueeze(0), g)
                     state = step.state
                     last_x, last_h = step.mean[0], step.heading_mean[0]
                     cost = float(lk.cost(last_x.unsqueeze(0), last_h.reshape(1), q)[0])
@@ -325,7 +321,7 @@ class Tracker:
                         n_lost = 0
                         level = (1 - COST_LEVEL_RATE) * level + COST_LEVEL_RATE * best
                         every = self.settings.propose_every
-                        if every and t - inits[-1]["frame"] >= every and (t - inits[-1]["frame"]) % every == 0:
+                        if every and (t - inits[-1]["frame"]) % every == 0:
                             proposal = self.initialise(q, g)
                             if float(proposal.cost) < self.settings.propose_ratio * cost:
                                 adopt(proposal, t, "proposal")
