@@ -23,12 +23,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
-from motionbase.eval.metrics import EVAL_JOINTS, depth_ambiguous_mpjpe, left_right_swap  # noqa: E402
+from motionbase.eval.metrics import EVAL_JOINTS, depth_ambiguous_heading_error, depth_ambiguous_mpjpe, left_right_swap  # noqa: E402
 from motionbase.model import load_model  # noqa: E402
 from motionbase.track.particle_filter import FilterSettings  # noqa: E402
 from motionbase.track.tracker import Tracker, TrackerSettings  # noqa: E402
 from motionbase.training import load_trial  # noqa: E402
-from motionbase.vision.synthetic import render_sequence  # noqa: E402
+from motionbase.vision.synthetic import cut_by_border, render_sequence  # noqa: E402
 
 FAULT_AT = 20
 FAULT_LEN = 10
@@ -68,31 +68,6 @@ def recovery(err, ref, start, factor=1.5):
         if err[k : k + 3].mean() <= factor * ref[k : k + 3].mean():
             return k - start
     return None
-
-
-def mirror_heading_error(h, g):
-    """Heading error up to the depth mirror π − h, degrees."""
-    d = lambda a: torch.remainder(a + math.pi, 2 * math.pi) - math.pi  # noqa: E731
-    return torch.rad2deg(torch.minimum(d(h - g).abs(), d(h - (math.pi - g)).abs()))
-
-
-def shift(mask, dx):
-    out = torch.zeros_like(mask)
-    W = mask.shape[-1]
-    if abs(dx) < W:
-        if dx >= 0:
-            out[:, dx:] = mask[:, : W - dx]
-        else:
-            out[:, : W + dx] = mask[:, -dx:]
-    return out
-
-
-def cut_by_border(mask, fraction, side):
-    cols = mask.any(0).nonzero().flatten()
-    lo, hi = int(cols.min()), int(cols.max())
-    if side == "right":
-        return shift(mask, mask.shape[-1] - 1 - hi + round(fraction * (hi - lo)))
-    return shift(mask, -lo - round(fraction * (hi - lo)))
 
 
 def main() -> None:
@@ -175,8 +150,8 @@ def main() -> None:
         masks = torch.cat([a.masks[:30], b.masks[30:]])
         res = Tracker(model, settings).track(masks, torch.Generator().manual_seed(1))
         h = res.heading[40:]
-        new = float(mirror_heading_error(h, b.heading[40:].to(h)).mean())
-        old = float(mirror_heading_error(h, a.heading[40:].to(h)).mean())
+        new = float(torch.rad2deg(depth_ambiguous_heading_error(h, b.heading[40:].to(h))).mean())
+        old = float(torch.rad2deg(depth_ambiguous_heading_error(h, a.heading[40:].to(h))).mean())
         reasons = ", ".join(f"{i['reason']}@{i['frame']}" for i in res.inits[1:]) or "–"
         print(f"| {an} → {bn} | {new:.1f} | {old:.1f} | {len(res.inits) - 1} ({reasons}) |")
 

@@ -27,6 +27,7 @@ __all__ = [
     "procrustes_align",
     "joint_angle_error",
     "heading_error",
+    "depth_ambiguous_heading_error",
     "mirror_rate",
     "MIRROR_THRESHOLD",
     "depth_mirror",
@@ -122,6 +123,16 @@ def heading_error(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     if pred.shape != gt.shape:
         raise ShapeError(f"pred and gt must have the same shape, got {tuple(pred.shape)} and {tuple(gt.shape)}")
     return _wrap(pred - gt, 2 * math.pi).abs()
+
+
+def depth_ambiguous_heading_error(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """``min(heading_error(pred, gt), heading_error(pred, π − gt))``: the heading error up to the
+    depth mirror (yaw π − h has the same silhouette as h, see :func:`depth_mirror`), radians.
+
+    Shapes:
+        pred, gt: (...) → (...).
+    """
+    return torch.minimum(heading_error(pred, gt), heading_error(pred, math.pi - gt))
 
 
 def mirror_rate(pred: torch.Tensor, gt: torch.Tensor, threshold: float = MIRROR_THRESHOLD) -> float:

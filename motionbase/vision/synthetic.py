@@ -14,13 +14,15 @@ from dataclasses import dataclass
 
 import torch
 
+from motionbase._validation import check_tensor
 from motionbase.body.geometry import BodyGeometry
 from motionbase.body.pose import PoseLayout, amc_to_canonical, canonical_to_amc, unwrap_angles
 from motionbase.body.skeleton import Skeleton
+from motionbase.errors import ConfigError, InputError
 from motionbase.render.camera import project_segments, upright_camera
 from motionbase.render.silhouette import render_silhouette
 
-__all__ = ["SyntheticSequence", "render_sequence", "DEFAULT_IMAGE_SIZE", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
+__all__ = ["SyntheticSequence", "render_sequence", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
 
 #: (H, W) of synthetic frames.
 DEFAULT_IMAGE_SIZE = (240, 240)
@@ -110,3 +112,43 @@ def render_sequence(
         root_relative_camera=cam_pts - cam_pts[:, :1],
         fps=float(fps),
     )
+
+
+def shift_mask(mask: torch.Tensor, dx: int) -> torch.Tensor:
+    """The mask moved ``dx`` pixels right (negative: left), empty where it came from.
+
+    Shapes:
+        mask: (H, W) → (H, W).
+    """
+    check_tensor(mask, "mask", shape=("H", "W"))
+    out = torch.zeros_like(mask)
+    W = mask.shape[-1]
+    if abs(dx) >= W:
+        return out
+    if dx >= 0:
+        out[:, dx:] = mask[:, : W - dx]
+    else:
+        out[:, : W + dx] = mask[:, -dx:]
+    return out
+
+
+def cut_by_border(mask: torch.Tensor, fraction: float, side: str = "right") -> torch.Tensor:
+    """The mask moved sideways so that the image's ``side`` border (``"left"`` or ``"right"``) cuts
+    off ``fraction`` of the person's width: a person leaving or entering the frame.
+
+    Raises:
+        InputError: an empty mask. ConfigError: another side.
+
+    Shapes:
+        mask: (H, W) → (H, W).
+    """
+    check_tensor(mask, "mask", shape=("H", "W"))
+    if side not in ("left", "right"):
+        raise ConfigError(f"side must be 'left' or 'right', got {side!r}")
+    cols = mask.any(0).nonzero().flatten()
+    if cols.numel() == 0:
+        raise InputError("cut_by_border needs a mask with a person in it, got an empty mask")
+    lo, hi = int(cols.min()), int(cols.max())
+    if side == "right":
+        return shift_mask(mask, mask.shape[-1] - 1 - hi + round(fraction * (hi - lo)))
+    return shift_mask(mask, -lo - round(fraction * (hi - lo)))

@@ -9,7 +9,7 @@ import pytorch_kinematics.transforms as pkt
 import torch
 
 from motionbase.errors import ShapeError
-from motionbase.eval.metrics import heading_error, joint_angle_error, mirror_rate, mpjpe, pa_mpjpe, procrustes_align
+from motionbase.eval.metrics import depth_ambiguous_heading_error, heading_error, joint_angle_error, mirror_rate, mpjpe, pa_mpjpe, procrustes_align
 
 
 def test_mpjpe_hand_case():
@@ -96,3 +96,15 @@ def test_depth_mirror_and_ambiguous_mpjpe():
     assert (mpjpe(m, gt) > 0).all()
     e = depth_ambiguous_mpjpe(gt + 0.1, gt, swap)
     assert e.max() <= mpjpe(gt + 0.1, gt).max() + 1e-12
+
+
+def test_depth_ambiguous_heading_error():
+    gt = torch.tensor([math.radians(45.0), 0.0, math.radians(90.0), math.radians(170.0)], dtype=torch.float64)
+    pred = torch.tensor([math.radians(135.0), math.radians(170.0), math.radians(80.0), math.radians(-170.0)],
+                        dtype=torch.float64)
+    # 135° is the mirror of 45°; 170° is 10° from the mirror (180°) of 0°; 80° is 10° from 90° (its own
+    # mirror); −170° is 20° from 170° across ±180° and 180° from its mirror 10°
+    want = torch.tensor([0.0, 10.0, 10.0, 20.0], dtype=torch.float64)
+    torch.testing.assert_close(torch.rad2deg(depth_ambiguous_heading_error(pred, gt)), want, atol=1e-9, rtol=0)
+    with pytest.raises(ShapeError, match="same shape"):
+        depth_ambiguous_heading_error(torch.zeros(2), torch.zeros(3))

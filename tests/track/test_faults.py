@@ -13,10 +13,10 @@ import torch
 
 from motionbase.errors import ConfigError
 from motionbase.model import load_model
-from motionbase.eval.metrics import EVAL_JOINTS, depth_ambiguous_mpjpe, left_right_swap
+from motionbase.eval.metrics import EVAL_JOINTS, depth_ambiguous_heading_error, depth_ambiguous_mpjpe, left_right_swap
 from motionbase.track.particle_filter import FilterSettings
 from motionbase.track.tracker import Tracker, TrackerSettings
-from motionbase.vision.synthetic import render_sequence
+from motionbase.vision.synthetic import cut_by_border, render_sequence
 
 N_FRAMES = 40
 SIZE = (200, 200)
@@ -42,34 +42,6 @@ def _errors(model, res, gt):
     idx = model.skeleton.joint_index(EVAL_JOINTS)
     swap = left_right_swap([model.skeleton.joint_names[i] for i in idx])
     return 1000 * depth_ambiguous_mpjpe(res.joints[:, idx], gt[:, idx].to(res.joints), swap)
-
-
-def _mirror_heading_error(h, g):
-    """Heading error up to the depth mirror π − h, degrees."""
-    d = lambda a: torch.remainder(a + math.pi, 2 * math.pi) - math.pi  # noqa: E731
-    return torch.rad2deg(torch.minimum(d(h - g).abs(), d(h - (math.pi - g)).abs()))
-
-
-def _shift(mask: torch.Tensor, dx: int) -> torch.Tensor:
-    """The mask moved ``dx`` pixels right (negative: left), empty where it came from."""
-    out = torch.zeros_like(mask)
-    W = mask.shape[-1]
-    if abs(dx) >= W:
-        return out
-    if dx >= 0:
-        out[:, dx:] = mask[:, : W - dx]
-    else:
-        out[:, : W + dx] = mask[:, -dx:]
-    return out
-
-
-def _cut_by_border(mask: torch.Tensor, fraction: float, side: str = "right") -> torch.Tensor:
-    """The mask moved so that the image's ``side`` border cuts off ``fraction`` of the body's width."""
-    cols = mask.any(0).nonzero().flatten()
-    lo, hi = int(cols.min()), int(cols.max())
-    if side == "right":
-        return _shift(mask, mask.shape[-1] - 1 - hi + round(fraction * (hi - lo)))
-    return _shift(mask, -lo - round(fraction * (hi - lo)))
 
 
 def _frames_to_recover(err: torch.Tensor, ref: torch.Tensor, start: int, factor: float = 1.5) -> int | None:
@@ -119,10 +91,10 @@ def test_leaving_and_reentering_the_frame(walk_model, side, clean_errors):
     """The person walks out of the right edge, is gone, and comes back in from the left."""
     masks = side.masks.clone()
     for k, t in enumerate(range(10, 14)):  # leaving: the right border cuts 20 %, 40 %, 60 %, 80 % of the body
-        masks[t] = _cut_by_border(masks[t], 0.2 * (k + 1), "right")
+        masks[t] = cut_by_border(masks[t], 0.2 * (k + 1), "right")
     masks[14:18] = False  # gone
     for k, t in enumerate(range(18, 22)):  # re-entering from the left: 80 %, 60 %, 40 %, 20 % cut off
-        masks[t] = _cut_by_border(masks[t], 0.8 - 0.2 * k, "left")
+        masks[t] = cut_by_border(masks[t], 0.8 - 0.2 * k, "left")
     res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(SEED))
     clipped = res.clipped.nonzero().flatten().tolist()
     # every frame with a cut body is flagged clipped, and none is used to match or initialise
@@ -141,7 +113,7 @@ def test_leaving_and_reentering_the_frame(walk_model, side, clean_errors):
 
 def test_clipped_silhouettes_are_used_when_asked(walk_model, side):
     masks = side.masks[:6].clone()
-    masks[3] = _cut_by_border(masks[3], 0.5)
+    masks[3] = cut_by_border(masks[3], 0.5)
     skip = _tracker(walk_model, 20).track(masks, torch.Generator().manual_seed(0))
     use = _tracker(walk_model, 20, skip_clipped=False).track(masks, torch.Generator().manual_seed(0))
     assert skip.clipped[3] and use.clipped[3] and skip.clipped.sum() == 1
@@ -159,8 +131,8 @@ def test_a_sudden_90_degree_turn_is_followed(walk_model, front, side, first, the
     masks = torch.cat([a.masks[:15], b.masks[15:]])
     res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(3))
     h = res.heading[25:]
-    to_new = float(_mirror_heading_error(h, b.heading[25:].to(h)).mean())
-    to_old = float(_mirror_heading_error(h, a.heading[25:].to(h)).mean())
+    to_new = float(torch.rad2deg(depth_ambiguous_heading_error(h, b.heading[25:].to(h))).mean())
+    to_old = float(torch.rad2deg(depth_ambiguous_heading_error(h, a.heading[25:].to(h))).mean())
     print(f"{first} → {then}: heading error {to_new:.1f} deg to the new heading, {to_old:.1f} to the old; "
           f"inits {res.inits}")
     assert to_new < 45.0 and to_new < to_old

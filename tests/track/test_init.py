@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from motionbase.errors import ConfigError
+from motionbase.eval.metrics import depth_ambiguous_heading_error
 from motionbase.space import MixturePrior
 from motionbase.track.init import (
     InitSettings,
@@ -126,8 +127,7 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
         final_bin = int(torch.bucketize(torch.tensor(h0), edges, right=True)) - 1
         final_right += final_bin == true_bin
         final_mirror += final_bin != true_bin and final_bin == mirror_bin
-        final_err.append(min(abs(math.remainder(h0 - true_h, 2 * math.pi)),
-                             abs(math.remainder(h0 - (math.pi - true_h), 2 * math.pi))))
+        final_err.append(float(depth_ambiguous_heading_error(torch.tensor(h0), torch.tensor(true_h))))
         near += min(dist(res.bin, true_bin), dist(res.bin, mirror_bin)) == 1
     print(f"heading bin right {right}/100, depth-mirrored {mirror}/100, one bin off {near}/100, "
           f"other {100 - right - mirror - near}/100; the initial heading's bin: right {final_right}/100, "
