@@ -11,6 +11,10 @@ sequences:
   - {trial: 35_01, model: walking, split: unseen-subject}
   - {trial: 16_55, model: running, split: same-subject-run}
   - {trial: "09_01", model: running, split: unseen-subject-run}
+# the person walks through the scene (root motion kept) and a pinhole camera sees it, as in real
+# footage; without them the synthetic walker treads on the spot under weak perspective
+root_motion: true
+perspective: true
 headings_deg: [90, 45]
 builds:
   - {name: slim-short, height: 0.94, build: 0.85}

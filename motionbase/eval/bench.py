@@ -73,6 +73,8 @@ class EvalConfig:
     real_root: Optional[str] = None
     output: str = "runs/eval"
     figures: bool = True
+    root_motion: bool = False
+    perspective: bool = False
 
 
 METHODS = ("tracker", "no_dynamics", "full_state")
@@ -157,7 +159,8 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
 # ------------------------------------------------------------------------------------------ running
 
 
-def _render(trial, heading_deg: float, build, frames: int, fps: float):
+def _render(trial, heading_deg: float, build, frames: int, fps: float, root_motion: bool = False,
+            perspective: bool = False):
     from motionbase.body.geometry import BodyGeometry
     from motionbase.config import BodyConfig
     from motionbase.body.skeleton import Skeleton
@@ -167,7 +170,14 @@ def _render(trial, heading_deg: float, build, frames: int, fps: float):
     if build.height != 1.0:
         skel = skel.scaled(build.height)
     geom = BodyGeometry.from_skeleton(skel, build=build.build, exclude=BodyConfig().exclude)
-    return render_sequence(skel, trial.motion.poses[:frames], math.radians(heading_deg), fps, geometry=geom)
+    focal = None
+    if perspective:
+        from motionbase.render.camera import DEFAULT_VERTICAL_FOV
+        from motionbase.vision.synthetic import DEFAULT_IMAGE_SIZE
+
+        focal = DEFAULT_IMAGE_SIZE[0] / 2 / math.tan(DEFAULT_VERTICAL_FOV / 2)
+    return render_sequence(skel, trial.motion.poses[:frames], math.radians(heading_deg), fps, geometry=geom,
+                           focal=focal, root_motion=root_motion)
 
 
 def _track(method: str, model, masks, seed: int, particles: int, rw):
@@ -207,7 +217,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
     for k, (spec, heading, build) in enumerate(jobs):
         model = models[spec.model]
         trial = load_trial(spec.trial, cfg.data_root, model.fps)
-        truth = _render(trial, heading, build, cfg.frames, model.fps)
+        truth = _render(trial, heading, build, cfg.frames, model.fps, cfg.root_motion, cfg.perspective)
         oracle = _metrics(model, oracle_joints(model, truth.poses, truth.heading), truth)
         for method in cfg.methods:
             est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model])
@@ -225,7 +235,8 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
     sweep = []
     for spec, heading, build in jobs[: cfg.sweep_sequences]:
         model = models[spec.model]
-        truth = _render(load_trial(spec.trial, cfg.data_root, model.fps), heading, build, cfg.frames, model.fps)
+        truth = _render(load_trial(spec.trial, cfg.data_root, model.fps), heading, build, cfg.frames, model.fps,
+                        cfg.root_motion, cfg.perspective)
         for n in cfg.particle_sweep:
             for method in [m for m in cfg.methods if m != "no_dynamics"]:
                 m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model]), truth)

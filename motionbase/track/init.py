@@ -17,6 +17,11 @@ heading lies near a bin edge (a walker seen exactly from the side, at 90°, sits
 shortlist's mean lies inside the bin. Drawing the candidates' headings from the bin widened by
 ``candidate_margin`` bins on each side lets the shortlist straddle the edge; ``candidate_margin = 0``
 is the paper's procedure.
+
+``hemisphere`` (our addition) confines the search to headings facing the camera (``+1``, cos h > 0:
+the bins centred within 90° of 0) or facing away (``−1``). A silhouette cannot tell a heading ``h``
+from its depth mirror ``π − h``, but the person's motion can (:mod:`motionbase.track.motion_cue`);
+the tracker passes the hemisphere that motion implies.
 """
 from __future__ import annotations
 
@@ -128,6 +133,19 @@ def normalise_costs_to_weights(costs: torch.Tensor) -> torch.Tensor:
     return w / w.sum()
 
 
+def _hemisphere_bins(edges: torch.Tensor, hemisphere: int | None) -> torch.Tensor:
+    """Indices of the bins searched: all, or those whose centre faces (``+1``) or turns from (``−1``) the camera."""
+    if hemisphere is None:
+        return torch.arange(edges.numel() - 1)
+    if isinstance(hemisphere, bool) or hemisphere not in (1, -1):
+        raise ConfigError(f"hemisphere must be None, +1 or -1, got {hemisphere!r}")
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    keep = torch.nonzero(torch.cos(centres) * hemisphere > 1e-9).flatten()
+    if keep.numel() == 0:
+        raise ConfigError(f"no heading bin lies in hemisphere {hemisphere} with {edges.numel() - 1} bins")
+    return keep
+
+
 def circular_mean(angles: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
     """Weighted circular mean ``atan2(Σ w sin θ, Σ w cos θ)``.
 
@@ -143,6 +161,7 @@ def auto_initialise(
     cost_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     generator: torch.Generator,
     settings: InitSettings = InitSettings(),
+    hemisphere: int | None = None,
 ) -> InitResult:
     """Find the pose of the first frame from the mixture prior (paper Sec. 5.1).
 
@@ -151,19 +170,25 @@ def auto_initialise(
         cost_fn: ``cost_fn(x (M, p), heading (M,)) → (M,)`` matching costs against the frame.
         generator: the only source of randomness.
         settings: counts (paper defaults).
+        hemisphere: ``+1`` searches only the bins facing the camera (centre's cos > 0), ``−1`` only
+            those facing away, ``None`` all of them; the other bins keep an infinite ``bin_costs``.
+
+    Raises:
+        ConfigError: ``hemisphere`` not ``None``, ``+1`` or ``−1``.
     """
     s = settings
     c = prior.n_components
     dtype = prior.means.dtype
     edges = heading_bins(s.n_bins, dtype)
     width = edges[1] - edges[0]
+    allowed = _hemisphere_bins(edges, hemisphere)
 
     # ---- step 1: N samples of every Gaussian in every bin, scored in one batch
     xs, hs, comp, bins = [], [], [], []
     for i in range(c):
-        xi = prior.sample_component(i, s.n_bins * s.samples_per_gaussian, generator)  # (n_bins·N, p)
-        u = torch.rand(s.n_bins * s.samples_per_gaussian, generator=generator, dtype=torch.float64).to(dtype)
-        b = torch.arange(s.n_bins).repeat_interleave(s.samples_per_gaussian)
+        xi = prior.sample_component(i, allowed.numel() * s.samples_per_gaussian, generator)  # (bins·N, p)
+        u = torch.rand(allowed.numel() * s.samples_per_gaussian, generator=generator, dtype=torch.float64).to(dtype)
+        b = allowed.repeat_interleave(s.samples_per_gaussian)
         xs.append(xi)
         hs.append(edges[b] + u * width)
         comp.append(torch.full_like(b, i))

@@ -12,6 +12,12 @@ bad mask) and is predicted through; ``lost_patience`` such frames in a row re-in
 ``propose_every`` frames the initialisation also runs as a proposal and takes over when it fits
 clearly better (a sudden turn that raised the cost too little to be flagged).
 
+Beyond the paper, the depth-motion cue (:mod:`motionbase.track.motion_cue`) settles the one
+ambiguity no silhouette can: a heading ``h`` and its depth mirror ``π − h``. Once the silhouette has
+clearly grown or shrunk over ``cue_window`` frames, initialisations search only the headings facing
+towards (or away from) the camera, and a track on the wrong side is re-initialised on the right one
+(reason ``"motion"``).
+
 A silhouette whose outline runs along the image border (the person partly out of the frame) is
 *clipped*: its shape contexts describe a cut body, so by default it is treated like a blank frame
 (predicted through, flagged) rather than matched or used to initialise.
@@ -23,6 +29,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
+import numpy as np
 import torch
 
 from motionbase.body.pose import unwrap_angles
@@ -30,6 +37,7 @@ from motionbase.errors import ConfigError
 from motionbase.render.camera import upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
+from motionbase.track.motion_cue import DepthCue, silhouette_height
 from motionbase.track.particle_filter import FilterSettings, ParticleFilter
 from motionbase.vision.contour import EmptySilhouetteError
 
@@ -98,6 +106,21 @@ class TrackerSettings:
             the estimate's (a sudden turn, or a track that settled on a wrong heading, whose cost
             rose too slowly to be flagged lost).
         propose_ratio: how much better (cost ratio) a proposal must be to replace the track.
+        motion_cue: use the depth-motion cue (:mod:`motionbase.track.motion_cue`): once the
+            silhouette's image height has grown (shrunk) clearly over ``cue_window`` frames, the
+            person faces the camera (faces away), so initialisations search only that hemisphere
+            of headings, and a track whose heading lies on the other side (its depth mirror
+            ``π − h``, which no silhouette tells apart) is re-initialised in the right one.
+        cue_window: silhouette heights the trend is fitted to.
+        cue_threshold: change of log image height across the window that calls a trend.
+        cue_min_cos: a track is on the wrong side when ``cos h`` has the wrong sign and
+            ``|cos h|`` exceeds this (near a side view ``π − h ≈ h`` and nothing is wrong).
+        cue_accept: the re-initialisation in the right hemisphere replaces the track when its cost
+            is at most this × the estimate's (its silhouette is the same, so only a failed
+            initialisation costs more).
+        cue_lookahead: when the track (re-)starts before the cue has a trend of its own (the first
+            frames), read the trend from the next frames' silhouettes (``track`` is given the whole
+            sequence), so that the start is already on the right side.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -112,6 +135,12 @@ class TrackerSettings:
     max_gap: int = 15
     propose_every: int = 10
     propose_ratio: float = 0.75
+    motion_cue: bool = True
+    cue_window: int = 20
+    cue_threshold: float = 0.08
+    cue_min_cos: float = 0.35
+    cue_accept: float = 1.5
+    cue_lookahead: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lost_factor", "min_area", "border"):
@@ -132,8 +161,16 @@ class TrackerSettings:
         sides = self.clip_sides
         if isinstance(sides, str) or not isinstance(sides, (tuple, list)) or not set(sides) <= set(CLIP_SIDES):
             raise ConfigError(f"TrackerSettings.clip_sides must be a tuple of {CLIP_SIDES}, got {sides!r}")
-        if not isinstance(self.skip_clipped, bool):
-            raise ConfigError(f"TrackerSettings.skip_clipped must be a bool, got {self.skip_clipped!r}")
+        for name in ("skip_clipped", "motion_cue", "cue_lookahead"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"TrackerSettings.{name} must be a bool, got {getattr(self, name)!r}")
+        w = self.cue_window
+        if isinstance(w, bool) or not isinstance(w, int) or w < 2:
+            raise ConfigError(f"TrackerSettings.cue_window must be an int >= 2, got {w!r}")
+        for name, lo, hi in (("cue_threshold", 0.0, math.inf), ("cue_min_cos", 0.0, 1.0), ("cue_accept", 0.0, math.inf)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo < v <= hi:
+                raise ConfigError(f"TrackerSettings.{name} must be a number in ({lo}, {hi}], got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -218,11 +255,23 @@ class Tracker:
         tests = {"left": x <= b, "right": x >= W - 1 - b, "top": y <= b, "bottom": y >= H - 1 - b}
         return any(int(tests[side].sum()) >= CLIPPED_MIN_POINTS for side in self.settings.clip_sides)
 
-    def initialise(self, query: Query, generator: torch.Generator) -> InitResult:
-        """Paper Sec. 5.1 on one frame."""
+    def initialise(self, query: Query, generator: torch.Generator, hemisphere: int | None = None) -> InitResult:
+        """Paper Sec. 5.1 on one frame (``hemisphere``: search only headings facing (+1) or turned from (−1) the camera)."""
         return auto_initialise(
-            self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator, self.settings.init
+            self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator, self.settings.init, hemisphere
         )
+
+    def lookahead_hemisphere(self, masks, start: int) -> int | None:
+        """The depth-motion cue read from the silhouettes from frame ``start`` on (None: no clear trend).
+
+        Shapes:
+            masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks).
+        """
+        cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold)
+        last = min(len(masks), start + cue.max_span)
+        for k in range(start, last):
+            cue.push(k, silhouette_height(_as_tensor(masks[k])))
+        return cue.hemisphere(last - 1)
 
     # ------------------------------------------------------------------------------------ track
 
@@ -259,6 +308,10 @@ class Tracker:
         inits = []
         last_x = torch.zeros(p, dtype=dtype, device=device)
         last_h = torch.zeros((), dtype=dtype, device=device)
+        cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold) if self.settings.motion_cue else None
+        hemisphere = None  # what the depth-motion cue says as of this frame
+        last_cue_try = -math.inf
+        retry = self.settings.propose_every or 10
         blank_loglik = lambda x, h: torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device)  # noqa: E731
 
         def adopt(init: InitResult, t: int, reason: str) -> None:
@@ -284,6 +337,9 @@ class Tracker:
             clipped = q is not None and self.is_clipped(q, tuple(mask.shape[-2:]))
             usable = q is not None and not (clipped and self.settings.skip_clipped)
             reinit = False
+            if cue is not None and usable:
+                cue.push(t, silhouette_height(_as_tensor(mask)))
+                hemisphere = cue.hemisphere(t)
             if not usable:
                 # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
                 lost, cost, best = True, float("nan"), float("nan")
@@ -297,7 +353,9 @@ class Tracker:
                 gap += 1
             else:
                 if need_init or gap > self.settings.max_gap:
-                    init = self.initialise(q, g)
+                    if cue is not None and hemisphere is None and self.settings.cue_lookahead:
+                        hemisphere = self.lookahead_hemisphere(masks, t)
+                    init = self.initialise(q, g, hemisphere)
                     adopt(init, t, "lost" if inits else "start")
                     lost = False
                 else:
@@ -321,8 +379,16 @@ class Tracker:
                         n_lost = 0
                         level = (1 - COST_LEVEL_RATE) * level + COST_LEVEL_RATE * best
                         every = self.settings.propose_every
-                        if every and (t - inits[-1]["frame"]) % every == 0:
-                            proposal = self.initialise(q, g)
+                        wrong_side = hemisphere is not None and (
+                            hemisphere * math.cos(float(last_h)) < -self.settings.cue_min_cos)
+                        if wrong_side and t - last_cue_try >= retry:
+                            # the track faces the other way than the person walks: its depth mirror
+                            last_cue_try = t
+                            proposal = self.initialise(q, g, hemisphere)
+                            if float(proposal.cost) <= self.settings.cue_accept * cost:
+                                adopt(proposal, t, "motion")
+                        elif every and (t - inits[-1]["frame"]) % every == 0:
+                            proposal = self.initialise(q, g, hemisphere)
                             if float(proposal.cost) < self.settings.propose_ratio * cost:
                                 adopt(proposal, t, "proposal")
                 gap = 0
@@ -357,6 +423,10 @@ class Tracker:
             lost=f("lost", torch.bool), reinit=f("reinit", torch.bool), clipped=f("clipped", torch.bool),
             temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=inits,
         )
+
+
+def _as_tensor(mask) -> torch.Tensor:
+    return mask if isinstance(mask, torch.Tensor) else torch.as_tensor(np.asarray(mask))
 
 
 def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:

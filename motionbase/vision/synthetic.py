@@ -1,9 +1,13 @@
 """Synthetic silhouettes with known 3D ground truth: a CMU trial rendered from a chosen heading.
 
-The trial is turned so that its mean walking direction is world +Z, its horizontal root motion is
-removed (the person stays in view; the vertical bob is kept), and it is seen by a horizontal,
+The trial is turned so that its mean walking direction is world +Z, and it is seen by a horizontal,
 upright camera at azimuth ``−heading``: ``heading`` is then the body's yaw relative to the camera
-(0 = facing the camera, π/2 = walking to the image right). The masks are the convolution-curve
+(0 = facing the camera, π/2 = walking to the image right). By default its horizontal root motion is
+removed (the person stays in view; the vertical bob is kept). With ``root_motion=True`` the person
+walks through the scene as recorded, turned with the trial and centred so that the middle frame's
+root is on the camera's axis; seen by a pinhole camera (``focal``) a walker facing the camera then
+grows in the image and one facing away shrinks, the cue that tells a heading from its depth mirror
+``π − heading`` (:mod:`motionbase.track.motion_cue`). The masks are the convolution-curve
 silhouettes of :mod:`motionbase.render.silhouette` thresholded at the iso-level, with the body's own
 geometry (which need not be the tracker's: pass another build or a rescaled skeleton).
 """
@@ -38,7 +42,8 @@ class SyntheticSequence:
 
     Attributes:
         masks: (T, H, W) bool silhouettes.
-        poses: (T, C) AMC poses as rendered (turned, horizontal translation removed).
+        poses: (T, C) AMC poses as rendered (turned; horizontal translation removed unless rendered
+            with ``root_motion``).
         heading: (T,) true body yaw relative to the camera, radians (unwrapped).
         joints_world: (T, J, 3) joints in the world frame, metres.
         joints_camera: (T, J, 3) joints in the OpenCV camera frame, metres.
@@ -71,8 +76,13 @@ def render_sequence(
     focal: float | None = None,
     threshold: float = 0.5,
     chunk_size: int = 8,
+    root_motion: bool = False,
 ) -> SyntheticSequence:
     """Render AMC poses of ``skeleton`` as silhouettes seen at body yaw ``heading`` (radians).
+
+    ``root_motion`` keeps the horizontal root translation (turned with the trial, the middle frame's
+    root on the camera axis) instead of removing it; ``focal`` (pixels) gives a pinhole camera, else
+    weak perspective.
 
     Shapes:
         poses: (T, C) AMC channels → SyntheticSequence with masks (T, H, W).
@@ -86,8 +96,15 @@ def render_sequence(
     h0 = _circular_mean(h)
     h_rel = h - h0
     trans = cp.translation.clone()
-    trans[:, 0] = 0.0
-    trans[:, 2] = 0.0
+    if root_motion:
+        # turn the horizontal path by −h0 about Y with the body: Ry(−h0) (x, z) = (x cos h0 − z sin h0, x sin h0 + z cos h0)
+        c, s_ = torch.cos(h0), torch.sin(h0)
+        x, z = trans[:, 0].clone(), trans[:, 2].clone()
+        trans[:, 0], trans[:, 2] = c * x - s_ * z, s_ * x + c * z
+        trans[:, [0, 2]] -= trans[trans.shape[0] // 2, [0, 2]].clone()
+    else:
+        trans[:, 0] = 0.0
+        trans[:, 2] = 0.0
     turned = canonical_to_amc(h_rel, cp.state, layout, trans)
     # world: the camera at azimuth −heading sees the body at yaw (h_rel + heading) relative to it
     cam = upright_camera(-float(heading), distance, camera_height, image_size, focal, dtype=poses.dtype)

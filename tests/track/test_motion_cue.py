@@ -1,0 +1,217 @@
+"""The depth-motion cue (silhouette height trend) and its use by the initialisation and the tracker."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from motionbase.errors import ConfigError, ShapeError
+from motionbase.render.camera import DEFAULT_VERTICAL_FOV
+from motionbase.track.init import InitSettings, auto_initialise, heading_bins
+from motionbase.track.motion_cue import DepthCue, silhouette_height, theil_sen_slope
+from motionbase.track.particle_filter import FilterSettings
+from motionbase.track.tracker import Tracker, TrackerSettings
+from motionbase.vision.synthetic import render_sequence
+
+SIZE = (200, 200)
+FOCAL = SIZE[0] / 2 / math.tan(DEFAULT_VERTICAL_FOV / 2)
+
+
+# ------------------------------------------------------------------------------------ pieces
+
+
+def _height_loop(mask: np.ndarray):
+    rows = [i for i in range(mask.shape[0]) if mask[i].any()]
+    if not rows or rows[0] == 0 or rows[-1] == mask.shape[0] - 1:
+        return None
+    return rows[-1] - rows[0] + 1
+
+
+def test_silhouette_height_matches_a_row_loop():
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        m = np.zeros((12, 9), dtype=bool)
+        top, bottom = sorted(rng.integers(0, 12, size=2))
+        m[top : bottom + 1, rng.integers(0, 9)] = rng.random() < 0.9
+        assert silhouette_height(torch.from_numpy(m)) == _height_loop(m)
+    m = np.zeros((10, 10), dtype=np.uint8)
+    m[3:8, 4] = 255
+    assert silhouette_height(torch.from_numpy(m)) == 5
+    assert silhouette_height(torch.zeros(5, 5)) is None
+    m[0, 0] = 1  # touches the top: a cut silhouette has no measurable height
+    assert silhouette_height(torch.from_numpy(m)) is None
+    with pytest.raises(ShapeError, match="mask"):
+        silhouette_height(torch.zeros(2, 3, 4))
+
+
+def _theil_sen_loop(t, y):
+    s = [(y[j] - y[i]) / (t[j] - t[i]) for i in range(len(t)) for j in range(i + 1, len(t)) if t[j] != t[i]]
+    return float(np.median(s)) if len(s) % 2 else float(sorted(s)[len(s) // 2 - 1])  # torch's lower median
+
+
+def test_theil_sen_matches_a_pair_loop_and_batches():
+    g = torch.Generator().manual_seed(0)
+    t = torch.cumsum(torch.rand(4, 9, generator=g, dtype=torch.float64) + 0.1, -1)
+    y = torch.randn(4, 9, generator=g, dtype=torch.float64)
+    got = theil_sen_slope(t, y)
+    for b in range(4):
+        assert float(got[b]) == pytest.approx(_theil_sen_loop(t[b].tolist(), y[b].tolist()), abs=1e-12)
+        assert float(theil_sen_slope(t[b], y[b])) == float(got[b])
+
+
+def test_theil_sen_ignores_an_outlier_and_equal_times():
+    t = torch.arange(10.0, dtype=torch.float64)
+    y = 0.3 * t + 1.0
+    y[4] = 50.0
+    assert float(theil_sen_slope(t, y)) == pytest.approx(0.3, abs=1e-12)
+    t2 = torch.tensor([0.0, 0.0, 1.0, 2.0], dtype=torch.float64)
+    assert float(theil_sen_slope(t2, 2 * t2)) == pytest.approx(2.0)
+    with pytest.raises(ShapeError, match="same shape"):
+        theil_sen_slope(t, y[:3])
+    with pytest.raises(ShapeError, match="at least 2"):
+        theil_sen_slope(t[:1], y[:1])
+
+
+def test_depth_cue_calls_growth_shrinkage_and_nothing():
+    grow, shrink, bob = DepthCue(10, 0.06), DepthCue(10, 0.06), DepthCue(10, 0.06)
+    for k in range(10):
+        assert grow.hemisphere(k) is None or k == 9  # not before the window is full
+        grow.push(k, round(100 * 1.02**k))
+        shrink.push(k, round(100 * 0.98**k))
+        bob.push(k, 100 + (2 if k % 2 else -2))
+    assert grow.change(9) == pytest.approx(9 * math.log(1.02), abs=0.01)
+    assert grow.hemisphere(9) == 1 and shrink.hemisphere(9) == -1 and bob.hemisphere(9) is None
+    grow.push(10, None)  # an unmeasurable frame records nothing
+    assert grow.hemisphere(10) == 1
+    assert grow.hemisphere(9 + 2 * 10) is None  # the window went stale and was dropped
+    grow.reset()
+    assert grow.change(0) is None
+    for bad in (1, 2.5, True):
+        with pytest.raises(ConfigError, match="window"):
+            DepthCue(bad)
+    for bad in (0, -1, "x"):
+        with pytest.raises(ConfigError, match="threshold"):
+            DepthCue(10, bad)
+
+
+# ---------------------------------------------------------------------------- synthetic walks
+
+
+@pytest.fixture(scope="module")
+def walking_at_45(walk_model, heldout_walk):
+    """16_32 (its steady part) walked through the scene at 45° (towards the camera's right), seen in perspective."""
+    return render_sequence(walk_model.skeleton, heldout_walk.motion.poses[40:80], math.radians(45), 25,
+                           image_size=SIZE, focal=FOCAL, root_motion=True)
+
+
+def test_root_motion_follows_the_heading(walk_model, heldout_walk):
+    poses = heldout_walk.motion.poses[40:60]
+    for deg, axis, sign in ((0, 2, -1), (90, 0, 1), (180, 2, 1), (-90, 0, -1)):
+        seq = render_sequence(walk_model.skeleton, poses, math.radians(deg), 25, image_size=SIZE, focal=FOCAL,
+                              root_motion=True)
+        root = seq.joints_camera[:, 0]
+        travel = root[-1] - root[0]
+        # facing the camera (0°) walks towards it (−z), 90° to the image right (+x)
+        assert sign * float(travel[axis]) > 0.5, (deg, travel)
+        assert abs(float(travel[2 - axis])) < 0.25 * abs(float(travel[axis])), (deg, travel)
+        # the middle frame's root is on the camera's axis
+        assert abs(float(seq.joints_camera[10, 0, 0])) < 1e-9
+    centred = render_sequence(walk_model.skeleton, poses, math.radians(45), 25, image_size=SIZE, focal=FOCAL)
+    moving = render_sequence(walk_model.skeleton, poses, math.radians(45), 25, image_size=SIZE, focal=FOCAL,
+                             root_motion=True)
+    torch.testing.assert_close(moving.root_relative_camera, centred.root_relative_camera)
+    assert torch.equal(moving.poses[:, 1], centred.poses[:, 1])  # the vertical bob is the same
+    assert not torch.equal(moving.poses[:, 0], centred.poses[:, 0])
+
+
+def test_the_cue_reads_the_rendered_walks(walk_model, heldout_walk):
+    poses = heldout_walk.motion.poses[40:80]
+    for deg, want in ((45, 1), (135, -1), (-45, 1), (90, None)):
+        seq = render_sequence(walk_model.skeleton, poses, math.radians(deg), 25, image_size=SIZE, focal=FOCAL,
+                              root_motion=True)
+        cue = DepthCue(20, 0.08)
+        calls = []
+        for t in range(seq.masks.shape[0]):
+            cue.push(t, silhouette_height(seq.masks[t]))
+            calls.append(cue.hemisphere(t))
+        assert set(calls[19:]) == {want}, (deg, calls)
+        assert calls[:19] == [None] * 19
+
+
+def test_init_searches_only_the_hemisphere(walk_model, walking_at_45):
+    from motionbase.track.likelihood import ShapeContextLikelihood
+
+    lk = ShapeContextLikelihood(walk_model)
+    q = lk.encode_mask(walking_at_45.masks[0])
+    centres = 0.5 * (heading_bins(8)[1:] + heading_bins(8)[:-1])
+    for hemi in (1, -1):
+        r = auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator().manual_seed(0),
+                            InitSettings(), hemisphere=hemi)
+        searched = torch.isfinite(r.bin_costs)
+        assert torch.equal(searched, torch.cos(centres) * hemi > 0)
+        assert hemi * math.cos(float(r.heading)) > -math.sin(math.radians(22.5))  # margin: half a bin past ±90°
+    a = auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator().manual_seed(3))
+    b = auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator().manual_seed(3),
+                        hemisphere=None)
+    assert torch.equal(a.x, b.x) and torch.isfinite(a.bin_costs).all()
+    for bad in (0, 2, True, "front"):
+        with pytest.raises(ConfigError, match="hemisphere"):
+            auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator(), hemisphere=bad)
+    with pytest.raises(ConfigError, match="no heading bin"):
+        auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator(), InitSettings(n_bins=2),
+                        hemisphere=1)
+
+
+class _MirroredStart(Tracker):
+    """A tracker whose first initialisation is forced into the wrong (facing-away) hemisphere."""
+
+    def initialise(self, query, generator, hemisphere=None):
+        return super().initialise(query, generator, -1 if hemisphere is None else hemisphere)
+
+
+def test_the_tracker_leaves_the_depth_mirror(walk_model, walking_at_45):
+    truth = walking_at_45.heading
+    runs = {}
+    for cue in (True, False):
+        tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=40), motion_cue=cue,
+                                                        cue_lookahead=False))
+        runs[cue] = tr.track(walking_at_45.masks, torch.Generator().manual_seed(1))
+    assert math.cos(float(runs[True].heading[0])) < -0.35  # both start on the mirror side
+    moved = [i["frame"] for i in runs[True].inits if i["reason"] == "motion"]
+    assert moved == [19]  # as soon as the window is full
+    err = torch.rad2deg((runs[True].heading - truth + math.pi) % (2 * math.pi) - math.pi).abs()
+    assert float(err[20:].mean()) < 20, err
+    # without the cue the track stays on the mirror heading π − h
+    assert not any(i["reason"] == "motion" for i in runs[False].inits)
+    assert float(torch.cos(runs[False].heading[20:]).max()) < 0
+
+
+def test_lookahead_starts_on_the_right_side(walk_model, walking_at_45):
+    tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=40)))
+    assert tr.lookahead_hemisphere(walking_at_45.masks, 0) == 1
+    assert tr.lookahead_hemisphere(walking_at_45.masks.numpy(), 25) is None  # fewer than cue_window frames left
+    res = tr.track(walking_at_45.masks, torch.Generator().manual_seed(0))
+    assert [i["reason"] for i in res.inits] == ["start"]
+    err = torch.rad2deg((res.heading - walking_at_45.heading + math.pi) % (2 * math.pi) - math.pi).abs()
+    assert float(err.mean()) < 20, err
+
+
+def test_the_cue_stays_silent_on_a_centred_walk(walk_model, heldout_walk):
+    seq = render_sequence(walk_model.skeleton, heldout_walk.motion.poses[40:70], math.radians(45), 25, image_size=SIZE)
+    tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=30)))
+    res = tr.track(seq.masks, torch.Generator().manual_seed(0))
+    assert all(i["reason"] != "motion" for i in res.inits)
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [("motion_cue", 1, "motion_cue must be a bool"), ("cue_window", 1, "cue_window"),
+     ("cue_window", 2.0, "cue_window"), ("cue_threshold", 0, "cue_threshold"), ("cue_min_cos", 1.5, "cue_min_cos"),
+     ("cue_accept", math.inf, "cue_accept"), ("cue_accept", "big", "cue_accept"),
+     ("cue_lookahead", None, "cue_lookahead must be a bool")],
+)
+def test_cue_settings_are_validated(field, value, match):
+    with pytest.raises(ConfigError, match=match):
+        TrackerSettings(**{field: value})
