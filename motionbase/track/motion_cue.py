@@ -98,6 +98,11 @@ class DepthCue:
         self._frames.append(int(frame))
         self._heights.append(float(height))
 
+    @property
+    def n_heights(self) -> int:
+        """Heights in the window."""
+        return len(self._frames)
+
     def reset(self) -> None:
         """Forget every height."""
         self._frames.clear()

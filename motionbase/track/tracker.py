@@ -269,9 +269,11 @@ class Tracker:
         """
         cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold)
         last = min(len(masks), start + cue.max_span)
-        for k in range(start, last):
+        k = start
+        while k < last and cue.n_heights < cue.window:  # the first cue_window measurable frames
             cue.push(k, silhouette_height(_as_tensor(masks[k])))
-        return cue.hemisphere(last - 1)
+            k += 1
+        return cue.hemisphere(k - 1)
 
     # ------------------------------------------------------------------------------------ track
 

@@ -84,8 +84,9 @@ def test_depth_cue_calls_growth_shrinkage_and_nothing():
     assert grow.change(9) == pytest.approx(9 * math.log(1.02), abs=0.01)
     assert grow.hemisphere(9) == 1 and shrink.hemisphere(9) == -1 and bob.hemisphere(9) is None
     grow.push(10, None)  # an unmeasurable frame records nothing
-    assert grow.hemisphere(10) == 1
+    assert grow.hemisphere(10) == 1 and grow.n_heights == 10
     assert grow.hemisphere(9 + 2 * 10) is None  # the window went stale and was dropped
+    assert grow.n_heights == 0
     grow.reset()
     assert grow.change(0) is None
     for bad in (1, 2.5, True):
