@@ -75,6 +75,7 @@ class EvalConfig:
     figures: bool = True
     root_motion: bool = False
     perspective: bool = False
+    motion_cue: bool = True
 
 
 METHODS = ("tracker", "no_dynamics", "full_state")
@@ -180,12 +181,12 @@ def _render(trial, heading_deg: float, build, frames: int, fps: float, root_moti
                            focal=focal, root_motion=root_motion)
 
 
-def _track(method: str, model, masks, seed: int, particles: int, rw):
+def _track(method: str, model, masks, seed: int, particles: int, rw, motion_cue: bool = True):
     from motionbase.eval.baselines import Estimate, track_full_state, track_no_dynamics
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import Tracker, TrackerSettings
 
-    tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles)))
+    tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles), motion_cue=motion_cue))
     g = torch.Generator().manual_seed(seed)
     if method == "tracker":
         r = tracker.track(masks, g)
@@ -220,7 +221,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
         truth = _render(trial, heading, build, cfg.frames, model.fps, cfg.root_motion, cfg.perspective)
         oracle = _metrics(model, oracle_joints(model, truth.poses, truth.heading), truth)
         for method in cfg.methods:
-            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model])
+            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg.motion_cue)
             m = _metrics(model, est, truth)
             rows.append({"trial": spec.trial, "model": spec.model, "split": spec.split, "heading_deg": heading,
                          "build": build.name, "method": method, "particles": cfg.particles,
@@ -239,7 +240,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
                         cfg.root_motion, cfg.perspective)
         for n in cfg.particle_sweep:
             for method in [m for m in cfg.methods if m != "no_dynamics"]:
-                m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model]), truth)
+                m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model], cfg.motion_cue), truth)
                 sweep.append({"trial": spec.trial, "heading_deg": heading, "build": build.name, "method": method,
                               "particles": n, **{k: m[k] for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "angle_error_deg",
                                                                    "heading_error_deg", "fps")}})
@@ -276,7 +277,7 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         kind = next((k for k, v in cfg.real.weizmann_model.items() if k in name), None) if source == "weizmann" else None
         model_name = cfg.real.weizmann_model.get(kind, "walking") if kind else "walking"
         model = models[model_name]
-        tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=cfg.particles)))
+        tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=cfg.particles), motion_cue=cfg.motion_cue))
         res = tracker.track(masks, torch.Generator().manual_seed(cfg.seed + i))
         ious, tiles = [], []
         for t in range(res.n_frames):

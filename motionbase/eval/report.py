@@ -75,7 +75,8 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
          f"{len(rows)} synthetic runs, {len(real)} real sequences, {results['seconds']:.0f} s in all.", ""]
     cfg = results["config"]
     L += [f"Synthetic frames: {'the person walks through the scene (root motion kept)' if cfg.get('root_motion') else 'the person treads on the spot (horizontal root motion removed)'}, "
-          f"seen by a {'pinhole' if cfg.get('perspective') else 'weak-perspective'} camera.", ""]
+          f"seen by a {'pinhole' if cfg.get('perspective') else 'weak-perspective'} camera; the tracker's "
+          f"depth-motion cue {'on' if cfg.get('motion_cue', True) else 'off'}.", ""]
     if summary:
         L += ["## Synthetic sequences (mean over sequences, headings and builds)", "",
               "| split / method | runs | MPJPE mm | PA-MPJPE mm | depth-ambiguous MPJPE mm | angle err ° | heading err ° | "
