@@ -35,7 +35,9 @@ def test_tracker_matches_no_dynamics_and_stays_near_the_oracle(ci_results):
           f"{nd['mpjpe_mm']:.1f} mm ({nd['ambiguous_mpjpe_mm']:.1f}), oracle {tr['oracle_mpjpe_mm']:.1f} mm")
     # Not strictly better: since the initialisation's candidates may straddle the winning bin's edges,
     # re-initialising every frame (at 2.2× the likelihood evaluations of 100 particles) ties the
-    # tracker on this 24-frame clip (50.5 vs 51.0 mm when measured); the tracker must not be worse.
+    # tracker on this 24-frame side-view clip (no dynamics 50.3, tracker 50.9 mm when measured in
+    # session 3, the walker moving through the scene); the tracker must not be worse. Over the full
+    # benchmark it beats (a) on both splits' walks (BENCHMARKS.md → Accuracy).
     assert tr["mpjpe_mm"] <= NO_DYNAMICS_FACTOR * nd["mpjpe_mm"]
     assert tr["mpjpe_mm"] <= ORACLE_FACTOR * tr["oracle_mpjpe_mm"]
 
