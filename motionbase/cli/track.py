@@ -65,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     src.add_argument("--trial", help="CMU trial SS_TT rendered as synthetic silhouettes (with ground truth)")
     p.add_argument("--heading", type=float, default=DEMO_HEADING_DEG,
                    help="with --trial: body yaw relative to the camera, degrees (default 90: side view)")
+    p.add_argument("--walk-through", action="store_true",
+                   help="with --trial: the person walks through the scene as recorded and a pinhole camera sees "
+                        "it (default: on the spot, weak perspective)")
     p.add_argument("--frames", help="frame range START:STOP of the input (default: all; demo 0:75)")
     p.add_argument("--out", type=Path, help="output folder (default runs/track/<input name>)")
     p.add_argument("--particles", type=int, default=200, help="particles (default 200)")
@@ -128,6 +131,8 @@ def _main(argv: Sequence[str] | None) -> int:
     if args.particles < 1:
         raise ConfigError(f"--particles must be at least 1, got {args.particles}")
     demo = args.masks is None and args.video is None and args.trial is None
+    if args.walk_through and not (demo or args.trial):
+        raise ConfigError("--walk-through renders a CMU trial: use it with --trial (or the demo)")
     try:
         device = torch.device(args.device)
         torch.empty(0, device=device)
@@ -147,8 +152,14 @@ def _main(argv: Sequence[str] | None) -> int:
         name = args.trial or DEMO_TRIAL
         tr = load_trial(name, args.data, model.fps)
         rng = _frames(args.frames if args.frames else (DEMO_FRAMES if demo else None), tr.motion.n_frames)
+        focal = None
+        if args.walk_through:
+            from motionbase.render.camera import DEFAULT_VERTICAL_FOV
+            from motionbase.vision.synthetic import DEFAULT_IMAGE_SIZE
+
+            focal = DEFAULT_IMAGE_SIZE[0] / 2 / math.tan(DEFAULT_VERTICAL_FOV / 2)
         truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(args.heading),
-                                model.fps)
+                                model.fps, focal=focal, root_motion=args.walk_through)
         masks, fps, label = truth.masks, model.fps, f"{name}_h{args.heading:g}"
     elif args.masks is not None:
         from motionbase.vision.masks import load_mask_folder

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -32,6 +33,18 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert (out / summary["overlay"]).exists()
 
 
+def test_trial_walking_through_the_scene(walk_model_path, cmu_root, tmp_path):
+    out = tmp_path / "walk"
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "40:64", "--heading", "45",
+                     "--walk-through", "--particles", "30", "--data", str(cmu_root), "--out", str(out), "--no-progress",
+                     "--no-overlay"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 24 and summary["metrics"]["heading_error_deg"] < 30
+    # the walker grows in the image: the person faces the camera, not away (the depth mirror, 135°)
+    assert math.cos(float(np.load(out / "poses.npz")["heading"].mean())) > 0
+
+
 def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
     from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
 
@@ -53,6 +66,7 @@ def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
         (["--trial", "16_32", "--frames", "5:5"], "selects no frame"),
         (["--trial", "16_32", "--particles", "0"], "--particles must be at least 1"),
         (["--trial", "1632"], "1632"),
+        (["--masks", "/tmp", "--walk-through"], "--walk-through renders a CMU trial"),
         (["--trial", "16_32", "--device", "nodevice"], "--device 'nodevice' is not available"),
         pytest.param(["--trial", "16_32", "--device", "cuda"], "--device 'cuda' is not available",
                      marks=pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")),
