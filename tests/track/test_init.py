@@ -106,7 +106,7 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
     lk = ShapeContextLikelihood(walk_model)
     edges = heading_bins(8)
     right = mirror = near = 0
-    final_right = final_mirror = 0
+    final_right = final_mirror = edge_misses = 0
     final_err = []
     for f, h in zip(frames.tolist(), headings.tolist()):
         seq = render_sequence(walk_model.skeleton, poses[f : f + 1], h, 25, image_size=(160, 160))
@@ -128,10 +128,13 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
         final_right += final_bin == true_bin
         final_mirror += final_bin != true_bin and final_bin == mirror_bin
         final_err.append(float(depth_ambiguous_heading_error(torch.tensor(h0), torch.tensor(true_h))))
+        if final_bin not in (true_bin, mirror_bin) and final_err[-1] <= math.pi / 16:
+            edge_misses += 1  # a good heading on the other side of a bin edge
         near += min(dist(res.bin, true_bin), dist(res.bin, mirror_bin)) == 1
     print(f"heading bin right {right}/100, depth-mirrored {mirror}/100, one bin off {near}/100, "
           f"other {100 - right - mirror - near}/100; the initial heading's bin: right {final_right}/100, "
-          f"depth-mirrored {final_mirror}/100; its error up to the mirror: median "
+          f"depth-mirrored {final_mirror}/100, other bins {100 - final_right - final_mirror}/100 of which "
+          f"{edge_misses} within 11.25 deg of the truth or its mirror; its error up to the mirror: median "
           f"{math.degrees(sorted(final_err)[50]):.1f} deg, within 22.5 deg {sum(e <= math.pi / 8 for e in final_err)}/100")
     # measured with this seed: winning bin 40 right, 40 mirrored, 19 one bin off, 1 other; the initial
     # heading within 22.5° of the truth or its mirror in 93 of 100 frames, median 7.8°
