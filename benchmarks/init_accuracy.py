@@ -23,7 +23,7 @@ from _common import machine  # noqa: E402
 
 from motionbase.eval.metrics import depth_ambiguous_heading_error, heading_error  # noqa: E402
 from motionbase.model import load_model  # noqa: E402
-from motionbase.render.camera import DEFAULT_VERTICAL_FOV  # noqa: E402
+from motionbase.render.camera import default_focal  # noqa: E402
 from motionbase.track.init import heading_bins  # noqa: E402
 from motionbase.track.tracker import Tracker, TrackerSettings  # noqa: E402
 from motionbase.training import load_trial  # noqa: E402
@@ -50,7 +50,7 @@ def main() -> None:
     trials = [load_trial(t, None, model.fps) for t in args.trials.split(",")]
     g = torch.Generator().manual_seed(args.seed)
     edges = heading_bins(tracker.settings.init.n_bins)
-    focal = SIZE[0] / 2 / math.tan(DEFAULT_VERTICAL_FOV / 2)
+    focal = default_focal(SIZE[0])
     counts = {v: {"win_right": 0, "win_mirror": 0, "right": 0, "mirror": 0, "err": [], "amb": []} for v in ("all bins", "cue")}
     silent = 0
     for k in range(args.clips):

@@ -154,10 +154,10 @@ def _main(argv: Sequence[str] | None) -> int:
         rng = _frames(args.frames if args.frames else (DEMO_FRAMES if demo else None), tr.motion.n_frames)
         focal = None
         if args.walk_through:
-            from motionbase.render.camera import DEFAULT_VERTICAL_FOV
+            from motionbase.render.camera import default_focal
             from motionbase.vision.synthetic import DEFAULT_IMAGE_SIZE
 
-            focal = DEFAULT_IMAGE_SIZE[0] / 2 / math.tan(DEFAULT_VERTICAL_FOV / 2)
+            focal = default_focal(DEFAULT_IMAGE_SIZE[0])
         truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(args.heading),
                                 model.fps, focal=focal, root_motion=args.walk_through)
         masks, fps, label = truth.masks, model.fps, f"{name}_h{args.heading:g}"

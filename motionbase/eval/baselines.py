@@ -45,8 +45,20 @@ def _camera_joints(model, poses: torch.Tensor) -> torch.Tensor:
     return root_relative_joints(model, poses)[1]
 
 
+def _hemisphere(tracker: Tracker, masks, t: int):
+    """The depth-motion cue as the tracker would have it at frame ``t``: the window of the last
+    ``cue_window`` frames, or of the first ones while fewer have passed (None when the cue is off)."""
+    if not tracker.settings.motion_cue:
+        return None
+    return tracker.lookahead_hemisphere(masks, max(0, t - tracker.settings.cue_window + 1))
+
+
 def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator) -> Estimate:
-    """Baseline (a): re-initialise (paper Sec. 5.1) on every frame; blank frames repeat the last pose."""
+    """Baseline (a): re-initialise (paper Sec. 5.1) on every frame; blank frames repeat the last pose.
+
+    Every initialisation gets the depth-motion cue the tracker would have (unless its settings turn
+    the cue off), so that (a) differs from the tracker by the dynamics alone.
+    """
     model = tracker.model
     xs, hs, cs = [], [], []
     x = torch.zeros(model.n_components, dtype=model.dtype)
@@ -56,7 +68,7 @@ def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator) -> Es
         q = tracker.query(masks[t])
         c = float("nan")
         if q is not None:
-            res = tracker.initialise(q, generator)
+            res = tracker.initialise(q, generator, _hemisphere(tracker, masks, t))
             x, h, c = res.x, res.heading, float(res.cost)
         xs.append(x)
         hs.append(h)
@@ -87,8 +99,9 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
                      n_particles: int) -> Estimate:
     """Baseline (b): particles over the full heading-canonical vector with a random walk.
 
-    Starts from the same automatic initialisation as the tracker (lifted out of the base space) and
-    scores particles with the same likelihood and temperature; no base space constrains the pose.
+    Starts from the same automatic initialisation as the tracker (lifted out of the base space, with
+    the same depth-motion cue) and scores particles with the same likelihood and temperature; no
+    base space constrains the pose.
     """
     model, lk = tracker.model, tracker.likelihood
     dyn = dynamics.to(model.device, model.dtype)
@@ -109,7 +122,7 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
         q = tracker.query(masks[t])
         c = float("nan")
         if q is not None and state is None:
-            init = tracker.initialise(q, generator)
+            init = tracker.initialise(q, generator, _hemisphere(tracker, masks, t))
             lam = init.temperature
             s0 = model.base.reconstruct(init.x.to(model.device, model.dtype))
             state = pf.init(s0.unsqueeze(0), init.heading.to(model.device, model.dtype).reshape(1), generator=generator)

@@ -173,10 +173,10 @@ def _render(trial, heading_deg: float, build, frames: int, fps: float, root_moti
     geom = BodyGeometry.from_skeleton(skel, build=build.build, exclude=BodyConfig().exclude)
     focal = None
     if perspective:
-        from motionbase.render.camera import DEFAULT_VERTICAL_FOV
+        from motionbase.render.camera import default_focal
         from motionbase.vision.synthetic import DEFAULT_IMAGE_SIZE
 
-        focal = DEFAULT_IMAGE_SIZE[0] / 2 / math.tan(DEFAULT_VERTICAL_FOV / 2)
+        focal = default_focal(DEFAULT_IMAGE_SIZE[0])
     return render_sequence(skel, trial.motion.poses[:frames], math.radians(heading_deg), fps, geometry=geom,
                            focal=focal, root_motion=root_motion)
 

@@ -18,10 +18,11 @@ shortlist's mean lies inside the bin. Drawing the candidates' headings from the 
 ``candidate_margin`` bins on each side lets the shortlist straddle the edge; ``candidate_margin = 0``
 is the paper's procedure.
 
-``hemisphere`` (our addition) confines the search to headings facing the camera (``+1``, cos h > 0:
-the bins centred within 90° of 0) or facing away (``−1``). A silhouette cannot tell a heading ``h``
-from its depth mirror ``π − h``, but the person's motion can (:mod:`motionbase.track.motion_cue`);
-the tracker passes the hemisphere that motion implies.
+``hemisphere`` (our addition) confines the search to the bins that reach into the headings facing
+the camera (``+1``, cos h > 0) or facing away (``−1``); with ``candidate_margin`` the initial
+heading may still lie up to that margin past ±90°, and λ comes from the searched bins' costs only.
+A silhouette cannot tell a heading ``h`` from its depth mirror ``π − h``, but the person's motion
+can (:mod:`motionbase.track.motion_cue`); the tracker passes the hemisphere that motion implies.
 """
 from __future__ import annotations
 
@@ -33,6 +34,9 @@ import torch
 
 from motionbase.errors import ConfigError
 from motionbase.track.likelihood import temperature_from_costs
+
+#: |cos h| below this counts as 0 when choosing a hemisphere's bins.
+COS_ZERO = 1e-12
 
 __all__ = ["InitSettings", "InitResult", "auto_initialise", "heading_bins", "normalise_costs_to_weights",
            "circular_mean"]
@@ -134,16 +138,24 @@ def normalise_costs_to_weights(costs: torch.Tensor) -> torch.Tensor:
 
 
 def _hemisphere_bins(edges: torch.Tensor, hemisphere: int | None) -> torch.Tensor:
-    """Indices of the bins searched: all, or those whose centre faces (``+1``) or turns from (``−1``) the camera."""
+    """Indices of the bins searched: all, or those reaching into the hemisphere ``cos h > 0`` (``+1``) or ``cos h < 0`` (``−1``).
+
+    A bin reaches into ``cos h > 0`` when its largest cosine is positive (1 if it holds 0, else that
+    of an edge), into ``cos h < 0`` when its smallest is negative; a bin straddling ±90° is searched
+    by both, so no heading is left out whatever the number of bins.
+    """
     if hemisphere is None:
         return torch.arange(edges.numel() - 1)
     if isinstance(hemisphere, bool) or hemisphere not in (1, -1):
         raise ConfigError(f"hemisphere must be None, +1 or -1, got {hemisphere!r}")
-    centres = 0.5 * (edges[1:] + edges[:-1])
-    keep = torch.nonzero(torch.cos(centres) * hemisphere > 1e-9).flatten()
-    if keep.numel() == 0:
-        raise ConfigError(f"no heading bin lies in hemisphere {hemisphere} with {edges.numel() - 1} bins")
-    return keep
+    lo, hi = edges[:-1], edges[1:]
+    ends = torch.stack([torch.cos(lo), torch.cos(hi)])
+    ends = torch.where(ends.abs() < COS_ZERO, torch.zeros_like(ends), ends)  # cos(±π/2) is 6e-17, not 0
+    if hemisphere > 0:
+        reach = torch.where((lo <= 0) & (hi >= 0), torch.ones_like(lo), ends.max(0).values) > 0
+    else:
+        reach = torch.where((lo <= -math.pi) | (hi >= math.pi), -torch.ones_like(lo), ends.min(0).values) < 0
+    return torch.nonzero(reach).flatten()
 
 
 def circular_mean(angles: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -170,8 +182,9 @@ def auto_initialise(
         cost_fn: ``cost_fn(x (M, p), heading (M,)) → (M,)`` matching costs against the frame.
         generator: the only source of randomness.
         settings: counts (paper defaults).
-        hemisphere: ``+1`` searches only the bins facing the camera (centre's cos > 0), ``−1`` only
-            those facing away, ``None`` all of them; the other bins keep an infinite ``bin_costs``.
+        hemisphere: ``+1`` searches only the bins reaching into the headings facing the camera
+            (cos h > 0), ``−1`` only those reaching into the headings facing away, ``None`` all of
+            them; the bins not searched keep an infinite ``bin_costs``.
 
     Raises:
         ConfigError: ``hemisphere`` not ``None``, ``+1`` or ``−1``.

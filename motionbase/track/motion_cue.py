@@ -8,9 +8,9 @@ faces the camera (``cos h > 0``, heading 0 = facing it) walks towards it and gro
     d log(image height) / dt = −(dZ/dt) / Z = v cos h / Z,
 
 and one who faces away shrinks. Over a window of frames the robust (Theil–Sen) slope of the log
-image height therefore gives the sign of ``cos h`` once the change it implies is well above the
-gait's own bob of a few per cent; that sign is the hemisphere the initialisation searches
-(:func:`motionbase.track.init.auto_initialise`). The cue assumes people walk forwards, as the walking
+image height therefore gives the sign of ``cos h`` once the change it implies is well above what
+the gait's own bob fakes (up to about 5 % over 20 frames of a side view); that sign is the
+hemisphere the initialisation searches (:func:`motionbase.track.init.auto_initialise`). The cue assumes people walk forwards, as the walking
 and running models' training data do; it says nothing for a side view (``cos h ≈ 0``, where
 ``π − h ≈ h`` anyway), under a weak-perspective camera, or for silhouettes cut by the top or bottom
 of the image, whose heights are not measured.
@@ -20,6 +20,8 @@ from __future__ import annotations
 from collections import deque
 from typing import Optional
 
+import cv2
+import numpy as np
 import torch
 
 from motionbase._validation import check_tensor
@@ -28,34 +30,45 @@ from motionbase.errors import ConfigError, ShapeError
 __all__ = ["silhouette_height", "theil_sen_slope", "DepthCue"]
 
 
-def silhouette_height(mask: torch.Tensor) -> Optional[int]:
-    """Rows spanned by the mask's pixels, or ``None`` when it is blank or touches the top or bottom row.
+def silhouette_height(mask: torch.Tensor, min_area: float = 0.0) -> Optional[int]:
+    """Rows spanned by the mask's largest connected blob (8-connected), the person the tracker matches.
+
+    ``None`` when there is no blob of at least ``min_area`` pixels, or when the blob touches the top
+    or bottom row (a cut silhouette has no measurable height). Specks and shadows apart from the
+    person do not count.
 
     Shapes:
         mask: (H, W), non-zero = person → an int (pixels) or None.
     """
     check_tensor(mask, "mask", shape=(None, None))
-    rows = torch.nonzero((mask != 0).any(dim=1)).flatten()
-    if rows.numel() == 0:
+    m = (mask != 0).to("cpu").numpy().astype(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n < 2:
         return None
-    top, bottom = int(rows[0]), int(rows[-1])
-    if top == 0 or bottom == mask.shape[0] - 1:
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[k, cv2.CC_STAT_AREA] < min_area:
         return None
-    return bottom - top + 1
+    top, height = int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_HEIGHT])
+    if top == 0 or top + height == m.shape[0]:
+        return None
+    return height
 
 
 def theil_sen_slope(t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Median of the pairwise slopes ``(y_j − y_i) / (t_j − t_i)`` over ``i < j`` (Theil–Sen).
 
     Robust to a minority of bad samples (a frame whose mask lost the feet). Pairs with equal ``t``
-    are skipped.
+    are skipped; NaN when every pair has equal ``t``. An even number of pairs gives the lower median.
 
     Shapes:
         t, y: (..., n) with n ≥ 2 → (...,).
 
     Raises:
         ShapeError: ``t`` and ``y`` differ in shape, or ``n < 2``.
+        DTypeError: not tensors.
     """
+    check_tensor(t, "t")
+    check_tensor(y, "y")
     if t.shape != y.shape:
         raise ShapeError(f"t and y must have the same shape, got {tuple(t.shape)} and {tuple(y.shape)}")
     if t.ndim < 1 or t.shape[-1] < 2:
@@ -75,26 +88,40 @@ class DepthCue:
     Args:
         window: heights (frames with a measurable silhouette) the trend is fitted to.
         threshold: the fitted change of log height across the window needed to call the trend
-            (0.06: a 6 % change, twice the gait's bob).
+            (0.08, the tracker's default: an 8 % change; over 20 frames side views of walks and
+            runs, on CMU renders and the Weizmann masks, stayed within ±0.05, and the Weizmann runs
+            reached 0.09).
         max_span: the window covers at most this many frames (older heights are dropped, so a long
             gap does not mix the motion before and after it); default ``2 · window``.
+
+    Raises:
+        ConfigError: a window below 2, a non-positive threshold, or ``max_span < window``.
     """
 
-    def __init__(self, window: int = 20, threshold: float = 0.06, max_span: int | None = None):
+    def __init__(self, window: int = 20, threshold: float = 0.08, max_span: int | None = None):
         if isinstance(window, bool) or not isinstance(window, int) or window < 2:
             raise ConfigError(f"window must be an int >= 2, got {window!r}")
         if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not threshold > 0:
             raise ConfigError(f"threshold must be a positive number, got {threshold!r}")
+        span = 2 * window if max_span is None else max_span
+        if isinstance(span, bool) or not isinstance(span, int) or span < window:
+            raise ConfigError(f"max_span must be an int >= window ({window}), got {max_span!r}")
         self.window = window
         self.threshold = float(threshold)
-        self.max_span = 2 * window if max_span is None else max_span
+        self.max_span = span
         self._frames: deque[int] = deque(maxlen=window)
         self._heights: deque[float] = deque(maxlen=window)
 
     def push(self, frame: int, height: Optional[int]) -> None:
-        """Record frame ``frame``'s silhouette height (``None``: not measurable, nothing recorded)."""
+        """Record frame ``frame``'s silhouette height (``None``: not measurable, nothing recorded).
+
+        Raises:
+            ValueError: ``frame`` not after the last recorded one.
+        """
         if height is None or height <= 0:
             return
+        if self._frames and frame <= self._frames[-1]:
+            raise ValueError(f"frames must increase: got {frame} after {self._frames[-1]}")
         self._frames.append(int(frame))
         self._heights.append(float(height))
 
@@ -126,6 +153,6 @@ class DepthCue:
     def hemisphere(self, frame: int) -> Optional[int]:
         """``+1`` (growing: facing the camera), ``−1`` (shrinking: facing away) or ``None`` (no clear trend)."""
         d = self.change(frame)
-        if d is None or abs(d) < self.threshold:
+        if d is None or not abs(d) >= self.threshold:  # NaN calls nothing
             return None
         return 1 if d > 0 else -1

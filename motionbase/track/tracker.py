@@ -50,6 +50,9 @@ COST_LEVEL_RATE = 0.1
 CLIPPED_MIN_POINTS = 2
 #: Image borders a silhouette can be clipped by.
 CLIP_SIDES = ("left", "right", "top", "bottom")
+#: Frames between two re-initialisations of a track the depth-motion cue finds on the wrong side
+#: (when one is refused, because its cost was too high, the next try waits this long).
+CUE_RETRY_FRAMES = 10
 
 
 def root_relative_joints(model, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -121,6 +124,10 @@ class TrackerSettings:
         cue_lookahead: when the track (re-)starts before the cue has a trend of its own (the first
             frames), read the trend from the next frames' silhouettes (``track`` is given the whole
             sequence), so that the start is already on the right side.
+
+    The cue's heights are those of the largest blob of at least ``min_area`` pixels; heights older
+    than ``2 · cue_window`` frames are dropped; a track on the wrong side is re-initialised at most
+    once every :data:`CUE_RETRY_FRAMES` frames.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -256,24 +263,41 @@ class Tracker:
         return any(int(tests[side].sum()) >= CLIPPED_MIN_POINTS for side in self.settings.clip_sides)
 
     def initialise(self, query: Query, generator: torch.Generator, hemisphere: int | None = None) -> InitResult:
-        """Paper Sec. 5.1 on one frame (``hemisphere``: search only headings facing (+1) or turned from (−1) the camera)."""
+        """Paper Sec. 5.1 on one frame.
+
+        ``hemisphere``: search only the headings facing (``+1``) or turned from (``−1``) the camera.
+
+        Shapes:
+            query: one frame's query → InitResult with x (p,), heading ().
+
+        Raises:
+            ConfigError: ``hemisphere`` not None, +1 or −1.
+        """
         return auto_initialise(
             self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator, self.settings.init, hemisphere
         )
 
     def lookahead_hemisphere(self, masks, start: int) -> int | None:
-        """The depth-motion cue read from the silhouettes from frame ``start`` on (None: no clear trend).
+        """The depth-motion cue read from the first ``cue_window`` measurable silhouettes from frame ``start`` on.
+
+        Returns ``+1`` (the person faces the camera), ``−1`` (faces away) or ``None`` (no clear
+        trend, or too few measurable frames left).
 
         Shapes:
-            masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks).
+            masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks) → int or None.
+
+        Raises:
+            ConfigError: ``start`` not in ``[0, T]``.
         """
+        if isinstance(start, bool) or not isinstance(start, int) or not 0 <= start <= len(masks):
+            raise ConfigError(f"start must be a frame index in [0, {len(masks)}], got {start!r}")
         cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold)
         last = min(len(masks), start + cue.max_span)
         k = start
         while k < last and cue.n_heights < cue.window:  # the first cue_window measurable frames
-            cue.push(k, silhouette_height(_as_tensor(masks[k])))
+            cue.push(k, silhouette_height(_as_tensor(masks[k]), self.settings.min_area))
             k += 1
-        return cue.hemisphere(k - 1)
+        return cue.hemisphere(max(k - 1, start))
 
     # ------------------------------------------------------------------------------------ track
 
@@ -313,7 +337,6 @@ class Tracker:
         cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold) if self.settings.motion_cue else None
         hemisphere = None  # what the depth-motion cue says as of this frame
         last_cue_try = -math.inf
-        retry = self.settings.propose_every or 10
         blank_loglik = lambda x, h: torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device)  # noqa: E731
 
         def adopt(init: InitResult, t: int, reason: str) -> None:
@@ -339,8 +362,8 @@ class Tracker:
             clipped = q is not None and self.is_clipped(q, tuple(mask.shape[-2:]))
             usable = q is not None and not (clipped and self.settings.skip_clipped)
             reinit = False
-            if cue is not None and usable:
-                cue.push(t, silhouette_height(_as_tensor(mask)))
+            if cue is not None:
+                cue.push(t, silhouette_height(_as_tensor(mask), self.settings.min_area))
                 hemisphere = cue.hemisphere(t)
             if not usable:
                 # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
@@ -383,7 +406,7 @@ class Tracker:
                         every = self.settings.propose_every
                         wrong_side = hemisphere is not None and (
                             hemisphere * math.cos(float(last_h)) < -self.settings.cue_min_cos)
-                        if wrong_side and t - last_cue_try >= retry:
+                        if wrong_side and t - last_cue_try >= CUE_RETRY_FRAMES:
                             # the track faces the other way than the person walks: its depth mirror
                             last_cue_try = t
                             proposal = self.initialise(q, g, hemisphere)

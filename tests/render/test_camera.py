@@ -344,3 +344,12 @@ def test_project_segments_radii_follow_the_camera():
     batch = upright_camera(torch.zeros(2, dtype=torch.float64), 5.0, 0.0, (100, 100))
     with pytest.raises(ShapeError, match="needs one camera"):
         project_segments(joints, start, end, radius, batch)
+
+
+def test_default_focal_is_the_default_field_of_view():
+    from motionbase.render.camera import default_focal
+
+    assert default_focal(240) == pytest.approx(120 / math.tan(DEFAULT_VERTICAL_FOV / 2), rel=1e-15)
+    for bad in (0, -5, True, "240"):
+        with pytest.raises(ConfigError, match="image_height"):
+            default_focal(bad)

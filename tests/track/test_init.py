@@ -142,3 +142,5 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
     assert right >= 35
     assert right + mirror >= 70
     assert right + mirror + near >= 95
+    # the initial heading's bin misses both bins only near a bin edge, measured 46 + 41 + 7 of 13
+    assert final_right + final_mirror + edge_misses >= 90

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from motionbase.errors import ConfigError, ShapeError
-from motionbase.render.camera import DEFAULT_VERTICAL_FOV
+from motionbase.render.camera import default_focal
 from motionbase.track.init import InitSettings, auto_initialise, heading_bins
 from motionbase.track.motion_cue import DepthCue, silhouette_height, theil_sen_slope
 from motionbase.track.particle_filter import FilterSettings
@@ -16,31 +16,43 @@ from motionbase.track.tracker import Tracker, TrackerSettings
 from motionbase.vision.synthetic import render_sequence
 
 SIZE = (200, 200)
-FOCAL = SIZE[0] / 2 / math.tan(DEFAULT_VERTICAL_FOV / 2)
+FOCAL = default_focal(SIZE[0])
 
 
 # ------------------------------------------------------------------------------------ pieces
 
 
-def _height_loop(mask: np.ndarray):
-    rows = [i for i in range(mask.shape[0]) if mask[i].any()]
-    if not rows or rows[0] == 0 or rows[-1] == mask.shape[0] - 1:
+def _height_reference(mask: np.ndarray, min_area: float = 0.0):
+    from scipy import ndimage
+
+    labels, n = ndimage.label(mask != 0, structure=np.ones((3, 3)))
+    if n == 0:
         return None
-    return rows[-1] - rows[0] + 1
+    sizes = ndimage.sum(np.ones_like(labels), labels, index=range(1, n + 1))
+    k = 1 + int(np.argmax(sizes))  # ties: the first label, as OpenCV's scan order gives
+    if sizes[k - 1] < min_area:
+        return None
+    rows = np.nonzero((labels == k).any(axis=1))[0]
+    if rows[0] == 0 or rows[-1] == mask.shape[0] - 1:
+        return None
+    return int(rows[-1] - rows[0] + 1)
 
 
-def test_silhouette_height_matches_a_row_loop():
+def test_silhouette_height_is_the_largest_blobs_against_scipy():
     rng = np.random.default_rng(0)
-    for _ in range(30):
-        m = np.zeros((12, 9), dtype=bool)
-        top, bottom = sorted(rng.integers(0, 12, size=2))
-        m[top : bottom + 1, rng.integers(0, 9)] = rng.random() < 0.9
-        assert silhouette_height(torch.from_numpy(m)) == _height_loop(m)
+    for _ in range(40):
+        m = rng.random((16, 12)) < 0.25
+        m[3:12, 5:8] = True  # a person, usually the largest blob
+        for min_area in (0, 30):
+            assert silhouette_height(torch.from_numpy(m), min_area) == _height_reference(m, min_area)
     m = np.zeros((10, 10), dtype=np.uint8)
     m[3:8, 4] = 255
     assert silhouette_height(torch.from_numpy(m)) == 5
+    m[0, 9] = 1  # a speck in the top row is not the person
+    assert silhouette_height(torch.from_numpy(m)) == 5
+    assert silhouette_height(torch.from_numpy(m), min_area=6) is None  # the person is 5 pixels
     assert silhouette_height(torch.zeros(5, 5)) is None
-    m[0, 0] = 1  # touches the top: a cut silhouette has no measurable height
+    m[0:3, 4] = 1  # the person touches the top: a cut silhouette has no measurable height
     assert silhouette_height(torch.from_numpy(m)) is None
     with pytest.raises(ShapeError, match="mask"):
         silhouette_height(torch.zeros(2, 3, 4))
@@ -77,7 +89,7 @@ def test_theil_sen_ignores_an_outlier_and_equal_times():
 def test_depth_cue_calls_growth_shrinkage_and_nothing():
     grow, shrink, bob = DepthCue(10, 0.06), DepthCue(10, 0.06), DepthCue(10, 0.06)
     for k in range(10):
-        assert grow.hemisphere(k) is None or k == 9  # not before the window is full
+        assert grow.hemisphere(k) is None  # not before the window is full
         grow.push(k, round(100 * 1.02**k))
         shrink.push(k, round(100 * 0.98**k))
         bob.push(k, 100 + (2 if k % 2 else -2))
@@ -95,6 +107,13 @@ def test_depth_cue_calls_growth_shrinkage_and_nothing():
     for bad in (0, -1, "x"):
         with pytest.raises(ConfigError, match="threshold"):
             DepthCue(10, bad)
+    for bad in (9, 12.5, True):
+        with pytest.raises(ConfigError, match="max_span"):
+            DepthCue(10, 0.06, max_span=bad)
+    cue = DepthCue(3)
+    cue.push(5, 100)
+    with pytest.raises(ValueError, match="frames must increase: got 5 after 5"):
+        cue.push(5, 101)
 
 
 # ---------------------------------------------------------------------------- synthetic walks
@@ -153,16 +172,28 @@ def test_init_searches_only_the_hemisphere(walk_model, walking_at_45):
         searched = torch.isfinite(r.bin_costs)
         assert torch.equal(searched, torch.cos(centres) * hemi > 0)
         assert hemi * math.cos(float(r.heading)) > -math.sin(math.radians(22.5))  # margin: half a bin past ±90°
-    a = auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator().manual_seed(3))
-    b = auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator().manual_seed(3),
-                        hemisphere=None)
-    assert torch.equal(a.x, b.x) and torch.isfinite(a.bin_costs).all()
     for bad in (0, 2, True, "front"):
         with pytest.raises(ConfigError, match="hemisphere"):
             auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator(), hemisphere=bad)
-    with pytest.raises(ConfigError, match="no heading bin"):
-        auto_initialise(walk_model.prior, lambda x, h: lk.cost(x, h, q), torch.Generator(), InitSettings(n_bins=2),
-                        hemisphere=1)
+
+
+def _bin_reaches(lo: float, hi: float, hemi: int) -> bool:
+    grid = np.linspace(lo, hi, 2001)
+    return bool((np.cos(grid) * hemi > 1e-9).any())
+
+
+@pytest.mark.parametrize("n_bins", range(1, 13))
+def test_hemisphere_bins_cover_every_heading(n_bins):
+    from motionbase.track.init import _hemisphere_bins
+
+    edges = heading_bins(n_bins)
+    for hemi in (1, -1):
+        got = set(_hemisphere_bins(edges, hemi).tolist())
+        want = {k for k in range(n_bins) if _bin_reaches(float(edges[k]), float(edges[k + 1]), hemi)}
+        assert got == want, (n_bins, hemi)
+    assert set(_hemisphere_bins(edges, 1).tolist()) | set(_hemisphere_bins(edges, -1).tolist()) == set(range(n_bins))
+    if n_bins == 8:  # the paper's bins split 4 / 4
+        assert _hemisphere_bins(edges, 1).tolist() == [2, 3, 4, 5]
 
 
 class _MirroredStart(Tracker):
@@ -199,11 +230,32 @@ def test_lookahead_starts_on_the_right_side(walk_model, walking_at_45):
     assert float(err.mean()) < 20, err
 
 
-def test_the_cue_stays_silent_on_a_centred_walk(walk_model, heldout_walk):
+def test_a_silent_cue_changes_nothing(walk_model, heldout_walk):
+    """On the spot under weak perspective the cue is silent: bit-identical to the tracker without it."""
     seq = render_sequence(walk_model.skeleton, heldout_walk.motion.poses[40:70], math.radians(45), 25, image_size=SIZE)
-    tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=30)))
-    res = tr.track(seq.masks, torch.Generator().manual_seed(0))
-    assert all(i["reason"] != "motion" for i in res.inits)
+    runs = [Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=30), motion_cue=cue)).track(
+        seq.masks, torch.Generator().manual_seed(0)) for cue in (True, False)]
+    assert torch.equal(runs[0].heading, runs[1].heading) and torch.equal(runs[0].base, runs[1].base)
+    assert [i["reason"] for i in runs[0].inits] == [i["reason"] for i in runs[1].inits]
+
+
+def test_lookahead_start_is_checked(walk_model, walking_at_45):
+    tr = Tracker(walk_model)
+    for bad in (-1, 41, 2.0):
+        with pytest.raises(ConfigError, match="start must be a frame index in \\[0, 40\\]"):
+            tr.lookahead_hemisphere(walking_at_45.masks, bad)
+    assert tr.lookahead_hemisphere(walking_at_45.masks, 40) is None
+
+
+def test_baseline_a_gets_the_cue_too(walk_model, walking_at_45):
+    from motionbase.eval.baselines import track_no_dynamics
+
+    for cue, side in ((True, 1), (False, -1)):
+        tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20), motion_cue=cue))
+        est = track_no_dynamics(tr, walking_at_45.masks, torch.Generator().manual_seed(0))
+        # with the cue every frame's initialisation searches the facing side (within the margin);
+        # without it the forced start searches the side facing away on every frame
+        assert (torch.cos(est.heading) * side > -math.sin(math.radians(22.5))).all(), est.heading
 
 
 @pytest.mark.parametrize(
