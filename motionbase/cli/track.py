@@ -194,6 +194,9 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"track.py: resuming after {done} finished frames in {out}/", file=sys.stderr)
     result = None
     if done < len(masks):
+        # one throw-away frame first: the compiled likelihood kernels are built (and cached on disk) on
+        # their first call, which would otherwise count against the frame rate reported below
+        tracker.track(masks[done : done + 1], torch.Generator().manual_seed(0))
         g = torch.Generator().manual_seed(args.seed + done)
         result = tracker.track(masks[done:], g, progress=progress, on_frame=lambda t, d: stream.write(d))
     _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label)
