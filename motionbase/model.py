@@ -6,7 +6,9 @@
 """
 from __future__ import annotations
 
+import hashlib
 import io
+import json
 import math
 import zipfile
 from pathlib import Path
@@ -179,11 +181,27 @@ class MotionModel(nn.Module):
 # ------------------------------------------------------------------------------------ checkpoints
 
 
+_CHECKSUM_KEYS = ("asf", "state", "fps", "n_components", "n_clusters", "segment_names", "config")
+
+
+def _checksum(payload: dict[str, Any]) -> str:
+    """SHA-256 over a checkpoint's fields and every tensor's name, dtype, shape and bytes."""
+    h = hashlib.sha256()
+    meta = {k: payload.get(k) for k in _CHECKSUM_KEYS}
+    h.update(json.dumps(meta, sort_keys=True, default=repr).encode())
+    for name in sorted(payload["state_dict"]):
+        t = payload["state_dict"][name]
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def save_model(model: MotionModel, path: str | Path) -> Path:
-    """Write ``model`` as a checkpoint: state dict, skeleton ASF text, sizes and the config.
+    """Write ``model`` as a checkpoint: state dict, skeleton ASF text, sizes, the config and a checksum.
 
     The file is written to a temporary name and renamed, so an interrupted save leaves no
-    half-written checkpoint behind.
+    half-written checkpoint behind. The SHA-256 ``checksum`` over every field and tensor lets
+    :func:`load_model` tell a file altered on disk (whose bytes still parse) from the saved one.
     """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -199,6 +217,7 @@ def save_model(model: MotionModel, path: str | Path) -> Path:
         "config": model.config,
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
     }
+    payload["checksum"] = _checksum(payload)
     tmp = p.with_name(p.name + ".tmp")
     torch.save(payload, tmp)
     tmp.replace(p)
@@ -261,10 +280,19 @@ def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torc
     """Load a checkpoint written by :func:`save_model` onto ``device`` (and ``dtype``, default as saved).
 
     Raises:
-        CheckpointError: missing, corrupted or truncated file, another format, or another version.
+        CheckpointError: missing, corrupted or truncated file, a checksum mismatch, another format,
+            or another version.
     """
     p = Path(path)
     payload = _read_payload(p)
+    if "checksum" in payload:  # checkpoints written before the checksum existed load without it
+        try:
+            ok = payload["checksum"] == _checksum(payload)
+        except Exception as e:
+            raise CheckpointError(f"{p}: checkpoint content does not fit this motionbase ({type(e).__name__}: {e})") from None
+        if not ok:
+            raise CheckpointError(f"{p}: checksum mismatch: the file was altered or corrupted after it was saved; "
+                                  "retrain the model with train.py")
     try:
         skeleton = Skeleton(parse_asf(payload["asf"], f"{p} (skeleton)"))
         sd = payload["state_dict"]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
@@ -104,6 +105,31 @@ def test_bad_checkpoints(trained, tmp_path):
         load_model(tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="checkpoint not found"):
         load_model(tmp_path / "none.pt")
+
+
+def test_checksum_catches_altered_contents(trained, tmp_path):
+    """A checkpoint whose contents changed after saving (bytes that still parse) is refused."""
+    p = save_model(trained.model, tmp_path / "m.pt")
+    saved = torch.load(p, weights_only=True)
+    assert len(saved["checksum"]) == 64
+    for change in ("tensor", "fps", "asf", "config"):
+        payload = torch.load(p, weights_only=True)
+        if change == "tensor":
+            t = payload["state_dict"]["prior.means"]
+            t.view(-1)[0] = torch.nextafter(t.view(-1)[0], torch.tensor(math.inf, dtype=t.dtype))  # one ulp
+        elif change == "fps":
+            payload["fps"] = payload["fps"] + 1
+        elif change == "asf":
+            payload["asf"] = payload["asf"].replace("length", "length ", 1)
+        else:
+            payload["config"] = {**payload["config"], "name": "someone-else"}
+        torch.save(payload, tmp_path / f"{change}.pt")
+        with pytest.raises(CheckpointError, match="checksum mismatch: the file was altered"):
+            load_model(tmp_path / f"{change}.pt")
+    legacy = torch.load(p, weights_only=True)
+    del legacy["checksum"]  # written before the checksum existed: still loads
+    torch.save(legacy, tmp_path / "legacy.pt")
+    assert torch.equal(load_model(tmp_path / "legacy.pt").prior.means, trained.model.prior.means)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
