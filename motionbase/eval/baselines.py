@@ -45,12 +45,13 @@ def _camera_joints(model, poses: torch.Tensor) -> torch.Tensor:
     return root_relative_joints(model, poses)[1]
 
 
-def _hemisphere(tracker: Tracker, masks, t: int):
+def _hemisphere(tracker: Tracker, masks, t: int, heights):
     """The depth-motion cue as the tracker would have it at frame ``t``: the window of the last
-    ``cue_window`` frames, or of the first ones while fewer have passed (None when the cue is off)."""
+    ``cue_window`` frames, or of the first ones while fewer have passed (None when the cue is off).
+    ``heights``: the sequence's ``tracker.silhouette_heights(masks)``, each frame measured once."""
     if not tracker.settings.motion_cue:
         return None
-    return tracker.lookahead_hemisphere(masks, max(0, t - tracker.settings.cue_window + 1))
+    return tracker.lookahead_hemisphere(masks, max(0, t - tracker.settings.cue_window + 1), heights)
 
 
 def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator) -> Estimate:
@@ -63,12 +64,13 @@ def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator) -> Es
     xs, hs, cs = [], [], []
     x = torch.zeros(model.n_components, dtype=model.dtype)
     h = torch.zeros((), dtype=model.dtype)
+    heights = tracker.silhouette_heights(masks)
     t0 = time.perf_counter()
     for t in range(len(masks)):
         q = tracker.query(masks[t])
         c = float("nan")
         if q is not None:
-            res = tracker.initialise(q, generator, _hemisphere(tracker, masks, t))
+            res = tracker.initialise(q, generator, _hemisphere(tracker, masks, t, heights))
             x, h, c = res.x, res.heading, float(res.cost)
         xs.append(x)
         hs.append(h)
@@ -117,12 +119,13 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
     def joints_of(s, h):
         return model.skeleton(canonical_to_amc(h, s, layout))
 
+    heights = tracker.silhouette_heights(masks)
     t0 = time.perf_counter()
     for t in range(len(masks)):
         q = tracker.query(masks[t])
         c = float("nan")
         if q is not None and state is None:
-            init = tracker.initialise(q, generator, _hemisphere(tracker, masks, t))
+            init = tracker.initialise(q, generator, _hemisphere(tracker, masks, t, heights))
             lam = init.temperature
             s0 = model.base.reconstruct(init.x.to(model.device, model.dtype))
             state = pf.init(s0.unsqueeze(0), init.heading.to(model.device, model.dtype).reshape(1), generator=generator)

@@ -24,6 +24,7 @@ A silhouette whose outline runs along the image border (the person partly out of
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -277,11 +278,22 @@ class Tracker:
             self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator, self.settings.init, hemisphere
         )
 
-    def lookahead_hemisphere(self, masks, start: int) -> int | None:
+    def silhouette_heights(self, masks) -> Callable[[int], Optional[int]]:
+        """Frame index → the depth-motion cue's silhouette height of that frame, each frame measured once.
+
+        Shapes:
+            masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks) → a function of
+            ``t`` giving an int (pixels) or None (see :func:`~motionbase.track.motion_cue.silhouette_height`).
+        """
+        return functools.cache(lambda t: silhouette_height(_as_tensor(masks[t]), self.settings.min_area))
+
+    def lookahead_hemisphere(self, masks, start: int, heights: Callable[[int], Optional[int]] | None = None
+                             ) -> int | None:
         """The depth-motion cue read from the first ``cue_window`` measurable silhouettes from frame ``start`` on.
 
         Returns ``+1`` (the person faces the camera), ``−1`` (faces away) or ``None`` (no clear
-        trend, or too few measurable frames left).
+        trend, or too few measurable frames left). ``heights``: the sequence's
+        :meth:`silhouette_heights`, to share its measurements (default: measured here).
 
         Shapes:
             masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks) → int or None.
@@ -291,11 +303,12 @@ class Tracker:
         """
         if isinstance(start, bool) or not isinstance(start, int) or not 0 <= start <= len(masks):
             raise ConfigError(f"start must be a frame index in [0, {len(masks)}], got {start!r}")
+        heights = heights or self.silhouette_heights(masks)
         cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold)
         last = min(len(masks), start + cue.max_span)
         k = start
         while k < last and cue.n_heights < cue.window:  # the first cue_window measurable frames
-            cue.push(k, silhouette_height(_as_tensor(masks[k]), self.settings.min_area))
+            cue.push(k, heights(k))
             k += 1
         return cue.hemisphere(max(k - 1, start))
 
@@ -335,6 +348,7 @@ class Tracker:
         last_x = torch.zeros(p, dtype=dtype, device=device)
         last_h = torch.zeros((), dtype=dtype, device=device)
         cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold) if self.settings.motion_cue else None
+        heights = self.silhouette_heights(masks)  # shared by the cue and its lookahead
         hemisphere = None  # what the depth-motion cue says as of this frame
         last_cue_try = -math.inf
         blank_loglik = lambda x, h: torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device)  # noqa: E731
@@ -363,7 +377,7 @@ class Tracker:
             usable = q is not None and not (clipped and self.settings.skip_clipped)
             reinit = False
             if cue is not None:
-                cue.push(t, silhouette_height(_as_tensor(mask), self.settings.min_area))
+                cue.push(t, heights(t))
                 hemisphere = cue.hemisphere(t)
             if not usable:
                 # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
@@ -379,7 +393,7 @@ class Tracker:
             else:
                 if need_init or gap > self.settings.max_gap:
                     if cue is not None and hemisphere is None and self.settings.cue_lookahead:
-                        hemisphere = self.lookahead_hemisphere(masks, t)
+                        hemisphere = self.lookahead_hemisphere(masks, t, heights)
                     init = self.initialise(q, g, hemisphere)
                     adopt(init, t, "lost" if inits else "start")
                     lost = False
