@@ -147,19 +147,14 @@ def _main(argv: Sequence[str] | None) -> int:
     if demo or args.trial:
         from motionbase.training import load_trial
         from motionbase.body.skeleton import Skeleton
-        from motionbase.vision.synthetic import render_sequence
+        from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
 
         name = args.trial or DEMO_TRIAL
         tr = load_trial(name, args.data, model.fps)
         rng = _frames(args.frames if args.frames else (DEMO_FRAMES if demo else None), tr.motion.n_frames)
-        focal = None
-        if args.walk_through:
-            from motionbase.render.camera import default_focal
-            from motionbase.vision.synthetic import DEFAULT_IMAGE_SIZE
-
-            focal = default_focal(DEFAULT_IMAGE_SIZE[0])
         truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(args.heading),
-                                model.fps, focal=focal, root_motion=args.walk_through)
+                                model.fps, focal=DEFAULT_FOCAL if args.walk_through else None,
+                                root_motion=args.walk_through)
         masks, fps, label = truth.masks, model.fps, f"{name}_h{args.heading:g}"
     elif args.masks is not None:
         from motionbase.vision.masks import load_mask_folder

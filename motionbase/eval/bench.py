@@ -165,20 +165,14 @@ def _render(trial, heading_deg: float, build, frames: int, fps: float, root_moti
     from motionbase.body.geometry import BodyGeometry
     from motionbase.config import BodyConfig
     from motionbase.body.skeleton import Skeleton
-    from motionbase.vision.synthetic import render_sequence
+    from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
 
     skel = Skeleton(trial.asf)
     if build.height != 1.0:
         skel = skel.scaled(build.height)
     geom = BodyGeometry.from_skeleton(skel, build=build.build, exclude=BodyConfig().exclude)
-    focal = None
-    if perspective:
-        from motionbase.render.camera import default_focal
-        from motionbase.vision.synthetic import DEFAULT_IMAGE_SIZE
-
-        focal = default_focal(DEFAULT_IMAGE_SIZE[0])
     return render_sequence(skel, trial.motion.poses[:frames], math.radians(heading_deg), fps, geometry=geom,
-                           focal=focal, root_motion=root_motion)
+                           focal=DEFAULT_FOCAL if perspective else None, root_motion=root_motion)
 
 
 def _track(method: str, model, masks, seed: int, particles: int, rw, motion_cue: bool = True):

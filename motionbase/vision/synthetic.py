@@ -23,13 +23,15 @@ from motionbase.body.geometry import BodyGeometry
 from motionbase.body.pose import PoseLayout, amc_to_canonical, canonical_to_amc, unwrap_angles
 from motionbase.body.skeleton import Skeleton
 from motionbase.errors import ConfigError, InputError
-from motionbase.render.camera import project_segments, upright_camera
+from motionbase.render.camera import default_focal, project_segments, upright_camera
 from motionbase.render.silhouette import render_silhouette
 
-__all__ = ["SyntheticSequence", "render_sequence", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
+__all__ = ["SyntheticSequence", "render_sequence", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_FOCAL", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
 
 #: (H, W) of synthetic frames.
 DEFAULT_IMAGE_SIZE = (240, 240)
+#: Focal length (pixels) of the pinhole camera for DEFAULT_IMAGE_SIZE frames (the default field of view).
+DEFAULT_FOCAL = default_focal(DEFAULT_IMAGE_SIZE[0])
 #: Camera distance from the person's vertical axis, metres.
 DEFAULT_DISTANCE = 5.0
 #: Height of the camera's optical axis, metres (about the pelvis of an adult).
