@@ -1,6 +1,7 @@
 """Tests of motionbase.vision.video: crash-safe decoding and background subtraction."""
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import signal
@@ -162,15 +163,20 @@ def test_child_that_writes_nothing(ido_path):
         read_video(ido_path, decoder_command=[sys.executable, "-c", "pass"])
 
 
-def test_child_with_inconsistent_output(ido_path):
+def _decoder_writing(meta_json: str) -> list[str]:
+    """A stand-in decoder that writes two 4 × 4 frames and ``meta_json`` as its metadata."""
     script = (
-        "import sys, json, numpy as np; from pathlib import Path\n"
+        "import sys, numpy as np; from pathlib import Path\n"
         "out = Path(sys.argv[sys.argv.index('--out') + 1])\n"
         "np.save(out / 'frames.npy', np.zeros((2, 4, 4, 3), np.uint8))\n"
-        "(out / 'meta.json').write_text(json.dumps({'fps': 25.0, 'frames': 5}))\n"
+        f"(out / 'meta.json').write_text({meta_json!r})\n"
     )
+    return [sys.executable, "-c", script]
+
+
+def test_child_with_inconsistent_output(ido_path):
     with pytest.raises(VideoDecodeError, match="output is inconsistent"):
-        read_video(ido_path, decoder_command=[sys.executable, "-c", script])
+        read_video(ido_path, decoder_command=_decoder_writing(json.dumps({"fps": 25.0, "frames": 5})))
 
 
 def test_child_timeout(ido_path):
@@ -281,14 +287,8 @@ def test_frames_of_changing_size_and_odd_layouts(tmp_path, monkeypatch):
 
 
 def test_child_metadata_that_is_not_an_object(ido_path):
-    script = (
-        "import sys, json, numpy as np; from pathlib import Path\n"
-        "out = Path(sys.argv[sys.argv.index('--out') + 1])\n"
-        "np.save(out / 'frames.npy', np.zeros((2, 4, 4, 3), np.uint8))\n"
-        "(out / 'meta.json').write_text('[1, 2]')\n"
-    )
     with pytest.raises(VideoDecodeError, match="metadata is not a JSON object"):
-        read_video(ido_path, decoder_command=[sys.executable, "-c", script])
+        read_video(ido_path, decoder_command=_decoder_writing("[1, 2]"))
 
 
 def test_decode_error_pickles():
