@@ -8,6 +8,13 @@ clip's first frame (paper Sec. 5.1) once over all heading bins, and once over th
 depth-motion cue reads from the clip's first ``cue_window`` frames (the tracker's lookahead). Reported
 per variant: the winning bin and the initial heading's bin, each right, depth-mirrored (the bin of
 π − h) or other; and the initial heading's error (strict, and up to the mirror).
+
+``--single-frame`` runs instead the protocol of the tracking issue and of ``tests/track/test_init.py``:
+``--seeds`` sets of ``--clips`` single frames of 16_32, each at a uniformly random heading, centred,
+weak perspective, 160 × 160 px, all bins searched. A silhouette alone cannot tell h from π − h, so the
+depth-mirrored bin is its own class. Misses of both bins are split by how far the true heading (or
+its mirror) lies from the nearest bin edge: a heading a few degrees from an edge is missed by any
+estimate whose error is a few degrees.
 """
 from __future__ import annotations
 
@@ -36,6 +43,50 @@ def _bin(h: float, edges: torch.Tensor) -> int:
     return int(torch.bucketize(torch.tensor(math.remainder(h, 2 * math.pi)), edges, right=True)) - 1
 
 
+def _edge_distance(h: float, edges: torch.Tensor) -> float:
+    """Degrees from heading ``h`` to the nearest bin edge."""
+    d = torch.remainder(torch.tensor(h, dtype=torch.float64) - edges[:-1] + math.pi, 2 * math.pi) - math.pi
+    return math.degrees(float(d.abs().min()))
+
+
+def single_frame(tracker: Tracker, model, seeds: int, clips: int) -> None:
+    """The tracking issue's protocol, over several seeds; prints one row per seed and the pooled row."""
+    edges = heading_bins(tracker.settings.init.n_bins)
+    poses = load_trial("16_32", None, model.fps).motion.poses
+    print(f"machine: {machine()}; {seeds} seeds × {clips} single frames of 16_32, centred, weak perspective, "
+          f"160x160 px, all {tracker.settings.init.n_bins} bins\n")
+    print("| seed | initial heading's bin right | mirrored | right or mirrored | missed, truth ≤ 5° from an edge | "
+          "missed, 5–11.25° | missed, farther | median error up to the mirror ° | winning bin right or mirrored |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    pooled = []
+    for seed in range(1, seeds + 1):
+        g = torch.Generator().manual_seed(seed)
+        frames = torch.randint(0, poses.shape[0], (clips,), generator=g)
+        headings = (torch.rand(clips, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+        rows = []
+        for f, h in zip(frames.tolist(), headings.tolist()):
+            seq = render_sequence(model.skeleton, poses[f : f + 1], h, model.fps, image_size=(160, 160))
+            res = tracker.initialise(tracker.query(seq.masks[0]), g)
+            true_h = float(seq.heading[0])
+            tb, mb, fb = _bin(true_h, edges), _bin(math.pi - true_h, edges), _bin(float(res.heading), edges)
+            amb = math.degrees(float(depth_ambiguous_heading_error(res.heading, torch.tensor(true_h))))
+            rows.append((fb == tb, fb != tb and fb == mb, res.bin in (tb, mb), _edge_distance(true_h, edges), amb))
+        pooled += rows
+        _single_frame_row(str(seed), rows)
+    _single_frame_row(f"all {len(pooled)}", pooled)
+
+
+def _single_frame_row(label: str, rows: list) -> None:
+    n = len(rows)
+    right = sum(r[0] for r in rows)
+    mirror = sum(r[1] for r in rows)
+    miss = [r[3] for r in rows if not (r[0] or r[1])]
+    med = sorted(r[4] for r in rows)[n // 2]
+    print(f"| {label} | {right} | {mirror} | {right + mirror} ({100 * (right + mirror) / n:.1f} %) | "
+          f"{sum(d <= 5 for d in miss)} | {sum(5 < d <= 11.25 for d in miss)} | {sum(d > 11.25 for d in miss)} | "
+          f"{med:.1f} | {sum(r[2] for r in rows)} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="runs/walking/model.pt")
@@ -43,9 +94,14 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=100)
     ap.add_argument("--skip", type=int, default=30, help="first frames of each trial not used (the walk's start)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--single-frame", action="store_true", help="the tracking issue's single-frame protocol")
+    ap.add_argument("--seeds", type=int, default=5, help="with --single-frame: sets of --clips frames")
     args = ap.parse_args()
     model = load_model(args.model)
     tracker = Tracker(model, TrackerSettings())
+    if args.single_frame:
+        single_frame(tracker, model, args.seeds, args.clips)
+        return
     window = tracker.settings.cue_window
     trials = [load_trial(t, None, model.fps) for t in args.trials.split(",")]
     g = torch.Generator().manual_seed(args.seed)
