@@ -20,38 +20,37 @@ from __future__ import annotations
 from collections import deque
 from typing import Optional
 
-import cv2
 import numpy as np
 import torch
 
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
+from motionbase.vision.contour import largest_contour
 
 __all__ = ["silhouette_height", "theil_sen_slope", "DepthCue"]
 
 
 def silhouette_height(mask: torch.Tensor, min_area: float = 0.0) -> Optional[int]:
-    """Rows spanned by the mask's largest connected blob (8-connected), the person the tracker matches.
+    """Rows spanned by the mask's person: the blob whose outline the tracker matches.
 
-    ``None`` when there is no blob of at least ``min_area`` pixels, or when the blob touches the top
-    or bottom row (a cut silhouette has no measurable height). Specks and shadows apart from the
-    person do not count.
+    That blob is the one of largest enclosed area (:func:`motionbase.vision.contour.largest_contour`,
+    as in :meth:`~motionbase.track.likelihood.ShapeContextLikelihood.encode_mask`), so specks and
+    shadows apart from the person do not count and ``min_area`` (pixels², enclosed by the outline)
+    means what it means for the tracker's query. ``None`` when there is no such blob of at least
+    ``min_area``, or when it touches the top or bottom row (a cut silhouette has no measurable height).
 
     Shapes:
         mask: (H, W), non-zero = person → an int (pixels) or None.
     """
     check_tensor(mask, "mask", shape=(None, None))
     m = (mask != 0).to("cpu").numpy().astype(np.uint8)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-    if n < 2:
+    curve, area = largest_contour(m)
+    if curve is None or area < min_area:
         return None
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    if stats[k, cv2.CC_STAT_AREA] < min_area:
+    top, bottom = int(curve[:, 1].min()), int(curve[:, 1].max())
+    if top == 0 or bottom == m.shape[0] - 1:
         return None
-    top, height = int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_HEIGHT])
-    if top == 0 or top + height == m.shape[0]:
-        return None
-    return height
+    return bottom - top + 1
 
 
 def theil_sen_slope(t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

@@ -126,7 +126,8 @@ class TrackerSettings:
             frames), read the trend from the next frames' silhouettes (``track`` is given the whole
             sequence), so that the start is already on the right side.
 
-    The cue's heights are those of the largest blob of at least ``min_area`` pixels; heights older
+    The cue's heights are those of the blob the tracker matches (largest enclosed area, at least
+    ``min_area`` pixels²); heights older
     than ``2 · cue_window`` frames are dropped; a track on the wrong side is re-initialised at most
     once every :data:`CUE_RETRY_FRAMES` frames.
     """

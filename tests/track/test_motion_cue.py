@@ -13,6 +13,7 @@ from motionbase.track.init import InitSettings, auto_initialise, heading_bins
 from motionbase.track.motion_cue import DepthCue, silhouette_height, theil_sen_slope
 from motionbase.track.particle_filter import FilterSettings
 from motionbase.track.tracker import Tracker, TrackerSettings
+from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
 from motionbase.vision.synthetic import render_sequence
 
 SIZE = (200, 200)
@@ -23,34 +24,44 @@ FOCAL = default_focal(SIZE[0])
 
 
 def _height_reference(mask: np.ndarray, min_area: float = 0.0):
+    """Rows of the 8-connected blob of largest enclosed area, by scipy (area: pixels with holes filled)."""
     from scipy import ndimage
 
     labels, n = ndimage.label(mask != 0, structure=np.ones((3, 3)))
     if n == 0:
         return None
-    sizes = ndimage.sum(np.ones_like(labels), labels, index=range(1, n + 1))
-    k = 1 + int(np.argmax(sizes))  # ties: the first label, as OpenCV's scan order gives
-    if sizes[k - 1] < min_area:
-        return None
-    rows = np.nonzero((labels == k).any(axis=1))[0]
+    filled = [ndimage.binary_fill_holes(labels == k) for k in range(1, n + 1)]
+    k = int(np.argmax([f.sum() for f in filled]))
+    rows = np.nonzero(filled[k].any(axis=1))[0]
     if rows[0] == 0 or rows[-1] == mask.shape[0] - 1:
         return None
     return int(rows[-1] - rows[0] + 1)
 
 
-def test_silhouette_height_is_the_largest_blobs_against_scipy():
+def test_silhouette_height_is_the_matched_blobs_against_scipy():
     rng = np.random.default_rng(0)
     for _ in range(40):
-        m = rng.random((16, 12)) < 0.25
-        m[3:12, 5:8] = True  # a person, usually the largest blob
-        for min_area in (0, 30):
-            assert silhouette_height(torch.from_numpy(m), min_area) == _height_reference(m, min_area)
+        m = rng.random((24, 18)) < 0.08  # specks
+        top, left = rng.integers(2, 8), rng.integers(2, 10)
+        m[top : top + rng.integers(9, 15), left : left + 4] = True  # the person, by far the largest blob
+        assert silhouette_height(torch.from_numpy(m)) == _height_reference(m)
+    # a ring holds fewer pixels than a solid blob but encloses more: the tracker's outline is the ring's
+    m = np.zeros((30, 30), dtype=np.uint8)
+    m[2:20, 2:12] = 1
+    m[4:18, 4:10] = 0  # a ring of 96 pixels whose outline encloses 17 × 9 = 153 px²
+    m[21:29, 14:29] = 1  # a solid blob of 120 pixels enclosing 7 × 14 = 98 px²
+    assert silhouette_height(torch.from_numpy(m)) == 18 == _height_reference(m)
+    pts = mask_contour_points(torch.from_numpy(m), r=32, min_area=0)
+    assert float(pts[:, 1].max()) < 20  # the query's outline is the ring too
     m = np.zeros((10, 10), dtype=np.uint8)
-    m[3:8, 4] = 255
+    m[3:8, 3:6] = 255  # 5 rows; its outline, through the pixel centres, encloses 4 × 2 = 8 px²
     assert silhouette_height(torch.from_numpy(m)) == 5
     m[0, 9] = 1  # a speck in the top row is not the person
     assert silhouette_height(torch.from_numpy(m)) == 5
-    assert silhouette_height(torch.from_numpy(m), min_area=6) is None  # the person is 5 pixels
+    assert silhouette_height(torch.from_numpy(m), min_area=8) == 5
+    assert silhouette_height(torch.from_numpy(m), min_area=9) is None  # min_area as for the query
+    with pytest.raises(EmptySilhouetteError):
+        mask_contour_points(torch.from_numpy(m), min_area=9)
     assert silhouette_height(torch.zeros(5, 5)) is None
     m[0:3, 4] = 1  # the person touches the top: a cut silhouette has no measurable height
     assert silhouette_height(torch.from_numpy(m)) is None
