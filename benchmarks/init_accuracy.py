@@ -14,7 +14,9 @@ per variant: the winning bin and the initial heading's bin, each right, depth-mi
 weak perspective, 160 × 160 px, all bins searched. A silhouette alone cannot tell h from π − h, so the
 depth-mirrored bin is its own class. Misses of both bins are split by how far the true heading (or
 its mirror) lies from the nearest bin edge: a heading a few degrees from an edge is missed by any
-estimate whose error is a few degrees.
+estimate whose error is a few degrees. The last column is the likelihood's own bound: the true pose
+itself (not its base-space projection), turned through a 1° grid of headings, and the heading at
+which it costs least.
 """
 from __future__ import annotations
 
@@ -29,9 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
 from motionbase.eval.metrics import depth_ambiguous_heading_error, heading_error  # noqa: E402
-from motionbase.model import load_model  # noqa: E402
+from motionbase.model import load_model, yaw_matrix  # noqa: E402
 from motionbase.render.camera import default_focal  # noqa: E402
 from motionbase.track.init import heading_bins  # noqa: E402
+from motionbase.track.likelihood import LikelihoodSettings  # noqa: E402
 from motionbase.track.tracker import Tracker, TrackerSettings  # noqa: E402
 from motionbase.training import load_trial  # noqa: E402
 from motionbase.vision.synthetic import render_sequence  # noqa: E402
@@ -54,10 +57,11 @@ def single_frame(tracker: Tracker, model, seeds: int, clips: int) -> None:
     edges = heading_bins(tracker.settings.init.n_bins)
     poses = load_trial("16_32", None, model.fps).motion.poses
     print(f"machine: {machine()}; {seeds} seeds × {clips} single frames of 16_32, centred, weak perspective, "
-          f"160x160 px, all {tracker.settings.init.n_bins} bins\n")
+          f"160x160 px, all {tracker.settings.init.n_bins} bins, {tracker.settings.likelihood.n_points} contour points\n")
     print("| seed | initial heading's bin right | mirrored | right or mirrored | missed, truth ≤ 5° from an edge | "
-          "missed, 5–11.25° | missed, farther | median error up to the mirror ° | winning bin right or mirrored |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "missed, 5–11.25° | missed, farther | median error up to the mirror ° | winning bin right or mirrored | "
+          "true pose, best of 360 headings: bin right or mirrored |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     pooled = []
     for seed in range(1, seeds + 1):
         g = torch.Generator().manual_seed(seed)
@@ -66,14 +70,29 @@ def single_frame(tracker: Tracker, model, seeds: int, clips: int) -> None:
         rows = []
         for f, h in zip(frames.tolist(), headings.tolist()):
             seq = render_sequence(model.skeleton, poses[f : f + 1], h, model.fps, image_size=(160, 160))
-            res = tracker.initialise(tracker.query(seq.masks[0]), g)
+            q = tracker.query(seq.masks[0])
+            res = tracker.initialise(q, g)
             true_h = float(seq.heading[0])
             tb, mb, fb = _bin(true_h, edges), _bin(math.pi - true_h, edges), _bin(float(res.heading), edges)
             amb = math.degrees(float(depth_ambiguous_heading_error(res.heading, torch.tensor(true_h))))
-            rows.append((fb == tb, fb != tb and fb == mb, res.bin in (tb, mb), _edge_distance(true_h, edges), amb))
+            # the likelihood's own bound: the true pose itself, turned through a 1° grid of headings
+            ob = _bin(_best_heading_of_true_pose(tracker, model, poses[f : f + 1], q), edges)
+            rows.append((fb == tb, fb != tb and fb == mb, res.bin in (tb, mb), _edge_distance(true_h, edges), amb,
+                         ob in (tb, mb)))
         pooled += rows
         _single_frame_row(str(seed), rows)
     _single_frame_row(f"all {len(pooled)}", pooled)
+
+
+def _best_heading_of_true_pose(tracker: Tracker, model, pose: torch.Tensor, query) -> float:
+    """The heading (1° grid) at which the true AMC pose (1, C), root translation removed, costs least."""
+    p = pose.to(model.dtype).clone()
+    p[..., :3] = 0
+    _, own = model.state_vectors(p)
+    grid = torch.deg2rad(torch.arange(-180, 180, dtype=model.dtype))
+    # joints at heading θ: Ry(θ − own heading) · joints
+    joints = (yaw_matrix(grid - own) @ model.skeleton(p).transpose(-1, -2)).transpose(-1, -2)
+    return float(grid[torch.argmin(tracker.likelihood.cost_of_joints(joints, query))])
 
 
 def _single_frame_row(label: str, rows: list) -> None:
@@ -84,7 +103,7 @@ def _single_frame_row(label: str, rows: list) -> None:
     med = sorted(r[4] for r in rows)[n // 2]
     print(f"| {label} | {right} | {mirror} | {right + mirror} ({100 * (right + mirror) / n:.1f} %) | "
           f"{sum(d <= 5 for d in miss)} | {sum(5 < d <= 11.25 for d in miss)} | {sum(d > 11.25 for d in miss)} | "
-          f"{med:.1f} | {sum(r[2] for r in rows)} |", flush=True)
+          f"{med:.1f} | {sum(r[2] for r in rows)} | {sum(r[5] for r in rows)} |", flush=True)
 
 
 def main() -> None:
@@ -96,9 +115,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--single-frame", action="store_true", help="the tracking issue's single-frame protocol")
     ap.add_argument("--seeds", type=int, default=5, help="with --single-frame: sets of --clips frames")
+    ap.add_argument("--points", type=int, default=LikelihoodSettings().n_points, help="contour points r of the likelihood")
     args = ap.parse_args()
     model = load_model(args.model)
-    tracker = Tracker(model, TrackerSettings())
+    tracker = Tracker(model, TrackerSettings(likelihood=LikelihoodSettings(n_points=args.points)))
     if args.single_frame:
         single_frame(tracker, model, args.seeds, args.clips)
         return
