@@ -8,6 +8,7 @@ import torch
 
 from motionbase.errors import ConfigError
 from motionbase.eval.metrics import depth_ambiguous_heading_error
+from motionbase.model import yaw_matrix
 from motionbase.space import MixturePrior
 from motionbase.track.init import (
     InitSettings,
@@ -105,7 +106,8 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
     headings = (torch.rand(100, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
     lk = ShapeContextLikelihood(walk_model)
     edges = heading_bins(8)
-    right = mirror = near = 0
+    grid = torch.deg2rad(torch.arange(-180.0, 180.0, dtype=torch.float64))
+    right = mirror = near = bound = 0
     final_right = final_mirror = edge_misses = 0
     final_err = []
     for f, h in zip(frames.tolist(), headings.tolist()):
@@ -131,11 +133,19 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
         if final_bin not in (true_bin, mirror_bin) and final_err[-1] <= math.pi / 16:
             edge_misses += 1  # a good heading on the other side of a bin edge
         near += min(dist(res.bin, true_bin), dist(res.bin, mirror_bin)) == 1
+        # the likelihood's bound: the true pose itself at the heading of 360 where it costs least
+        p = poses[f : f + 1].clone()
+        p[:, :3] = 0
+        own = walk_model.state_vectors(p.to(walk_model.dtype))[1]
+        turned = (yaw_matrix(grid.to(walk_model.dtype) - own) @ walk_model.skeleton(p).transpose(-1, -2)).transpose(-1, -2)
+        best = float(grid[torch.argmin(lk.cost_of_joints(turned, q))])
+        bound += int(torch.bucketize(torch.tensor(best), edges, right=True)) - 1 in (true_bin, mirror_bin)
     print(f"heading bin right {right}/100, depth-mirrored {mirror}/100, one bin off {near}/100, "
           f"other {100 - right - mirror - near}/100; the initial heading's bin: right {final_right}/100, "
           f"depth-mirrored {final_mirror}/100, other bins {100 - final_right - final_mirror}/100 of which "
           f"{edge_misses} within 11.25 deg of the truth or its mirror; its error up to the mirror: median "
-          f"{math.degrees(sorted(final_err)[50]):.1f} deg, within 22.5 deg {sum(e <= math.pi / 8 for e in final_err)}/100")
+          f"{math.degrees(sorted(final_err)[50]):.1f} deg, within 22.5 deg {sum(e <= math.pi / 8 for e in final_err)}/100; "
+          f"the true pose at its best of 360 headings: right or mirrored bin {bound}/100")
     # measured with this seed: winning bin 40 right, 40 mirrored, 19 one bin off, 1 other; the initial
     # heading within 22.5° of the truth or its mirror in 93 of 100 frames, median 7.8°
     assert sum(e <= math.pi / 8 for e in final_err) >= 85
@@ -144,3 +154,6 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
     assert right + mirror + near >= 95
     # the initial heading's bin misses both bins only near a bin edge, measured 46 + 41 + 7 of 13
     assert final_right + final_mirror + edge_misses >= 90
+    # nearly as often as the likelihood allows: the true pose at its best heading, measured 91
+    # (over 500 frames, benchmarks/init_accuracy.py --single-frame: 86.4 %, the initialisation 85.6 %)
+    assert final_right + final_mirror >= bound - 6
