@@ -127,9 +127,8 @@ class TrackerSettings:
             sequence), so that the start is already on the right side.
 
     The cue's heights are those of the blob the tracker matches (largest enclosed area, at least
-    ``min_area`` pixels²); heights older
-    than ``2 · cue_window`` frames are dropped; a track on the wrong side is re-initialised at most
-    once every :data:`CUE_RETRY_FRAMES` frames.
+    ``min_area`` pixels²); heights older than ``2 · cue_window`` frames are dropped; a track on the
+    wrong side is re-initialised at most once every :data:`CUE_RETRY_FRAMES` frames.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)

@@ -34,6 +34,7 @@ __all__ = [
     "ContourBatch",
     "mask_contour_points",
     "mask_contour_points_batch",
+    "largest_contour",
 ]
 
 #: Default number of contour points ``r``.
