@@ -76,6 +76,7 @@ class EvalConfig:
     root_motion: bool = False
     perspective: bool = False
     motion_cue: bool = True
+    contour_points: int = 64
 
 
 METHODS = ("tracker", "no_dynamics", "full_state")
@@ -99,6 +100,8 @@ def load_eval_config(path: str | Path, overrides: Sequence[str] = ()) -> EvalCon
             raise ConfigError(f"{p}: sequence {s.trial} names model {s.model!r}, not in models {list(cfg.models)}")
     if cfg.frames < 3:
         raise ConfigError(f"{p}: frames must be at least 3, got {cfg.frames}")
+    if cfg.contour_points < 8:
+        raise ConfigError(f"{p}: contour_points must be at least 8, got {cfg.contour_points}")
     return cfg
 
 
@@ -175,12 +178,20 @@ def _render(trial, heading_deg: float, build, frames: int, fps: float, root_moti
                            focal=DEFAULT_FOCAL if perspective else None, root_motion=root_motion)
 
 
-def _track(method: str, model, masks, seed: int, particles: int, rw, motion_cue: bool = True):
-    from motionbase.eval.baselines import Estimate, track_full_state, track_no_dynamics
+def _tracker(model, cfg: EvalConfig, particles: int):
+    """The tracker the benchmark runs: ``particles``, and the config's cue and contour points."""
+    from motionbase.track.likelihood import LikelihoodSettings
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import Tracker, TrackerSettings
 
-    tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles), motion_cue=motion_cue))
+    return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles), motion_cue=cfg.motion_cue,
+                                          likelihood=LikelihoodSettings(n_points=cfg.contour_points)))
+
+
+def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalConfig):
+    from motionbase.eval.baselines import Estimate, track_full_state, track_no_dynamics
+
+    tracker = _tracker(model, cfg, particles)
     g = torch.Generator().manual_seed(seed)
     if method == "tracker":
         r = tracker.track(masks, g)
@@ -215,7 +226,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
         truth = _render(trial, heading, build, cfg.frames, model.fps, cfg.root_motion, cfg.perspective)
         oracle = _metrics(model, oracle_joints(model, truth.poses, truth.heading), truth)
         for method in cfg.methods:
-            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg.motion_cue)
+            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg)
             m = _metrics(model, est, truth)
             rows.append({"trial": spec.trial, "model": spec.model, "split": spec.split, "heading_deg": heading,
                          "build": build.name, "method": method, "particles": cfg.particles,
@@ -234,7 +245,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
                         cfg.root_motion, cfg.perspective)
         for n in cfg.particle_sweep:
             for method in [m for m in cfg.methods if m != "no_dynamics"]:
-                m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model], cfg.motion_cue), truth)
+                m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model], cfg), truth)
                 sweep.append({"trial": spec.trial, "heading_deg": heading, "build": build.name, "method": method,
                               "particles": n, **{k: m[k] for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "angle_error_deg",
                                                                    "heading_error_deg", "fps")}})
@@ -255,8 +266,6 @@ def _random_walk(tcfg, model):
 
 
 def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
-    from motionbase.track.particle_filter import FilterSettings
-    from motionbase.track.tracker import Tracker, TrackerSettings
     from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou
     from motionbase.vision.masks import load_gif_masks, load_weizmann_masks
 
@@ -271,7 +280,7 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         kind = next((k for k, v in cfg.real.weizmann_model.items() if k in name), None) if source == "weizmann" else None
         model_name = cfg.real.weizmann_model.get(kind, "walking") if kind else "walking"
         model = models[model_name]
-        tracker = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=cfg.particles), motion_cue=cfg.motion_cue))
+        tracker = _tracker(model, cfg, cfg.particles)
         res = tracker.track(masks, torch.Generator().manual_seed(cfg.seed + i))
         ious, tiles = [], []
         for t in range(res.n_frames):

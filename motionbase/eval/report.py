@@ -76,7 +76,8 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
     cfg = results["config"]
     L += [f"Synthetic frames: {'the person walks through the scene (root motion kept)' if cfg.get('root_motion') else 'the person treads on the spot (horizontal root motion removed)'}, "
           f"seen by a {'pinhole' if cfg.get('perspective') else 'weak-perspective'} camera; the tracker's "
-          f"depth-motion cue {'on' if cfg.get('motion_cue', True) else 'off'}.", ""]
+          f"depth-motion cue {'on' if cfg.get('motion_cue', True) else 'off'}; "
+          f"{cfg.get('contour_points', 64)} contour points.", ""]
     if summary:
         L += ["## Synthetic sequences (mean over sequences, headings and builds)", "",
               "| split / method | runs | MPJPE mm | PA-MPJPE mm | depth-ambiguous MPJPE mm | angle err ° | heading err ° | "

@@ -85,3 +85,8 @@ def test_config_errors(tmp_path):
     p.write_text("frame: 3\n")
     with pytest.raises(ConfigError, match="unknown key frame"):
         load_eval_config(p)
+    p.write_text("contour_points: 4\n")
+    with pytest.raises(ConfigError, match="contour_points must be at least 8, got 4"):
+        load_eval_config(p)
+    p.write_text("contour_points: 128\n")
+    assert load_eval_config(p).contour_points == 128
