@@ -1,4 +1,4 @@
-# The full accuracy benchmark (python -m motionbase.eval configs/eval.yaml): about 25 minutes on 2 cores.
+# The full accuracy benchmark (python -m motionbase.eval configs/eval.yaml): 4–5 minutes on 2 cores (231–284 s).
 name: eval
 seed: 0
 models:
