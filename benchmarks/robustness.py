@@ -2,7 +2,12 @@
 the person leaving and re-entering the frame, sudden 90° turns, float32 vs float64, determinism,
 and memory over a looped sequence.
 
-    python benchmarks/robustness.py [--long-frames 10000] [--particles 100]
+    python benchmarks/robustness.py [--long-frames 10000] [--particles 100] [--heading 90] [--walk-through]
+
+``--walk-through`` renders the walker moving through the scene as recorded, seen by a pinhole camera
+(as ``track.py --walk-through``), so that the depth-motion cue is at work during the faults; on the
+spot (the default) it is silent. ``--heading`` is the faulted sequence's heading (degrees); the cue
+has most to say away from a side view, e.g. 45. ``--long-frames 0`` leaves the long run out.
 
 Errors are depth-ambiguous MPJPE (mm; a silhouette cannot tell a pose from its reflection through
 the image plane). "Frames to recover" counts frames after the silhouette is back until the error
@@ -28,7 +33,7 @@ from motionbase.model import load_model  # noqa: E402
 from motionbase.track.particle_filter import FilterSettings  # noqa: E402
 from motionbase.track.tracker import Tracker, TrackerSettings  # noqa: E402
 from motionbase.training import load_trial  # noqa: E402
-from motionbase.vision.synthetic import cut_by_border, render_sequence  # noqa: E402
+from motionbase.vision.synthetic import DEFAULT_FOCAL, cut_by_border, render_sequence  # noqa: E402
 
 FAULT_AT = 20
 FAULT_LEN = 10
@@ -75,13 +80,22 @@ def main() -> None:
     ap.add_argument("--model", default="runs/walking/model.pt")
     ap.add_argument("--particles", type=int, default=100)
     ap.add_argument("--long-frames", type=int, default=10000)
+    ap.add_argument("--heading", type=float, default=90.0, help="the faulted sequence's heading, degrees")
+    ap.add_argument("--walk-through", action="store_true", help="the walker moves through the scene (pinhole camera)")
     args = ap.parse_args()
     model = load_model(args.model)
     trial = load_trial("16_32", None, model.fps)
     T = 60
-    seq = render_sequence(model.skeleton, trial.motion.poses[:T], math.pi / 2, model.fps)
-    front = render_sequence(model.skeleton, trial.motion.poses[:T], 0.0, model.fps)
-    print(f"machine: {machine()}; 16_32 side view, {T} frames, {args.particles} particles, faults at frame {FAULT_AT}\n")
+    scene = {"root_motion": True, "focal": DEFAULT_FOCAL} if args.walk_through else {}
+
+    def render(n, heading_deg):
+        return render_sequence(model.skeleton, trial.motion.poses[:n], math.radians(heading_deg), model.fps, **scene)
+
+    seq = render(T, args.heading)
+    front = render(T, 0.0)
+    print(f"machine: {machine()}; 16_32 at {args.heading:g}°, "
+          f"{'walking through the scene, pinhole camera' if args.walk_through else 'on the spot, weak perspective'}, "
+          f"{T} frames, {args.particles} particles, faults at frame {FAULT_AT}\n")
     g = torch.Generator().manual_seed(0)
     noise = torch.rand(seq.masks.shape, generator=g)
     H, W = seq.masks.shape[1:]
@@ -143,10 +157,12 @@ def main() -> None:
               f"{'–' if rec is None else rec} | {'–' if strict is None else strict} | {int(res.lost.sum())} | "
               f"{int(res.clipped.sum())} | {len(res.inits) - 1} ({reasons}) | {'yes' if nan else 'no'} |")
 
-    print("\nSudden 90° turns at frame 30 (heading error up to the depth mirror, degrees, frames 40–59):\n")
+    print(f"\nSudden turns at frame 30 between 0° and {args.heading:g}° (heading error up to the depth mirror, "
+          "degrees, frames 40–59):\n")
     print("| turn | error to the new heading | error to the old heading | re-inits (reasons) |")
     print("|---|---:|---:|---|")
-    for (a, an), (b, bn) in (((front, "front"), (seq, "side")), ((seq, "side"), (front, "front"))):
+    side = f"{args.heading:g}°"
+    for (a, an), (b, bn) in (((front, "front"), (seq, side)), ((seq, side), (front, "front"))):
         masks = torch.cat([a.masks[:30], b.masks[30:]])
         res = Tracker(model, settings).track(masks, torch.Generator().manual_seed(1))
         h = res.heading[40:]
@@ -156,7 +172,7 @@ def main() -> None:
         print(f"| {an} → {bn} | {new:.1f} | {old:.1f} | {len(res.inits) - 1} ({reasons}) |")
 
     # float32 vs float64 over 100 frames, same seed; and determinism
-    seq100 = render_sequence(model.skeleton, trial.motion.poses[:100], math.pi / 2, model.fps)
+    seq100 = render(100, args.heading)
     runs = {}
     for dt in (torch.float64, torch.float32):
         m = load_model(args.model, dtype=dt)
@@ -174,6 +190,8 @@ def main() -> None:
 
     # long run: the 60 frames looped, memory measured as it goes
     n = args.long_frames
+    if n <= 0:
+        return
     masks = Looped(seq.masks, n)
     rss = []
     trk = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=50)))
