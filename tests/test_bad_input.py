@@ -72,6 +72,9 @@ def _outcome(case) -> tuple[str, str]:
     return "accepted", ""
 
 
+# a flipped byte can turn a checkpoint's pickle header into another protocol's, which torch.load warns of
+# before load_model's typed error; the warning is the fuzz's doing, not a finding
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol:UserWarning")
 @pytest.mark.parametrize("family", fuzz.FAMILIES)
 def test_api_fuzz_gives_typed_errors_that_name_the_input(family, tmp_path, offline, cmu_root, real_root,
                                                           walk_model_path):
