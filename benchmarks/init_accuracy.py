@@ -15,8 +15,8 @@ weak perspective, 160 × 160 px, all bins searched. A silhouette alone cannot te
 depth-mirrored bin is its own class. Misses of both bins are split by how far the true heading (or
 its mirror) lies from the nearest bin edge: a heading a few degrees from an edge is missed by any
 estimate whose error is a few degrees. The last column is the likelihood's own bound: the true pose
-itself (not its base-space projection), turned through a 1° grid of headings, and the heading at
-which it costs least.
+itself (not its base-space projection), turned through 360 headings 1° apart (half a degree off
+the whole degrees, so that none lies on a bin edge), and the heading at which it costs least.
 """
 from __future__ import annotations
 
@@ -30,10 +30,11 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
+from motionbase.body.pose import amc_to_canonical  # noqa: E402
 from motionbase.eval.metrics import depth_ambiguous_heading_error, heading_error  # noqa: E402
 from motionbase.model import load_model, yaw_matrix  # noqa: E402
 from motionbase.render.camera import default_focal  # noqa: E402
-from motionbase.track.init import heading_bins  # noqa: E402
+from motionbase.track.init import heading_bin, heading_bins  # noqa: E402
 from motionbase.track.likelihood import LikelihoodSettings  # noqa: E402
 from motionbase.track.tracker import Tracker, TrackerSettings  # noqa: E402
 from motionbase.training import load_trial  # noqa: E402
@@ -43,7 +44,7 @@ SIZE = (200, 200)
 
 
 def _bin(h: float, edges: torch.Tensor) -> int:
-    return int(torch.bucketize(torch.tensor(math.remainder(h, 2 * math.pi)), edges, right=True)) - 1
+    return int(heading_bin(h, edges.numel() - 1))
 
 
 def _edge_distance(h: float, edges: torch.Tensor) -> float:
@@ -75,7 +76,7 @@ def single_frame(tracker: Tracker, model, seeds: int, clips: int) -> None:
             true_h = float(seq.heading[0])
             tb, mb, fb = _bin(true_h, edges), _bin(math.pi - true_h, edges), _bin(float(res.heading), edges)
             amb = math.degrees(float(depth_ambiguous_heading_error(res.heading, torch.tensor(true_h))))
-            # the likelihood's own bound: the true pose itself, turned through a 1° grid of headings
+            # the likelihood's own bound: the true pose itself, turned through 360 headings
             ob = _bin(_best_heading_of_true_pose(tracker, model, poses[f : f + 1], q), edges)
             rows.append((fb == tb, fb != tb and fb == mb, res.bin in (tb, mb), _edge_distance(true_h, edges), amb,
                          ob in (tb, mb)))
@@ -85,12 +86,11 @@ def single_frame(tracker: Tracker, model, seeds: int, clips: int) -> None:
 
 
 def _best_heading_of_true_pose(tracker: Tracker, model, pose: torch.Tensor, query) -> float:
-    """The heading (1° grid) at which the true AMC pose (1, C), root translation removed, costs least."""
-    p = pose.to(model.dtype).clone()
-    p[..., :3] = 0
-    _, own = model.state_vectors(p)
-    grid = torch.deg2rad(torch.arange(-180, 180, dtype=model.dtype))
-    # joints at heading θ: Ry(θ − own heading) · joints
+    """The heading (1° grid, none on a bin edge) at which the true AMC pose (1, C) costs least."""
+    p = pose.to(model.dtype)
+    own = amc_to_canonical(p, model.layout).heading
+    grid = torch.deg2rad(torch.arange(-180, 180, dtype=model.dtype) + 0.5)
+    # joints at heading θ: Ry(θ − own heading) · joints (the likelihood makes them root-relative)
     joints = (yaw_matrix(grid - own) @ model.skeleton(p).transpose(-1, -2)).transpose(-1, -2)
     return float(grid[torch.argmin(tracker.likelihood.cost_of_joints(joints, query))])
 
@@ -103,20 +103,27 @@ def _single_frame_row(label: str, rows: list) -> None:
     med = sorted(r[4] for r in rows)[n // 2]
     print(f"| {label} | {right} | {mirror} | {right + mirror} ({100 * (right + mirror) / n:.1f} %) | "
           f"{sum(d <= 5 for d in miss)} | {sum(5 < d <= 11.25 for d in miss)} | {sum(d > 11.25 for d in miss)} | "
-          f"{med:.1f} | {sum(r[2] for r in rows)} | {sum(r[5] for r in rows)} |", flush=True)
+          f"{med:.1f} | {sum(r[2] for r in rows)} | {sum(r[5] for r in rows)} ({100 * sum(r[5] for r in rows) / n:.1f} %) |",
+          flush=True)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="runs/walking/model.pt")
-    ap.add_argument("--trials", default="16_32,16_47", help="held-out walks (comma-separated)")
+    ap.add_argument("--trials", default="16_32,16_47", help="held-out walks (comma-separated); ignored with --single-frame")
     ap.add_argument("--clips", type=int, default=100)
-    ap.add_argument("--skip", type=int, default=30, help="first frames of each trial not used (the walk's start)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--single-frame", action="store_true", help="the tracking issue's single-frame protocol")
+    ap.add_argument("--skip", type=int, default=30,
+                    help="first frames of each trial not used (the walk's start); ignored with --single-frame")
+    ap.add_argument("--seed", type=int, default=0, help="ignored with --single-frame, whose sets are seeds 1..--seeds")
+    ap.add_argument("--single-frame", action="store_true", help="the tracking issue's single-frame protocol (16_32)")
     ap.add_argument("--seeds", type=int, default=5, help="with --single-frame: sets of --clips frames")
     ap.add_argument("--points", type=int, default=LikelihoodSettings().n_points, help="contour points r of the likelihood")
     args = ap.parse_args()
+    for name in ("clips", "seeds"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name} must be at least 1")
+    if args.points < 8:
+        ap.error("--points must be at least 8")
     model = load_model(args.model)
     tracker = Tracker(model, TrackerSettings(likelihood=LikelihoodSettings(n_points=args.points)))
     if args.single_frame:

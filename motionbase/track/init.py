@@ -32,14 +32,14 @@ from typing import Callable
 
 import torch
 
-from motionbase.errors import ConfigError
+from motionbase.errors import ConfigError, DTypeError
 from motionbase.track.likelihood import temperature_from_costs
 
 #: |cos h| below this counts as 0 when choosing a hemisphere's bins.
 COS_ZERO = 1e-12
 
-__all__ = ["InitSettings", "InitResult", "auto_initialise", "heading_bins", "normalise_costs_to_weights",
-           "circular_mean"]
+__all__ = ["InitSettings", "InitResult", "auto_initialise", "heading_bins", "heading_bin",
+           "normalise_costs_to_weights", "circular_mean"]
 
 
 @dataclass(frozen=True)
@@ -117,6 +117,34 @@ def heading_bins(n_bins: int, dtype=torch.float64) -> torch.Tensor:
         returns (n_bins + 1,).
     """
     return torch.linspace(-math.pi, math.pi, n_bins + 1, dtype=dtype)
+
+
+def heading_bin(heading: torch.Tensor | float, n_bins: int) -> torch.Tensor:
+    """Index of the bin of :func:`heading_bins` that holds each heading (any angle, wrapped to [−π, π)).
+
+    Computed in float64 whatever the caller's dtype (a float32 angle next to an edge is not moved
+    across it by the comparison). A heading that lies on an edge to within rounding may fall on
+    either side of it.
+
+    Shapes:
+        heading: (...,) radians, or a float → (...,) int64 in [0, n_bins).
+
+    Raises:
+        ConfigError: ``n_bins`` not a positive integer.
+        DTypeError: ``heading`` neither a tensor nor a number.
+    """
+    if isinstance(n_bins, bool) or not isinstance(n_bins, int) or n_bins < 1:
+        raise ConfigError(f"n_bins must be a positive integer, got {n_bins!r}")
+    if isinstance(heading, torch.Tensor):
+        h = heading.detach().to("cpu", torch.float64)
+    elif isinstance(heading, (int, float)) and not isinstance(heading, bool):
+        h = torch.tensor(heading, dtype=torch.float64)  # a Python float is float64 already
+    else:
+        raise DTypeError(f"heading must be a tensor or a number, got {type(heading).__name__}")
+    # wrap to [−π, π)
+    h = torch.remainder(h + math.pi, 2 * math.pi) - math.pi
+    b = torch.bucketize(h, heading_bins(n_bins, torch.float64), right=True) - 1
+    return b.clamp(0, n_bins - 1)
 
 
 def normalise_costs_to_weights(costs: torch.Tensor) -> torch.Tensor:

@@ -6,7 +6,8 @@ import math
 import pytest
 import torch
 
-from motionbase.errors import ConfigError
+from motionbase.body.pose import amc_to_canonical
+from motionbase.errors import ConfigError, DTypeError
 from motionbase.eval.metrics import depth_ambiguous_heading_error
 from motionbase.model import yaw_matrix
 from motionbase.space import MixturePrior
@@ -14,6 +15,7 @@ from motionbase.track.init import (
     InitSettings,
     auto_initialise,
     circular_mean,
+    heading_bin,
     heading_bins,
     normalise_costs_to_weights,
 )
@@ -36,6 +38,29 @@ def test_bins_and_circular_mean():
     a = torch.tensor([math.pi - 0.1, -math.pi + 0.1], dtype=torch.float64)
     assert abs(abs(float(circular_mean(a))) - math.pi) < 1e-9
     assert float(circular_mean(torch.tensor([0.2, 0.4]), torch.tensor([1.0, 0.0]))) == pytest.approx(0.2)
+
+
+def test_heading_bin_against_a_loop():
+    g = torch.Generator().manual_seed(0)
+    for n in (1, 3, 8, 12):
+        # every half degree off the whole ones (no edge among them), also beyond ±180°: the k-th of n bins of [−180°, 180°)
+        deg = torch.arange(-540.0, 540.0, dtype=torch.float64) + 0.5
+        want = [math.floor(((d + 180) % 360) * n / 360) for d in deg.tolist()]
+        assert heading_bin(torch.deg2rad(deg), n).tolist() == want
+        assert heading_bin(torch.deg2rad(deg).float(), n).tolist() == want
+        # random angles in both dtypes: the edge below them, by a loop over heading_bins' edges
+        edges = heading_bins(n).tolist()
+        for dt in (torch.float32, torch.float64):
+            h = ((torch.rand(300, generator=g, dtype=torch.float64) - 0.5) * 20).to(dt)
+            wrapped = [math.remainder(v, 2 * math.pi) for v in h.double().tolist()]
+            want = [max(k for k in range(n) if edges[k] <= (w if w < math.pi else -math.pi)) for w in wrapped]
+            assert heading_bin(h, n).tolist() == want
+    assert int(heading_bin(math.pi, 8)) == 0 == int(heading_bin(-math.pi, 8))  # −π starts bin 0, π is −π
+    assert heading_bin(torch.zeros(2, 3), 4).shape == (2, 3)
+    with pytest.raises(ConfigError, match="n_bins must be a positive integer, got 0"):
+        heading_bin(0.0, 0)
+    with pytest.raises(DTypeError, match="heading must be a tensor or a number, got str"):
+        heading_bin("90", 8)
 
 
 def _toy_prior():
@@ -105,8 +130,7 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
     frames = torch.randint(0, poses.shape[0], (100,), generator=g)
     headings = (torch.rand(100, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
     lk = ShapeContextLikelihood(walk_model)
-    edges = heading_bins(8)
-    grid = torch.deg2rad(torch.arange(-180.0, 180.0, dtype=torch.float64))
+    grid = torch.deg2rad(torch.arange(-180.0, 180.0, dtype=torch.float64) + 0.5)  # 360 headings, none on an edge
     right = mirror = near = bound = 0
     final_right = final_mirror = edge_misses = 0
     final_err = []
@@ -115,9 +139,9 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
         q = lk.encode_mask(seq.masks[0])
         res = auto_initialise(walk_model.prior, lambda x, hh: lk.cost(x, hh, q), g)
         true_h = float(seq.heading[0])
-        true_bin = int(torch.bucketize(torch.tensor(true_h), edges, right=True)) - 1
+        true_bin = int(heading_bin(true_h, 8))
         # the depth mirror: the bin of π − h
-        mirror_bin = int(torch.bucketize(torch.tensor(math.remainder(math.pi - true_h, 2 * math.pi)), edges, right=True)) - 1
+        mirror_bin = int(heading_bin(math.pi - true_h, 8))
 
         def dist(a, b):
             return min((a - b) % 8, (b - a) % 8)
@@ -126,7 +150,7 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
         mirror += res.bin != true_bin and res.bin == mirror_bin
         # the initial heading itself (its candidates may straddle the winning bin's edges)
         h0 = math.remainder(float(res.heading), 2 * math.pi)
-        final_bin = int(torch.bucketize(torch.tensor(h0), edges, right=True)) - 1
+        final_bin = int(heading_bin(h0, 8))
         final_right += final_bin == true_bin
         final_mirror += final_bin != true_bin and final_bin == mirror_bin
         final_err.append(float(depth_ambiguous_heading_error(torch.tensor(h0), torch.tensor(true_h))))
@@ -134,12 +158,11 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
             edge_misses += 1  # a good heading on the other side of a bin edge
         near += min(dist(res.bin, true_bin), dist(res.bin, mirror_bin)) == 1
         # the likelihood's bound: the true pose itself at the heading of 360 where it costs least
-        p = poses[f : f + 1].clone()
-        p[:, :3] = 0
-        own = walk_model.state_vectors(p.to(walk_model.dtype))[1]
-        turned = (yaw_matrix(grid.to(walk_model.dtype) - own) @ walk_model.skeleton(p).transpose(-1, -2)).transpose(-1, -2)
-        best = float(grid[torch.argmin(lk.cost_of_joints(turned, q))])
-        bound += int(torch.bucketize(torch.tensor(best), edges, right=True)) - 1 in (true_bin, mirror_bin)
+        p = poses[f : f + 1].to(walk_model.dtype)
+        own = amc_to_canonical(p, walk_model.layout).heading
+        turned = (yaw_matrix(grid.to(p.dtype) - own) @ walk_model.skeleton(p).transpose(-1, -2)).transpose(-1, -2)
+        best = grid[torch.argmin(lk.cost_of_joints(turned, q))]
+        bound += int(heading_bin(best, 8)) in (true_bin, mirror_bin)
     print(f"heading bin right {right}/100, depth-mirrored {mirror}/100, one bin off {near}/100, "
           f"other {100 - right - mirror - near}/100; the initial heading's bin: right {final_right}/100, "
           f"depth-mirrored {final_mirror}/100, other bins {100 - final_right - final_mirror}/100 of which "
@@ -154,6 +177,7 @@ def test_heading_bin_found_on_rendered_walks(walk_model, heldout_walk):
     assert right + mirror + near >= 95
     # the initial heading's bin misses both bins only near a bin edge, measured 46 + 41 + 7 of 13
     assert final_right + final_mirror + edge_misses >= 90
-    # nearly as often as the likelihood allows: the true pose at its best heading, measured 91
-    # (over 500 frames, benchmarks/init_accuracy.py --single-frame: 86.4 %, the initialisation 85.6 %)
-    assert final_right + final_mirror >= bound - 6
+    # nearly as often as the likelihood allows: the true pose at its best heading, measured 89 (over
+    # 500 frames, benchmarks/init_accuracy.py --single-frame: 86.8 %, the initialisation 85.6 %)
+    assert bound >= 85
+    assert final_right + final_mirror >= bound - 5
