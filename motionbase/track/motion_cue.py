@@ -20,7 +20,6 @@ from __future__ import annotations
 from collections import deque
 from typing import Optional
 
-import numpy as np
 import torch
 
 from motionbase._validation import check_tensor
@@ -43,12 +42,11 @@ def silhouette_height(mask: torch.Tensor, min_area: float = 0.0) -> Optional[int
         mask: (H, W), non-zero = person → an int (pixels) or None.
     """
     check_tensor(mask, "mask", shape=(None, None))
-    m = (mask != 0).to("cpu").numpy().astype(np.uint8)
-    curve, area = largest_contour(m)
+    curve, area = largest_contour(mask)
     if curve is None or area < min_area:
         return None
     top, bottom = int(curve[:, 1].min()), int(curve[:, 1].max())
-    if top == 0 or bottom == m.shape[0] - 1:
+    if top == 0 or bottom == mask.shape[0] - 1:
         return None
     return bottom - top + 1
 

@@ -124,13 +124,22 @@ def _resample_closed(curve: np.ndarray, r: int) -> np.ndarray:
     return np.stack([np.interp(targets, s, closed[:, 0]), np.interp(targets, s, closed[:, 1])], axis=1)
 
 
-def largest_contour(binary: np.ndarray) -> tuple[Optional[np.ndarray], float]:
-    """The external contour of largest enclosed area (ties: longest), the blob the tracker matches.
+def largest_contour(mask: MaskLike) -> tuple[Optional[np.ndarray], float]:
+    """The external contour of the mask's blob of largest enclosed area (ties: longest), the blob the tracker matches.
 
     Shapes:
-        binary: (H, W) uint8 → (contour (n, 2) float64 pixel (x, y), or None for a blank mask; its
-        enclosed area in pixels², 0 for a blank mask).
+        mask: (H, W) tensor or array, non-zero = person → (contour (n, 2) float64 pixel (x, y), or
+        None for a blank mask; its enclosed area in pixels², 0 for a blank mask).
+
+    Raises:
+        ShapeError: not (H, W).
+        DTypeError: neither a tensor nor a numeric or boolean array.
     """
+    return _largest_contour(_binary_uint8(mask))
+
+
+def _largest_contour(binary: np.ndarray) -> tuple[Optional[np.ndarray], float]:
+    """:func:`largest_contour` of a contiguous uint8 (H, W) array, unchecked."""
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None, 0.0
@@ -139,7 +148,7 @@ def largest_contour(binary: np.ndarray) -> tuple[Optional[np.ndarray], float]:
 
 
 def _contour_points_np(binary: np.ndarray, r: int, min_area: float) -> tuple[Optional[np.ndarray], float]:
-    curve, area = largest_contour(binary)
+    curve, area = _largest_contour(binary)
     if curve is None or area < min_area:
         return None, area
     if _shoelace(curve) < 0:  # OpenCV's external contours run counter-clockwise on screen

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from motionbase.errors import ConfigError, ShapeError
+from motionbase.errors import ConfigError, DTypeError, ShapeError
 from motionbase.render.camera import default_focal
 from motionbase.track.init import InitSettings, auto_initialise, heading_bins
 from motionbase.track.motion_cue import DepthCue, silhouette_height, theil_sen_slope
 from motionbase.track.particle_filter import FilterSettings
 from motionbase.track.tracker import Tracker, TrackerSettings
-from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
+from motionbase.vision.contour import EmptySilhouetteError, largest_contour, mask_contour_points
 from motionbase.vision.synthetic import render_sequence
 
 SIZE = (200, 200)
@@ -23,8 +23,12 @@ FOCAL = default_focal(SIZE[0])
 # ------------------------------------------------------------------------------------ pieces
 
 
-def _height_reference(mask: np.ndarray, min_area: float = 0.0):
-    """Rows of the 8-connected blob of largest enclosed area, by scipy (area: pixels with holes filled)."""
+def _height_reference(mask: np.ndarray):
+    """Rows of the 8-connected blob of largest enclosed area, by scipy.
+
+    The area here is the pixel count with holes filled, a little more than the outline's polygon
+    area that the code ranks by; the two agree on which blob is largest when one is clearly so.
+    """
     from scipy import ndimage
 
     labels, n = ndimage.label(mask != 0, structure=np.ones((3, 3)))
@@ -65,8 +69,20 @@ def test_silhouette_height_is_the_matched_blobs_against_scipy():
     assert silhouette_height(torch.zeros(5, 5)) is None
     m[0:3, 4] = 1  # the person touches the top: a cut silhouette has no measurable height
     assert silhouette_height(torch.from_numpy(m)) is None
+    m[0:3, 4] = 0
+    m[7:10, 4] = 1  # ... or the bottom
+    assert silhouette_height(torch.from_numpy(m)) is None
+    m[9, 4] = 0  # one row short of it
+    assert silhouette_height(torch.from_numpy(m)) == 6
     with pytest.raises(ShapeError, match="mask"):
         silhouette_height(torch.zeros(2, 3, 4))
+    # the public outline function checks its input too
+    with pytest.raises(ShapeError, match="mask must have shape"):
+        largest_contour(np.zeros((2, 3, 4)))
+    with pytest.raises(DTypeError, match="mask must be a numpy array or a torch.Tensor"):
+        largest_contour([[0, 1]])
+    curve, area = largest_contour(np.pad(np.ones((3, 4), dtype=bool), 2))
+    assert area == 6.0 and curve.min(0).tolist() == [2, 2] and curve.max(0).tolist() == [5, 4]
 
 
 def _theil_sen_loop(t, y):
