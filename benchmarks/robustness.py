@@ -1,6 +1,6 @@
 """Fault scenarios and a long run: recovery after blank frames, noisy or cut masks, a bystander,
-the person leaving and re-entering the frame, sudden 90° turns, float32 vs float64, determinism,
-and memory over a looped sequence.
+the person leaving and re-entering the frame, sudden turns (between a front view and ``--heading``),
+float32 vs float64, determinism, and memory over a looped sequence.
 
     python benchmarks/robustness.py [--long-frames 10000] [--particles 100] [--heading 90] [--walk-through]
 
