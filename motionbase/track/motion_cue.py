@@ -24,12 +24,12 @@ import torch
 
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
-from motionbase.vision.contour import largest_contour
+from motionbase.vision.contour import MaskLike, largest_contour
 
 __all__ = ["silhouette_height", "theil_sen_slope", "DepthCue"]
 
 
-def silhouette_height(mask: torch.Tensor, min_area: float = 0.0) -> Optional[int]:
+def silhouette_height(mask: MaskLike, min_area: float = 0.0) -> Optional[int]:
     """Rows spanned by the mask's person: the blob whose outline the tracker matches.
 
     That blob is the one of largest enclosed area (:func:`motionbase.vision.contour.largest_contour`,
@@ -39,10 +39,12 @@ def silhouette_height(mask: torch.Tensor, min_area: float = 0.0) -> Optional[int
     ``min_area``, or when it touches the top or bottom row (a cut silhouette has no measurable height).
 
     Shapes:
-        mask: (H, W), non-zero = person → an int (pixels) or None.
+        mask: (H, W) tensor or array, non-zero = person → an int (pixels) or None.
+
+    Raises:
+        ShapeError: not (H, W). DTypeError: neither a tensor nor a numeric or boolean array.
     """
-    check_tensor(mask, "mask", shape=(None, None))
-    curve, area = largest_contour(mask)
+    curve, area = largest_contour(mask)  # checks the mask
     if curve is None or area < min_area:
         return None
     top, bottom = int(curve[:, 1].min()), int(curve[:, 1].max())

@@ -30,7 +30,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import numpy as np
 import torch
 
 from motionbase.body.pose import unwrap_angles
@@ -285,7 +284,7 @@ class Tracker:
             masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks) → a function of
             ``t`` giving an int (pixels) or None (see :func:`~motionbase.track.motion_cue.silhouette_height`).
         """
-        return functools.cache(lambda t: silhouette_height(_as_tensor(masks[t]), self.settings.min_area))
+        return functools.cache(lambda t: silhouette_height(masks[t], self.settings.min_area))
 
     def lookahead_hemisphere(self, masks, start: int, heights: Callable[[int], Optional[int]] | None = None
                              ) -> int | None:
@@ -462,10 +461,6 @@ class Tracker:
             lost=f("lost", torch.bool), reinit=f("reinit", torch.bool), clipped=f("clipped", torch.bool),
             temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=inits,
         )
-
-
-def _as_tensor(mask) -> torch.Tensor:
-    return mask if isinstance(mask, torch.Tensor) else torch.as_tensor(np.asarray(mask))
 
 
 def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
