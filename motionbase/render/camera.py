@@ -58,20 +58,6 @@ __all__ = [
 #: Vertical field of view (radians) of the pinhole camera that a weak-perspective
 #: :func:`upright_camera` (``focal=None``) approximates: at 5 m it frames 4.1 m of height.
 DEFAULT_VERTICAL_FOV = math.radians(45.0)
-def default_focal(image_height: int) -> float:
-    """Focal length (pixels) of the :data:`DEFAULT_VERTICAL_FOV` pinhole camera for images ``image_height`` tall.
-
-    ``f = (H / 2) / tan(fov / 2)``.
-
-    Raises:
-        ConfigError: a non-positive height.
-    """
-    if isinstance(image_height, bool) or not isinstance(image_height, (int, float)) or not image_height > 0:
-        raise ConfigError(f"image_height must be a positive number, got {image_height!r}")
-    # f = (H / 2) / tan(fov / 2)
-    return 0.5 * float(image_height) / math.tan(0.5 * DEFAULT_VERTICAL_FOV)
-
-
 #: Smallest depth (metres) used when scaling a segment's radius by f / z.
 MIN_DEPTH = 1e-6
 #: Tolerance of the orthonormality check of rotation matrices.
@@ -225,6 +211,20 @@ def look_at(
     # t = -R eye
     t = -(R @ eye.unsqueeze(-1)).squeeze(-1)
     return CameraPose(R=R, t=t)
+
+
+def default_focal(image_height: int) -> float:
+    """Focal length (pixels) of the :data:`DEFAULT_VERTICAL_FOV` pinhole camera for images ``image_height`` tall.
+
+    ``f = (H / 2) / tan(fov / 2)``.
+
+    Raises:
+        ConfigError: a non-positive height.
+    """
+    if isinstance(image_height, bool) or not isinstance(image_height, (int, float)) or not image_height > 0:
+        raise ConfigError(f"image_height must be a positive number, got {image_height!r}")
+    # f = (H / 2) / tan(fov / 2)
+    return 0.5 * float(image_height) / math.tan(0.5 * DEFAULT_VERTICAL_FOV)
 
 
 def pinhole_intrinsics(
