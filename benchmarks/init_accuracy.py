@@ -49,8 +49,8 @@ def _bin(h: float, edges: torch.Tensor) -> int:
 
 def _edge_distance(h: float, edges: torch.Tensor) -> float:
     """Degrees from heading ``h`` to the nearest bin edge."""
-    d = torch.remainder(torch.tensor(h, dtype=torch.float64) - edges[:-1] + math.pi, 2 * math.pi) - math.pi
-    return math.degrees(float(d.abs().min()))
+    lo = edges[:-1]
+    return math.degrees(float(heading_error(torch.full_like(lo, h), lo).min()))
 
 
 def single_frame(tracker: Tracker, model, seeds: int, clips: int) -> None:
