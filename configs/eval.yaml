@@ -1,4 +1,4 @@
-# The full accuracy benchmark (python -m motionbase.eval configs/eval.yaml): 4–5 minutes on 2 cores (231–284 s).
+# The full accuracy benchmark (python -m motionbase.eval configs/eval.yaml): about 5 minutes on 2 cores (284 s on 2026-12-14).
 name: eval
 seed: 0
 models:
