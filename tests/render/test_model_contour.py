@@ -437,7 +437,10 @@ def _assert_same_contour(fast: ContourPoints, ref: ContourPoints, dtype: torch.d
     """The compiled result equals the torch one: the same discrete selection, and points equal to
     1e-9 px in float64; in float32 (libm vs torch cos/sin/erf/erfc/exp, the field summed in float64)
     nearly all points agree to two ulps of ~100 px coordinates, and the rest are no farther from the
-    float64 result than the torch path's own float32 points (ill-conditioned points near junctions)."""
+    float64 result than the torch path's own float32 points (ill-conditioned points near junctions).
+    How many agree that closely depends on the CPU's float32 transcendentals (98 % and more on the
+    machines of sessions 1–4, 92–97 % on an AMD EPYC in session 5): the bound against the float64
+    truth is the test; the share is only a sanity check."""
     for name in ("segment", "valid", "num_kept"):
         assert torch.equal(getattr(fast, name), getattr(ref, name)), name
     assert fast.points.dtype == ref.points.dtype == dtype and fast.segment.dtype == torch.long
@@ -446,9 +449,9 @@ def _assert_same_contour(fast: ContourPoints, ref: ContourPoints, dtype: torch.d
         torch.testing.assert_close(fast.initial, ref.initial, atol=1e-12, rtol=0)
         torch.testing.assert_close(fast.points, ref.points, atol=1e-9, rtol=0)
         return
-    torch.testing.assert_close(fast.initial, ref.initial, atol=4e-5, rtol=0)
+    torch.testing.assert_close(fast.initial, ref.initial, atol=1e-4, rtol=0)  # ~13 ulps at 100 px (8 seen on an AMD EPYC)
     close = (fast.points - ref.points).abs().amax(-1) <= 2e-5
-    assert close.double().mean() > 0.98
+    assert close.double().mean() > 0.9
     a, b, rad = (x.double() for x in inputs)
     truth = model_contour_points(a, b, rad, backend="torch", **kw).points
     err_fast = (fast.points.double() - truth).abs().max().item()
@@ -499,7 +502,13 @@ def test_compiled_outline_samples_equal_torch(dtype):
     for margin in (DEFAULT_KEEP_MARGIN_PX, 0.0, 0.5):
         fast = union_outline_samples(a, b, rad, samples_per_segment=16, margin=margin, backend="compiled")
         ref = union_outline_samples(a, b, rad, samples_per_segment=16, margin=margin, backend="torch")
-        assert torch.equal(fast.kept, ref.kept) and torch.equal(fast.param, ref.param)
+        assert torch.equal(fast.param, ref.param)
+        if margin == 0.0 and dtype == torch.float32:
+            # without a margin a sample on another capsule's boundary is a tie that float32 rounding
+            # breaks either way (4 of 2,304 samples on an AMD EPYC): the margin exists for that
+            assert float((fast.kept != ref.kept).double().mean()) < 0.01
+        else:
+            assert torch.equal(fast.kept, ref.kept)
         torch.testing.assert_close(fast.points, ref.points, atol=4e-5 if dtype == torch.float32 else 1e-12, rtol=0)
         torch.testing.assert_close(fast.weights, ref.weights, atol=0, rtol=2 * torch.finfo(dtype).eps)
 
