@@ -11,20 +11,25 @@
   error: TYPE at FILE:LINE: MESSAGE`` and exits with :data:`EXIT_INTERNAL`; with the environment variable
   :data:`TRACEBACK_ENV` set to ``1`` it is re-raised instead, traceback and all.
 
+A bad command line (an unknown option, a value of the wrong type) is such a user error too: parsers
+built with :class:`OneLineParser` raise a :class:`~motionbase.errors.ConfigError` instead of printing
+the usage and exiting, so it reaches the user as one line as well.
+
 The message is always one line: line breaks inside it (a state-dict mismatch lists one key per
 line, decoders print several) are joined with ``" | "``.
 """
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import sys
 import traceback
 from typing import Callable, Sequence
 
-from motionbase.errors import MotionbaseError
+from motionbase.errors import ConfigError, MotionbaseError
 
-__all__ = ["run_cli", "one_line", "EXIT_USAGE", "EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "TRACEBACK_ENV"]
+__all__ = ["run_cli", "one_line", "OneLineParser", "EXIT_USAGE", "EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "TRACEBACK_ENV"]
 
 #: Exit status for a user error (bad config, missing file, unreadable input).
 EXIT_ERROR = 2
@@ -43,6 +48,14 @@ _LINE_BREAK = re.compile(r"\s*[\r\n]+\s*")
 def one_line(text: str) -> str:
     """``text`` with its line breaks (and the blanks around them) replaced by ``" | "``."""
     return _LINE_BREAK.sub(" | ", str(text).strip())
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are a :class:`~motionbase.errors.ConfigError` (one line,
+    exit status :data:`EXIT_USAGE` through :func:`run_cli`) rather than the usage text and an exit."""
+
+    def error(self, message: str):
+        raise ConfigError(f"{message} (see {self.prog} --help)")
 
 
 def run_cli(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None, prog: str) -> int:

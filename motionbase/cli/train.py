@@ -6,7 +6,6 @@ Writes to ``output.dir`` (default ``runs/<name>/``): ``model.pt``, ``config.yaml
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -15,7 +14,7 @@ from typing import Sequence
 import torch
 import yaml
 
-from motionbase.cli._common import run_cli
+from motionbase.cli._common import OneLineParser, run_cli
 from motionbase.config import TrainConfig, config_to_dict, load_config
 
 __all__ = ["main", "run_training", "report_markdown"]
@@ -109,7 +108,7 @@ def run_training(cfg: TrainConfig, progress: bool = True, out: Path | None = Non
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    parser = argparse.ArgumentParser(prog="train.py", description=DESCRIPTION)
+    parser = OneLineParser(prog="train.py", description=DESCRIPTION)
     parser.add_argument("config", help="YAML config, e.g. configs/walking.yaml")
     parser.add_argument("overrides", nargs="*", metavar="key=value",
                         help="overrides such as data.trials=[07_01,16_15] output.dir=runs/x model.n_components=4")
