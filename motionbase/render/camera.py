@@ -40,7 +40,10 @@ from motionbase.errors import ConfigError, ShapeError
 
 __all__ = [
     "DEFAULT_VERTICAL_FOV",
+    "DEFAULT_HORIZONTAL_FOV",
     "default_focal",
+    "focal_from_fov",
+    "ImageCamera",
     "CameraPose",
     "look_at",
     "pinhole_intrinsics",
@@ -58,6 +61,11 @@ __all__ = [
 #: Vertical field of view (radians) of the pinhole camera that a weak-perspective
 #: :func:`upright_camera` (``focal=None``) approximates: at 5 m it frames 4.1 m of height.
 DEFAULT_VERTICAL_FOV = math.radians(45.0)
+#: Horizontal field of view (radians) assumed for real footage when neither its focal length nor its
+#: field of view is given: the middle of what webcams and phones film at 1x (about 55–70°).
+DEFAULT_HORIZONTAL_FOV = math.radians(60.0)
+#: Kinds of :class:`ImageCamera` by where the focal length came from.
+IMAGE_CAMERA_SOURCES = ("focal", "fov", "default", "synthetic")
 #: Smallest depth (metres) used when scaling a segment's radius by f / z.
 MIN_DEPTH = 1e-6
 #: Tolerance of the orthonormality check of rotation matrices.
@@ -225,6 +233,108 @@ def default_focal(image_height: int) -> float:
         raise ConfigError(f"image_height must be a positive number, got {image_height!r}")
     # f = (H / 2) / tan(fov / 2)
     return 0.5 * float(image_height) / math.tan(0.5 * DEFAULT_VERTICAL_FOV)
+
+
+def focal_from_fov(image_width: int, fov: float) -> float:
+    """Focal length (pixels) of a pinhole camera whose image ``image_width`` pixels wide spans ``fov`` radians.
+
+    ``f = (W / 2) / tan(fov / 2)``.
+
+    Raises:
+        ConfigError: a non-positive width, or ``fov`` outside (0, π).
+    """
+    if isinstance(image_width, bool) or not isinstance(image_width, (int, float)) or not image_width > 0:
+        raise ConfigError(f"image_width must be a positive number, got {image_width!r}")
+    if isinstance(fov, bool) or not isinstance(fov, (int, float)) or not 0 < fov < math.pi:
+        raise ConfigError(f"fov must be an angle in (0, π) radians, got {fov!r}")
+    # f = (W / 2) / tan(fov / 2)
+    return 0.5 * float(image_width) / math.tan(0.5 * fov)
+
+
+@dataclass(frozen=True)
+class ImageCamera:
+    """The camera that filmed an input sequence, as the tracker needs it to place the person in 3D.
+
+    A pinhole camera with square pixels, no skew, the principal point at the image centre
+    ``((W − 1) / 2, (H − 1) / 2)`` and a horizontal, upright optical axis (DESIGN §3), so that the
+    ground is the plane ``y = camera height`` of the camera frame (OpenCV axes: x right, y down, z
+    forward). ``perspective=False`` is a weak-perspective camera (synthetic renders on the spot):
+    every point is seen at depth ``depth`` with ``focal / depth`` pixels per metre, so image size
+    says nothing about distance.
+
+    Attributes:
+        image_size: ``(H, W)`` pixels.
+        focal: focal length, pixels.
+        source: where ``focal`` came from: ``"focal"`` (given), ``"fov"`` (from a given field of
+            view), ``"default"`` (:data:`DEFAULT_HORIZONTAL_FOV`), ``"synthetic"`` (the renderer's).
+        perspective: pinhole (True) or weak perspective (False).
+        depth: the weak-perspective camera's depth, metres (None for a pinhole camera).
+
+    Raises:
+        ConfigError: a bad image size, focal length, source or depth.
+    """
+
+    image_size: tuple[int, int]
+    focal: float
+    source: str = "focal"
+    perspective: bool = True
+    depth: Optional[float] = None
+
+    def __post_init__(self) -> None:
+        size = _check_image_size(self.image_size)
+        if size is None:
+            raise ConfigError("image_size must be (H, W) with two positive integers, got None")
+        object.__setattr__(self, "image_size", size)
+        object.__setattr__(self, "focal", _positive("focal", self.focal))
+        if self.source not in IMAGE_CAMERA_SOURCES:
+            raise ConfigError(f"source must be one of {IMAGE_CAMERA_SOURCES}, got {self.source!r}")
+        if not isinstance(self.perspective, bool):
+            raise ConfigError(f"perspective must be a bool, got {self.perspective!r}")
+        if self.perspective:
+            if self.depth is not None:
+                raise ConfigError("a pinhole ImageCamera takes no depth (it is measured)")
+        else:
+            object.__setattr__(self, "depth", _positive("depth", self.depth))
+
+    @classmethod
+    def for_input(cls, image_size: Sequence[int], focal: Optional[float] = None,
+                  fov_deg: Optional[float] = None) -> "ImageCamera":
+        """The camera of real footage: ``focal`` (pixels), else the horizontal ``fov_deg``, else the default.
+
+        Raises:
+            ConfigError: both ``focal`` and ``fov_deg`` given, or either out of range.
+        """
+        size = _check_image_size(image_size)
+        if size is None:
+            raise ConfigError("image_size must be (H, W) with two positive integers, got None")
+        if focal is not None and fov_deg is not None:
+            raise ConfigError("give the focal length or the field of view, not both")
+        if focal is not None:
+            return cls(size, _positive("focal", focal), "focal")
+        if fov_deg is not None:
+            if isinstance(fov_deg, bool) or not isinstance(fov_deg, (int, float)) or not 0 < fov_deg < 180:
+                raise ConfigError(f"the field of view must be in (0, 180) degrees, got {fov_deg!r}")
+            return cls(size, focal_from_fov(size[1], math.radians(fov_deg)), "fov")
+        return cls(size, focal_from_fov(size[1], DEFAULT_HORIZONTAL_FOV), "default")
+
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        """``(cx, cy)``: the image centre."""
+        h, w = self.image_size
+        return (w - 1) / 2.0, (h - 1) / 2.0
+
+    @property
+    def horizontal_fov(self) -> float:
+        """Horizontal field of view, radians."""
+        return 2.0 * math.atan(0.5 * self.image_size[1] / self.focal)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready description (``summary.json``)."""
+        cx, cy = self.principal_point
+        return {"model": "pinhole" if self.perspective else "weak-perspective", "image_size": list(self.image_size),
+                "focal_px": self.focal, "principal_point": [cx, cy],
+                "horizontal_fov_deg": math.degrees(self.horizontal_fov), "source": self.source,
+                **({} if self.perspective else {"depth_m": self.depth})}
 
 
 def pinhole_intrinsics(

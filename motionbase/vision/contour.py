@@ -35,6 +35,7 @@ __all__ = [
     "mask_contour_points",
     "mask_contour_points_batch",
     "largest_contour",
+    "outline_points",
 ]
 
 #: Default number of contour points ``r``.
@@ -147,14 +148,39 @@ def _largest_contour(binary: np.ndarray) -> tuple[Optional[np.ndarray], float]:
     return best[:, 0, :].astype(np.float64), float(cv2.contourArea(best))
 
 
+def outline_points(curve: np.ndarray, r: int) -> np.ndarray:
+    """``r`` points evenly spaced by arc length along a closed outline, in the module's order.
+
+    The order is the one of :func:`mask_contour_points` (module docstring): clockwise on screen,
+    starting at the topmost (then leftmost) point of ``curve``.
+
+    Shapes:
+        curve: (n, 2) pixel (x, y), as :func:`largest_contour` returns it → (r, 2) float64.
+
+    Raises:
+        ConfigError: ``r < 2``.
+        ShapeError: ``curve`` is not an (n, 2) array with n ≥ 1.
+    """
+    _check_r(r)
+    curve = np.asarray(curve, dtype=np.float64)
+    if curve.ndim != 2 or curve.shape[1] != 2 or curve.shape[0] < 1:
+        raise ShapeError(f"curve must have shape (n, 2) with n >= 1, got {curve.shape}")
+    return _outline_points(curve, r)
+
+
+def _outline_points(curve: np.ndarray, r: int) -> np.ndarray:
+    """:func:`outline_points`, unchecked."""
+    if _shoelace(curve) < 0:  # OpenCV's external contours run counter-clockwise on screen
+        curve = curve[::-1]
+    start = np.lexsort((curve[:, 0], curve[:, 1]))[0]  # smallest y, then smallest x
+    return _resample_closed(np.roll(curve, -start, axis=0), r)
+
+
 def _contour_points_np(binary: np.ndarray, r: int, min_area: float) -> tuple[Optional[np.ndarray], float]:
     curve, area = _largest_contour(binary)
     if curve is None or area < min_area:
         return None, area
-    if _shoelace(curve) < 0:  # OpenCV's external contours run counter-clockwise on screen
-        curve = curve[::-1]
-    start = np.lexsort((curve[:, 0], curve[:, 1]))[0]  # smallest y, then smallest x
-    return _resample_closed(np.roll(curve, -start, axis=0), r), area
+    return _outline_points(curve, r), area
 
 
 def mask_contour_points(
