@@ -11,8 +11,9 @@ import io
 import json
 import math
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import pytorch_kinematics.transforms as pkt
 import torch
@@ -28,14 +29,17 @@ from motionbase.body.pose import (
     root_rotation,
 )
 from motionbase.body.skeleton import Skeleton
-from motionbase.errors import CheckpointError, ShapeError
+from motionbase.errors import CheckpointError, ConfigError, ShapeError
 from motionbase.mocap.asf import format_asf, parse_asf
-from motionbase.space import AR2Dynamics, BaseSpace, MixturePrior
+from motionbase.space import AR2Dynamics, BaseSpace, MixturePrior, resample_sequence
+from motionbase.track.trajectory import LocomotionStats
 
-__all__ = ["MotionModel", "save_model", "load_model", "CHECKPOINT_VERSION", "STATE_KINDS"]
+__all__ = ["MotionModel", "RetimeData", "save_model", "load_model", "CHECKPOINT_VERSION", "STATE_KINDS"]
 
-#: Version of the checkpoint layout; loading another version is an error.
-CHECKPOINT_VERSION = 1
+#: Version of the checkpoint layout written; version 1 (no locomotion statistics, no motion to
+#: retime the dynamics with) still loads, any other is an error.
+CHECKPOINT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 #: The pose vectors a base space can be fit on (DESIGN §3).
 STATE_KINDS = ("canonical", "raw")
 _FORMAT = "motionbase.MotionModel"
@@ -49,6 +53,50 @@ def yaw_matrix(heading: torch.Tensor) -> torch.Tensor:
     """
     z = torch.zeros_like(heading)
     return pkt.euler_angles_to_matrix(torch.stack([z, heading, z], dim=-1), "XYZ")
+
+
+@dataclass(frozen=True)
+class RetimeData:
+    """The training motion in base coordinates at its recording rate: what refits the dynamics for
+    any frame rate (:meth:`MotionModel.dynamics_at`).
+
+    Attributes:
+        fps: the recording rate (CMU: 120).
+        sequences: the training part of every trial, float64 on the CPU.
+
+    Shapes:
+        sequences: [(T_i, p)].
+
+    Raises:
+        ConfigError: a bad rate, or sequences that are not finite (T_i, p) float tensors.
+    """
+
+    fps: float
+    sequences: tuple
+
+    def __post_init__(self) -> None:
+        if isinstance(self.fps, bool) or not isinstance(self.fps, (int, float)) or not 0 < self.fps < math.inf:
+            raise ConfigError(f"RetimeData.fps must be a positive finite number, got {self.fps!r}")
+        seqs = tuple(self.sequences)
+        if not seqs:
+            raise ConfigError("RetimeData needs at least one sequence")
+        p = None
+        for i, x in enumerate(seqs):
+            if not isinstance(x, torch.Tensor) or x.ndim != 2 or not x.is_floating_point() or x.shape[0] < 1:
+                raise ConfigError(f"RetimeData.sequences[{i}] must be a (T, p) float tensor, got "
+                                  f"{tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__}")
+            if p is not None and x.shape[1] != p:
+                raise ConfigError(f"RetimeData.sequences[{i}] has {x.shape[1]} columns, the first has {p}")
+            if not bool(torch.isfinite(x).all()):
+                raise ConfigError(f"RetimeData.sequences[{i}] contains NaN or infinite values")
+            p = x.shape[1]
+        object.__setattr__(self, "fps", float(self.fps))
+        object.__setattr__(self, "sequences", tuple(x.detach().to("cpu", torch.float64) for x in seqs))
+
+    @property
+    def frames(self) -> int:
+        """Frames in all sequences."""
+        return int(sum(x.shape[0] for x in self.sequences))
 
 
 class MotionModel(nn.Module):
@@ -65,6 +113,10 @@ class MotionModel(nn.Module):
         fps: the frame rate the dynamics were learnt at.
         state: ``"canonical"`` (heading-free, tracking) or ``"raw"`` (paper's 59-D vector).
         config: the resolved training config (a plain mapping), kept in the checkpoint.
+        locomotion: how the activity moves through the scene (learnt from the training mocap;
+            ``None`` for checkpoints written before it was learnt): the direction-of-travel term.
+        retime: the training motion at its recording rate, to refit the dynamics for another frame
+            rate (``None``: only ``fps`` is available).
 
     Shapes:
         base_to_amc: x (..., p), heading (...,) → (..., C) AMC channels (root at the origin).
@@ -84,6 +136,8 @@ class MotionModel(nn.Module):
         fps: float,
         state: str = "canonical",
         config: dict | None = None,
+        locomotion: Optional[LocomotionStats] = None,
+        retime: Optional[RetimeData] = None,
     ):
         super().__init__()
         if state not in STATE_KINDS:
@@ -98,6 +152,17 @@ class MotionModel(nn.Module):
         self.fps = float(fps)
         self.state = state
         self.config = dict(config or {})
+        if locomotion is not None and not isinstance(locomotion, LocomotionStats):
+            raise ConfigError(f"locomotion must be a LocomotionStats, got {type(locomotion).__name__}")
+        if retime is not None:
+            if not isinstance(retime, RetimeData):
+                raise ConfigError(f"retime must be a RetimeData, got {type(retime).__name__}")
+            if base.is_fitted and retime.sequences[0].shape[1] != base.n_components:
+                raise ShapeError(f"retime sequences have {retime.sequences[0].shape[1]} columns, the base space "
+                                 f"has p = {base.n_components}")
+        self.locomotion = locomotion
+        self.retime = retime
+        self._retimed: dict[float, AR2Dynamics] = {}
         self.layout = PoseLayout.from_skeleton(skeleton)
         want = self.layout.canonical_dim if state == "canonical" else self.layout.state_dim
         if base.is_fitted and base.dim != want:
@@ -174,6 +239,45 @@ class MotionModel(nn.Module):
         """Root-relative joint positions (metres, world frame) of base coordinates."""
         return self.skeleton(self.base_to_amc(x, heading))
 
+    @property
+    def can_retime(self) -> bool:
+        """Whether :meth:`dynamics_at` can refit the dynamics for another frame rate."""
+        return self.retime is not None
+
+    def dynamics_at(self, fps: float) -> AR2Dynamics:
+        """The AR(2) dynamics for input at ``fps`` frames per second.
+
+        At the model's own rate these are its dynamics, unchanged. At another rate they are refit
+        by least squares (as in training, without fine-tuning) on the training motion resampled
+        to ``fps`` from its recording rate, on the model's device and dtype; each rate is fit once
+        and kept.
+
+        Raises:
+            ConfigError: ``fps`` not a positive finite number, or another rate for a model without
+                :attr:`retime` data (a checkpoint from before it was kept: retrain it).
+        """
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < math.inf:
+            raise ConfigError(f"the frame rate must be a positive finite number, got {fps!r}")
+        if abs(fps - self.fps) <= 1e-9 * self.fps:
+            return self.dynamics
+        if self.retime is None:
+            raise ConfigError(f"the model's dynamics were learnt at {self.fps:g} fps and its checkpoint keeps no "
+                              f"training motion to refit them at {fps:g} fps; retrain it with train.py")
+        key = round(float(fps), 9)
+        if key not in self._retimed:
+            seqs = [resample_sequence(x, self.retime.fps, float(fps)) for x in self.retime.sequences]
+            seqs = [x for x in seqs if x.shape[0] >= 3]
+            if not seqs:
+                raise ConfigError(f"the training motion is too short to fit AR(2) dynamics at {fps:g} fps")
+            dyn = AR2Dynamics(self.n_components, forgetting=self.dynamics.forgetting).fit(seqs)
+            self._retimed[key] = dyn.to(device=self.device, dtype=self.dtype)
+        return self._retimed[key]
+
+    def _apply(self, fn, recurse=True):
+        out = super()._apply(fn, recurse)
+        self._retimed = {}  # refit on the new device / dtype when next asked for
+        return out
+
     def extra_repr(self) -> str:
         return f"state={self.state!r}, p={self.n_components}, clusters={self.key_frames.shape[0]}, fps={self.fps}"
 
@@ -184,15 +288,29 @@ class MotionModel(nn.Module):
 _CHECKSUM_KEYS = ("asf", "state", "fps", "n_components", "n_clusters", "segment_names", "config")
 
 
+def _hash_tensor(h, name: str, t: torch.Tensor) -> None:
+    h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+    h.update(t.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+
+
 def _checksum(payload: dict[str, Any]) -> str:
-    """SHA-256 over a checkpoint's fields and every tensor's name, dtype, shape and bytes."""
+    """SHA-256 over a checkpoint's fields and every tensor's name, dtype, shape and bytes.
+
+    Version 2 adds the locomotion statistics and the retiming data (version 1 checksums stay valid).
+    """
     h = hashlib.sha256()
     meta = {k: payload.get(k) for k in _CHECKSUM_KEYS}
+    v2 = payload.get("version") == 2
+    if v2:
+        retime = payload.get("retime")
+        meta["locomotion"] = payload.get("locomotion")
+        meta["retime_fps"] = retime.get("fps") if isinstance(retime, dict) else repr(retime)
     h.update(json.dumps(meta, sort_keys=True, default=repr).encode())
     for name in sorted(payload["state_dict"]):
-        t = payload["state_dict"][name]
-        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
-        h.update(t.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+        _hash_tensor(h, name, payload["state_dict"][name])
+    if v2 and isinstance(payload.get("retime"), dict):
+        for i, t in enumerate(payload["retime"].get("sequences") or []):
+            _hash_tensor(h, f"retime.{i}", t)
     return h.hexdigest()
 
 
@@ -216,6 +334,9 @@ def save_model(model: MotionModel, path: str | Path) -> Path:
         "segment_names": list(model.geometry.segment_names),
         "config": model.config,
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "locomotion": model.locomotion.to_dict() if model.locomotion is not None else None,
+        "retime": ({"fps": model.retime.fps, "sequences": list(model.retime.sequences)}
+                   if model.retime is not None else None),
     }
     payload["checksum"] = _checksum(payload)
     tmp = p.with_name(p.name + ".tmp")
@@ -235,12 +356,34 @@ def _read_payload(p: Path) -> dict[str, Any]:
         raise CheckpointError(f"{p}: not a readable motionbase checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
         raise CheckpointError(f"{p}: not a motionbase model checkpoint")
-    if payload.get("version") != CHECKPOINT_VERSION:
+    if payload.get("version") not in _READABLE_VERSIONS:
         raise CheckpointError(
             f"{p}: checkpoint version {payload.get('version')!r} is not supported by this motionbase "
-            f"(expects version {CHECKPOINT_VERSION}); retrain the model with train.py"
+            f"(reads versions {', '.join(map(str, _READABLE_VERSIONS))}); retrain the model with train.py"
         )
     return payload
+
+
+def _extras(p: Path, payload: dict) -> tuple[Optional[LocomotionStats], Optional[RetimeData]]:
+    """A version-2 checkpoint's locomotion statistics and retiming data (``None`` when absent)."""
+    loc = payload.get("locomotion")
+    ret = payload.get("retime")
+    try:
+        locomotion = LocomotionStats.from_dict(loc) if loc is not None else None
+    except ConfigError as e:
+        raise CheckpointError(f"{p}: {e}") from None
+    retime = None
+    if ret is not None:
+        if not isinstance(ret, dict) or not isinstance(ret.get("sequences"), (list, tuple)):
+            raise CheckpointError(f"{p}: retime must hold a frame rate and a list of sequences")
+        try:
+            retime = RetimeData(ret.get("fps"), tuple(ret["sequences"]))
+        except ConfigError as e:
+            raise CheckpointError(f"{p}: {e}") from None
+        if retime.sequences[0].shape[1] != payload.get("n_components"):
+            raise CheckpointError(f"{p}: retime sequences have {retime.sequences[0].shape[1]} columns, "
+                                  f"expected p = {payload.get('n_components')}")
+    return locomotion, retime
 
 
 def _check_contents(p: Path, sd: dict, payload: dict, n_channels: int) -> None:
@@ -300,6 +443,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torc
         excluded = [n for n in skeleton.joint_names[1:] if n not in keep]
         geometry = BodyGeometry.from_skeleton(skeleton, exclude=excluded)
         p_dim = int(payload["n_components"])
+        locomotion, retime = _extras(p, payload)
         model = MotionModel(
             skeleton=skeleton,
             geometry=geometry,
@@ -311,6 +455,8 @@ def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torc
             fps=float(payload["fps"]),
             state=payload["state"],
             config=payload.get("config") or {},
+            locomotion=locomotion,
+            retime=retime,
         )
         _check_contents(p, sd, payload, len(skeleton.channel_names))
         model.load_state_dict(sd)

@@ -6,10 +6,11 @@ models are fit on the rest and the AR(2) prediction errors are measured on the h
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Optional
 
 import torch
 
@@ -21,8 +22,9 @@ from motionbase.errors import ConfigError, DataNotFoundError
 from motionbase.mocap import cmu
 from motionbase.mocap.amc import Motion, load_amc
 from motionbase.mocap.asf import AsfData, read_asf
-from motionbase.model import MotionModel
+from motionbase.model import MotionModel, RetimeData
 from motionbase.space import AR2Dynamics, BaseSpace, MixturePrior, kmeans
+from motionbase.track.trajectory import LocomotionStats, locomotion_stats
 
 __all__ = ["LoadedTrial", "TrainResult", "load_trial", "train", "table1_row", "TABLE1_BASES"]
 
@@ -44,6 +46,7 @@ class LoadedTrial:
         source_frames: rows used from the file (after the range), at the file's rate.
         source_fps: the file's frame rate.
         first_row: the first source row used (0-based).
+        source_motion: the rows used at the file's rate (what retimes the dynamics).
     """
 
     spec: TrialSpec
@@ -53,6 +56,7 @@ class LoadedTrial:
     source_frames: int
     source_fps: float
     first_row: int
+    source_motion: Optional[Motion] = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,7 @@ def load_trial(spec: TrialSpec | str, root: str | None, fps: float, download: bo
         source_frames=len(rows),
         source_fps=motion.fps,
         first_row=rows.start,
+        source_motion=cut,
     )
 
 
@@ -135,7 +140,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     """
     from tqdm.auto import tqdm
 
-    stages = ["load trials", "base space", "motion phases", "mixture prior", "AR(2) dynamics", "report"]
+    stages = ["load trials", "base space", "motion phases", "mixture prior", "AR(2) dynamics", "locomotion", "report"]
     bar = tqdm(total=len(stages), desc="train", unit="stage", disable=not progress, leave=False)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -222,6 +227,11 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
                              val_sequences=held_eval or None)
     done("AR(2) dynamics")
 
+    # ---- how the activity moves through the scene; the motion that retimes the dynamics
+    locomotion = _locomotion(trials, layout, m.fps)
+    retime = _retime_data(trials, splits, base, layout, m.state)
+    done("locomotion")
+
     # ---- model + report
     unknown = [b for b in cfg.body.exclude if b not in skeleton.joint_names[1:]]
     if unknown:
@@ -238,12 +248,56 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
         fps=m.fps,
         state=m.state,
         config=config_to_dict(cfg),
+        locomotion=locomotion,
+        retime=retime,
     )
     report = _report(cfg, trials, layout, states, splits, base, km, prior, dyn, held_eval, fine, key_sources)
+    report["locomotion"] = _locomotion_report(locomotion)
+    report["retime"] = {"fps": retime.fps, "sequences": len(retime.sequences), "frames": retime.frames} if retime else None
     done("report")
     bar.close()
     report["timings_s"] = timings
     return TrainResult(model=model, report=report, trials=trials, train_coords=coords, labels=km.labels)
+
+
+def _locomotion(trials: list[LoadedTrial], layout: PoseLayout, fps: float) -> LocomotionStats | None:
+    """How the trials' facing follows their direction of travel (None when no trial spans the window)."""
+    headings, positions = [], []
+    for tr in trials:
+        cp = continuous_canonical(amc_to_canonical(tr.motion.poses, layout))
+        headings.append(cp.heading)
+        positions.append(cp.translation * tr.asf.metres_per_unit)
+    try:
+        return locomotion_stats(headings, positions, fps)
+    except ConfigError:
+        return None
+
+
+def _retime_data(trials: list[LoadedTrial], splits: list[int], base: BaseSpace, layout: PoseLayout,
+                 kind: str) -> RetimeData | None:
+    """The training part of every trial in base coordinates at its recording rate."""
+    seqs, rates = [], set()
+    for tr, k in zip(trials, splits):
+        src = tr.source_motion
+        if src is None:
+            return None
+        n_src = tr.motion.n_frames
+        keep = src.n_frames if k >= n_src else int(round(k * src.n_frames / max(n_src, 1)))
+        if keep >= 3:
+            seqs.append(base.project(_state_of(src.poses[:keep], layout, kind)))
+            rates.add(float(src.fps))
+    if not seqs or len(rates) != 1:
+        return None  # nothing long enough, or trials recorded at different rates
+    return RetimeData(rates.pop(), tuple(seqs))
+
+
+def _locomotion_report(stats: LocomotionStats | None) -> dict | None:
+    if stats is None:
+        return None
+    d = stats.to_dict()
+    d["offset_deg"] = round(math.degrees(d.pop("offset")), 3)
+    d["spread_deg"] = round(math.degrees(d.pop("spread")), 3)
+    return d
 
 
 def _ar_errors(dyn: AR2Dynamics, seqs: list[torch.Tensor], horizon: int) -> dict:

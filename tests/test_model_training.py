@@ -41,7 +41,8 @@ def test_train_produces_a_consistent_model(trained):
     ar = rep["ar2"]["held_out"]
     # AR(2) must predict better than holding the last frame
     assert ar["one_step_rmse"] < ar["constant_one_step_rmse"]
-    assert set(rep["timings_s"]) == {"load trials", "base space", "motion phases", "mixture prior", "AR(2) dynamics", "report"}
+    assert set(rep["timings_s"]) == {"load trials", "base space", "motion phases", "mixture prior", "AR(2) dynamics",
+                                     "locomotion", "report"}
 
 
 def test_table1_row_matches_numpy_pca():

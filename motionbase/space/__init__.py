@@ -8,7 +8,7 @@
 These modules work on generic ``(T, D)`` / ``(T, p)`` tensors and import nothing from the mocap or
 body packages.
 """
-from motionbase.space.dynamics import AR2Dynamics, FineTuneReport
+from motionbase.space.dynamics import AR2Dynamics, FineTuneReport, resample_sequence
 from motionbase.space.kmeans import KMeans, KMeansResult, kmeans
 from motionbase.space.pca import BaseSpace, NotFittedError
 from motionbase.space.prior import EMResult, MixturePrior, fit_em, regularise_covariance
@@ -25,4 +25,5 @@ __all__ = [
     "regularise_covariance",
     "AR2Dynamics",
     "FineTuneReport",
+    "resample_sequence",
 ]

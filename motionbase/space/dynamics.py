@@ -33,7 +33,7 @@ from motionbase.space.pca import (
 )
 from motionbase.space.prior import _default_floor, regularise_covariance
 
-__all__ = ["AR2Dynamics", "FineTuneReport", "MIN_FRAMES"]
+__all__ = ["AR2Dynamics", "FineTuneReport", "MIN_FRAMES", "resample_sequence"]
 
 #: an AR(2) regression pair needs x_{t−2}, x_{t−1} and x_t.
 MIN_FRAMES = 3
@@ -100,6 +100,39 @@ def _windows(seqs: list[torch.Tensor], k: int) -> tuple[torch.Tensor, torch.Tens
         )
     w = torch.cat(parts, dim=0)  # (W, k + 2, p)
     return w[:, 0], w[:, 1], w[:, 2:]
+
+
+def resample_sequence(x: torch.Tensor, fps: float, new_fps: float) -> torch.Tensor:
+    """A sequence sampled at ``fps`` resampled at ``new_fps`` by linear interpolation in time.
+
+    The new samples lie at ``t = 0, 1/new_fps, …`` up to the last sample's time, as
+    :meth:`motionbase.mocap.amc.Motion.resample` places them; an integer ratio ``fps / new_fps``
+    is plain subsampling.
+
+    Shapes:
+        x: (T, p) → (T', p), T' = floor((T − 1) · new_fps / fps) + 1.
+
+    Raises:
+        ShapeError: ``x`` not (T, p) with T ≥ 1. ConfigError: a rate that is not positive and finite.
+    """
+    check_tensor(x, "x", shape=("T", "p"))
+    if x.shape[0] < 1:
+        raise ShapeError(f"x needs at least one frame, got shape {tuple(x.shape)}")
+    for name, v in (("fps", fps), ("new_fps", new_fps)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < float("inf"):
+            raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
+    ratio = fps / new_fps
+    if abs(ratio - round(ratio)) < 1e-9:
+        return x[:: int(round(ratio))].clone()
+    T = x.shape[0]
+    t_new = torch.arange(0, (T - 1) / fps + 1e-12, 1.0 / new_fps, dtype=torch.float64)
+    pos = t_new * fps
+    i0 = pos.floor().long().clamp(max=T - 1)
+    i1 = (i0 + 1).clamp(max=T - 1)
+    w = (pos - i0.to(pos.dtype)).unsqueeze(-1).to(x.dtype).to(x.device)
+    i0, i1 = i0.to(x.device), i1.to(x.device)
+    # x(t) = (1 − w) x_{i0} + w x_{i1}
+    return (1 - w) * x[i0] + w * x[i1]
 
 
 def _check_unit_interval(value: object, name: str) -> float:
