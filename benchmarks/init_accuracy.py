@@ -1,11 +1,12 @@
-"""Heading found by the automatic initialisation, with and without the depth-motion cue.
+"""Heading found by the automatic initialisation, with and without the direction of travel.
 
     python benchmarks/init_accuracy.py [--model runs/walking/model.pt] [--clips 100] [--trials 16_32,16_47]
 
 Each clip: a random start frame of a held-out walk and a random heading; the walker moves through the
 scene as recorded (root motion kept) and a pinhole camera sees it. The initialisation runs on the
-clip's first frame (paper Sec. 5.1) once over all heading bins, and once over the hemisphere the
-depth-motion cue reads from the clip's first ``cue_window`` frames (the tracker's lookahead). Reported
+clip's first frame (paper Sec. 5.1) once over all heading bins, and once over the heading window
+the direction of travel gives, read from the clip's first ``travel_window`` seconds of silhouettes
+with the body's nominal size (the tracker's lookahead). Reported
 per variant: the winning bin and the initial heading's bin, each right, depth-mirrored (the bin of
 π − h) or other; and the initial heading's error (strict, and up to the mirror).
 
@@ -129,12 +130,13 @@ def main() -> None:
     if args.single_frame:
         single_frame(tracker, model, args.seeds, args.clips)
         return
-    window = tracker.settings.cue_window
+    window = tracker.travel_frames
     trials = [load_trial(t, None, model.fps) for t in args.trials.split(",")]
     g = torch.Generator().manual_seed(args.seed)
     edges = heading_bins(tracker.settings.init.n_bins)
     focal = default_focal(SIZE[0])
-    counts = {v: {"win_right": 0, "win_mirror": 0, "right": 0, "mirror": 0, "err": [], "amb": []} for v in ("all bins", "cue")}
+    counts = {v: {"win_right": 0, "win_mirror": 0, "right": 0, "mirror": 0, "err": [], "amb": []}
+              for v in ("all bins", "travel")}
     silent = 0
     for k in range(args.clips):
         trial = trials[k % len(trials)]
@@ -146,10 +148,10 @@ def main() -> None:
         q = tracker.query(seq.masks[0])
         true_h = float(seq.heading[0])
         tb, mb = _bin(true_h, edges), _bin(math.pi - true_h, edges)
-        hemi = tracker.lookahead_hemisphere(seq.masks, 0)
-        silent += hemi is None
-        for variant, hs in (("all bins", None), ("cue", hemi)):
-            res = tracker.initialise(q, torch.Generator().manual_seed(args.seed + k), hs)
+        travel = tracker.lookahead_travel([tracker.observe(m) for m in seq.masks], 0, seq.camera)
+        silent += travel is None
+        for variant, win in (("all bins", None), ("travel", tracker.travel_window_of(travel))):
+            res = tracker.initialise(q, torch.Generator().manual_seed(args.seed + k), None, win)
             c = counts[variant]
             fb = _bin(float(res.heading), edges)
             c["win_right"] += res.bin == tb
@@ -160,7 +162,7 @@ def main() -> None:
             c["amb"].append(math.degrees(float(depth_ambiguous_heading_error(res.heading, torch.tensor(true_h)))))
     n = args.clips
     print(f"machine: {machine()}; model {args.model}; trials {args.trials}; {n} clips of {window} frames, "
-          f"{SIZE[1]}x{SIZE[0]} px, pinhole f = {focal:.0f} px; the cue was silent on {silent}/{n} clips\n")
+          f"{SIZE[1]}x{SIZE[0]} px, pinhole f = {focal:.0f} px; the direction of travel was silent on {silent}/{n} clips\n")
     print("| variant | winning bin right | winning bin mirrored | initial heading's bin right | mirrored | "
           "error ≤ 22.5° | median error ° | ≤ 22.5° up to the mirror |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")

@@ -5,9 +5,9 @@ float32 vs float64, determinism, and memory over a looped sequence.
     python benchmarks/robustness.py [--long-frames 10000] [--particles 100] [--heading 90] [--walk-through]
 
 ``--walk-through`` renders the walker moving through the scene as recorded, seen by a pinhole camera
-(as ``track.py --walk-through``), so that the depth-motion cue is at work during the faults; on the
-spot (the default) it is silent. ``--heading`` is the faulted sequence's heading (degrees); the cue
-has most to say away from a side view, e.g. 45. ``--long-frames 0`` leaves the long run out.
+(as ``track.py --walk-through``), so that the direction of travel is at work during the faults; on
+the spot (the default) it is silent. ``--heading`` is the faulted sequence's heading (degrees); the
+direction of travel has most to say away from a side view, e.g. 45. ``--long-frames 0`` leaves the long run out.
 
 Errors are depth-ambiguous MPJPE (mm; a silhouette cannot tell a pose from its reflection through
 the image plane). "Frames to recover" counts frames after the silhouette is back until the error
@@ -143,7 +143,7 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|")
     ref = None
     for name, f in scenarios.items():
-        res = Tracker(model, settings).track(f(seq.masks), torch.Generator().manual_seed(1))
+        res = Tracker(model, settings).track(f(seq.masks), torch.Generator().manual_seed(1), camera=seq.camera)
         e = errors(model, res, seq.root_relative_camera)
         if ref is None:
             ref = e
@@ -164,7 +164,7 @@ def main() -> None:
     side = f"{args.heading:g}°"
     for (a, an), (b, bn) in (((front, "front"), (seq, side)), ((seq, side), (front, "front"))):
         masks = torch.cat([a.masks[:30], b.masks[30:]])
-        res = Tracker(model, settings).track(masks, torch.Generator().manual_seed(1))
+        res = Tracker(model, settings).track(masks, torch.Generator().manual_seed(1), camera=seq.camera)
         h = res.heading[40:]
         new = float(torch.rad2deg(depth_ambiguous_heading_error(h, b.heading[40:].to(h))).mean())
         old = float(torch.rad2deg(depth_ambiguous_heading_error(h, a.heading[40:].to(h))).mean())
@@ -176,7 +176,7 @@ def main() -> None:
     runs = {}
     for dt in (torch.float64, torch.float32):
         m = load_model(args.model, dtype=dt)
-        runs[dt] = Tracker(m, settings).track(seq100.masks, torch.Generator().manual_seed(1))
+        runs[dt] = Tracker(m, settings).track(seq100.masks, torch.Generator().manual_seed(1), camera=seq.camera)
     a, b = runs[torch.float64], runs[torch.float32]
     d = (1000 * (a.joints - b.joints.to(a.joints)).norm(dim=-1).mean(-1)).numpy()
     first = next((k for k in range(len(d)) if d[k] > 1.0), None)
@@ -184,7 +184,7 @@ def main() -> None:
           f"first frame differing by > 1 mm: {first if first is not None else 'none'}; error float64 "
           f"{errors(model, a, seq100.root_relative_camera).mean():.1f} mm, float32 "
           f"{errors(model, b, seq100.root_relative_camera).mean():.1f} mm")
-    again = Tracker(model, settings).track(seq100.masks, torch.Generator().manual_seed(1))
+    again = Tracker(model, settings).track(seq100.masks, torch.Generator().manual_seed(1), camera=seq.camera)
     same = all(torch.equal(getattr(a, k), getattr(again, k)) for k in ("base", "heading", "poses", "joints"))
     print(f"determinism: the same seed twice gives bit-identical poses: {'yes' if same else 'no'}")
 
@@ -200,7 +200,7 @@ def main() -> None:
         if t % 1000 == 0 or t == n - 1:
             rss.append((t, rss_mib()))
 
-    res = trk.track(masks, torch.Generator().manual_seed(2), on_frame=on_frame)
+    res = trk.track(masks, torch.Generator().manual_seed(2), on_frame=on_frame, camera=seq.camera)
     print(f"\nlong run: {n} frames (the {T} looped), 50 particles, {res.fps:.1f} frames/s, NaN: "
           f"{'yes' if not torch.isfinite(res.joints).all() else 'no'}, re-inits {int(res.reinit.sum()) - 1}")
     print("| frame | RSS MiB |\n|---:|---:|")

@@ -51,9 +51,10 @@ def main() -> None:
     for n in [int(v) for v in args.particles.split(",")]:
         trk = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=n),
                                              likelihood=LikelihoodSettings(n_points=args.points)))
-        trk.track(seq.masks[:2], torch.Generator().manual_seed(0))  # warm-up (compiles the kernel)
+        trk.track(seq.masks[:2], torch.Generator().manual_seed(0), camera=seq.camera)  # warm-up (compiles the kernel)
         times = []
-        res = trk.track(seq.masks, torch.Generator().manual_seed(0), on_frame=lambda t, d: times.append(__import__("time").perf_counter()))
+        res = trk.track(seq.masks, torch.Generator().manual_seed(0), camera=seq.camera,
+                        on_frame=lambda t, d: times.append(__import__("time").perf_counter()))
         after = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else float("nan")
         err = 1000 * float(mpjpe(res.joints[:, idx], seq.root_relative_camera[:, idx].to(res.joints)).mean())
         h = math.degrees(float(heading_error(res.heading, seq.heading.to(res.heading)).mean()))

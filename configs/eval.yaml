@@ -15,7 +15,8 @@ sequences:
 # footage; without them the synthetic walker treads on the spot under weak perspective
 root_motion: true
 perspective: true
-headings_deg: [90, 45]
+# headings 0° and 180° walk straight towards and away from the camera (the hard case), 90° crosses the view
+headings_deg: [0, 30, 45, 90, 150, 180]
 builds:
   - {name: slim-short, height: 0.94, build: 0.85}
   - {name: heavy-tall, height: 1.06, build: 1.2}

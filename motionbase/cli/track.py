@@ -4,11 +4,18 @@ With no arguments it runs the demo: the walking model (``runs/walking/model.pt``
 ``configs/walking.yaml`` first when missing) tracks the held-out CMU walk 16_32 rendered from the
 side, and the outputs are compared with the ground truth.
 
-Outputs in ``--out``: ``poses.npz`` (joints, poses, base coordinates, heading, cost), ``motion.amc``
-+ ``skeleton.asf``, ``overlay.mp4`` (or PNG frames), ``summary.json``, and ``frames.jsonl`` (one line
-per finished frame). ``motion.amc`` and ``frames.jsonl`` grow frame by frame and ``poses.npz`` is
-rewritten every 25 frames, so an interrupted run keeps its finished frames; ``--resume`` continues
-after them.
+Outputs in ``--out``: ``poses.npz`` (joints, poses, base coordinates, heading, cost, the root's
+path ``root`` in the camera frame), ``motion.amc`` + ``skeleton.asf`` (the root moving through the
+scene in a world frame with Y up), ``overlay.mp4`` (or PNG frames), ``summary.json``, and
+``frames.jsonl`` (one line per finished frame). ``motion.amc`` and ``frames.jsonl`` grow frame by
+frame and ``poses.npz`` is rewritten every 25 frames, so an interrupted run keeps its finished
+frames; ``--resume`` continues after them.
+
+The input's camera: a rendered ``--trial`` carries its own; for masks and video it is a pinhole
+camera with the principal point at the image centre and a horizontal optical axis, whose focal
+length is ``--focal`` (pixels), or follows from ``--fov`` (horizontal field of view, degrees), or
+from the default field of view of 60°. The dynamics run at the input's frame rate (the video's,
+``--fps``, 25 for masks, the model's for a trial unless ``--fps`` renders it at another).
 """
 from __future__ import annotations
 
@@ -16,14 +23,13 @@ import argparse
 import json
 import math
 import sys
-import warnings
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
 
-from motionbase.cli._common import run_cli
+from motionbase.cli._common import OneLineParser, run_cli
 from motionbase.errors import ConfigError, InputError
 
 __all__ = ["main", "DEMO_MODEL", "DEMO_CONFIG", "DEMO_TRIAL", "DEMO_HEADING_DEG", "DEMO_FRAMES"]
@@ -42,6 +48,26 @@ DEMO_FRAMES = "0:75"
 DEFAULT_MASK_FPS = 25.0
 
 
+def _positive(name: str):
+    """An argparse type: a finite number > 0 (argparse names the option ``name`` in its message)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+        return v
+    return parse
+
+
+def _fov(text: str) -> float:
+    v = _positive("--fov")(text)
+    if not v < 180:
+        raise argparse.ArgumentTypeError(f"must be a horizontal field of view below 180 degrees, got {text!r}")
+    return v
+
+
 def _frames(spec: str | None, n: int) -> range:
     if not spec:
         return range(n)
@@ -56,7 +82,7 @@ def _frames(spec: str | None, n: int) -> range:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="track.py", description=DESCRIPTION,
+    p = OneLineParser(prog="track.py", description=DESCRIPTION,
                                 epilog="With no input the demo runs (a held-out CMU walk rendered from the side).")
     p.add_argument("--model", type=Path, help=f"trained model (default {DEMO_MODEL}, trained if missing)")
     src = p.add_mutually_exclusive_group()
@@ -74,7 +100,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--dtype", default="float32", choices=("float32", "float64"),
                    help="precision of tracking (default float32: 1.5x faster than float64 on a CPU, same accuracy)")
-    p.add_argument("--fps", type=float, help="frame rate of the input (default: the video's, 25 for masks)")
+    p.add_argument("--fps", type=_positive("--fps"),
+                   help="frame rate of the input (default: the video's, 25 for masks; with --trial: render it at this "
+                        "rate, default the model's); the dynamics run at it")
+    cam = p.add_mutually_exclusive_group()
+    cam.add_argument("--focal", type=_positive("--focal"),
+                     help="focal length of the camera that filmed the masks or video, pixels")
+    cam.add_argument("--fov", type=_fov,
+                     help="horizontal field of view of that camera, degrees (default 60 when --focal is not given)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--data", help="CMU data root (default: MOTIONBASE_DATA or the cache)")
     p.add_argument("--background", default="median", choices=("median", "mog2", "knn"),
@@ -133,12 +166,15 @@ def _main(argv: Sequence[str] | None) -> int:
     demo = args.masks is None and args.video is None and args.trial is None
     if args.walk_through and not (demo or args.trial):
         raise ConfigError("--walk-through renders a CMU trial: use it with --trial (or the demo)")
+    if (args.focal is not None or args.fov is not None) and (demo or args.trial):
+        raise ConfigError("--focal and --fov describe the camera of real footage; a rendered trial carries its own")
     try:
         device = torch.device(args.device)
         torch.empty(0, device=device)
     except (RuntimeError, ValueError, AssertionError) as e:  # torch asserts on a CUDA-less build
         raise ConfigError(f"--device {args.device!r} is not available here ({e})") from None
 
+    from motionbase.render.camera import ImageCamera
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import Tracker, TrackerSettings
 
@@ -150,37 +186,45 @@ def _main(argv: Sequence[str] | None) -> int:
         from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
 
         name = args.trial or DEMO_TRIAL
-        tr = load_trial(name, args.data, model.fps)
+        fps = args.fps or model.fps
+        tr = load_trial(name, args.data, fps)
         rng = _frames(args.frames if args.frames else (DEMO_FRAMES if demo else None), tr.motion.n_frames)
         truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(args.heading),
-                                model.fps, focal=DEFAULT_FOCAL if args.walk_through else None,
+                                fps, focal=DEFAULT_FOCAL if args.walk_through else None,
                                 root_motion=args.walk_through)
-        masks, fps, label = truth.masks, model.fps, f"{name}_h{args.heading:g}"
+        masks, label, camera = truth.masks, f"{name}_h{args.heading:g}", truth.camera
     elif args.masks is not None:
         from motionbase.vision.masks import load_mask_folder
 
         masks = load_mask_folder(args.masks)
         rng = _frames(args.frames, masks.shape[0])
         masks, fps, label = masks[rng.start : rng.stop], args.fps or DEFAULT_MASK_FPS, args.masks.name
+        camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
     else:
         from motionbase.vision.video import masks_from_frames, read_video
 
         if not args.video.is_file():
             raise InputError(f"video not found: {args.video}")
         video = read_video(args.video)  # decoded once, in a child process
+        if args.fps is None and not (isinstance(video.fps, (int, float)) and math.isfinite(video.fps) and video.fps > 0):
+            raise InputError(f"{args.video}: the video gives no usable frame rate ({video.fps!r}); pass --fps")
         masks = masks_from_frames(video.frames, method=args.background)
         rng = _frames(args.frames, masks.shape[0])
-        fps = args.fps or video.fps
+        fps = args.fps or float(video.fps)
         masks, label = masks[rng.start : rng.stop], args.video.stem
-    if abs(fps - model.fps) > 1e-6:
-        warnings.warn(f"input at {fps:g} fps but the model's dynamics were learnt at {model.fps:g} fps", stacklevel=1)
+        camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
+    dynamics_fps = fps
+    if abs(fps - model.fps) > 1e-9 * model.fps and not model.can_retime:
+        print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion to refit its dynamics "
+              f"for that rate (retrain it with train.py); tracking with its {model.fps:g} fps dynamics", file=sys.stderr)
+        dynamics_fps = model.fps
     out = args.out or (Path("runs/demo") if demo else Path("runs/track") / label)
     out.mkdir(parents=True, exist_ok=True)
 
     from motionbase.track.stream import TrackStream
 
     settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
-    tracker = Tracker(model, settings)
+    tracker = Tracker(model, settings, fps=dynamics_fps)
     stream = TrackStream(out, model, resume=args.resume)
     done = stream.n_frames
     if done > len(masks):
@@ -191,10 +235,11 @@ def _main(argv: Sequence[str] | None) -> int:
     if done < len(masks):
         # one throw-away frame first: the compiled likelihood kernels are built (and cached on disk) on
         # their first call, which would otherwise count against the frame rate reported below
-        tracker.track(masks[done : done + 1], torch.Generator().manual_seed(0))
+        tracker.track(masks[done : done + 1], torch.Generator().manual_seed(0), camera=camera)
         g = torch.Generator().manual_seed(args.seed + done)
-        result = tracker.track(masks[done:], g, progress=progress, on_frame=lambda t, d: stream.write(d))
-    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label)
+        result = tracker.track(masks[done:], g, progress=progress, on_frame=lambda t, d: stream.write(d),
+                               camera=camera)
+    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera)
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
     rate = result.fps if result is not None else float("nan")
@@ -208,13 +253,14 @@ def _main(argv: Sequence[str] | None) -> int:
     return 0
 
 
-def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str) -> None:
+def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
+                   camera) -> None:
     from types import SimpleNamespace
 
     from motionbase.mocap.asf import save_asf
     from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou, write_video
 
-    stream.write_npz()
+    stream.finish()
     A = stream.arrays()
     save_asf(model.skeleton.asf, out / "skeleton.asf")
     base = torch.as_tensor(A["base"], dtype=model.dtype)
@@ -233,6 +279,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "frames": int(base.shape[0]),
         "input_fps": fps,
         "model_fps": model.fps,
+        "dynamics_fps": tracker.dynamics_fps,
+        "camera": camera.to_dict(),
         "fps_achieved": result.fps if result is not None else None,
         "seconds": result.seconds if result is not None else 0.0,
         "particles": args.particles,
@@ -247,13 +295,29 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "temperature": result.temperature if result is not None else None,
         "overlay": video,
         "resumed_after": int(base.shape[0] - (result.n_frames if result is not None else 0)),
+        "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
+        "travel_frames": int(np.isfinite(A["travel"]).sum()),
     }
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)
         summary["metrics"] = _truth_metrics(model, tracked, truth, tracker.likelihood)
+        from motionbase.eval.metrics import path_errors
+
+        summary["metrics"].update(path_errors(torch.as_tensor(A["root"]), torch.as_tensor(A["root_measured"]),
+                                              truth.joints_camera[:, 0], truth.fps))
         summary["heading_deg"] = args.heading
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+
+def _path_summary(A: dict, fps: float, camera_height) -> dict:
+    """Distance travelled, speed and the camera height of a run's root path."""
+    from motionbase.track.trajectory import path_length
+
+    measured = torch.as_tensor(A["root_measured"])
+    dist, speed = path_length(torch.as_tensor(A["root"]), measured, fps)
+    return {"measured_frames": int(measured.sum()), "distance_m": dist, "speed_mps": speed,
+            "camera_height_m": camera_height}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

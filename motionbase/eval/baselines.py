@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import torch
 
 from motionbase.body.pose import canonical_to_amc
+from motionbase.render.camera import ImageCamera
 from motionbase.space import AR2Dynamics
-from motionbase.track.init import auto_initialise
 from motionbase.track.particle_filter import FilterSettings, ParticleFilter
 from motionbase.track.tracker import Tracker, root_relative_joints, unwrap_heading
+from motionbase.track.trajectory import travel_log_prior
 
 __all__ = ["Estimate", "track_no_dynamics", "track_full_state", "oracle_joints", "random_walk_dynamics"]
 
@@ -27,7 +28,8 @@ class Estimate:
     """A tracked sequence in the evaluation's terms.
 
     Shapes:
-        heading (T,), poses (T, C) AMC degrees, joints (T, J, 3) root-relative camera frame, cost (T,).
+        heading (T,), poses (T, C) AMC degrees, joints (T, J, 3) root-relative camera frame, cost (T,);
+        root (T, 3) camera frame and root_measured (T,) when the method places the person (the tracker).
     """
 
     heading: torch.Tensor
@@ -35,6 +37,8 @@ class Estimate:
     joints: torch.Tensor
     cost: torch.Tensor
     seconds: float
+    root: torch.Tensor | None = None
+    root_measured: torch.Tensor | None = None
 
     @property
     def fps(self) -> float:
@@ -45,32 +49,38 @@ def _camera_joints(model, poses: torch.Tensor) -> torch.Tensor:
     return root_relative_joints(model, poses)[1]
 
 
-def _hemisphere(tracker: Tracker, masks, t: int, heights):
-    """The depth-motion cue as the tracker would have it at frame ``t``: the window of the last
-    ``cue_window`` frames, or of the first ones while fewer have passed (None when the cue is off).
-    ``heights``: the sequence's ``tracker.silhouette_heights(masks)``, each frame measured once."""
-    if not tracker.settings.motion_cue:
-        return None
-    return tracker.lookahead_hemisphere(masks, max(0, t - tracker.settings.cue_window + 1), heights)
+def _travel(tracker: Tracker, observations, t: int, camera):
+    """The direction of travel as the tracker would have it at frame ``t``, read from the silhouettes
+    of the last ``travel_window`` (or of the first frames, while fewer have passed) with the body's
+    nominal size (None when silent or off)."""
+    start = max(0, t - tracker.travel_frames + 1)
+    return tracker.lookahead_travel(observations[start : start + tracker.travel_frames], start, camera)
 
 
-def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator) -> Estimate:
+def _observations(tracker: Tracker, masks, camera):
+    obs = [tracker.observe(masks[t]) for t in range(len(masks))]
+    if camera is None and obs:
+        camera = ImageCamera.for_input(obs[0].image_size)
+    return obs, camera
+
+
+def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator, camera: ImageCamera | None = None) -> Estimate:
     """Baseline (a): re-initialise (paper Sec. 5.1) on every frame; blank frames repeat the last pose.
 
-    Every initialisation gets the depth-motion cue the tracker would have (unless its settings turn
-    the cue off), so that (a) differs from the tracker by the dynamics alone.
+    Every initialisation searches the direction of travel's heading window the tracker would have
+    (unless its settings turn it off), so that (a) differs from the tracker by the dynamics alone.
     """
     model = tracker.model
     xs, hs, cs = [], [], []
     x = torch.zeros(model.n_components, dtype=model.dtype)
     h = torch.zeros((), dtype=model.dtype)
-    heights = tracker.silhouette_heights(masks)
     t0 = time.perf_counter()
-    for t in range(len(masks)):
-        q = tracker.query(masks[t])
+    observations, camera = _observations(tracker, masks, camera)
+    for t, obs in enumerate(observations):
         c = float("nan")
-        if q is not None:
-            res = tracker.initialise(q, generator, _hemisphere(tracker, masks, t, heights))
+        if obs.present:
+            window = tracker.travel_window_of(_travel(tracker, observations, t, camera))
+            res = tracker.initialise(obs.query, generator, None, window)
             x, h, c = res.x, res.heading, float(res.cost)
         xs.append(x)
         hs.append(h)
@@ -98,17 +108,18 @@ def random_walk_dynamics(train_states: list[torch.Tensor]) -> AR2Dynamics:
 
 
 def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynamics: AR2Dynamics,
-                     n_particles: int) -> Estimate:
+                     n_particles: int, camera: ImageCamera | None = None) -> Estimate:
     """Baseline (b): particles over the full heading-canonical vector with a random walk.
 
-    Starts from the same automatic initialisation as the tracker (lifted out of the base space, with
-    the same depth-motion cue) and scores particles with the same likelihood and temperature; no
-    base space constrains the pose.
+    Starts from the same automatic initialisation as the tracker (lifted out of the base space, in
+    the same heading window of the direction of travel), scores particles with the same likelihood
+    and temperature and, where the direction of travel speaks, the same heading term; no base space
+    constrains the pose.
     """
     model, lk = tracker.model, tracker.likelihood
     dyn = dynamics.to(model.device, model.dtype)
     pf = ParticleFilter(dyn, FilterSettings(n_particles=n_particles, rls=False,
-                                            heading_noise=tracker.settings.filter.heading_noise))
+                                            heading_noise=tracker.filter.settings.heading_noise))
     layout = model.layout
     state = None
     lam = None
@@ -119,13 +130,14 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
     def joints_of(s, h):
         return model.skeleton(canonical_to_amc(h, s, layout))
 
-    heights = tracker.silhouette_heights(masks)
     t0 = time.perf_counter()
-    for t in range(len(masks)):
-        q = tracker.query(masks[t])
+    observations, camera = _observations(tracker, masks, camera)
+    for t, obs in enumerate(observations):
+        q = obs.query
         c = float("nan")
+        travel = _travel(tracker, observations, t, camera)
         if q is not None and state is None:
-            init = tracker.initialise(q, generator, _hemisphere(tracker, masks, t, heights))
+            init = tracker.initialise(q, generator, None, tracker.travel_window_of(travel))
             lam = init.temperature
             s0 = model.base.reconstruct(init.x.to(model.device, model.dtype))
             state = pf.init(s0.unsqueeze(0), init.heading.to(model.device, model.dtype).reshape(1), generator=generator)
@@ -135,8 +147,11 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
                 def loglik(s, h):
                     return torch.full(s.shape[:2], -math.inf, dtype=s.dtype, device=s.device)
             else:
-                def loglik(s, h, _q=q):
-                    return lk.log_likelihood(lk.cost_of_joints(joints_of(s[0], h[0]), _q), lam).unsqueeze(0)
+                def loglik(s, h, _q=q, _tr=travel):
+                    ll = lk.log_likelihood(lk.cost_of_joints(joints_of(s[0], h[0]), _q), lam).unsqueeze(0)
+                    if _tr is not None:
+                        ll = ll + travel_log_prior(h, float(_tr.heading), float(_tr.sigma), model.locomotion).to(ll)
+                    return ll
             step = pf.step(state, loglik, generator)
             state = step.state
             s_est, h_est = step.mean[0], step.heading_mean[0]

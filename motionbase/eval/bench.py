@@ -75,7 +75,7 @@ class EvalConfig:
     figures: bool = True
     root_motion: bool = False
     perspective: bool = False
-    motion_cue: bool = True
+    travel: bool = True
     contour_points: int = 64
 
 
@@ -140,6 +140,7 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
         mirror_rate,
         mpjpe,
         pa_mpjpe,
+        path_errors,
     )
 
     idx = model.skeleton.joint_index(EVAL_JOINTS)
@@ -153,10 +154,14 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
         "ambiguous_mpjpe_mm": float(1000 * depth_ambiguous_mpjpe(pred, gt, left_right_swap(EVAL_JOINTS)).mean()),
         "angle_error_deg": float(joint_angle_error(est.poses, truth.poses.to(est.poses), dofs).mean()),
         "heading_error_deg": math.degrees(float(heading_error(est.heading, truth.heading.to(est.heading)).mean())),
+        "median_heading_error_deg": math.degrees(float(heading_error(est.heading, truth.heading.to(est.heading)).median())),
+        "per_frame_heading_error_deg": [round(math.degrees(float(v)), 2)
+                                        for v in heading_error(est.heading, truth.heading.to(est.heading))],
         "mirror_rate": mirror_rate(est.heading, truth.heading.to(est.heading)),
         "per_frame_mpjpe_mm": [round(float(v), 2) for v in per_frame],
         "per_joint_mpjpe_mm": {n: round(float(v), 2) for n, v in zip(EVAL_JOINTS, 1000 * (pred - gt).norm(dim=-1).mean(0))},
         "fps": est.fps,
+        **path_errors(est.root, est.root_measured, truth.joints_camera[:, 0], truth.fps),
     }
 
 
@@ -179,26 +184,27 @@ def _render(trial, heading_deg: float, build, frames: int, fps: float, root_moti
 
 
 def _tracker(model, cfg: EvalConfig, particles: int):
-    """The tracker the benchmark runs: ``particles``, and the config's cue and contour points."""
+    """The tracker the benchmark runs: ``particles``, and the config's direction of travel and contour points."""
     from motionbase.track.likelihood import LikelihoodSettings
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import Tracker, TrackerSettings
 
-    return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles), motion_cue=cfg.motion_cue,
+    return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles), travel=cfg.travel,
                                           likelihood=LikelihoodSettings(n_points=cfg.contour_points)))
 
 
-def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalConfig):
+def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalConfig, camera=None):
     from motionbase.eval.baselines import Estimate, track_full_state, track_no_dynamics
 
     tracker = _tracker(model, cfg, particles)
     g = torch.Generator().manual_seed(seed)
     if method == "tracker":
-        r = tracker.track(masks, g)
-        return Estimate(heading=r.heading, poses=r.poses, joints=r.joints, cost=r.cost, seconds=r.seconds)
+        r = tracker.track(masks, g, camera=camera)
+        return Estimate(heading=r.heading, poses=r.poses, joints=r.joints, cost=r.cost, seconds=r.seconds,
+                        root=r.root, root_measured=r.root_measured)
     if method == "no_dynamics":
-        return track_no_dynamics(tracker, masks, g)
-    return track_full_state(tracker, masks, g, rw, particles)
+        return track_no_dynamics(tracker, masks, g, camera)
+    return track_full_state(tracker, masks, g, rw, particles, camera)
 
 
 def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
@@ -226,7 +232,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
         truth = _render(trial, heading, build, cfg.frames, model.fps, cfg.root_motion, cfg.perspective)
         oracle = _metrics(model, oracle_joints(model, truth.poses, truth.heading), truth)
         for method in cfg.methods:
-            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg)
+            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg, truth.camera)
             m = _metrics(model, est, truth)
             rows.append({"trial": spec.trial, "model": spec.model, "split": spec.split, "heading_deg": heading,
                          "build": build.name, "method": method, "particles": cfg.particles,
@@ -245,7 +251,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
                         cfg.root_motion, cfg.perspective)
         for n in cfg.particle_sweep:
             for method in [m for m in cfg.methods if m != "no_dynamics"]:
-                m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model], cfg), truth)
+                m = _metrics(model, _track(method, model, truth.masks, cfg.seed, n, rws[spec.model], cfg, truth.camera), truth)
                 sweep.append({"trial": spec.trial, "heading_deg": heading, "build": build.name, "method": method,
                               "particles": n, **{k: m[k] for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "angle_error_deg",
                                                                    "heading_error_deg", "fps")}})
@@ -266,6 +272,7 @@ def _random_walk(tcfg, model):
 
 
 def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
+    from motionbase.eval.metrics import crossing_direction, faces_crossing
     from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou
     from motionbase.vision.masks import load_gif_masks, load_weizmann_masks
 
@@ -282,6 +289,10 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         model = models[model_name]
         tracker = _tracker(model, cfg, cfg.particles)
         res = tracker.track(masks, torch.Generator().manual_seed(cfg.seed + i))
+        cx = torch.tensor([o.centroid[0] if o.centroid is not None else float("nan")
+                           for o in (tracker.observe(m) for m in masks)], dtype=torch.float64)
+        direction = crossing_direction(cx)
+        facing = float(faces_crossing(res.heading, direction).double().mean()) if direction else None
         ious, tiles = [], []
         for t in range(res.n_frames):
             al = align_model(tracker.likelihood, res.base[t], res.heading[t], masks[t]) if bool(res.valid[t]) else None
@@ -291,6 +302,7 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         sheet.append((name, tiles))
         rows.append({"sequence": name, "source": source, "model": model_name, "frames": res.n_frames,
                      "mean_iou": float(np.nanmean(ious)), "mean_cost": float(np.nanmean(res.cost.numpy())),
+                     "crossing": direction, "facing_travel": facing,
                      "reinits": int(res.reinit.sum()) - 1, "fps": res.fps})
     if sheet:
         _contact_sheet(sheet, out / "real_contact_sheet.png")

@@ -5,6 +5,11 @@
 * :func:`joint_angle_error` — mean absolute joint-angle error over DOFs, angles wrapped.
 * :func:`heading_error` — absolute heading difference wrapped to [0, π].
 * :func:`mirror_rate` — fraction of frames whose heading error is near π (front/back mirror).
+* :func:`path_errors` — the tracked root path against the truth: position error, and the clip's
+  direction of travel.
+* :func:`crossing_direction` / :func:`faces_crossing` — which way a person crosses the image (from
+  the silhouettes' centroids) and on which frames the tracked body faces that way (real footage
+  without 3D ground truth).
 * :func:`depth_ambiguous_mpjpe` — MPJPE up to the silhouette's depth ambiguity: against the ground
   truth or its reflection through the image plane (with left and right swapped), whichever is closer
   per frame. A silhouette cannot tell these two apart, so this is the error a silhouette tracker can
@@ -22,6 +27,9 @@ from motionbase.errors import ShapeError
 
 __all__ = [
     "EVAL_JOINTS",
+    "path_errors",
+    "crossing_direction",
+    "faces_crossing",
     "mpjpe",
     "pa_mpjpe",
     "procrustes_align",
@@ -171,3 +179,69 @@ def depth_ambiguous_mpjpe(pred: torch.Tensor, gt: torch.Tensor, swap: Sequence[i
         pred, gt: (..., J, 3) → (...).
     """
     return torch.minimum(mpjpe(pred, gt), mpjpe(pred, depth_mirror(gt, swap)))
+
+
+def crossing_direction(centroid_x: torch.Tensor, min_pixels: float = 10.0) -> int:
+    """Which way a person crosses the image: ``+1`` to the right, ``−1`` to the left, ``0`` neither.
+
+    The robust (Theil–Sen) slope of the silhouettes' centroid column over the frames, times the
+    clip's length, must move the person by at least ``min_pixels``; NaN entries (frames without a
+    silhouette) are left out.
+
+    Shapes:
+        centroid_x: (T,) pixels → int.
+    """
+    from motionbase.track.trajectory import theil_sen_slope
+
+    check_tensor(centroid_x, "centroid_x", shape=("T",))
+    x = centroid_x.to(torch.float64)
+    ok = torch.isfinite(x)
+    if int(ok.sum()) < 2:
+        return 0
+    t = torch.arange(x.shape[0], dtype=torch.float64)[ok]
+    slope = float(theil_sen_slope(t, x[ok]))
+    moved = slope * float(t[-1] - t[0])
+    return 0 if not abs(moved) >= min_pixels else (1 if moved > 0 else -1)
+
+
+def faces_crossing(heading: torch.Tensor, direction: int) -> torch.Tensor:
+    """Frames whose body faces the way the person crosses the image (``sin h`` has its sign).
+
+    Heading 0 faces the camera and π/2 walks to the image right (the tracker's convention), so a
+    person crossing to the right faces it when ``sin h > 0``.
+
+    Shapes:
+        heading: (T,) radians → (T,) bool (all False when ``direction`` is 0).
+    """
+    check_tensor(heading, "heading", shape=("T",))
+    if direction not in (-1, 0, 1):
+        raise ShapeError(f"direction must be -1, 0 or +1, got {direction!r}")
+    return torch.sin(heading) * direction > 0
+
+
+def path_errors(root: torch.Tensor | None, measured: torch.Tensor | None, truth: torch.Tensor, fps: float) -> dict:
+    """The tracked root path against the true one (camera frame, metres).
+
+    Returns ``root_error_m`` (median over the measured frames of the position error),
+    ``path_direction_error_deg`` (the clip's direction of travel, the robust velocity over all its
+    measured frames, against the truth's), ``moved_m`` (the truth's ground displacement from the
+    first to the last frame) and ``true_speed_mps``; the first two are None without a measured root.
+
+    Shapes:
+        root: (T, 3) or None, measured: (T,) bool or None, truth: (T, 3) → dict.
+    """
+    from motionbase.track.trajectory import travel_direction
+
+    check_tensor(truth, "truth", trailing=(3,))
+    gt = truth.to(torch.float64)
+    t = torch.arange(gt.shape[0], dtype=torch.float64) / fps
+    true_dir = travel_direction(t, gt)
+    out = {"moved_m": float((gt[-1, [0, 2]] - gt[0, [0, 2]]).norm()), "true_speed_mps": float(true_dir.speed)}
+    if root is None or measured is None or int(measured.sum()) < 2:
+        return {**out, "root_error_m": None, "path_direction_error_deg": None}
+    m = measured.to(torch.bool)
+    r = root.to(torch.float64)
+    err = (r[m] - gt[m]).norm(dim=-1)
+    d = travel_direction(t[m], r[m])
+    dir_err = math.degrees(float(heading_error(d.heading.reshape(1), true_dir.heading.reshape(1))[0]))
+    return {**out, "root_error_m": float(err.median()), "path_direction_error_deg": dir_err}

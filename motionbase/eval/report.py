@@ -17,9 +17,23 @@ TARGETS = {
 }
 
 
+def _fmt(v, digits: int) -> str:
+    return "–" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
 def _mean(rows, key):
     v = [r[key] for r in rows if r.get(key) is not None and np.isfinite(r[key])]
     return float(np.mean(v)) if v else float("nan")
+
+
+def _median(rows, key):
+    v = [r[key] for r in rows if r.get(key) is not None and np.isfinite(r[key])]
+    return float(np.median(v)) if v else float("nan")
+
+
+def _pooled_median(rows, key):
+    v = [x for r in rows for x in (r.get(key) or []) if x is not None and np.isfinite(x)]
+    return float(np.median(v)) if v else float("nan")
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -33,7 +47,9 @@ def summarise(rows: list[dict]) -> dict:
             "sequences": len(rs),
             **{k: _mean(rs, k) for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "angle_error_deg",
                                           "heading_error_deg", "mirror_rate", "oracle_mpjpe_mm",
-                                          "oracle_ambiguous_mpjpe_mm", "oracle_angle_error_deg", "fps")},
+                                          "oracle_ambiguous_mpjpe_mm", "oracle_angle_error_deg", "fps",
+                                          "root_error_m", "path_direction_error_deg")},
+            "median_heading_error_deg": _pooled_median(rs, "per_frame_heading_error_deg"),
         }
         o = out[f"{split}/{method}"]
         o["oracle_ratio"] = o["mpjpe_mm"] / o["oracle_mpjpe_mm"] if o["oracle_mpjpe_mm"] else float("nan")
@@ -76,27 +92,33 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
     cfg = results["config"]
     L += [f"Synthetic frames: {'the person walks through the scene (root motion kept)' if cfg.get('root_motion') else 'the person treads on the spot (horizontal root motion removed)'}, "
           f"seen by a {'pinhole' if cfg.get('perspective') else 'weak-perspective'} camera; the tracker's "
-          f"depth-motion cue {'on' if cfg.get('motion_cue', True) else 'off'}; "
+          f"direction of travel {'on' if cfg.get('travel', True) else 'off'}; "
           f"{cfg.get('contour_points', 64)} contour points.", ""]
     if summary:
         L += ["## Synthetic sequences (mean over sequences, headings and builds)", "",
               "| split / method | runs | MPJPE mm | PA-MPJPE mm | depth-ambiguous MPJPE mm | angle err ° | heading err ° | "
-              "mirror rate | oracle mm | MPJPE / oracle | ambiguous / oracle | fps |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              "median heading err ° | mirror rate | oracle mm | MPJPE / oracle | ambiguous / oracle | root err m | "
+              "path direction err ° | fps |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for k, v in summary.items():
             L.append(f"| {k} | {v['sequences']} | {v['mpjpe_mm']:.1f} | {v['pa_mpjpe_mm']:.1f} | {v['ambiguous_mpjpe_mm']:.1f} | "
-                     f"{v['angle_error_deg']:.2f} | {v['heading_error_deg']:.1f} | {v['mirror_rate']:.2f} | "
-                     f"{v['oracle_mpjpe_mm']:.1f} | {v['oracle_ratio']:.2f} | {v['ambiguous_oracle_ratio']:.2f} | {v['fps']:.1f} |")
+                     f"{v['angle_error_deg']:.2f} | {v['heading_error_deg']:.1f} | {v['median_heading_error_deg']:.1f} | "
+                     f"{v['mirror_rate']:.2f} | {v['oracle_mpjpe_mm']:.1f} | {v['oracle_ratio']:.2f} | "
+                     f"{v['ambiguous_oracle_ratio']:.2f} | {_fmt(v['root_error_m'], 2)} | "
+                     f"{_fmt(v['path_direction_error_deg'], 1)} | {v['fps']:.1f} |")
         L += ["", "Depth-ambiguous MPJPE: per frame the smaller of the errors against the ground truth and "
               "against its reflection through the image plane with left and right exchanged (the two have "
               "the same silhouette); the plain MPJPE is the headline figure."]
         L += ["", "### Targets", ""] + _target_lines(summary, real)
-        L += ["", "### Every run", "", "| trial | split | heading ° | build | method | MPJPE mm | PA mm | ambiguous mm | angle ° | heading ° | oracle mm |",
-              "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|"]
+        L += ["", "### Every run", "", "| trial | split | heading ° | build | method | MPJPE mm | PA mm | ambiguous mm | "
+              "angle ° | heading ° | median heading ° | oracle mm | moved m | root err m | path direction err ° |",
+              "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for r in rows:
             L.append(f"| {r['trial']} | {r['split']} | {r['heading_deg']:g} | {r['build']} | {r['method']} | {r['mpjpe_mm']:.1f} | "
                      f"{r['pa_mpjpe_mm']:.1f} | {r['ambiguous_mpjpe_mm']:.1f} | {r['angle_error_deg']:.2f} | "
-                     f"{r['heading_error_deg']:.1f} | {r['oracle_mpjpe_mm']:.1f} |")
+                     f"{r['heading_error_deg']:.1f} | {_fmt(r.get('median_heading_error_deg'), 1)} | "
+                     f"{r['oracle_mpjpe_mm']:.1f} | {_fmt(r.get('moved_m'), 2)} | {_fmt(r.get('root_error_m'), 2)} | "
+                     f"{_fmt(r.get('path_direction_error_deg'), 1)} |")
     if sweep:
         L += ["", "## Error against particle count", "", "| method | particles | MPJPE mm | PA-MPJPE mm | ambiguous mm | angle ° | heading ° | fps |",
               "|---|---:|---:|---:|---:|---:|---:|---:|"]
@@ -104,11 +126,13 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
             L.append(f"| {r['method']} | {r['particles']} | {r['mpjpe_mm']:.1f} | {r['pa_mpjpe_mm']:.1f} | {r['ambiguous_mpjpe_mm']:.1f} | "
                      f"{r['angle_error_deg']:.2f} | {r['heading_error_deg']:.1f} | {r['fps']:.1f} |")
     if real:
-        L += ["", "## Real silhouettes (no 3D ground truth)", "", "| sequence | source | model | frames | mean IoU | mean cost | re-inits | fps |",
-              "|---|---|---|---:|---:|---:|---:|---:|"]
+        L += ["", "## Real silhouettes (no 3D ground truth)", "", "| sequence | source | model | frames | mean IoU | mean cost | "
+              "re-inits | crosses | faces that way | fps |",
+              "|---|---|---|---:|---:|---:|---:|---|---:|---:|"]
         for r in real:
+            crossing = {1: "right", -1: "left", 0: "–"}.get(r.get("crossing"), "–")
             L.append(f"| {r['sequence']} | {r['source']} | {r['model']} | {r['frames']} | {r['mean_iou']:.3f} | "
-                     f"{r['mean_cost']:.2f} | {r['reinits']} | {r['fps']:.1f} |")
+                     f"{r['mean_cost']:.2f} | {r['reinits']} | {crossing} | {_fmt(r.get('facing_travel'), 2)} | {r['fps']:.1f} |")
         L += ["", "Overlays: `real_contact_sheet.png` (grey: silhouette, red: tracked model, green: skeleton)."]
     if figures:
         from motionbase.viz.plots import plot_lines

@@ -1,6 +1,5 @@
 """Tracking: likelihood, automatic initialisation, the particle filter and the tracker (paper Sec. 4–5)."""
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
-from motionbase.track.motion_cue import DepthCue, silhouette_height, theil_sen_slope
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood, temperature_from_costs
 from motionbase.track.particle_filter import FilterRun, FilterSettings, FilterState, FilterStep, ParticleFilter
 from motionbase.track.resampling import (
@@ -14,14 +13,27 @@ from motionbase.track.resampling import (
     stratified,
     systematic,
 )
-from motionbase.track.tracker import Tracker, TrackerSettings, TrackResult
+from motionbase.track.observation import Observation, observe
+from motionbase.track.tracker import Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult
+from motionbase.track.trajectory import (
+    BodyExtent,
+    LocomotionStats,
+    TravelEstimate,
+    body_extent,
+    locomotion_stats,
+    root_from_box,
+    theil_sen_slope,
+    travel_direction,
+)
 
 __all__ = [
     "ShapeContextLikelihood", "LikelihoodSettings", "Query", "temperature_from_costs",
     "InitSettings", "InitResult", "auto_initialise",
-    "DepthCue", "silhouette_height", "theil_sen_slope",
+    "Observation", "observe",
+    "BodyExtent", "body_extent", "root_from_box", "TravelEstimate", "travel_direction", "theil_sen_slope",
+    "LocomotionStats", "locomotion_stats",
     "ParticleFilter", "FilterSettings", "FilterState", "FilterStep", "FilterRun",
     "RESAMPLERS", "Resampler", "get_resampler", "effective_sample_size", "normalise_log_weights",
     "systematic", "stratified", "multinomial", "residual",
-    "Tracker", "TrackerSettings", "TrackResult",
+    "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult",
 ]

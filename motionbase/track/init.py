@@ -21,8 +21,11 @@ is the paper's procedure.
 ``hemisphere`` (our addition) confines the search to the bins that reach into the headings facing
 the camera (``+1``, cos h > 0) or facing away (``−1``); with ``candidate_margin`` the initial
 heading may still lie up to that margin past ±90°, and λ comes from the searched bins' costs only.
-A silhouette cannot tell a heading ``h`` from its depth mirror ``π − h``, but the person's motion
-can (:mod:`motionbase.track.motion_cue`); the tracker passes the hemisphere that motion implies.
+``window`` (our addition) confines the search to the headings within ``half_width`` of ``centre``:
+the window is split into bins of (about) the settings' bin width, the procedure runs over those
+bins, and the candidates' headings stay inside the window. A silhouette cannot tell a heading ``h``
+from its depth mirror ``π − h``, but where the person goes can (:mod:`motionbase.track.trajectory`):
+the tracker passes the window around the direction of travel.
 """
 from __future__ import annotations
 
@@ -84,7 +87,8 @@ class InitResult:
     Attributes:
         x: (p,) initial base coordinates; heading: () initial heading (radians).
         cost: () cost of the initial pose itself.
-        bin: index of the winning heading bin; bin_costs: (n_bins,) minimum cost per bin.
+        bin: index of the winning heading bin; bin_costs: (n_bins,) minimum cost per bin (with a
+            ``window``: of the window's bins).
         gaussian_costs: (c,) each Gaussian's minimum cost in the winning bin.
         weights: (c,) the re-weighted mixture weights.
         shortlist_x: (n, p), shortlist_heading: (n,), shortlist_cost: (n,).
@@ -108,6 +112,7 @@ class InitResult:
     candidates_cost: torch.Tensor
     temperature: float
     n_evaluations: int
+    bin_edges: torch.Tensor | None = None
 
 
 def heading_bins(n_bins: int, dtype=torch.float64) -> torch.Tensor:
@@ -196,12 +201,27 @@ def circular_mean(angles: torch.Tensor, weights: torch.Tensor | None = None) -> 
     return torch.atan2((w * torch.sin(angles)).sum(), (w * torch.cos(angles)).sum())
 
 
+def _window_edges(window, n_bins: int, dtype) -> torch.Tensor:
+    """Edges of the bins a heading window ``(centre, half_width)`` is split into (about 2π / n_bins wide)."""
+    if not isinstance(window, (tuple, list)) or len(window) != 2:
+        raise ConfigError(f"window must be (centre, half_width) in radians, got {window!r}")
+    centre, half = (float(v) if isinstance(v, (int, float, torch.Tensor)) and not isinstance(v, bool) else v
+                    for v in window)
+    if not isinstance(centre, float) or not math.isfinite(centre):
+        raise ConfigError(f"the window's centre must be a finite angle, got {window[0]!r}")
+    if not isinstance(half, float) or not 0 < half <= math.pi:
+        raise ConfigError(f"the window's half-width must be in (0, π], got {window[1]!r}")
+    n = max(1, round(2 * half * n_bins / (2 * math.pi)))
+    return torch.linspace(centre - half, centre + half, n + 1, dtype=torch.float64).to(dtype)
+
+
 def auto_initialise(
     prior,
     cost_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     generator: torch.Generator,
     settings: InitSettings = InitSettings(),
     hemisphere: int | None = None,
+    window: tuple[float, float] | None = None,
 ) -> InitResult:
     """Find the pose of the first frame from the mixture prior (paper Sec. 5.1).
 
@@ -213,16 +233,23 @@ def auto_initialise(
         hemisphere: ``+1`` searches only the bins reaching into the headings facing the camera
             (cos h > 0), ``−1`` only those reaching into the headings facing away, ``None`` all of
             them; the bins not searched keep an infinite ``bin_costs``.
+        window: ``(centre, half_width)`` radians: search only these headings (module docstring).
 
     Raises:
-        ConfigError: ``hemisphere`` not ``None``, ``+1`` or ``−1``.
+        ConfigError: ``hemisphere`` not ``None``, ``+1`` or ``−1``; a bad ``window``, or both.
     """
     s = settings
     c = prior.n_components
     dtype = prior.means.dtype
-    edges = heading_bins(s.n_bins, dtype)
+    if window is not None:
+        if hemisphere is not None:
+            raise ConfigError("give a hemisphere or a heading window, not both")
+        edges = _window_edges(window, s.n_bins, dtype)
+        allowed = torch.arange(edges.numel() - 1)
+    else:
+        edges = heading_bins(s.n_bins, dtype)
+        allowed = _hemisphere_bins(edges, hemisphere)
     width = edges[1] - edges[0]
-    allowed = _hemisphere_bins(edges, hemisphere)
 
     # ---- step 1: N samples of every Gaussian in every bin, scored in one batch
     xs, hs, comp, bins = [], [], [], []
@@ -237,7 +264,7 @@ def auto_initialise(
     X1, H1, comp1, bin1 = torch.cat(xs), torch.cat(hs), torch.cat(comp), torch.cat(bins)
     C1 = cost_fn(X1.to(prior.means.device), H1.to(prior.means.device)).detach().to("cpu", dtype)
     X1 = X1.cpu()
-    bin_costs = torch.full((s.n_bins,), float("inf"), dtype=dtype).scatter_reduce(0, bin1, C1, reduce="amin")
+    bin_costs = torch.full((edges.numel() - 1,), float("inf"), dtype=dtype).scatter_reduce(0, bin1, C1, reduce="amin")
     win = int(torch.argmin(bin_costs))
 
     # ---- step 2: re-weighted mixture in the winning bin
@@ -248,7 +275,13 @@ def auto_initialise(
     X2 = mix.sample(s.n_candidates, generator).cpu()
     # headings uniform in the winning bin widened by the margin on each side
     lo = edges[win] - s.candidate_margin * width
-    H2 = lo + torch.rand(s.n_candidates, generator=generator, dtype=torch.float64).to(dtype) * (1 + 2 * s.candidate_margin) * width
+    u2 = torch.rand(s.n_candidates, generator=generator, dtype=torch.float64).to(dtype)
+    if window is None:
+        H2 = lo + u2 * (1 + 2 * s.candidate_margin) * width
+    else:  # the widened bin, inside the window
+        lo = torch.maximum(lo, edges[0])
+        hi = torch.minimum(edges[win + 1] + s.candidate_margin * width, edges[-1])
+        H2 = lo + u2 * (hi - lo)
     C2 = cost_fn(X2.to(prior.means.device), H2.to(prior.means.device)).detach().to("cpu", dtype)
     order = torch.argsort(C2)[: s.shortlist]
     lam = temperature_from_costs(torch.cat([C1, C2]), s.temperature_scale)
@@ -263,5 +296,5 @@ def auto_initialise(
         x=x0, heading=h0, cost=c0, bin=win, bin_costs=bin_costs, gaussian_costs=g_costs, weights=weights,
         shortlist_x=X2[order], shortlist_heading=H2[order], shortlist_cost=cs,
         candidates_x=X2, candidates_heading=H2, candidates_cost=C2, temperature=lam,
-        n_evaluations=int(C1.numel() + C2.numel() + 1),
+        n_evaluations=int(C1.numel() + C2.numel() + 1), bin_edges=edges,
     )

@@ -17,6 +17,7 @@ import torch
 
 from motionbase.errors import InputError
 from motionbase.mocap.amc import format_amc
+from motionbase.track.trajectory import camera_height, camera_to_world, fill_path
 
 __all__ = ["TrackStream", "STREAM_FILE", "NPZ_EVERY"]
 
@@ -87,7 +88,14 @@ class TrackStream:
             return m.base_to_amc(x, h, reference=previous)[0].detach().cpu().to(torch.float64)
 
     def write(self, frame: dict) -> None:
-        """Append one finished frame (keys: base, heading, cost, valid, lost, reinit; optional clipped)."""
+        """Append one finished frame.
+
+        Keys: base, heading, cost, valid, lost, reinit; optional clipped, root (camera frame,
+        metres, or None), down (metres below the root to the ground, or None) and travel (the
+        direction of travel used, radians, or None), as :meth:`~motionbase.track.tracker.TrackedFrame.record`
+        gives them.
+        """
+        root = frame.get("root")
         rec = {
             "frame": len(self.records),
             "base": [float(v) for v in torch.as_tensor(frame["base"]).flatten().tolist()],
@@ -97,6 +105,9 @@ class TrackStream:
             "lost": bool(frame["lost"]),
             "reinit": bool(frame["reinit"]),
             "clipped": bool(frame.get("clipped", False)),
+            "root": [float(v) for v in root] if root is not None else None,
+            "down": _finite_or_none(frame.get("down")),
+            "travel": _finite_or_none(frame.get("travel")),
         }
         with open(self.path, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
@@ -105,7 +116,7 @@ class TrackStream:
         pose = self._pose(rec, self._poses[-1] if self._poses else None)
         self.records.append(rec)
         self._poses.append(pose)
-        self._append_amc(len(self.records), pose)
+        self._append_amc(len(self.records), self._with_translation(pose, self._running_translation()))
         if self.npz_every > 0 and len(self.records) % self.npz_every == 0:
             self.write_npz()
 
@@ -119,20 +130,57 @@ class TrackStream:
             os.fsync(f.fileno())
 
     def _rewrite_amc(self) -> None:
-        poses = torch.stack(self._poses) if self._poses else torch.zeros(0, self.model.layout.n_channels, dtype=torch.float64)
+        poses = self.arrays()["poses"]
         tmp = self.amc.with_name(self.amc.name + ".tmp")
-        tmp.write_text(format_amc(poses, self.model.skeleton.asf), encoding="latin-1")
+        tmp.write_text(format_amc(torch.as_tensor(poses), self.model.skeleton.asf), encoding="latin-1")
         tmp.replace(self.amc)
+
+    # ---------------------------------------------------------------------------------- the path
+
+    def _measured(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        n = len(self.records)
+        nan3 = [math.nan] * 3
+        raw = torch.tensor([r.get("root") or nan3 for r in self.records], dtype=torch.float64).reshape(n, 3)
+        down = torch.tensor([math.nan if r.get("down") is None else r["down"] for r in self.records], dtype=torch.float64)
+        return raw, torch.isfinite(raw).all(-1), down
+
+    def _running_translation(self) -> torch.Tensor | None:
+        """The world root of the last frame as known now (None before any measurement)."""
+        raw, measured, down = self._measured()
+        h = camera_height(raw, down, measured)
+        idx = torch.nonzero(measured).flatten()
+        if h is None or idx.numel() == 0:
+            return None
+        return camera_to_world(raw[idx[-1]], h)
+
+    def root_path(self) -> dict[str, torch.Tensor | float | None]:
+        """The root's path of the finished frames: camera frame (filled), measured flags, world frame
+        (Y up, ground at 0) and the camera height."""
+        raw, measured, down = self._measured()
+        h = camera_height(raw, down, measured)
+        root = fill_path(raw, measured)
+        world = camera_to_world(root, h) if h is not None else torch.full_like(root, math.nan)
+        return {"root": root, "measured": measured, "world": world, "camera_height": h}
+
+    def _with_translation(self, poses: torch.Tensor, world: torch.Tensor | None) -> torch.Tensor:
+        if world is None or not bool(torch.isfinite(world).all()):
+            return poses
+        out = poses.clone()
+        out[..., list(self.model.layout.translation)] = (world / self.model.skeleton.metres_per_unit).to(out)
+        return out
 
     # -------------------------------------------------------------------------------- summaries
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Everything finished so far as arrays (poses, joints in the camera frame, base, heading, …)."""
+        """Everything finished so far as arrays (poses, joints in the camera frame, base, heading, the
+        root's path, …)."""
         from motionbase.track.tracker import root_relative_joints, unwrap_heading
 
         m = self.model
         n = len(self.records)
         poses = torch.stack(self._poses) if n else torch.zeros(0, m.layout.n_channels, dtype=torch.float64)
+        path = self.root_path()
+        poses = self._with_translation(poses, path["world"])
         _, cam = root_relative_joints(m, poses)
         heading = unwrap_heading(torch.tensor([r["heading"] for r in self.records], dtype=torch.float64)).numpy()
         return {
@@ -142,6 +190,10 @@ class TrackStream:
             "channel_names": np.array(m.skeleton.channel_names),
             "base": np.array([r["base"] for r in self.records], dtype=float).reshape(n, m.n_components),
             "heading": heading,
+            "root": path["root"].numpy(),
+            "root_measured": path["measured"].numpy(),
+            "root_world": path["world"].numpy(),
+            "travel": np.array([np.nan if r.get("travel") is None else r["travel"] for r in self.records], dtype=float),
             "cost": np.array([np.nan if r["cost"] is None else r["cost"] for r in self.records], dtype=float),
             "valid": np.array([r["valid"] for r in self.records], dtype=bool),
             "lost": np.array([r["lost"] for r in self.records], dtype=bool),
@@ -156,3 +208,15 @@ class TrackStream:
         target = self.out / "poses.npz"
         tmp.replace(target)
         return target
+
+    def finish(self) -> Path:
+        """Rewrite ``motion.amc`` with the whole path (and ``poses.npz``) once tracking ended."""
+        self._rewrite_amc()
+        return self.write_npz()
+
+
+def _finite_or_none(v) -> float | None:
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None

@@ -1,22 +1,38 @@
 """The tracker of the paper (Sec. 5): auto-initialisation, then an AR(2)-driven particle filter.
 
-For every frame the silhouette's contour points and shape contexts are the query; particles
-(heading + base coordinates) are predicted by the per-sequence AR(2) model (corrected online by
-RLS), weighted by ``log p(O | x) = −C / λ`` (λ set from the initialisation's costs) and resampled
-when their effective sample size drops. A blank frame (no usable silhouette) or a frame where even
-the best particle's cost is far above its running level marks the track lost; the filter keeps
-predicting without NaNs. When a silhouette is back after a gap, the predicted particles are
-weighed against it first and the initialisation runs again only if they lost the person (their best
-cost far above the running level). A single frame far above the level is an outlier (an occluder, a
-bad mask) and is predicted through; ``lost_patience`` such frames in a row re-initialise. Every
-``propose_every`` frames the initialisation also runs as a proposal and takes over when it fits
-clearly better (a sudden turn that raised the cost too little to be flagged).
+For every frame the silhouette is measured once (:func:`~motionbase.track.observation.observe`):
+its contour points and shape contexts are the query; particles (heading + base coordinates) are
+predicted by the per-sequence AR(2) model (corrected online by RLS), weighted by
+``log p(O | x) = −C / λ`` (λ set from the initialisation's costs) and resampled when their
+effective sample size drops. A blank frame (no usable silhouette) or a frame where even the best
+particle's cost is far above its running level marks the track lost; the filter keeps predicting
+without NaNs. When a silhouette is back after a gap, the predicted particles are weighed against it
+first and the initialisation runs again only if they lost the person (their best cost far above the
+running level). A single frame far above the level is an outlier (an occluder, a bad mask) and is
+predicted through; ``lost_patience`` such frames in a row re-initialise. Every ``propose_every``
+frames the initialisation also runs as a proposal and takes over when it fits clearly better (a
+sudden turn that raised the cost too little to be flagged).
 
-Beyond the paper, the depth-motion cue (:mod:`motionbase.track.motion_cue`) settles the one
-ambiguity no silhouette can: a heading ``h`` and its depth mirror ``π − h``. Once the silhouette has
-clearly grown or shrunk over ``cue_window`` frames, initialisations search only the headings facing
-towards (or away from) the camera, and a track on the wrong side is re-initialised on the right one
-(reason ``"motion"``).
+Beyond the paper, the tracker follows the person through the scene (:mod:`~motionbase.track.trajectory`):
+on every frame it places the root in the camera frame from the silhouette's box and the tracked
+body's own size, and over the last ``travel_window`` seconds of that path it reads the direction of
+travel. A walker faces where they go, so for a model whose training motion travels
+(:attr:`~motionbase.model.MotionModel.locomotion`) the direction of travel
+
+* restricts the headings the initialisation searches to a window around it,
+* adds the heading term ``κ (cos(h − h_travel − offset) − 1)`` to the particles' log-weights,
+* and re-initialises (reason ``"travel"``) a track whose heading has left that window (a track on
+  the depth mirror ``π − h``, which no silhouette tells apart, or facing backwards).
+
+It falls silent on its own when the path is too short, too slow or too uncertain (a person standing
+or walking on the spot, a camera that follows them, clipped or missing silhouettes). At a (re)start
+before a window of path exists it is read ahead from the next frames' silhouettes when the whole
+sequence is given. The dynamics run at the input's frame rate (``Tracker(fps=…)``, see
+:meth:`~motionbase.model.MotionModel.dynamics_at`).
+
+The per-frame work is :meth:`Tracker.step` on an explicit :class:`TrackerState`; :meth:`Tracker.track`
+is the loop over a sequence. With ``travel=False`` the tracker is the one without any of this
+(results equal, bit for bit, those of the loop it replaced with its depth-motion cue off).
 
 A silhouette whose outline runs along the image border (the person partly out of the frame) is
 *clipped*: its shape contexts describe a cut body, so by default it is treated like a blank frame
@@ -24,35 +40,51 @@ A silhouette whose outline runs along the image border (the person partly out of
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Callable, Optional
+from dataclasses import dataclass, field, replace
+from typing import Callable, Optional, Sequence, Union
 
 import torch
 
 from motionbase.body.pose import unwrap_angles
-from motionbase.errors import ConfigError
-from motionbase.render.camera import upright_rotation
+from motionbase.errors import ConfigError, ShapeError
+from motionbase.render.camera import ImageCamera, upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
-from motionbase.track.motion_cue import DepthCue, silhouette_height
-from motionbase.track.particle_filter import FilterSettings, ParticleFilter
-from motionbase.vision.contour import EmptySilhouetteError
+from motionbase.track.observation import CLIP_SIDES, Observation, observe
+from motionbase.track.particle_filter import FilterSettings, FilterState, ParticleFilter
+from motionbase.track.trajectory import (
+    BodyExtent,
+    TravelEstimate,
+    body_extent,
+    camera_height,
+    camera_to_world,
+    fill_path,
+    root_from_box,
+    travel_direction,
+    travel_log_prior,
+)
 
-__all__ = ["TrackerSettings", "TrackResult", "Tracker", "root_relative_joints", "unwrap_heading"]
+__all__ = ["TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Tracker", "root_relative_joints",
+           "unwrap_heading"]
 
 #: Smoothing of the running cost level (exponential moving average weight of a new frame).
 COST_LEVEL_RATE = 0.1
-#: A silhouette is clipped when at least this many of its contour points lie within
-#: ``TrackerSettings.border`` pixels of the image border.
-CLIPPED_MIN_POINTS = 2
-#: Image borders a silhouette can be clipped by.
-CLIP_SIDES = ("left", "right", "top", "bottom")
-#: Frames between two re-initialisations of a track the depth-motion cue finds on the wrong side
-#: (when one is refused, because its cost was too high, the next try waits this long).
-CUE_RETRY_FRAMES = 10
+#: Frames between two re-initialisations of a track whose heading left the direction of travel's
+#: window (when one is refused, because its cost was too high, the next try waits this long).
+TRAVEL_RETRY_FRAMES = 10
+#: The direction of travel needs path points on at least this fraction of the window's frames.
+TRAVEL_MIN_FRACTION = 0.5
+#: ... and never fewer than this many.
+TRAVEL_MIN_POINTS = 5
+#: Half-width of the heading window around the direction of travel, in its standard deviations
+#: (``sqrt(σ_travel² + spread²)``), ...
+TRAVEL_WINDOW_SIGMAS = 3.0
+#: ... but at least this (radians): the gait's own yaw sway and the lag of a 1 s window in a turn.
+TRAVEL_MIN_HALF_WIDTH = math.radians(20.0)
+#: ... and at most a quarter turn (wider says nothing a silhouette does not).
+TRAVEL_MAX_HALF_WIDTH = math.pi / 2
 
 
 def root_relative_joints(model, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -83,12 +115,20 @@ def unwrap_heading(heading: torch.Tensor) -> torch.Tensor:
     return unwrap_angles(heading, 0) if heading.numel() else heading
 
 
+def _number(v: object, name: str, lo: float, hi: float = math.inf, lo_open: bool = True) -> None:
+    ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    ok = ok and (v > lo if lo_open else v >= lo) and v <= hi
+    if not ok:
+        raise ConfigError(f"TrackerSettings.{name} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
+
+
 @dataclass(frozen=True)
 class TrackerSettings:
     """Settings of :class:`Tracker`.
 
     Attributes:
-        filter: particle-filter settings (particles, resampling, noise, RLS).
+        filter: particle-filter settings (particles, resampling, noise, RLS); ``heading_noise`` is
+            per frame at the model's frame rate (rescaled for inputs at another rate).
         init: automatic-initialisation settings (paper Sec. 5.1).
         likelihood: rendering and matching settings.
         lost_factor: a frame is lost when the best particle's cost exceeds this × the running level.
@@ -109,25 +149,15 @@ class TrackerSettings:
             the estimate's (a sudden turn, or a track that settled on a wrong heading, whose cost
             rose too slowly to be flagged lost).
         propose_ratio: how much better (cost ratio) a proposal must be to replace the track.
-        motion_cue: use the depth-motion cue (:mod:`motionbase.track.motion_cue`): once the
-            silhouette's image height has grown (shrunk) clearly over ``cue_window`` frames, the
-            person faces the camera (faces away), so initialisations search only that hemisphere
-            of headings, and a track whose heading lies on the other side (its depth mirror
-            ``π − h``, which no silhouette tells apart) is re-initialised in the right one.
-        cue_window: silhouette heights the trend is fitted to.
-        cue_threshold: change of log image height across the window that calls a trend.
-        cue_min_cos: a track is on the wrong side when ``cos h`` has the wrong sign and
-            ``|cos h|`` exceeds this (near a side view ``π − h ≈ h`` and nothing is wrong).
-        cue_accept: the re-initialisation in the right hemisphere replaces the track when its cost
-            is at most this × the estimate's (its silhouette is the same, so only a failed
-            initialisation costs more).
-        cue_lookahead: when the track (re-)starts before the cue has a trend of its own (the first
-            frames), read the trend from the next frames' silhouettes (``track`` is given the whole
-            sequence), so that the start is already on the right side.
-
-    The cue's heights are those of the blob the tracker matches (largest enclosed area, at least
-    ``min_area`` pixels²); heights older than ``2 · cue_window`` frames are dropped; a track on the
-    wrong side is re-initialised at most once every :data:`CUE_RETRY_FRAMES` frames.
+        travel: use the direction of travel (module docstring) when the model's activity travels.
+        travel_window: seconds of path the direction of travel is read from.
+        travel_min_speed: ground speed (m/s) below which the direction is not used.
+        travel_max_sigma: standard error (radians) of the direction above which it is not used.
+        travel_accept: the re-initialisation in the direction of travel's window replaces a track
+            that left it when its cost is at most this × the estimate's (the depth mirror's
+            silhouette is the same, so only a failed initialisation costs more).
+        travel_lookahead: at a (re)start before a window of path exists, read the direction of
+            travel from the next frames' silhouettes (``track`` is given the whole sequence).
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -142,12 +172,12 @@ class TrackerSettings:
     max_gap: int = 15
     propose_every: int = 10
     propose_ratio: float = 0.75
-    motion_cue: bool = True
-    cue_window: int = 20
-    cue_threshold: float = 0.08
-    cue_min_cos: float = 0.35
-    cue_accept: float = 1.5
-    cue_lookahead: bool = True
+    travel: bool = True
+    travel_window: float = 1.0
+    travel_min_speed: float = 0.4
+    travel_max_sigma: float = math.radians(15.0)
+    travel_accept: float = 1.5
+    travel_lookahead: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lost_factor", "min_area", "border"):
@@ -168,16 +198,104 @@ class TrackerSettings:
         sides = self.clip_sides
         if isinstance(sides, str) or not isinstance(sides, (tuple, list)) or not set(sides) <= set(CLIP_SIDES):
             raise ConfigError(f"TrackerSettings.clip_sides must be a tuple of {CLIP_SIDES}, got {sides!r}")
-        for name in ("skip_clipped", "motion_cue", "cue_lookahead"):
+        for name in ("skip_clipped", "travel", "travel_lookahead"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"TrackerSettings.{name} must be a bool, got {getattr(self, name)!r}")
-        w = self.cue_window
-        if isinstance(w, bool) or not isinstance(w, int) or w < 2:
-            raise ConfigError(f"TrackerSettings.cue_window must be an int >= 2, got {w!r}")
-        for name, lo, hi in (("cue_threshold", 0.0, math.inf), ("cue_min_cos", 0.0, 1.0), ("cue_accept", 0.0, math.inf)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo < v <= hi:
-                raise ConfigError(f"TrackerSettings.{name} must be a number in ({lo}, {hi}], got {v!r}")
+        _number(self.travel_window, "travel_window", 0.0, 60.0)
+        _number(self.travel_min_speed, "travel_min_speed", 0.0, 100.0, lo_open=False)
+        _number(self.travel_max_sigma, "travel_max_sigma", 0.0, math.pi)
+        _number(self.travel_accept, "travel_accept", 0.0)
+
+
+@dataclass(frozen=True)
+class TrackerState:
+    """Everything the tracker carries from one frame to the next (:meth:`Tracker.step`).
+
+    Attributes:
+        frame: index of the next frame.
+        filter: the particle filter's state (one sequence), ``None`` before the first initialisation.
+        temperature: λ of the likelihood (of the last initialisation).
+        level: running level of the best particle's cost.
+        need_init: no track yet, or the last frames lost it on their cost.
+        gap: blank (or clipped) frames in a row.
+        n_lost: frames in a row lost on their cost.
+        x, heading: the last estimate.
+        extent: the last estimate's body extent (places the root), ``None`` before the first.
+        path: ``(frame, (X, Y, Z))`` root positions of the last ``travel_window`` seconds (camera
+            frame, metres) that the direction of travel is read from.
+        start_travel: the direction of travel read ahead at the last (re)start, and the frame up to
+            which it stands in for the path's own.
+        last_travel_try: frame of the last re-initialisation tried because the track left the
+            direction of travel.
+        inits: every initialisation so far: ``{"frame", "reason", "bin", "cost", "temperature",
+            "evaluations"}``.
+
+    Shapes:
+        x: (p,); heading: ().
+    """
+
+    frame: int
+    filter: Optional[FilterState]
+    temperature: Optional[float]
+    level: Optional[float]
+    need_init: bool
+    gap: int
+    n_lost: int
+    x: torch.Tensor
+    heading: torch.Tensor
+    extent: Optional[BodyExtent] = None
+    path: tuple = ()
+    start_travel: Optional[tuple] = None
+    last_travel_try: float = -math.inf
+    inits: tuple = ()
+
+
+@dataclass(frozen=True)
+class TrackedFrame:
+    """What :meth:`Tracker.step` found on one frame.
+
+    Attributes:
+        frame: its index.
+        base: base coordinates of the estimate; heading: its heading (radians, in [−π, π]).
+        cost: matching cost of the estimate (NaN on blank frames); best_cost: the lowest particle cost.
+        ess: effective sample size after weighting.
+        valid: the frame had a usable silhouette; lost: flagged lost; reinit: initialised here;
+            clipped: the silhouette touched a clipping border.
+        root: the root's position in the camera frame, metres (NaN where not measured: no usable
+            silhouette, or one cut by the image border).
+        down: how far the estimate's body reaches below its root, metres (to the ground).
+        travel: the direction of travel used on this frame (``None``: silent).
+
+    Shapes:
+        base: (p,); heading: (); root: (3,).
+    """
+
+    frame: int
+    base: torch.Tensor
+    heading: torch.Tensor
+    cost: float
+    best_cost: float
+    ess: float
+    valid: bool
+    lost: bool
+    reinit: bool
+    clipped: bool
+    root: torch.Tensor
+    down: float
+    travel: Optional[TravelEstimate] = None
+
+    @property
+    def root_measured(self) -> bool:
+        return bool(torch.isfinite(self.root).all())
+
+    def record(self) -> dict:
+        """The frame as the plain values :class:`~motionbase.track.stream.TrackStream` writes."""
+        tr = self.travel
+        return {"base": self.base, "heading": self.heading, "cost": self.cost, "valid": self.valid,
+                "lost": self.lost, "reinit": self.reinit, "clipped": self.clipped,
+                "root": [float(v) for v in self.root.tolist()] if self.root_measured else None,
+                "down": self.down if math.isfinite(self.down) else None,
+                "travel": float(tr.heading) if tr is not None else None}
 
 
 @dataclass(frozen=True)
@@ -187,9 +305,16 @@ class TrackResult:
     Attributes:
         base: (T, p) base coordinates (weighted mean of the particles).
         heading: (T,) body yaw relative to the camera, radians (unwrapped over time).
-        poses: (T, C) AMC channels in degrees with the heading in the root rotation (root at 0).
+        poses: (T, C) AMC channels in degrees with the heading in the root rotation and the root's
+            translation in the world frame of the exported motion (Y up, ground at 0, ASF units;
+            0 when the path was never measured).
         joints: (T, J, 3) root-relative joints in metres in the camera frame (OpenCV axes).
         joints_world: (T, J, 3) root-relative joints in the world frame (Y up).
+        root: (T, 3) the root in the camera frame, metres; frames where it was not measured are
+            filled by interpolation (all NaN when none was measured).
+        root_measured: (T,) the root was measured on this frame.
+        root_world: (T, 3) the root in the world frame (Y up, ground at 0), metres.
+        travel: (T,) the direction of travel used on each frame, radians (NaN: silent).
         cost: (T,) matching cost of the estimate (NaN on blank frames).
         best_cost: (T,) the lowest particle cost of the frame (NaN on blank frames).
         ess: (T,) effective sample size after weighting.
@@ -199,6 +324,9 @@ class TrackResult:
         reinit: (T,) the initialisation ran at this frame.
         temperature: λ of the likelihood (of the last initialisation).
         seconds: wall-clock time of the tracking loop.
+        camera: the input's camera.
+        camera_height: the camera's height above the ground, metres (None when never measured).
+        dynamics_fps: the frame rate the dynamics ran at.
     """
 
     base: torch.Tensor
@@ -216,6 +344,13 @@ class TrackResult:
     temperature: float
     seconds: float
     inits: list = field(default_factory=list, repr=False)
+    root: Optional[torch.Tensor] = None
+    root_measured: Optional[torch.Tensor] = None
+    root_world: Optional[torch.Tensor] = None
+    travel: Optional[torch.Tensor] = None
+    camera: Optional[ImageCamera] = None
+    camera_height: Optional[float] = None
+    dynamics_fps: Optional[float] = None
 
     @property
     def n_frames(self) -> int:
@@ -227,89 +362,283 @@ class TrackResult:
         return self.n_frames / self.seconds if self.seconds > 0 else float("inf")
 
 
+Lookahead = Union[Sequence[Observation], Callable[[], Sequence[Observation]]]
+
+
 class Tracker:
     """Track a silhouette sequence with a trained :class:`~motionbase.model.MotionModel`.
 
     Args:
         model: the trained model (on the device and dtype to track with).
         settings: tracker settings.
+        fps: the input's frame rate (default the model's): the dynamics run at it
+            (:meth:`~motionbase.model.MotionModel.dynamics_at`) and the direction of travel's
+            window is counted in its frames.
+
+    Raises:
+        ConfigError: ``fps`` not a positive finite number, or another rate than the model's for a
+            model that cannot retime its dynamics.
     """
 
-    def __init__(self, model, settings: TrackerSettings = TrackerSettings()):
+    def __init__(self, model, settings: TrackerSettings = TrackerSettings(), fps: float | None = None):
         self.model = model
         self.settings = settings
+        self.fps = float(model.fps if fps is None else fps)
+        dynamics = model.dynamics_at(self.fps)
+        fs = settings.filter
+        if dynamics is not model.dynamics:
+            # a random walk's per-frame step scales with the square root of the frame interval
+            fs = replace(fs, heading_noise=fs.heading_noise * math.sqrt(model.fps / self.fps))
         self.likelihood = ShapeContextLikelihood(model, settings.likelihood)
-        self.filter = ParticleFilter(model.dynamics, settings.filter)
+        self.filter = ParticleFilter(dynamics, fs)
+        loc = getattr(model, "locomotion", None)
+        #: whether the direction of travel is used: the setting, for a model whose activity travels
+        self.uses_travel = bool(settings.travel and loc is not None and loc.travels)
+        self.travel_frames = max(2, int(round(settings.travel_window * self.fps)))
+        g = model.geometry
+        self._segments = (g.start, g.end, g.radius)
+        self._nominal = self._nominal_extent()
+
+    @property
+    def dynamics_fps(self) -> float:
+        """The frame rate the dynamics run at."""
+        return self.fps
 
     # ----------------------------------------------------------------------------------- pieces
 
+    def observe(self, mask) -> Observation:
+        """The frame's :class:`~motionbase.track.observation.Observation` under these settings."""
+        s = self.settings
+        return observe(mask, self.likelihood, s.min_area, s.border, s.clip_sides)
+
     def query(self, mask) -> Optional[Query]:
         """The frame's query, or ``None`` when it has no usable silhouette."""
-        try:
-            return self.likelihood.encode_mask(mask, min_area=self.settings.min_area)
-        except EmptySilhouetteError:
-            return None
+        return self.observe(mask).query
 
-    def is_clipped(self, query: Query, image_size: tuple[int, int]) -> bool:
-        """Whether the silhouette's outline runs along the image border (person partly out of view).
-
-        Shapes:
-            query.points: (r, 2) pixel (x, y); image_size: (H, W).
-        """
-        H, W = image_size
-        x, y = query.points[:, 0], query.points[:, 1]
-        b = self.settings.border
-        tests = {"left": x <= b, "right": x >= W - 1 - b, "top": y <= b, "bottom": y >= H - 1 - b}
-        return any(int(tests[side].sum()) >= CLIPPED_MIN_POINTS for side in self.settings.clip_sides)
-
-    def initialise(self, query: Query, generator: torch.Generator, hemisphere: int | None = None) -> InitResult:
+    def initialise(self, query: Query, generator: torch.Generator, hemisphere: int | None = None,
+                   window: tuple[float, float] | None = None) -> InitResult:
         """Paper Sec. 5.1 on one frame.
 
-        ``hemisphere``: search only the headings facing (``+1``) or turned from (``−1``) the camera.
+        ``hemisphere``: search only the headings facing (``+1``) or turned from (``−1``) the camera;
+        ``window``: only those within ``(centre, half_width)`` radians.
 
         Shapes:
             query: one frame's query → InitResult with x (p,), heading ().
 
         Raises:
-            ConfigError: ``hemisphere`` not None, +1 or −1.
+            ConfigError: a bad ``hemisphere`` or ``window``, or both.
         """
-        return auto_initialise(
-            self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator, self.settings.init, hemisphere
-        )
+        return auto_initialise(self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator,
+                               self.settings.init, hemisphere, window)
 
-    def silhouette_heights(self, masks) -> Callable[[int], Optional[int]]:
-        """Frame index → the depth-motion cue's silhouette height of that frame, each frame measured once.
+    def extent(self, x: torch.Tensor, heading: torch.Tensor) -> BodyExtent:
+        """Body extents of estimates in the tracking camera's axes.
 
         Shapes:
-            masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks) → a function of
-            ``t`` giving an int (pixels) or None (see :func:`~motionbase.track.motion_cue.silhouette_height`).
+            x: (N, p), heading: (N,) → BodyExtent of (N,).
         """
-        return functools.cache(lambda t: silhouette_height(masks[t], self.settings.min_area))
+        return self._extent_of_joints(self.model.joints(x, heading))
 
-    def lookahead_hemisphere(self, masks, start: int, heights: Callable[[int], Optional[int]] | None = None
-                             ) -> int | None:
-        """The depth-motion cue read from the first ``cue_window`` measurable silhouettes from frame ``start`` on.
+    def _extent_of_joints(self, joints: torch.Tensor) -> BodyExtent:
+        R = self.likelihood.camera.R.to(joints)
+        start, end, radius = self._segments
+        return body_extent(joints @ R.transpose(-1, -2), start, end, radius.to(joints))
 
-        Returns ``+1`` (the person faces the camera), ``−1`` (faces away) or ``None`` (no clear
-        trend, or too few measurable frames left). ``heights``: the sequence's
-        :meth:`silhouette_heights`, to share its measurements (default: measured here).
+    def _nominal_extent(self) -> BodyExtent:
+        """The key frames' mean vertical extent, the root placed at the box's centre: the body's size
+        before any pose is known (the direction of travel does not depend on it)."""
+        with torch.no_grad():
+            e = self.extent(self.model.key_frames, torch.zeros(self.model.key_frames.shape[0],
+                                                                dtype=self.model.dtype, device=self.model.device))
+        z = torch.zeros((), dtype=torch.float64)
+        return BodyExtent(e.up.mean().double(), e.down.mean().double(), z, z)
+
+    def root(self, obs: Observation, extent: BodyExtent, camera: ImageCamera) -> torch.Tensor:
+        """The root's position in the camera frame on one frame (NaN when the silhouette cannot place it).
 
         Shapes:
-            masks: (T, H, W) masks (tensor, numpy or a sequence of (H, W) masks) → int or None.
+            → (3,) metres.
+        """
+        if not obs.present or obs.touches_border or (obs.clipped and self.settings.skip_clipped):
+            return torch.full((3,), float("nan"), dtype=torch.float64)
+        box = torch.tensor(obs.bbox, dtype=torch.float64)
+        e = BodyExtent(*(v.detach().to("cpu", torch.float64).reshape(()) for v in (extent.up, extent.down,
+                                                                                    extent.left, extent.right)))
+        return root_from_box(box, e, camera)
+
+    def travel_of(self, path: Sequence[tuple[int, Sequence[float]]], frame: int) -> Optional[TravelEstimate]:
+        """The direction of travel from path points of the ``travel_window`` before ``frame`` (``None``: silent).
+
+        ``path``: ``(frame, (X, Y, Z))`` root positions in the camera frame.
+        """
+        if not self.uses_travel:
+            return None
+        pts = [(k, p) for k, p in path if frame - self.travel_frames <= k < frame]
+        need = max(TRAVEL_MIN_POINTS, math.ceil(TRAVEL_MIN_FRACTION * self.travel_frames))
+        if len(pts) < need:
+            return None
+        s = self.settings
+        t = torch.tensor([k / self.fps for k, _ in pts], dtype=torch.float64)
+        xyz = torch.tensor([list(p) for _, p in pts], dtype=torch.float64)
+        est = travel_direction(t, xyz, TRAVEL_MIN_POINTS, s.travel_min_speed, s.travel_max_sigma)
+        return est if bool(est.active) else None
+
+    def lookahead_travel(self, observations: Sequence[Observation], start: int, camera: ImageCamera
+                         ) -> Optional[TravelEstimate]:
+        """The direction of travel read from the silhouettes of frames ``start, start + 1, …`` with the
+        body's nominal size (no pose is known yet); ``None`` when silent."""
+        if not self.uses_travel:
+            return None
+        path = []
+        for k, obs in enumerate(observations[: self.travel_frames]):
+            r = self.root(obs, self._nominal, camera)
+            if bool(torch.isfinite(r).all()):
+                path.append((start + k, tuple(r.tolist())))
+        return self.travel_of(path, start + self.travel_frames)
+
+    def travel_window_of(self, travel: Optional[TravelEstimate]) -> Optional[tuple[float, float]]:
+        """``(centre, half_width)`` of the headings the direction of travel allows (``None``: all)."""
+        if travel is None:
+            return None
+        loc = self.model.locomotion
+        sd = math.sqrt(float(travel.sigma) ** 2 + loc.spread ** 2)
+        half = min(TRAVEL_MAX_HALF_WIDTH, max(TRAVEL_MIN_HALF_WIDTH, TRAVEL_WINDOW_SIGMAS * sd))
+        return float(travel.heading) + loc.offset, half
+
+    # ------------------------------------------------------------------------------------ step
+
+    def initial_state(self) -> TrackerState:
+        """The state before the first frame."""
+        m = self.model
+        return TrackerState(frame=0, filter=None, temperature=None, level=None, need_init=True, gap=0, n_lost=0,
+                            x=torch.zeros(m.n_components, dtype=m.dtype, device=m.device),
+                            heading=torch.zeros((), dtype=m.dtype, device=m.device))
+
+    def _estimate(self, x: torch.Tensor, h: torch.Tensor, query: Query) -> tuple[float, BodyExtent]:
+        """The estimate's cost against the query and its body extent, from one forward kinematics."""
+        with torch.no_grad():
+            joints = self.model.joints(x.unsqueeze(0), h.reshape(1))
+            cost = float(self.likelihood.cost_of_joints(joints, query)[0])
+            return cost, self._extent_of_joints(joints)[0]
+
+    def step(self, state: TrackerState, obs: Observation, generator: torch.Generator,
+             camera: Optional[ImageCamera] = None, lookahead: Lookahead = ()) -> tuple[TrackerState, TrackedFrame]:
+        """Track one frame: the state after it and what was found on it.
+
+        Args:
+            state: the state before this frame (:meth:`initial_state` for the first).
+            obs: this frame's observation (:meth:`observe`).
+            generator: the only source of randomness.
+            camera: the input's camera (default :meth:`ImageCamera.for_input` of the frame's size).
+            lookahead: the next frames' observations (or a function returning them, called only
+                when needed): the direction of travel is read from them at a (re)start.
 
         Raises:
-            ConfigError: ``start`` not in ``[0, T]``.
+            ShapeError: an observation of another image size than the camera's.
         """
-        if isinstance(start, bool) or not isinstance(start, int) or not 0 <= start <= len(masks):
-            raise ConfigError(f"start must be a frame index in [0, {len(masks)}], got {start!r}")
-        heights = heights or self.silhouette_heights(masks)
-        cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold)
-        last = min(len(masks), start + cue.max_span)
-        k = start
-        while k < last and cue.n_heights < cue.window:  # the first cue_window measurable frames
-            cue.push(k, heights(k))
-            k += 1
-        return cue.hemisphere(max(k - 1, start))
+        s = self.settings
+        model, lk, pf = self.model, self.likelihood, self.filter
+        dtype, device = model.dtype, model.device
+        camera = camera or ImageCamera.for_input(obs.image_size)
+        if tuple(camera.image_size) != tuple(obs.image_size):
+            raise ShapeError(f"the observation is {obs.image_size} pixels but the camera's images are {camera.image_size}")
+        t = state.frame
+        st = {f: getattr(state, f) for f in ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x",
+                                             "heading", "extent", "path", "start_travel", "last_travel_try")}
+        inits = list(state.inits)
+        q = obs.query
+        usable = obs.present and not (obs.clipped and s.skip_clipped)
+        out = {"cost": float("nan"), "best": float("nan"), "ess": float("nan"), "reinit": False}
+
+        travel = self.travel_of(st["path"], t)
+        if travel is None and st["start_travel"] is not None and t < st["start_travel"][1]:
+            travel = st["start_travel"][0]
+
+        def adopt(init: InitResult, reason: str) -> None:
+            """Start the filter (again) from an initialisation."""
+            inits.append({"frame": t, "reason": reason, "bin": init.bin, "cost": float(init.cost),
+                          "temperature": init.temperature, "evaluations": init.n_evaluations})
+            x0, h0 = init.x.to(device, dtype), init.heading.to(device, dtype)
+            st.update(temperature=init.temperature, filter=pf.init(x0.unsqueeze(0), h0.reshape(1), generator=generator),
+                      level=float(init.cost), need_init=False, n_lost=0, x=x0, heading=h0)
+            out.update(cost=float(init.cost), best=float(init.shortlist_cost.min()), reinit=True,
+                       ess=float(pf.settings.n_particles))
+
+        def blank_loglik(x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+            return torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device)
+
+        if not usable:
+            # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
+            lost = True
+            if st["filter"] is not None:
+                step = pf.step(st["filter"], blank_loglik, generator)
+                st.update(filter=step.state, x=step.mean[0], heading=step.heading_mean[0])
+                out["ess"] = float(step.ess[0])
+            st["gap"] += 1
+        else:
+            if st["need_init"] or st["gap"] > s.max_gap:
+                if travel is None and s.travel_lookahead and self.uses_travel:
+                    ahead = lookahead() if callable(lookahead) else lookahead
+                    travel = self.lookahead_travel([obs, *ahead], t, camera)
+                    st["start_travel"] = (travel, t + self.travel_frames) if travel is not None else None
+                adopt(self.initialise(q, generator, None, self.travel_window_of(travel)), "lost" if inits else "start")
+                lost = False
+            else:
+                pred = pf.predict(st["filter"], generator)
+                c = lk.cost(pred.x_prev[0], pred.heading[0], q)
+                out["best"] = float(c.min())
+                lost = bool(out["best"] > s.lost_factor * st["level"])
+                if lost:
+                    # an outlier frame (occlusion, a bad mask, or the track lost): predict
+                    # through it instead of weighing; re-initialise after lost_patience in a row
+                    st["n_lost"] += 1
+                    st["need_init"] = st["n_lost"] >= s.lost_patience
+                    step = pf.update(pred, blank_loglik(pred.x_prev, pred.heading), generator)
+                else:
+                    ll = lk.log_likelihood(c, st["temperature"]).unsqueeze(0)
+                    if travel is not None:
+                        # log w += κ (cos(h − h_travel − offset) − 1)
+                        ll = ll + travel_log_prior(pred.heading, float(travel.heading), float(travel.sigma),
+                                                   model.locomotion).to(ll)
+                    step = pf.update(pred, ll, generator)
+                st.update(filter=step.state, x=step.mean[0], heading=step.heading_mean[0])
+                out["cost"], st["extent"] = self._estimate(st["x"], st["heading"], q)
+                out["ess"] = float(step.ess[0])
+                if not lost:
+                    st["n_lost"] = 0
+                    st["level"] = (1 - COST_LEVEL_RATE) * st["level"] + COST_LEVEL_RATE * out["best"]
+                    every = s.propose_every
+                    window = self.travel_window_of(travel)
+                    off = window is not None and abs(math.remainder(float(st["heading"]) - window[0], 2 * math.pi)) > window[1]
+                    if off and t - st["last_travel_try"] >= TRAVEL_RETRY_FRAMES:
+                        # the track faces another way than the person goes: its depth mirror, or backwards
+                        st["last_travel_try"] = t
+                        proposal = self.initialise(q, generator, None, window)
+                        if float(proposal.cost) <= s.travel_accept * out["cost"]:
+                            adopt(proposal, "travel")
+                    elif every and (t - inits[-1]["frame"]) % every == 0:
+                        proposal = self.initialise(q, generator, None, window)
+                        if float(proposal.cost) < s.propose_ratio * out["cost"]:
+                            adopt(proposal, "proposal")
+            if out["reinit"]:
+                _, st["extent"] = self._estimate(st["x"], st["heading"], q)
+            st["gap"] = 0
+
+        nan3 = torch.full((3,), float("nan"), dtype=torch.float64)
+        root = self.root(obs, st["extent"], camera) if (usable and st["extent"] is not None) else nan3
+        path = st["path"]
+        if bool(torch.isfinite(root).all()):
+            path = path + ((t, tuple(root.tolist())),)
+        path = tuple((k, p) for k, p in path if k > t - self.travel_frames)
+        down = float(st["extent"].down) if st["extent"] is not None else float("nan")
+        new = TrackerState(frame=t + 1, filter=st["filter"], temperature=st["temperature"], level=st["level"],
+                           need_init=st["need_init"], gap=st["gap"], n_lost=st["n_lost"], x=st["x"],
+                           heading=st["heading"], extent=st["extent"], path=path, start_travel=st["start_travel"],
+                           last_travel_try=st["last_travel_try"], inits=tuple(inits))
+        frame = TrackedFrame(frame=t, base=st["x"].detach().clone(), heading=st["heading"].detach().clone(),
+                             cost=out["cost"], best_cost=out["best"], ess=out["ess"], valid=usable, lost=lost,
+                             reinit=out["reinit"], clipped=obs.clipped, root=root, down=down, travel=travel)
+        return new, frame
 
     # ------------------------------------------------------------------------------------ track
 
@@ -319,6 +648,7 @@ class Tracker:
         generator: torch.Generator | None = None,
         progress: bool = False,
         on_frame: Callable[[int, dict], None] | None = None,
+        camera: ImageCamera | None = None,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -326,148 +656,81 @@ class Tracker:
             masks: (T, H, W) masks (tensor or numpy; non-zero = person) or a sequence of (H, W) masks.
             generator: the only source of randomness (default: seeded with 0).
             progress: show a progress bar.
-            on_frame: called after every frame with its index and a dict of that frame's outputs
-                (used to stream results to disk).
+            on_frame: called after every frame with its index and :meth:`TrackedFrame.record` (used
+                to stream results to disk).
+            camera: the camera that filmed the masks (default :meth:`ImageCamera.for_input` of
+                their size: the default field of view).
         """
         from tqdm.auto import tqdm
 
         g = generator if generator is not None else torch.Generator().manual_seed(0)
-        model, lk, pf = self.model, self.likelihood, self.filter
-        dtype, device = model.dtype, model.device
         T = len(masks)
-        p = model.n_components
-        out = {k: [] for k in ("base", "heading", "cost", "best_cost", "ess", "valid", "lost", "reinit", "clipped")}
-        state = None
-        lam = None
-        level = None
-        need_init = True  # no track yet, or the last frame lost it on its cost
-        gap = 0  # blank or clipped frames in a row
-        n_lost = 0  # frames in a row lost on their cost
-        inits = []
-        last_x = torch.zeros(p, dtype=dtype, device=device)
-        last_h = torch.zeros((), dtype=dtype, device=device)
-        cue = DepthCue(self.settings.cue_window, self.settings.cue_threshold) if self.settings.motion_cue else None
-        heights = self.silhouette_heights(masks)  # shared by the cue and its lookahead
-        hemisphere = None  # what the depth-motion cue says as of this frame
-        last_cue_try = -math.inf
-        blank_loglik = lambda x, h: torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device)  # noqa: E731
+        cache: dict[int, Observation] = {}
 
-        def adopt(init: InitResult, t: int, reason: str) -> None:
-            """Start the filter (again) from an initialisation."""
-            nonlocal state, lam, level, need_init, reinit, n_lost, last_x, last_h, cost, best, ess
-            inits.append({"frame": t, "reason": reason, "bin": init.bin, "cost": float(init.cost),
-                          "temperature": init.temperature, "evaluations": init.n_evaluations})
-            lam = init.temperature
-            x0, h0 = init.x.to(device, dtype), init.heading.to(device, dtype)
-            state = pf.init(x0.unsqueeze(0), h0.reshape(1), generator=g)
-            level = float(init.cost)
-            need_init, reinit, n_lost = False, True, 0
-            last_x, last_h = x0, h0
-            cost, best = float(init.cost), float(init.shortlist_cost.min())
-            ess = float(pf.settings.n_particles)
+        def obs_at(k: int) -> Observation:
+            if k not in cache:
+                cache[k] = self.observe(masks[k])
+            return cache[k]
 
-        cost = best = ess = float("nan")
-        reinit = False
+        state = self.initial_state()
+        frames: list[TrackedFrame] = []
         t0 = time.perf_counter()
         for t in tqdm(range(T), desc="track", unit="frame", disable=not progress, leave=False):
-            mask = masks[t]
-            q = self.query(mask)
-            clipped = q is not None and self.is_clipped(q, tuple(mask.shape[-2:]))
-            usable = q is not None and not (clipped and self.settings.skip_clipped)
-            reinit = False
-            if cue is not None:
-                cue.push(t, heights(t))
-                hemisphere = cue.hemisphere(t)
-            if not usable:
-                # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
-                lost, cost, best = True, float("nan"), float("nan")
-                if state is not None:
-                    step = pf.step(state, blank_loglik, g)
-                    state = step.state
-                    last_x, last_h = step.mean[0], step.heading_mean[0]
-                    ess = float(step.ess[0])
-                else:
-                    ess = float("nan")
-                gap += 1
-            else:
-                if need_init or gap > self.settings.max_gap:
-                    if cue is not None and hemisphere is None and self.settings.cue_lookahead:
-                        hemisphere = self.lookahead_hemisphere(masks, t, heights)
-                    init = self.initialise(q, g, hemisphere)
-                    adopt(init, t, "lost" if inits else "start")
-                    lost = False
-                else:
-                    pred = pf.predict(state, g)
-                    c = lk.cost(pred.x_prev[0], pred.heading[0], q)
-                    best = float(c.min())
-                    lost = bool(best > self.settings.lost_factor * level)
-                    if lost:
-                        # an outlier frame (occlusion, a bad mask, or the track lost): predict
-                        # through it instead of weighing; re-initialise after lost_patience in a row
-                        n_lost += 1
-                        need_init = n_lost >= self.settings.lost_patience
-                        step = pf.update(pred, blank_loglik(pred.x_prev, pred.heading), g)
-                    else:
-                        step = pf.update(pred, lk.log_likelihood(c, lam).unsqueeze(0), g)
-                    state = step.state
-                    last_x, last_h = step.mean[0], step.heading_mean[0]
-                    cost = float(lk.cost(last_x.unsqueeze(0), last_h.reshape(1), q)[0])
-                    ess = float(step.ess[0])
-                    if not lost:
-                        n_lost = 0
-                        level = (1 - COST_LEVEL_RATE) * level + COST_LEVEL_RATE * best
-                        every = self.settings.propose_every
-                        wrong_side = hemisphere is not None and (
-                            hemisphere * math.cos(float(last_h)) < -self.settings.cue_min_cos)
-                        if wrong_side and t - last_cue_try >= CUE_RETRY_FRAMES:
-                            # the track faces the other way than the person walks: its depth mirror
-                            last_cue_try = t
-                            proposal = self.initialise(q, g, hemisphere)
-                            if float(proposal.cost) <= self.settings.cue_accept * cost:
-                                adopt(proposal, t, "motion")
-                        elif every and (t - inits[-1]["frame"]) % every == 0:
-                            proposal = self.initialise(q, g, hemisphere)
-                            if float(proposal.cost) < self.settings.propose_ratio * cost:
-                                adopt(proposal, t, "proposal")
-                gap = 0
-            out["base"].append(last_x.detach().clone())
-            out["heading"].append(last_h.detach().clone())
-            out["cost"].append(cost)
-            out["best_cost"].append(best)
-            out["ess"].append(ess)
-            out["valid"].append(usable)
-            out["lost"].append(lost)
-            out["reinit"].append(reinit)
-            out["clipped"].append(clipped)
+            obs = obs_at(t)
+            if camera is None:
+                camera = ImageCamera.for_input(obs.image_size)
+            ahead = lambda t=t: [obs_at(k) for k in range(t + 1, min(T, t + self.travel_frames))]  # noqa: E731
+            state, fr = self.step(state, obs, g, camera, ahead)
+            for k in [k for k in cache if k <= t]:
+                del cache[k]
+            frames.append(fr)
             if on_frame is not None:
-                on_frame(t, {"base": last_x, "heading": last_h, "cost": cost, "valid": usable, "lost": lost,
-                             "reinit": reinit, "clipped": clipped})
+                on_frame(t, fr.record())
         seconds = time.perf_counter() - t0
-        return self._result(out, lam, seconds, inits)
+        return self.result(frames, state, seconds, camera)
 
-    def _result(self, out: dict, lam, seconds: float, inits: list) -> TrackResult:
+    def result(self, frames: Sequence[TrackedFrame], state: TrackerState, seconds: float,
+               camera: ImageCamera | None) -> TrackResult:
+        """The :class:`TrackResult` of tracked frames (the path filled, placed in the world frame)."""
         model = self.model
         dtype = model.dtype
-        base = torch.stack(out["base"]) if out["base"] else torch.zeros(0, model.n_components, dtype=dtype)
-        heading = torch.stack(out["heading"]) if out["heading"] else torch.zeros(0, dtype=dtype)
+        p = model.n_components
+        base = torch.stack([f.base for f in frames]) if frames else torch.zeros(0, p, dtype=dtype)
+        heading = torch.stack([f.heading for f in frames]) if frames else torch.zeros(0, dtype=dtype)
         heading = unwrap_heading(heading)
+        raw = torch.stack([f.root for f in frames]) if frames else torch.zeros(0, 3, dtype=torch.float64)
+        measured = torch.isfinite(raw).all(-1)
+        down = torch.tensor([f.down for f in frames], dtype=torch.float64)
+        cam_h = camera_height(raw, down, measured)
+        root = fill_path(raw, measured)
+        world = camera_to_world(root, cam_h) if cam_h is not None else torch.full_like(root, float("nan"))
         with torch.no_grad():
-            poses = _continuous_poses(model, base, heading)
+            poses = _continuous_poses(model, base, heading, world)
         joints_world, joints_cam = root_relative_joints(model, poses)
-        f = lambda k, dt=torch.float64: torch.tensor(out[k], dtype=dt)  # noqa: E731
+        f = lambda k, dt=torch.float64: torch.tensor([getattr(fr, k) for fr in frames], dtype=dt)  # noqa: E731
+        travel = torch.tensor([float(fr.travel.heading) if fr.travel is not None else float("nan") for fr in frames],
+                              dtype=torch.float64)
+        lam = state.temperature
         return TrackResult(
             base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
             cost=f("cost"), best_cost=f("best_cost"), ess=f("ess"), valid=f("valid", torch.bool),
             lost=f("lost", torch.bool), reinit=f("reinit", torch.bool), clipped=f("clipped", torch.bool),
-            temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=inits,
+            temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=list(state.inits),
+            root=root, root_measured=measured, root_world=world, travel=travel, camera=camera,
+            camera_height=cam_h, dynamics_fps=self.fps,
         )
 
 
-def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
-    """AMC poses of the estimates with the root Euler angles continuous over time."""
+def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor,
+                      root_world: torch.Tensor | None = None) -> torch.Tensor:
+    """AMC poses of the estimates with the root Euler angles continuous over time and, where the
+    world path is known, its root translation (ASF units)."""
     if base.shape[0] == 0:
         return torch.zeros(0, model.layout.n_channels, dtype=base.dtype, device=base.device)
     rows = [model.base_to_amc(base[:1], heading[:1])]
     for t in range(1, base.shape[0]):
         rows.append(model.base_to_amc(base[t : t + 1], heading[t : t + 1], reference=rows[-1]))
-    return torch.cat(rows)
+    poses = torch.cat(rows)
+    if root_world is not None and bool(torch.isfinite(root_world).all()):
+        poses[:, list(model.layout.translation)] = (root_world / model.skeleton.metres_per_unit).to(poses)
+    return poses

@@ -7,7 +7,8 @@ removed (the person stays in view; the vertical bob is kept). With ``root_motion
 walks through the scene as recorded, turned with the trial and centred so that the middle frame's
 root is on the camera's axis; seen by a pinhole camera (``focal``) a walker facing the camera then
 grows in the image and one facing away shrinks, the cue that tells a heading from its depth mirror
-``π − heading`` (:mod:`motionbase.track.motion_cue`). The masks are the convolution-curve
+``π − heading``, and the direction of travel says where the body faces
+(:mod:`motionbase.track.trajectory`). The masks are the convolution-curve
 silhouettes of :mod:`motionbase.render.silhouette` thresholded at the iso-level, with the body's own
 geometry (which need not be the tracker's: pass another build or a rescaled skeleton).
 """
@@ -23,7 +24,7 @@ from motionbase.body.geometry import BodyGeometry
 from motionbase.body.pose import PoseLayout, amc_to_canonical, canonical_to_amc, unwrap_angles
 from motionbase.body.skeleton import Skeleton
 from motionbase.errors import ConfigError, InputError
-from motionbase.render.camera import default_focal, project_segments, upright_camera
+from motionbase.render.camera import ImageCamera, default_focal, project_segments, upright_camera
 from motionbase.render.silhouette import render_silhouette
 
 __all__ = ["SyntheticSequence", "render_sequence", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_FOCAL", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
@@ -51,6 +52,8 @@ class SyntheticSequence:
         joints_camera: (T, J, 3) joints in the OpenCV camera frame, metres.
         root_relative_camera: (T, J, 3) joints minus the root, camera frame.
         fps: frame rate of the sequence.
+        camera: the camera that saw it (its focal length; weak perspective at ``distance`` when
+            rendered without one).
     """
 
     masks: torch.Tensor
@@ -60,6 +63,7 @@ class SyntheticSequence:
     joints_camera: torch.Tensor
     root_relative_camera: torch.Tensor
     fps: float
+    camera: ImageCamera | None = None
 
 
 def _circular_mean(h: torch.Tensor) -> torch.Tensor:
@@ -130,6 +134,9 @@ def render_sequence(
         joints_camera=cam_pts,
         root_relative_camera=cam_pts - cam_pts[:, :1],
         fps=float(fps),
+        camera=(ImageCamera(tuple(image_size), float(focal), "synthetic") if focal is not None else
+                ImageCamera(tuple(image_size), default_focal(image_size[0]), "synthetic", perspective=False,
+                            depth=float(distance))),
     )
 
 

@@ -41,8 +41,50 @@ def test_trial_walking_through_the_scene(walk_model_path, cmu_root, tmp_path):
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 24 and summary["metrics"]["heading_error_deg"] < 30
-    # the walker grows in the image: the person faces the camera, not away (the depth mirror, 135°)
-    assert math.cos(float(np.load(out / "poses.npz")["heading"].mean())) > 0
+    # the walker walks towards the camera's right: the body faces that way, not away (the depth mirror, 135°)
+    z = np.load(out / "poses.npz")
+    assert math.cos(float(z["heading"].mean())) > 0 and summary["travel_frames"] > 0
+    # the root's path: measured on every frame, where the truth is, and in the exported motion
+    assert z["root"].shape == (24, 3) and z["root_measured"].all() and z["root_world"].shape == (24, 3)
+    m = summary["metrics"]
+    assert m["root_error_m"] < 0.5 and m["path_direction_error_deg"] < 10 and m["moved_m"] > 0.5
+    assert summary["camera"]["model"] == "pinhole" and summary["camera"]["source"] == "synthetic"
+    p = summary["path"]
+    assert p["measured_frames"] == 24 and p["distance_m"] == pytest.approx(m["moved_m"], rel=0.3)
+    assert 0.7 < p["camera_height_m"] < 1.2 and p["speed_mps"] > 0.5
+    motion = load_amc(out / "motion.amc", load_asf(out / "skeleton.asf"))
+    np.testing.assert_allclose(motion.poses.numpy(), z["poses"], atol=1e-9)
+    tx = motion.poses[:, :3].numpy() * load_asf(out / "skeleton.asf").metres_per_unit
+    np.testing.assert_allclose(tx, z["root_world"], atol=1e-5)
+    assert np.linalg.norm(tx[-1, [0, 2]] - tx[0, [0, 2]]) > 0.5  # the exported walk moves through the scene
+
+
+def test_dynamics_at_the_inputs_rate(walk_model_path, cmu_root, tmp_path, capsys):
+    out = tmp_path / "fast"
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--fps", "30",
+                     "--particles", "20", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay"])
+    captured = capsys.readouterr()
+    assert rc == 0 and "Warning" not in captured.err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["input_fps"] == 30 and summary["dynamics_fps"] == 30 and summary["model_fps"] == 25
+
+
+def test_the_camera_of_a_mask_folder(walk_model_path, real_root, tmp_path):
+    from motionbase.render.camera import focal_from_fov
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    masks = load_weizmann_masks(real_root / "weizmann/original_masks.mat", "lyova_walk")[:6]
+    save_mask_folder(masks, tmp_path / "masks")
+    for extra, source, focal in (([], "default", focal_from_fov(180, math.radians(60))),
+                                 (["--fov", "70"], "fov", focal_from_fov(180, math.radians(70))),
+                                 (["--focal", "250"], "focal", 250.0)):
+        out = tmp_path / source
+        rc = track_main(["--model", str(walk_model_path), "--masks", str(tmp_path / "masks"), "--particles", "10",
+                         "--out", str(out), "--no-progress", "--no-overlay", *extra])
+        assert rc == 0
+        cam = json.loads((out / "summary.json").read_text())["camera"]
+        assert cam["source"] == source and cam["focal_px"] == pytest.approx(focal) and cam["image_size"] == [144, 180]
+        assert cam["principal_point"] == [89.5, 71.5]
 
 
 def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
@@ -68,6 +110,14 @@ def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
         (["--trial", "1632"], "1632"),
         (["--masks", "/tmp", "--walk-through"], "--walk-through renders a CMU trial"),
         (["--trial", "16_32", "--device", "nodevice"], "--device 'nodevice' is not available"),
+        (["--masks", "/tmp", "--fps", "-3"], "argument --fps: must be a finite number > 0, got '-3'"),
+        (["--masks", "/tmp", "--fps", "nan"], "argument --fps: must be a finite number > 0"),
+        (["--masks", "/tmp", "--fps", "abc"], "argument --fps: must be a number, got 'abc'"),
+        (["--masks", "/tmp", "--focal", "0"], "argument --focal: must be a finite number > 0"),
+        (["--masks", "/tmp", "--fov", "200"], "argument --fov: must be a horizontal field of view below 180"),
+        (["--masks", "/tmp", "--fov", "60", "--focal", "300"], "not allowed with argument"),
+        (["--trial", "16_32", "--focal", "300"], "a rendered trial carries its own"),
+        (["--trial", "16_32", "--bogus"], "unrecognized arguments: --bogus"),
         pytest.param(["--trial", "16_32", "--device", "cuda"], "--device 'cuda' is not available",
                      marks=pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")),
     ],

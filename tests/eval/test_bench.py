@@ -96,10 +96,10 @@ def test_the_benchmarks_tracker_takes_the_configs_settings(walk_model, tmp_path)
     from motionbase.eval.bench import _tracker
 
     p = tmp_path / "e.yaml"
-    p.write_text("contour_points: 96\nmotion_cue: false\n")
+    p.write_text("contour_points: 96\ntravel: false\n")
     cfg = load_eval_config(p)
     t = _tracker(walk_model, cfg, 17)
     assert t.likelihood.settings.n_points == 96 and t.settings.likelihood.n_points == 96
-    assert t.settings.motion_cue is False and t.settings.filter.n_particles == 17
-    t = _tracker(walk_model, load_eval_config(tmp_path / "e.yaml", ["contour_points=64", "motion_cue=true"]), 5)
-    assert t.likelihood.settings.n_points == 64 and t.settings.motion_cue is True
+    assert t.settings.travel is False and t.settings.filter.n_particles == 17
+    t = _tracker(walk_model, load_eval_config(tmp_path / "e.yaml", ["contour_points=64", "travel=true"]), 5)
+    assert t.likelihood.settings.n_points == 64 and t.settings.travel is True

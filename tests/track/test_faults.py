@@ -166,10 +166,10 @@ def test_only_the_chosen_borders_clip(walk_model, side):
     rows = mask.any(1).nonzero().flatten()
     tall = mask[int(rows.min()) : int(rows.max()) + 1]  # touches top and bottom
     default = _tracker(walk_model, 10)
-    q = default.query(tall)
-    assert not default.is_clipped(q, tuple(tall.shape))
-    assert _tracker(walk_model, 10, clip_sides=("top",)).is_clipped(q, tuple(tall.shape))
-    assert _tracker(walk_model, 10, clip_sides=("bottom",)).is_clipped(q, tuple(tall.shape))
+    assert not default.observe(tall).clipped
+    assert set(default.observe(tall).clipped_sides) == {"top", "bottom"}
+    assert _tracker(walk_model, 10, clip_sides=("top",)).observe(tall).clipped
+    assert _tracker(walk_model, 10, clip_sides=("bottom",)).observe(tall).clipped
 
 
 @pytest.mark.parametrize("kw, msg", [
