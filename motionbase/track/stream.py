@@ -7,6 +7,7 @@ the next starts) and rewrites ``poses.npz`` atomically every ``npz_every`` frame
 """
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -46,8 +47,12 @@ class TrackStream:
         self.amc = self.out / "motion.amc"
         self.records: list[dict] = []
         self._poses: list[torch.Tensor] = []
+        self._ground: list[float] = []
+        self._last_root: list[float] | None = None
         if resume and self.path.is_file():
             self.records = self._read()
+            for rec in self.records:
+                self._note_root(rec)
             self._poses = [self._pose(r, self._poses[-1] if self._poses else None) for r in self.records]
             self._rewrite_amc()
         else:
@@ -116,6 +121,7 @@ class TrackStream:
         pose = self._pose(rec, self._poses[-1] if self._poses else None)
         self.records.append(rec)
         self._poses.append(pose)
+        self._note_root(rec)
         self._append_amc(len(self.records), self._with_translation(pose, self._running_translation()))
         if self.npz_every > 0 and len(self.records) % self.npz_every == 0:
             self.write_npz()
@@ -144,14 +150,23 @@ class TrackStream:
         down = torch.tensor([math.nan if r.get("down") is None else r["down"] for r in self.records], dtype=torch.float64)
         return raw, torch.isfinite(raw).all(-1), down
 
+    def _note_root(self, rec: dict) -> None:
+        """Keep the running camera height (a sorted list of ``Y_root + down``) and the last measured root."""
+        root, down = rec.get("root"), rec.get("down")
+        if root is None:
+            return
+        self._last_root = root
+        if down is not None:
+            bisect.insort(self._ground, root[1] + down)
+
     def _running_translation(self) -> torch.Tensor | None:
         """The world root of the last frame as known now (None before any measurement)."""
-        raw, measured, down = self._measured()
-        h = camera_height(raw, down, measured)
-        idx = torch.nonzero(measured).flatten()
-        if h is None or idx.numel() == 0:
+        if self._last_root is None or not self._ground:
             return None
-        return camera_to_world(raw[idx[-1]], h)
+        # the median of the frames so far, as camera_height takes it over the whole run
+        n = len(self._ground)
+        h = self._ground[(n - 1) // 2]
+        return camera_to_world(torch.tensor(self._last_root, dtype=torch.float64), h)
 
     def root_path(self) -> dict[str, torch.Tensor | float | None]:
         """The root's path of the finished frames: camera frame (filled), measured flags, world frame

@@ -72,3 +72,32 @@ def test_track_cli_resumes_an_interrupted_run(walk_model_path, cmu_root, tmp_pat
     assert load_amc(out / "motion.amc", load_asf(out / "skeleton.asf")).n_frames == 8
     new = [json.loads(x) for x in (out / STREAM_FILE).read_text().splitlines()]
     assert [r["frame"] for r in new] == list(range(8)) and new[5]["reinit"]
+
+
+def test_the_root_path_streams_and_is_rewritten_at_the_end(walk_model, tmp_path):
+    s = TrackStream(tmp_path, walk_model)
+    roots = [None, [0.1, 0.05, 5.0], None, [0.3, 0.0, 4.8], [0.5, 0.1, 4.6]]
+    for k, r in enumerate(roots):
+        s.write({**_frame(walk_model, k), "root": r, "down": 0.95 if r else None, "travel": 1.0 if k > 2 else None})
+    unit = walk_model.skeleton.metres_per_unit
+    streamed = load_amc(tmp_path / "motion.amc", walk_model.skeleton).poses[:, :3].numpy() * unit
+    # as written: nothing before the first measurement, then the last measured root, placed with the
+    # camera height known so far (the median of Y + down)
+    np.testing.assert_allclose(streamed[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(streamed[1], [0.1, 1.0 - 0.05, -5.0], atol=1e-6)
+    np.testing.assert_allclose(streamed[2], streamed[1], atol=1e-6)
+    a = s.arrays()
+    assert a["root_measured"].tolist() == [False, True, False, True, True]
+    np.testing.assert_allclose(a["root"][0], roots[1])  # held before the first measurement
+    np.testing.assert_allclose(a["root"][2], [0.2, 0.025, 4.9])  # interpolated between measurements
+    h = float(np.median([0.05 + 0.95, 0.0 + 0.95, 0.1 + 0.95]))
+    np.testing.assert_allclose(a["root_world"][:, 1], h - a["root"][:, 1])
+    assert np.isnan(a["travel"][:3]).all() and a["travel"][3] == 1.0
+    s.finish()
+    final = load_amc(tmp_path / "motion.amc", walk_model.skeleton).poses[:, :3].numpy() * unit
+    np.testing.assert_allclose(final, a["root_world"], atol=1e-6)
+    np.testing.assert_allclose(np.load(tmp_path / "poses.npz")["root_world"], a["root_world"])
+    again = TrackStream(tmp_path, walk_model, resume=True)  # resuming recomputes the same path
+    np.testing.assert_allclose(again.arrays()["root_world"], a["root_world"])
+    np.testing.assert_allclose(load_amc(tmp_path / "motion.amc", walk_model.skeleton).poses[:, :3].numpy() * unit,
+                               a["root_world"], atol=1e-6)
