@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Literal, overload
 
 import torch
@@ -45,6 +46,9 @@ from motionbase.errors import ConfigError, DTypeError, InputError, ShapeError
 __all__ = [
     "DEFAULT_THRESHOLD",
     "DEFAULT_TAU",
+    "DEFAULT_CUTOFF",
+    "FIELD_TAIL_BOUND",
+    "cutoff_error_bound",
     "DEFAULT_CHUNK_SIZE",
     "SHORT_SEGMENT_BETA",
     "ConvolutionKernel",
@@ -72,6 +76,16 @@ DEFAULT_CHUNK_SIZE = 8
 SHORT_SEGMENT_BETA = 0.1
 #: Smoothing constant of the soft IoU, in pixels² (two empty masks have IoU 1, loss 0).
 DEFAULT_IOU_EPS = 1.0
+#: A segment's field is evaluated only at pixels within ``cutoff · σ_s`` of its bounding box (in x
+#: and in y); beyond, it is below ``FIELD_TAIL_BOUND · exp(−cutoff²/2)`` (:func:`cutoff_error_bound`).
+#: At 5.5 and 28 segments the field is within 1.9e-5 of the exact one everywhere, the soft
+#: silhouette (τ = 0.05) within 1e-4.
+DEFAULT_CUTOFF = 5.5
+#: ``max_β min(w(β), 1 / erf(β/2)) = 1 / erf(√π / 2)``: the largest weight of a segment's field tail
+#: (module docstring of :func:`cutoff_error_bound`).
+FIELD_TAIL_BOUND = 1.0 / math.erf(0.5 * math.sqrt(math.pi))
+#: Segment–pixel pairs evaluated together by the bounded renderer (bounds its temporaries).
+PAIR_CHUNK = 1 << 18
 
 _SQRT2 = math.sqrt(2.0)
 _SQRT_PI = math.sqrt(math.pi)
@@ -128,13 +142,16 @@ class SilhouetteSettings:
         tau: sigmoid temperature τ > 0 (field units).
         chunk_size: particles rendered together (memory bound: ``chunk_size·S·rows·W`` elements
             per temporary).
-        row_chunk_size: pixel rows rendered together (``None``: the whole image).
+        row_chunk_size: pixel rows rendered together (``None``: the whole image; exact renders only).
+        cutoff: evaluate each segment only within ``cutoff · σ`` of it (:func:`cutoff_error_bound`);
+            ``None``: every segment at every pixel (exact).
     """
 
     threshold: float = DEFAULT_THRESHOLD
     tau: float = DEFAULT_TAU
     chunk_size: int = DEFAULT_CHUNK_SIZE
     row_chunk_size: int | None = None
+    cutoff: float | None = DEFAULT_CUTOFF
 
     def __post_init__(self) -> None:
         _check_threshold(self.threshold)
@@ -142,6 +159,7 @@ class SilhouetteSettings:
         _check_chunk(self.chunk_size, "chunk_size")
         if self.row_chunk_size is not None:
             _check_chunk(self.row_chunk_size, "row_chunk_size")
+        _check_cutoff(self.cutoff)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -159,6 +177,14 @@ def _check_tau(tau: float) -> float:
     if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not float(tau) > 0.0:
         raise ConfigError(f"tau must be a positive number, got {tau!r}")
     return float(tau)
+
+
+def _check_cutoff(cutoff: float | None) -> float | None:
+    if cutoff is None:
+        return None
+    if isinstance(cutoff, bool) or not isinstance(cutoff, (int, float)) or not 0 < cutoff < math.inf:
+        raise ConfigError(f"cutoff must be a positive number of kernel widths, or None, got {cutoff!r}")
+    return float(cutoff)
 
 
 def _check_chunk(value: int, name: str) -> int:
@@ -320,7 +346,9 @@ def _select_columns(t: _SegmentTerms, cols: torch.Tensor) -> _SegmentTerms:
 
 
 def _field_long(vx: torch.Tensor, vy: torch.Tensor, t: _SegmentTerms, want_grad: bool):
-    """Closed form on (vx, vy) = u − c; returns per-segment terms (..., S)."""
+    """Closed form on (vx, vy) = u − c; returns per-segment terms (..., S).
+
+    Without the gradient only ``t.kx, t.ky, t.half_beta, t.coef`` are read (any object with them)."""
     # m = (u − c)·e / (√2σ) ,  ĥ = (u − c)·n / (√2σ) with n = (−e_y, e_x)
     m = vx * t.kx + vy * t.ky
     hh = vy * t.kx - vx * t.ky
@@ -344,7 +372,9 @@ def _field_long(vx: torch.Tensor, vy: torch.Tensor, t: _SegmentTerms, want_grad:
 
 
 def _field_short(vx: torch.Tensor, vy: torch.Tensor, t: _SegmentTerms, want_grad: bool):
-    """Taylor branch in β (exact at L = 0, remainder O(β⁶)); per-segment terms (..., S)."""
+    """Taylor branch in β (exact at L = 0, remainder O(β⁶)); per-segment terms (..., S).
+
+    Without the gradient only ``t.dx, t.dy, t.inv_2sigma2, t.beta2, t.weight`` are read."""
     # E = exp(−|u − c|²/2σ²)
     e_ = torch.exp(-(vx * vx + vy * vy) * t.inv_2sigma2)
     # q = m β = (u − c)·d / (2σ²)
@@ -444,11 +474,13 @@ def segment_field(points, a, b, sigma, weight, return_grad=False):
 @overload
 def render_silhouette(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, image_size: tuple[int, int],
                       threshold: float = ..., tau: float = ..., chunk_size: int = ...,
-                      row_chunk_size: int | None = ..., return_field: Literal[False] = ...) -> torch.Tensor: ...
+                      row_chunk_size: int | None = ..., return_field: Literal[False] = ...,
+                      cutoff: float | None = ...) -> torch.Tensor: ...
 @overload
 def render_silhouette(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, image_size: tuple[int, int],
                       threshold: float = ..., tau: float = ..., chunk_size: int = ...,
-                      row_chunk_size: int | None = ..., *, return_field: Literal[True]) -> SilhouetteRender: ...
+                      row_chunk_size: int | None = ..., *, return_field: Literal[True],
+                      cutoff: float | None = ...) -> SilhouetteRender: ...
 def render_silhouette(
     a,
     b,
@@ -459,14 +491,21 @@ def render_silhouette(
     chunk_size=DEFAULT_CHUNK_SIZE,
     row_chunk_size=None,
     return_field=False,
+    cutoff=DEFAULT_CUTOFF,
 ):
     """Soft silhouette ``sigmoid((F − T)/τ)`` of the convolution curves at every pixel centre.
 
-    Differentiable w.r.t. ``a``, ``b`` and ``radius`` (autograd through the closed form). Work is
-    chunked over particles (``chunk_size``) and pixel rows (``row_chunk_size``): every temporary of
-    the forward pass holds at most ``chunk_size · S · row_chunk_size · W`` elements (``H`` rows when
-    ``row_chunk_size`` is ``None``). Under autograd the tensors saved for backward are kept for all
-    chunks (about ten per element of ``N · S · H · W``); use ``torch.no_grad()`` for pure rendering.
+    Differentiable w.r.t. ``a``, ``b`` and ``radius`` (autograd through the closed form).
+
+    With a ``cutoff`` (the default) each segment's field is evaluated only on the pixels of its
+    bounding box grown by ``cutoff · σ_s`` and summed into the image (``index_add``), so the work is
+    that of the body's neighbourhood, not of ``S`` whole images; the field is then low by at most
+    :func:`cutoff_error_bound` anywhere (never high: only positive terms are left out), the soft
+    silhouette by at most that over ``4τ``, and the hard mask ``F > T`` differs from the exact one
+    only where ``F`` lies within that bound above ``T``. ``cutoff=None`` evaluates every segment at
+    every pixel (exact), chunked over particles (``chunk_size``) and pixel rows (``row_chunk_size``):
+    every temporary holds at most ``chunk_size · S · row_chunk_size · W`` elements. Under autograd the
+    tensors saved for backward are kept for all chunks; use ``torch.no_grad()`` for pure rendering.
 
     Args:
         a: segment start points in pixels (x right, y down; pixel (i, j) is the point (j, i)).
@@ -476,8 +515,9 @@ def render_silhouette(
         threshold: iso-level T in (0, 1).
         tau: sigmoid temperature τ > 0 (field units).
         chunk_size: particles per chunk.
-        row_chunk_size: pixel rows per chunk (``None``: all rows).
+        row_chunk_size: pixel rows per chunk of an exact render (``None``: all rows).
         return_field: also return the field F.
+        cutoff: kernel widths σ around each segment within which it is evaluated; ``None``: exact.
 
     Returns:
         The soft silhouette (N, H, W), or a :class:`SilhouetteRender` (silhouette and field) when
@@ -491,31 +531,102 @@ def render_silhouette(
     Raises:
         ShapeError, DTypeError, DeviceError: wrong shapes, non-float or mixed dtypes/devices.
         InputError: a non-positive radius.
-        ConfigError: bad threshold, tau, chunk sizes or image_size.
+        ConfigError: bad threshold, tau, chunk sizes, cutoff or image_size.
     """
     h, w = _check_image_size(image_size)
     threshold = _check_threshold(threshold)
     tau = _check_tau(tau)
     chunk_size = _check_chunk(chunk_size, "chunk_size")
     rows = h if row_chunk_size is None else _check_chunk(row_chunk_size, "row_chunk_size")
+    cutoff = _check_cutoff(cutoff)
     kern = convolution_kernel(a, b, radius, threshold)
     n = a.shape[0]
     t_all = _segment_terms(a, b, kern.sigma, kern.weight)  # (N, S)
-    xs = torch.arange(w, dtype=a.dtype, device=a.device).reshape(1, 1, w, 1)
-    ys = torch.arange(h, dtype=a.dtype, device=a.device).reshape(1, h, 1, 1)
-    fields = []
-    for i0 in range(0, n, chunk_size):
-        idx = slice(i0, min(i0 + chunk_size, n))
-        t = _SegmentTerms(**{k.name: getattr(t_all, k.name)[idx] for k in dataclasses.fields(t_all)})
-        t = _unsqueeze_terms(t, 2)  # (n, 1, 1, S)
-        strips = [_field(xs, ys[:, r0:r0 + rows], t, False)[0] for r0 in range(0, h, rows)]
-        fields.append(torch.cat(strips, dim=1) if len(strips) > 1 else strips[0])
-    field = torch.cat(fields, dim=0) if fields else a.new_zeros((0, h, w))
+    if cutoff is not None:
+        field = _bounded_field(a, b, kern.sigma, t_all, h, w, cutoff)
+    else:
+        xs = torch.arange(w, dtype=a.dtype, device=a.device).reshape(1, 1, w, 1)
+        ys = torch.arange(h, dtype=a.dtype, device=a.device).reshape(1, h, 1, 1)
+        fields = []
+        for i0 in range(0, n, chunk_size):
+            idx = slice(i0, min(i0 + chunk_size, n))
+            t = _SegmentTerms(**{k.name: getattr(t_all, k.name)[idx] for k in dataclasses.fields(t_all)})
+            t = _unsqueeze_terms(t, 2)  # (n, 1, 1, S)
+            strips = [_field(xs, ys[:, r0:r0 + rows], t, False)[0] for r0 in range(0, h, rows)]
+            fields.append(torch.cat(strips, dim=1) if len(strips) > 1 else strips[0])
+        field = torch.cat(fields, dim=0) if fields else a.new_zeros((0, h, w))
     # silhouette = sigmoid((F − T)/τ)
     sil = torch.sigmoid((field - threshold) / tau)
     if return_field:
         return SilhouetteRender(silhouette=sil, field=field)
     return sil
+
+
+def cutoff_error_bound(n_segments: int, cutoff: float = DEFAULT_CUTOFF) -> float:
+    """How far below the exact field a render with ``cutoff`` can be, anywhere: ``S · C · exp(−k²/2)``.
+
+    A pixel outside a segment's box grown by ``k σ`` lies farther than ``r = k σ`` from the segment,
+    where its field is ``F_s(u) = w ∫_0^1 exp(−|u − p(t)|²/2σ²) dt``. Every point of the segment is at
+    least ``r`` away, so ``F_s ≤ w exp(−r²/2σ²)``; and the Gaussian's integral along the segment's
+    line is at most ``√(2π) σ``, so ``F_s ≤ w √(2π) σ / L · exp(−r²/2σ²) = exp(−r²/2σ²) / erf(β/2)``.
+    The smaller of the two weights, ``w = β / (√π erf(β/2))`` rising from 1 and ``1/erf(β/2)``
+    falling, is largest where they meet, at ``β = √π``: ``C = 1 / erf(√π/2) ≈ 1.266``
+    (:data:`FIELD_TAIL_BOUND`). Summed over the ``S`` segments a pixel may miss: ``S · C · e^{−k²/2}``.
+    The soft silhouette moves by at most ``1/(4τ)`` times that.
+
+    Raises:
+        ConfigError: a bad count or cutoff.
+    """
+    if isinstance(n_segments, bool) or not isinstance(n_segments, int) or n_segments < 0:
+        raise ConfigError(f"n_segments must be an int >= 0, got {n_segments!r}")
+    k = _check_cutoff(cutoff)
+    if k is None:
+        return 0.0
+    # |F − F̂| ≤ S · C · exp(−k²/2)
+    return n_segments * FIELD_TAIL_BOUND * math.exp(-0.5 * k * k)
+
+
+def _bounded_field(a: torch.Tensor, b: torch.Tensor, sigma: torch.Tensor, t_all: _SegmentTerms, h: int, w: int,
+                   cutoff: float) -> torch.Tensor:
+    """The field summed from every segment's pixels within ``cutoff · σ`` of its box (N, H, W)."""
+    n, s = sigma.shape
+    with torch.no_grad():
+        reach = (cutoff * sigma).unsqueeze(-1)
+        lo = (torch.minimum(a, b) - reach).ceil()
+        hi = (torch.maximum(a, b) + reach).floor()
+        x0 = lo[..., 0].clamp(0, w).long()
+        y0 = lo[..., 1].clamp(0, h).long()
+        bw = (hi[..., 0].clamp(-1, w - 1).long() - x0 + 1).clamp_min(0)
+        bh = (hi[..., 1].clamp(-1, h - 1).long() - y0 + 1).clamp_min(0)
+        area = (bw * bh).flatten()  # (N·S,) pixels of each segment's box
+        ids = torch.repeat_interleave(torch.arange(n * s, device=a.device), area)
+        start = torch.cumsum(area, 0) - area
+    flat = {k.name: getattr(t_all, k.name).reshape(n * s) for k in dataclasses.fields(t_all)}
+
+    def pair_terms(seg: torch.Tensor, names: tuple[str, ...]) -> SimpleNamespace:
+        """The segment constants the field's value needs, one per pair (its gradient is not asked for)."""
+        return SimpleNamespace(**{k: flat[k].index_select(0, seg) for k in names})
+
+    out = a.new_zeros(n * h * w)
+    for p0 in range(0, ids.numel(), PAIR_CHUNK):
+        seg = ids[p0 : p0 + PAIR_CHUNK]
+        with torch.no_grad():
+            local = torch.arange(p0, p0 + seg.numel(), device=a.device) - start[seg]
+            width = bw.flatten()[seg]
+            px = x0.flatten()[seg] + local % width
+            py = y0.flatten()[seg] + local // width
+            pixel = (seg // s) * (h * w) + py * w + px
+            short = flat["short"][seg].nonzero().flatten()
+        t = pair_terms(seg, ("cx", "cy", "kx", "ky", "half_beta", "coef"))
+        vx, vy = px.to(a.dtype) - t.cx, py.to(a.dtype) - t.cy
+        f, _, _ = _field_long(vx, vy, t, False)
+        if short.numel():
+            ts = pair_terms(seg[short], ("dx", "dy", "inv_2sigma2", "beta2", "weight"))
+            fs, _, _ = _field_short(vx[short], vy[short], ts, False)
+            f = f.index_put((short,), fs)
+        # F(u) = Σ_s F_s(u) over the segments whose box holds u
+        out = out.index_add(0, pixel, f)
+    return out.reshape(n, h, w)
 
 
 class SoftSilhouetteRenderer(nn.Module):
@@ -544,6 +655,7 @@ class SoftSilhouetteRenderer(nn.Module):
         return render_silhouette(
             a, b, radius, image_size, threshold=settings.threshold, tau=settings.tau,
             chunk_size=settings.chunk_size, row_chunk_size=settings.row_chunk_size, return_field=return_field,
+            cutoff=settings.cutoff,
         )
 
     def extra_repr(self) -> str:
