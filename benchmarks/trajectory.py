@@ -16,7 +16,9 @@ at that rate.
 
 ``weizmann``: all 20 Weizmann walk and run mask sequences (walking model for walks, running model for
 runs): which way the person crosses the frame (the masks' own centroids, robust slope) and the
-fraction of frames whose tracked body faces that way (``sin h`` of that sign). Its crossing and
+fraction of frames whose tracked body faces that way (``sin h`` of that sign), counted from the first
+initialisation on (a runner entering the frame is cut by its border for the first few frames, and
+before it is first seen whole there is no tracked body). Its crossing and
 facing code needs nothing of this session's API, so it also runs on older code (``--legacy``: the
 tracker's default camera, no ``camera=`` argument).
 """
@@ -138,8 +140,8 @@ def weizmann_section(models: dict, particles: int, root: Path, legacy: bool) -> 
     from motionbase.vision.masks import load_weizmann_masks
 
     print(f"machine: {machine()}; {particles} particles{', legacy code' if legacy else ''}\n")
-    print("| sequence | model | frames | crosses | faces that way | re-inits (reasons) |")
-    print("|---|---|---:|---|---:|---|")
+    print("| sequence | model | frames | first tracked | crosses | faces that way | re-inits (reasons) |")
+    print("|---|---|---:|---:|---|---:|---|")
     fractions = []
     for i, name in enumerate(WEIZMANN):
         masks = load_weizmann_masks(root / "weizmann/original_masks.mat", name)
@@ -147,10 +149,12 @@ def weizmann_section(models: dict, particles: int, root: Path, legacy: bool) -> 
         tr = Tracker(models[kind], TrackerSettings(filter=FilterSettings(n_particles=particles)))
         res = tr.track(masks, torch.Generator().manual_seed(i))
         d = _crossing(masks.numpy())
-        frac = float((torch.sin(res.heading) * d > 0).double().mean()) if d else float("nan")
+        first = res.inits[0]["frame"] if res.inits else res.n_frames  # no body before the person is first seen whole
+        h = res.heading[first:]
+        frac = float((torch.sin(h) * d > 0).double().mean()) if d and h.numel() else float("nan")
         fractions.append(frac)
         reasons = ", ".join(f"{r['reason']}@{r['frame']}" for r in res.inits[1:]) or "–"
-        print(f"| {name} | {kind} | {res.n_frames} | {'right' if d > 0 else 'left' if d < 0 else '–'} | {frac:.2f} | "
+        print(f"| {name} | {kind} | {res.n_frames} | {first} | {'right' if d > 0 else 'left' if d < 0 else '–'} | {frac:.2f} | "
               f"{len(res.inits) - 1} ({reasons}) |", flush=True)
     f = np.array(fractions)
     print(f"\n{int((f >= 0.9).sum())} of {len(f)} face the way they cross in ≥ 90 % of frames; "

@@ -24,12 +24,13 @@ import argparse
 import os
 import re
 import sys
+import time
 import traceback
 from typing import Callable, Sequence
 
 from motionbase.errors import ConfigError, MotionbaseError
 
-__all__ = ["run_cli", "one_line", "OneLineParser", "EXIT_USAGE", "EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "TRACEBACK_ENV"]
+__all__ = ["run_cli", "one_line", "OneLineParser", "process_seconds", "EXIT_USAGE", "EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "TRACEBACK_ENV"]
 
 #: Exit status for a user error (bad config, missing file, unreadable input).
 EXIT_ERROR = 2
@@ -43,6 +44,23 @@ EXIT_INTERRUPTED = 130
 TRACEBACK_ENV = "MOTIONBASE_TRACEBACK"
 
 _LINE_BREAK = re.compile(r"\s*[\r\n]+\s*")
+_IMPORTED = time.perf_counter()
+
+
+def process_seconds() -> float:
+    """Wall-clock seconds since this process started (its start-up and imports included).
+
+    Read from ``/proc/self/stat`` (the start time in clock ticks after boot) and ``/proc/uptime``;
+    where they do not exist, the time since this module was imported.
+    """
+    try:
+        with open("/proc/self/stat") as f:
+            start_ticks = float(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - start_ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return time.perf_counter() - _IMPORTED
 
 
 def one_line(text: str) -> str:

@@ -23,13 +23,14 @@ import argparse
 import json
 import math
 import sys
+import time
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
 
-from motionbase.cli._common import OneLineParser, run_cli
+from motionbase.cli._common import OneLineParser, process_seconds, run_cli
 from motionbase.errors import ConfigError, InputError
 
 __all__ = ["main", "DEMO_MODEL", "DEMO_CONFIG", "DEMO_TRIAL", "DEMO_HEADING_DEG", "DEMO_FRAMES"]
@@ -159,7 +160,12 @@ def _truth_metrics(model, tracked, truth, likelihood) -> dict:
 
 
 def _main(argv: Sequence[str] | None) -> int:
+    # the wall clock the user waits on: from the process's start when run as a command (argv None),
+    # from this call when called with arguments from Python
+    t_call = time.perf_counter()
+    before = process_seconds() if argv is None else 0.0
     args = _parser().parse_args(argv)
+    args.wall_clock = lambda: before + time.perf_counter() - t_call
     progress = not args.no_progress and sys.stderr.isatty()
     if args.particles < 1:
         raise ConfigError(f"--particles must be at least 1, got {args.particles}")
@@ -243,8 +249,9 @@ def _main(argv: Sequence[str] | None) -> int:
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
     rate = result.fps if result is not None else float("nan")
-    line = (f"track.py: tracked {n_new} frames at {rate:.1f} fps with {args.particles} particles; "
-            f"outputs in {out}/")
+    wall = summary["wall_seconds"]
+    line = (f"track.py: tracked {n_new} frames at {rate:.1f} fps with {args.particles} particles "
+            f"({n_new / wall if wall > 0 else float('nan'):.1f} fps end to end, {wall:.1f} s in all); outputs in {out}/")
     print(line)
     if "metrics" in summary:
         mt = summary["metrics"]
@@ -282,6 +289,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "dynamics_fps": tracker.dynamics_fps,
         "camera": camera.to_dict(),
         "fps_achieved": result.fps if result is not None else None,
+        "wall_seconds": None,  # set last, once everything else is written
+        "fps_end_to_end": None,
         "seconds": result.seconds if result is not None else 0.0,
         "particles": args.particles,
         "seed": args.seed,
@@ -307,6 +316,9 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         summary["metrics"].update(path_errors(torch.as_tensor(A["root"]), torch.as_tensor(A["root_measured"]),
                                               truth.joints_camera[:, 0], truth.fps))
         summary["heading_deg"] = args.heading
+    n_new = result.n_frames if result is not None else 0
+    summary["wall_seconds"] = args.wall_clock()  # process start (or this call) → outputs written
+    summary["fps_end_to_end"] = n_new / summary["wall_seconds"] if summary["wall_seconds"] > 0 else None
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
 
 

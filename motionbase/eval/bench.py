@@ -292,7 +292,9 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         cx = torch.tensor([o.centroid[0] if o.centroid is not None else float("nan")
                            for o in (tracker.observe(m) for m in masks)], dtype=torch.float64)
         direction = crossing_direction(cx)
-        facing = float(faces_crossing(res.heading, direction).double().mean()) if direction else None
+        first = res.inits[0]["frame"] if res.inits else res.n_frames  # no tracked body before it
+        facing = (float(faces_crossing(res.heading[first:], direction).double().mean())
+                  if direction and first < res.n_frames else None)
         ious, tiles = [], []
         for t in range(res.n_frames):
             al = align_model(tracker.likelihood, res.base[t], res.heading[t], masks[t]) if bool(res.valid[t]) else None

@@ -31,6 +31,24 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert set(summary["metrics"]) >= {"mpjpe_mm", "pa_mpjpe_mm", "oracle_mpjpe_mm", "heading_error_deg"}
     assert 0 < summary["mean_iou"] <= 1
     assert (out / summary["overlay"]).exists()
+    # honest rates: the loop's and the whole command's (from this call, in-process)
+    assert summary["wall_seconds"] >= summary["seconds"] > 0
+    assert summary["fps_end_to_end"] == pytest.approx(8 / summary["wall_seconds"])
+    assert summary["fps_end_to_end"] <= summary["fps_achieved"]
+    assert "fps end to end" in printed
+
+
+def test_process_seconds_counts_from_the_process_start():
+    import subprocess
+    import sys
+
+    from motionbase.cli._common import process_seconds
+
+    a = process_seconds()
+    assert a > 0 and process_seconds() >= a
+    code = "import time; time.sleep(0.3); from motionbase.cli._common import process_seconds; print(process_seconds())"
+    child = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    assert 0.3 <= child < a + 30  # a fresh process: its own start, its sleep and imports included
 
 
 def test_trial_walking_through_the_scene(walk_model_path, cmu_root, tmp_path):
