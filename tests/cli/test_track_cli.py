@@ -185,3 +185,24 @@ def test_dtype_option_loads_the_model_in_that_precision(walk_model_path):
     assert _parser().parse_args([]).dtype == "float32"
     assert _load_or_train_model(walk_model_path, "cpu", False).dtype == torch.float32
     assert _load_or_train_model(walk_model_path, "cpu", False, "float64").dtype == torch.float64
+
+
+def test_an_old_checkpoint_tracks_at_its_own_rate_with_a_note(walk_model_path, cmu_root, tmp_path, capsys):
+    from motionbase.model import _checksum
+
+    v1 = torch.load(walk_model_path, weights_only=True)
+    for k in ("locomotion", "retime"):
+        del v1[k]
+    v1["version"] = 1
+    v1["checksum"] = _checksum(v1)
+    old = tmp_path / "v1.pt"
+    torch.save(v1, old)
+    out = tmp_path / "out"
+    rc = track_main(["--model", str(old), "--trial", "16_32", "--frames", "0:6", "--fps", "30", "--particles", "10",
+                     "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay"])
+    err = capsys.readouterr().err
+    assert rc == 0
+    notes = [ln for ln in err.splitlines() if ln.startswith("track.py: note:")]
+    assert len(notes) == 1 and "retrain it with train.py" in notes[0] and "Warning" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["input_fps"] == 30 and summary["dynamics_fps"] == 25 and summary["travel_frames"] == 0
