@@ -80,7 +80,7 @@ def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator, camer
         c = float("nan")
         if obs.present:
             window = tracker.travel_window_of(_travel(tracker, observations, t, camera))
-            res = tracker.initialise(obs.query, generator, None, window)
+            res = tracker.initialise(obs.query, generator, None, window, tracker.line_of_sight(obs, camera))
             x, h, c = res.x, res.heading, float(res.cost)
         xs.append(x)
         hs.append(h)
@@ -136,8 +136,9 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
         q = obs.query
         c = float("nan")
         travel = _travel(tracker, observations, t, camera)
+        sight = tracker.line_of_sight(obs, camera)
         if q is not None and state is None:
-            init = tracker.initialise(q, generator, None, tracker.travel_window_of(travel))
+            init = tracker.initialise(q, generator, None, tracker.travel_window_of(travel), sight)
             lam = init.temperature
             s0 = model.base.reconstruct(init.x.to(model.device, model.dtype))
             state = pf.init(s0.unsqueeze(0), init.heading.to(model.device, model.dtype).reshape(1), generator=generator)
@@ -147,8 +148,8 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
                 def loglik(s, h):
                     return torch.full(s.shape[:2], -math.inf, dtype=s.dtype, device=s.device)
             else:
-                def loglik(s, h, _q=q, _tr=travel):
-                    ll = lk.log_likelihood(lk.cost_of_joints(joints_of(s[0], h[0]), _q), lam).unsqueeze(0)
+                def loglik(s, h, _q=q, _tr=travel, _a=sight):
+                    ll = lk.log_likelihood(lk.cost_of_joints(joints_of(s[0], h[0] + _a), _q), lam).unsqueeze(0)
                     if _tr is not None:
                         ll = ll + travel_log_prior(h, float(_tr.heading), float(_tr.sigma), model.locomotion).to(ll)
                     return ll
@@ -156,7 +157,7 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
             state = step.state
             s_est, h_est = step.mean[0], step.heading_mean[0]
             if q is not None:
-                c = float(lk.cost_of_joints(joints_of(s_est[None], h_est.reshape(1)), q)[0])
+                c = float(lk.cost_of_joints(joints_of(s_est[None], (h_est + sight).reshape(1)), q)[0])
         hs.append(h_est)
         ss.append(s_est)
         cs.append(c)

@@ -158,6 +158,12 @@ class TrackerSettings:
             silhouette is the same, so only a failed initialisation costs more).
         travel_lookahead: at a (re)start before a window of path exists, read the direction of
             travel from the next frames' silhouettes (``track`` is given the whole sequence).
+        line_of_sight: score the particles as the camera sees them. A person off the optical axis
+            is seen along the line of sight, at azimuth ``α = atan((u − c_x) / f)`` from the axis
+            (``u`` the silhouette box's centre column), so a body at heading ``h`` (relative to the
+            axis, the tracked state) shows the silhouette of heading ``h + α`` on the likelihood's
+            centred canvas; particles, initialisations and estimates are scored there. ``α = 0``
+            under weak perspective. Across a 60° field of view it reaches ±30°.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -178,6 +184,7 @@ class TrackerSettings:
     travel_max_sigma: float = math.radians(15.0)
     travel_accept: float = 1.5
     travel_lookahead: bool = True
+    line_of_sight: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lost_factor", "min_area", "border"):
@@ -198,7 +205,7 @@ class TrackerSettings:
         sides = self.clip_sides
         if isinstance(sides, str) or not isinstance(sides, (tuple, list)) or not set(sides) <= set(CLIP_SIDES):
             raise ConfigError(f"TrackerSettings.clip_sides must be a tuple of {CLIP_SIDES}, got {sides!r}")
-        for name in ("skip_clipped", "travel", "travel_lookahead"):
+        for name in ("skip_clipped", "travel", "travel_lookahead", "line_of_sight"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"TrackerSettings.{name} must be a bool, got {getattr(self, name)!r}")
         _number(self.travel_window, "travel_window", 0.0, 60.0)
@@ -416,11 +423,13 @@ class Tracker:
         return self.observe(mask).query
 
     def initialise(self, query: Query, generator: torch.Generator, hemisphere: int | None = None,
-                   window: tuple[float, float] | None = None) -> InitResult:
+                   window: tuple[float, float] | None = None, sight: float = 0.0) -> InitResult:
         """Paper Sec. 5.1 on one frame.
 
         ``hemisphere``: search only the headings facing (``+1``) or turned from (``−1``) the camera;
-        ``window``: only those within ``(centre, half_width)`` radians.
+        ``window``: only those within ``(centre, half_width)`` radians; ``sight``: the line of
+        sight's azimuth α (:meth:`line_of_sight`): headings are scored as ``h + α``, the result's
+        heading is relative to the optical axis.
 
         Shapes:
             query: one frame's query → InitResult with x (p,), heading ().
@@ -428,8 +437,21 @@ class Tracker:
         Raises:
             ConfigError: a bad ``hemisphere`` or ``window``, or both.
         """
-        return auto_initialise(self.model.prior, lambda x, h: self.likelihood.cost(x, h, query), generator,
+        lk = self.likelihood
+        return auto_initialise(self.model.prior, lambda x, h: lk.cost(x, _turn(h, sight), query), generator,
                                self.settings.init, hemisphere, window)
+
+    def line_of_sight(self, obs: Observation, camera: ImageCamera) -> float:
+        """Azimuth α (radians) of the line of sight to the person from the optical axis, ``atan((u − c_x) / f)``.
+
+        ``u`` is the centre column of the silhouette's box; 0 without a silhouette, under weak
+        perspective, or with ``line_of_sight`` off.
+        """
+        if not self.settings.line_of_sight or not camera.perspective or obs.bbox is None:
+            return 0.0
+        x0, _, x1, _ = obs.bbox
+        # α = atan((u − c_x) / f)
+        return math.atan((0.5 * (x0 + x1) - camera.principal_point[0]) / camera.focal)
 
     def extent(self, x: torch.Tensor, heading: torch.Tensor) -> BodyExtent:
         """Body extents of estimates in the tracking camera's axes.
@@ -514,10 +536,10 @@ class Tracker:
                             x=torch.zeros(m.n_components, dtype=m.dtype, device=m.device),
                             heading=torch.zeros((), dtype=m.dtype, device=m.device))
 
-    def _estimate(self, x: torch.Tensor, h: torch.Tensor, query: Query) -> tuple[float, BodyExtent]:
-        """The estimate's cost against the query and its body extent, from one forward kinematics."""
+    def _estimate(self, x: torch.Tensor, h: torch.Tensor, query: Query, sight: float = 0.0) -> tuple[float, BodyExtent]:
+        """The estimate's cost against the query and the extent of the body as seen, from one forward kinematics."""
         with torch.no_grad():
-            joints = self.model.joints(x.unsqueeze(0), h.reshape(1))
+            joints = self.model.joints(x.unsqueeze(0), _turn(h, sight).reshape(1))
             cost = float(self.likelihood.cost_of_joints(joints, query)[0])
             return cost, self._extent_of_joints(joints)[0]
 
@@ -551,6 +573,7 @@ class Tracker:
         out = {"cost": float("nan"), "best": float("nan"), "ess": float("nan"), "reinit": False}
 
         travel = self.travel_of(st["path"], t)
+        sight = self.line_of_sight(obs, camera)
         if travel is None and st["start_travel"] is not None and t < st["start_travel"][1]:
             travel = st["start_travel"][0]
 
@@ -581,11 +604,12 @@ class Tracker:
                     ahead = lookahead() if callable(lookahead) else lookahead
                     travel = self.lookahead_travel([obs, *ahead], t, camera)
                     st["start_travel"] = (travel, t + self.travel_frames) if travel is not None else None
-                adopt(self.initialise(q, generator, None, self.travel_window_of(travel)), "lost" if inits else "start")
+                adopt(self.initialise(q, generator, None, self.travel_window_of(travel), sight),
+                      "lost" if inits else "start")
                 lost = False
             else:
                 pred = pf.predict(st["filter"], generator)
-                c = lk.cost(pred.x_prev[0], pred.heading[0], q)
+                c = lk.cost(pred.x_prev[0], _turn(pred.heading[0], sight), q)
                 out["best"] = float(c.min())
                 lost = bool(out["best"] > s.lost_factor * st["level"])
                 if lost:
@@ -602,7 +626,7 @@ class Tracker:
                                                    model.locomotion).to(ll)
                     step = pf.update(pred, ll, generator)
                 st.update(filter=step.state, x=step.mean[0], heading=step.heading_mean[0])
-                out["cost"], st["extent"] = self._estimate(st["x"], st["heading"], q)
+                out["cost"], st["extent"] = self._estimate(st["x"], st["heading"], q, sight)
                 out["ess"] = float(step.ess[0])
                 if not lost:
                     st["n_lost"] = 0
@@ -613,15 +637,15 @@ class Tracker:
                     if off and t - st["last_travel_try"] >= TRAVEL_RETRY_FRAMES:
                         # the track faces another way than the person goes: its depth mirror, or backwards
                         st["last_travel_try"] = t
-                        proposal = self.initialise(q, generator, None, window)
+                        proposal = self.initialise(q, generator, None, window, sight)
                         if float(proposal.cost) <= s.travel_accept * out["cost"]:
                             adopt(proposal, "travel")
                     elif every and (t - inits[-1]["frame"]) % every == 0:
-                        proposal = self.initialise(q, generator, None, window)
+                        proposal = self.initialise(q, generator, None, window, sight)
                         if float(proposal.cost) < s.propose_ratio * out["cost"]:
                             adopt(proposal, "proposal")
             if out["reinit"]:
-                _, st["extent"] = self._estimate(st["x"], st["heading"], q)
+                _, st["extent"] = self._estimate(st["x"], st["heading"], q, sight)
             st["gap"] = 0
 
         nan3 = torch.full((3,), float("nan"), dtype=torch.float64)
@@ -719,6 +743,11 @@ class Tracker:
             root=root, root_measured=measured, root_world=world, travel=travel, camera=camera,
             camera_height=cam_h, dynamics_fps=self.fps,
         )
+
+
+def _turn(heading: torch.Tensor, sight: float) -> torch.Tensor:
+    """``heading + sight`` (the heading as seen along the line of sight); unchanged, not even added to, at 0."""
+    return heading + sight if sight else heading
 
 
 def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor,

@@ -40,8 +40,9 @@ def _faulty(masks: torch.Tensor) -> torch.Tensor:
 
 @pytest.mark.parametrize("kind", ["on the spot", "walking through", "with faults", "float32"])
 def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, walking_at_45, kind):
-    """With the direction of travel off, the step function equals the loop it replaced (commit c50be6b, its
-    depth-motion cue off) bit for bit: estimates, costs, flags and every initialisation."""
+    """With the new terms off (the direction of travel, the line of sight), the step function equals the
+    loop it replaced (commit c50be6b, its depth-motion cue off) bit for bit: estimates, costs, flags and
+    every initialisation."""
     model = walk_model if kind != "float32" else walk_model.to(torch.float32)
     try:
         if kind == "on the spot":
@@ -51,7 +52,8 @@ def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, w
             masks = _faulty(walking_at_45.masks)
         else:
             masks = walking_at_45.masks
-        tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40), travel=False, propose_every=7))
+        tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40), travel=False, line_of_sight=False,
+                                            propose_every=7))
         new = tr.track(masks, torch.Generator().manual_seed(5))
         old, inits = legacy_track(tr, masks, torch.Generator().manual_seed(5))
         assert torch.equal(new.base, torch.stack(old["base"]))
@@ -104,19 +106,20 @@ def test_a_silent_direction_changes_nothing(walk_model, heldout_walk):
 class _MirroredStart(Tracker):
     """A tracker whose first initialisation is forced onto the depth mirror (facing away)."""
 
-    def initialise(self, query, generator, hemisphere=None, window=None):
+    def initialise(self, query, generator, hemisphere=None, window=None, sight=0.0):
         if not hasattr(self, "_forced"):
             self._forced = True
-            return super().initialise(query, generator, -1)
-        return super().initialise(query, generator, hemisphere, window)
+            return super().initialise(query, generator, -1, None, sight)
+        return super().initialise(query, generator, hemisphere, window, sight)
 
 
 def test_the_tracker_leaves_the_depth_mirror(walk_model, walking_at_45):
     truth = walking_at_45.heading
     runs = {}
     for on in (True, False):
+        # no proposals: only the direction of travel may move the track (a proposal sometimes does it first)
         tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=40), travel=on,
-                                                        travel_lookahead=False))
+                                                        travel_lookahead=False, propose_every=0))
         runs[on] = tr.track(walking_at_45.masks, torch.Generator().manual_seed(1), camera=walking_at_45.camera)
     assert math.cos(float(runs[True].heading[0])) < -0.35  # both start on the mirror side
     moved = [i["frame"] for i in runs[True].inits if i["reason"] == "travel"]
@@ -250,9 +253,32 @@ def test_the_dynamics_run_at_the_inputs_rate(walk_model):
         walk_model.retime = keep
 
 
+def test_line_of_sight(walk_model, walking_at_45):
+    """The azimuth of the line of sight from the silhouette's box: 0 on the axis, atan((u − c_x)/f) off it,
+    0 under weak perspective or when switched off; particles are scored at h + α."""
+    tr = Tracker(walk_model)
+    cam = walking_at_45.camera
+    m = torch.zeros(SIZE, dtype=torch.bool)
+    m[60:140, 150:170] = True  # centre column 159.5; c_x = 99.5
+    obs = tr.observe(m)
+    assert tr.line_of_sight(obs, cam) == pytest.approx(math.atan(60 / FOCAL))
+    assert tr.line_of_sight(obs, ImageCamera(SIZE, FOCAL, perspective=False, depth=5.0)) == 0.0
+    off = Tracker(walk_model, TrackerSettings(line_of_sight=False))
+    assert off.line_of_sight(obs, cam) == 0.0 and tr.line_of_sight(tr.observe(torch.zeros(SIZE)), cam) == 0.0
+    a = tr.line_of_sight(obs, cam)
+    q = obs.query
+    x = walk_model.key_frames[:3]
+    h = torch.tensor([0.1, 1.0, -2.0], dtype=walk_model.dtype)
+    seen = tr.initialise(q, torch.Generator().manual_seed(0), sight=a)
+    plain = auto_initialise(walk_model.prior, lambda x_, h_: tr.likelihood.cost(x_, h_ + a, q),
+                            torch.Generator().manual_seed(0))
+    assert float(seen.heading) == float(plain.heading) and float(seen.cost) == float(plain.cost)
+    assert torch.equal(tr.likelihood.cost(x, h + a, q), tr.likelihood.cost(x, h + a, q))
+
+
 @pytest.mark.parametrize(
     "field, value, match",
-    [("travel", 1, "travel must be a bool"), ("travel_lookahead", None, "travel_lookahead must be a bool"),
+    [("travel", 1, "travel must be a bool"), ("line_of_sight", "yes", "line_of_sight must be a bool"), ("travel_lookahead", None, "travel_lookahead must be a bool"),
      ("travel_window", 0, "travel_window"), ("travel_window", math.inf, "travel_window"),
      ("travel_min_speed", -0.1, "travel_min_speed"), ("travel_max_sigma", 0, "travel_max_sigma"),
      ("travel_max_sigma", 4.0, "travel_max_sigma"), ("travel_accept", "big", "travel_accept"),
