@@ -54,6 +54,7 @@ from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
 from motionbase.track.observation import CLIP_SIDES, Observation, observe
 from motionbase.track.particle_filter import FilterSettings, FilterState, ParticleFilter
+from motionbase.track.smoother import ParticleCloud, SmootherSettings, backward_simulate, segments
 from motionbase.track.trajectory import (
     BodyExtent,
     TravelEstimate,
@@ -272,6 +273,7 @@ class TrackedFrame:
             silhouette, or one cut by the image border).
         down: how far the estimate's body reaches below its root, metres (to the ground).
         travel: the direction of travel used on this frame (``None``: silent).
+        cloud: the filter's particles after this frame (kept when asked for: the smoother's input).
 
     Shapes:
         base: (p,); heading: (); root: (3,).
@@ -290,6 +292,7 @@ class TrackedFrame:
     root: torch.Tensor
     down: float
     travel: Optional[TravelEstimate] = None
+    cloud: Optional[ParticleCloud] = field(default=None, repr=False)
 
     @property
     def root_measured(self) -> bool:
@@ -334,6 +337,11 @@ class TrackResult:
         camera: the input's camera.
         camera_height: the camera's height above the ground, metres (None when never measured).
         dynamics_fps: the frame rate the dynamics ran at.
+        clouds: per frame the filter's particles (``track(keep_clouds=True)``; None before the
+            first initialisation), the smoother's input.
+        spread: (T,) after :meth:`Tracker.smooth`, the standard deviation of the joints' positions
+            over the smoothed draws, mm (mean over joints; NaN where not smoothed).
+        passes: the passes that made these estimates (``"filter"``, ``"smoother"``, ``"refine"``).
     """
 
     base: torch.Tensor
@@ -358,6 +366,9 @@ class TrackResult:
     camera: Optional[ImageCamera] = None
     camera_height: Optional[float] = None
     dynamics_fps: Optional[float] = None
+    clouds: Optional[list] = field(default=None, repr=False)
+    spread: Optional[torch.Tensor] = None
+    passes: tuple = ("filter",)
 
     @property
     def n_frames(self) -> int:
@@ -544,7 +555,8 @@ class Tracker:
             return cost, self._extent_of_joints(joints)[0]
 
     def step(self, state: TrackerState, obs: Observation, generator: torch.Generator,
-             camera: Optional[ImageCamera] = None, lookahead: Lookahead = ()) -> tuple[TrackerState, TrackedFrame]:
+             camera: Optional[ImageCamera] = None, lookahead: Lookahead = (),
+             keep_cloud: bool = False) -> tuple[TrackerState, TrackedFrame]:
         """Track one frame: the state after it and what was found on it.
 
         Args:
@@ -554,6 +566,7 @@ class Tracker:
             camera: the input's camera (default :meth:`ImageCamera.for_input` of the frame's size).
             lookahead: the next frames' observations (or a function returning them, called only
                 when needed): the direction of travel is read from them at a (re)start.
+            keep_cloud: return the filter's particles after this frame in the frame (for the smoother).
 
         Raises:
             ShapeError: an observation of another image size than the camera's.
@@ -661,7 +674,9 @@ class Tracker:
                            last_travel_try=st["last_travel_try"], inits=tuple(inits))
         frame = TrackedFrame(frame=t, base=st["x"].detach().clone(), heading=st["heading"].detach().clone(),
                              cost=out["cost"], best_cost=out["best"], ess=out["ess"], valid=usable, lost=lost,
-                             reinit=out["reinit"], clipped=obs.clipped, root=root, down=down, travel=travel)
+                             reinit=out["reinit"], clipped=obs.clipped, root=root, down=down, travel=travel,
+                             cloud=ParticleCloud.from_state(st["filter"]) if keep_cloud and st["filter"] is not None
+                             else None)
         return new, frame
 
     # ------------------------------------------------------------------------------------ track
@@ -673,6 +688,7 @@ class Tracker:
         progress: bool = False,
         on_frame: Callable[[int, dict], None] | None = None,
         camera: ImageCamera | None = None,
+        keep_clouds: bool = False,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -684,6 +700,8 @@ class Tracker:
                 to stream results to disk).
             camera: the camera that filmed the masks (default :meth:`ImageCamera.for_input` of
                 their size: the default field of view).
+            keep_clouds: keep every frame's particles in the result (``clouds``), for :meth:`smooth`
+                (``T · N · (2p + 1)`` numbers).
         """
         from tqdm.auto import tqdm
 
@@ -704,7 +722,7 @@ class Tracker:
             if camera is None:
                 camera = ImageCamera.for_input(obs.image_size)
             ahead = lambda t=t: [obs_at(k) for k in range(t + 1, min(T, t + self.travel_frames))]  # noqa: E731
-            state, fr = self.step(state, obs, g, camera, ahead)
+            state, fr = self.step(state, obs, g, camera, ahead, keep_clouds)
             for k in [k for k in cache if k <= t]:
                 del cache[k]
             frames.append(fr)
@@ -742,7 +760,51 @@ class Tracker:
             temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=list(state.inits),
             root=root, root_measured=measured, root_world=world, travel=travel, camera=camera,
             camera_height=cam_h, dynamics_fps=self.fps,
+            clouds=[fr.cloud for fr in frames] if any(fr.cloud is not None for fr in frames) else None,
         )
+
+    # ---------------------------------------------------------------------------------- smooth
+
+    def smooth(self, result: TrackResult, generator: torch.Generator | None = None,
+               settings: SmootherSettings = SmootherSettings()) -> TrackResult:
+        """The result of :meth:`track` (run with ``keep_clouds=True``) smoothed over the whole sequence.
+
+        Each segment between (re-)initialisations is smoothed on its own by forward filtering,
+        backward simulation (:mod:`motionbase.track.smoother`): ``n_draws`` trajectories are drawn
+        from the smoothing distribution, the estimates become their mean (base coordinates) and
+        circular mean (heading), and ``spread`` the joints' standard deviation over the draws (mm).
+        Frames before the first initialisation keep the filter's estimates. The root's path is the
+        filter's (it was placed with the filtered bodies).
+
+        Raises:
+            ConfigError: a result without particle clouds.
+        """
+        if result.clouds is None:
+            raise ConfigError("smoothing needs the filter's particles: track(..., keep_clouds=True)")
+        g = generator if generator is not None else torch.Generator().manual_seed(0)
+        model = self.model
+        base, heading = result.base.clone(), result.heading.clone()
+        spread = torch.full((result.n_frames,), float("nan"), dtype=torch.float64)
+        noise = self.filter._noise_tril()
+        sigma_h = max(self.filter.settings.heading_noise, 1e-6)
+        R = upright_rotation(0.0, dtype=model.dtype, device=model.device)
+        for a, b in segments(result.reinit.tolist(), [c is not None for c in result.clouds]):
+            draws = backward_simulate(result.clouds[a:b], noise, sigma_h, g, settings)
+            base[a:b] = draws.mean.to(base)
+            h = draws.heading_mean.to(heading)
+            # on the filter's branch of the unwrapped heading
+            heading[a:b] = heading[a:b] + torch.remainder(h - heading[a:b] + math.pi, 2 * math.pi) - math.pi
+            with torch.no_grad():
+                D, L = draws.x.shape[:2]
+                j = model.joints(draws.x.reshape(D * L, -1).to(model.dtype), draws.heading.reshape(D * L).to(model.dtype))
+                j = ((j - j[:, :1]) @ R.T).reshape(D, L, -1, 3)
+            # spread_t = mean over joints of sqrt(Σ_axes var over the draws), mm
+            spread[a:b] = 1000 * j.var(0, unbiased=False).sum(-1).sqrt().mean(-1).double().cpu()
+        with torch.no_grad():
+            poses = _continuous_poses(model, base, heading, result.root_world)
+        joints_world, joints_cam = root_relative_joints(model, poses)
+        return replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
+                       spread=spread, passes=tuple(result.passes) + ("smoother",))
 
 
 def _turn(heading: torch.Tensor, sight: float) -> torch.Tensor:
