@@ -1,4 +1,4 @@
-"""BVH (Biovision Hierarchy) reader and forward kinematics.
+"""BVH (Biovision Hierarchy) reader, writer and forward kinematics.
 
 A BVH file has two sections::
 
@@ -36,6 +36,10 @@ End Sites are not joints: they carry no channels, so they are kept apart in
 Values are kept as the file has them: rotation channels in degrees, lengths in the file's own unit
 (the CMU conversion ``16_11.bvh`` is in ASF length units x 1.0143). :func:`bvh_forward_kinematics`
 converts degrees to radians internally and returns positions in the file's length unit.
+
+:func:`format_bvh` / :func:`save_bvh` write an ASF skeleton and its AMC motion as BVH, the format
+Blender, Maya and most tools import as is (see the function for the mapping of ASF bones onto BVH
+joints).
 """
 from __future__ import annotations
 
@@ -58,7 +62,13 @@ __all__ = [
     "parse_bvh",
     "load_bvh",
     "bvh_forward_kinematics",
+    "format_bvh",
+    "save_bvh",
+    "BVH_ROTATION_ORDER",
 ]
+
+#: Rotation channels the writer gives every joint, in file order: ``R = Rz · Ry · Rx``.
+BVH_ROTATION_ORDER = ("Zrotation", "Yrotation", "Xrotation")
 
 #: The six BVH channel names, canonical spelling.
 CHANNEL_NAMES: tuple[str, ...] = (
@@ -690,3 +700,145 @@ def bvh_forward_kinematics(
     check_tensor(frames, "frames", min_ndim=1, trailing=(motion.num_channels,))
     return BvhForwardKinematics(motion, include_end_sites=include_end_sites).to(frames.device)(frames)
 
+
+
+# --------------------------------------------------------------------------------------------------
+# writer
+
+
+def _elementary(axis: str, angle: torch.Tensor) -> torch.Tensor:
+    """Right-handed rotation about the world axis ``axis`` ("x", "y" or "z") by ``angle`` radians.
+
+    Shapes:
+        angle: (...,) → (..., 3, 3).
+    """
+    v = torch.zeros(angle.shape + (3,), dtype=angle.dtype)
+    v[..., "xyz".index(axis)] = 1.0
+    return axis_and_angle_to_matrix_33(v, angle)
+
+
+def _asf_euler(angles: dict[str, torch.Tensor], order: str) -> torch.Tensor:
+    """``R_last · … · R_first`` for axes applied in ``order`` (ASF ``axis XYZ`` → ``Rz · Ry · Rx``).
+
+    Shapes:
+        angles: axis → (...,) radians → (..., 3, 3).
+    """
+    R = None
+    for ax in order.lower():
+        E = _elementary(ax, angles[ax])
+        R = E if R is None else E @ R
+    return R
+
+
+def format_bvh(asf, poses: torch.Tensor, fps: float) -> str:
+    """BVH text of an ASF skeleton moving as AMC poses.
+
+    The mapping (DESIGN §3's ASF convention, ``G = G_parent · L``, ``L = C · M · C⁻¹``): every ASF bone
+    becomes a BVH joint at the bone's start (its parent's end) whose rotation channels are the
+    bone's local rotation ``L`` (``Zrotation Yrotation Xrotation``, degrees, ``L = Rz · Ry · Rx``;
+    zero for bones without DOFs), whose OFFSET is its parent bone's vector ``length · direction``
+    (the rest pose is the ASF's, every rotation the identity), and leaf bones end in an End Site at
+    their own vector. The root has 6 channels (``Xposition Yposition Zposition`` then the three
+    rotations) from the AMC root channels, its OFFSET is the ASF's root position. Lengths are in
+    metres (ASF units × ``metres_per_unit``), Y up as in the ASF. Angles of a channel are kept
+    continuous over time (no ±180° jumps).
+
+    Args:
+        asf: the :class:`~motionbase.mocap.asf.AsfData`.
+        poses: AMC channels (degrees, ASF length units) in :func:`~motionbase.mocap.asf.amc_channel_names` order.
+        fps: frames per second (``Frame Time: 1 / fps``).
+
+    Shapes:
+        poses: (T, C) → str.
+
+    Raises:
+        ShapeError: ``poses`` not (T, C) for this skeleton. ConfigError: a bad ``fps``.
+    """
+    from pytorch_kinematics.transforms import matrix_to_euler_angles
+
+    from motionbase.errors import ConfigError
+    from motionbase.mocap.asf import amc_channel_names
+
+    names = amc_channel_names(asf)
+    check_tensor(poses, "poses", shape=("T", len(names)))
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < math.inf:
+        raise ConfigError(f"fps must be a positive finite number, got {fps!r}")
+    P = poses.detach().to("cpu", torch.float64)
+    T = P.shape[0]
+    col = {n: i for i, n in enumerate(names)}
+    s = asf.metres_per_unit
+    to_rad = math.pi / 180.0 if asf.angles_in_degrees else 1.0
+    zero = torch.zeros(T, dtype=torch.float64)
+
+    def channel(n: str) -> torch.Tensor:
+        return P[:, col[n]] if n in col else zero
+
+    def zyx_degrees(R: torch.Tensor) -> torch.Tensor:
+        # R = Rz(a) Ry(b) Rx(c): pytorch3d's "ZYX" convention; then unwrapped over time
+        ang = torch.rad2deg(matrix_to_euler_angles(R, "ZYX"))
+        if T > 1:
+            d = torch.diff(ang, dim=0)
+            ang[1:] = ang[:1] + torch.cumsum(d - 360.0 * torch.round(d / 360.0), dim=0)
+        return ang
+
+    # the root: G = orientation · R(rotation channels in their order)
+    root = asf.root
+    rot_order = "".join(c[1] for c in (c.lower() for c in root.order) if c.startswith("r"))
+    orient = _asf_euler({a: torch.tensor(v * to_rad, dtype=torch.float64) for a, v in zip("xyz", root.orientation)},
+                        root.axis)
+    G = _asf_euler({a: channel(f"root.r{a}") * to_rad for a in "xyz"}, rot_order) if rot_order else torch.eye(3, dtype=torch.float64).expand(T, 3, 3)
+    columns = [torch.stack([channel(f"root.t{a}") * s for a in "xyz"], -1), zyx_degrees(orient @ G)]
+    # every bone: L = C · M · Cᵀ with M the DOF rotations applied in their listed order
+    bones = {b.name: b for b in asf.bones}
+    children: dict[str, list[str]] = {}
+    for parent, kids in asf.hierarchy:
+        children.setdefault(parent, []).extend(kids)
+    local: dict[str, torch.Tensor] = {}
+    for b in asf.bones:
+        C = _asf_euler({a: torch.tensor(v * to_rad, dtype=torch.float64) for a, v in zip("xyz", b.axis)}, b.axis_order)
+        M = torch.eye(3, dtype=torch.float64).expand(T, 3, 3)
+        for d in b.dof:
+            if d.startswith("r"):
+                M = _elementary(d[1], channel(f"{b.name}.{d}") * to_rad) @ M
+        local[b.name] = C @ M @ C.transpose(0, 1)
+
+    def vec(name: str) -> tuple[float, float, float]:
+        b = bones[name]
+        return tuple(b.length * s * c for c in b.direction)
+
+    lines = ["HIERARCHY", "ROOT root", "{",
+             "  OFFSET " + " ".join(f"{v * s:.6f}" for v in root.position),
+             "  CHANNELS 6 Xposition Yposition Zposition " + " ".join(BVH_ROTATION_ORDER)]
+    order: list[str] = []
+
+    def write(name: str, offset: tuple[float, float, float], depth: int) -> None:
+        pad = "  " * depth
+        order.append(name)
+        lines.extend([f"{pad}JOINT {name}", f"{pad}{{", f"{pad}  OFFSET " + " ".join(f"{v:.6f}" for v in offset),
+                      f"{pad}  CHANNELS 3 " + " ".join(BVH_ROTATION_ORDER)])
+        kids = children.get(name, [])
+        for k in kids:
+            write(k, vec(name), depth + 1)
+        if not kids:
+            end = vec(name)
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET " + " ".join(f"{v:.6f}" for v in end),
+                          f"{pad}  }}"])
+        lines.append(f"{pad}}}")
+
+    for k in children.get("root", []):
+        write(k, (0.0, 0.0, 0.0), 1)  # the root's children start where it is
+    lines.append("}")
+    columns += [zyx_degrees(local[n]) for n in order]
+    values = torch.cat(columns, dim=1)
+    lines += ["MOTION", f"Frames: {T}", f"Frame Time: {1.0 / fps:.8f}"]
+    lines += [" ".join(f"{v:.6f}" for v in row) for row in values.tolist()]
+    return "\n".join(lines) + "\n"
+
+
+def save_bvh(path: str | Path, asf, poses: torch.Tensor, fps: float) -> Path:
+    """Write :func:`format_bvh` to ``path`` (through a temporary file, renamed)."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(format_bvh(asf, poses, fps), encoding="utf-8")
+    tmp.replace(p)
+    return p
