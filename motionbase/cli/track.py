@@ -114,6 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--background", default="median", choices=("median", "mog2", "knn"),
                    help="background subtraction for --video (default median)")
     p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
+    p.add_argument("--no-viewer", action="store_true", help="do not write the interactive viewer (viewer.html)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out after its last finished frame (re-initialising there)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -186,6 +187,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
     model = _load_or_train_model(args.model, args.device, progress, args.dtype)
     truth = None
+    backgrounds = None  # the frames the overlay is drawn on: the video's, else the masks
     if demo or args.trial:
         from motionbase.training import load_trial
         from motionbase.body.skeleton import Skeleton
@@ -218,6 +220,7 @@ def _main(argv: Sequence[str] | None) -> int:
         rng = _frames(args.frames, masks.shape[0])
         fps = args.fps or float(video.fps)
         masks, label = masks[rng.start : rng.stop], args.video.stem
+        backgrounds = video.frames[rng.start : rng.stop]
         camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
     dynamics_fps = fps
     if abs(fps - model.fps) > 1e-9 * model.fps and not model.can_retime:
@@ -245,7 +248,7 @@ def _main(argv: Sequence[str] | None) -> int:
         g = torch.Generator().manual_seed(args.seed + done)
         result = tracker.track(masks[done:], g, progress=progress, on_frame=lambda t, d: stream.write(d),
                                camera=camera)
-    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera)
+    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds)
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
     rate = result.fps if result is not None else float("nan")
@@ -261,24 +264,37 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
-                   camera) -> None:
+                   camera, backgrounds=None) -> None:
     from types import SimpleNamespace
 
     from motionbase.mocap.asf import save_asf
-    from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou, write_video
+    from motionbase.mocap.bvh import save_bvh
+    from motionbase.viz.overlay import align_model, silhouette_iou
 
     stream.finish()
     A = stream.arrays()
     save_asf(model.skeleton.asf, out / "skeleton.asf")
+    save_bvh(out / "motion.bvh", model.skeleton.asf, torch.as_tensor(A["poses"]), fps)
     base = torch.as_tensor(A["base"], dtype=model.dtype)
     heading = torch.as_tensor(A["heading"], dtype=model.dtype)
-    ious, frames = [], []
-    for t in range(base.shape[0]):
-        aligned = align_model(tracker.likelihood, base[t], heading[t], masks[t]) if bool(A["valid"][t]) else None
+    observations = [tracker.observe(masks[t]) for t in range(base.shape[0])]
+    ious, aligned_all = [], []
+    for t, obs in enumerate(observations):
+        # the body as the camera sees it: turned by the line of sight's azimuth
+        seen = heading[t] + tracker.line_of_sight(obs, camera)
+        aligned = align_model(tracker.likelihood, base[t], seen, masks[t]) if bool(A["valid"][t]) else None
+        aligned_all.append(aligned)
         ious.append(silhouette_iou(aligned, masks[t]) if aligned is not None else float("nan"))
-        if not args.no_overlay:
-            frames.append(overlay_frame(masks[t], aligned, model.skeleton.parents))
-    video = write_video(frames, out / "overlay.mp4", fps).name if frames else None
+    video = None
+    if not args.no_overlay and base.shape[0]:
+        video = _overlay_video(out / "overlay.mp4", model, A, masks if backgrounds is None else backgrounds,
+                               observations, aligned_all, fps, truth, stream.root_path()["camera_height"]).name
+    viewer = None
+    if not args.no_viewer and base.shape[0]:
+        from motionbase.view import write_run_viewer
+
+        np.savez(out / "poses.npz", **A)  # (the stream's last write; the viewer reads it)
+        viewer = write_run_viewer(out, out / "viewer.html", fps=fps, label=label).name
     iou = np.array(ious, dtype=float)
     n_reinit = int(A["reinit"].sum())
     summary = {
@@ -303,6 +319,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "lost_frames": int(A["lost"].sum()),
         "temperature": result.temperature if result is not None else None,
         "overlay": video,
+        "bvh": "motion.bvh",
+        "viewer": viewer,
         "resumed_after": int(base.shape[0] - (result.n_frames if result is not None else 0)),
         "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
@@ -320,6 +338,43 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     summary["wall_seconds"] = args.wall_clock()  # process start (or this call) → outputs written
     summary["fps_end_to_end"] = n_new / summary["wall_seconds"] if summary["wall_seconds"] > 0 else None
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+
+def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligned_all, fps: float, truth,
+                   camera_height) -> Path:
+    """``overlay.mp4``: the input cropped around the person with the model over it, beside the 3D panel."""
+    from motionbase.viz.overlay import overlay_frame, shift_aligned, write_video
+    from motionbase.viz.scene import (
+        READABLE_HEIGHT, annotate, crop_window, panel_bounds, scene_panel, side_by_side)
+
+    T = len(observations)
+    H, W = observations[0].image_size
+    (ch, cw), corners = crop_window([o.bbox for o in observations], (H, W))
+    scale = max(1, math.ceil(READABLE_HEIGHT / ch))
+    root = A["root"]
+    joints = A["joints"] + root[:, None, :]  # camera frame, absolute
+    true_joints = truth.joints_camera.numpy() if truth is not None else None
+    pts = [joints] + ([true_joints] if true_joints is not None else [])
+    bounds = panel_bounds(np.concatenate([p.reshape(-1, 3) for p in pts]), camera_height)
+    size = (ch * scale, max(240, (ch * scale) // 2))
+    parents = model.skeleton.parents
+    frames = []
+    for t in range(T):
+        x0, y0 = corners[t]
+        crop = np.asarray(backgrounds[t].cpu() if isinstance(backgrounds[t], torch.Tensor) else backgrounds[t])
+        crop = crop[y0 : y0 + ch, x0 : x0 + cw]
+        al = shift_aligned(aligned_all[t], -x0, -y0) if aligned_all[t] is not None else None
+        left = overlay_frame(crop, al, parents, scale)
+        cost = A["cost"][t]
+        flags = [(name, colour) for name, on, colour in (("LOST", A["lost"][t], (0, 0, 200)),
+                                                        ("RE-INIT", A["reinit"][t], (0, 140, 230)),
+                                                        ("CLIPPED", A["clipped"][t], (150, 0, 150))) if on]
+        annotate(left, [f"frame {t}", f"cost {cost:.2f}" if np.isfinite(cost) else "no silhouette"], flags)
+        panel = scene_panel(joints[t], parents, root[: t + 1], float(A["heading"][t]), bounds, size,
+                            camera_height, true_joints[t] if true_joints is not None else None,
+                            truth.joints_camera[: t + 1, 0].numpy() if truth is not None else None)
+        frames.append(side_by_side(left, panel))
+    return write_video(frames, path, fps)
 
 
 def _path_summary(A: dict, fps: float, camera_height) -> dict:

@@ -273,6 +273,7 @@ def _random_walk(tcfg, model):
 
 def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
     from motionbase.eval.metrics import crossing_direction, faces_crossing
+    from motionbase.render.camera import ImageCamera
     from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou
     from motionbase.vision.masks import load_gif_masks, load_weizmann_masks
 
@@ -289,15 +290,18 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         model = models[model_name]
         tracker = _tracker(model, cfg, cfg.particles)
         res = tracker.track(masks, torch.Generator().manual_seed(cfg.seed + i))
-        cx = torch.tensor([o.centroid[0] if o.centroid is not None else float("nan")
-                           for o in (tracker.observe(m) for m in masks)], dtype=torch.float64)
+        observations = [tracker.observe(m) for m in masks]
+        camera = ImageCamera.for_input(tuple(masks.shape[-2:]))  # the tracker's default for real footage
+        cx = torch.tensor([o.centroid[0] if o.centroid is not None else float("nan") for o in observations],
+                          dtype=torch.float64)
         direction = crossing_direction(cx)
         first = res.inits[0]["frame"] if res.inits else res.n_frames  # no tracked body before it
         facing = (float(faces_crossing(res.heading[first:], direction).double().mean())
                   if direction and first < res.n_frames else None)
         ious, tiles = [], []
         for t in range(res.n_frames):
-            al = align_model(tracker.likelihood, res.base[t], res.heading[t], masks[t]) if bool(res.valid[t]) else None
+            seen = res.heading[t] + tracker.line_of_sight(observations[t], camera)  # as the camera sees the body
+            al = align_model(tracker.likelihood, res.base[t], seen, masks[t]) if bool(res.valid[t]) else None
             ious.append(silhouette_iou(al, masks[t]) if al is not None else float("nan"))
             if t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4):
                 tiles.append(overlay_frame(masks[t], al, model.skeleton.parents))

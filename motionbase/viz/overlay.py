@@ -14,10 +14,11 @@ import cv2
 import numpy as np
 import torch
 
+from motionbase.errors import ShapeError
 from motionbase.render.silhouette import render_silhouette
 from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
 
-__all__ = ["AlignedModel", "align_model", "overlay_frame", "write_video", "silhouette_iou"]
+__all__ = ["AlignedModel", "align_model", "shift_aligned", "overlay_frame", "write_video", "silhouette_iou"]
 
 
 def _mean_pairwise_distance(p: torch.Tensor) -> torch.Tensor:
@@ -58,6 +59,12 @@ def align_model(likelihood, x: torch.Tensor, heading: torch.Tensor, mask) -> Ali
         return AlignedModel(a=a[0] * s + t, b=b[0] * s + t, radius=rad[0] * s, joints=joints * s + t)
 
 
+def shift_aligned(aligned: AlignedModel, dx: float, dy: float) -> AlignedModel:
+    """The aligned model moved by ``(dx, dy)`` pixels (into a crop's coordinates)."""
+    d = torch.tensor([dx, dy], dtype=aligned.a.dtype, device=aligned.a.device)
+    return AlignedModel(a=aligned.a + d, b=aligned.b + d, radius=aligned.radius, joints=aligned.joints + d)
+
+
 def silhouette_iou(aligned: AlignedModel | None, mask) -> float:
     """Intersection over union of the aligned model's silhouette and the mask (0 when blank)."""
     m = np.asarray(mask.cpu() if isinstance(mask, torch.Tensor) else mask) != 0
@@ -69,11 +76,25 @@ def silhouette_iou(aligned: AlignedModel | None, mask) -> float:
     return float(np.logical_and(s, m).sum() / union) if union else 0.0
 
 
-def overlay_frame(mask, aligned: AlignedModel | None, parents: Sequence[int], scale: int = 2) -> np.ndarray:
-    """BGR image: the silhouette in grey, the model's silhouette outline in red, its skeleton in green."""
-    m = (np.asarray(mask.cpu() if isinstance(mask, torch.Tensor) else mask) != 0).astype(np.uint8)
-    h, w = m.shape
-    img = np.dstack([m * 110] * 3).astype(np.uint8)
+def _background(image) -> np.ndarray:
+    """A BGR uint8 canvas: a mask (H, W) in grey on black, an RGB frame (H, W, 3) as it is."""
+    a = np.asarray(image.cpu() if isinstance(image, torch.Tensor) else image)
+    if a.ndim == 3 and a.shape[2] == 3:
+        return np.ascontiguousarray(a[..., ::-1]).astype(np.uint8)  # RGB → BGR
+    if a.ndim != 2:
+        raise ShapeError(f"the background must be a mask (H, W) or an RGB frame (H, W, 3), got shape {a.shape}")
+    return np.dstack([(a != 0).astype(np.uint8) * 110] * 3)
+
+
+def overlay_frame(background, aligned: AlignedModel | None, parents: Sequence[int], scale: int = 2) -> np.ndarray:
+    """BGR image: the background (a mask in grey, or the video's RGB frame) upscaled by ``scale``,
+    the model's silhouette tinted and outlined in red, its skeleton in green.
+
+    Shapes:
+        background: (H, W) mask or (H, W, 3) uint8 RGB → (scale·H, scale·W, 3) uint8 BGR.
+    """
+    img = _background(background)
+    h, w = img.shape[:2]
     img = cv2.resize(img, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
     if aligned is not None:
         with torch.no_grad():
