@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import json
 import sys
+import zipfile
 from pathlib import Path
 from typing import Sequence
 
 from motionbase.cli._common import OneLineParser, run_cli
 from motionbase.errors import DataNotFoundError, InputError
 
-__all__ = ["main", "write_run_viewer"]
+__all__ = ["main", "write_run_viewer", "DEFAULT_FPS"]
+
+#: The play speed of a run whose summary gives no frame rate.
+DEFAULT_FPS = 25.0
 
 
 def write_run_viewer(run: str | Path, out: str | Path | None = None, fps: float | None = None,
@@ -40,8 +44,8 @@ def write_run_viewer(run: str | Path, out: str | Path | None = None, fps: float 
         z = np.load(run / "poses.npz")
         poses = torch.as_tensor(z["poses"], dtype=torch.float64)
         cost = torch.as_tensor(z["cost"], dtype=torch.float64) if "cost" in z else None
-    except (OSError, ValueError, KeyError) as e:
-        raise InputError(f"{run / 'poses.npz'}: not a tracking run's poses ({e})") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, TypeError) as e:
+        raise InputError(f"{run / 'poses.npz'}: not a tracking run's poses ({type(e).__name__}: {e})") from None
     skel = Skeleton(read_asf(run / "skeleton.asf"))
     if poses.ndim != 2 or poses.shape[1] != skel.n_channels:
         raise InputError(f"{run / 'poses.npz'}: poses of shape {tuple(poses.shape)} do not fit {run / 'skeleton.asf'} "
@@ -50,9 +54,15 @@ def write_run_viewer(run: str | Path, out: str | Path | None = None, fps: float 
     if (run / "summary.json").is_file():
         try:
             summary = json.loads((run / "summary.json").read_text())
-        except json.JSONDecodeError as e:
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"{run / 'summary.json'}: not JSON ({e})") from None
-    fps = float(fps or summary.get("input_fps") or 25.0)
+        if not isinstance(summary, dict):
+            raise InputError(f"{run / 'summary.json'}: not a run's summary (a JSON object)")
+    if fps is None:
+        fps = summary.get("input_fps", DEFAULT_FPS)
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < float("inf"):
+            raise InputError(f"{run / 'summary.json'}: input_fps must be a positive number, got {fps!r}")
+    fps = float(fps)
     with torch.no_grad():
         joints = skel(poses)
     title = f"motionbase: {label or summary.get('input', run.name)} ({joints.shape[0]} frames)"

@@ -47,6 +47,8 @@ DEMO_HEADING_DEG = 90.0
 DEMO_FRAMES = "0:75"
 #: Frame rate assumed for a mask folder when --fps is not given.
 DEFAULT_MASK_FPS = 25.0
+#: Highest input frame rate (as the highest a model may be trained at): beyond it nothing moves between frames.
+MAX_INPUT_FPS = 1000.0
 
 
 def _positive(name: str):
@@ -60,6 +62,23 @@ def _positive(name: str):
             raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
         return v
     return parse
+
+
+def _fps(text: str) -> float:
+    v = _positive("--fps")(text)
+    if v > MAX_INPUT_FPS:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_INPUT_FPS:g} frames per second, got {text!r}")
+    return v
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return v
 
 
 def _fov(text: str) -> float:
@@ -90,7 +109,7 @@ def _parser() -> argparse.ArgumentParser:
     src.add_argument("--masks", type=Path, help="folder of PNG/JPEG silhouettes (non-zero = person)")
     src.add_argument("--video", type=Path, help="video file; silhouettes by background subtraction")
     src.add_argument("--trial", help="CMU trial SS_TT rendered as synthetic silhouettes (with ground truth)")
-    p.add_argument("--heading", type=float, default=DEMO_HEADING_DEG,
+    p.add_argument("--heading", type=_finite, default=DEMO_HEADING_DEG,
                    help="with --trial: body yaw relative to the camera, degrees (default 90: side view)")
     p.add_argument("--walk-through", action="store_true",
                    help="with --trial: the person walks through the scene as recorded and a pinhole camera sees "
@@ -101,7 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--dtype", default="float32", choices=("float32", "float64"),
                    help="precision of tracking (default float32: 1.5x faster than float64 on a CPU, same accuracy)")
-    p.add_argument("--fps", type=_positive("--fps"),
+    p.add_argument("--fps", type=_fps,
                    help="frame rate of the input (default: the video's, 25 for masks; with --trial: render it at this "
                         "rate, default the model's); the dynamics run at it")
     cam = p.add_mutually_exclusive_group()
@@ -224,8 +243,9 @@ def _main(argv: Sequence[str] | None) -> int:
         camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
     dynamics_fps = fps
     if abs(fps - model.fps) > 1e-9 * model.fps and not model.can_retime:
-        print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion to refit its dynamics "
-              f"for that rate (retrain it with train.py); tracking with its {model.fps:g} fps dynamics", file=sys.stderr)
+        print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one recording rate "
+              f"to refit its dynamics for that rate (retrain it with train.py from trials of one rate); tracking with "
+              f"its {model.fps:g} fps dynamics", file=sys.stderr)
         dynamics_fps = model.fps
     out = args.out or (Path("runs/demo") if demo else Path("runs/track") / label)
     out.mkdir(parents=True, exist_ok=True)
@@ -233,7 +253,7 @@ def _main(argv: Sequence[str] | None) -> int:
     from motionbase.track.stream import TrackStream
 
     settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
-    tracker = Tracker(model, settings, fps=dynamics_fps)
+    tracker = Tracker(model, settings, fps=fps, dynamics_fps=dynamics_fps)
     stream = TrackStream(out, model, resume=args.resume)
     done = stream.n_frames
     if done > len(masks):
@@ -293,10 +313,13 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     if not args.no_viewer and base.shape[0]:
         from motionbase.view import write_run_viewer
 
-        np.savez(out / "poses.npz", **A)  # (the stream's last write; the viewer reads it)
         viewer = write_run_viewer(out, out / "viewer.html", fps=fps, label=label).name
     iou = np.array(ious, dtype=float)
     n_reinit = int(A["reinit"].sum())
+    resumed_after = int(base.shape[0] - (result.n_frames if result is not None else 0))
+    # initialisations in frames of the whole input; a resumed run's restart is not a re-initialisation
+    inits = [{**i, "frame": i["frame"] + resumed_after} for i in result.inits] if result is not None else []
+    restarts = 1 + (1 if resumed_after and result is not None and result.n_frames else 0) if n_reinit else 0
     summary = {
         "input": label,
         "frames": int(base.shape[0]),
@@ -312,8 +335,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "seed": args.seed,
         "mean_cost": float(np.nanmean(A["cost"])) if bool(A["valid"].any()) else None,
         "mean_iou": float(np.nanmean(iou)) if np.isfinite(iou).any() else None,
-        "reinits": n_reinit - (1 if n_reinit else 0),
-        "initialisations": result.inits if result is not None else [],
+        "reinits": max(0, n_reinit - restarts),
+        "initialisations": inits,
         "blank_frames": int((~A["valid"] & ~A["clipped"]).sum()),
         "clipped_frames": int(A["clipped"].sum()),
         "lost_frames": int(A["lost"].sum()),
@@ -321,7 +344,7 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "overlay": video,
         "bvh": "motion.bvh",
         "viewer": viewer,
-        "resumed_after": int(base.shape[0] - (result.n_frames if result is not None else 0)),
+        "resumed_after": resumed_after,
         "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
     }

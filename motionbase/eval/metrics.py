@@ -23,7 +23,7 @@ from typing import Sequence
 import torch
 
 from motionbase._validation import check_tensor
-from motionbase.errors import ShapeError
+from motionbase.errors import ConfigError, ShapeError
 
 __all__ = [
     "EVAL_JOINTS",
@@ -214,8 +214,8 @@ def faces_crossing(heading: torch.Tensor, direction: int) -> torch.Tensor:
         heading: (T,) radians → (T,) bool (all False when ``direction`` is 0).
     """
     check_tensor(heading, "heading", shape=("T",))
-    if direction not in (-1, 0, 1):
-        raise ShapeError(f"direction must be -1, 0 or +1, got {direction!r}")
+    if isinstance(direction, bool) or direction not in (-1, 0, 1):
+        raise ConfigError(f"direction must be -1, 0 or +1, got {direction!r}")
     return torch.sin(heading) * direction > 0
 
 

@@ -67,8 +67,10 @@ __all__ = [
     "BVH_ROTATION_ORDER",
 ]
 
-#: Rotation channels the writer gives every joint, in file order: ``R = Rz · Ry · Rx``.
-BVH_ROTATION_ORDER = ("Zrotation", "Yrotation", "Xrotation")
+#: Rotation channels the writer gives every joint, in file order: ``R = Ry · Rx · Rz``. Yaw comes
+#: first: this Y-up rig turns about Y freely (a walker at any heading), and the order's singular
+#: pose (X at ±90°) is a body pitched flat, not a person turned sideways, as Z·Y·X's is.
+BVH_ROTATION_ORDER = ("Yrotation", "Xrotation", "Zrotation")
 
 #: The six BVH channel names, canonical spelling.
 CHANNEL_NAMES: tuple[str, ...] = (
@@ -735,7 +737,7 @@ def format_bvh(asf, poses: torch.Tensor, fps: float) -> str:
 
     The mapping (DESIGN §3's ASF convention, ``G = G_parent · L``, ``L = C · M · C⁻¹``): every ASF bone
     becomes a BVH joint at the bone's start (its parent's end) whose rotation channels are the
-    bone's local rotation ``L`` (``Zrotation Yrotation Xrotation``, degrees, ``L = Rz · Ry · Rx``;
+    bone's local rotation ``L`` (:data:`BVH_ROTATION_ORDER`, degrees, ``L = Ry · Rx · Rz``;
     zero for bones without DOFs), whose OFFSET is its parent bone's vector ``length · direction``
     (the rest pose is the ASF's, every rotation the identity), and leaf bones end in an End Site at
     their own vector. The root has 6 channels (``Xposition Yposition Zposition`` then the three
@@ -773,9 +775,9 @@ def format_bvh(asf, poses: torch.Tensor, fps: float) -> str:
     def channel(n: str) -> torch.Tensor:
         return P[:, col[n]] if n in col else zero
 
-    def zyx_degrees(R: torch.Tensor) -> torch.Tensor:
-        # R = Rz(a) Ry(b) Rx(c): pytorch3d's "ZYX" convention; then unwrapped over time
-        ang = torch.rad2deg(matrix_to_euler_angles(R, "ZYX"))
+    def euler_degrees(R: torch.Tensor) -> torch.Tensor:
+        # R = Ry(a) Rx(b) Rz(c): pytorch3d's "YXZ" convention (BVH_ROTATION_ORDER); then unwrapped over time
+        ang = torch.rad2deg(matrix_to_euler_angles(R, "YXZ"))
         if T > 1:
             d = torch.diff(ang, dim=0)
             ang[1:] = ang[:1] + torch.cumsum(d - 360.0 * torch.round(d / 360.0), dim=0)
@@ -787,7 +789,7 @@ def format_bvh(asf, poses: torch.Tensor, fps: float) -> str:
     orient = _asf_euler({a: torch.tensor(v * to_rad, dtype=torch.float64) for a, v in zip("xyz", root.orientation)},
                         root.axis)
     G = _asf_euler({a: channel(f"root.r{a}") * to_rad for a in "xyz"}, rot_order) if rot_order else torch.eye(3, dtype=torch.float64).expand(T, 3, 3)
-    columns = [torch.stack([channel(f"root.t{a}") * s for a in "xyz"], -1), zyx_degrees(orient @ G)]
+    columns = [torch.stack([channel(f"root.t{a}") * s for a in "xyz"], -1), euler_degrees(orient @ G)]
     # every bone: L = C · M · Cᵀ with M the DOF rotations applied in their listed order
     bones = {b.name: b for b in asf.bones}
     children: dict[str, list[str]] = {}
@@ -828,7 +830,7 @@ def format_bvh(asf, poses: torch.Tensor, fps: float) -> str:
     for k in children.get("root", []):
         write(k, (0.0, 0.0, 0.0), 1)  # the root's children start where it is
     lines.append("}")
-    columns += [zyx_degrees(local[n]) for n in order]
+    columns += [euler_degrees(local[n]) for n in order]
     values = torch.cat(columns, dim=1)
     lines += ["MOTION", f"Frames: {T}", f"Frame Time: {1.0 / fps:.8f}"]
     lines += [" ".join(f"{v:.6f}" for v in row) for row in values.tolist()]

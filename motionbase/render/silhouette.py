@@ -78,8 +78,8 @@ SHORT_SEGMENT_BETA = 0.1
 DEFAULT_IOU_EPS = 1.0
 #: A segment's field is evaluated only at pixels within ``cutoff · σ_s`` of its bounding box (in x
 #: and in y); beyond, it is below ``FIELD_TAIL_BOUND · exp(−cutoff²/2)`` (:func:`cutoff_error_bound`).
-#: At 5.5 and 28 segments the field is within 1.9e-5 of the exact one everywhere, the soft
-#: silhouette (τ = 0.05) within 1e-4.
+#: At 5.5 and 28 segments the field is within 9.6e-6 of the exact one everywhere (9.57e-6), the soft
+#: silhouette (τ = 0.05) within 4.8e-5.
 DEFAULT_CUTOFF = 5.5
 #: ``max_β min(w(β), 1 / erf(β/2)) = 1 / erf(√π / 2)``: the largest weight of a segment's field tail
 #: (module docstring of :func:`cutoff_error_bound`).
@@ -141,7 +141,8 @@ class SilhouetteSettings:
         threshold: iso-level T in (0, 1) of the outline.
         tau: sigmoid temperature τ > 0 (field units).
         chunk_size: particles rendered together (memory bound: ``chunk_size·S·rows·W`` elements
-            per temporary).
+            per temporary of an exact render; the segment–pixel pairs of ``chunk_size`` bodies with a
+            cut-off).
         row_chunk_size: pixel rows rendered together (``None``: the whole image; exact renders only).
         cutoff: evaluate each segment only within ``cutoff · σ`` of it (:func:`cutoff_error_bound`);
             ``None``: every segment at every pixel (exact).
@@ -543,7 +544,13 @@ def render_silhouette(
     n = a.shape[0]
     t_all = _segment_terms(a, b, kern.sigma, kern.weight)  # (N, S)
     if cutoff is not None:
-        field = _bounded_field(a, b, kern.sigma, t_all, h, w, cutoff)
+        # chunked over particles, so the index of segment–pixel pairs stays bounded too
+        fields = []
+        for i0 in range(0, n, chunk_size):
+            idx = slice(i0, min(i0 + chunk_size, n))
+            t = _SegmentTerms(**{k.name: getattr(t_all, k.name)[idx] for k in dataclasses.fields(t_all)})
+            fields.append(_bounded_field(a[idx], b[idx], kern.sigma[idx], t, h, w, cutoff))
+        field = torch.cat(fields, dim=0) if fields else a.new_zeros((0, h, w))
     else:
         xs = torch.arange(w, dtype=a.dtype, device=a.device).reshape(1, 1, w, 1)
         ys = torch.arange(h, dtype=a.dtype, device=a.device).reshape(1, h, 1, 1)

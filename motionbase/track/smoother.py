@@ -37,6 +37,7 @@ import torch
 
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
+from motionbase.track.particle_filter import wrap_angle
 from motionbase.track.resampling import normalise_log_weights
 
 __all__ = ["ParticleCloud", "SmootherSettings", "SmoothedDraws", "backward_simulate", "segments"]
@@ -132,10 +133,6 @@ def segments(reinit: Sequence[bool], present: Sequence[bool]) -> list[tuple[int,
     return out
 
 
-def _wrap(a: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
-
-
 def _ar_log_density(target: torch.Tensor, mean: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
     """``log N(target; mean, L Lᵀ)`` up to its constant, over the last dimension (broadcast)."""
     diff = target - mean
@@ -199,13 +196,13 @@ def backward_simulate(clouds: Sequence[ParticleCloud], noise_tril: torch.Tensor,
                     mean2 = (nxt @ Mn[:, :p].T)[:, None, :] + (c.x @ Mn[:, p:].T)[None, :, :]
                     lw = lw + _ar_log_density(xs[d0 : d0 + d, t + 2][:, None, :], mean2, L)
                 # h_{t+1} = h_t + σ_h η
-                dh = _wrap(hs[d0 : d0 + d, t + 1][:, None] - c.heading[None, :])
+                dh = wrap_angle(hs[d0 : d0 + d, t + 1][:, None] - c.heading[None, :])
                 lw = lw - 0.5 * (dh / heading_noise) ** 2
                 idx = _categorical(normalise_log_weights(lw), generator)
                 xs[d0 : d0 + d, t] = c.x[idx]
                 # keep the drawn heading on the branch of its successor (an unwrapped trajectory)
                 h = c.heading[idx]
-                hs[d0 : d0 + d, t] = hs[d0 : d0 + d, t + 1] - _wrap(hs[d0 : d0 + d, t + 1] - h)
+                hs[d0 : d0 + d, t] = hs[d0 : d0 + d, t + 1] - wrap_angle(hs[d0 : d0 + d, t + 1] - h)
     return SmoothedDraws(x=xs, heading=hs)
 
 

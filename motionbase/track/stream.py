@@ -53,7 +53,9 @@ class TrackStream:
             self.records = self._read()
             for rec in self.records:
                 self._note_root(rec)
-            self._poses = [self._pose(r, self._poses[-1] if self._poses else None) for r in self.records]
+                # each pose on the root Euler branch of the one before, as when it was first written
+                self._poses.append(self._pose(rec, self._poses[-1] if self._poses else None))
+            self._rewrite_records()
             self._rewrite_amc()
         else:
             self.path.write_text("")
@@ -77,6 +79,13 @@ class TrackStream:
                     raise InputError(f"{self.path}:{n}: frame {len(records)} expected, got {rec.get('frame')!r}")
                 records.append(rec)
         return records
+
+    def _rewrite_records(self) -> None:
+        """``frames.jsonl`` with the finished records only (a torn last line dropped), atomically,
+        so that the frames appended next start on a line of their own."""
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in self.records), encoding="utf-8")
+        tmp.replace(self.path)
 
     @property
     def n_frames(self) -> int:

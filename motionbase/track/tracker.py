@@ -86,6 +86,8 @@ TRAVEL_WINDOW_SIGMAS = 3.0
 TRAVEL_MIN_HALF_WIDTH = math.radians(20.0)
 #: ... and at most a quarter turn (wider says nothing a silhouette does not).
 TRAVEL_MAX_HALF_WIDTH = math.pi / 2
+#: The smoother's heading random walk when the filter's is 0 (radians per frame; a density needs one).
+MIN_SMOOTHER_HEADING_NOISE = 1e-6
 
 
 def root_relative_joints(model, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -389,24 +391,31 @@ class Tracker:
     Args:
         model: the trained model (on the device and dtype to track with).
         settings: tracker settings.
-        fps: the input's frame rate (default the model's): the dynamics run at it
-            (:meth:`~motionbase.model.MotionModel.dynamics_at`) and the direction of travel's
-            window is counted in its frames.
+        fps: the input's frame rate (default the model's): the direction of travel's window is
+            counted in its frames and its times.
+        dynamics_fps: the rate the dynamics run at (default ``fps``;
+            :meth:`~motionbase.model.MotionModel.dynamics_at`). Another than ``fps`` only for a model
+            that cannot retime its dynamics (``dynamics_fps = model.fps``).
 
     Raises:
-        ConfigError: ``fps`` not a positive finite number, or another rate than the model's for a
-            model that cannot retime its dynamics.
+        ConfigError: a rate that is not a positive finite number, or a dynamics rate other than the
+            model's for a model that cannot retime its dynamics.
     """
 
-    def __init__(self, model, settings: TrackerSettings = TrackerSettings(), fps: float | None = None):
+    def __init__(self, model, settings: TrackerSettings = TrackerSettings(), fps: float | None = None,
+                 dynamics_fps: float | None = None):
         self.model = model
         self.settings = settings
+        for name, v in (("fps", fps), ("dynamics_fps", dynamics_fps)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf):
+                raise ConfigError(f"the frame rate {name} must be a positive finite number, got {v!r}")
         self.fps = float(model.fps if fps is None else fps)
-        dynamics = model.dynamics_at(self.fps)
+        self._dynamics_fps = float(self.fps if dynamics_fps is None else dynamics_fps)
+        dynamics = model.dynamics_at(self._dynamics_fps)
         fs = settings.filter
         if dynamics is not model.dynamics:
             # a random walk's per-frame step scales with the square root of the frame interval
-            fs = replace(fs, heading_noise=fs.heading_noise * math.sqrt(model.fps / self.fps))
+            fs = replace(fs, heading_noise=fs.heading_noise * math.sqrt(model.fps / self._dynamics_fps))
         self.likelihood = ShapeContextLikelihood(model, settings.likelihood)
         self.filter = ParticleFilter(dynamics, fs)
         loc = getattr(model, "locomotion", None)
@@ -420,7 +429,7 @@ class Tracker:
     @property
     def dynamics_fps(self) -> float:
         """The frame rate the dynamics run at."""
-        return self.fps
+        return self._dynamics_fps
 
     # ----------------------------------------------------------------------------------- pieces
 
@@ -759,7 +768,7 @@ class Tracker:
             lost=f("lost", torch.bool), reinit=f("reinit", torch.bool), clipped=f("clipped", torch.bool),
             temperature=float(lam) if lam is not None else float("nan"), seconds=seconds, inits=list(state.inits),
             root=root, root_measured=measured, root_world=world, travel=travel, camera=camera,
-            camera_height=cam_h, dynamics_fps=self.fps,
+            camera_height=cam_h, dynamics_fps=self._dynamics_fps,
             clouds=[fr.cloud for fr in frames] if any(fr.cloud is not None for fr in frames) else None,
         )
 
@@ -786,7 +795,7 @@ class Tracker:
         base, heading = result.base.clone(), result.heading.clone()
         spread = torch.full((result.n_frames,), float("nan"), dtype=torch.float64)
         noise = self.filter._noise_tril()
-        sigma_h = max(self.filter.settings.heading_noise, 1e-6)
+        sigma_h = max(self.filter.settings.heading_noise, MIN_SMOOTHER_HEADING_NOISE)
         R = upright_rotation(0.0, dtype=model.dtype, device=model.device)
         for a, b in segments(result.reinit.tolist(), [c is not None for c in result.clouds]):
             draws = backward_simulate(result.clouds[a:b], noise, sigma_h, g, settings)

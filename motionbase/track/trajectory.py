@@ -35,6 +35,7 @@ import torch
 
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
+from motionbase.track.particle_filter import wrap_angle
 
 __all__ = [
     "theil_sen_slope",
@@ -70,11 +71,6 @@ MIN_SPREAD = math.radians(1.0)
 #: The facing follows the direction of travel only when their difference spreads by at most this
 #: (radians): a boxer shuffles about at walking speed facing anywhere.
 MAX_FOLLOW_SPREAD = math.radians(30.0)
-
-
-def _wrap(a: torch.Tensor) -> torch.Tensor:
-    # a ← ((a + π) mod 2π) − π
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
 
 def theil_sen_slope(t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -380,7 +376,7 @@ def locomotion_stats(headings: Sequence[torch.Tensor], positions: Sequence[torch
         d = (p[2 * half:] - p[: T - 2 * half]).to(torch.float64)
         travel = torch.atan2(d[:, 0], d[:, 2])
         speeds.append(torch.hypot(d[:, 0], d[:, 2]) * fps / (2 * half))
-        diffs.append(_wrap(h[half: T - half].to(torch.float64) - travel))
+        diffs.append(wrap_angle(h[half: T - half].to(torch.float64) - travel))
     if not speeds:
         raise ConfigError(f"no trial is longer than the {window:g} s travel window at {fps:g} fps")
     speed = torch.cat(speeds)
@@ -390,7 +386,7 @@ def locomotion_stats(headings: Sequence[torch.Tensor], positions: Sequence[torch
     if bool(moving.any()):
         dm = diff[moving]
         offset = torch.atan2(torch.sin(dm).mean(), torch.cos(dm).mean())
-        r = _wrap(dm - offset)
+        r = wrap_angle(dm - offset)
         spread = max(MIN_SPREAD, float(MAD_TO_SIGMA * (r - r.median()).abs().median()))
         offset = float(offset)
     else:

@@ -136,6 +136,8 @@ def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
         (["--masks", "/tmp", "--fov", "60", "--focal", "300"], "not allowed with argument"),
         (["--trial", "16_32", "--focal", "300"], "a rendered trial carries its own"),
         (["--trial", "16_32", "--bogus"], "unrecognized arguments: --bogus"),
+        (["--masks", "/tmp", "--fps", "5000"], "argument --fps: must be at most 1000"),
+        (["--trial", "16_32", "--heading", "nan"], "argument --heading: must be a finite number"),
         pytest.param(["--trial", "16_32", "--device", "cuda"], "--device 'cuda' is not available",
                      marks=pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")),
     ],

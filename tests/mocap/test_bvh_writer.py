@@ -108,6 +108,26 @@ def test_bvh_joints_equal_the_amc_joints(cmu_root, trial, frames):
     assert np.abs(np.diff(b.frames.numpy()[:, 3:], axis=0)).max() < 180
 
 
+def test_channels_stay_continuous_for_a_walker_seen_from_the_side(cmu_root):
+    """A walk turned to face the camera's side (yaw ±90°, where Z·Y·X Euler angles lock) gives smooth
+    channel curves: yaw comes first."""
+    from motionbase.body.pose import PoseLayout, amc_to_canonical, canonical_to_amc
+
+    asf_path = cmu_root / "subjects/16/16.asf"
+    asf, skel = read_asf(asf_path), load_asf(asf_path)
+    poses = load_amc(cmu_root / "subjects/16/16_15.amc", skel).poses[10:130]  # (its first arm channels are zeros)
+    layout = PoseLayout.from_skeleton(skel)
+    cp = amc_to_canonical(poses, layout)
+    for yaw in (math.pi / 2, -math.pi / 2, math.pi):
+        turned = canonical_to_amc(torch.full_like(cp.heading, yaw) + 0.05 * torch.sin(torch.arange(120.0, dtype=cp.heading.dtype) / 8),
+                                  cp.state, layout, cp.translation)
+        b = parse_bvh(format_bvh(asf, turned, 120.0))
+        step = np.abs(np.diff(b.frames.numpy()[:, 3:], axis=0))
+        assert step.max() < 20, (yaw, step.max())  # degrees per 1/120 s: no branch flips
+        np.testing.assert_allclose(b.frames.numpy()[:, 3], np.degrees(yaw) + np.degrees(0.05 * np.sin(np.arange(120) / 8)),
+                                   atol=1.5)  # the root's Yrotation is the heading
+
+
 def test_bones_without_dofs_get_zero_channels_and_the_file_is_written(cmu_root, tmp_path):
     asf_path = cmu_root / "subjects/16/16.asf"
     asf, skel = read_asf(asf_path), load_asf(asf_path)

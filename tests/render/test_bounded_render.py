@@ -130,7 +130,7 @@ def test_the_cutoff_is_a_setting():
             SilhouetteSettings(cutoff=bad)
         with pytest.raises(ConfigError, match="cutoff"):
             render_silhouette(a, b, rad, (6, 8), cutoff=bad)
-    assert cutoff_error_bound(28) == pytest.approx(28 * FIELD_TAIL_BOUND * math.exp(-DEFAULT_CUTOFF ** 2 / 2))
+    assert cutoff_error_bound(28) == pytest.approx(9.569e-6, rel=1e-3)  # 28 · 1.2661 · e^(−15.125)
     assert cutoff_error_bound(28, None) == 0.0 and cutoff_error_bound(0) == 0.0
     for bad in (-1, 2.5, True):
         with pytest.raises(ConfigError, match="n_segments"):

@@ -41,6 +41,10 @@ def test_resume_reads_back_and_drops_a_torn_line(walk_model, tmp_path):
     assert again.n_frames == 4
     assert load_amc(tmp_path / "motion.amc", walk_model.skeleton).n_frames == 4
     np.testing.assert_allclose(again.arrays()["poses"], s.arrays()["poses"], atol=1e-12)
+    # the torn line is gone from the file: frames written after the resume survive the next one
+    again.write(_frame(walk_model, 4))
+    third = TrackStream(tmp_path, walk_model, resume=True)
+    assert third.n_frames == 5 and [r["frame"] for r in third.records] == list(range(5))
     fresh = TrackStream(tmp_path, walk_model, resume=False)
     assert fresh.n_frames == 0
 
@@ -67,6 +71,8 @@ def test_track_cli_resumes_an_interrupted_run(walk_model_path, cmu_root, tmp_pat
     assert "resuming after 5 finished frames" in capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 8 and summary["resumed_after"] == 5
+    # the resumed part's initialisation at frame 5 of the input; the restart is not a re-initialisation
+    assert summary["initialisations"][0]["frame"] == 5 and summary["reinits"] == 0
     z = np.load(out / "poses.npz")
     assert z["poses"].shape == (8, 62)
     assert load_amc(out / "motion.amc", load_asf(out / "skeleton.asf")).n_frames == 8

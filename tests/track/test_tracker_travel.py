@@ -221,12 +221,12 @@ def test_init_searches_only_the_hemisphere(walk_model, walking_at_45):
 def test_baseline_a_searches_the_direction_of_travel_too(walk_model, walking_at_45):
     from motionbase.eval.baselines import track_no_dynamics
 
-    for on in (True, False):
-        tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20), travel=on))
-        est = track_no_dynamics(tr, walking_at_45.masks[:20], torch.Generator().manual_seed(0), walking_at_45.camera)
-        near = torch.rad2deg((est.heading[1:] - math.radians(45) + math.pi) % (2 * math.pi) - math.pi).abs()
-        if on:  # every frame after the forced first searches the window around the direction of travel
-            assert bool((near < 45).all()), near
+    tr = _MirroredStart(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20)))
+    est = track_no_dynamics(tr, walking_at_45.masks[:20], torch.Generator().manual_seed(0), walking_at_45.camera)
+    near = torch.rad2deg((est.heading[1:] - math.radians(45) + math.pi) % (2 * math.pi) - math.pi).abs()
+    # every frame after the forced first searches the window around the direction of travel
+    assert bool((near < 45).all()), near
+    assert math.cos(float(est.heading[0])) < 0  # the forced start itself: facing away
 
 
 # ----------------------------------------------------------------------------- frame rates
@@ -239,6 +239,11 @@ def test_the_dynamics_run_at_the_inputs_rate(walk_model):
     assert fast.filter.dynamics is walk_model.dynamics_at(50) and fast.dynamics_fps == 50.0
     assert fast.filter.settings.heading_noise == pytest.approx(FilterSettings().heading_noise * math.sqrt(0.5))
     assert fast.travel_frames == 50 and same.travel_frames == 25
+    kept = Tracker(walk_model, fps=30, dynamics_fps=25)  # counts 30 fps frames, runs the 25 fps dynamics
+    assert kept.filter.dynamics is walk_model.dynamics and kept.travel_frames == 30 and kept.dynamics_fps == 25
+    for bad in (True, "30"):
+        with pytest.raises(ConfigError, match="frame rate"):
+            Tracker(walk_model, fps=bad)
     for bad in (0, -3, math.nan, math.inf):
         with pytest.raises(ConfigError, match="frame rate"):
             Tracker(walk_model, fps=bad)
@@ -273,7 +278,24 @@ def test_line_of_sight(walk_model, walking_at_45):
     plain = auto_initialise(walk_model.prior, lambda x_, h_: tr.likelihood.cost(x_, h_ + a, q),
                             torch.Generator().manual_seed(0))
     assert float(seen.heading) == float(plain.heading) and float(seen.cost) == float(plain.cost)
-    assert torch.equal(tr.likelihood.cost(x, h + a, q), tr.likelihood.cost(x, h + a, q))
+    # step scores its particles at h + α: record the headings the likelihood is asked about
+    asked = []
+    real = tr.likelihood.cost
+
+    def recording(x_, h_, q_):
+        asked.append(h_.clone())
+        return real(x_, h_, q_)
+
+    tr.likelihood.cost = recording
+    try:
+        g = torch.Generator().manual_seed(0)
+        state, _ = tr.step(tr.initial_state(), obs, g, cam)
+        asked.clear()
+        pred = tr.filter.predict(state.filter, torch.Generator().manual_seed(7))
+        tr.step(state, obs, torch.Generator().manual_seed(7), cam)
+    finally:
+        del tr.likelihood.cost
+    torch.testing.assert_close(asked[0], pred.heading[0] + a, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -106,3 +106,19 @@ def test_view_command_writes_a_runs_viewer(walk_model_path, cmu_root, tmp_path, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "poses.npz not found" in err[0]
     assert json.loads((out / "summary.json").read_text())["viewer"] is None
+    # a folder whose files are not a run's: one line each
+    (out / "poses.npz").write_bytes((out / "poses.npz").read_bytes()[:100])
+    assert view_main([str(out)]) == 2
+    assert "not a tracking run's poses" in capsys.readouterr().err
+    for text, match in (("[1, 2]", "a JSON object"), ('{"input_fps": "fast"}', "input_fps"), ("{", "not JSON")):
+        run2 = tmp_path / f"r{len(text)}"
+        run2.mkdir()
+        for f in ("skeleton.asf",):
+            (run2 / f).write_bytes((out / f).read_bytes())
+        import numpy as _np
+
+        _np.savez(run2 / "poses.npz", poses=_np.zeros((2, 62)), cost=_np.zeros(2))
+        (run2 / "summary.json").write_text(text)
+        assert view_main([str(run2)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0], err
