@@ -595,44 +595,61 @@ def cutoff_error_bound(n_segments: int, cutoff: float = DEFAULT_CUTOFF) -> float
 
 def _bounded_field(a: torch.Tensor, b: torch.Tensor, sigma: torch.Tensor, t_all: _SegmentTerms, h: int, w: int,
                    cutoff: float) -> torch.Tensor:
-    """The field summed from every segment's pixels within ``cutoff · σ`` of its box (N, H, W)."""
+    """The field summed from every segment's pixels within ``cutoff · σ`` of its box (N, H, W).
+
+    Segments are taken in groups of at most :data:`PAIR_CHUNK` segment–pixel pairs (a box bigger
+    than that is a group of its own); within a group every segment's constants are repeated once per
+    pixel of its box (``repeat_interleave``, no per-pair gathers) and the pairs' fields summed into
+    the image with ``index_add``.
+    """
     n, s = sigma.shape
+    idx = torch.int32 if n * h * w < 2**31 else torch.int64
     with torch.no_grad():
         reach = (cutoff * sigma).unsqueeze(-1)
         lo = (torch.minimum(a, b) - reach).ceil()
         hi = (torch.maximum(a, b) + reach).floor()
-        x0 = lo[..., 0].clamp(0, w).long()
-        y0 = lo[..., 1].clamp(0, h).long()
-        bw = (hi[..., 0].clamp(-1, w - 1).long() - x0 + 1).clamp_min(0)
-        bh = (hi[..., 1].clamp(-1, h - 1).long() - y0 + 1).clamp_min(0)
-        area = (bw * bh).flatten()  # (N·S,) pixels of each segment's box
-        ids = torch.repeat_interleave(torch.arange(n * s, device=a.device), area)
-        start = torch.cumsum(area, 0) - area
-    flat = {k.name: getattr(t_all, k.name).reshape(n * s) for k in dataclasses.fields(t_all)}
-
-    def pair_terms(seg: torch.Tensor, names: tuple[str, ...]) -> SimpleNamespace:
-        """The segment constants the field's value needs, one per pair (its gradient is not asked for)."""
-        return SimpleNamespace(**{k: flat[k].index_select(0, seg) for k in names})
-
+        x0 = lo[..., 0].clamp(0, w).to(idx)
+        y0 = lo[..., 1].clamp(0, h).to(idx)
+        bw = (hi[..., 0].clamp(-1, w - 1).to(idx) - x0 + 1).clamp_min(0)
+        bh = (hi[..., 1].clamp(-1, h - 1).to(idx) - y0 + 1).clamp_min(0)
+        area = (bw * bh).flatten().long()  # (N·S,) pixels of each segment's box
+        # pixel index of each box's top-left corner, and the segments' integer constants side by side
+        corner = (torch.arange(n, dtype=idx, device=a.device)[:, None] * (h * w) + y0 * w + x0).flatten()
+        ints = torch.stack([corner, bw.flatten(), x0.flatten(), y0.flatten(), t_all.short.flatten().to(idx)], -1)
+        ends = torch.cumsum(area, 0)
+    names = ("cx", "cy", "kx", "ky", "half_beta", "coef")
+    floats = torch.stack([getattr(t_all, k).reshape(n * s) for k in names], -1)
+    short_names = ("dx", "dy", "inv_2sigma2", "beta2", "weight")
     out = a.new_zeros(n * h * w)
-    for p0 in range(0, ids.numel(), PAIR_CHUNK):
-        seg = ids[p0 : p0 + PAIR_CHUNK]
-        with torch.no_grad():
-            local = torch.arange(p0, p0 + seg.numel(), device=a.device) - start[seg]
-            width = bw.flatten()[seg]
-            px = x0.flatten()[seg] + local % width
-            py = y0.flatten()[seg] + local // width
-            pixel = (seg // s) * (h * w) + py * w + px
-            short = flat["short"][seg].nonzero().flatten()
-        t = pair_terms(seg, ("cx", "cy", "kx", "ky", "half_beta", "coef"))
-        vx, vy = px.to(a.dtype) - t.cx, py.to(a.dtype) - t.cy
-        f, _, _ = _field_long(vx, vy, t, False)
-        if short.numel():
-            ts = pair_terms(seg[short], ("dx", "dy", "inv_2sigma2", "beta2", "weight"))
-            fs, _, _ = _field_short(vx[short], vy[short], ts, False)
-            f = f.index_put((short,), fs)
-        # F(u) = Σ_s F_s(u) over the segments whose box holds u
-        out = out.index_add(0, pixel, f)
+    k0, done = 0, 0
+    while k0 < n * s:
+        # the next group: segments whose pairs fit in PAIR_CHUNK (at least one)
+        k1 = max(k0 + 1, int(torch.searchsorted(ends, done + PAIR_CHUNK, right=True)))
+        counts = area[k0:k1]
+        P = int(counts.sum())
+        if P:
+            with torch.no_grad():
+                I = torch.repeat_interleave(ints[k0:k1], counts, dim=0)  # (P, 5)
+                first = torch.repeat_interleave(ends[k0:k1] - counts - done, counts)
+                local = (torch.arange(P, device=a.device) - first).to(idx)
+                row = local // I[:, 1]
+                col = local - row * I[:, 1]
+                pixel = (I[:, 0] + row * w + col).long()
+                short = I[:, 4].nonzero().flatten()
+            F = torch.repeat_interleave(floats[k0:k1], counts, dim=0)  # (P, 6)
+            t = SimpleNamespace(**{k: F[:, i] for i, k in enumerate(names)})
+            vx = (I[:, 2] + col).to(a.dtype) - t.cx
+            vy = (I[:, 3] + row).to(a.dtype) - t.cy
+            f, _, _ = _field_long(vx, vy, t, False)
+            if short.numel():
+                seg = torch.repeat_interleave(torch.arange(k0, k1, device=a.device), counts)[short]
+                ts = SimpleNamespace(**{k: getattr(t_all, k).reshape(n * s).index_select(0, seg) for k in short_names})
+                fs, _, _ = _field_short(vx[short], vy[short], ts, False)
+                f = f.index_put((short,), fs)
+            # F(u) = Σ_s F_s(u) over the segments whose box holds u
+            out = out.index_add(0, pixel, f)
+        done += P
+        k0 = k1
     return out.reshape(n, h, w)
 
 
