@@ -125,18 +125,26 @@ def test_a_sudden_90_degree_turn_is_followed(walk_model, front, side, first, the
     """One view for 15 frames, then a yaw 90° away. Side → front is flagged lost at once; front →
     side fits well enough not to be, and the periodic initialisation proposal catches it. Headings
     are compared up to the depth mirror π − h, and a frontal view pins the heading only to about
-    ±30° (its silhouette barely changes with small turns)."""
+    ±30° (its silhouette barely changes with small turns).
+
+    With 40 particles one run is a coin with a bias, not a verdict: which proposal (frame 20 or 30)
+    wins, and how close its heading bin lands, depends on the draws, and on a different CPU the same
+    seed draws differently (seed 3 alone: 15° on one machine, 62° on another, for the same code).
+    So five seeds, and the claim is about their median."""
     views = {"front": front, "side": side}
     a, b = views[first], views[then]
     masks = torch.cat([a.masks[:15], b.masks[15:]])
-    res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(3))
-    h = res.heading[25:]
-    to_new = float(torch.rad2deg(depth_ambiguous_heading_error(h, b.heading[25:].to(h))).mean())
-    to_old = float(torch.rad2deg(depth_ambiguous_heading_error(h, a.heading[25:].to(h))).mean())
-    print(f"{first} → {then}: heading error {to_new:.1f} deg to the new heading, {to_old:.1f} to the old; "
-          f"inits {res.inits}")
-    assert to_new < 45.0 and to_new < to_old
-    assert int(res.reinit[15:].sum()) >= 1 and torch.isfinite(res.joints).all()
+    to_new, to_old = [], []
+    for seed in range(5):
+        res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(seed))
+        assert int(res.reinit[15:].sum()) >= 1 and torch.isfinite(res.joints).all()
+        h = res.heading[25:]
+        to_new.append(float(torch.rad2deg(depth_ambiguous_heading_error(h, b.heading[25:].to(h))).mean()))
+        to_old.append(float(torch.rad2deg(depth_ambiguous_heading_error(h, a.heading[25:].to(h))).mean()))
+    new, old = sorted(to_new)[2], sorted(to_old)[2]
+    print(f"{first} → {then}: heading error to the new heading {[round(e, 1) for e in to_new]} (median {new:.1f} deg), "
+          f"to the old {[round(e, 1) for e in to_old]} (median {old:.1f})")
+    assert new < 45.0 and new < old
 
 
 def test_float32_and_float64_trackers_agree(walk_model, walk_model_path, side):
