@@ -1,4 +1,4 @@
-# The full accuracy benchmark (python -m motionbase.eval configs/eval.yaml): about 5 minutes on 2 cores (284 s on 2026-12-14).
+# The full accuracy benchmark (python -m motionbase.eval configs/eval.yaml): 72 runs per method (6 sequences × 6 headings × 2 builds); 2,649 s on 2026-12-17 with a second eval sharing the 2 cores.
 name: eval
 seed: 0
 models:
