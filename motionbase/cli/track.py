@@ -204,7 +204,11 @@ def _main(argv: Sequence[str] | None) -> int:
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import Tracker, TrackerSettings
 
+    timings: dict = {"start_s": args.wall_clock()}  # process start → arguments read (interpreter, imports)
+    clock = time.perf_counter()
     model = _load_or_train_model(args.model, args.device, progress, args.dtype)
+    timings["model_s"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     truth = None
     backgrounds = None  # the frames the overlay is drawn on: the video's, else the masks
     if demo or args.trial:
@@ -241,6 +245,7 @@ def _main(argv: Sequence[str] | None) -> int:
         masks, label = masks[rng.start : rng.stop], args.video.stem
         backgrounds = video.frames[rng.start : rng.stop]
         camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
+    timings["input_s"] = time.perf_counter() - clock
     dynamics_fps = fps
     if abs(fps - model.fps) > 1e-9 * model.fps and not model.can_retime:
         print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one recording rate "
@@ -264,11 +269,19 @@ def _main(argv: Sequence[str] | None) -> int:
     if done < len(masks):
         # one throw-away frame first: the compiled likelihood kernels are built (and cached on disk) on
         # their first call, which would otherwise count against the frame rate reported below
+        clock = time.perf_counter()
         tracker.track(masks[done : done + 1], torch.Generator().manual_seed(0), camera=camera)
+        timings["warmup_s"] = time.perf_counter() - clock
         g = torch.Generator().manual_seed(args.seed + done)
-        result = tracker.track(masks[done:], g, progress=progress, on_frame=lambda t, d: stream.write(d),
-                               camera=camera)
-    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds)
+
+        def on_frame(t, d):
+            stream.write(d)
+            if "first_frame_s" not in timings:  # process start → first tracked frame written
+                timings["first_frame_s"] = args.wall_clock()
+
+        result = tracker.track(masks[done:], g, progress=progress, on_frame=on_frame, camera=camera)
+        timings["loop_s"] = result.seconds
+    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings)
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
     rate = result.fps if result is not None else float("nan")
@@ -284,36 +297,47 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
-                   camera, backgrounds=None) -> None:
+                   camera, backgrounds=None, timings: dict | None = None) -> None:
+    """Every output file of a run, and ``summary.json`` last; ``timings`` (seconds per stage so far)
+    gains the outputs' stages and goes into the summary."""
     from types import SimpleNamespace
 
+    timings = {} if timings is None else timings
     from motionbase.mocap.asf import save_asf
     from motionbase.mocap.bvh import save_bvh
-    from motionbase.viz.overlay import align_model, silhouette_iou
+    from motionbase.viz.overlay import align_models, mask_iou, model_silhouettes
 
+    clock = time.perf_counter()
     stream.finish()
     A = stream.arrays()
     save_asf(model.skeleton.asf, out / "skeleton.asf")
     save_bvh(out / "motion.bvh", model.skeleton.asf, torch.as_tensor(A["poses"]), fps)
+    timings["files_s"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     base = torch.as_tensor(A["base"], dtype=model.dtype)
     heading = torch.as_tensor(A["heading"], dtype=model.dtype)
     observations = [tracker.observe(masks[t]) for t in range(base.shape[0])]
-    ious, aligned_all = [], []
-    for t, obs in enumerate(observations):
-        # the body as the camera sees it: turned by the line of sight's azimuth
-        seen = heading[t] + tracker.line_of_sight(obs, camera)
-        aligned = align_model(tracker.likelihood, base[t], seen, masks[t]) if bool(A["valid"][t]) else None
-        aligned_all.append(aligned)
-        ious.append(silhouette_iou(aligned, masks[t]) if aligned is not None else float("nan"))
+    # the body as the camera sees it (turned by the line of sight's azimuth), every frame aligned and
+    # rendered once, in one batch: the IoU and the overlay's outline read the same render
+    seen = heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=heading.dtype)
+    aligned_all = align_models(tracker.likelihood, base, seen, masks[: base.shape[0]], A["valid"])
+    sils = model_silhouettes(aligned_all, tuple(masks.shape[-2:])) if base.shape[0] else None
+    ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned_all[t] is not None else float("nan")
+            for t in range(base.shape[0])]
+    timings["iou_s"] = time.perf_counter() - clock
     video = None
     if not args.no_overlay and base.shape[0]:
+        clock = time.perf_counter()
         video = _overlay_video(out / "overlay.mp4", model, A, masks if backgrounds is None else backgrounds,
-                               observations, aligned_all, fps, truth, stream.root_path()["camera_height"]).name
+                               observations, aligned_all, sils, fps, truth, stream.root_path()["camera_height"]).name
+        timings["overlay_s"] = time.perf_counter() - clock
     viewer = None
     if not args.no_viewer and base.shape[0]:
         from motionbase.view import write_run_viewer
 
+        clock = time.perf_counter()
         viewer = write_run_viewer(out, out / "viewer.html", fps=fps, label=label).name
+        timings["viewer_s"] = time.perf_counter() - clock
     iou = np.array(ious, dtype=float)
     n_reinit = int(A["reinit"].sum())
     resumed_after = int(base.shape[0] - (result.n_frames if result is not None else 0))
@@ -358,12 +382,13 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
                                               truth.joints_camera[:, 0], truth.fps))
         summary["heading_deg"] = args.heading
     n_new = result.n_frames if result is not None else 0
+    summary["timings"] = {k: round(v, 4) if isinstance(v, float) else v for k, v in timings.items()}
     summary["wall_seconds"] = args.wall_clock()  # process start (or this call) → outputs written
     summary["fps_end_to_end"] = n_new / summary["wall_seconds"] if summary["wall_seconds"] > 0 else None
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
 
 
-def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligned_all, fps: float, truth,
+def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligned_all, sils, fps: float, truth,
                    camera_height) -> Path:
     """``overlay.mp4``: the input cropped around the person with the model over it, beside the 3D panel."""
     from motionbase.viz.overlay import overlay_frame, shift_aligned, write_video
@@ -387,7 +412,7 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
         crop = np.asarray(backgrounds[t].cpu() if isinstance(backgrounds[t], torch.Tensor) else backgrounds[t])
         crop = crop[y0 : y0 + ch, x0 : x0 + cw]
         al = shift_aligned(aligned_all[t], -x0, -y0) if aligned_all[t] is not None else None
-        left = overlay_frame(crop, al, parents, scale)
+        left = overlay_frame(crop, al, parents, scale, silhouette=sils[t, y0 : y0 + ch, x0 : x0 + cw] if al is not None else None)
         cost = A["cost"][t]
         flags = [(name, colour) for name, on, colour in (("LOST", A["lost"][t], (0, 0, 200)),
                                                         ("RE-INIT", A["reinit"][t], (0, 140, 230)),

@@ -274,7 +274,7 @@ def _random_walk(tcfg, model):
 def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
     from motionbase.eval.metrics import crossing_direction, faces_crossing
     from motionbase.render.camera import ImageCamera
-    from motionbase.viz.overlay import align_model, overlay_frame, silhouette_iou
+    from motionbase.viz.overlay import align_models, mask_iou, model_silhouettes, overlay_frame
     from motionbase.vision.masks import load_gif_masks, load_weizmann_masks
 
     root = Path(cfg.real_root) if cfg.real_root else Path("../shared/data/real")
@@ -298,13 +298,13 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         first = res.inits[0]["frame"] if res.inits else res.n_frames  # no tracked body before it
         facing = (float(faces_crossing(res.heading[first:], direction).double().mean())
                   if direction and first < res.n_frames else None)
-        ious, tiles = [], []
-        for t in range(res.n_frames):
-            seen = res.heading[t] + tracker.line_of_sight(observations[t], camera)  # as the camera sees the body
-            al = align_model(tracker.likelihood, res.base[t], seen, masks[t]) if bool(res.valid[t]) else None
-            ious.append(silhouette_iou(al, masks[t]) if al is not None else float("nan"))
-            if t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4):
-                tiles.append(overlay_frame(masks[t], al, model.skeleton.parents))
+        # the body as the camera sees it, every frame aligned and rendered in one batch
+        seen = res.heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=res.heading.dtype)
+        aligned = align_models(tracker.likelihood, res.base, seen, masks, res.valid)
+        sils = model_silhouettes(aligned, tuple(masks.shape[-2:]))
+        ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned[t] is not None else float("nan") for t in range(res.n_frames)]
+        tiles = [overlay_frame(masks[t], aligned[t], model.skeleton.parents, silhouette=sils[t] if aligned[t] is not None else None)
+                 for t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4)]
         sheet.append((name, tiles))
         rows.append({"sequence": name, "source": source, "model": model_name, "frames": res.n_frames,
                      "mean_iou": float(np.nanmean(ious)), "mean_cost": float(np.nanmean(res.cost.numpy())),

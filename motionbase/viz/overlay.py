@@ -18,7 +18,8 @@ from motionbase.errors import ShapeError
 from motionbase.render.silhouette import render_silhouette
 from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
 
-__all__ = ["AlignedModel", "align_model", "shift_aligned", "overlay_frame", "write_video", "silhouette_iou"]
+__all__ = ["AlignedModel", "align_model", "align_models", "shift_aligned", "model_silhouettes", "overlay_frame",
+           "write_video", "silhouette_iou", "mask_iou"]
 
 
 def _mean_pairwise_distance(p: torch.Tensor) -> torch.Tensor:
@@ -42,21 +43,87 @@ class AlignedModel:
 
 
 def align_model(likelihood, x: torch.Tensor, heading: torch.Tensor, mask) -> AlignedModel | None:
-    """Map the model at (x, heading) onto the silhouette of ``mask``; ``None`` for a blank mask."""
-    try:
-        target = mask_contour_points(mask, r=likelihood.settings.n_points, dtype=likelihood.model.dtype)
-    except EmptySilhouetteError:
-        return None
+    """Map the model at (x, heading) onto the silhouette of ``mask``; ``None`` for a blank mask.
+
+    One frame of :func:`align_models`.
+
+    Shapes:
+        x: (D,); heading: () or (1,); mask: (H, W).
+    """
+    return align_models(likelihood, x.reshape(1, -1), heading.reshape(1), [mask])[0]
+
+
+def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequence,
+                 valid: Sequence[bool] | None = None) -> list[AlignedModel | None]:
+    """Map the model at each frame's (x, heading) onto that frame's silhouette, all frames in one
+    batch through the likelihood's segments, contour points and joints.
+
+    Args:
+        likelihood: the tracker's :class:`~motionbase.track.likelihood.ShapeContextLikelihood`.
+        x: base coordinates per frame.
+        heading: heading per frame (radians), as the camera sees the body.
+        masks: one silhouette per frame.
+        valid: frames to align (default all); the others, and blank masks, give ``None``.
+
+    Shapes:
+        x: (T, D); heading: (T,); masks: T × (H, W) → list of T.
+
+    Raises:
+        ShapeError: ``x``, ``heading``, ``masks`` and ``valid`` of different lengths.
+    """
+    T = x.shape[0]
+    if x.ndim != 2 or tuple(heading.shape) != (T,) or len(masks) != T or (valid is not None and len(valid) != T):
+        raise ShapeError(f"align_models needs x (T, D), heading (T,) and T masks (and T valid flags), got x "
+                         f"{tuple(x.shape)}, heading {tuple(heading.shape)}, {len(masks)} masks"
+                         + (f", {len(valid)} valid flags" if valid is not None else ""))
+    dtype = likelihood.model.dtype
+    targets: list[torch.Tensor | None] = []
+    for t in range(T):
+        if valid is not None and not bool(valid[t]):
+            targets.append(None)
+            continue
+        try:
+            targets.append(mask_contour_points(masks[t], r=likelihood.settings.n_points, dtype=dtype))
+        except EmptySilhouetteError:
+            targets.append(None)
+    keep = [t for t in range(T) if targets[t] is not None]
+    out: list[AlignedModel | None] = [None] * T
+    if not keep:
+        return out
+    idx = torch.tensor(keep, device=x.device)
     with torch.no_grad():
-        x1, h1 = x.reshape(1, -1), heading.reshape(1)
-        a, b, rad = likelihood.segments(x1, h1)
-        pts = likelihood.contour(x1, h1)[0]
-        joints = likelihood.camera.project(likelihood.model.joints(x1, h1))[0]
-        target = target.to(pts)
-        # s = d̄_image / d̄_model,  t = c_image − s c_model
+        xk, hk = x[idx].to(dtype), heading[idx].to(dtype)
+        a, b, rad = likelihood.segments(xk, hk)
+        pts = likelihood.contour(xk, hk)
+        joints = likelihood.camera.project(likelihood.model.joints(xk, hk))
+        target = torch.stack([targets[t] for t in keep]).to(pts)
+        # s = d̄_image / d̄_model,  t = c_image − s c_model  (per frame)
         s = _mean_pairwise_distance(target) / _mean_pairwise_distance(pts).clamp_min(1e-9)
-        t = target.mean(0) - s * pts.mean(0)
-        return AlignedModel(a=a[0] * s + t, b=b[0] * s + t, radius=rad[0] * s, joints=joints * s + t)
+        shift = target.mean(-2) - s[:, None] * pts.mean(-2)
+        for k, t in enumerate(keep):
+            out[t] = AlignedModel(a=a[k] * s[k] + shift[k], b=b[k] * s[k] + shift[k], radius=rad[k] * s[k],
+                                  joints=joints[k] * s[k] + shift[k])
+    return out
+
+
+def model_silhouettes(aligned: Sequence[AlignedModel | None], image_size: tuple[int, int]) -> torch.Tensor:
+    """The soft silhouettes of aligned models, rendered in one batch (zeros where ``None``); the
+    outputs' one render per frame, which the IoU (``> 0.5``) and the overlay's outline both read.
+
+    Shapes:
+        aligned: T items → (T, H, W) in [0, 1], on the models' device.
+    """
+    T = len(aligned)
+    keep = [t for t in range(T) if aligned[t] is not None]
+    if not keep:
+        return torch.zeros(T, *image_size)
+    ref = aligned[keep[0]].a
+    out = torch.zeros(T, *image_size, dtype=ref.dtype, device=ref.device)
+    with torch.no_grad():
+        sil = render_silhouette(torch.stack([aligned[t].a for t in keep]), torch.stack([aligned[t].b for t in keep]),
+                                torch.stack([aligned[t].radius for t in keep]), tuple(image_size))
+    out[torch.tensor(keep, device=ref.device)] = sil
+    return out
 
 
 def shift_aligned(aligned: AlignedModel, dx: float, dy: float) -> AlignedModel:
@@ -65,15 +132,29 @@ def shift_aligned(aligned: AlignedModel, dx: float, dy: float) -> AlignedModel:
     return AlignedModel(a=aligned.a + d, b=aligned.b + d, radius=aligned.radius, joints=aligned.joints + d)
 
 
+def mask_iou(a, b) -> float:
+    """Intersection over union of two masks (non-zero = inside; 0 when both are empty).
+
+    Shapes:
+        a, b: (H, W), tensors or arrays.
+    """
+    x = np.asarray(a.cpu() if isinstance(a, torch.Tensor) else a) != 0
+    y = np.asarray(b.cpu() if isinstance(b, torch.Tensor) else b) != 0
+    if x.shape != y.shape:
+        raise ShapeError(f"mask_iou needs two masks of one size, got {x.shape} and {y.shape}")
+    union = np.logical_or(x, y).sum()
+    return float(np.logical_and(x, y).sum() / union) if union else 0.0
+
+
 def silhouette_iou(aligned: AlignedModel | None, mask) -> float:
-    """Intersection over union of the aligned model's silhouette and the mask (0 when blank)."""
+    """Intersection over union of the aligned model's silhouette and the mask (0 when blank).
+
+    Renders the model; for many frames :func:`model_silhouettes` once and :func:`mask_iou` on each.
+    """
     m = np.asarray(mask.cpu() if isinstance(mask, torch.Tensor) else mask) != 0
     if aligned is None:
         return 0.0
-    sil = render_silhouette(aligned.a[None], aligned.b[None], aligned.radius[None], m.shape)[0] > 0.5
-    s = sil.cpu().numpy()
-    union = np.logical_or(s, m).sum()
-    return float(np.logical_and(s, m).sum() / union) if union else 0.0
+    return mask_iou(model_silhouettes([aligned], m.shape)[0] > 0.5, m)
 
 
 def _background(image) -> np.ndarray:
@@ -86,24 +167,37 @@ def _background(image) -> np.ndarray:
     return np.dstack([(a != 0).astype(np.uint8) * 110] * 3)
 
 
-def overlay_frame(background, aligned: AlignedModel | None, parents: Sequence[int], scale: int = 2) -> np.ndarray:
+def overlay_frame(background, aligned: AlignedModel | None, parents: Sequence[int], scale: int = 2,
+                  silhouette: torch.Tensor | np.ndarray | None = None) -> np.ndarray:
     """BGR image: the background (a mask in grey, or the video's RGB frame) upscaled by ``scale``,
     the model's silhouette tinted and outlined in red, its skeleton in green.
 
+    ``silhouette`` is the aligned model's soft silhouette on the background's own pixels (from
+    :func:`model_silhouettes`, cropped like the background): it is upscaled (bilinear, pixel centres
+    kept) and thresholded at 0.5 rather than rendered again at the upscaled size, which draws the same
+    outline to within a fraction of an input pixel. Without it the model is rendered at that size.
+
     Shapes:
-        background: (H, W) mask or (H, W, 3) uint8 RGB → (scale·H, scale·W, 3) uint8 BGR.
+        background: (H, W) mask or (H, W, 3) uint8 RGB; silhouette: (H, W) → (scale·H, scale·W, 3) uint8 BGR.
     """
     img = _background(background)
     h, w = img.shape[:2]
     img = cv2.resize(img, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
     if aligned is not None:
-        with torch.no_grad():
-            sil = render_silhouette(aligned.a[None] * scale + (scale - 1) / 2, aligned.b[None] * scale + (scale - 1) / 2,
-                                    aligned.radius[None] * scale, (h * scale, w * scale))[0] > 0.5
-        sil_u8 = sil.cpu().numpy().astype(np.uint8)
-        tint = img.copy()
-        tint[sil_u8 > 0] = (0.5 * tint[sil_u8 > 0] + np.array([0, 0, 120])).astype(np.uint8)
-        img = tint
+        if silhouette is not None:
+            soft = np.asarray(silhouette.cpu() if isinstance(silhouette, torch.Tensor) else silhouette, dtype=np.float32)
+            if soft.shape != (h, w):
+                raise ShapeError(f"the silhouette must be the background's size {(h, w)}, got {soft.shape}")
+            up = cv2.resize(soft, (w * scale, h * scale), interpolation=cv2.INTER_LINEAR) if scale > 1 else soft
+            sil_u8 = (up > 0.5).astype(np.uint8)
+        else:
+            with torch.no_grad():
+                sil = render_silhouette(aligned.a[None] * scale + (scale - 1) / 2,
+                                        aligned.b[None] * scale + (scale - 1) / 2,
+                                        aligned.radius[None] * scale, (h * scale, w * scale))[0] > 0.5
+            sil_u8 = sil.cpu().numpy().astype(np.uint8)
+        inside = sil_u8 > 0
+        img[inside] = (0.5 * img[inside] + np.array([0, 0, 120])).astype(np.uint8)
         contours, _ = cv2.findContours(sil_u8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(img, contours, -1, (40, 40, 255), 1)
         j = (aligned.joints.cpu().numpy() * scale + (scale - 1) / 2).round().astype(int)

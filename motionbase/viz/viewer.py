@@ -83,6 +83,7 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
         ShapeError: inconsistent shapes, or no frame.
     """
     import plotly.graph_objects as go
+    import plotly.io as pio
     from plotly.subplots import make_subplots
 
     check_tensor(joints, "joints", shape=("T", len(parents), 3))
@@ -115,15 +116,17 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
     fig.add_trace(go.Scatter3d(x=px, y=py, z=np.zeros(T), mode="lines", line=dict(color="#7f7f7f", width=3),
                                name="path", hoverinfo="skip"), row=1, col=1)
 
-    def skeleton(t: int, data: np.ndarray, colour: str, name: str):
+    def skeleton(t: int, data: np.ndarray, colour: str, name: str) -> dict:
+        # a plain trace dict: the animation frames skip plotly's per-property validation (it took
+        # most of the page's time), the figure itself is built and validated by plotly as usual
         xs, ys, zs = _bones(data[t], parents)
-        return go.Scatter3d(x=xs, y=ys, z=zs, mode="lines+markers", name=name,
-                            line=dict(color=colour, width=6), marker=dict(size=2, color=colour))
+        return dict(type="scatter3d", x=xs, y=ys, z=zs, mode="lines+markers", name=name,
+                    line=dict(color=colour, width=6), marker=dict(size=2, color=colour))
 
-    fig.add_trace(skeleton(0, J, SKELETON_COLOUR, "tracked"), row=1, col=1)
+    fig.add_trace(go.Scatter3d(**skeleton(0, J, SKELETON_COLOUR, "tracked")), row=1, col=1)
     dynamic = [2]
     if G is not None:
-        fig.add_trace(skeleton(0, G, TRUTH_COLOUR, "truth"), row=1, col=1)
+        fig.add_trace(go.Scatter3d(**skeleton(0, G, TRUTH_COLOUR, "truth")), row=1, col=1)
         dynamic.append(3)
     frames_axis = np.arange(T)
     fig.add_trace(go.Scatter(x=frames_axis, y=c, mode="lines", line=dict(color="#555555"), name="cost",
@@ -136,9 +139,8 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
         data = [skeleton(t, J, SKELETON_COLOUR, "tracked")]
         if G is not None:
             data.append(skeleton(t, G, TRUTH_COLOUR, "truth"))
-        data.append(go.Scatter(x=[t], y=[c[t]]))
-        frames.append(go.Frame(data=data, traces=dynamic, name=str(t)))
-    fig.frames = frames
+        data.append(dict(type="scatter", x=[t], y=[None if not np.isfinite(c[t]) else float(c[t])]))
+        frames.append(dict(data=data, traces=dynamic, name=str(t)))
     step_ms = 1000.0 / fps
     fig.update_layout(
         title=title, height=800, margin=dict(l=10, r=10, t=40, b=110), paper_bgcolor="white",
@@ -159,8 +161,10 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
     )
     fig.update_xaxes(title_text="frame", row=2, col=1)
     fig.update_yaxes(title_text="cost", row=2, col=1)
-    return fig.to_html(include_plotlyjs=True, full_html=True, post_script=_FRAME_SCRIPT, auto_play=False,
-                       config={"displaylogo": False}, div_id="motionbase-viewer")
+    page = fig.to_dict()
+    page["frames"] = frames
+    return pio.to_html(page, validate=False, include_plotlyjs=True, full_html=True, post_script=_FRAME_SCRIPT,
+                       auto_play=False, config={"displaylogo": False}, div_id="motionbase-viewer")
 
 
 def write_viewer(path: str | Path, *args, **kwargs) -> Path:

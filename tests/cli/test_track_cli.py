@@ -36,6 +36,14 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert summary["fps_end_to_end"] == pytest.approx(8 / summary["wall_seconds"])
     assert summary["fps_end_to_end"] <= summary["fps_achieved"]
     assert "fps end to end" in printed
+    # where the time went: every stage, each within the whole, the loop's the tracker's own
+    tm = summary["timings"]
+    assert set(tm) == {"start_s", "model_s", "input_s", "warmup_s", "first_frame_s", "loop_s", "files_s", "iou_s",
+                       "overlay_s", "viewer_s"}
+    assert all(0 <= v <= summary["wall_seconds"] for v in tm.values())
+    assert tm["loop_s"] == pytest.approx(summary["seconds"], abs=1e-4)
+    assert tm["start_s"] <= tm["first_frame_s"]
+    assert sum(v for k, v in tm.items() if k != "first_frame_s") <= summary["wall_seconds"] + 1e-3
 
 
 def test_process_seconds_counts_from_the_process_start():
