@@ -216,3 +216,17 @@ def test_an_old_checkpoint_tracks_at_its_own_rate_with_a_note(walk_model_path, c
     assert len(notes) == 1 and "retrain it with train.py" in notes[0] and "Warning" not in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["input_fps"] == 30 and summary["dynamics_fps"] == 25 and summary["travel_frames"] == 0
+
+
+def test_a_command_freezes_the_heap_before_it_exits_and_a_call_from_python_does_not():
+    """Run as a command (argv None) the CLI freezes the heap so the interpreter's teardown does not
+    collect torch's, numba's and plotly's objects (0.9–1.6 s measured); called with arguments from
+    Python (a test, a notebook) it leaves the caller's collector alone."""
+    import subprocess
+    import sys
+
+    code = ("import gc; from motionbase.cli._common import run_cli; "
+            "run_cli(lambda a: 0, [], 'p'); print(gc.get_freeze_count()); "
+            "run_cli(lambda a: 0, None, 'p'); print(gc.get_freeze_count())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert int(out[0]) == 0 and int(out[1]) > 0
