@@ -134,6 +134,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="background subtraction for --video (default median)")
     p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
     p.add_argument("--no-viewer", action="store_true", help="do not write the interactive viewer (viewer.html)")
+    p.add_argument("--refine", action="store_true",
+                   help="after tracking, fit the whole trajectory to the masks through the soft renderer "
+                        "(slower: about 4x the tracking loop; see BENCHMARKS.md, Offline passes)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out after its last finished frame (re-initialising there)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -281,6 +284,14 @@ def _main(argv: Sequence[str] | None) -> int:
 
         result = tracker.track(masks[done:], g, progress=progress, on_frame=on_frame, camera=camera)
         timings["loop_s"] = result.seconds
+        if args.refine and result.n_frames:
+            refined, fit = tracker.refine(result, masks[done:], camera, progress=progress)
+            stream.replace_estimates(done, refined.base, refined.heading)
+            timings["refine_s"] = fit.seconds
+            args.refine_record = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
+                                  "loss_before": fit.loss_before, "loss_after": fit.loss_after,
+                                  "terms_before": fit.terms_before, "terms_after": fit.terms_after,
+                                  "iou_before": fit.iou_before, "iou_after": fit.iou_after, "width": fit.width}
     _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings)
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
@@ -371,6 +382,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
+        "passes": ["filter"] + (["refine"] if getattr(args, "refine_record", None) else []),
+        "refine": getattr(args, "refine_record", None),
     }
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),

@@ -79,7 +79,9 @@ class EvalConfig:
     contour_points: int = 64
 
 
-METHODS = ("tracker", "no_dynamics", "full_state")
+#: ``tracker`` is the filter; ``smoothed``, ``refined`` and ``smoothed_refined`` add the offline
+#: passes to the same filter run (same seed): the particle smoother, the gradient refinement, both.
+METHODS = ("tracker", "no_dynamics", "full_state", "smoothed", "refined", "smoothed_refined")
 
 
 def load_eval_config(path: str | Path, overrides: Sequence[str] = ()) -> EvalConfig:
@@ -198,9 +200,18 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
 
     tracker = _tracker(model, cfg, particles)
     g = torch.Generator().manual_seed(seed)
-    if method == "tracker":
-        r = tracker.track(masks, g, camera=camera)
-        return Estimate(heading=r.heading, poses=r.poses, joints=r.joints, cost=r.cost, seconds=r.seconds,
+    if method in ("tracker", "smoothed", "refined", "smoothed_refined"):
+        smooth = method in ("smoothed", "smoothed_refined")
+        r = tracker.track(masks, g, camera=camera, keep_clouds=smooth)
+        seconds = r.seconds
+        if smooth:
+            t0 = time.perf_counter()
+            r = tracker.smooth(r, torch.Generator().manual_seed(seed))
+            seconds += time.perf_counter() - t0
+        if method.endswith("refined"):
+            r, fit = tracker.refine(r, masks, camera)
+            seconds += fit.seconds
+        return Estimate(heading=r.heading, poses=r.poses, joints=r.joints, cost=r.cost, seconds=seconds,
                         root=r.root, root_measured=r.root_measured)
     if method == "no_dynamics":
         return track_no_dynamics(tracker, masks, g, camera)
@@ -303,11 +314,20 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         aligned = align_models(tracker.likelihood, res.base, seen, masks, res.valid)
         sils = model_silhouettes(aligned, tuple(masks.shape[-2:]))
         ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned[t] is not None else float("nan") for t in range(res.n_frames)]
+        refined_iou = None
+        if any(m.endswith("refined") for m in cfg.methods):
+            # the same run refined: the overlap of the fitted trajectory, aligned and measured alike
+            ref, _ = tracker.refine(res, masks, camera)
+            al2 = align_models(tracker.likelihood, ref.base, ref.heading + (seen - res.heading), masks, ref.valid)
+            s2 = model_silhouettes(al2, tuple(masks.shape[-2:]))
+            refined_iou = float(np.nanmean([mask_iou(s2[t] > 0.5, masks[t]) if al2[t] is not None else float("nan")
+                                            for t in range(res.n_frames)]))
         tiles = [overlay_frame(masks[t], aligned[t], model.skeleton.parents, silhouette=sils[t] if aligned[t] is not None else None)
                  for t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4)]
         sheet.append((name, tiles))
         rows.append({"sequence": name, "source": source, "model": model_name, "frames": res.n_frames,
-                     "mean_iou": float(np.nanmean(ious)), "mean_cost": float(np.nanmean(res.cost.numpy())),
+                     "mean_iou": float(np.nanmean(ious)), "refined_mean_iou": refined_iou,
+                     "mean_cost": float(np.nanmean(res.cost.numpy())),
                      "crossing": direction, "facing_travel": facing,
                      "reinits": int(res.reinit.sum()) - 1, "fps": res.fps})
     if sheet:

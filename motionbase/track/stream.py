@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from motionbase.errors import InputError
+from motionbase.errors import InputError, ShapeError
 from motionbase.mocap.amc import format_amc
 from motionbase.track.trajectory import camera_height, camera_to_world, fill_path
 
@@ -232,6 +232,30 @@ class TrackStream:
         target = self.out / "poses.npz"
         tmp.replace(target)
         return target
+
+    def replace_estimates(self, first: int, base: torch.Tensor, heading: torch.Tensor) -> None:
+        """Replace the estimates of frames ``first, first + 1, …`` by an offline pass's (the refined
+        base coordinates and headings), keeping every other field; ``frames.jsonl`` is rewritten
+        atomically and :meth:`finish` writes ``motion.amc`` and ``poses.npz`` from them.
+
+        Shapes:
+            base: (n, p); heading: (n,) with ``first + n`` the frames written so far.
+
+        Raises:
+            ShapeError: another number of frames or of base coordinates.
+        """
+        n = len(self.records) - first
+        p = self.model.n_components
+        if first < 0 or n < 0 or tuple(base.shape) != (n, p) or tuple(heading.shape) != (n,):
+            raise ShapeError(f"replace_estimates from frame {first} of {len(self.records)} needs base ({max(n, 0)}, {p}) "
+                             f"and heading ({max(n, 0)},), got {tuple(base.shape)} and {tuple(heading.shape)}")
+        for k in range(n):
+            rec = self.records[first + k]
+            rec["base"] = [float(v) for v in base[k].detach().cpu().flatten().tolist()]
+            rec["heading"] = float(heading[k])
+        for t in range(first, len(self.records)):  # the poses on one Euler branch again
+            self._poses[t] = self._pose(self.records[t], self._poses[t - 1] if t > 0 else None)
+        self._rewrite_records()
 
     def finish(self) -> Path:
         """Rewrite ``motion.amc`` with the whole path (and ``poses.npz``) once tracking ended."""

@@ -815,6 +815,46 @@ class Tracker:
         return replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
                        spread=spread, passes=tuple(result.passes) + ("smoother",))
 
+    # ---------------------------------------------------------------------------------- refine
+
+    def refine(self, result: TrackResult, masks, camera: ImageCamera | None = None,
+               settings: "RefineSettings | None" = None, progress: bool = False) -> tuple[TrackResult, "RefineResult"]:
+        """The result of :meth:`track` (or :meth:`smooth`) fitted to its masks by gradient descent
+        through the soft renderer (:func:`motionbase.track.refine.refine_trajectory`), with the AR(2)
+        dynamics at the input's rate as the regulariser.
+
+        Returns the refined result (base, heading, poses and joints replaced; the root's path kept)
+        and the fit's record (loss and IoU before and after, steps, time).
+
+        Shapes:
+            masks: (T, H, W) as given to :meth:`track`.
+        """
+        from motionbase.track.refine import RefineSettings, refine_trajectory
+
+        st = settings if settings is not None else RefineSettings(heading_noise=self.filter.settings.heading_noise)
+        if st.heading_noise is None:
+            st = replace(st, heading_noise=self.filter.settings.heading_noise)
+        T = result.n_frames
+        if len(masks) != T:
+            raise ShapeError(f"refine: {len(masks)} masks for a result of {T} frames")
+        obs = [self.observe(masks[t]) for t in range(T)]
+        camera = camera or result.camera or ImageCamera.for_input(obs[0].image_size)
+        sight = torch.tensor([self.line_of_sight(o, camera) for o in obs], dtype=self.model.dtype)
+        queries = [o.query if o.present else None for o in obs]
+        valid = result.valid & torch.tensor([o.present for o in obs])
+        fit = refine_trajectory(self.likelihood, self.model.dynamics_at(self._dynamics_fps), result.base,
+                                result.heading, masks, valid, queries, sight, st, progress)
+        model = self.model
+        base = fit.base.to(result.base)
+        # on the filter's branch of the unwrapped heading
+        heading = result.heading + torch.remainder(fit.heading.to(result.heading) - result.heading + math.pi,
+                                                   2 * math.pi) - math.pi
+        with torch.no_grad():
+            poses = _continuous_poses(model, base, heading, result.root_world)
+        joints_world, joints_cam = root_relative_joints(model, poses)
+        return (replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
+                        passes=tuple(result.passes) + ("refine",)), fit)
+
 
 def _turn(heading: torch.Tensor, sight: float) -> torch.Tensor:
     """``heading + sight`` (the heading as seen along the line of sight); unchanged, not even added to, at 0."""

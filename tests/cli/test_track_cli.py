@@ -230,3 +230,28 @@ def test_a_command_freezes_the_heap_before_it_exits_and_a_call_from_python_does_
             "run_cli(lambda a: 0, None, 'p'); print(gc.get_freeze_count())")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert int(out[0]) == 0 and int(out[1]) > 0
+
+
+def test_refine_rewrites_every_output_from_the_refined_trajectory(walk_model_path, cmu_root, tmp_path, capsys):
+    out = tmp_path / "refined"
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
+                     "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer",
+                     "--refine"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["passes"] == ["filter", "refine"]
+    r = summary["refine"]
+    assert r["loss_after"] <= r["loss_before"] and 0 < r["steps"] <= 40 and r["seconds"] > 0
+    assert set(r["terms_before"]) == {"silhouette", "dynamics", "heading"} and summary["timings"]["refine_s"] > 0
+    z = np.load(out / "poses.npz")
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    np.testing.assert_allclose(np.array([rec["base"] for rec in records]), z["base"], atol=1e-6)
+    skel = load_asf(out / "skeleton.asf")
+    np.testing.assert_allclose(load_amc(out / "motion.amc", skel).poses.numpy(), z["poses"], atol=1e-9)
+    # the filter alone, same seed: other estimates, the same path
+    plain = tmp_path / "plain"
+    assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
+                       "--data", str(cmu_root), "--out", str(plain), "--no-progress", "--no-overlay", "--no-viewer"]) == 0
+    zp = np.load(plain / "poses.npz")
+    assert json.loads((plain / "summary.json").read_text())["passes"] == ["filter"]
+    assert not np.allclose(zp["base"], z["base"]) and np.allclose(zp["root"], z["root"], equal_nan=True)

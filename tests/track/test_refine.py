@@ -1,0 +1,153 @@
+"""Offline refinement (track.refine): it lowers its own loss, returns no NaN, moves a perturbed
+trajectory towards the truth in 3D, every loss term's gradient passes a float64 gradcheck, the
+resolution reduction keeps the fit in the masks' pixels, and bad settings and shapes are typed errors."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from motionbase.errors import ConfigError, ShapeError
+from motionbase.track.refine import RefineProblem, RefineSettings, refine_trajectory, render_fit, trajectory_loss
+from motionbase.track.tracker import Tracker
+from motionbase.vision.synthetic import render_sequence
+
+FRAMES = 10
+
+
+@pytest.fixture(scope="module")
+def scene(walk_model, heldout_walk):
+    """16_32 rendered by the tracker's own body at 60°, and the truth in base coordinates."""
+    poses = heldout_walk.motion.poses[20 : 20 + FRAMES]
+    seq = render_sequence(walk_model.skeleton, poses, math.radians(60), 25, image_size=(160, 160))
+    with torch.no_grad():
+        x, _ = walk_model.amc_to_base(poses.to(walk_model.dtype))
+    tracker = Tracker(walk_model)
+    obs = [tracker.observe(m) for m in seq.masks]
+    return tracker, seq, x, obs
+
+
+def _joints(model, x, h):
+    with torch.no_grad():
+        j = model.joints(x.to(model.dtype), h.to(model.dtype))
+    return j - j[:, :1]
+
+
+def test_refinement_moves_a_perturbed_trajectory_towards_the_truth(walk_model, scene):
+    tracker, seq, x_true, obs = scene
+    g = torch.Generator().manual_seed(0)
+    h_true = seq.heading.to(walk_model.dtype)
+    x0 = x_true + 0.35 * torch.randn(x_true.shape, generator=g, dtype=torch.float64).to(x_true)
+    h0 = h_true + 0.12
+    queries = [o.query for o in obs]
+    valid = torch.ones(FRAMES, dtype=torch.bool)
+    fit = refine_trajectory(tracker.likelihood, walk_model.dynamics, x0, h0, seq.masks, valid, queries,
+                            settings=RefineSettings(steps=40, patience=40))
+    for t in (fit.base, fit.heading, fit.scale, fit.shift):
+        assert torch.isfinite(t).all()
+    assert fit.loss_after < fit.loss_before and fit.iou_after > fit.iou_before
+    err = lambda x, h: float((_joints(walk_model, x, h) - _joints(walk_model, x_true, h_true)).norm(dim=-1).mean())  # noqa: E731
+    before, after = err(x0, h0), err(fit.base, fit.heading)
+    print(f"mean joint error {1000 * before:.1f} → {1000 * after:.1f} mm; IoU {fit.iou_before:.3f} → {fit.iou_after:.3f}; "
+          f"heading offset {math.degrees(float((fit.heading - h_true).mean())):.1f}° (start 6.9°); {fit.steps} steps")
+    assert after < 0.8 * before
+    assert fit.factor >= 1 and (fit.scale > 0).all()
+
+
+def test_the_fit_at_reduced_resolution_reports_full_resolution_similarities(walk_model, scene):
+    tracker, seq, x_true, obs = scene
+    queries = [o.query for o in obs]
+    valid = torch.ones(FRAMES, dtype=torch.bool)
+    h = seq.heading.to(walk_model.dtype)
+    full = refine_trajectory(tracker.likelihood, walk_model.dynamics, x_true, h, seq.masks, valid, queries,
+                             settings=RefineSettings(steps=0, max_height=0))
+    half = refine_trajectory(tracker.likelihood, walk_model.dynamics, x_true, h, seq.masks, valid, queries,
+                             settings=RefineSettings(steps=0, max_height=16))
+    assert full.factor == 1 and half.factor > 1
+    # the start's similarity (contour centroid and spread) is the same placement in either resolution
+    torch.testing.assert_close(half.scale, full.scale, rtol=0.02, atol=0)
+    torch.testing.assert_close(half.shift, full.shift, rtol=0, atol=0.6 * half.factor)
+    assert half.steps == 0 and torch.equal(half.base, x_true.to(half.base))
+
+
+def test_frames_without_a_silhouette_are_carried_by_the_dynamics(walk_model, scene):
+    tracker, seq, x_true, obs = scene
+    masks = seq.masks.clone()
+    masks[4] = False
+    queries = [o.query if o.present else None for o in [tracker.observe(m) for m in masks]]
+    valid = torch.ones(FRAMES, dtype=torch.bool)
+    x0 = x_true.clone()
+    x0[4] = float("nan")  # no estimate there either
+    fit = refine_trajectory(tracker.likelihood, walk_model.dynamics, x0, seq.heading.to(walk_model.dtype), masks,
+                            valid, queries, settings=RefineSettings(steps=5))
+    assert torch.isfinite(fit.base).all() and torch.isnan(fit.scale[4]) and torch.isfinite(fit.scale[[3, 5]]).all()
+
+
+@pytest.mark.parametrize("term", ["silhouette", "shape_context", "dynamics", "heading", "prior"])
+def test_every_term_passes_gradcheck_in_float64(walk_model, scene, term):
+    tracker, seq, x_true, obs = scene
+    assert walk_model.dtype == torch.float64
+    T, K = 3, 2
+    lk = tracker.likelihood
+    crops = (seq.masks[:K, 20:140, 40:120]).to(torch.float64)
+    q = torch.stack([obs[t].query.points for t in range(K)]).double() - torch.tensor([40.0, 20.0], dtype=torch.float64)
+    pr = RefineProblem(frames=torch.arange(K), crops=crops, area=crops.sum((-1, -2)), alpha=torch.zeros(T, dtype=torch.float64),
+                       M1=walk_model.dynamics.M1.detach(), M2=walk_model.dynamics.M2.detach(),
+                       noise_tril=torch.linalg.cholesky(walk_model.dynamics.noise_cov), sigma_h=0.05, unit=60.0,
+                       query_points=q[:, :16])
+    weights = {k: 0.0 for k in ("silhouette_weight", "shape_context_weight", "dynamics_weight", "heading_weight", "prior_weight")}
+    weights[f"{term}_weight"] = 1.0
+    if term != "silhouette" and term != "shape_context":
+        weights["silhouette_weight"] = 1e-9  # settings need an image term; its share is nothing here
+    st = RefineSettings(**weights)
+    x = x_true[:T].clone().requires_grad_(True)
+    h = seq.heading[:T].double().clone().requires_grad_(True)
+    log_s = torch.full((K,), math.log(0.5), dtype=torch.float64, requires_grad=True)
+    with torch.no_grad():
+        a, b, _ = lk.segments(x_true[:K], seq.heading[:K].double())
+        mid = 0.5 * (a + b).mean(1)
+    u = ((torch.tensor([40.0, 60.0], dtype=torch.float64) - 0.5 * mid) / 60.0).requires_grad_(True)
+    log_w = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    fn = lambda *args: trajectory_loss(lk, pr, st, *args)[term]  # noqa: E731
+    value = float(fn(x, h, log_s, u, log_w).detach())
+    assert math.isfinite(value) and value != 0  # the term is on (the prior's −log p may be negative)
+    inputs = (x, h, log_s, u, log_w)
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-5, rtol=1e-3)
+    if term == "silhouette":
+        assert render_fit(lk, pr, x, h, log_s, u, log_w).shape == crops.shape
+
+
+def test_settings_and_shapes_are_checked(walk_model, scene):
+    tracker, seq, x_true, obs = scene
+    for bad, msg in ((dict(steps=-1), "steps"), (dict(lr=0), "lr"), (dict(dynamics_weight=-1), "dynamics_weight"),
+                     (dict(max_height=8), "max_height"), (dict(patience=0), "patience"), (dict(width=1), "width"),
+                     (dict(silhouette_weight=0, shape_context_weight=0), "nothing looks at the image"),
+                     (dict(heading_noise=0.0), "heading_noise"), (dict(margin=-2), "margin")):
+        with pytest.raises(ConfigError, match=msg):
+            RefineSettings(**bad)
+    queries = [o.query for o in obs]
+    valid = torch.ones(FRAMES, dtype=torch.bool)
+    h = seq.heading.to(walk_model.dtype)
+    with pytest.raises(ShapeError, match="base"):
+        refine_trajectory(tracker.likelihood, walk_model.dynamics, x_true[:, :3], h, seq.masks, valid, queries)
+    with pytest.raises(ShapeError, match="one query per frame"):
+        refine_trajectory(tracker.likelihood, walk_model.dynamics, x_true, h, seq.masks, valid, queries[:3])
+    with pytest.raises(ShapeError, match="sight"):
+        refine_trajectory(tracker.likelihood, walk_model.dynamics, x_true, h, seq.masks, valid, queries, sight=h[:2])
+    with pytest.raises(ShapeError, match="no frame has a finite estimate"):
+        refine_trajectory(tracker.likelihood, walk_model.dynamics, torch.full_like(x_true, float("nan")), h, seq.masks,
+                          valid, queries)
+
+
+def test_tracker_refine_keeps_the_path_and_records_the_pass(walk_model, scene):
+    tracker, seq, x_true, obs = scene
+    res = tracker.track(seq.masks, torch.Generator().manual_seed(0))
+    ref, fit = tracker.refine(res, seq.masks)
+    assert ref.passes == ("filter", "refine") and ref.base.shape == res.base.shape
+    assert torch.equal(ref.root, res.root) and torch.isfinite(ref.joints).all()
+    assert fit.loss_after <= fit.loss_before
+    # the heading stays on the filter's unwrapped branch
+    assert float((ref.heading - res.heading).abs().max()) < math.pi
+    with pytest.raises(ShapeError, match="masks"):
+        tracker.refine(res, seq.masks[:3])
