@@ -24,6 +24,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -134,9 +135,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="background subtraction for --video (default median)")
     p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
     p.add_argument("--no-viewer", action="store_true", help="do not write the interactive viewer (viewer.html)")
-    p.add_argument("--refine", action="store_true",
-                   help="after tracking, fit the whole trajectory to the masks through the soft renderer "
-                        "(slower: about 4x the tracking loop; see BENCHMARKS.md, Offline passes)")
+    p.add_argument("--online", action="store_true",
+                   help="the filter alone, each frame from the past only (no smoothing or refinement after it; "
+                        "what --resume does)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="smooth, but do not fit the trajectory to the masks through the soft renderer")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out after its last finished frame (re-initialising there)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -282,16 +285,31 @@ def _main(argv: Sequence[str] | None) -> int:
             if "first_frame_s" not in timings:  # process start → first tracked frame written
                 timings["first_frame_s"] = args.wall_clock()
 
-        result = tracker.track(masks[done:], g, progress=progress, on_frame=on_frame, camera=camera)
+        # a file is known in full: after the filter, the smoother and the refinement run over it
+        # (BENCHMARKS.md, "Offline passes"), unless --online; a resumed run stays online
+        offline = not args.online and not done
+        result = tracker.track(masks[done:], g, progress=progress, on_frame=on_frame, camera=camera,
+                               keep_clouds=offline)
         timings["loop_s"] = result.seconds
-        if args.refine and result.n_frames:
-            refined, fit = tracker.refine(result, masks[done:], camera, progress=progress)
-            stream.replace_estimates(done, refined.base, refined.heading)
-            timings["refine_s"] = fit.seconds
-            args.refine_record = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
-                                  "loss_before": fit.loss_before, "loss_after": fit.loss_after,
-                                  "terms_before": fit.terms_before, "terms_after": fit.terms_after,
-                                  "iou_before": fit.iou_before, "iou_after": fit.iou_after, "width": fit.width}
+        args.passes = ["filter"]
+        if offline and result.n_frames:
+            clock = time.perf_counter()
+            smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
+            timings["smooth_s"] = time.perf_counter() - clock
+            spread = smoothed.spread
+            args.passes.append("smoother")
+            args.smoother_record = {"seconds": round(timings["smooth_s"], 3),
+                                    "mean_spread_mm": float(np.nanmean(spread.numpy())) if bool(torch.isfinite(spread).any()) else None}
+            result = replace(smoothed, clouds=None)
+            if not args.no_refine:
+                result, fit = tracker.refine(result, masks[done:], camera, progress=progress)
+                timings["refine_s"] = fit.seconds
+                args.passes.append("refine")
+                args.refine_record = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
+                                      "loss_before": fit.loss_before, "loss_after": fit.loss_after,
+                                      "terms_before": fit.terms_before, "terms_after": fit.terms_after,
+                                      "iou_before": fit.iou_before, "iou_after": fit.iou_after, "width": fit.width}
+            stream.replace_estimates(done, result.base, result.heading, spread)
     _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings)
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
@@ -382,7 +400,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
-        "passes": ["filter"] + (["refine"] if getattr(args, "refine_record", None) else []),
+        "passes": getattr(args, "passes", ["filter"]),
+        "smoother": getattr(args, "smoother_record", None),
         "refine": getattr(args, "refine_record", None),
     }
     if truth is not None:

@@ -223,6 +223,8 @@ class TrackStream:
             "lost": np.array([r["lost"] for r in self.records], dtype=bool),
             "reinit": np.array([r["reinit"] for r in self.records], dtype=bool),
             "clipped": np.array([r.get("clipped", False) for r in self.records], dtype=bool),
+            # the smoother's joint spread over its draws (mm); NaN where no smoother ran
+            "spread": np.array([np.nan if r.get("spread") is None else r["spread"] for r in self.records], dtype=float),
         }
 
     def write_npz(self) -> Path:
@@ -233,13 +235,15 @@ class TrackStream:
         tmp.replace(target)
         return target
 
-    def replace_estimates(self, first: int, base: torch.Tensor, heading: torch.Tensor) -> None:
-        """Replace the estimates of frames ``first, first + 1, …`` by an offline pass's (the refined
-        base coordinates and headings), keeping every other field; ``frames.jsonl`` is rewritten
-        atomically and :meth:`finish` writes ``motion.amc`` and ``poses.npz`` from them.
+    def replace_estimates(self, first: int, base: torch.Tensor, heading: torch.Tensor,
+                          spread: torch.Tensor | None = None) -> None:
+        """Replace the estimates of frames ``first, first + 1, …`` by an offline pass's (smoothed or
+        refined base coordinates and headings, and the smoother's spread in mm), keeping every other
+        field; ``frames.jsonl`` is rewritten atomically and :meth:`finish` writes ``motion.amc`` and
+        ``poses.npz`` from them.
 
         Shapes:
-            base: (n, p); heading: (n,) with ``first + n`` the frames written so far.
+            base: (n, p); heading: (n,); spread: (n,) with ``first + n`` the frames written so far.
 
         Raises:
             ShapeError: another number of frames or of base coordinates.
@@ -249,10 +253,14 @@ class TrackStream:
         if first < 0 or n < 0 or tuple(base.shape) != (n, p) or tuple(heading.shape) != (n,):
             raise ShapeError(f"replace_estimates from frame {first} of {len(self.records)} needs base ({max(n, 0)}, {p}) "
                              f"and heading ({max(n, 0)},), got {tuple(base.shape)} and {tuple(heading.shape)}")
+        if spread is not None and tuple(spread.shape) != (n,):
+            raise ShapeError(f"replace_estimates from frame {first} needs spread ({n},), got {tuple(spread.shape)}")
         for k in range(n):
             rec = self.records[first + k]
             rec["base"] = [float(v) for v in base[k].detach().cpu().flatten().tolist()]
             rec["heading"] = float(heading[k])
+            if spread is not None:
+                rec["spread"] = _finite_or_none(spread[k])
         for t in range(first, len(self.records)):  # the poses on one Euler branch again
             self._poses[t] = self._pose(self.records[t], self._poses[t - 1] if t > 0 else None)
         self._rewrite_records()

@@ -38,8 +38,8 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert "fps end to end" in printed
     # where the time went: every stage, each within the whole, the loop's the tracker's own
     tm = summary["timings"]
-    assert set(tm) == {"start_s", "model_s", "input_s", "warmup_s", "first_frame_s", "loop_s", "files_s", "iou_s",
-                       "overlay_s", "viewer_s"}
+    assert set(tm) == {"start_s", "model_s", "input_s", "warmup_s", "first_frame_s", "loop_s", "smooth_s", "refine_s",
+                       "files_s", "iou_s", "overlay_s", "viewer_s"}
     assert all(0 <= v <= summary["wall_seconds"] for v in tm.values())
     assert tm["loop_s"] == pytest.approx(summary["seconds"], abs=1e-4)
     assert tm["start_s"] <= tm["first_frame_s"]
@@ -232,26 +232,37 @@ def test_a_command_freezes_the_heap_before_it_exits_and_a_call_from_python_does_
     assert int(out[0]) == 0 and int(out[1]) > 0
 
 
-def test_refine_rewrites_every_output_from_the_refined_trajectory(walk_model_path, cmu_root, tmp_path, capsys):
+def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_model_path, cmu_root, tmp_path, capsys):
+    """A file runs the filter, the smoother and the refinement by default, and every output is the
+    refined trajectory's; --no-refine stops after the smoother, --online after the filter."""
     out = tmp_path / "refined"
     rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
-                     "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer",
-                     "--refine"])
+                     "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["passes"] == ["filter", "refine"]
+    assert summary["passes"] == ["filter", "smoother", "refine"]
+    assert summary["smoother"]["seconds"] > 0 and summary["smoother"]["mean_spread_mm"] > 0
     r = summary["refine"]
     assert r["loss_after"] <= r["loss_before"] and 0 < r["steps"] <= 40 and r["seconds"] > 0
     assert set(r["terms_before"]) == {"silhouette", "dynamics", "heading"} and summary["timings"]["refine_s"] > 0
     z = np.load(out / "poses.npz")
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     np.testing.assert_allclose(np.array([rec["base"] for rec in records]), z["base"], atol=1e-6)
+    assert z["spread"].shape == (8,) and np.isfinite(z["spread"]).all() and (z["spread"] > 0).all()
     skel = load_asf(out / "skeleton.asf")
     np.testing.assert_allclose(load_amc(out / "motion.amc", skel).poses.numpy(), z["poses"], atol=1e-9)
     # the filter alone, same seed: other estimates, the same path
     plain = tmp_path / "plain"
     assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
-                       "--data", str(cmu_root), "--out", str(plain), "--no-progress", "--no-overlay", "--no-viewer"]) == 0
+                       "--data", str(cmu_root), "--out", str(plain), "--no-progress", "--no-overlay", "--no-viewer",
+                       "--online"]) == 0
     zp = np.load(plain / "poses.npz")
-    assert json.loads((plain / "summary.json").read_text())["passes"] == ["filter"]
+    sp = json.loads((plain / "summary.json").read_text())
+    assert sp["passes"] == ["filter"] and sp["refine"] is None and sp["smoother"] is None and np.isnan(zp["spread"]).all()
     assert not np.allclose(zp["base"], z["base"]) and np.allclose(zp["root"], z["root"], equal_nan=True)
+    smooth = tmp_path / "smooth"
+    assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
+                       "--data", str(cmu_root), "--out", str(smooth), "--no-progress", "--no-overlay", "--no-viewer",
+                       "--no-refine"]) == 0
+    ss = json.loads((smooth / "summary.json").read_text())
+    assert ss["passes"] == ["filter", "smoother"] and ss["refine"] is None
