@@ -292,7 +292,8 @@ def _main(argv: Sequence[str] | None) -> int:
                                keep_clouds=offline)
         timings["loop_s"] = result.seconds
         args.passes = ["filter"]
-        if offline and result.n_frames:
+        # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
+        if offline and result.n_frames and result.clouds is not None and bool(result.valid.any()):
             clock = time.perf_counter()
             smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
             timings["smooth_s"] = time.perf_counter() - clock
@@ -305,10 +306,12 @@ def _main(argv: Sequence[str] | None) -> int:
                 result, fit = tracker.refine(result, masks[done:], camera, progress=progress)
                 timings["refine_s"] = fit.seconds
                 args.passes.append("refine")
+                finite = lambda v: v if math.isfinite(v) else None  # noqa: E731 - no frame fitted: null, not NaN
                 args.refine_record = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
-                                      "loss_before": fit.loss_before, "loss_after": fit.loss_after,
+                                      "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
                                       "terms_before": fit.terms_before, "terms_after": fit.terms_after,
-                                      "iou_before": fit.iou_before, "iou_after": fit.iou_after, "width": fit.width}
+                                      "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
+                                      "width": fit.width}
             stream.replace_estimates(done, result.base, result.heading, spread)
     _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings)
     summary = json.loads((out / "summary.json").read_text())

@@ -266,3 +266,25 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
                        "--no-refine"]) == 0
     ss = json.loads((smooth / "summary.json").read_text())
     assert ss["passes"] == ["filter", "smoother"] and ss["refine"] is None
+
+
+def test_offline_passes_skip_an_input_without_a_tracked_frame_and_carry_blank_frames(walk_model_path, real_root, tmp_path):
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    masks = load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_walk")[:8].clone()
+    blank = torch.zeros_like(masks)
+    save_mask_folder(blank[:5], tmp_path / "blank")
+    out = tmp_path / "blank-out"
+    assert track_main(["--model", str(walk_model_path), "--masks", str(tmp_path / "blank"), "--particles", "10",
+                       "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["passes"] == ["filter"] and s["blank_frames"] == 5 and s["refine"] is None
+    masks[[0, 1, 5]] = False  # blank before the first silhouette and in the middle
+    save_mask_folder(masks, tmp_path / "mixed")
+    out = tmp_path / "mixed-out"
+    assert track_main(["--model", str(walk_model_path), "--masks", str(tmp_path / "mixed"), "--particles", "20",
+                       "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    z = np.load(out / "poses.npz")
+    assert s["passes"] == ["filter", "smoother", "refine"] and s["refine"]["loss_after"] <= s["refine"]["loss_before"]
+    assert np.isnan(z["spread"][:2]).all() and np.isfinite(z["spread"][2:]).all() and np.isfinite(z["joints"]).all()
