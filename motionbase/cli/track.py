@@ -136,10 +136,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
     p.add_argument("--no-viewer", action="store_true", help="do not write the interactive viewer (viewer.html)")
     p.add_argument("--online", action="store_true",
-                   help="the filter alone, each frame from the past only (no smoothing or refinement after it; "
-                        "what --resume does)")
+                   help="the filter alone, each frame from the past only (no offline pass after it; what --resume does)")
     p.add_argument("--no-refine", action="store_true",
-                   help="smooth, but do not fit the trajectory to the masks through the soft renderer")
+                   help="do not fit the tracked trajectory to the masks through the soft renderer afterwards")
+    p.add_argument("--smooth", action="store_true",
+                   help="run the particle smoother over the whole input before the refinement (and write its spread)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out after its last finished frame (re-initialising there)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -285,23 +286,27 @@ def _main(argv: Sequence[str] | None) -> int:
             if "first_frame_s" not in timings:  # process start → first tracked frame written
                 timings["first_frame_s"] = args.wall_clock()
 
-        # a file is known in full: after the filter, the smoother and the refinement run over it
-        # (BENCHMARKS.md, "Offline passes"), unless --online; a resumed run stays online
+        # a file is known in full: after the filter the refinement runs over it (and the smoother with
+        # --smooth; BENCHMARKS.md, "Offline passes"), unless --online; a resumed run stays online
         offline = not args.online and not done
+        smooth = offline and args.smooth
         result = tracker.track(masks[done:], g, progress=progress, on_frame=on_frame, camera=camera,
-                               keep_clouds=offline)
+                               keep_clouds=smooth)
         timings["loop_s"] = result.seconds
         args.passes = ["filter"]
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
-        if offline and result.n_frames and result.clouds is not None and bool(result.valid.any()):
-            clock = time.perf_counter()
-            smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
-            timings["smooth_s"] = time.perf_counter() - clock
-            spread = smoothed.spread
-            args.passes.append("smoother")
-            args.smoother_record = {"seconds": round(timings["smooth_s"], 3),
-                                    "mean_spread_mm": float(np.nanmean(spread.numpy())) if bool(torch.isfinite(spread).any()) else None}
-            result = replace(smoothed, clouds=None)
+        if offline and result.n_frames and bool(result.valid.any()) and (smooth or not args.no_refine):
+            spread = None
+            if smooth and result.clouds is not None:
+                clock = time.perf_counter()
+                smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
+                timings["smooth_s"] = time.perf_counter() - clock
+                spread = smoothed.spread
+                args.passes.append("smoother")
+                args.smoother_record = {"seconds": round(timings["smooth_s"], 3),
+                                        "mean_spread_mm": float(np.nanmean(spread.numpy()))
+                                        if bool(torch.isfinite(spread).any()) else None}
+                result = replace(smoothed, clouds=None)
             if not args.no_refine:
                 result, fit = tracker.refine(result, masks[done:], camera, progress=progress)
                 timings["refine_s"] = fit.seconds

@@ -35,7 +35,7 @@ from torch import nn
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.silhouette import render_silhouette
 
-__all__ = ["RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit", "Refiner"]
+__all__ = ["RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit", "Refiner", "mean_pairwise_distance"]
 
 
 def _positive(v, name: str, allow_zero: bool = True) -> None:
@@ -136,8 +136,12 @@ class RefineResult:
     factor: int = 1
 
 
-def _mean_pairwise_distance(p: torch.Tensor) -> torch.Tensor:
-    """Mean distance between the points of each set, (..., n, 2) → (...)."""
+def mean_pairwise_distance(p: torch.Tensor) -> torch.Tensor:
+    """Mean distance between the points of each set (the scale the overlays and the refinement align by).
+
+    Shapes:
+        p: (..., n, 2) → (...).
+    """
     n = p.shape[-2]
     return torch.cdist(p, p).sum((-1, -2)) / (n * (n - 1))
 
@@ -338,7 +342,7 @@ def refine_trajectory(
             # crop pixel centre c ↦ reduced pixel (c + ½)/f − ½
             target = (torch.stack([queries[t].points for t in keep]).to(device, dtype) - orig[:, None, :] + 0.5) / f - 0.5
             # s = d̄_image / d̄_model,  u = c_image − s c_model
-            scale0 = (_mean_pairwise_distance(target) / _mean_pairwise_distance(pts).clamp_min(1e-9)).clamp_min(1e-6)
+            scale0 = (mean_pairwise_distance(target) / mean_pairwise_distance(pts).clamp_min(1e-9)).clamp_min(1e-6)
             shift0 = target.mean(-2) - scale0[:, None] * pts.mean(-2)
         unit = max(tall / f, 1.0)  # the shift's unit: the person's height in the fitted pixels
     x = nn.Parameter(x0.clone())

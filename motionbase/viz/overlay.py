@@ -16,16 +16,11 @@ import torch
 
 from motionbase.errors import ShapeError
 from motionbase.render.silhouette import render_silhouette
+from motionbase.track.refine import mean_pairwise_distance
 from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
 
 __all__ = ["AlignedModel", "align_model", "align_models", "shift_aligned", "model_silhouettes", "overlay_frame",
            "write_video", "silhouette_iou", "mask_iou"]
-
-
-def _mean_pairwise_distance(p: torch.Tensor) -> torch.Tensor:
-    d = torch.cdist(p, p)
-    n = p.shape[-2]
-    return d.sum((-1, -2)) / (n * (n - 1))
 
 
 @dataclass(frozen=True)
@@ -98,7 +93,7 @@ def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequ
         joints = likelihood.camera.project(likelihood.model.joints(xk, hk))
         target = torch.stack([targets[t] for t in keep]).to(pts)
         # s = d̄_image / d̄_model,  t = c_image − s c_model  (per frame)
-        s = _mean_pairwise_distance(target) / _mean_pairwise_distance(pts).clamp_min(1e-9)
+        s = mean_pairwise_distance(target) / mean_pairwise_distance(pts).clamp_min(1e-9)
         shift = target.mean(-2) - s[:, None] * pts.mean(-2)
         for k, t in enumerate(keep):
             out[t] = AlignedModel(a=a[k] * s[k] + shift[k], b=b[k] * s[k] + shift[k], radius=rad[k] * s[k],

@@ -38,7 +38,7 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert "fps end to end" in printed
     # where the time went: every stage, each within the whole, the loop's the tracker's own
     tm = summary["timings"]
-    assert set(tm) == {"start_s", "model_s", "input_s", "warmup_s", "first_frame_s", "loop_s", "smooth_s", "refine_s",
+    assert set(tm) == {"start_s", "model_s", "input_s", "warmup_s", "first_frame_s", "loop_s", "refine_s",
                        "files_s", "iou_s", "overlay_s", "viewer_s"}
     assert all(0 <= v <= summary["wall_seconds"] for v in tm.values())
     assert tm["loop_s"] == pytest.approx(summary["seconds"], abs=1e-4)
@@ -233,12 +233,12 @@ def test_a_command_freezes_the_heap_before_it_exits_and_a_call_from_python_does_
 
 
 def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_model_path, cmu_root, tmp_path, capsys):
-    """A file runs the filter, the smoother and the refinement by default, and every output is the
-    refined trajectory's; --no-refine stops after the smoother, --online after the filter."""
+    """A file runs the filter and the refinement by default, --smooth adds the smoother before it,
+    and every output is the last pass's trajectory; --no-refine and --online leave the filter's."""
+    common = ["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
+              "--data", str(cmu_root), "--no-progress", "--no-overlay", "--no-viewer"]
     out = tmp_path / "refined"
-    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
-                     "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer"])
-    assert rc == 0
+    assert track_main([*common, "--out", str(out), "--smooth"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["passes"] == ["filter", "smoother", "refine"]
     assert summary["smoother"]["seconds"] > 0 and summary["smoother"]["mean_spread_mm"] > 0
@@ -251,21 +251,19 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     assert z["spread"].shape == (8,) and np.isfinite(z["spread"]).all() and (z["spread"] > 0).all()
     skel = load_asf(out / "skeleton.asf")
     np.testing.assert_allclose(load_amc(out / "motion.amc", skel).poses.numpy(), z["poses"], atol=1e-9)
-    # the filter alone, same seed: other estimates, the same path
-    plain = tmp_path / "plain"
-    assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
-                       "--data", str(cmu_root), "--out", str(plain), "--no-progress", "--no-overlay", "--no-viewer",
-                       "--online"]) == 0
-    zp = np.load(plain / "poses.npz")
-    sp = json.loads((plain / "summary.json").read_text())
-    assert sp["passes"] == ["filter"] and sp["refine"] is None and sp["smoother"] is None and np.isnan(zp["spread"]).all()
-    assert not np.allclose(zp["base"], z["base"]) and np.allclose(zp["root"], z["root"], equal_nan=True)
-    smooth = tmp_path / "smooth"
-    assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "30",
-                       "--data", str(cmu_root), "--out", str(smooth), "--no-progress", "--no-overlay", "--no-viewer",
-                       "--no-refine"]) == 0
-    ss = json.loads((smooth / "summary.json").read_text())
-    assert ss["passes"] == ["filter", "smoother"] and ss["refine"] is None
+    runs = {}
+    for name, extra in (("default", []), ("online", ["--online"]), ("no-refine", ["--no-refine"]),
+                        ("smooth-only", ["--smooth", "--no-refine"])):
+        assert track_main([*common, "--out", str(tmp_path / name), *extra]) == 0
+        runs[name] = (json.loads((tmp_path / name / "summary.json").read_text()), np.load(tmp_path / name / "poses.npz"))
+    assert runs["default"][0]["passes"] == ["filter", "refine"] and np.isnan(runs["default"][1]["spread"]).all()
+    assert runs["online"][0]["passes"] == runs["no-refine"][0]["passes"] == ["filter"]
+    assert runs["online"][0]["refine"] is None and runs["online"][0]["smoother"] is None
+    assert runs["smooth-only"][0]["passes"] == ["filter", "smoother"] and runs["smooth-only"][0]["refine"] is None
+    # same seed: the filter's estimates without a pass, other ones after it, the same root path throughout
+    np.testing.assert_array_equal(runs["online"][1]["base"], runs["no-refine"][1]["base"])
+    assert not np.allclose(runs["online"][1]["base"], runs["default"][1]["base"])
+    assert np.allclose(runs["online"][1]["root"], runs["default"][1]["root"], equal_nan=True)
 
 
 def test_offline_passes_skip_an_input_without_a_tracked_frame_and_carry_blank_frames(walk_model_path, real_root, tmp_path):
@@ -283,7 +281,7 @@ def test_offline_passes_skip_an_input_without_a_tracked_frame_and_carry_blank_fr
     save_mask_folder(masks, tmp_path / "mixed")
     out = tmp_path / "mixed-out"
     assert track_main(["--model", str(walk_model_path), "--masks", str(tmp_path / "mixed"), "--particles", "20",
-                       "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer"]) == 0
+                       "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer", "--smooth"]) == 0
     s = json.loads((out / "summary.json").read_text())
     z = np.load(out / "poses.npz")
     assert s["passes"] == ["filter", "smoother", "refine"] and s["refine"]["loss_after"] <= s["refine"]["loss_before"]
