@@ -1,6 +1,7 @@
 """What a model keeps beyond the paper's: how its activity travels, and the motion that retimes its dynamics."""
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -89,11 +90,8 @@ def test_dynamics_at_another_rate(walk_model, cmu_root):
     for bad in (0, -3, math.nan, math.inf, "30", True):
         with pytest.raises(ConfigError, match="frame rate"):
             walk_model.dynamics_at(bad)
-    walk_model.to(torch.float32)
-    try:
-        assert walk_model.dynamics_at(30).M1.dtype == torch.float32  # refit on the new dtype
-    finally:
-        walk_model.to(torch.float64)
+    single = copy.deepcopy(walk_model).to(torch.float32)  # a copy: a dtype round trip would round the shared model
+    assert single.dynamics_at(30).M1.dtype == torch.float32  # refit on the new dtype
 
 
 def test_retime_data_is_validated():

@@ -273,6 +273,7 @@ def _main(argv: Sequence[str] | None) -> int:
     if done:
         print(f"track.py: resuming after {done} finished frames in {out}/", file=sys.stderr)
     result = None
+    passes: dict = {"passes": ["filter"], "smoother": None, "refine": None}  # what ran after the filter
     if done < len(masks):
         # one throw-away frame first: the compiled likelihood kernels are built (and cached on disk) on
         # their first call, which would otherwise count against the frame rate reported below
@@ -293,7 +294,6 @@ def _main(argv: Sequence[str] | None) -> int:
         result = tracker.track(masks[done:], g, progress=progress, on_frame=on_frame, camera=camera,
                                keep_clouds=smooth)
         timings["loop_s"] = result.seconds
-        args.passes = ["filter"]
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
         if offline and result.n_frames and bool(result.valid.any()) and (smooth or not args.no_refine):
             spread = None
@@ -302,23 +302,24 @@ def _main(argv: Sequence[str] | None) -> int:
                 smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
                 timings["smooth_s"] = time.perf_counter() - clock
                 spread = smoothed.spread
-                args.passes.append("smoother")
-                args.smoother_record = {"seconds": round(timings["smooth_s"], 3),
-                                        "mean_spread_mm": float(np.nanmean(spread.numpy()))
-                                        if bool(torch.isfinite(spread).any()) else None}
+                passes["passes"].append("smoother")
+                passes["smoother"] = {"seconds": round(timings["smooth_s"], 3),
+                                      "mean_spread_mm": float(np.nanmean(spread.numpy()))
+                                      if bool(torch.isfinite(spread).any()) else None}
                 result = replace(smoothed, clouds=None)
             if not args.no_refine:
                 result, fit = tracker.refine(result, masks[done:], camera, progress=progress)
                 timings["refine_s"] = fit.seconds
-                args.passes.append("refine")
+                passes["passes"].append("refine")
                 finite = lambda v: v if math.isfinite(v) else None  # noqa: E731 - no frame fitted: null, not NaN
-                args.refine_record = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
-                                      "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
-                                      "terms_before": fit.terms_before, "terms_after": fit.terms_after,
-                                      "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
-                                      "width": fit.width}
+                passes["refine"] = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
+                                    "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
+                                    "terms_before": fit.terms_before, "terms_after": fit.terms_after,
+                                    "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
+                                    "width": fit.width}
             stream.replace_estimates(done, result.base, result.heading, spread)
-    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings)
+    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings,
+                   passes)
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
     rate = result.fps if result is not None else float("nan")
@@ -334,9 +335,10 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
-                   camera, backgrounds=None, timings: dict | None = None) -> None:
+                   camera, backgrounds=None, timings: dict | None = None, passes: dict | None = None) -> None:
     """Every output file of a run, and ``summary.json`` last; ``timings`` (seconds per stage so far)
-    gains the outputs' stages and goes into the summary."""
+    gains the outputs' stages and goes into the summary, as ``passes`` (the passes that ran and the
+    smoother's and refinement's records) does."""
     from types import SimpleNamespace
 
     timings = {} if timings is None else timings
@@ -408,9 +410,7 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
-        "passes": getattr(args, "passes", ["filter"]),
-        "smoother": getattr(args, "smoother_record", None),
-        "refine": getattr(args, "refine_record", None),
+        **(passes if passes is not None else {"passes": ["filter"], "smoother": None, "refine": None}),
     }
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),

@@ -310,7 +310,8 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         facing = (float(faces_crossing(res.heading[first:], direction).double().mean())
                   if direction and first < res.n_frames else None)
         # the body as the camera sees it, every frame aligned and rendered in one batch
-        seen = res.heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=res.heading.dtype)
+        sight = torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=res.heading.dtype)
+        seen = res.heading + sight
         aligned = align_models(tracker.likelihood, res.base, seen, masks, res.valid)
         sils = model_silhouettes(aligned, tuple(masks.shape[-2:]))
         ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned[t] is not None else float("nan") for t in range(res.n_frames)]
@@ -318,7 +319,7 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         if any(m.endswith("refined") for m in cfg.methods):
             # the same run refined: the overlap of the fitted trajectory, aligned and measured alike
             ref, _ = tracker.refine(res, masks, camera)
-            al2 = align_models(tracker.likelihood, ref.base, ref.heading + (seen - res.heading), masks, ref.valid)
+            al2 = align_models(tracker.likelihood, ref.base, ref.heading + sight, masks, ref.valid)
             s2 = model_silhouettes(al2, tuple(masks.shape[-2:]))
             refined_iou = float(np.nanmean([mask_iou(s2[t] > 0.5, masks[t]) if al2[t] is not None else float("nan")
                                             for t in range(res.n_frames)]))

@@ -32,8 +32,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from motionbase.body.pose import unwrap_angles
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.silhouette import render_silhouette
+from motionbase.track.particle_filter import DEFAULT_HEADING_NOISE, wrap_angle
 
 __all__ = ["RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit", "Refiner", "mean_pairwise_distance"]
 
@@ -56,7 +58,8 @@ class RefineSettings:
         dynamics_weight: ``w_dyn``, the AR(2) negative log-likelihood.
         heading_weight: ``w_head``, the heading random walk's negative log-likelihood.
         prior_weight: ``w_prior``, the mixture prior's negative log-likelihood.
-        heading_noise: ``σ_h``, radians per frame (default: the tracker's).
+        heading_noise: ``σ_h``, radians per frame (default: the particle filter's default;
+            :meth:`Tracker.refine <motionbase.track.tracker.Tracker.refine>` passes the tracker's).
         width: fit a per-sequence body-width factor too.
         margin: pixels of canvas around each mask's bounding box.
         max_height: the masks are fitted at a resolution where the person is at most this many
@@ -150,7 +153,7 @@ def _crops(masks: Sequence, valid: torch.Tensor, margin: int):
     """Each usable mask cropped around its box (with ``margin``), padded to one canvas size.
 
     Returns (frames kept, (K, H, W) float crops, (K, 2) crop origins (x0, y0))."""
-    keep, boxes = [], []
+    keep, boxes, parts = [], [], []
     for t in range(len(masks)):
         if not bool(valid[t]):
             continue
@@ -160,14 +163,13 @@ def _crops(masks: Sequence, valid: torch.Tensor, margin: int):
             continue
         keep.append(t)
         boxes.append((max(xs.min() - margin, 0), max(ys.min() - margin, 0), xs.max() + margin + 1, ys.max() + margin + 1))
+        parts.append(m[boxes[-1][1] : boxes[-1][3], boxes[-1][0] : boxes[-1][2]])
     if not keep:
         return keep, None, None
     H = max(b[3] - b[1] for b in boxes)
     W = max(b[2] - b[0] for b in boxes)
     crops = np.zeros((len(keep), H, W), np.float32)
-    for k, (t, (x0, y0, x1, y1)) in enumerate(zip(keep, boxes)):
-        m = np.asarray(masks[t].cpu() if isinstance(masks[t], torch.Tensor) else masks[t]) != 0
-        part = m[y0:y1, x0:x1]
+    for k, part in enumerate(parts):
         crops[k, : part.shape[0], : part.shape[1]] = part
     origins = np.array([(b[0], b[1]) for b in boxes], np.float64)
     return keep, crops, origins
@@ -316,12 +318,12 @@ def refine_trajectory(
             raise ShapeError("refine_trajectory: no frame has a finite estimate")
         near = good[torch.argmin((idx[:, None] - good[None, :]).abs(), dim=1)]
         x0, h0 = x0[near.to(device)], h0[near.to(device)]
-    h0 = torch.atan2(torch.sin(h0), torch.cos(h0))
-    h0 = h0[0] + torch.cumsum(torch.cat([h0.new_zeros(1), torch.remainder(h0.diff() + math.pi, 2 * math.pi) - math.pi]), 0)
+    h0 = unwrap_angles(wrap_angle(h0), 0)  # one continuous branch, starting in [−π, π)
 
     K = len(keep)
     kidx = torch.tensor(keep, dtype=torch.long, device=device)
     f = 1
+    query_points = None
     if K:
         M = torch.as_tensor(crops, dtype=dtype, device=device)
         orig = torch.as_tensor(origins, dtype=dtype, device=device)
@@ -339,11 +341,11 @@ def refine_trajectory(
         # contour points' centroid and mean pairwise distance matched to the silhouette's
         with torch.no_grad():
             pts = likelihood.contour(x0[kidx], h0[kidx] + alpha[kidx])
-            # crop pixel centre c ↦ reduced pixel (c + ½)/f − ½
-            target = (torch.stack([queries[t].points for t in keep]).to(device, dtype) - orig[:, None, :] + 0.5) / f - 0.5
+            # the silhouettes' contour points in the fitted pixels: crop pixel centre c ↦ (c + ½)/f − ½
+            query_points = (torch.stack([queries[t].points for t in keep]).to(device, dtype) - orig[:, None, :] + 0.5) / f - 0.5
             # s = d̄_image / d̄_model,  u = c_image − s c_model
-            scale0 = (mean_pairwise_distance(target) / mean_pairwise_distance(pts).clamp_min(1e-9)).clamp_min(1e-6)
-            shift0 = target.mean(-2) - scale0[:, None] * pts.mean(-2)
+            scale0 = (mean_pairwise_distance(query_points) / mean_pairwise_distance(pts).clamp_min(1e-9)).clamp_min(1e-6)
+            shift0 = query_points.mean(-2) - scale0[:, None] * pts.mean(-2)
         unit = max(tall / f, 1.0)  # the shift's unit: the person's height in the fitted pixels
     x = nn.Parameter(x0.clone())
     h = nn.Parameter(h0.clone())
@@ -362,9 +364,8 @@ def refine_trajectory(
         area=area if K else torch.zeros(0, dtype=dtype, device=device), alpha=alpha,
         M1=dynamics.M1.detach().to(device, dtype), M2=dynamics.M2.detach().to(device, dtype),
         noise_tril=torch.linalg.cholesky(dynamics.noise_cov.detach().to(device, dtype)),
-        sigma_h=float(s.heading_noise if s.heading_noise is not None else 0.02), unit=unit if K else 1.0,
-        query_points=((torch.stack([queries[t].points for t in keep]).to(device, dtype) - orig[:, None, :] + 0.5) / f - 0.5)
-        if K and s.shape_context_weight > 0 else None)
+        sigma_h=float(s.heading_noise if s.heading_noise is not None else DEFAULT_HEADING_NOISE), unit=unit if K else 1.0,
+        query_points=query_points if s.shape_context_weight > 0 else None)
     if not K:
         log_s = torch.zeros(0, dtype=dtype, device=device)
         u = torch.zeros(0, 2, dtype=dtype, device=device)
@@ -422,8 +423,7 @@ def refine_trajectory(
         # back to full-resolution image pixels: p = f · (p_reduced + ½) − ½ + origin
         scale[kidx] = f * log_s.detach().exp()
         shift[kidx] = f * (u.detach() * unit + 0.5) - 0.5 + orig
-    hd = torch.atan2(torch.sin(h.detach()), torch.cos(h.detach()))
-    return RefineResult(base=x.detach().clone(), heading=hd, scale=scale, shift=shift, width=float(log_w.detach().exp()),
+    return RefineResult(base=x.detach().clone(), heading=wrap_angle(h.detach()), scale=scale, shift=shift, width=float(log_w.detach().exp()),
                         loss_before=loss_before, loss_after=sum(after.values()), terms_before=before,
                         terms_after=after, iou_before=iou_before, iou_after=iou_after, steps=steps,
                         seconds=time.perf_counter() - t_start, factor=f)

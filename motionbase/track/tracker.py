@@ -53,7 +53,7 @@ from motionbase.render.camera import ImageCamera, upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
 from motionbase.track.observation import CLIP_SIDES, Observation, observe
-from motionbase.track.particle_filter import FilterSettings, FilterState, ParticleFilter
+from motionbase.track.particle_filter import FilterSettings, FilterState, ParticleFilter, wrap_angle
 from motionbase.track.smoother import ParticleCloud, SmootherSettings, backward_simulate, segments
 from motionbase.track.trajectory import (
     BodyExtent,
@@ -802,7 +802,7 @@ class Tracker:
             base[a:b] = draws.mean.to(base)
             h = draws.heading_mean.to(heading)
             # on the filter's branch of the unwrapped heading
-            heading[a:b] = heading[a:b] + torch.remainder(h - heading[a:b] + math.pi, 2 * math.pi) - math.pi
+            heading[a:b] = heading[a:b] + wrap_angle(h - heading[a:b])
             with torch.no_grad():
                 D, L = draws.x.shape[:2]
                 j = model.joints(draws.x.reshape(D * L, -1).to(model.dtype), draws.heading.reshape(D * L).to(model.dtype))
@@ -831,8 +831,8 @@ class Tracker:
         """
         from motionbase.track.refine import RefineSettings, refine_trajectory
 
-        st = settings if settings is not None else RefineSettings(heading_noise=self.filter.settings.heading_noise)
-        if st.heading_noise is None:
+        st = settings if settings is not None else RefineSettings()
+        if st.heading_noise is None:  # the heading walk the filter tracked with
             st = replace(st, heading_noise=self.filter.settings.heading_noise)
         T = result.n_frames
         if len(masks) != T:
@@ -847,8 +847,7 @@ class Tracker:
         model = self.model
         base = fit.base.to(result.base)
         # on the filter's branch of the unwrapped heading
-        heading = result.heading + torch.remainder(fit.heading.to(result.heading) - result.heading + math.pi,
-                                                   2 * math.pi) - math.pi
+        heading = result.heading + wrap_angle(fit.heading.to(result.heading) - result.heading)
         with torch.no_grad():
             poses = _continuous_poses(model, base, heading, result.root_world)
         joints_world, joints_cam = root_relative_joints(model, poses)

@@ -1,6 +1,7 @@
 """The tracker as a step function, the direction of travel in it, and the dynamics at the input's rate."""
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import FrozenInstanceError
 
@@ -43,30 +44,28 @@ def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, w
     """With the new terms off (the direction of travel, the line of sight), the step function equals the
     loop it replaced (commit c50be6b, its depth-motion cue off) bit for bit: estimates, costs, flags and
     every initialisation."""
-    model = walk_model if kind != "float32" else walk_model.to(torch.float32)
-    try:
-        if kind == "on the spot":
-            masks = render_sequence(model.skeleton, heldout_walk.motion.poses[40:70], math.radians(90), 25,
-                                    image_size=SIZE).masks
-        elif kind == "with faults":
-            masks = _faulty(walking_at_45.masks)
-        else:
-            masks = walking_at_45.masks
-        tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40), travel=False, line_of_sight=False,
-                                            propose_every=7))
-        new = tr.track(masks, torch.Generator().manual_seed(5))
-        old, inits = legacy_track(tr, masks, torch.Generator().manual_seed(5))
-        assert torch.equal(new.base, torch.stack(old["base"]))
-        assert torch.equal(new.heading, unwrap_heading(torch.stack(old["heading"])))
-        for k, name in (("cost", "cost"), ("best_cost", "best_cost"), ("ess", "ess")):
-            assert _nan_equal(getattr(new, name), torch.tensor(old[k], dtype=torch.float64)), name
-        for k in ("valid", "lost", "reinit", "clipped"):
-            assert new.__getattribute__(k).tolist() == old[k], k
-        assert new.inits == inits
-        if kind == "with faults":
-            assert not bool(new.valid[8:11].any()) and bool(new.clipped[15])
-    finally:
-        walk_model.to(torch.float64)
+    # a copy: casting the shared model there and back would round its float64 buffers for later tests
+    model = walk_model if kind != "float32" else copy.deepcopy(walk_model).to(torch.float32)
+    if kind == "on the spot":
+        masks = render_sequence(model.skeleton, heldout_walk.motion.poses[40:70], math.radians(90), 25,
+                                image_size=SIZE).masks
+    elif kind == "with faults":
+        masks = _faulty(walking_at_45.masks)
+    else:
+        masks = walking_at_45.masks
+    tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40), travel=False, line_of_sight=False,
+                                        propose_every=7))
+    new = tr.track(masks, torch.Generator().manual_seed(5))
+    old, inits = legacy_track(tr, masks, torch.Generator().manual_seed(5))
+    assert torch.equal(new.base, torch.stack(old["base"]))
+    assert torch.equal(new.heading, unwrap_heading(torch.stack(old["heading"])))
+    for k, name in (("cost", "cost"), ("best_cost", "best_cost"), ("ess", "ess")):
+        assert _nan_equal(getattr(new, name), torch.tensor(old[k], dtype=torch.float64)), name
+    for k in ("valid", "lost", "reinit", "clipped"):
+        assert new.__getattribute__(k).tolist() == old[k], k
+    assert new.inits == inits
+    if kind == "with faults":
+        assert not bool(new.valid[8:11].any()) and bool(new.clipped[15])
 
 
 def test_stepping_by_hand_is_track(walk_model, walking_at_45):
