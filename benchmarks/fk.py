@@ -1,4 +1,5 @@
-"""Forward-kinematics throughput (poses/s) at several batch sizes, against the numpy reference loop.
+"""Forward-kinematics throughput (poses/s) at several batch sizes: the bone-level FK (default) and the
+pytorch-kinematics chain, against the numpy reference loop.
 
     python benchmarks/fk.py [--subject 16] [--repeats 5]
 
@@ -41,19 +42,22 @@ def main() -> None:
 
     print(f"machine: {machine()}")
     print(f"numpy per-pose reference loop: {1 / t_ref:,.0f} poses/s\n")
-    print("| B | float32 poses/s | float64 poses/s | float32 / numpy loop |")
-    print("|---:|---:|---:|---:|")
+    print("| B | levels float32 poses/s | levels float64 poses/s | chain float32 poses/s | chain float64 poses/s "
+          "| levels / chain (float32) | levels float32 / numpy loop |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
     for B in (1, 100, 1000, 10000):
         idx = torch.arange(B) % poses.shape[0]
-        row = []
-        for dt in (torch.float32, torch.float64):
-            s = skel.to(dt)
-            x = poses[idx].to(dt)
-            with torch.no_grad():
-                t = best_of(lambda: s(x), args.repeats)
-            row.append(B / t)
-        print(f"| {B} | {row[0]:,.0f} | {row[1]:,.0f} | {row[0] * t_ref:,.0f}× |")
-
+        row = {}
+        for method in ("levels", "chain"):
+            for dt in (torch.float32, torch.float64):
+                s = skel.to(dt)
+                x = poses[idx].to(dt)
+                with torch.no_grad():
+                    t = best_of(lambda: s.forward_kinematics(x, method=method), args.repeats)
+                row[method, dt] = B / t
+        lv32, lv64 = row["levels", torch.float32], row["levels", torch.float64]
+        ch32, ch64 = row["chain", torch.float32], row["chain", torch.float64]
+        print(f"| {B} | {lv32:,.0f} | {lv64:,.0f} | {ch32:,.0f} | {ch64:,.0f} | {lv32 / ch32:.2f}× | {lv32 * t_ref:,.1f}× |")
 
 if __name__ == "__main__":
     main()

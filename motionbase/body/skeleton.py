@@ -9,6 +9,12 @@ Forward kinematics follows DESIGN §3 (the ASF/AMC convention verified on the CM
 * the root: translation (``position`` + TX TY TZ), then its ``orientation`` and the RX RY RZ
   channels composed as given by its ``axis``/``order`` lines.
 
+:meth:`Skeleton.forward_kinematics` evaluates these equations one depth of the bone tree at a time (10
+steps for CMU's 31 joints), every joint's local rotation computed at once beforehand. The same
+skeleton is also a pytorch-kinematics chain (``method="chain"``, the reference the tests hold the
+default to, within 1e-15 m in float64): there each DOF is a frame of its own, so its tree is 35
+frames deep and one FK of 200 poses costs about 3× as long on a CPU.
+
 Each bone becomes pytorch-kinematics frames ``fixed(C) → revolute z → revolute y → revolute x
 (only the bone's DOFs) → fixed(C⁻¹) → translation length·direction``. The translation is a
 *prismatic* joint along ``direction`` whose value is the bone length, read from the ``lengths``
@@ -127,6 +133,58 @@ class Skeleton(nn.Module):
         # a zero direction (a degenerate bone) keeps a nominal axis; its length then carries no offset
         dirs = torch.where(norms > 0, dirs / norms.clamp_min(1e-300), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
         self.directions = dirs.to(dtype=dtype, device=device)
+        self._set_level_constants()
+
+    def _set_level_constants(self) -> None:
+        """Constants of the bone-level forward kinematics (:meth:`forward_kinematics`), float64 ASF values
+        on the dtype/device of ``lengths``.
+
+        Joint ``j`` (the root, then the bones in ASF order) rotates by ``A_j = C_j · R_j1 · R_j2 · R_j3 · C_jᵀ``
+        (the root: ``O · R_1 · R_2 · R_3``, O its ``orientation``), its DOF rotations listed outermost
+        first in three slots; a slot a joint lacks reads the angle 0 (an exact identity), and a bone
+        without DOFs keeps ``C = I`` so that its ``A`` is exactly the identity.
+        """
+        asf, dtype, device = self.asf, self.lengths.dtype, self.lengths.device
+        u = self._angle_unit
+        chan_index = {n: i for i, n in enumerate(self.channel_names)}
+        n_c = len(self.channel_names)
+        J = len(self.joint_names)
+        pre = torch.eye(3, dtype=torch.float64).repeat(J, 1, 1)
+        post = torch.eye(3, dtype=torch.float64).repeat(J, 1, 1)
+        slot_channel = torch.full((J, 3), n_c, dtype=torch.long)  # n_c: the appended zero angle
+        slot_axis = torch.zeros(J, 3, dtype=torch.long)
+        root_order = [c.lower() for c in asf.root.order]
+        pre[0] = euler_matrix({k: v * u for k, v in zip("xyz", asf.root.orientation)}, asf.root.axis)
+        for k, c in enumerate([c for c in root_order if c.startswith("r")][::-1]):  # outermost first
+            slot_channel[0, k], slot_axis[0, k] = chan_index[f"root.{c}"], "xyz".index(c[1])
+        translation = torch.full((3,), n_c, dtype=torch.long)
+        for c in root_order:
+            if c.startswith("t"):
+                translation["xyz".index(c[1])] = chan_index[f"root.{c}"]
+        for j, b in enumerate(asf.bones, start=1):
+            dofs = list(b.dof)[::-1]  # application order reversed: outermost rotation first
+            if dofs:
+                pre[j] = euler_matrix({k: v * u for k, v in zip("xyz", b.axis)}, b.axis_order)
+                post[j] = pre[j].transpose(0, 1)
+            for k, d in enumerate(dofs):
+                slot_channel[j, k], slot_axis[j, k] = chan_index[f"{b.name}.{d}"], "xyz".index(d[1])
+        # R(θ) about axis a = P0_a + cos θ · Pc_a + sin θ · Ps_a (entries 0, ±1: exact cos and sin)
+        eye = torch.eye(3, dtype=torch.float64)
+        outer = torch.stack([torch.outer(eye[a], eye[a]) for a in range(3)])
+        skew = torch.stack([torch.linalg.cross(eye[a].expand(3, 3), eye, dim=-1).transpose(0, 1) for a in range(3)])
+        depth = [0] * J
+        for j in range(1, J):
+            depth[j] = depth[self.parents[j]] + 1
+        levels = [torch.tensor([j for j in range(J) if depth[j] == d], dtype=torch.long, device=device)
+                  for d in range(1, max(depth) + 1)]
+        f = {"dtype": dtype, "device": device}
+        self._fk = {
+            "pre": pre.to(**f), "post": post.to(**f), "slot_channel": slot_channel.to(device),
+            "p0": outer[slot_axis].to(**f), "pc": (eye - outer)[slot_axis].to(**f), "ps": skew[slot_axis].to(**f),
+            "translation": translation.to(device),
+            "position": torch.tensor([v * self.metres_per_unit for v in asf.root.position], **f),
+            "levels": levels, "parents": torch.tensor(self.parents, dtype=torch.long, device=device),
+        }
 
     def _build_chain(self) -> None:
         """(Re)build the pytorch-kinematics chain on the dtype/device of the buffers."""
@@ -219,7 +277,7 @@ class Skeleton(nn.Module):
     # ---------------------------------------------------------------------------------------- FK
 
     def forward_kinematics(
-        self, poses: torch.Tensor, units: str = "amc", lengths: torch.Tensor | None = None
+        self, poses: torch.Tensor, units: str = "amc", lengths: torch.Tensor | None = None, method: str = "levels"
     ) -> FKResult:
         """Joint positions and global rotations of a batch of poses.
 
@@ -228,6 +286,9 @@ class Skeleton(nn.Module):
             units: ``"amc"`` or ``"si"``.
             lengths: optional bone lengths in metres overriding the buffer (differentiable), (S,)
                 or (..., S) broadcastable with the batch.
+            method: ``"levels"`` (default): one batched step per depth of the bone tree (10 for CMU);
+                ``"chain"``: the pytorch-kinematics chain, one step per depth of its frames (35 for
+                CMU: a frame per DOF), the reference the tests compare with.
 
         Shapes:
             poses: (C,), (B, C) or (B, T, C) — any leading dims.
@@ -237,6 +298,8 @@ class Skeleton(nn.Module):
         check_floating(poses, "poses")
         if units not in ("amc", "si"):
             raise ValueError(f"units must be 'amc' or 'si', got {units!r}")
+        if method not in ("levels", "chain"):
+            raise ValueError(f"method must be 'levels' or 'chain', got {method!r}")
         lead = poses.shape[:-1]
         x = poses.reshape(-1, self.n_channels).to(self.lengths.dtype)
         if x.device != self.lengths.device:
@@ -247,12 +310,42 @@ class Skeleton(nn.Module):
             x = x * self.channel_to_si
         L = self.lengths if lengths is None else check_tensor(lengths, "lengths", trailing=(len(self.asf.bones),))
         L = L.to(self.lengths.dtype).expand(*lead, L.shape[-1]).reshape(-1, L.shape[-1])
-        th = torch.cat([x, L], dim=-1)[:, self._perm]
-        T = self._chain.forward_kinematics_tensor(th)  # (frames, B, 4, 4)
-        Tj = T[self._joint_frames].transpose(0, 1)  # (B, J, 4, 4)
-        joints = Tj[..., :3, 3].reshape(*lead, self.n_joints, 3)
-        rots = Tj[..., :3, :3].reshape(*lead, self.n_joints, 3, 3)
-        return FKResult(joints=joints, rotations=rots)
+        if method == "chain":
+            th = torch.cat([x, L], dim=-1)[:, self._perm]
+            T = self._chain.forward_kinematics_tensor(th)  # (frames, B, 4, 4)
+            Tj = T[self._joint_frames].transpose(0, 1)  # (B, J, 4, 4)
+            joints, rots = Tj[..., :3, 3], Tj[..., :3, :3]
+        else:
+            joints, rots = self._levels_fk(x, L)
+        return FKResult(joints=joints.reshape(*lead, self.n_joints, 3),
+                        rotations=rots.reshape(*lead, self.n_joints, 3, 3))
+
+    def _levels_fk(self, x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joints (B, J, 3) and global rotations (B, J, 3, 3) of SI channels x (B, C) and lengths (B, S),
+        one batched step per depth of the bone tree (module docstring's equations)."""
+        k = self._fk
+        B, J = x.shape[0], self.n_joints
+        x0 = torch.cat([x, x.new_zeros(B, 1)], dim=-1)  # the last column: the zero angle of an unused slot
+        theta = x0[:, k["slot_channel"]]  # (B, J, 3)
+        c, s = torch.cos(theta)[..., None, None], torch.sin(theta)[..., None, None]
+        # R(θ) = P0 + cos θ · Pc + sin θ · Ps, per slot
+        R = k["p0"] + c * k["pc"] + s * k["ps"]  # (B, J, 3, 3, 3)
+        # local rotation A = C · R1 · R2 · R3 · C⁻¹
+        A = k["pre"] @ R[:, :, 0] @ R[:, :, 1] @ R[:, :, 2] @ k["post"]  # (B, J, 3, 3)
+        A = A.transpose(0, 1)  # joint-major (J, B, 3, 3): one level is a block of rows
+        # bone offset length · direction, rotated by the bone's own global rotation below
+        offset = (lengths[..., None] * self.directions).transpose(0, 1)  # (S, B, 3)
+        G = torch.empty(J, B, 3, 3, dtype=x.dtype, device=x.device)
+        P = torch.empty(J, B, 3, dtype=x.dtype, device=x.device)
+        G[0] = A[0]
+        P[0] = k["position"] + x0[:, k["translation"]]
+        for idx in k["levels"]:
+            parent = k["parents"][idx]
+            # G = G_parent · A
+            G[idx] = G[parent] @ A[idx]
+            # end = parent end + G · (length · direction)
+            P[idx] = P[parent] + (G[idx] @ offset[idx - 1].unsqueeze(-1)).squeeze(-1)
+        return P.transpose(0, 1), G.transpose(0, 1)
 
     def forward(self, poses: torch.Tensor, units: str = "amc") -> torch.Tensor:
         """Joint positions in metres, world frame.

@@ -117,6 +117,31 @@ def test_gradcheck_float64(cmu_root):
     )
 
 
+def test_bone_levels_equal_the_pytorch_kinematics_chain(cmu_root, dtype):
+    """The default FK (one step per bone-tree depth) against the pytorch-kinematics chain on every
+    subject's skeleton: perturbed poses (every channel moved, so every DOF slot is exercised), other
+    bone lengths, joints and rotations, values and gradients."""
+    g = torch.Generator().manual_seed(4)
+    tol = 1e-12 if dtype == torch.float64 else 2e-5
+    for subj in subjects(cmu_root):
+        skel = load_asf(subj / f"{subj.name}.asf").to(dtype)
+        poses = load_amc(first_trial(cmu_root, subj), skel).poses[:6].to(dtype)
+        poses = poses + (40 * torch.randn(poses.shape, generator=g, dtype=torch.float64)).to(dtype)
+        lengths = skel.lengths * (0.8 + 0.4 * torch.rand(6, skel.lengths.shape[0], generator=g, dtype=torch.float64)).to(dtype)
+        a = skel.forward_kinematics(poses, lengths=lengths)
+        b = skel.forward_kinematics(poses, lengths=lengths, method="chain")
+        torch.testing.assert_close(a.joints, b.joints, atol=tol, rtol=0)
+        torch.testing.assert_close(a.rotations, b.rotations, atol=tol, rtol=0)
+    if dtype == torch.float64:
+        x = poses.clone().requires_grad_(True)
+        L = lengths.clone().requires_grad_(True)
+        w = torch.randn(6, skel.n_joints, 3, generator=g, dtype=torch.float64)
+        grads = [torch.autograd.grad((skel.forward_kinematics(x, lengths=L, method=m).joints * w).sum(), (x, L))
+                 for m in ("levels", "chain")]
+        for ga, gb in zip(*grads):
+            torch.testing.assert_close(ga, gb, atol=1e-10, rtol=1e-10)
+
+
 def test_joint_names_and_channels(cmu_root):
     skel = load_asf(cmu_root / "subjects/07/07.asf")
     assert skel.joint_names[0] == "root" and len(skel.joint_names) == 31
@@ -139,6 +164,8 @@ def test_errors(cmu_root):
         skel(np.zeros((4, 62)))
     with pytest.raises(ValueError, match="units must be"):
         skel(torch.zeros(1, 62, dtype=torch.float64), units="deg")
+    with pytest.raises(ValueError, match="method must be 'levels' or 'chain', got 'euler'"):
+        skel.forward_kinematics(torch.zeros(1, 62, dtype=torch.float64), method="euler")
     with pytest.raises(ShapeError, match="lengths"):
         skel.forward_kinematics(torch.zeros(1, 62, dtype=torch.float64), lengths=torch.ones(3))
 
