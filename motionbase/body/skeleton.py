@@ -172,18 +172,29 @@ class Skeleton(nn.Module):
         eye = torch.eye(3, dtype=torch.float64)
         outer = torch.stack([torch.outer(eye[a], eye[a]) for a in range(3)])
         skew = torch.stack([torch.linalg.cross(eye[a].expand(3, 3), eye, dim=-1).transpose(0, 1) for a in range(3)])
+        # joints in breadth-first order: each depth of the tree is a block of rows after its parents
         depth = [0] * J
         for j in range(1, J):
             depth[j] = depth[self.parents[j]] + 1
-        levels = [torch.tensor([j for j in range(J) if depth[j] == d], dtype=torch.long, device=device)
-                  for d in range(1, max(depth) + 1)]
+        order = sorted(range(J), key=lambda j: (depth[j], j))
+        row = {j: i for i, j in enumerate(order)}
+        blocks, start = [], 1
+        for d in range(1, max(depth) + 1):
+            n = sum(1 for j in range(J) if depth[j] == d)
+            blocks.append((start, start + n))
+            start += n
+        bfs = torch.tensor(order, dtype=torch.long)
+        dirs = torch.cat([torch.zeros(1, 3, dtype=dtype, device=device), self.directions])
         f = {"dtype": dtype, "device": device}
         self._fk = {
-            "pre": pre.to(**f), "post": post.to(**f), "slot_channel": slot_channel.to(device),
-            "p0": outer[slot_axis].to(**f), "pc": (eye - outer)[slot_axis].to(**f), "ps": skew[slot_axis].to(**f),
+            "pre": pre[bfs].to(**f), "post": post[bfs].to(**f), "slot_channel": slot_channel[bfs].to(device),
+            "p0": outer[slot_axis[bfs]].to(**f), "pc": (eye - outer)[slot_axis[bfs]].to(**f),
+            "ps": skew[slot_axis[bfs]].to(**f), "directions": dirs[bfs.to(device)],
+            "length_index": torch.tensor([j - 1 for j in order[1:]], dtype=torch.long, device=device),
             "translation": translation.to(device),
             "position": torch.tensor([v * self.metres_per_unit for v in asf.root.position], **f),
-            "levels": levels, "parents": torch.tensor(self.parents, dtype=torch.long, device=device),
+            "parent_row": torch.tensor([-1] + [row[self.parents[j]] for j in order[1:]], dtype=torch.long, device=device),
+            "blocks": blocks, "unorder": torch.argsort(bfs).to(device),
         }
 
     def _build_chain(self) -> None:
@@ -322,7 +333,8 @@ class Skeleton(nn.Module):
 
     def _levels_fk(self, x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joints (B, J, 3) and global rotations (B, J, 3, 3) of SI channels x (B, C) and lengths (B, S),
-        one batched step per depth of the bone tree (module docstring's equations)."""
+        one batched step per depth of the bone tree (the module docstring's equations), the joints in
+        breadth-first order inside."""
         k = self._fk
         B, J = x.shape[0], self.n_joints
         x0 = torch.cat([x, x.new_zeros(B, 1)], dim=-1)  # the last column: the zero angle of an unused slot
@@ -332,20 +344,19 @@ class Skeleton(nn.Module):
         R = k["p0"] + c * k["pc"] + s * k["ps"]  # (B, J, 3, 3, 3)
         # local rotation A = C · R1 · R2 · R3 · C⁻¹
         A = k["pre"] @ R[:, :, 0] @ R[:, :, 1] @ R[:, :, 2] @ k["post"]  # (B, J, 3, 3)
-        A = A.transpose(0, 1)  # joint-major (J, B, 3, 3): one level is a block of rows
-        # bone offset length · direction, rotated by the bone's own global rotation below
-        offset = (lengths[..., None] * self.directions).transpose(0, 1)  # (S, B, 3)
-        G = torch.empty(J, B, 3, 3, dtype=x.dtype, device=x.device)
-        P = torch.empty(J, B, 3, dtype=x.dtype, device=x.device)
-        G[0] = A[0]
-        P[0] = k["position"] + x0[:, k["translation"]]
-        for idx in k["levels"]:
-            parent = k["parents"][idx]
-            # G = G_parent · A
-            G[idx] = G[parent] @ A[idx]
-            # end = parent end + G · (length · direction)
-            P[idx] = P[parent] + (G[idx] @ offset[idx - 1].unsqueeze(-1)).squeeze(-1)
-        return P.transpose(0, 1), G.transpose(0, 1)
+        # local transform [A | A · length · direction]: the bone's end in its parent's end frame
+        offset = torch.cat([x.new_zeros(B, 1), lengths[:, k["length_index"]]], dim=1)[..., None] * k["directions"]
+        local = torch.cat([A, A @ offset.unsqueeze(-1)], dim=-1).transpose(0, 1)  # (J, B, 3, 4)
+        bottom = x.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(J, B, 1, 4)
+        local = torch.cat([local, bottom], dim=-2)  # (J, B, 4, 4)
+        T = torch.empty(J, B, 3, 4, dtype=x.dtype, device=x.device)  # [G | end] of every joint
+        T[0, :, :, :3] = A[:, 0]
+        T[0, :, :, 3] = k["position"] + x0[:, k["translation"]]
+        for a, b in k["blocks"]:
+            # [G | end] = [G_parent | end_parent] · [[A, A · length · direction], [0, 1]]
+            T[a:b] = T[k["parent_row"][a:b]] @ local[a:b]
+        T = T[k["unorder"]].transpose(0, 1)  # (B, J, 3, 4), the joints in skeleton order
+        return T[..., 3], T[..., :3]
 
     def forward(self, poses: torch.Tensor, units: str = "amc") -> torch.Tensor:
         """Joint positions in metres, world frame.
