@@ -83,15 +83,13 @@ def main() -> None:
     seq = render_sequence(model.skeleton, trial.motion.poses[: args.frames].to(dtype), math.radians(90), model.fps)
     print(f"machine: {machine()}; trial {args.trial}, {args.frames} frames, side view, {args.dtype}\n")
 
-    rows, clouds = [], None
+    rows = []
     for n in [int(v) for v in args.particles.split(",")]:
         trk = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=n)))
         trk.track(seq.masks[:2], torch.Generator().manual_seed(0), camera=seq.camera)  # warm-up (kernels)
         t0 = time.perf_counter()
-        res = trk.track(seq.masks, torch.Generator().manual_seed(0), camera=seq.camera, keep_clouds=clouds is None)
+        res = trk.track(seq.masks, torch.Generator().manual_seed(0), camera=seq.camera)
         loop = time.perf_counter() - t0
-        if clouds is None:
-            clouds = res
         obs = trk.observe(seq.masks[args.frames // 2])
         g = torch.Generator().manual_seed(1)
         x = model.prior.sample(n, generator=g).to(dtype)
