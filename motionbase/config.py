@@ -29,7 +29,10 @@ __all__ = [
     "BodyConfig",
     "OutputConfig",
     "TrainConfig",
+    "BankConfig",
     "load_config",
+    "load_bank_config",
+    "is_bank_config",
     "config_from_dict",
     "config_to_dict",
     "apply_overrides",
@@ -367,6 +370,93 @@ def apply_overrides(data: dict, overrides: Sequence[str], source: str = "command
             node = node[p]
         node[parts[-1]] = value
     return data
+
+
+@dataclass(frozen=True)
+class BankConfig:
+    """A bank of activities (``configs/activities.yaml``): one training config per activity.
+
+    Attributes:
+        name: the bank's name.
+        description: free text.
+        activities: ``(name, TrainConfig)`` in the bank's order.
+        output_dir: where the bank's ``model.pt`` (and one folder per activity) go; ``None``: runs/<name>.
+    """
+
+    name: str
+    description: str
+    activities: tuple[tuple[str, TrainConfig], ...]
+    output_dir: Optional[str] = None
+
+
+_BANK_KEYS = ("name", "description", "activities", "output")
+
+
+def _read_yaml_mapping(p: Path) -> dict:
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {p}")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        line = e.object[: e.start].count(b"\n") + 1
+        raise ConfigError(f"{p}:{line}: not UTF-8 text (byte 0x{e.object[e.start]:02x})") from None
+    except OSError as e:  # no permission, an I/O error
+        raise ConfigError(f"cannot read config file {p}: {e.strerror or e}") from None
+    data = yaml_load(text, str(p))
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: the config must be a mapping of keys, got {type(data).__name__}")
+    return data
+
+
+def is_bank_config(path: str | Path) -> bool:
+    """Whether a YAML config describes a bank (it has an ``activities`` section)."""
+    return "activities" in _read_yaml_mapping(Path(path))
+
+
+def load_bank_config(path: str | Path, overrides: Sequence[str] = ()) -> BankConfig:
+    """Read a bank config: ``activities`` maps each activity's name to a training config, given as a
+    file (relative to this one) or inline. Overrides address the bank (``output.dir=…``) or one
+    activity (``activities.walking.model.n_components=4``).
+
+    Raises:
+        ConfigError: as :func:`load_config`, for the bank's file and each activity's.
+    """
+    p = Path(path)
+    data = _read_yaml_mapping(p)
+    unknown = sorted(set(data) - set(_BANK_KEYS))
+    if unknown:
+        raise ConfigError(f"{p}: unknown key {unknown[0]} in a bank config (keys: {', '.join(_BANK_KEYS)})")
+    acts = data.get("activities")
+    if not isinstance(acts, dict) or not acts:
+        raise ConfigError(f"{p}: activities must map each activity's name to a config file or section")
+    sources = {}
+    for name, spec in list(acts.items()):
+        if isinstance(spec, str):
+            sub = p.parent / spec
+            acts[name] = _read_yaml_mapping(sub)
+            sources[name] = str(sub)
+        elif isinstance(spec, dict):
+            sources[name] = f"{p} (activities.{name})"
+        else:
+            raise ConfigError(f"{p}: activities.{name} must be a config file name or a section, got {spec!r}")
+    apply_overrides(data, overrides, f"{p} (override)")
+    out = data.get("output") or {}
+    if not isinstance(out, dict) or set(out) - {"dir", "figures"}:
+        raise ConfigError(f"{p}: a bank's output section takes only dir and figures")
+    configs = []
+    for name, d in data["activities"].items():
+        if not isinstance(d, dict):
+            raise ConfigError(f"{p}: activities.{name} must be a section")
+        d = dict(d)
+        d["name"] = str(name)
+        if "figures" in out:  # the bank's choice holds for every activity
+            d["output"] = {**(d.get("output") or {}), "figures": out["figures"]}
+        configs.append((str(name), config_from_dict(d, sources.get(name, f"{p} (activities.{name})"))))
+    bank_name = data.get("name") or p.stem
+    return BankConfig(name=str(bank_name), description=str(data.get("description") or ""),
+                      activities=tuple(configs), output_dir=out.get("dir"))
 
 
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> TrainConfig:

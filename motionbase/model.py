@@ -34,7 +34,8 @@ from motionbase.mocap.asf import format_asf, parse_asf
 from motionbase.space import AR2Dynamics, BaseSpace, MixturePrior, resample_sequence
 from motionbase.track.trajectory import LocomotionStats
 
-__all__ = ["MotionModel", "RetimeData", "save_model", "load_model", "CHECKPOINT_VERSION", "STATE_KINDS"]
+__all__ = ["MotionModel", "RetimeData", "save_model", "load_model", "model_payload", "model_from_payload",
+           "CHECKPOINT_VERSION", "STATE_KINDS", "BANK_FORMAT"]
 
 #: Version of the checkpoint layout written; version 1 (no locomotion statistics, no motion to
 #: retime the dynamics with) still loads, any other is an error.
@@ -43,6 +44,8 @@ _READABLE_VERSIONS = (1, 2)
 #: The pose vectors a base space can be fit on (DESIGN §3).
 STATE_KINDS = ("canonical", "raw")
 _FORMAT = "motionbase.MotionModel"
+#: Format tag of a checkpoint that holds a bank of named models (:mod:`motionbase.bank`).
+BANK_FORMAT = "motionbase.MotionBank"
 
 
 def yaw_matrix(heading: torch.Tensor) -> torch.Tensor:
@@ -323,6 +326,19 @@ def save_model(model: MotionModel, path: str | Path) -> Path:
     """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
+    _write_payload(model_payload(model), p)
+    return p
+
+
+def _write_payload(payload: dict, p: Path) -> None:
+    """``torch.save`` to a temporary name, then rename (no half-written file is ever left at ``p``)."""
+    tmp = p.with_name(p.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(p)
+
+
+def model_payload(model: MotionModel) -> dict[str, Any]:
+    """The checkpoint record of one model (what :func:`save_model` writes), its checksum included."""
     payload = {
         "format": _FORMAT,
         "version": CHECKPOINT_VERSION,
@@ -339,10 +355,7 @@ def save_model(model: MotionModel, path: str | Path) -> Path:
                    if model.retime is not None else None),
     }
     payload["checksum"] = _checksum(payload)
-    tmp = p.with_name(p.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(p)
-    return p
+    return payload
 
 
 def _read_payload(p: Path) -> dict[str, Any]:
@@ -354,8 +367,10 @@ def _read_payload(p: Path) -> dict[str, Any]:
         raise CheckpointError(f"{p}: not a readable motionbase checkpoint (corrupted or truncated: {e})") from None
     except Exception as e:  # unpickling garbage can raise nearly anything
         raise CheckpointError(f"{p}: not a readable motionbase checkpoint ({type(e).__name__}: {e})") from None
-    if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+    if not isinstance(payload, dict) or payload.get("format") not in (_FORMAT, BANK_FORMAT):
         raise CheckpointError(f"{p}: not a motionbase model checkpoint")
+    if payload.get("format") == BANK_FORMAT:
+        return payload  # its version is checked by the bank's reader
     if payload.get("version") not in _READABLE_VERSIONS:
         raise CheckpointError(
             f"{p}: checkpoint version {payload.get('version')!r} is not supported by this motionbase "
@@ -408,9 +423,14 @@ def _check_contents(p: Path, sd: dict, payload: dict, n_channels: int) -> None:
     D = sd["base.mean"].shape[0] if isinstance(sd.get("base.mean"), torch.Tensor) and sd["base.mean"].ndim == 1 else None
     expected = {
         "key_frames": (c, pd), "key_frame_poses": (c, n_channels), "base.mean": (D,), "base.basis": (pd, D),
-        "base.explained_variance": (D,), "base.explained_variance_ratio": (D,), "prior.weights": (c,),
+        "prior.weights": (c,),
         "prior.means": (c, pd), "prior.covariances": (c, pd, pd),
     }
+    # the variances of k = min(T, D) principal directions (fewer than D when trained on T < D frames)
+    k_var = sd["base.explained_variance"].shape[0] if isinstance(sd.get("base.explained_variance"), torch.Tensor) \
+        and sd["base.explained_variance"].ndim == 1 and D is not None and pd <= sd["base.explained_variance"].shape[0] <= D \
+        else D
+    expected.update({"base.explained_variance": (k_var,), "base.explained_variance_ratio": (k_var,)})
     for k, shape in expected.items():
         if k not in sd:
             raise CheckpointError(f"{p}: state_dict has no {k!r}")
@@ -419,8 +439,10 @@ def _check_contents(p: Path, sd: dict, payload: dict, n_channels: int) -> None:
                                   f"(p={pd}, clusters={c}, channels={n_channels}, state dim={D})")
 
 
-def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torch.dtype | None = None) -> MotionModel:
-    """Load a checkpoint written by :func:`save_model` onto ``device`` (and ``dtype``, default as saved).
+def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torch.dtype | None = None):
+    """Load a checkpoint written by :func:`save_model` (a :class:`MotionModel`) or by
+    :func:`motionbase.bank.save_bank` (a :class:`~motionbase.bank.MotionBank`) onto ``device`` (and
+    ``dtype``, default as saved).
 
     Raises:
         CheckpointError: missing, corrupted or truncated file, a checksum mismatch, another format,
@@ -428,6 +450,18 @@ def load_model(path: str | Path, device: torch.device | str = "cpu", dtype: torc
     """
     p = Path(path)
     payload = _read_payload(p)
+    if payload.get("format") == BANK_FORMAT:
+        from motionbase.bank import bank_from_payload
+
+        return bank_from_payload(p, payload, device, dtype)
+    return model_from_payload(p, payload, device, dtype)
+
+
+def model_from_payload(p: Path, payload: dict, device: torch.device | str = "cpu",
+                       dtype: torch.dtype | None = None) -> MotionModel:
+    """The model of one checkpoint record (:func:`model_payload`); ``p`` names it in errors."""
+    if not isinstance(payload, dict) or payload.get("format") != _FORMAT or payload.get("version") not in _READABLE_VERSIONS:
+        raise CheckpointError(f"{p}: not a motionbase model record of a readable version")
     if "checksum" in payload:  # checkpoints written before the checksum existed load without it
         try:
             ok = payload["checksum"] == _checksum(payload)

@@ -82,3 +82,26 @@ def heldout_walk(cmu_root):
     from motionbase.training import load_trial
 
     return load_trial("16_32", str(cmu_root), 25)
+
+
+@pytest.fixture(scope="session")
+def run_model(cmu_root):
+    """A running model (two straight runs of subject 16) trained once per session."""
+    from motionbase.config import config_from_dict
+    from motionbase.training import train
+
+    cfg = config_from_dict({
+        "name": "run-test",
+        "data": {"trials": ["16_35", "16_36"], "root": str(cmu_root), "download": False},
+        "model": {"n_components": 5, "n_clusters": 4, "fps": 25},
+        "output": {"figures": False},
+    })
+    return train(cfg, progress=False).model
+
+
+@pytest.fixture(scope="session")
+def walk_run_bank(walk_model, run_model):
+    """A bank of the two session models: walking, running."""
+    from motionbase.bank import MotionBank
+
+    return MotionBank({"walking": walk_model, "running": run_model})

@@ -105,7 +105,9 @@ def _frames(spec: str | None, n: int) -> range:
 def _parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="track.py", description=DESCRIPTION,
                                 epilog="With no input the demo runs (a held-out CMU walk rendered from the side).")
-    p.add_argument("--model", type=Path, help=f"trained model (default {DEMO_MODEL}, trained if missing)")
+    p.add_argument("--model", type=Path, action="append",
+                   help=f"trained model or bank of activities (default {DEMO_MODEL}, trained if missing); given "
+                        "several times, a bank of those models (named by their configs)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--masks", type=Path, help="folder of PNG/JPEG silhouettes (non-zero = person)")
     src.add_argument("--video", type=Path, help="video file; silhouettes by background subtraction")
@@ -147,12 +149,24 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load_or_train_model(path: Path | None, device: str, progress: bool, dtype: str = "float32"):
+def _load_or_train_model(path, device: str, progress: bool, dtype: str = "float32"):
+    """The model (or bank) of ``--model``: one path, several (a bank of them), or none (the demo's)."""
     from motionbase.model import load_model
 
     dt = getattr(torch, dtype)
-    if path is not None:
-        return load_model(path, device=device, dtype=dt)
+    paths = [path] if isinstance(path, Path) else list(path or [])
+    if len(paths) > 1:
+        from motionbase.bank import MotionBank, as_bank
+
+        models: dict = {}
+        for q in paths:
+            for name, m in as_bank(load_model(q, device=device, dtype=dt)):
+                if name in models:
+                    raise ConfigError(f"two models named {name!r} (--model {q}); a bank needs one model per activity")
+                models[name] = m
+        return MotionBank(models)
+    if paths:
+        return load_model(paths[0], device=device, dtype=dt)
     if not DEMO_MODEL.is_file():
         from motionbase.cli.train import run_training
         from motionbase.config import load_config
@@ -214,6 +228,16 @@ def _main(argv: Sequence[str] | None) -> int:
     timings: dict = {"start_s": args.wall_clock()}  # process start → arguments read (interpreter, imports)
     clock = time.perf_counter()
     model = _load_or_train_model(args.model, args.device, progress, args.dtype)
+    bank = None
+    from motionbase.bank import MotionBank
+
+    if isinstance(model, MotionBank):
+        if len(model) == 1:  # a bank of one tracks as its model
+            model = model.models[0]
+        else:
+            if args.resume:
+                raise ConfigError("--resume continues one model's run; with a bank of activities, track again")
+            bank, model = model, model.models[0]
     timings["model_s"] = time.perf_counter() - clock
     clock = time.perf_counter()
     truth = None
@@ -265,8 +289,30 @@ def _main(argv: Sequence[str] | None) -> int:
     from motionbase.track.stream import TrackStream
 
     settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
+    activity = None
+    if bank is not None:
+        # which activity the input shows: every model of the bank tracks it (its share of the
+        # particles) and the activity chain weighs them; the most probable one is then tracked in full
+        from motionbase.track.bank import BankTracker
+
+        clock = time.perf_counter()
+        bt = BankTracker(bank, settings, fps=fps)
+        bres = bt.track(masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=camera)
+        timings["activity_s"] = time.perf_counter() - clock
+        model = bank[bres.main]
+        activity = {"activity": np.array(bres.activity_names()), "activity_prob": bres.prob.numpy(),
+                    "activity_names": np.array(bres.names), "main": bres.main_name, "segments": bres.segments(),
+                    "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
+                    "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
+                    "particles_each": bt.trackers[0].filter.settings.n_particles}
+        print(f"track.py: activity {bres.main_name} (mean probability "
+              f"{activity['mean_prob'][bres.main_name]:.2f}; {len(activity['segments'])} segment(s))", file=sys.stderr)
+        dynamics_fps = fps if (abs(fps - model.fps) <= 1e-9 * model.fps or model.can_retime) else model.fps
     tracker = Tracker(model, settings, fps=fps, dynamics_fps=dynamics_fps)
     stream = TrackStream(out, model, resume=args.resume)
+    if activity is not None:
+        stream.add_arrays(frames={"activity": activity["activity"], "activity_prob": activity["activity_prob"]},
+                          fixed={"activity_names": activity["activity_names"]})
     done = stream.n_frames
     if done > len(masks):
         raise InputError(f"{out} holds {done} tracked frames but the input has only {len(masks)}: not the same input?")
@@ -319,7 +365,7 @@ def _main(argv: Sequence[str] | None) -> int:
                                     "width": fit.width}
             stream.replace_estimates(done, result.base, result.heading, spread)
     _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings,
-                   passes)
+                   passes, activity)
     summary = json.loads((out / "summary.json").read_text())
     n_new = result.n_frames if result is not None else 0
     rate = result.fps if result is not None else float("nan")
@@ -335,10 +381,11 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
-                   camera, backgrounds=None, timings: dict | None = None, passes: dict | None = None) -> None:
+                   camera, backgrounds=None, timings: dict | None = None, passes: dict | None = None,
+                   activity: dict | None = None) -> None:
     """Every output file of a run, and ``summary.json`` last; ``timings`` (seconds per stage so far)
     gains the outputs' stages and goes into the summary, as ``passes`` (the passes that ran and the
-    smoother's and refinement's records) does."""
+    smoother's and refinement's records) does, and ``activity`` (what a bank of activities saw)."""
     from types import SimpleNamespace
 
     timings = {} if timings is None else timings
@@ -412,6 +459,12 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
         **(passes if passes is not None else {"passes": ["filter"], "smoother": None, "refine": None}),
     }
+    if activity is not None:
+        # a bank of activities: the one most probable over the input (whose model made the estimates
+        # above), the runs of one activity, and each activity's mean probability and cost
+        summary.update(activity=activity["main"], activities=[str(n) for n in activity["activity_names"]],
+                       segments=activity["segments"], activity_mean_prob=activity["mean_prob"],
+                       activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"])
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)
@@ -457,7 +510,11 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
         flags = [(name, colour) for name, on, colour in (("LOST", A["lost"][t], (0, 0, 200)),
                                                         ("RE-INIT", A["reinit"][t], (0, 140, 230)),
                                                         ("CLIPPED", A["clipped"][t], (150, 0, 150))) if on]
-        annotate(left, [f"frame {t}", f"cost {cost:.2f}" if np.isfinite(cost) else "no silhouette"], flags)
+        lines = [f"frame {t}", f"cost {cost:.2f}" if np.isfinite(cost) else "no silhouette"]
+        if "activity" in A:  # tracked with a bank: the activity seen on this frame and its probability
+            k = list(A["activity_names"]).index(A["activity"][t])
+            lines.append(f"{A['activity'][t]} {A['activity_prob'][t, k]:.2f}")
+        annotate(left, lines, flags)
         panel = scene_panel(joints[t], parents, root[: t + 1], float(A["heading"][t]), bounds, size,
                             camera_height, true_joints[t] if true_joints is not None else None,
                             truth.joints_camera[: t + 1, 0].numpy() if truth is not None else None)

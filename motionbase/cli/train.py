@@ -1,5 +1,8 @@
 """``python train.py CONFIG [key=value ...]``: learn a motion model from CMU motion capture.
 
+A config with an ``activities`` section (``configs/activities.yaml``) trains a bank: every activity
+into ``output.dir/<activity>/`` as below, and the bank of all of them into ``output.dir/model.pt``.
+
 Writes to ``output.dir`` (default ``runs/<name>/``): ``model.pt``, ``config.yaml`` (resolved),
 ``report.md`` + ``report.json`` and the figures ``manifold.png`` (paper Fig. 2), ``clusters.png``
 (Fig. 3) and ``key_frames.png`` (Fig. 4).
@@ -15,9 +18,9 @@ import torch
 import yaml
 
 from motionbase.cli._common import OneLineParser, run_cli
-from motionbase.config import TrainConfig, config_to_dict, load_config
+from motionbase.config import BankConfig, TrainConfig, config_to_dict, is_bank_config, load_bank_config, load_config
 
-__all__ = ["main", "run_training", "report_markdown"]
+__all__ = ["main", "run_training", "run_bank_training", "report_markdown"]
 
 DESCRIPTION = (
     "Learn a motion model (PCA base space, motion phases, mixture prior, AR(2) dynamics) "
@@ -107,6 +110,23 @@ def run_training(cfg: TrainConfig, progress: bool = True, out: Path | None = Non
     return out
 
 
+def run_bank_training(cfg: BankConfig, progress: bool = True, out: Path | None = None) -> Path:
+    """Train every activity of a bank (each into ``out/<activity>/`` as :func:`run_training` writes it),
+    then write the bank to ``out/model.pt``; returns ``out``."""
+    from motionbase.bank import MotionBank, save_bank
+    from motionbase.model import load_model
+
+    out = out or (Path(cfg.output_dir) if cfg.output_dir else Path("runs") / cfg.name)
+    models = {}
+    for i, (name, sub) in enumerate(cfg.activities):
+        if progress:
+            print(f"train.py: activity {i + 1} of {len(cfg.activities)}: {name}", file=sys.stderr)
+        folder = run_training(sub, progress=progress, out=out / name)
+        models[name] = load_model(folder / "model.pt")
+    save_bank(MotionBank(models), out / "model.pt")
+    return out
+
+
 def _main(argv: Sequence[str] | None) -> int:
     parser = OneLineParser(prog="train.py", description=DESCRIPTION)
     parser.add_argument("config", help="YAML config, e.g. configs/walking.yaml")
@@ -114,8 +134,16 @@ def _main(argv: Sequence[str] | None) -> int:
                         help="overrides such as data.trials=[07_01,16_15] output.dir=runs/x model.n_components=4")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_intermixed_args(argv)
+    progress = not args.no_progress and sys.stderr.isatty()
+    if is_bank_config(args.config):
+        bank = load_bank_config(args.config, args.overrides)
+        out = run_bank_training(bank, progress=progress)
+        names = ", ".join(n for n, _ in bank.activities)
+        print(f"train.py: bank of {len(bank.activities)} activities ({names}) written to {out / 'model.pt'} "
+              f"(reports: {out}/<activity>/report.md)")
+        return 0
     cfg = load_config(args.config, args.overrides)
-    out = run_training(cfg, progress=not args.no_progress and sys.stderr.isatty())
+    out = run_training(cfg, progress=progress)
     print(f"train.py: model written to {out / 'model.pt'} (report: {out / 'report.md'})")
     return 0
 

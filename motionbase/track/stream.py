@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from motionbase.errors import InputError, ShapeError
+from motionbase.errors import ConfigError, InputError, ShapeError
 from motionbase.mocap.amc import format_amc
 from motionbase.track.trajectory import camera_height, camera_to_world, fill_path
 
@@ -24,6 +24,9 @@ __all__ = ["TrackStream", "STREAM_FILE", "NPZ_EVERY"]
 
 #: Per-frame records of a tracking run.
 STREAM_FILE = "frames.jsonl"
+#: The arrays of ``poses.npz`` the stream writes itself.
+_OWN_ARRAYS = frozenset({"joints", "joint_names", "poses", "channel_names", "base", "heading", "root", "root_measured",
+                         "root_world", "travel", "cost", "valid", "lost", "reinit", "clipped", "spread"})
 #: Frames between two rewrites of ``poses.npz`` while tracking.
 NPZ_EVERY = 25
 
@@ -49,6 +52,8 @@ class TrackStream:
         self._poses: list[torch.Tensor] = []
         self._ground: list[float] = []
         self._last_root: list[float] | None = None
+        self._frame_extra: dict[str, np.ndarray] = {}
+        self._fixed_extra: dict[str, np.ndarray] = {}
         if resume and self.path.is_file():
             self.records = self._read()
             for rec in self.records:
@@ -225,7 +230,24 @@ class TrackStream:
             "clipped": np.array([r.get("clipped", False) for r in self.records], dtype=bool),
             # the smoother's joint spread over its draws (mm); NaN where no smoother ran
             "spread": np.array([np.nan if r.get("spread") is None else r["spread"] for r in self.records], dtype=float),
+            **{k: v[:n] for k, v in self._frame_extra.items()},
+            **self._fixed_extra,
         }
+
+    def add_arrays(self, frames: dict | None = None, fixed: dict | None = None) -> None:
+        """Arrays written into ``poses.npz`` beside the tracked ones (a bank's ``activity``):
+        ``frames``, one row per input frame (written up to the frames finished so far), and ``fixed``
+        ones as they are. A name the stream writes itself is refused.
+
+        Raises:
+            ConfigError: a name ``poses.npz`` already holds.
+        """
+        new = {**(frames or {}), **(fixed or {})}
+        clash = sorted(set(new) & _OWN_ARRAYS)
+        if clash:
+            raise ConfigError(f"poses.npz already holds {clash[0]!r}")
+        self._frame_extra.update({k: np.asarray(v) for k, v in (frames or {}).items()})
+        self._fixed_extra.update({k: np.asarray(v) for k, v in (fixed or {}).items()})
 
     def write_npz(self) -> Path:
         """Rewrite ``poses.npz`` atomically with the frames finished so far."""

@@ -286,3 +286,40 @@ def test_offline_passes_skip_an_input_without_a_tracked_frame_and_carry_blank_fr
     z = np.load(out / "poses.npz")
     assert s["passes"] == ["filter", "smoother", "refine"] and s["refine"]["loss_after"] <= s["refine"]["loss_before"]
     assert np.isnan(z["spread"][:2]).all() and np.isfinite(z["spread"][2:]).all() and np.isfinite(z["joints"]).all()
+
+
+def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root, tmp_path, capsys):
+    from motionbase.bank import save_bank
+    from motionbase.model import save_model
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    masks = load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_run")[:16]
+    save_mask_folder(masks, tmp_path / "masks")
+    paths = [save_model(m, tmp_path / f"{n}.pt") for n, m in walk_run_bank]
+    out = tmp_path / "out"
+    rc = track_main(["--model", str(paths[0]), "--model", str(paths[1]), "--masks", str(tmp_path / "masks"),
+                     "--particles", "60", "--out", str(out), "--no-progress", "--no-viewer", "--no-refine"])
+    assert rc == 0
+    assert "track.py: activity " in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["activities"] == ["walk-test", "run-test"] and summary["activity"] in summary["activities"]
+    assert summary["activity_particles_each"] == 32 and summary["segments"][0]["start"] == 0
+    assert summary["segments"][-1]["end"] == 16 and "activity_s" in summary["timings"]
+    A = np.load(out / "poses.npz")
+    assert A["activity"].shape == (16,) and A["activity_prob"].shape == (16, 2)
+    np.testing.assert_allclose(A["activity_prob"].sum(axis=1), 1.0, atol=1e-9)
+    assert list(A["activity_names"]) == ["walk-test", "run-test"] and (out / "overlay.mp4").is_file()
+    # daria runs: the running model is the most probable and made the estimates
+    assert summary["activity"] == "run-test" and summary["activity_mean_prob"]["run-test"] > 0.5
+    assert summary["activity_mean_cost"]["run-test"] < summary["activity_mean_cost"]["walk-test"]
+    # a bank file tracks the same way; a resumed run with a bank, and two models of one name, are refused
+    bank = save_bank(walk_run_bank, tmp_path / "bank.pt")
+    rc = track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), "--particles", "40",
+                     "--out", str(tmp_path / "out2"), "--no-progress", "--no-viewer", "--no-overlay", "--online"])
+    assert rc == 0 and json.loads((tmp_path / "out2" / "summary.json").read_text())["activities"] == ["walking", "running"]
+    capsys.readouterr()
+    for args, match in ((["--model", str(bank), "--resume"], "--resume continues one model's run"),
+                        (["--model", str(paths[0]), "--model", str(paths[0])], "two models named 'walk-test'")):
+        rc = track_main([*args, "--masks", str(tmp_path / "masks"), "--out", str(tmp_path / "o3"), "--no-progress"])
+        err = capsys.readouterr().err
+        assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err

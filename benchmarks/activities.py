@@ -1,0 +1,146 @@
+"""Which activity does a bank see? Weizmann walks and runs, held-out CMU clips, and clips that change activity.
+
+    python benchmarks/activities.py [--bank runs/activities/model.pt] [--section weizmann|cmu|switch|all]
+
+``weizmann``: the 20 Weizmann walk and run mask sequences (the label is in the name) and the other
+actions of one subject (no label in the bank: what it says is reported). ``cmu``: held-out CMU
+clips (walks, runs, boxing frames after those trained on) rendered with the subject's own skeleton
+in a slimmer, shorter build (lengths × 0.94, widths × 0.85) at three headings. ``switch``: CMU 127_04
+(walk, then run) and 16_57 (run, then stop) rendered walking through the scene under the pinhole
+camera: the frame where the bank's activity changes against the frame where the mocap root's
+horizontal speed crosses 2 m/s. The bank tracks with 200 particles in all (``N / K`` each).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine  # noqa: E402
+
+from motionbase.model import load_model  # noqa: E402
+from motionbase.track.bank import BankTracker  # noqa: E402
+from motionbase.track.particle_filter import FilterSettings  # noqa: E402
+from motionbase.track.tracker import TrackerSettings  # noqa: E402
+
+WEIZMANN = ["daria_walk", "denis_walk", "eli_walk", "ido_walk", "ira_walk", "lena_walk1", "lena_walk2", "lyova_walk",
+            "moshe_walk", "shahar_walk", "daria_run", "denis_run", "eli_run", "ido_run", "ira_run", "lena_run1",
+            "lena_run2", "lyova_run", "moshe_run", "shahar_run"]
+OTHER = ["daria_bend", "daria_jack", "daria_jump", "daria_pjump", "daria_side", "daria_skip", "daria_wave1", "daria_wave2"]
+#: held-out clips: (trial, first frame at 120 fps, label)
+CMU = [("16_32", 0, "walking"), ("16_47", 0, "walking"), ("07_01", 0, "walking"), ("35_01", 0, "walking"),
+       ("16_55", 0, "running"), ("09_01", 0, "running"), ("35_17", 0, "running"), ("02_03", 0, "running"),
+       ("14_02", 3600, "boxing"), ("17_10", 3000, "boxing")]
+HEADINGS = (0.0, 60.0, 120.0)
+
+
+def _confusion(rows: list[tuple[str, str]], names) -> str:
+    labels = sorted({t for t, _ in rows})
+    out = ["| truth \\ bank | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+    for t in labels:
+        out.append(f"| {t} | " + " | ".join(str(sum(1 for a, b in rows if a == t and b == n)) for n in names) + " |")
+    return "\n".join(out)
+
+
+def weizmann(bt: BankTracker, root: Path) -> None:
+    from motionbase.vision.masks import load_weizmann_masks
+
+    print("| sequence | truth | bank | mean cost per activity | mean probability of the truth | segments | s |")
+    print("|---|---|---|---|---:|---|---:|")
+    rows = []
+    for i, name in enumerate(WEIZMANN + OTHER):
+        masks = load_weizmann_masks(root / "weizmann/original_masks.mat", name)
+        truth = "running" if "_run" in name else "walking" if "_walk" in name else "–"
+        t0 = time.perf_counter()
+        r = bt.track(masks, torch.Generator().manual_seed(i))
+        costs = ", ".join(f"{k} {v:.2f}" for k, v in r.mean_costs().items())
+        p = f"{float(r.prob[:, bt.names.index(truth)].mean()):.3f}" if truth in bt.names else "–"
+        segs = " → ".join(f"{s['activity']} {s['start']}–{s['end']}" for s in r.segments())
+        if truth != "–":
+            rows.append((truth, r.main_name))
+        print(f"| {name} | {truth} | {r.main_name} | {costs} | {p} | {segs} | {time.perf_counter() - t0:.1f} |", flush=True)
+    right = sum(1 for t, b in rows if t == b)
+    print(f"\nWeizmann walks and runs: {right} of {len(rows)} right\n")
+    print(_confusion(rows, bt.names) + "\n")
+
+
+def cmu(bt: BankTracker, frames: int) -> None:
+    from motionbase.eval.bench import BuildSpec, _render
+    from motionbase.training import load_trial
+
+    build = BuildSpec("slim-short", 0.94, 0.85)
+    print("| trial | truth | heading ° | bank | mean probability of the truth | mean cost per activity |")
+    print("|---|---|---:|---|---:|---|")
+    rows = []
+    for i, (trial, start, truth) in enumerate(CMU):
+        tr = load_trial(f"{trial}[{start}:{start + 6 * frames}]" if start else trial, None, bt.fps)
+        for j, h in enumerate(HEADINGS):
+            seq = _render(tr, h, build, frames, bt.fps)
+            r = bt.track(seq.masks, torch.Generator().manual_seed(100 * i + j), camera=seq.camera)
+            rows.append((truth, r.main_name))
+            costs = ", ".join(f"{k} {v:.2f}" for k, v in r.mean_costs().items())
+            print(f"| {trial} | {truth} | {h:g} | {r.main_name} | {float(r.prob[:, bt.names.index(truth)].mean()):.3f} | "
+                  f"{costs} |", flush=True)
+    right = sum(1 for t, b in rows if t == b)
+    print(f"\nheld-out CMU clips: {right} of {len(rows)} right ({100 * right / len(rows):.1f} %)\n")
+    print(_confusion(rows, bt.names) + "\n")
+
+
+def switch(bt: BankTracker) -> None:
+    from motionbase.eval.bench import BuildSpec, _render
+    from motionbase.training import load_trial
+
+    print("| trial | frames | speed crosses 2 m/s at | bank's segments | first change of activity at | off by s |")
+    print("|---|---:|---:|---|---:|---:|")
+    for i, trial in enumerate(["127_04", "16_57"]):
+        tr = load_trial(trial, None, bt.fps)
+        T = tr.motion.poses.shape[0]
+        seq = _render(tr, 90.0, BuildSpec(), T, bt.fps, root_motion=True, perspective=True)
+        r = bt.track(seq.masks, torch.Generator().manual_seed(7 + i), camera=seq.camera)
+        root = tr.motion.poses[:, :3].double() * tr.asf.metres_per_unit  # root.tx, ty, tz
+        xz = root[:, [0, 2]].numpy()
+        speed = np.linalg.norm(np.gradient(xz, axis=0), axis=1) * bt.fps
+        k = max(1, int(round(0.5 * bt.fps)))
+        speed = np.convolve(speed, np.ones(k) / k, mode="same")  # half a second's mean
+        fast = speed > 2.0
+        cross = next((t for t in range(1, T) if fast[t] != fast[t - 1]), None)
+        segs = r.segments()
+        change = segs[1]["start"] if len(segs) > 1 else None
+        off = f"{abs(change - cross) / bt.fps:.2f}" if change is not None and cross is not None else "–"
+        runs = " → ".join(f"{s['activity']} {s['start']}–{s['end']}" for s in segs)
+        print(f"| {trial} | {T} | {cross if cross is not None else '–'} | {runs} | "
+              f"{change if change is not None else '–'} | {off} |", flush=True)
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bank", default="runs/activities/model.pt")
+    ap.add_argument("--section", default="all", choices=("weizmann", "cmu", "switch", "all"))
+    ap.add_argument("--particles", type=int, default=200)
+    ap.add_argument("--frames", type=int, default=40, help="frames of each held-out CMU clip")
+    ap.add_argument("--real-root", default=str(Path(__file__).resolve().parents[2] / "shared/data/real"))
+    args = ap.parse_args()
+    bank = load_model(args.bank, dtype=torch.float32)
+    bt = BankTracker(bank, TrackerSettings(filter=FilterSettings(n_particles=args.particles)))
+    print(f"machine: {machine()}; bank {list(bt.names)}, {args.particles} particles in all "
+          f"({bt.trackers[0].filter.settings.n_particles} each), switch rate {bt.bank_settings.switch_rate:g}/s, "
+          f"λ_a {bt.bank_settings.temperature:g}\n")
+    t0 = time.perf_counter()
+    if args.section in ("weizmann", "all"):
+        weizmann(bt, Path(args.real_root))
+    if args.section in ("cmu", "all"):
+        cmu(bt, args.frames)
+    if args.section in ("switch", "all"):
+        switch(bt)
+    print(f"{time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,11 @@
+# A bank of activities (issue: several activities): one base space per activity, in one checkpoint.
+# Each activity is trained by its own config (paths relative to this file); the bank goes to
+# runs/activities/model.pt and each activity's model, report and figures to runs/activities/<name>/.
+name: activities
+description: Walking, running and boxing (an upper-body activity), one base space each.
+activities:
+  walking: walking.yaml
+  running: running.yaml
+  boxing: boxing.yaml
+output:
+  dir: runs/activities

@@ -1,0 +1,146 @@
+"""A bank of motion models: several trained activities (walking, running, boxing, …) in one checkpoint.
+
+The paper builds one base space per activity and names recognising the activity and switching
+between base spaces as future work. A :class:`MotionBank` holds the trained
+:class:`~motionbase.model.MotionModel` of each activity under its name; :func:`save_bank` writes
+them to one file and :func:`motionbase.model.load_model` reads either kind of checkpoint (a single
+model still loads as a :class:`~motionbase.model.MotionModel`). Tracking with a bank is
+:class:`motionbase.track.bank.BankTracker`.
+
+Every component keeps its own skeleton, base space, phases, prior and dynamics; the bank only
+requires that their joint-angle vectors mean the same thing (the same AMC channel names), so that
+a pose can be compared, or carried, across them.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from pathlib import Path
+from typing import Iterator, Mapping, Union
+
+import torch
+from torch import nn
+
+from motionbase.errors import CheckpointError, ConfigError
+from motionbase.model import BANK_FORMAT, MotionModel, _write_payload, model_from_payload, model_payload
+
+__all__ = ["MotionBank", "save_bank", "bank_from_payload", "BANK_VERSION", "as_bank"]
+
+#: Version of the bank checkpoint layout written.
+BANK_VERSION = 1
+#: What an activity may be called (it names folders and appears in outputs).
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
+
+
+class MotionBank(nn.Module):
+    """Named motion models, in order.
+
+    Args:
+        models: ``{name: MotionModel}`` in the bank's order (names: a letter, then letters, digits,
+            ``_`` or ``-``; at most 64 characters).
+
+    Raises:
+        ConfigError: no model, a bad or repeated name, a component that is not a MotionModel, or
+            components whose AMC channels differ.
+    """
+
+    def __init__(self, models: Mapping[str, MotionModel]):
+        super().__init__()
+        if not models:
+            raise ConfigError("a bank needs at least one model")
+        names = list(models)
+        for n in names:
+            if not isinstance(n, str) or not _NAME.match(n):
+                raise ConfigError(f"activity names are a letter, then letters, digits, '_' or '-'; got {n!r}")
+        for n, m in models.items():
+            if not isinstance(m, MotionModel):
+                raise ConfigError(f"bank component {n!r} is a {type(m).__name__}, not a MotionModel")
+        first = names[0]
+        for n in names[1:]:
+            if models[n].skeleton.channel_names != models[first].skeleton.channel_names:
+                raise ConfigError(f"bank components {first!r} and {n!r} have different AMC channels; "
+                                  "a bank's models must share the joint-angle layout")
+        self.names: tuple[str, ...] = tuple(names)
+        self.models = nn.ModuleList([models[n] for n in names])
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __iter__(self) -> Iterator[tuple[str, MotionModel]]:
+        return iter(zip(self.names, self.models))
+
+    def __getitem__(self, key: Union[int, str]) -> MotionModel:
+        if isinstance(key, str):
+            if key not in self.names:
+                raise KeyError(f"no activity {key!r} in the bank; it holds {list(self.names)}")
+            return self.models[self.names.index(key)]
+        return self.models[key]
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.models[0].dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.models[0].device
+
+    def extra_repr(self) -> str:
+        return f"activities={list(self.names)}"
+
+
+def as_bank(model: Union[MotionModel, MotionBank], name: str | None = None) -> MotionBank:
+    """A bank as it is, or a bank of one model (named ``name``, else its config's name, else ``"model"``)."""
+    if isinstance(model, MotionBank):
+        return model
+    label = name or str((model.config or {}).get("name") or "model")
+    if not _NAME.match(label):
+        label = "model"
+    return MotionBank({label: model})
+
+
+def _bank_checksum(names: list, components: list) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"names": names, "version": BANK_VERSION}).encode())
+    for c in components:
+        h.update(str(c.get("checksum") if isinstance(c, dict) else repr(c)).encode())
+    return h.hexdigest()
+
+
+def save_bank(bank: MotionBank, path: str | Path) -> Path:
+    """Write a bank: each component's record as :func:`~motionbase.model.save_model` writes it, the
+    names in order, and a checksum over the names and the components' checksums.
+
+    The file is written to a temporary name and renamed.
+    """
+    if not isinstance(bank, MotionBank):
+        raise ConfigError(f"save_bank takes a MotionBank, got {type(bank).__name__}")
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    components = [model_payload(m) for _, m in bank]
+    names = list(bank.names)
+    _write_payload({"format": BANK_FORMAT, "version": BANK_VERSION, "names": names, "components": components,
+                    "checksum": _bank_checksum(names, components)}, p)
+    return p
+
+
+def bank_from_payload(p: Path, payload: dict, device: torch.device | str = "cpu",
+                      dtype: torch.dtype | None = None) -> MotionBank:
+    """The bank of a checkpoint record written by :func:`save_bank`; ``p`` names the file in errors."""
+    if payload.get("version") != BANK_VERSION:
+        raise CheckpointError(f"{p}: bank checkpoint version {payload.get('version')!r} is not supported by this "
+                              f"motionbase (reads version {BANK_VERSION}); retrain it with train.py")
+    names, components = payload.get("names"), payload.get("components")
+    if (not isinstance(names, list) or not isinstance(components, list) or len(names) != len(components)
+            or not names):
+        raise CheckpointError(f"{p}: a bank checkpoint needs as many names as components (at least one)")
+    if payload.get("checksum") != _bank_checksum(names, components):
+        raise CheckpointError(f"{p}: checksum mismatch: the file was altered or corrupted after it was saved; "
+                              "retrain the bank with train.py")
+    models = {}
+    for n, c in zip(names, components):
+        models[n] = model_from_payload(Path(f"{p} (activity {n!r})"), c, device, dtype)
+    try:
+        return MotionBank(models)
+    except ConfigError as e:
+        raise CheckpointError(f"{p}: {e}") from None

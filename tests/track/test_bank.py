@@ -1,0 +1,117 @@
+"""Tracking with a bank: the activity chain against a numpy reference, a bank of one, recognition."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from motionbase.bank import as_bank
+from motionbase.errors import ConfigError, ShapeError
+from motionbase.track.bank import BankSettings, BankTracker, activity_posterior, activity_segments
+from motionbase.track.particle_filter import FilterSettings
+from motionbase.track.tracker import Tracker, TrackerSettings
+from motionbase.vision.synthetic import render_sequence
+
+
+def _numpy_forward_backward(e: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Forward–backward in probabilities with an explicit transition matrix (the test's reference)."""
+    T, K = e.shape
+    A = np.full((K, K), s / (K - 1))
+    np.fill_diagonal(A, 1 - s)
+    lik = np.exp(e - e.max(axis=1, keepdims=True))
+    alpha = np.zeros((T, K))
+    for t in range(T):
+        a = (np.full(K, 1 / K) if t == 0 else alpha[t - 1] @ A) * lik[t]
+        alpha[t] = a / a.sum()
+    beta = np.ones((T, K))
+    for t in range(T - 2, -1, -1):
+        b = A @ (lik[t + 1] * beta[t + 1])
+        beta[t] = b / b.sum()
+    post = alpha * beta
+    return alpha, post / post.sum(axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("K", [2, 3, 5])
+def test_activity_posterior_matches_a_numpy_reference(K):
+    g = torch.Generator().manual_seed(K)
+    e = 3 * torch.randn(40, K, generator=g, dtype=torch.float64)
+    for s in (0.02, 0.3):
+        filt, post = activity_posterior(e, s)
+        rf, rp = _numpy_forward_backward(e.numpy(), s)
+        np.testing.assert_allclose(filt.numpy(), rf, atol=1e-12)
+        np.testing.assert_allclose(post.numpy(), rp, atol=1e-12)
+
+
+def test_switch_zero_never_switches_and_one_activity_is_certain():
+    g = torch.Generator().manual_seed(0)
+    e = torch.randn(30, 3, generator=g, dtype=torch.float64)
+    e[:15, 0] += 2.0  # activity 0 looks better early, activity 2 later and overall
+    e[15:, 2] += 3.0
+    _, post = activity_posterior(e, 0.0)
+    best = int(e.sum(dim=0).argmax())
+    assert post.argmax(dim=1).tolist() == [best] * 30
+    torch.testing.assert_close(post, post[:1].expand(30, 3))
+    _, post = activity_posterior(e, 0.05)
+    assert post[:10].argmax(dim=1).tolist() == [0] * 10 and post[-10:].argmax(dim=1).tolist() == [2] * 10
+    f1, p1 = activity_posterior(e[:, :1], 0.3)
+    assert (f1 == 1).all() and (p1 == 1).all()
+    with pytest.raises(ShapeError, match=r"log_evidence must have shape \(T, K\), got \(30,\)"):
+        activity_posterior(e[:, 0], 0.1)
+
+
+def test_segments():
+    segs = activity_segments([0, 0, 1, 1, 1, 0], ["walking", "running"], 25.0)
+    assert segs == [{"start": 0, "end": 2, "activity": "walking", "seconds": 0.08},
+                    {"start": 2, "end": 5, "activity": "running", "seconds": 0.12},
+                    {"start": 5, "end": 6, "activity": "walking", "seconds": 0.04}]
+    assert activity_segments([], ["walking"], 25.0) == []
+
+
+def test_a_bank_of_one_tracks_bit_for_bit_as_its_model(walk_model, heldout_walk):
+    seq = render_sequence(walk_model.skeleton, heldout_walk.motion.poses[40:60], math.radians(90), 25,
+                          image_size=(160, 160))
+    settings = TrackerSettings(filter=FilterSettings(n_particles=30))
+    bank = BankTracker(as_bank(walk_model), settings)
+    assert bank.trackers[0].filter.settings.n_particles == 30  # one activity: no split
+    got = bank.track(seq.masks, torch.Generator().manual_seed(4), camera=seq.camera)
+    ref = Tracker(walk_model, settings).track(seq.masks, torch.Generator().manual_seed(4), camera=seq.camera)
+    r = got.results[0]
+    assert torch.equal(r.base, ref.base) and torch.equal(r.heading, ref.heading)
+    assert torch.equal(torch.nan_to_num(r.cost, nan=-1.0), torch.nan_to_num(ref.cost, nan=-1.0))
+    assert (got.prob == 1).all() and got.main_name == "walk-test" and got.segments()[0]["end"] == 20
+    assert bank.result_for(got) is r
+
+
+def test_the_bank_tells_a_walk_from_a_run(walk_run_bank, heldout_walk, cmu_root):
+    """Held-out clips of the bank's subject rendered from the side: 16_32 walks, 16_55 runs."""
+    from motionbase.training import load_trial
+
+    run = load_trial("16_55", str(cmu_root), 25)
+    bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=80)))
+    assert [t.filter.settings.n_particles for t in bt.trackers] == [40, 40]
+    for clip, truth in ((heldout_walk, "walking"), (run, "running")):
+        seq = render_sequence(walk_run_bank.models[0].skeleton, clip.motion.poses[10:40], math.radians(70), 25,
+                              image_size=(160, 160))
+        res = bt.track(seq.masks, torch.Generator().manual_seed(1), camera=seq.camera)
+        costs = res.mean_costs()
+        print(truth, costs, res.prob.mean(dim=0).tolist())
+        assert res.main_name == truth and costs[truth] == min(costs.values())
+        assert float(res.prob[:, res.names.index(truth)].mean()) > 0.8
+        T = seq.masks.shape[0]
+        assert res.prob.shape == (T, 2) and torch.allclose(res.prob.sum(dim=1), torch.ones(T, dtype=torch.float64))
+
+
+def test_bank_settings_and_weigh_errors(walk_run_bank):
+    for kw, match in (({"switch_rate": -1}, "switch_rate must be a finite number >= 0"),
+                      ({"switch_rate": math.nan}, "switch_rate"),
+                      ({"temperature": 0}, "temperature must be a finite number > 0"),
+                      ({"min_particles": 0}, "min_particles must be an int >= 1")):
+        with pytest.raises(ConfigError, match=match):
+            BankSettings(**kw)
+    bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=10)))
+    assert [t.filter.settings.n_particles for t in bt.trackers] == [32, 32]  # at least min_particles each
+    assert bt.switch_probability == pytest.approx(1 - math.exp(-0.2 / 25))
+    with pytest.raises(ConfigError, match=r"need one track per activity \(2\), got 1"):
+        bt.weigh([None])
