@@ -4,7 +4,7 @@
 name: activities
 description: Walking, running and boxing (an upper-body activity), one base space each.
 activities:
-  walking: walking.yaml
+  walking: walking_3subjects.yaml   # three walkers: the bank must know other people's walks
   running: running.yaml
   boxing: boxing.yaml
 output:
