@@ -467,19 +467,6 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> TrainConfig:
             wrong type or invalid value; the message names the file (and the key or line).
     """
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"config file not found: {p}")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        line = e.object[: e.start].count(b"\n") + 1
-        raise ConfigError(f"{p}:{line}: not UTF-8 text (byte 0x{e.object[e.start]:02x})") from None
-    except OSError as e:  # no permission, an I/O error
-        raise ConfigError(f"cannot read config file {p}: {e.strerror or e}") from None
-    data = yaml_load(text, str(p))
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{p}: the config must be a mapping of keys, got {type(data).__name__}")
+    data = _read_yaml_mapping(p)
     apply_overrides(data, overrides, f"{p} (override)")
     return config_from_dict(data, str(p))

@@ -15,6 +15,7 @@ from motionbase.track.resampling import (
 )
 from motionbase.track.observation import Observation, observe
 from motionbase.track.tracker import Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult
+from motionbase.track.bank import BankResult, BankSettings, BankTracker, activity_posterior
 from motionbase.track.trajectory import (
     BodyExtent,
     LocomotionStats,
@@ -36,4 +37,5 @@ __all__ = [
     "RESAMPLERS", "Resampler", "get_resampler", "effective_sample_size", "normalise_log_weights",
     "systematic", "stratified", "multinomial", "residual",
     "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult",
+    "BankTracker", "BankSettings", "BankResult", "activity_posterior",
 ]

@@ -22,7 +22,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from motionbase.errors import ConfigError
+from motionbase.errors import ConfigError, ShapeError
 from motionbase.track.tracker import Tracker, TrackerSettings, TrackResult
 
 __all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments"]
@@ -46,11 +46,11 @@ class BankSettings:
     min_particles: int = 32
 
     def __post_init__(self) -> None:
-        for name, lo in (("switch_rate", 0.0), ("temperature", 0.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo \
-                    or (name == "temperature" and v == 0):
-                raise ConfigError(f"{name} must be a finite number {'>' if name == 'temperature' else '>='} 0, got {v!r}")
+        r, lam = self.switch_rate, self.temperature
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r < 0:
+            raise ConfigError(f"switch_rate must be a finite number >= 0, got {r!r}")
+        if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam <= 0:
+            raise ConfigError(f"temperature must be a finite number > 0, got {lam!r}")
         if isinstance(self.min_particles, bool) or not isinstance(self.min_particles, int) or self.min_particles < 1:
             raise ConfigError(f"min_particles must be an int >= 1, got {self.min_particles!r}")
 
@@ -66,8 +66,6 @@ def activity_posterior(log_evidence: torch.Tensor, switch: float) -> tuple[torch
         smoothed (T, K), each row summing to 1.
     """
     if log_evidence.ndim != 2:
-        from motionbase.errors import ShapeError
-
         raise ShapeError(f"log_evidence must have shape (T, K), got {tuple(log_evidence.shape)}")
     T, K = log_evidence.shape
     e = log_evidence.to(torch.float64)
