@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
 from motionbase.model import load_model  # noqa: E402
-from motionbase.track.bank import BankTracker  # noqa: E402
+from motionbase.track.bank import BankSettings, BankTracker  # noqa: E402
 from motionbase.track.particle_filter import FilterSettings  # noqa: E402
 from motionbase.track.tracker import TrackerSettings  # noqa: E402
 
@@ -132,13 +132,15 @@ def main() -> None:
     ap.add_argument("--section", default="all", choices=("weizmann", "cmu", "switch", "all"))
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--frames", type=int, default=40, help="frames of each held-out CMU clip")
+    ap.add_argument("--interact", action="store_true", help="the interacting step: particles move between activities")
     ap.add_argument("--real-root", default=str(Path(__file__).resolve().parents[2] / "shared/data/real"))
     args = ap.parse_args()
     bank = load_model(args.bank, dtype=torch.float32)
-    bt = BankTracker(bank, TrackerSettings(filter=FilterSettings(n_particles=args.particles)))
+    bt = BankTracker(bank, TrackerSettings(filter=FilterSettings(n_particles=args.particles)),
+                     BankSettings(interact=args.interact))
     print(f"machine: {machine()}; bank {list(bt.names)}, {args.particles} particles in all "
           f"({bt.trackers[0].filter.settings.n_particles} each), switch rate {bt.bank_settings.switch_rate:g}/s, "
-          f"λ_a {bt.bank_settings.temperature:g}\n")
+          f"λ_a {bt.bank_settings.temperature:g}, {'interacting' if bt.bank_settings.interact else 'side by side'}\n")
     t0 = time.perf_counter()
     if args.section in ("weizmann", "all"):
         weizmann(bt, Path(args.real_root))

@@ -7,6 +7,8 @@ from motionbase.config import (
     TrainConfig,
     apply_overrides,
     config_from_dict,
+    is_bank_config,
+    load_bank_config,
     load_config,
     parse_trial_spec,
     yaml_load,
@@ -35,6 +37,10 @@ def test_shipped_configs_load():
     for p in root.glob("*.yaml"):
         if p.name.startswith("eval"):  # accuracy-benchmark configs (python -m motionbase.eval)
             assert isinstance(load_eval_config(p), EvalConfig)
+            continue
+        if is_bank_config(p):  # a bank of activities: one training config per activity
+            bank = load_bank_config(p)
+            assert bank.activities and all(isinstance(c, TrainConfig) and c.data.trials for _, c in bank.activities)
             continue
         cfg = load_config(p)
         assert isinstance(cfg, TrainConfig) and cfg.data.trials

@@ -9,14 +9,21 @@ estimate's matching cost, ``log p(O_t | k) = −C_k,t / λ_a`` (eq. 3's cost, th
 activity). The forward pass gives the online probability of each activity, forward–backward the
 offline one (:func:`activity_posterior`).
 
-This is a bank of filters run side by side, not yet the interacting multiple-model filter in
-which particles carry the activity and move between base spaces: an activity's track does not take
-its pose from another's when the activity changes (it follows on its own, re-initialising when it is
-lost), and the cost is one tracker per activity (each with ``N / K`` particles by default).
+With ``interact`` the filters exchange particles after every frame as the chain expects the
+activity to move (an interacting multiple-model particle filter): activity k's filter takes the
+share ``A_jk μ_j / Σ_i A_ik μ_i`` of its particles from activity j's, their poses carried across base
+spaces through the joint angles (``project_k(reconstruct_j(x))``), so an activity that becomes the
+right one starts from the pose the others tracked. It is off by default: on the benchmark it named
+fewer Weizmann clips right (17 of 20 against 19 side by side) and put 127_04's switch from walking to
+running 1.5 s early (0.6 s side by side): the improbable activities, fed the probable one's poses,
+fit nearly as well, which blurs the evidence (BENCHMARKS.md, "Several activities"). Either way the
+activities step in lockstep, one tracker each (``N / K`` particles by default): a Python loop over
+the K activities per frame, not one filter batched over them.
 """
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, replace
 from typing import Optional, Sequence
 
@@ -38,12 +45,16 @@ class BankSettings:
         split_particles: give each activity ``N / K`` of the tracker's N particles (at least
             ``min_particles``), so that a bank costs about what one model does; otherwise N each.
         min_particles: the fewest particles an activity gets when they are split.
+        interact: after every frame, move particles between the activities' filters as the chain
+            expects them to move (the interacting multiple-model step, module docstring), their poses
+            carried across base spaces through the joint angles.
     """
 
     switch_rate: float = 0.2
     temperature: float = 1.0
     split_particles: bool = True
     min_particles: int = 32
+    interact: bool = False
 
     def __post_init__(self) -> None:
         r, lam = self.switch_rate, self.temperature
@@ -53,6 +64,25 @@ class BankSettings:
             raise ConfigError(f"temperature must be a finite number > 0, got {lam!r}")
         if isinstance(self.min_particles, bool) or not isinstance(self.min_particles, int) or self.min_particles < 1:
             raise ConfigError(f"min_particles must be an int >= 1, got {self.min_particles!r}")
+
+
+def log_transitions(K: int, switch: float) -> torch.Tensor:
+    """log A (K, K) of the activity chain: ``log(1 − s)`` on the diagonal, ``log(s / (K − 1))`` elsewhere."""
+    stay = math.log1p(-switch) if switch < 1 else -math.inf
+    move = math.log(switch / (K - 1)) if switch > 0 and K > 1 else -math.inf
+    logA = torch.full((K, K), move, dtype=torch.float64)
+    return logA.fill_diagonal_(stay)
+
+
+def forward_step(prev: Optional[torch.Tensor], log_evidence: torch.Tensor, logA: torch.Tensor) -> torch.Tensor:
+    """One step of the forward pass: log α_t (K,) from log α_{t−1} (``None`` before the first frame:
+    the uniform start, no transition) and the frame's log-evidence (K,)."""
+    K = logA.shape[0]
+    # α_t(k) ∝ p(O_t | k) Σ_j α_{t−1}(j) A_jk
+    pred = torch.full((K,), -math.log(K), dtype=torch.float64) if prev is None \
+        else torch.logsumexp(prev[:, None] + logA, dim=0)
+    a = pred + log_evidence.to(torch.float64)
+    return a - torch.logsumexp(a, dim=0)
 
 
 def activity_posterior(log_evidence: torch.Tensor, switch: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -72,18 +102,11 @@ def activity_posterior(log_evidence: torch.Tensor, switch: float) -> tuple[torch
     if K == 1:
         ones = torch.ones(T, 1, dtype=torch.float64)
         return ones, ones.clone()
-    stay = math.log1p(-switch) if switch < 1 else -math.inf
-    move = math.log(switch / (K - 1)) if switch > 0 else -math.inf
-    # log A_jk: stay on the diagonal, move elsewhere
-    logA = torch.full((K, K), move, dtype=torch.float64)
-    logA.fill_diagonal_(stay)
+    logA = log_transitions(K, switch)
     alpha = torch.empty(T, K, dtype=torch.float64)
-    prev = torch.full((K,), -math.log(K), dtype=torch.float64)
+    prev = None
     for t in range(T):
-        # α_t(k) ∝ p(O_t | k) Σ_j α_{t−1}(j) A_jk   (the first frame: the uniform start, no transition)
-        pred = prev if t == 0 else torch.logsumexp(prev[:, None] + logA, dim=0)
-        a = pred + e[t]
-        prev = a - torch.logsumexp(a, dim=0)
+        prev = forward_step(prev, e[t], logA)
         alpha[t] = prev
     beta = torch.zeros(T, K, dtype=torch.float64)
     for t in range(T - 2, -1, -1):
@@ -122,6 +145,7 @@ class BankResult:
         activity: (T,) index of the most probable activity per frame (of ``prob``).
         seconds: wall-clock time of all the activities' tracking loops.
         fps: the input's frame rate.
+        moved: particles moved between activities by the interacting step, over the sequence.
     """
 
     names: tuple[str, ...]
@@ -132,6 +156,7 @@ class BankResult:
     activity: torch.Tensor
     seconds: float
     fps: float
+    moved: int = 0
 
     @property
     def n_frames(self) -> int:
@@ -200,17 +225,118 @@ class BankTracker:
 
     def track(self, masks, generator: torch.Generator | None = None, progress: bool = False,
               camera=None) -> BankResult:
-        """Track ``masks`` (T, H, W) with every activity and weigh them (module docstring).
+        """Track ``masks`` (T, H, W) with every activity, frame by frame, and weigh them (module docstring).
 
-        The activities' trackers draw from generators seeded from ``generator`` in turn, so a bank of
-        one tracks exactly as its model's :class:`Tracker` with the same generator.
+        Each frame is observed once for all activities; each activity's tracker steps on it with its
+        own generator (seeded from ``generator`` in turn; a bank of one uses ``generator`` itself and
+        tracks exactly as its model's :class:`Tracker`), then the chain's forward step weighs them and,
+        with ``interact``, particles move between them (:meth:`interact`).
         """
+        from tqdm.auto import tqdm
+
+        from motionbase.render.camera import ImageCamera
+
         g = generator if generator is not None else torch.Generator().manual_seed(0)
-        K = len(self.trackers)
+        trs = self.trackers
+        K = len(trs)
         gens = [g] if K == 1 else [torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g)))
                                    for _ in range(K)]
-        results = tuple(tr.track(masks, gk, progress=progress, camera=camera) for tr, gk in zip(self.trackers, gens))
-        return self.weigh(results)
+        mix_gen = torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g))) if K > 1 else None
+        logA = log_transitions(K, self.switch_probability)
+        lead = trs[0]
+        T = len(masks)
+        cache: dict = {}
+
+        def obs_at(k: int):
+            if k not in cache:
+                cache[k] = lead.observe(masks[k])
+            return cache[k]
+
+        states = [tr.initial_state() for tr in trs]
+        frames: list[list] = [[] for _ in trs]
+        log_mu = None
+        moved = 0
+        t0 = time.perf_counter()
+        for t in tqdm(range(T), desc="track (bank)", unit="frame", disable=not progress, leave=False):
+            obs = obs_at(t)
+            if camera is None:
+                camera = ImageCamera.for_input(obs.image_size)
+            ahead = lambda t=t: [obs_at(k) for k in range(t + 1, min(T, t + lead.travel_frames))]  # noqa: E731
+            for k, tr in enumerate(trs):
+                states[k], fr = tr.step(states[k], obs, gens[k], camera, ahead)
+                frames[k].append(fr)
+            for k in [k for k in cache if k <= t]:
+                del cache[k]
+            log_mu = forward_step(log_mu, self._log_evidence([f[-1].cost for f in frames]), logA)
+            if self.bank_settings.interact and K > 1 and self.switch_probability > 0:
+                states, n = self.interact(states, log_mu.exp(), mix_gen)
+                moved += n
+        seconds = time.perf_counter() - t0
+        results = tuple(tr.result(fr, st, seconds / K, camera) for tr, fr, st in zip(trs, frames, states))
+        return replace(self.weigh(results), moved=moved)
+
+    def _log_evidence(self, costs: Sequence[float]) -> torch.Tensor:
+        """log p(O_t | k) = −C_k,t / λ_a of one frame's costs (0 for all when one is missing)."""
+        c = torch.tensor([float(v) for v in costs], dtype=torch.float64)
+        if not bool(torch.isfinite(c).all()):
+            return torch.zeros_like(c)
+        return -c / self.bank_settings.temperature
+
+    def carry(self, x: torch.Tensor, source: int, target: int) -> torch.Tensor:
+        """Base coordinates (..., p_source) of one activity as the other's (..., p_target), through
+        the joint angles: ``project_target(reconstruct_source(x))`` (heading-free).
+
+        Shapes:
+            x: (..., p_source) → (..., p_target).
+        """
+        src, dst = self.bank.models[source], self.bank.models[target]
+        with torch.no_grad():
+            poses = src.base_to_amc(x.to(src.dtype))
+            return dst.amc_to_base(poses)[0].to(x.dtype)
+
+    def interact(self, states: list, mu: torch.Tensor, generator: torch.Generator) -> tuple[list, int]:
+        """The interacting step after a frame: activity k's filter takes, for each other activity j, the
+        share ``A_jk μ_j / Σ_i A_ik μ_i`` of its particles from j's cloud (drawn by weight, x_{t−1} and
+        x_{t−2} carried into k's base space, the heading kept), in place of as many of its own
+        (chosen at random); those get the mean weight ``1/N``. Activities that are not tracking (at
+        a start, lost) neither give nor take. Returns the new states and how many particles moved.
+
+        Shapes:
+            mu: (K,) the activities' probabilities after this frame.
+        """
+        K = len(states)
+        A = log_transitions(K, self.switch_probability).exp()
+        ok = [st.filter is not None and not st.need_init for st in states]
+        c = A.transpose(0, 1) @ mu  # c_k = Σ_j A_jk μ_j
+        out, moved = list(states), 0
+        for k in range(K):
+            src = [j for j in range(K) if j != k and ok[j]]
+            if not ok[k] or not src or not c[k] > 0:
+                continue
+            f = states[k].filter
+            N = f.n_particles
+            # μ_{j|k} = A_jk μ_j / c_k: the share of k's particles that comes from j
+            share = torch.stack([A[j, k] * mu[j] for j in src]) / c[k]
+            n_in = int(round(float(share.sum()) * N))
+            if n_in == 0:
+                continue
+            which = torch.multinomial(share / share.sum(), n_in, replacement=True, generator=generator)
+            slots = torch.randperm(N, generator=generator)[:n_in]
+            x1, x2, hd, lw = f.x_prev.clone(), f.x_prev2.clone(), f.heading.clone(), f.log_weights.clone()
+            for i, j in enumerate(src):
+                rows = slots[which == i]
+                if rows.numel() == 0:
+                    continue
+                fj = states[j].filter
+                pick = torch.multinomial(fj.log_weights[0].exp(), rows.numel(), replacement=True, generator=generator)
+                x1[0, rows] = self.carry(fj.x_prev[0, pick], j, k).to(x1)
+                x2[0, rows] = self.carry(fj.x_prev2[0, pick], j, k).to(x2)
+                hd[0, rows] = fj.heading[0, pick].to(hd)
+                lw[0, rows] = -math.log(N)
+            lw = lw - torch.logsumexp(lw, dim=-1, keepdim=True)
+            moved += n_in
+            out[k] = replace(states[k], filter=replace(f, x_prev=x1, x_prev2=x2, heading=hd, log_weights=lw))
+        return out, moved
 
     def weigh(self, results: Sequence[TrackResult]) -> BankResult:
         """The activity probabilities of the activities' tracks of one sequence (one per activity)."""

@@ -115,3 +115,40 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
     assert bt.switch_probability == pytest.approx(1 - math.exp(-0.2 / 25))
     with pytest.raises(ConfigError, match=r"need one track per activity \(2\), got 1"):
         bt.weigh([None])
+
+
+def test_a_pose_carried_across_base_spaces_round_trips_within_their_error(walk_run_bank):
+    """walking → running → walking: the joint angles come back within the running space's
+    reconstruction error of the pose (projecting back onto walking's space cannot add to it)."""
+    bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=40)))
+    walk, run = walk_run_bank.models
+    g = torch.Generator().manual_seed(3)
+    x = walk.prior.sample(50, generator=g)
+    back = bt.carry(bt.carry(x, 0, 1), 1, 0)
+    s = walk.base.reconstruct(x)
+    err_run = (run.base.reconstruct(run.base.project(s)) - s).norm(dim=-1)
+    err_back = (walk.base.reconstruct(back) - s).norm(dim=-1)
+    assert bool((err_back <= err_run + 1e-9).all()) and float(err_run.mean()) > 1e-3
+    torch.testing.assert_close(bt.carry(x, 0, 0), x, atol=1e-9, rtol=0)
+    assert bt.carry(x[:3], 0, 1).shape == (3, run.n_components)
+
+
+def test_no_switching_moves_no_particle_and_equals_the_bank_of_filters(walk_run_bank, heldout_walk):
+    seq = render_sequence(walk_run_bank.models[0].skeleton, heldout_walk.motion.poses[40:56], math.radians(90), 25,
+                          image_size=(160, 160))
+    settings = TrackerSettings(filter=FilterSettings(n_particles=64))
+    runs = {}
+    for name, bs in (("still", BankSettings(switch_rate=0.0)), ("apart", BankSettings(interact=False)),
+                     ("mixing", BankSettings(interact=True))):
+        runs[name] = BankTracker(walk_run_bank, settings, bs).track(seq.masks, torch.Generator().manual_seed(2),
+                                                                     camera=seq.camera)
+    assert runs["still"].moved == 0 and runs["apart"].moved == 0 and runs["mixing"].moved > 0
+    for a, b in zip(runs["still"].results, runs["apart"].results):  # no particle moved: the same draws
+        assert torch.equal(a.base, b.base) and torch.equal(a.heading, b.heading)
+    assert runs["still"].activity.unique().numel() == 1  # switching probability 0: one activity throughout
+    m = runs["mixing"]
+    assert m.main_name == "walking" and torch.allclose(m.prob.sum(dim=1), torch.ones(16, dtype=torch.float64))
+    # the same result for the same generator
+    again = BankTracker(walk_run_bank, settings, BankSettings(interact=True)).track(
+        seq.masks, torch.Generator().manual_seed(2), camera=seq.camera)
+    assert again.moved == m.moved and all(torch.equal(a.base, b.base) for a, b in zip(again.results, m.results))
