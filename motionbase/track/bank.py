@@ -196,7 +196,8 @@ class BankTracker:
         settings: the trackers' settings (``filter.n_particles`` is the bank's total when
             ``bank_settings.split_particles``).
         bank_settings: the activity chain.
-        fps: the input's frame rate (default: the first activity's model rate).
+        fps: the input's frame rate (default: the first activity's model rate); each activity's
+            dynamics are refit for it (a model that cannot retime its dynamics keeps its own rate).
     """
 
     def __init__(self, bank, settings: TrackerSettings = TrackerSettings(),
@@ -211,8 +212,14 @@ class BankTracker:
         if bank_settings.split_particles and K > 1:
             n = max(bank_settings.min_particles, n // K)
         per = replace(settings, filter=replace(settings.filter, n_particles=n))
-        self.trackers = [Tracker(m, per, fps) for _, m in self.bank]
-        self.fps = self.trackers[0].fps
+        rate = float(self.bank.models[0].fps if fps is None else fps)
+
+        def dynamics_rate(m) -> float:
+            # a model that keeps no training motion to refit its dynamics tracks at its own rate
+            return rate if abs(rate - m.fps) <= 1e-9 * m.fps or m.can_retime else m.fps
+
+        self.trackers = [Tracker(m, per, rate, dynamics_rate(m)) for _, m in self.bank]
+        self.fps = rate
 
     @property
     def names(self) -> tuple[str, ...]:
