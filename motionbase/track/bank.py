@@ -30,7 +30,7 @@ from typing import Optional, Sequence
 import torch
 
 from motionbase.errors import ConfigError, ShapeError
-from motionbase.track.tracker import Tracker, TrackerSettings, TrackResult
+from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult
 
 __all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments"]
 
@@ -250,30 +250,20 @@ class BankTracker:
                                    for _ in range(K)]
         mix_gen = torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g))) if K > 1 else None
         logA = log_transitions(K, self.switch_probability)
-        lead = trs[0]
-        T = len(masks)
-        cache: dict = {}
-
-        def obs_at(k: int):
-            if k not in cache:
-                cache[k] = lead.observe(masks[k])
-            return cache[k]
-
+        window = ObservationWindow(trs[0].observe, masks, trs[0].travel_frames)  # one observation for all
         states = [tr.initial_state() for tr in trs]
         frames: list[list] = [[] for _ in trs]
         log_mu = None
         moved = 0
         t0 = time.perf_counter()
-        for t in tqdm(range(T), desc="track (bank)", unit="frame", disable=not progress, leave=False):
-            obs = obs_at(t)
+        for t in tqdm(range(len(masks)), desc="track (bank)", unit="frame", disable=not progress, leave=False):
+            obs = window.at(t)
             if camera is None:
                 camera = ImageCamera.for_input(obs.image_size)
-            ahead = lambda t=t: [obs_at(k) for k in range(t + 1, min(T, t + lead.travel_frames))]  # noqa: E731
             for k, tr in enumerate(trs):
-                states[k], fr = tr.step(states[k], obs, gens[k], camera, ahead)
+                states[k], fr = tr.step(states[k], obs, gens[k], camera, window.ahead(t))
                 frames[k].append(fr)
-            for k in [k for k in cache if k <= t]:
-                del cache[k]
+            window.release(t)
             log_mu = forward_step(log_mu, self._log_evidence([f[-1].cost for f in frames]), logA)
             if self.bank_settings.interact and K > 1 and self.switch_probability > 0:
                 states, n = self.interact(states, log_mu.exp(), mix_gen)

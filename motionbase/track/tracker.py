@@ -715,25 +715,16 @@ class Tracker:
         from tqdm.auto import tqdm
 
         g = generator if generator is not None else torch.Generator().manual_seed(0)
-        T = len(masks)
-        cache: dict[int, Observation] = {}
-
-        def obs_at(k: int) -> Observation:
-            if k not in cache:
-                cache[k] = self.observe(masks[k])
-            return cache[k]
-
+        window = ObservationWindow(self.observe, masks, self.travel_frames)
         state = self.initial_state()
         frames: list[TrackedFrame] = []
         t0 = time.perf_counter()
-        for t in tqdm(range(T), desc="track", unit="frame", disable=not progress, leave=False):
-            obs = obs_at(t)
+        for t in tqdm(range(len(masks)), desc="track", unit="frame", disable=not progress, leave=False):
+            obs = window.at(t)
             if camera is None:
                 camera = ImageCamera.for_input(obs.image_size)
-            ahead = lambda t=t: [obs_at(k) for k in range(t + 1, min(T, t + self.travel_frames))]  # noqa: E731
-            state, fr = self.step(state, obs, g, camera, ahead, keep_clouds)
-            for k in [k for k in cache if k <= t]:
-                del cache[k]
+            state, fr = self.step(state, obs, g, camera, window.ahead(t), keep_clouds)
+            window.release(t)
             frames.append(fr)
             if on_frame is not None:
                 on_frame(t, fr.record())
@@ -853,6 +844,35 @@ class Tracker:
         joints_world, joints_cam = root_relative_joints(model, poses)
         return (replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
                         passes=tuple(result.passes) + ("refine",)), fit)
+
+
+class ObservationWindow:
+    """Each frame's observation of a sequence, made once and kept while a look-ahead may still read it.
+
+    Args:
+        observe: mask → :class:`Observation` (:meth:`Tracker.observe`).
+        masks: the sequence, (T, H, W) or a sequence of (H, W).
+        span: frames a look-ahead reads, the frame itself included (:attr:`Tracker.travel_frames`).
+    """
+
+    def __init__(self, observe: Callable[[object], Observation], masks, span: int):
+        self._observe, self._masks, self._span = observe, masks, int(span)
+        self._cache: dict[int, Observation] = {}
+
+    def at(self, k: int) -> Observation:
+        """The observation of frame ``k``."""
+        if k not in self._cache:
+            self._cache[k] = self._observe(self._masks[k])
+        return self._cache[k]
+
+    def ahead(self, t: int) -> Callable[[], list[Observation]]:
+        """The look-ahead of frame ``t`` (frames ``t + 1 … t + span − 1``), read only when called."""
+        return lambda: [self.at(k) for k in range(t + 1, min(len(self._masks), t + self._span))]
+
+    def release(self, t: int) -> None:
+        """Forget frames up to ``t`` (done with)."""
+        for k in [k for k in self._cache if k <= t]:
+            del self._cache[k]
 
 
 def _turn(heading: torch.Tensor, sight: float) -> torch.Tensor:
