@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 from pathlib import Path
 from typing import Iterator, Mapping, Union
 
 import torch
 from torch import nn
 
+from motionbase.config import ACTIVITY_NAME
 from motionbase.errors import CheckpointError, ConfigError
 from motionbase.model import BANK_FORMAT, MotionModel, _write_payload, model_from_payload, model_payload
 
@@ -29,8 +29,7 @@ __all__ = ["MotionBank", "save_bank", "bank_from_payload", "BANK_VERSION", "as_b
 
 #: Version of the bank checkpoint layout written.
 BANK_VERSION = 1
-#: What an activity may be called (it names folders and appears in outputs).
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
+_NAME = ACTIVITY_NAME
 
 
 class MotionBank(nn.Module):
@@ -90,13 +89,18 @@ class MotionBank(nn.Module):
 
 
 def as_bank(model: Union[MotionModel, MotionBank], name: str | None = None) -> MotionBank:
-    """A bank as it is, or a bank of one model (named ``name``, else its config's name, else ``"model"``)."""
+    """A bank as it is, or a bank of one model named ``name``, else by its config's name (when that
+    is a valid activity name), else ``"model"``.
+
+    Raises:
+        ConfigError: ``name`` given but not a valid activity name.
+    """
     if isinstance(model, MotionBank):
         return model
-    label = name or str((model.config or {}).get("name") or "model")
-    if not _NAME.match(label):
-        label = "model"
-    return MotionBank({label: model})
+    if name is not None:
+        return MotionBank({name: model})
+    label = str((model.config or {}).get("name") or "")
+    return MotionBank({label if _NAME.match(label) else "model": model})
 
 
 def _bank_checksum(names: list, components: list) -> str:
@@ -134,6 +138,10 @@ def bank_from_payload(p: Path, payload: dict, device: torch.device | str = "cpu"
     if (not isinstance(names, list) or not isinstance(components, list) or len(names) != len(components)
             or not names):
         raise CheckpointError(f"{p}: a bank checkpoint needs as many names as components (at least one)")
+    if not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+        raise CheckpointError(f"{p}: a bank checkpoint's names must be distinct strings, got {names!r}")
+    if not all(isinstance(c, dict) and isinstance(c.get("checksum"), str) for c in components):
+        raise CheckpointError(f"{p}: every component of a bank checkpoint must carry its checksum")
     if payload.get("checksum") != _bank_checksum(names, components):
         raise CheckpointError(f"{p}: checksum mismatch: the file was altered or corrupted after it was saved; "
                               "retrain the bank with train.py")

@@ -390,6 +390,8 @@ class BankConfig:
 
 
 _BANK_KEYS = ("name", "description", "activities", "output")
+#: What an activity of a bank may be called (it names a folder and appears in outputs).
+ACTIVITY_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
 
 
 def _read_yaml_mapping(p: Path) -> dict:
@@ -425,14 +427,14 @@ def load_bank_config(path: str | Path, overrides: Sequence[str] = ()) -> BankCon
     """
     p = Path(path)
     data = _read_yaml_mapping(p)
-    unknown = sorted(set(data) - set(_BANK_KEYS))
-    if unknown:
-        raise ConfigError(f"{p}: unknown key {unknown[0]} in a bank config (keys: {', '.join(_BANK_KEYS)})")
     acts = data.get("activities")
     if not isinstance(acts, dict) or not acts:
         raise ConfigError(f"{p}: activities must map each activity's name to a config file or section")
     sources = {}
     for name, spec in list(acts.items()):
+        if not isinstance(name, str) or not ACTIVITY_NAME.match(name):
+            raise ConfigError(f"{p}: activity names are a letter, then letters, digits, '_' or '-' (at most 64); "
+                              f"got {name!r}")
         if isinstance(spec, str):
             sub = p.parent / spec
             acts[name] = _read_yaml_mapping(sub)
@@ -442,9 +444,21 @@ def load_bank_config(path: str | Path, overrides: Sequence[str] = ()) -> BankCon
         else:
             raise ConfigError(f"{p}: activities.{name} must be a config file name or a section, got {spec!r}")
     apply_overrides(data, overrides, f"{p} (override)")
+    unknown = sorted(set(data) - set(_BANK_KEYS))
+    if unknown:
+        raise ConfigError(f"{p}: unknown key {unknown[0]} in a bank config (keys: {', '.join(_BANK_KEYS)})")
+    for key in ("name", "description"):
+        if data.get(key) is not None and not isinstance(data[key], str):
+            raise ConfigError(f"{p}: {key} must be text, got {data[key]!r}")
     out = data.get("output") or {}
     if not isinstance(out, dict) or set(out) - {"dir", "figures"}:
         raise ConfigError(f"{p}: a bank's output section takes only dir and figures")
+    if out.get("dir") is not None and not isinstance(out["dir"], str):
+        raise ConfigError(f"{p}: output.dir must be a folder name, got {out['dir']!r}")
+    if set(data["activities"]) != set(sources):
+        new_names = sorted(set(data["activities"]) - set(sources), key=str)
+        raise ConfigError(f"{p}: an override names activity {new_names[0]!r}, which the config does not have "
+                          f"(activities: {', '.join(sources)})")
     configs = []
     for name, d in data["activities"].items():
         if not isinstance(d, dict):

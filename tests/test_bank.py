@@ -63,6 +63,16 @@ def test_bank_errors(walk_model, walk_run_bank, tmp_path):
     with pytest.raises(CheckpointError, match="renamed.pt: checksum mismatch"):
         load_model(tmp_path / "renamed.pt")
     payload = torch.load(path, weights_only=True)
+    payload["names"] = ["walking", "walking"]
+    torch.save(payload, tmp_path / "twice.pt")
+    with pytest.raises(CheckpointError, match="names must be distinct strings"):
+        load_model(tmp_path / "twice.pt")
+    payload = torch.load(path, weights_only=True)
+    del payload["components"][0]["checksum"]
+    torch.save(payload, tmp_path / "unsigned.pt")
+    with pytest.raises(CheckpointError, match="every component of a bank checkpoint must carry its checksum"):
+        load_model(tmp_path / "unsigned.pt")
+    payload = torch.load(path, weights_only=True)
     payload["version"] = 9
     torch.save(payload, tmp_path / "v9.pt")
     with pytest.raises(CheckpointError, match="v9.pt: bank checkpoint version 9 is not supported"):
@@ -102,11 +112,19 @@ def test_bank_config_files_inline_and_overrides(tmp_path, cmu_root):
         "activities: {walking: walk.yaml}\nfoo: 1\n": "unknown key foo in a bank config",
         "activities: {walking: walk.yaml}\noutput: {figures: false, bogus: 1}\n": "output section takes only dir and figures",
         "activities: {walking: {model: {n_components: 0}}}\n": "n_components",
+        "activities: {walk ing: walk.yaml}\n": "activity names are a letter.*got 'walk ing'",
+        "activities: {../up: walk.yaml}\n": "activity names are a letter",
+        "activities: {walking: walk.yaml}\noutput: {dir: 3}\n": "output.dir must be a folder name, got 3",
+        "activities: {walking: walk.yaml}\nname: [a]\n": "name must be text",
     }
     for text, match in bad.items():
         (tmp_path / "b.yaml").write_text(text)
         with pytest.raises(ConfigError, match=match):
             load_bank_config(tmp_path / "b.yaml")
+    for override, match in (("outptu.dir=/tmp/x", "unknown key outptu in a bank config"),
+                            ("activities.jogging.model.n_components=3", "names activity 'jogging', which the config")):
+        with pytest.raises(ConfigError, match=match):
+            load_bank_config(tmp_path / "bank.yaml", [override])
 
 
 def test_train_cli_writes_a_bank(cmu_root, tmp_path, capsys):

@@ -12,7 +12,7 @@ Forward kinematics follows DESIGN §3 (the ASF/AMC convention verified on the CM
 :meth:`Skeleton.forward_kinematics` evaluates these equations one depth of the bone tree at a time (10
 steps for CMU's 31 joints), every joint's local rotation computed at once beforehand. The same
 skeleton is also a pytorch-kinematics chain (``method="chain"``, the reference the tests hold the
-default to, within 1e-15 m in float64): there each DOF is a frame of its own, so its tree is 35
+default to, within 1e-12 m in float64): there each DOF is a frame of its own, so its tree is 35
 frames deep and one FK of 200 poses costs about 3× as long on a CPU.
 
 Each bone becomes pytorch-kinematics frames ``fixed(C) → revolute z → revolute y → revolute x

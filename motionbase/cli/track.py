@@ -157,10 +157,18 @@ def _load_or_train_model(path, device: str, progress: bool, dtype: str = "float3
     paths = [path] if isinstance(path, Path) else list(path or [])
     if len(paths) > 1:
         from motionbase.bank import MotionBank, as_bank
+        from motionbase.config import ACTIVITY_NAME
+        from motionbase.model import MotionModel
 
         models: dict = {}
         for q in paths:
-            for name, m in as_bank(load_model(q, device=device, dtype=dt)):
+            loaded = load_model(q, device=device, dtype=dt)
+            if isinstance(loaded, MotionModel):  # named by its config, else by its folder (runs/<name>/model.pt)
+                label = str((loaded.config or {}).get("name") or "")
+                folder = q.resolve().parent.name
+                loaded = as_bank(loaded, label if ACTIVITY_NAME.match(label)
+                                 else folder if ACTIVITY_NAME.match(folder) else None)
+            for name, m in loaded:
                 if name in models:
                     raise ConfigError(f"two models named {name!r} (--model {q}); a bank needs one model per activity")
                 models[name] = m
@@ -277,12 +285,6 @@ def _main(argv: Sequence[str] | None) -> int:
         backgrounds = video.frames[rng.start : rng.stop]
         camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
     timings["input_s"] = time.perf_counter() - clock
-    dynamics_fps = fps
-    if abs(fps - model.fps) > 1e-9 * model.fps and not model.can_retime:
-        print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one recording rate "
-              f"to refit its dynamics for that rate (retrain it with train.py from trials of one rate); tracking with "
-              f"its {model.fps:g} fps dynamics", file=sys.stderr)
-        dynamics_fps = model.fps
     out = args.out or (Path("runs/demo") if demo else Path("runs/track") / label)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -307,7 +309,12 @@ def _main(argv: Sequence[str] | None) -> int:
                     "particles_each": bt.trackers[0].filter.settings.n_particles}
         print(f"track.py: activity {bres.main_name} (mean probability "
               f"{activity['mean_prob'][bres.main_name]:.2f}; {len(activity['segments'])} segment(s))", file=sys.stderr)
-        dynamics_fps = fps if (abs(fps - model.fps) <= 1e-9 * model.fps or model.can_retime) else model.fps
+    dynamics_fps = fps
+    if abs(fps - model.fps) > 1e-9 * model.fps and not model.can_retime:  # the model that tracks, chosen
+        print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one recording rate "
+              f"to refit its dynamics for that rate (retrain it with train.py from trials of one rate); tracking with "
+              f"its {model.fps:g} fps dynamics", file=sys.stderr)
+        dynamics_fps = model.fps
     tracker = Tracker(model, settings, fps=fps, dynamics_fps=dynamics_fps)
     stream = TrackStream(out, model, resume=args.resume)
     if activity is not None:

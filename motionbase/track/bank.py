@@ -64,6 +64,9 @@ class BankSettings:
             raise ConfigError(f"temperature must be a finite number > 0, got {lam!r}")
         if isinstance(self.min_particles, bool) or not isinstance(self.min_particles, int) or self.min_particles < 1:
             raise ConfigError(f"min_particles must be an int >= 1, got {self.min_particles!r}")
+        for name in ("split_particles", "interact"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
 
 def log_transitions(K: int, switch: float) -> torch.Tensor:
@@ -325,7 +328,10 @@ class BankTracker:
                 if rows.numel() == 0:
                     continue
                 fj = states[j].filter
-                pick = torch.multinomial(fj.log_weights[0].exp(), rows.numel(), replacement=True, generator=generator)
+                # drawn on the CPU generator (as every draw of the project), then moved to the particles
+                pick = torch.multinomial(fj.log_weights[0].exp().cpu(), rows.numel(), replacement=True,
+                                         generator=generator).to(fj.x_prev.device)
+                rows = rows.to(x1.device)
                 x1[0, rows] = self.carry(fj.x_prev[0, pick], j, k).to(x1)
                 x2[0, rows] = self.carry(fj.x_prev2[0, pick], j, k).to(x2)
                 hd[0, rows] = fj.heading[0, pick].to(hd)
@@ -350,5 +356,7 @@ class BankTracker:
 
     def result_for(self, res: BankResult, name: Optional[str] = None) -> TrackResult:
         """One activity's track (default: the most probable over the sequence)."""
+        if name is not None and name not in self.names:
+            raise KeyError(f"no activity {name!r} in the bank; it holds {list(self.names)}")
         k = res.main if name is None else self.names.index(name)
         return res.results[k]

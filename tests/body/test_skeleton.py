@@ -142,6 +142,34 @@ def test_bone_levels_equal_the_pytorch_kinematics_chain(cmu_root, dtype):
             torch.testing.assert_close(ga, gb, atol=1e-10, rtol=1e-10)
 
 
+def test_bone_levels_equal_the_chain_on_a_skeleton_unlike_cmus(cmu_root):
+    """CMU's skeletons have the root at the origin, no root orientation and every axis XYZ: here the
+    root's channels come in another order with translations between rotations, its axis is ZXY with
+    a position and an orientation, and two bones list their DOFs and axes in other orders."""
+    from motionbase.body import Skeleton
+    from motionbase.mocap.asf import parse_asf
+
+    text = (cmu_root / "subjects/16/16.asf").read_text()
+    text = text.replace("order TX TY TZ RX RY RZ", "order RZ TZ RX TX RY TY", 1).replace("axis XYZ", "axis ZXY", 1)
+    text = text.replace("position 0 0 0", "position 1 2 3", 1).replace("orientation 0 0 0", "orientation 10 -25 40", 1)
+    lines = text.splitlines()
+    for bone, axis, dof in (("lfemur", "5 -10 20  ZYX", "rz rx ry"), ("lhumerus", "180 -30 -90   YZX", "rz rx")):
+        i = lines.index(next(line for line in lines if line.strip() == f"name {bone}"))
+        j = next(k for k in range(i, i + 6) if lines[k].strip().startswith("axis"))
+        lines[j] = f"     axis {axis}"
+        lines[j + 1] = f"    dof {dof}"
+        if bone == "lhumerus":  # two limits for two DOFs
+            lines[j + 2 : j + 5] = [lines[j + 2], lines[j + 3]]
+    skel = Skeleton(parse_asf("\n".join(lines), "modified 16.asf"))
+    assert skel.channel_names[:6] == ("root.rz", "root.tz", "root.rx", "root.tx", "root.ry", "root.ty")
+    g = torch.Generator().manual_seed(5)
+    poses = 60 * torch.randn(8, skel.n_channels, generator=g, dtype=torch.float64)
+    a = skel.forward_kinematics(poses)
+    b = skel.forward_kinematics(poses, method="chain")
+    torch.testing.assert_close(a.joints, b.joints, atol=1e-12, rtol=0)
+    torch.testing.assert_close(a.rotations, b.rotations, atol=1e-12, rtol=0)
+
+
 def test_joint_names_and_channels(cmu_root):
     skel = load_asf(cmu_root / "subjects/07/07.asf")
     assert skel.joint_names[0] == "root" and len(skel.joint_names) == 31

@@ -107,7 +107,9 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
     for kw, match in (({"switch_rate": -1}, "switch_rate must be a finite number >= 0"),
                       ({"switch_rate": math.nan}, "switch_rate"),
                       ({"temperature": 0}, "temperature must be a finite number > 0"),
-                      ({"min_particles": 0}, "min_particles must be an int >= 1")):
+                      ({"min_particles": 0}, "min_particles must be an int >= 1"),
+                      ({"interact": "no"}, "interact must be True or False, got 'no'"),
+                      ({"split_particles": 1}, "split_particles must be True or False")):
         with pytest.raises(ConfigError, match=match):
             BankSettings(**kw)
     bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=10)))
@@ -115,6 +117,8 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
     assert bt.switch_probability == pytest.approx(1 - math.exp(-0.2 / 25))
     with pytest.raises(ConfigError, match=r"need one track per activity \(2\), got 1"):
         bt.weigh([None])
+    with pytest.raises(KeyError, match=r"no activity 'boxing' in the bank; it holds \['walking', 'running'\]"):
+        bt.result_for(None, "boxing")
 
 
 def test_a_pose_carried_across_base_spaces_round_trips_within_their_error(walk_run_bank):
@@ -138,7 +142,7 @@ def test_no_switching_moves_no_particle_and_equals_the_bank_of_filters(walk_run_
                           image_size=(160, 160))
     settings = TrackerSettings(filter=FilterSettings(n_particles=64))
     runs = {}
-    for name, bs in (("still", BankSettings(switch_rate=0.0)), ("apart", BankSettings(interact=False)),
+    for name, bs in (("still", BankSettings(switch_rate=0.0, interact=True)), ("apart", BankSettings(interact=False)),
                      ("mixing", BankSettings(interact=True))):
         runs[name] = BankTracker(walk_run_bank, settings, bs).track(seq.masks, torch.Generator().manual_seed(2),
                                                                      camera=seq.camera)
