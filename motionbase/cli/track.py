@@ -388,17 +388,15 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
-                   camera, backgrounds=None, timings: dict | None = None, passes: dict | None = None,
-                   activity: dict | None = None) -> None:
+                   camera, backgrounds, timings: dict, passes: dict, activity: dict | None = None) -> None:
     """Every output file of a run, and ``summary.json`` last; ``timings`` (seconds per stage so far)
     gains the outputs' stages and goes into the summary, as ``passes`` (the passes that ran and the
     smoother's and refinement's records) does, and ``activity`` (what a bank of activities saw)."""
     from types import SimpleNamespace
 
-    timings = {} if timings is None else timings
     from motionbase.mocap.asf import save_asf
     from motionbase.mocap.bvh import save_bvh
-    from motionbase.viz.overlay import align_models, mask_iou, model_silhouettes
+    from motionbase.viz.overlay import model_overlap
 
     clock = time.perf_counter()
     stream.finish()
@@ -413,10 +411,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     # the body as the camera sees it (turned by the line of sight's azimuth), every frame aligned and
     # rendered once, in one batch: the IoU and the overlay's outline read the same render
     seen = heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=heading.dtype)
-    aligned_all = align_models(tracker.likelihood, base, seen, masks[: base.shape[0]], A["valid"])
-    sils = model_silhouettes(aligned_all, tuple(masks.shape[-2:])) if base.shape[0] else None
-    ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned_all[t] is not None else float("nan")
-            for t in range(base.shape[0])]
+    aligned_all, sils, ious = model_overlap(tracker.likelihood, base, seen, masks[: base.shape[0]], A["valid"],
+                                            tuple(masks.shape[-2:]))
     timings["iou_s"] = time.perf_counter() - clock
     video = None
     if not args.no_overlay and base.shape[0]:
@@ -464,7 +460,7 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
-        **(passes if passes is not None else {"passes": ["filter"], "smoother": None, "refine": None}),
+        **passes,
     }
     if activity is not None:
         # a bank of activities: the one most probable over the input (whose model made the estimates

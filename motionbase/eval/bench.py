@@ -285,7 +285,7 @@ def _random_walk(tcfg, model):
 def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
     from motionbase.eval.metrics import crossing_direction, faces_crossing
     from motionbase.render.camera import ImageCamera
-    from motionbase.viz.overlay import align_models, mask_iou, model_silhouettes, overlay_frame
+    from motionbase.viz.overlay import model_overlap, overlay_frame
     from motionbase.vision.masks import load_gif_masks, load_weizmann_masks
 
     root = Path(cfg.real_root) if cfg.real_root else Path("../shared/data/real")
@@ -312,17 +312,13 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         # the body as the camera sees it, every frame aligned and rendered in one batch
         sight = torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=res.heading.dtype)
         seen = res.heading + sight
-        aligned = align_models(tracker.likelihood, res.base, seen, masks, res.valid)
-        sils = model_silhouettes(aligned, tuple(masks.shape[-2:]))
-        ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned[t] is not None else float("nan") for t in range(res.n_frames)]
+        aligned, sils, ious = model_overlap(tracker.likelihood, res.base, seen, masks, res.valid)
         refined_iou = None
         if any(m.endswith("refined") for m in cfg.methods):
             # the same run refined: the overlap of the fitted trajectory, aligned and measured alike
             ref, _ = tracker.refine(res, masks, camera)
-            al2 = align_models(tracker.likelihood, ref.base, ref.heading + sight, masks, ref.valid)
-            s2 = model_silhouettes(al2, tuple(masks.shape[-2:]))
-            refined_iou = float(np.nanmean([mask_iou(s2[t] > 0.5, masks[t]) if al2[t] is not None else float("nan")
-                                            for t in range(res.n_frames)]))
+            refined_iou = float(np.nanmean(model_overlap(tracker.likelihood, ref.base, ref.heading + sight, masks,
+                                                         ref.valid)[2]))
         tiles = [overlay_frame(masks[t], aligned[t], model.skeleton.parents, silhouette=sils[t] if aligned[t] is not None else None)
                  for t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4)]
         sheet.append((name, tiles))

@@ -149,6 +149,19 @@ def mean_pairwise_distance(p: torch.Tensor) -> torch.Tensor:
     return torch.cdist(p, p).sum((-1, -2)) / (n * (n - 1))
 
 
+def similarity_to(target: torch.Tensor, points: torch.Tensor, min_scale: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """The scale and shift that put ``points`` on ``target`` (the overlays' and the refinement's
+    alignment): their centroids matched and their mean pairwise distances, the scale at least
+    ``min_scale``.
+
+    Shapes:
+        target, points: (..., n, 2) → scale (...), shift (..., 2).
+    """
+    # s = d̄_target / d̄_points,  t = c_target − s c_points
+    scale = (mean_pairwise_distance(target) / mean_pairwise_distance(points).clamp_min(1e-9)).clamp_min(min_scale)
+    return scale, target.mean(-2) - scale[..., None] * points.mean(-2)
+
+
 def _crops(masks: Sequence, valid: torch.Tensor, margin: int):
     """Each usable mask cropped around its box (with ``margin``), padded to one canvas size.
 
@@ -343,9 +356,7 @@ def refine_trajectory(
             pts = likelihood.contour(x0[kidx], h0[kidx] + alpha[kidx])
             # the silhouettes' contour points in the fitted pixels: crop pixel centre c ↦ (c + ½)/f − ½
             query_points = (torch.stack([queries[t].points for t in keep]).to(device, dtype) - orig[:, None, :] + 0.5) / f - 0.5
-            # s = d̄_image / d̄_model,  u = c_image − s c_model
-            scale0 = (mean_pairwise_distance(query_points) / mean_pairwise_distance(pts).clamp_min(1e-9)).clamp_min(1e-6)
-            shift0 = query_points.mean(-2) - scale0[:, None] * pts.mean(-2)
+            scale0, shift0 = similarity_to(query_points, pts, min_scale=1e-6)
         unit = max(tall / f, 1.0)  # the shift's unit: the person's height in the fitted pixels
     x = nn.Parameter(x0.clone())
     h = nn.Parameter(h0.clone())
@@ -363,7 +374,7 @@ def refine_trajectory(
         frames=kidx, crops=M if K else torch.zeros(0, 1, 1, dtype=dtype, device=device),
         area=area if K else torch.zeros(0, dtype=dtype, device=device), alpha=alpha,
         M1=dynamics.M1.detach().to(device, dtype), M2=dynamics.M2.detach().to(device, dtype),
-        noise_tril=torch.linalg.cholesky(dynamics.noise_cov.detach().to(device, dtype)),
+        noise_tril=dynamics.noise_scale_tril.detach().to(device, dtype),
         sigma_h=float(s.heading_noise if s.heading_noise is not None else DEFAULT_HEADING_NOISE), unit=unit if K else 1.0,
         query_points=query_points if s.shape_context_weight > 0 else None)
     if not K:
@@ -380,7 +391,6 @@ def refine_trajectory(
             sil = render_fit(likelihood, problem, x, h, log_s, u, log_w) > 0.5
             m = M > 0.5
             return float(((sil & m).sum((-1, -2)) / (sil | m).sum((-1, -2)).clamp_min(1)).mean())
-
 
     def snapshot():
         return [q.detach().clone() for q in params]

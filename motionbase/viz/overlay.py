@@ -16,11 +16,11 @@ import torch
 
 from motionbase.errors import ShapeError
 from motionbase.render.silhouette import render_silhouette
-from motionbase.track.refine import mean_pairwise_distance
+from motionbase.track.refine import similarity_to
 from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
 
-__all__ = ["AlignedModel", "align_model", "align_models", "shift_aligned", "model_silhouettes", "overlay_frame",
-           "write_video", "silhouette_iou", "mask_iou"]
+__all__ = ["AlignedModel", "align_model", "align_models", "shift_aligned", "model_silhouettes", "model_overlap",
+           "overlay_frame", "write_video", "silhouette_iou", "mask_iou"]
 
 
 @dataclass(frozen=True)
@@ -92,9 +92,7 @@ def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequ
         pts = likelihood.contour(xk, hk)
         joints = likelihood.camera.project(likelihood.model.joints(xk, hk))
         target = torch.stack([targets[t] for t in keep]).to(pts)
-        # s = d̄_image / d̄_model,  t = c_image − s c_model  (per frame)
-        s = mean_pairwise_distance(target) / mean_pairwise_distance(pts).clamp_min(1e-9)
-        shift = target.mean(-2) - s[:, None] * pts.mean(-2)
+        s, shift = similarity_to(target, pts)  # per frame
         for k, t in enumerate(keep):
             out[t] = AlignedModel(a=a[k] * s[k] + shift[k], b=b[k] * s[k] + shift[k], radius=rad[k] * s[k],
                                   joints=joints[k] * s[k] + shift[k])
@@ -119,6 +117,22 @@ def model_silhouettes(aligned: Sequence[AlignedModel | None], image_size: tuple[
                                 torch.stack([aligned[t].radius for t in keep]), tuple(image_size))
     out[torch.tensor(keep, device=ref.device)] = sil
     return out
+
+
+def model_overlap(likelihood, x: torch.Tensor, heading: torch.Tensor, masks, valid: Sequence[bool] | None = None,
+                  image_size: tuple[int, int] | None = None) -> tuple[list[AlignedModel | None], torch.Tensor, list[float]]:
+    """The models of a sequence aligned on its masks (:func:`align_models`), their soft silhouettes
+    rendered once (:func:`model_silhouettes`) and each frame's IoU of the silhouette (``> 0.5``) with
+    its mask (NaN where no model was aligned).
+
+    Shapes:
+        x: (T, D); heading: (T,); masks: (T, H, W) → (T aligned, (T, H, W), T floats).
+    """
+    size = tuple(image_size) if image_size is not None else tuple(masks.shape[-2:])
+    aligned = align_models(likelihood, x, heading, masks, valid)
+    sils = model_silhouettes(aligned, size)
+    ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned[t] is not None else float("nan") for t in range(len(aligned))]
+    return aligned, sils, ious
 
 
 def shift_aligned(aligned: AlignedModel, dx: float, dy: float) -> AlignedModel:
