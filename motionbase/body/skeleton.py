@@ -11,8 +11,8 @@ Forward kinematics follows DESIGN §3 (the ASF/AMC convention verified on the CM
 
 :meth:`Skeleton.forward_kinematics` evaluates these equations one depth of the bone tree at a time (10
 steps for CMU's 31 joints), every joint's local rotation computed at once beforehand. The same
-skeleton is also a pytorch-kinematics chain (``method="chain"``, the reference the tests hold the
-default to, within 1e-12 m in float64): there each DOF is a frame of its own, so its tree is 35
+skeleton is also a pytorch-kinematics chain, built on its first use (``method="chain"``, the
+reference the tests hold the default to, within 1e-12 m in float64): there each DOF is a frame of its own, so its tree is 35
 frames deep and one FK of 200 poses costs about 3× as long on a CPU.
 
 Each bone becomes pytorch-kinematics frames ``fixed(C) → revolute z → revolute y → revolute x
@@ -108,7 +108,7 @@ class Skeleton(nn.Module):
         )
         self.register_buffer("directions", torch.empty(0))
         self._set_constants()
-        self._build_chain()
+        self._chain = None  # the pytorch-kinematics chain, built on its first use (method="chain")
 
     # ------------------------------------------------------------------------------------- chain
 
@@ -278,11 +278,11 @@ class Skeleton(nn.Module):
 
     def _apply(self, fn, recurse=True):
         out = super()._apply(fn, recurse)
-        # pk.Chain is not an nn.Module: rebuild it, and the constant buffers, from the float64 ASF
-        # values on the new dtype/device (converting them would carry float32 rounding into float64).
-        # ``lengths`` is state like any parameter and follows the usual conversion.
+        # pk.Chain is not an nn.Module: rebuild it (on its next use), and the constant buffers, from
+        # the float64 ASF values on the new dtype/device (converting them would carry float32
+        # rounding into float64). ``lengths`` is state like any parameter and follows the usual conversion.
         self._set_constants()
-        self._build_chain()
+        self._chain = None
         return out
 
     # ---------------------------------------------------------------------------------------- FK
@@ -322,6 +322,8 @@ class Skeleton(nn.Module):
         L = self.lengths if lengths is None else check_tensor(lengths, "lengths", trailing=(len(self.asf.bones),))
         L = L.to(self.lengths.dtype).expand(*lead, L.shape[-1]).reshape(-1, L.shape[-1])
         if method == "chain":
+            if self._chain is None:
+                self._build_chain()
             th = torch.cat([x, L], dim=-1)[:, self._perm]
             T = self._chain.forward_kinematics_tensor(th)  # (frames, B, 4, 4)
             Tj = T[self._joint_frames].transpose(0, 1)  # (B, J, 4, 4)
