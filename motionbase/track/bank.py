@@ -258,6 +258,7 @@ class BankTracker:
         frames: list[list] = [[] for _ in trs]
         log_mu = None
         moved = 0
+        interacting = self.bank_settings.interact and K > 1 and self.switch_probability > 0
         t0 = time.perf_counter()
         for t in tqdm(range(len(masks)), desc="track (bank)", unit="frame", disable=not progress, leave=False):
             obs = window.at(t)
@@ -267,20 +268,25 @@ class BankTracker:
                 states[k], fr = tr.step(states[k], obs, gens[k], camera, window.ahead(t))
                 frames[k].append(fr)
             window.release(t)
-            log_mu = forward_step(log_mu, self._log_evidence([f[-1].cost for f in frames]), logA)
-            if self.bank_settings.interact and K > 1 and self.switch_probability > 0:
+            if interacting:  # the activities' probabilities after this frame decide what moves
+                costs = torch.tensor([float(f[-1].cost) for f in frames], dtype=torch.float64)
+                log_mu = forward_step(log_mu, self.log_evidence(costs), logA)
                 states, n = self.interact(states, log_mu.exp(), mix_gen)
                 moved += n
         seconds = time.perf_counter() - t0
         results = tuple(tr.result(fr, st, seconds / K, camera) for tr, fr, st in zip(trs, frames, states))
         return replace(self.weigh(results), moved=moved)
 
-    def _log_evidence(self, costs: Sequence[float]) -> torch.Tensor:
-        """log p(O_t | k) = −C_k,t / λ_a of one frame's costs (0 for all when one is missing)."""
-        c = torch.tensor([float(v) for v in costs], dtype=torch.float64)
-        if not bool(torch.isfinite(c).all()):
-            return torch.zeros_like(c)
-        return -c / self.bank_settings.temperature
+    def log_evidence(self, costs: torch.Tensor) -> torch.Tensor:
+        """log p(O_t | k) = −C_k,t / λ_a of the activities' costs on each frame; a frame where an
+        activity has no cost tells nothing (0 for every activity).
+
+        Shapes:
+            costs: (..., K) → (..., K) float64.
+        """
+        c = costs.to(torch.float64)
+        usable = torch.isfinite(c).all(dim=-1, keepdim=True)
+        return torch.where(usable, -c / self.bank_settings.temperature, torch.zeros_like(c))
 
     def carry(self, x: torch.Tensor, source: int, target: int) -> torch.Tensor:
         """Base coordinates (..., p_source) of one activity as the other's (..., p_target), through
@@ -345,10 +351,7 @@ class BankTracker:
         """The activity probabilities of the activities' tracks of one sequence (one per activity)."""
         if len(results) != len(self.trackers):
             raise ConfigError(f"need one track per activity ({len(self.trackers)}), got {len(results)}")
-        costs = torch.stack([r.cost.to(torch.float64) for r in results], dim=1)  # (T, K)
-        # log p(O_t | k) = −C_k,t / λ_a; a frame where an activity has no cost tells nothing
-        usable = torch.isfinite(costs).all(dim=1, keepdim=True)
-        log_e = torch.where(usable, -costs / self.bank_settings.temperature, torch.zeros_like(costs))
+        log_e = self.log_evidence(torch.stack([r.cost for r in results], dim=1))  # (T, K)
         filtered, prob = activity_posterior(log_e, self.switch_probability)
         return BankResult(names=self.names, results=tuple(results), log_evidence=log_e, filtered=filtered,
                           prob=prob, activity=prob.argmax(dim=1), seconds=float(sum(r.seconds for r in results)),
