@@ -208,21 +208,60 @@ class ShapeContextLikelihood(nn.Module):
             raise ShapeError(f"heading must have shape ({x.shape[0]},), got {tuple(heading.shape)}")
         if query.descriptors.ndim != 2:
             raise ShapeError(f"query.descriptors must have shape (r, K), got {tuple(query.descriptors.shape)}")
-        x = x.to(self.model.dtype)
-        heading = heading.to(self.model.dtype)
+        return self.cost_batch(x[None], heading[None], query.descriptors[None])[0]
+
+    def cost_batch(self, x: torch.Tensor, heading: torch.Tensor, descriptors: torch.Tensor) -> torch.Tensor:
+        """Matching cost of eq. 3 of the particles of ``B`` sequences, each against its own query.
+
+        The ``B · N`` particles are rendered and matched in chunks of ``chunk_size`` (the chunks
+        run across sequences); each cost depends on its particle and its query only, so a
+        sequence's costs are those of :meth:`cost` on it alone.
+
+        Shapes:
+            x: (B, N, p), heading: (B, N), descriptors: (B, r, K) (the queries') → (B, N).
+        """
+        p = self.model.n_components
+        check_tensor(x, "x", trailing=(p,))
+        if x.ndim != 3:
+            raise ShapeError(f"x must have shape (B, N, {p}), got {tuple(x.shape)}")
+        B, N = x.shape[:2]
+        if heading.shape != (B, N):
+            raise ShapeError(f"heading must have shape ({B}, {N}), got {tuple(heading.shape)}")
+        if descriptors.ndim != 3 or descriptors.shape[0] != B:
+            raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
+        x = x.to(self.model.dtype).reshape(B * N, p)
+        heading = heading.to(self.model.dtype).reshape(B * N)
         out = []
         cs = self.settings.chunk_size
-        for i in range(0, x.shape[0], cs):
-            pts = self.contour(x[i : i + cs], heading[i : i + cs])
-            sc = shape_context(pts)
-            out.append(matching_cost(query.descriptors, sc, chunk_size=None))
-        return torch.cat(out)
+        for i in range(0, B * N, cs):
+            j = min(i + cs, B * N)
+            sc = shape_context(self.contour(x[i:j], heading[i:j]))
+            # the chunk's particles of each sequence against that sequence's query
+            for b in range(i // N, (j - 1) // N + 1):
+                lo, hi = max(i, b * N), min(j, (b + 1) * N)
+                out.append(matching_cost(descriptors[b], sc[lo - i : hi - i], chunk_size=None))
+        return torch.cat(out).reshape(B, N)
 
     def cost_of_joints(self, joints: torch.Tensor, query: Query) -> torch.Tensor:
         """Matching cost of eq. 3 of arbitrary world joints (N, J, 3) against the query → (N,)."""
         check_tensor(joints, "joints", trailing=(self.model.skeleton.n_joints, 3))
         sc = shape_context(self.contour_of_joints(joints.to(self.model.dtype)))
         return matching_cost(query.descriptors, sc, chunk_size=None)
+
+    def cost_of_joints_batch(self, joints: torch.Tensor, descriptors: torch.Tensor) -> torch.Tensor:
+        """:meth:`cost_of_joints` of the bodies of ``B`` sequences, each against its own query.
+
+        Shapes:
+            joints: (B, N, J, 3), descriptors: (B, r, K) → (B, N).
+        """
+        check_tensor(joints, "joints", trailing=(self.model.skeleton.n_joints, 3))
+        if joints.ndim != 4:
+            raise ShapeError(f"joints must have shape (B, N, J, 3), got {tuple(joints.shape)}")
+        B, N, J = joints.shape[:3]
+        if descriptors.ndim != 3 or descriptors.shape[0] != B:
+            raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
+        sc = shape_context(self.contour_of_joints(joints.reshape(B * N, J, 3).to(self.model.dtype)))
+        return matching_cost(descriptors, sc.reshape(B, N, *sc.shape[1:]), chunk_size=None)
 
     def log_likelihood(self, cost: torch.Tensor, temperature: float | None = None) -> torch.Tensor:
         """``log p(O | x) = −C / λ`` (λ from the argument, else the settings).

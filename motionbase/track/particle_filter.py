@@ -211,6 +211,26 @@ class FilterState:
             index = slice(index, index + 1 if index != -1 else None)
         return FilterState(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
+    @staticmethod
+    def cat(states: Sequence["FilterState"]) -> "FilterState":
+        """The states of several batches as one (sequences concatenated in order; one state is returned as it is).
+
+        Raises:
+            ShapeError: no states, or states of different particle counts or dimensions.
+
+        Shapes:
+            B_1, B_2, … sequences -> B_1 + B_2 + … sequences
+        """
+        states = list(states)
+        if not states:
+            raise ShapeError("FilterState.cat needs at least one state")
+        if len(states) == 1:
+            return states[0]
+        shapes = {tuple(st.x_prev.shape[1:]) for st in states}
+        if len(shapes) != 1:
+            raise ShapeError(f"FilterState.cat: states of different (N, p): {sorted(shapes)}")
+        return FilterState(**{f.name: torch.cat([getattr(st, f.name) for st in states]) for f in fields(FilterState)})
+
 
 @dataclass(frozen=True)
 class FilterStep:
@@ -506,8 +526,9 @@ class ParticleFilter(nn.Module):
                 x_prev2=x_prev2,
                 heading=heading,
                 log_weights=x0.new_full((B, N), -math.log(N)),
-                M=M.expand(B, p, 2 * p).clone(),
-                P=P0.expand(B, 2 * p, 2 * p).clone(),
+                # contiguous copies (a B = 1 clone would keep P₀'s transposed layout; see correct_dynamics)
+                M=M.expand(B, p, 2 * p).clone(memory_format=torch.contiguous_format),
+                P=P0.expand(B, 2 * p, 2 * p).clone(memory_format=torch.contiguous_format),
                 est_prev=est_prev,
                 est_prev2=est_prev2,
             )
@@ -587,7 +608,9 @@ class ParticleFilter(nn.Module):
             ess = effective_sample_size(log_w)
             w = log_w.exp()
             # x̄ = Σ_i w_i x_i
-            mean = torch.einsum("bn,bnp->bp", w, state.x_prev)
+            # (a product and a sum rather than einsum: einsum's batched BLAS path rounds a sequence's
+            # mean differently from its B = 1 path, and a sequence must not depend on its batch)
+            mean = (w[:, :, None] * state.x_prev).sum(1)
             heading_mean = circular_mean(state.heading, log_w)
             best_idx = log_w.argmax(dim=-1)
             best = torch.gather(state.x_prev, 1, best_idx[:, None, None].expand(B, 1, p))[:, 0]
@@ -643,11 +666,12 @@ class ParticleFilter(nn.Module):
             if s.rls:
                 lam = s.rls_forgetting
                 z = torch.cat([state.est_prev, state.est_prev2], dim=-1)  # (B, 2p)
-                Pz = torch.einsum("bij,bj->bi", P, z)
+                # (products and sums, not einsum: a sequence's numbers must not depend on its batch)
+                Pz = (P * z[:, None, :]).sum(-1)
                 # k = P z / (λ + zᵀ P z)
                 gain = Pz / (lam + (z * Pz).sum(-1, keepdim=True))
                 # e = y − M z
-                innov = estimate - torch.einsum("bij,bj->bi", M, z)
+                innov = estimate - (M * z[:, None, :]).sum(-1)
                 # M ← M + e kᵀ
                 M_new = M + innov[:, :, None] * gain[:, None, :]
                 # P ← (P − k zᵀ P) / λ
@@ -668,7 +692,9 @@ class ParticleFilter(nn.Module):
                 P = torch.where(ok[:, None, None], P_new, P)
             est_prev = torch.where(finite_est[:, None], estimate, state.est_prev)
             est_prev2 = torch.where(finite_est[:, None], state.est_prev, state.est_prev2)
-        return replace(state, M=M, P=P, est_prev=est_prev, est_prev2=est_prev2)
+        # contiguous: the symmetrised P comes out transposed in memory, and the kernels round a
+        # transposed layout differently, so a sequence would change when batched (copied by cat)
+        return replace(state, M=M.contiguous(), P=P.contiguous(), est_prev=est_prev, est_prev2=est_prev2)
 
     # ---------------------------------------------------------------- step / run
     def step(self, state: FilterState, log_likelihood_fn: LogLikelihoodFn, generator: GeneratorArg) -> FilterStep:

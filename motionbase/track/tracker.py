@@ -385,6 +385,30 @@ class TrackResult:
 Lookahead = Union[Sequence[Observation], Callable[[], Sequence[Observation]]]
 
 
+@dataclass
+class _FrameWork:
+    """One sequence's frame while :meth:`Tracker.step_batch` works on it (private, mutable).
+
+    ``st``: the state's fields being updated; ``out``: the frame's cost, best cost, ESS and whether
+    it (re)initialised; ``tracking``: the filter predicts and weighs on this frame (neither blank
+    nor a (re)start).
+    """
+
+    t: int
+    obs: Observation
+    generator: torch.Generator
+    camera: ImageCamera
+    st: dict
+    inits: list
+    usable: bool
+    sight: float
+    travel: Optional[TravelEstimate]
+    lost: bool = False
+    tracking: bool = False
+    out: dict = field(default_factory=lambda: {"cost": float("nan"), "best": float("nan"), "ess": float("nan"),
+                                                "reinit": False})
+
+
 class Tracker:
     """Track a silhouette sequence with a trained :class:`~motionbase.model.MotionModel`.
 
@@ -556,13 +580,6 @@ class Tracker:
                             x=torch.zeros(m.n_components, dtype=m.dtype, device=m.device),
                             heading=torch.zeros((), dtype=m.dtype, device=m.device))
 
-    def _estimate(self, x: torch.Tensor, h: torch.Tensor, query: Query, sight: float = 0.0) -> tuple[float, BodyExtent]:
-        """The estimate's cost against the query and the extent of the body as seen, from one forward kinematics."""
-        with torch.no_grad():
-            joints = self.model.joints(x.unsqueeze(0), _turn(h, sight).reshape(1))
-            cost = float(self.likelihood.cost_of_joints(joints, query)[0])
-            return cost, self._extent_of_joints(joints)[0]
-
     def step(self, state: TrackerState, obs: Observation, generator: torch.Generator,
              camera: Optional[ImageCamera] = None, lookahead: Lookahead = (),
              keep_cloud: bool = False) -> tuple[TrackerState, TrackedFrame]:
@@ -580,98 +597,169 @@ class Tracker:
         Raises:
             ShapeError: an observation of another image size than the camera's.
         """
+        return self.step_batch([state], [obs], [generator], [camera], [lookahead], keep_cloud)[0]
+
+    def step_batch(self, states: Sequence[TrackerState], observations: Sequence[Observation],
+                   generators: Sequence[torch.Generator], cameras: Sequence[Optional[ImageCamera]] | None = None,
+                   lookaheads: Sequence[Lookahead] | None = None,
+                   keep_cloud: bool = False) -> list[tuple[TrackerState, TrackedFrame]]:
+        """:meth:`step` on one frame of each of several sequences, the particles of all of them in one batch.
+
+        Every sequence has its own state, observation, generator, camera and look-ahead, and gets
+        exactly what :meth:`step` would give it alone (bit for bit): its random numbers come from its
+        own generator in the same order, and the batched work (the particles' costs, the filter's
+        update, the estimates' costs) is done row by row. Initialisations and blank frames run per
+        sequence.
+
+        Raises:
+            ShapeError: lists of different lengths, or an observation of another image size than
+                its camera's.
+        """
+        n = len(states)
+        cameras = [None] * n if cameras is None else list(cameras)
+        lookaheads = [()] * n if lookaheads is None else list(lookaheads)
+        if not (len(observations) == len(generators) == len(cameras) == len(lookaheads) == n):
+            raise ShapeError(f"step_batch: {n} states, {len(observations)} observations, {len(generators)} generators, "
+                             f"{len(cameras)} cameras and {len(lookaheads)} look-aheads; one of each per sequence")
+        work = [self._begin(*args) for args in zip(states, observations, generators, cameras, lookaheads)]
+        tracking = [w for w in work if w.tracking]
+        if tracking:
+            self._weigh(tracking)
+        return [self._finish(w, keep_cloud) for w in work]
+
+    # one sequence's frame in three parts: _begin (what the frame is; blank frames and (re)starts
+    # done here), _weigh (predict, weigh and update the tracking sequences together), _finish
+    # (proposals, the root's place on the path, the new state)
+
+    def _begin(self, state: TrackerState, obs: Observation, generator: torch.Generator,
+               camera: Optional[ImageCamera], lookahead: Lookahead) -> "_FrameWork":
         s = self.settings
-        model, lk, pf = self.model, self.likelihood, self.filter
-        dtype, device = model.dtype, model.device
+        pf = self.filter
         camera = camera or ImageCamera.for_input(obs.image_size)
         if tuple(camera.image_size) != tuple(obs.image_size):
             raise ShapeError(f"the observation is {obs.image_size} pixels but the camera's images are {camera.image_size}")
         t = state.frame
         st = {f: getattr(state, f) for f in ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x",
                                              "heading", "extent", "path", "start_travel", "last_travel_try")}
-        inits = list(state.inits)
-        q = obs.query
-        usable = obs.present and not (obs.clipped and s.skip_clipped)
-        out = {"cost": float("nan"), "best": float("nan"), "ess": float("nan"), "reinit": False}
-
-        travel = self.travel_of(st["path"], t)
-        sight = self.line_of_sight(obs, camera)
-        if travel is None and st["start_travel"] is not None and t < st["start_travel"][1]:
-            travel = st["start_travel"][0]
-
-        def adopt(init: InitResult, reason: str) -> None:
-            """Start the filter (again) from an initialisation."""
-            inits.append({"frame": t, "reason": reason, "bin": init.bin, "cost": float(init.cost),
-                          "temperature": init.temperature, "evaluations": init.n_evaluations})
-            x0, h0 = init.x.to(device, dtype), init.heading.to(device, dtype)
-            st.update(temperature=init.temperature, filter=pf.init(x0.unsqueeze(0), h0.reshape(1), generator=generator),
-                      level=float(init.cost), need_init=False, n_lost=0, x=x0, heading=h0)
-            out.update(cost=float(init.cost), best=float(init.shortlist_cost.min()), reinit=True,
-                       ess=float(pf.settings.n_particles))
-
-        def blank_loglik(x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-            return torch.full(x.shape[:2], -math.inf, dtype=dtype, device=device)
-
-        if not usable:
+        w = _FrameWork(t=t, obs=obs, generator=generator, camera=camera, st=st, inits=list(state.inits),
+                       usable=obs.present and not (obs.clipped and s.skip_clipped), sight=self.line_of_sight(obs, camera),
+                       travel=self.travel_of(st["path"], t))
+        if w.travel is None and st["start_travel"] is not None and t < st["start_travel"][1]:
+            w.travel = st["start_travel"][0]
+        if not w.usable:
             # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
-            lost = True
+            w.lost = True
             if st["filter"] is not None:
-                step = pf.step(st["filter"], blank_loglik, generator)
+                step = pf.step(st["filter"], self._blank_loglik, generator)
                 st.update(filter=step.state, x=step.mean[0], heading=step.heading_mean[0])
-                out["ess"] = float(step.ess[0])
+                w.out["ess"] = float(step.ess[0])
             st["gap"] += 1
+        elif st["need_init"] or st["gap"] > s.max_gap:
+            travel = w.travel
+            if travel is None and s.travel_lookahead and self.uses_travel:
+                ahead = lookahead() if callable(lookahead) else lookahead
+                travel = self.lookahead_travel([obs, *ahead], t, camera)
+                st["start_travel"] = (travel, t + self.travel_frames) if travel is not None else None
+                w.travel = travel
+            self._adopt(w, self.initialise(obs.query, generator, None, self.travel_window_of(travel), w.sight),
+                        "lost" if w.inits else "start")
+            w.lost = False
         else:
-            if st["need_init"] or st["gap"] > s.max_gap:
-                if travel is None and s.travel_lookahead and self.uses_travel:
-                    ahead = lookahead() if callable(lookahead) else lookahead
-                    travel = self.lookahead_travel([obs, *ahead], t, camera)
-                    st["start_travel"] = (travel, t + self.travel_frames) if travel is not None else None
-                adopt(self.initialise(q, generator, None, self.travel_window_of(travel), sight),
-                      "lost" if inits else "start")
-                lost = False
+            w.tracking = True
+        return w
+
+    def _blank_loglik(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        return torch.full(x.shape[:2], -math.inf, dtype=self.model.dtype, device=self.model.device)
+
+    def _adopt(self, w: "_FrameWork", init: InitResult, reason: str) -> None:
+        """Start the filter (again) from an initialisation."""
+        model, pf = self.model, self.filter
+        w.inits.append({"frame": w.t, "reason": reason, "bin": init.bin, "cost": float(init.cost),
+                        "temperature": init.temperature, "evaluations": init.n_evaluations})
+        x0, h0 = init.x.to(model.device, model.dtype), init.heading.to(model.device, model.dtype)
+        w.st.update(temperature=init.temperature, filter=pf.init(x0.unsqueeze(0), h0.reshape(1), generator=w.generator),
+                    level=float(init.cost), need_init=False, n_lost=0, x=x0, heading=h0)
+        w.out.update(cost=float(init.cost), best=float(init.shortlist_cost.min()), reinit=True,
+                     ess=float(pf.settings.n_particles))
+
+    def _weigh(self, work: Sequence["_FrameWork"]) -> None:
+        """Predict, weigh and update the filters of sequences that are tracking, in one batch."""
+        s, model, lk, pf = self.settings, self.model, self.likelihood, self.filter
+        gens = [w.generator for w in work]
+        pred = pf.predict(FilterState.cat([w.st["filter"] for w in work]), gens)
+        seen = torch.stack([_turn(pred.heading[i], w.sight) for i, w in enumerate(work)])
+        c = lk.cost_batch(pred.x_prev, seen, torch.stack([w.obs.query.descriptors for w in work]))
+        lls = []
+        for i, w in enumerate(work):
+            st = w.st
+            w.out["best"] = float(c[i].min())
+            w.lost = bool(w.out["best"] > s.lost_factor * st["level"])
+            if w.lost:
+                # an outlier frame (occlusion, a bad mask, or the track lost): predict
+                # through it instead of weighing; re-initialise after lost_patience in a row
+                st["n_lost"] += 1
+                st["need_init"] = st["n_lost"] >= s.lost_patience
+                lls.append(self._blank_loglik(pred.x_prev[i : i + 1], None))
             else:
-                pred = pf.predict(st["filter"], generator)
-                c = lk.cost(pred.x_prev[0], _turn(pred.heading[0], sight), q)
-                out["best"] = float(c.min())
-                lost = bool(out["best"] > s.lost_factor * st["level"])
-                if lost:
-                    # an outlier frame (occlusion, a bad mask, or the track lost): predict
-                    # through it instead of weighing; re-initialise after lost_patience in a row
-                    st["n_lost"] += 1
-                    st["need_init"] = st["n_lost"] >= s.lost_patience
-                    step = pf.update(pred, blank_loglik(pred.x_prev, pred.heading), generator)
-                else:
-                    ll = lk.log_likelihood(c, st["temperature"]).unsqueeze(0)
-                    if travel is not None:
-                        # log w += κ (cos(h − h_travel − offset) − 1)
-                        ll = ll + travel_log_prior(pred.heading, float(travel.heading), float(travel.sigma),
-                                                   model.locomotion).to(ll)
-                    step = pf.update(pred, ll, generator)
-                st.update(filter=step.state, x=step.mean[0], heading=step.heading_mean[0])
-                out["cost"], st["extent"] = self._estimate(st["x"], st["heading"], q, sight)
-                out["ess"] = float(step.ess[0])
-                if not lost:
-                    st["n_lost"] = 0
-                    st["level"] = (1 - COST_LEVEL_RATE) * st["level"] + COST_LEVEL_RATE * out["best"]
-                    every = s.propose_every
-                    window = self.travel_window_of(travel)
-                    off = window is not None and abs(math.remainder(float(st["heading"]) - window[0], 2 * math.pi)) > window[1]
-                    if off and t - st["last_travel_try"] >= TRAVEL_RETRY_FRAMES:
-                        # the track faces another way than the person goes: its depth mirror, or backwards
-                        st["last_travel_try"] = t
-                        proposal = self.initialise(q, generator, None, window, sight)
-                        if float(proposal.cost) <= s.travel_accept * out["cost"]:
-                            adopt(proposal, "travel")
-                    elif every and (t - inits[-1]["frame"]) % every == 0:
-                        proposal = self.initialise(q, generator, None, window, sight)
-                        if float(proposal.cost) < s.propose_ratio * out["cost"]:
-                            adopt(proposal, "proposal")
+                ll = lk.log_likelihood(c[i], st["temperature"]).unsqueeze(0)
+                if w.travel is not None:
+                    # log w += κ (cos(h − h_travel − offset) − 1)
+                    ll = ll + travel_log_prior(pred.heading[i : i + 1], float(w.travel.heading),
+                                               float(w.travel.sigma), model.locomotion).to(ll)
+                lls.append(ll)
+        step = pf.update(pred, torch.cat(lls), gens)
+        for i, w in enumerate(work):
+            w.st.update(filter=step.state[i], x=step.mean[i], heading=step.heading_mean[i])
+            w.out["ess"] = float(step.ess[i])
+        costs, extents = self._estimates([w.st["x"] for w in work], [w.st["heading"] for w in work],
+                                         [w.obs.query for w in work], [w.sight for w in work])
+        for w, cost, extent in zip(work, costs, extents):
+            w.out["cost"], w.st["extent"] = cost, extent
+
+    def _estimates(self, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor], queries: Sequence[Query],
+                   sights: Sequence[float]) -> tuple[list[float], list[BodyExtent]]:
+        """Each estimate's cost against its query and the extent of its body as seen (one forward
+        kinematics each, one batch of contours and matches).
+
+        Shapes:
+            xs: B of (p,), headings: B of () → B costs and B extents of ().
+        """
+        with torch.no_grad():
+            # one body at a time through the kinematics: the base space's matrix product takes another
+            # BLAS path for one row than for several, and a sequence must not depend on its batch
+            joints = torch.cat([self.model.joints(x.unsqueeze(0), _turn(h, a).reshape(1))
+                                for x, h, a in zip(xs, headings, sights)])
+            desc = torch.stack([q.descriptors for q in queries])
+            cost = self.likelihood.cost_of_joints_batch(joints[:, None], desc)[:, 0]
+            e = self._extent_of_joints(joints)
+            return [float(v) for v in cost], [e[i] for i in range(len(xs))]
+
+    def _finish(self, w: "_FrameWork", keep_cloud: bool) -> tuple[TrackerState, TrackedFrame]:
+        s = self.settings
+        st, out, t, q, sight = w.st, w.out, w.t, w.obs.query, w.sight
+        if w.tracking and not w.lost:
+            st["n_lost"] = 0
+            st["level"] = (1 - COST_LEVEL_RATE) * st["level"] + COST_LEVEL_RATE * out["best"]
+            every = s.propose_every
+            window = self.travel_window_of(w.travel)
+            off = window is not None and abs(math.remainder(float(st["heading"]) - window[0], 2 * math.pi)) > window[1]
+            if off and t - st["last_travel_try"] >= TRAVEL_RETRY_FRAMES:
+                # the track faces another way than the person goes: its depth mirror, or backwards
+                st["last_travel_try"] = t
+                proposal = self.initialise(q, w.generator, None, window, sight)
+                if float(proposal.cost) <= s.travel_accept * out["cost"]:
+                    self._adopt(w, proposal, "travel")
+            elif every and (t - w.inits[-1]["frame"]) % every == 0:
+                proposal = self.initialise(q, w.generator, None, window, sight)
+                if float(proposal.cost) < s.propose_ratio * out["cost"]:
+                    self._adopt(w, proposal, "proposal")
+        if w.usable:
             if out["reinit"]:
-                _, st["extent"] = self._estimate(st["x"], st["heading"], q, sight)
+                (_,), (st["extent"],) = self._estimates([st["x"]], [st["heading"]], [q], [sight])
             st["gap"] = 0
 
         nan3 = torch.full((3,), float("nan"), dtype=torch.float64)
-        root = self.root(obs, st["extent"], camera) if (usable and st["extent"] is not None) else nan3
+        root = self.root(w.obs, st["extent"], w.camera) if (w.usable and st["extent"] is not None) else nan3
         path = st["path"]
         if bool(torch.isfinite(root).all()):
             path = path + ((t, tuple(root.tolist())),)
@@ -680,10 +768,10 @@ class Tracker:
         new = TrackerState(frame=t + 1, filter=st["filter"], temperature=st["temperature"], level=st["level"],
                            need_init=st["need_init"], gap=st["gap"], n_lost=st["n_lost"], x=st["x"],
                            heading=st["heading"], extent=st["extent"], path=path, start_travel=st["start_travel"],
-                           last_travel_try=st["last_travel_try"], inits=tuple(inits))
+                           last_travel_try=st["last_travel_try"], inits=tuple(w.inits))
         frame = TrackedFrame(frame=t, base=st["x"].detach().clone(), heading=st["heading"].detach().clone(),
-                             cost=out["cost"], best_cost=out["best"], ess=out["ess"], valid=usable, lost=lost,
-                             reinit=out["reinit"], clipped=obs.clipped, root=root, down=down, travel=travel,
+                             cost=out["cost"], best_cost=out["best"], ess=out["ess"], valid=w.usable, lost=w.lost,
+                             reinit=out["reinit"], clipped=w.obs.clipped, root=root, down=down, travel=w.travel,
                              cloud=ParticleCloud.from_state(st["filter"]) if keep_cloud and st["filter"] is not None
                              else None)
         return new, frame
@@ -712,24 +800,71 @@ class Tracker:
             keep_clouds: keep every frame's particles in the result (``clouds``), for :meth:`smooth`
                 (``T · N · (2p + 1)`` numbers).
         """
+        each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
+        return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
+                                keep_clouds)[0]
+
+    def track_batch(
+        self,
+        sequences: Sequence,
+        generators: Sequence[torch.Generator] | None = None,
+        cameras: Sequence[ImageCamera | None] | None = None,
+        progress: bool = False,
+        on_frame: Callable[[int, int, dict], None] | None = None,
+        keep_clouds: bool = False,
+    ) -> list[TrackResult]:
+        """Track several sequences together, one frame of each a step (:meth:`step_batch`).
+
+        The sequences may differ in length and image size; a sequence that has ended drops out of
+        the batch. Each result equals, bit for bit, :meth:`track` of its sequence alone with its
+        generator and camera. A result's ``seconds`` is its share of the loop's wall clock, by its
+        number of frames.
+
+        Args:
+            sequences: each a sequence of masks as :meth:`track` takes.
+            generators: one per sequence (default: each seeded with 0).
+            cameras: one per sequence (``None``: :meth:`ImageCamera.for_input` of its size).
+            progress: a progress bar over all the frames.
+            on_frame: called after every frame with the sequence's index, the frame's index and
+                :meth:`TrackedFrame.record`.
+            keep_clouds: as in :meth:`track`.
+
+        Raises:
+            ShapeError: lists of generators or cameras of another length than the sequences'.
+        """
         from tqdm.auto import tqdm
 
-        g = generator if generator is not None else torch.Generator().manual_seed(0)
-        window = ObservationWindow(self.observe, masks, self.travel_frames)
-        state = self.initial_state()
-        frames: list[TrackedFrame] = []
+        n = len(sequences)
+        gens = [torch.Generator().manual_seed(0) for _ in range(n)] if generators is None else list(generators)
+        cams = [None] * n if cameras is None else list(cameras)
+        if len(gens) != n or len(cams) != n:
+            raise ShapeError(f"track_batch: {n} sequences, {len(gens)} generators and {len(cams)} cameras; "
+                             "one of each per sequence")
+        lengths = [len(m) for m in sequences]
+        windows = [ObservationWindow(self.observe, m, self.travel_frames) for m in sequences]
+        states = [self.initial_state() for _ in range(n)]
+        frames: list[list[TrackedFrame]] = [[] for _ in range(n)]
         t0 = time.perf_counter()
-        for t in tqdm(range(len(masks)), desc="track", unit="frame", disable=not progress, leave=False):
-            obs = window.at(t)
-            if camera is None:
-                camera = ImageCamera.for_input(obs.image_size)
-            state, fr = self.step(state, obs, g, camera, window.ahead(t), keep_clouds)
-            window.release(t)
-            frames.append(fr)
-            if on_frame is not None:
-                on_frame(t, fr.record())
+        with tqdm(total=sum(lengths), desc="track", unit="frame", disable=not progress, leave=False) as bar:
+            for t in range(max(lengths, default=0)):
+                active = [i for i in range(n) if t < lengths[i]]
+                obs = [windows[i].at(t) for i in active]
+                for i, o in zip(active, obs):
+                    if cams[i] is None:
+                        cams[i] = ImageCamera.for_input(o.image_size)
+                done = self.step_batch([states[i] for i in active], obs, [gens[i] for i in active],
+                                       [cams[i] for i in active], [windows[i].ahead(t) for i in active], keep_clouds)
+                for i, (state, fr) in zip(active, done):
+                    states[i] = state
+                    windows[i].release(t)
+                    frames[i].append(fr)
+                    if on_frame is not None:
+                        on_frame(i, t, fr.record())
+                bar.update(len(active))
         seconds = time.perf_counter() - t0
-        return self.result(frames, state, seconds, camera)
+        total = max(1, sum(lengths))
+        return [self.result(frames[i], states[i], seconds * (lengths[i] / total if n > 1 else 1.0), cams[i])
+                for i in range(n)]
 
     def result(self, frames: Sequence[TrackedFrame], state: TrackerState, seconds: float,
                camera: ImageCamera | None) -> TrackResult:

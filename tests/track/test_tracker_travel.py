@@ -279,13 +279,13 @@ def test_line_of_sight(walk_model, walking_at_45):
     assert float(seen.heading) == float(plain.heading) and float(seen.cost) == float(plain.cost)
     # step scores its particles at h + α: record the headings the likelihood is asked about
     asked = []
-    real = tr.likelihood.cost
+    real = tr.likelihood.cost_batch
 
-    def recording(x_, h_, q_):
-        asked.append(h_.clone())
-        return real(x_, h_, q_)
+    def recording(x_, h_, d_):
+        asked.append(h_[0].clone())
+        return real(x_, h_, d_)
 
-    tr.likelihood.cost = recording
+    tr.likelihood.cost_batch = recording
     try:
         g = torch.Generator().manual_seed(0)
         state, _ = tr.step(tr.initial_state(), obs, g, cam)
@@ -293,7 +293,7 @@ def test_line_of_sight(walk_model, walking_at_45):
         pred = tr.filter.predict(state.filter, torch.Generator().manual_seed(7))
         tr.step(state, obs, torch.Generator().manual_seed(7), cam)
     finally:
-        del tr.likelihood.cost
+        del tr.likelihood.cost_batch
     torch.testing.assert_close(asked[0], pred.heading[0] + a, rtol=0, atol=1e-12)
 
 

@@ -1,0 +1,169 @@
+"""Several sequences tracked in one batch: each equals its own run, bit for bit."""
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+import torch
+
+from motionbase.errors import ShapeError
+from motionbase.render.camera import ImageCamera
+from motionbase.track.particle_filter import FilterSettings, FilterState
+from motionbase.track.tracker import Tracker, TrackerSettings
+from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
+
+FIELDS = ("base", "heading", "poses", "joints", "cost", "best_cost", "ess", "valid", "lost", "reinit", "clipped",
+          "root", "root_measured", "root_world", "travel")
+
+
+@pytest.fixture(scope="module")
+def model64(walk_model):
+    return walk_model
+
+
+@pytest.fixture(scope="module", params=["float32", "float64"])
+def model(request, walk_model):
+    # a copy: casting the shared model there and back would round its float64 buffers for later tests
+    return walk_model if request.param == "float64" else copy.deepcopy(walk_model).to(torch.float32)
+
+
+@pytest.fixture(scope="module")
+def inputs(walk_model, heldout_walk):
+    """Four sequences that take every branch of a step: a side walk with a gap (blank frames, the
+    filter predicting through), a walk through a pinhole view at 30° (the direction of travel, read
+    ahead at the start, and the line of sight), a short one of another image size, and one whose
+    silhouette is replaced by a box for three frames (lost, re-initialised)."""
+    poses = heldout_walk.motion.poses
+    side = render_sequence(walk_model.skeleton, poses[:14], math.pi / 2, 25, image_size=(200, 200))
+    gap = side.masks.clone()
+    gap[5:7] = False
+    through = render_sequence(walk_model.skeleton, poses[20:36], math.radians(30), 25, image_size=(240, 320),
+                              focal=DEFAULT_FOCAL, root_motion=True)
+    small = render_sequence(walk_model.skeleton, poses[40:47], math.radians(200), 25, image_size=(160, 120))
+    boxed = side.masks.clone()
+    boxed[6:9] = False
+    boxed[6:9, 40:160, 70:130] = True
+    return [(gap, side.camera), (through.masks, through.camera), (small.masks, small.camera), (boxed, side.camera)]
+
+
+def _tracker(model, **kw):
+    return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=24), lost_patience=2, **kw))
+
+
+def _equal(a, b) -> bool:
+    for f in FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        if x.shape != y.shape or not torch.equal(torch.nan_to_num(x.double(), 7.0), torch.nan_to_num(y.double(), 7.0)):
+            return False
+    return a.inits == b.inits and a.temperature == b.temperature and a.camera_height == b.camera_height
+
+
+def test_a_batch_equals_separate_runs_bit_for_bit(model, inputs):
+    tr = _tracker(model)
+    seeds = [11, 12, 13, 14]
+    alone = [tr.track(m, torch.Generator().manual_seed(s), camera=c) for (m, c), s in zip(inputs, seeds)]
+    calls = []
+    together = tr.track_batch([m for m, _ in inputs], [torch.Generator().manual_seed(s) for s in seeds],
+                              [c for _, c in inputs], on_frame=lambda i, t, rec: calls.append((i, t)))
+    # every branch was taken: a gap, the direction of travel, a re-initialisation after a loss
+    assert not bool(alone[0].valid[5:7].any()) and bool(torch.isfinite(alone[1].travel).any())
+    assert any(i["reason"] == "lost" for i in alone[3].inits)
+    for a, b in zip(alone, together):
+        assert _equal(a, b)
+    lengths = [len(m) for m, _ in inputs]
+    assert sorted(calls) == sorted((i, t) for i, n in enumerate(lengths) for t in range(n))
+    assert [r.n_frames for r in together] == lengths
+    # each result's seconds is its share of the loop, by frames
+    shares = [r.seconds / sum(x.seconds for x in together) for r in together]
+    assert shares == pytest.approx([n / sum(lengths) for n in lengths])
+
+
+def test_the_clouds_kept_in_a_batch_are_each_runs(model64, inputs):
+    tr = _tracker(model64)
+    (m0, c0), (m1, c1) = inputs[0], inputs[2]
+    alone = tr.track(m1, torch.Generator().manual_seed(2), camera=c1, keep_clouds=True)
+    _, together = tr.track_batch([m0, m1], [torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)],
+                                 [c0, c1], keep_clouds=True)
+    assert len(together.clouds) == len(alone.clouds)
+    for a, b in zip(alone.clouds, together.clouds):
+        assert torch.equal(a.x, b.x) and torch.equal(a.heading, b.heading) and torch.equal(a.log_weights, b.log_weights)
+
+
+def test_an_empty_sequence_in_a_batch(model64, inputs):
+    tr = _tracker(model64)
+    m, c = inputs[2]
+    empty, res = tr.track_batch([m[:0], m], [torch.Generator().manual_seed(0), torch.Generator().manual_seed(5)],
+                                [None, c])
+    assert empty.n_frames == 0 and empty.base.shape == (0, model64.n_components)
+    assert _equal(res, tr.track(m, torch.Generator().manual_seed(5), camera=c))
+    assert tr.track_batch([]) == []
+
+
+def test_bad_batches_are_refused(model64, inputs):
+    tr = _tracker(model64)
+    m, c = inputs[2]
+    with pytest.raises(ShapeError, match="2 sequences, 1 generators and 2 cameras"):
+        tr.track_batch([m, m], [torch.Generator()])
+    with pytest.raises(ShapeError, match="one of each per sequence"):
+        tr.track_batch([m], cameras=[c, c])
+    obs = tr.observe(m[0])
+    with pytest.raises(ShapeError, match="1 states, 2 observations"):
+        tr.step_batch([tr.initial_state()], [obs, obs], [torch.Generator()])
+    wrong = ImageCamera.for_input((99, 99))
+    with pytest.raises(ShapeError, match=r"the observation is \(160, 120\) pixels but the camera's images are \(99, 99\)"):
+        tr.step_batch([tr.initial_state()], [obs], [torch.Generator()], [wrong])
+
+
+def test_filter_states_concatenate_and_split(model64):
+    pf = _tracker(model64).filter
+    g = torch.Generator().manual_seed(0)
+    p = model64.n_components
+    a = pf.init(torch.randn(2, p, generator=g, dtype=model64.dtype), torch.zeros(2, dtype=model64.dtype), generator=g)
+    b = pf.init(torch.randn(1, p, generator=g, dtype=model64.dtype), torch.ones(1, dtype=model64.dtype), generator=g)
+    ab = FilterState.cat([a, b])
+    assert ab.n_sequences == 3 and FilterState.cat([a]) is a
+    for name in ("x_prev", "x_prev2", "heading", "log_weights", "M", "P", "est_prev", "est_prev2"):
+        assert torch.equal(getattr(ab[0:2], name), getattr(a, name)) and torch.equal(getattr(ab[2], name), getattr(b, name))
+    with pytest.raises(ShapeError, match="at least one state"):
+        FilterState.cat([])
+    other = _tracker(model64).filter
+    small = replace_n(other, 5).init(torch.zeros(1, p, dtype=model64.dtype), torch.zeros(1, dtype=model64.dtype),
+                                     generator=g)
+    with pytest.raises(ShapeError, match=r"different \(N, p\)"):
+        FilterState.cat([a, small])
+
+
+def replace_n(pf, n):
+    from motionbase.track.particle_filter import ParticleFilter
+
+    return ParticleFilter(pf.dynamics, FilterSettings(n_particles=n))
+
+
+def test_batched_costs_equal_a_loop_over_sequences(model, inputs):
+    lk = _tracker(model).likelihood
+    lk = lk.with_settings(chunk_size=7)  # chunks that run across sequences
+    g = torch.Generator().manual_seed(3)
+    B, N, p = 3, 5, model.n_components
+    x = (0.5 * torch.randn(B, N, p, generator=g, dtype=torch.float64)).to(model.dtype)
+    h = (torch.rand(B, N, generator=g, dtype=torch.float64) * 6 - 3).to(model.dtype)
+    queries = [lk.encode_mask(inputs[k][0][2]) for k in (0, 1, 2)]
+    desc = torch.stack([q.descriptors for q in queries])
+    batched = lk.cost_batch(x, h, desc)
+    loop = torch.stack([lk.cost(x[b], h[b], queries[b]) for b in range(B)])
+    assert torch.equal(batched, loop)
+    joints = model.joints(x.reshape(B * N, p), h.reshape(B * N)).reshape(B, N, -1, 3)
+    jb = lk.cost_of_joints_batch(joints, desc)
+    jl = torch.stack([lk.cost_of_joints(joints[b], queries[b]) for b in range(B)])
+    torch.testing.assert_close(jb, jl, rtol=0, atol=0)
+    torch.testing.assert_close(jb, batched, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ShapeError, match=r"x must have shape \(B, N, 5\)|x must have shape \(B, N, "):
+        lk.cost_batch(x[0], h[0], desc)
+    with pytest.raises(ShapeError, match=r"heading must have shape \(3, 5\)"):
+        lk.cost_batch(x, h[:, :2], desc)
+    with pytest.raises(ShapeError, match=r"descriptors must have shape \(3, r, K\)"):
+        lk.cost_batch(x, h, desc[:2])
+    with pytest.raises(ShapeError, match=r"joints must have shape \(B, N, J, 3\)"):
+        lk.cost_of_joints_batch(joints[0], desc)
+    with pytest.raises(ShapeError, match=r"descriptors must have shape \(3, r, K\)"):
+        lk.cost_of_joints_batch(joints, desc[0])
