@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
-import pytorch_kinematics.transforms as pkt
 import torch
 from torch import nn
 
 from motionbase._validation import check_tensor
+from motionbase.body import rotations
 from motionbase.body.geometry import BodyGeometry
 from motionbase.body.pose import (
     PoseLayout,
@@ -55,7 +55,7 @@ def yaw_matrix(heading: torch.Tensor) -> torch.Tensor:
         heading: (...,) → (..., 3, 3).
     """
     z = torch.zeros_like(heading)
-    return pkt.euler_angles_to_matrix(torch.stack([z, heading, z], dim=-1), "XYZ")
+    return rotations.euler_angles_to_matrix(torch.stack([z, heading, z], dim=-1), "XYZ")
 
 
 @dataclass(frozen=True)
@@ -222,7 +222,7 @@ class MotionModel(nn.Module):
         if self.state == "canonical":
             # G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)
             yxz = torch.cat([heading.unsqueeze(-1), s[..., :2]], dim=-1)
-            G = pkt.euler_angles_to_matrix(yxz, "YXZ")
+            G = rotations.euler_angles_to_matrix(yxz, "YXZ")
             dofs = s[..., 2:]
         else:
             # G = Ry(heading) · G_raw

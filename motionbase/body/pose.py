@@ -20,10 +20,10 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
-import pytorch_kinematics.transforms as pkt
 import torch
 
 from motionbase._validation import check_tensor
+from motionbase.body import rotations
 from motionbase.errors import ShapeError
 
 __all__ = [
@@ -161,7 +161,7 @@ def root_rotation(angles: torch.Tensor, layout: PoseLayout) -> torch.Tensor:
     check_tensor(angles, "angles", trailing=(3,))
     conv = layout.root_order[::-1]  # "XYZ" application order → R = Rz @ Ry @ Rx ("ZYX")
     pick = torch.tensor(["XYZ".index(c) for c in conv], device=angles.device)
-    R = pkt.euler_angles_to_matrix(angles[..., pick], conv)
+    R = rotations.euler_angles_to_matrix(angles[..., pick], conv)
     return layout.orientation.to(R) @ R
 
 
@@ -169,7 +169,7 @@ def _root_angles_from_matrix(R: torch.Tensor, layout: PoseLayout, reference: tor
     """(rx, ry, rz) in radians with ``root_rotation(angles) == R``, on the branch nearest ``reference``."""
     conv = layout.root_order[::-1]
     Rc = layout.orientation.to(R).transpose(-1, -2) @ R
-    a = pkt.matrix_to_euler_angles(Rc, conv)  # principal branch, angles in conv order
+    a = rotations.matrix_to_euler_angles(Rc, conv)  # principal branch, angles in conv order
     # the other Tait–Bryan solution: (a0 + π, π − a1, a2 + π)
     b = torch.stack([a[..., 0] + math.pi, math.pi - a[..., 1], a[..., 2] + math.pi], dim=-1)
     back = torch.tensor([conv.index(c) for c in "XYZ"], device=R.device)
@@ -214,7 +214,7 @@ def amc_to_canonical(poses: torch.Tensor, layout: PoseLayout) -> CanonicalPose:
     _check_channels(poses, layout)
     ang = layout._to_rad(poses[..., list(layout.rotation)])
     G = root_rotation(ang, layout)
-    yxz = pkt.matrix_to_euler_angles(G, HEADING_CONVENTION)  # (heading, tilt_x, tilt_z)
+    yxz = rotations.matrix_to_euler_angles(G, HEADING_CONVENTION)  # (heading, tilt_x, tilt_z)
     dofs = layout._to_rad(poses[..., list(layout.dofs)])
     state = torch.cat([yxz[..., 1:], dofs], dim=-1)
     return CanonicalPose(heading=yxz[..., 0], state=state, translation=poses[..., list(layout.translation)])
@@ -245,7 +245,7 @@ def canonical_to_amc(
     if heading.shape != state.shape[:-1]:
         raise ShapeError(f"heading must have shape {tuple(state.shape[:-1])} to match state, got {tuple(heading.shape)}")
     yxz = torch.cat([heading.unsqueeze(-1), state[..., :2]], dim=-1)
-    G = pkt.euler_angles_to_matrix(yxz, HEADING_CONVENTION)
+    G = rotations.euler_angles_to_matrix(yxz, HEADING_CONVENTION)
     ref = None
     if reference is not None:
         ref = reference[..., list(layout.rotation)] if reference.shape[-1] == layout.n_channels else reference

@@ -27,12 +27,11 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
-import pytorch_kinematics as pk
-import pytorch_kinematics.transforms as pkt
 import torch
 from torch import nn
 
 from motionbase._validation import check_floating, check_tensor
+from motionbase.body import rotations
 from motionbase.mocap.asf import AsfData, amc_channel_layout, amc_channel_names
 from motionbase.mocap.errors import MocapFormatError
 
@@ -53,7 +52,7 @@ def euler_matrix(angles: dict[str, float], order: str, dtype=torch.float64) -> t
     """
     conv = order.upper()[::-1]  # pytorch3d convention: R = R_conv[0] @ R_conv[1] @ R_conv[2]
     vals = torch.tensor([angles[c.lower()] for c in conv], dtype=dtype)
-    return pkt.euler_angles_to_matrix(vals, conv)
+    return rotations.euler_angles_to_matrix(vals, conv)
 
 
 @dataclass(frozen=True)
@@ -199,6 +198,9 @@ class Skeleton(nn.Module):
 
     def _build_chain(self) -> None:
         """(Re)build the pytorch-kinematics chain on the dtype/device of the buffers."""
+        import pytorch_kinematics as pk  # the whole package, on the chain's first use only
+        import pytorch_kinematics.transforms as pkt
+
         asf, dtype, device = self.asf, self.lengths.dtype, self.lengths.device
         s = self.metres_per_unit
         u = self._angle_unit

@@ -48,7 +48,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 import torch
-from pytorch_kinematics.transforms import axis_and_angle_to_matrix_33
+from motionbase.body.rotations import axis_and_angle_to_matrix_33
 from torch import nn
 
 from motionbase._validation import check_floating, check_same_device, check_tensor
@@ -756,7 +756,7 @@ def format_bvh(asf, poses: torch.Tensor, fps: float) -> str:
     Raises:
         ShapeError: ``poses`` not (T, C) for this skeleton. ConfigError: a bad ``fps``.
     """
-    from pytorch_kinematics.transforms import matrix_to_euler_angles
+    from motionbase.body.rotations import matrix_to_euler_angles
 
     from motionbase.errors import ConfigError
     from motionbase.mocap.asf import amc_channel_names
