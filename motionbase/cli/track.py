@@ -24,7 +24,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -48,6 +48,8 @@ DEMO_HEADING_DEG = 90.0
 DEMO_FRAMES = "0:75"
 #: Frame rate assumed for a mask folder when --fps is not given.
 DEFAULT_MASK_FPS = 25.0
+#: File suffixes of videos (an input path with one is named by its stem).
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v", ".gif")
 #: Highest input frame rate (as the highest a model may be trained at): beyond it nothing moves between frames.
 MAX_INPUT_FPS = 1000.0
 
@@ -102,23 +104,9 @@ def _frames(spec: str | None, n: int) -> range:
     return rng
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="track.py", description=DESCRIPTION,
-                                epilog="With no input the demo runs (a held-out CMU walk rendered from the side).")
-    p.add_argument("--model", type=Path, action="append",
-                   help=f"trained model or bank of activities (default {DEMO_MODEL}, trained if missing); given "
-                        "several times, a bank of those models (named by their configs)")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--masks", type=Path, help="folder of PNG/JPEG silhouettes (non-zero = person)")
-    src.add_argument("--video", type=Path, help="video file; silhouettes by background subtraction")
-    src.add_argument("--trial", help="CMU trial SS_TT rendered as synthetic silhouettes (with ground truth)")
-    p.add_argument("--heading", type=_finite, default=DEMO_HEADING_DEG,
-                   help="with --trial: body yaw relative to the camera, degrees (default 90: side view)")
-    p.add_argument("--walk-through", action="store_true",
-                   help="with --trial: the person walks through the scene as recorded and a pinhole camera sees "
-                        "it (default: on the spot, weak perspective)")
+def add_tracking_options(p: argparse.ArgumentParser) -> None:
+    """The options of how an input is tracked and what is written (``track.py``'s and ``motionbase.batch``'s)."""
     p.add_argument("--frames", help="frame range START:STOP of the input (default: all; demo 0:75)")
-    p.add_argument("--out", type=Path, help="output folder (default runs/track/<input name>)")
     p.add_argument("--particles", type=int, default=200, help="particles (default 200)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--dtype", default="float32", choices=("float32", "float64"),
@@ -132,7 +120,6 @@ def _parser() -> argparse.ArgumentParser:
     cam.add_argument("--fov", type=_fov,
                      help="horizontal field of view of that camera, degrees (default 60 when --focal is not given)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--data", help="CMU data root (default: MOTIONBASE_DATA or the cache)")
     p.add_argument("--background", default="median", choices=("median", "mog2", "knn"),
                    help="background subtraction for --video (default median)")
     p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
@@ -143,6 +130,44 @@ def _parser() -> argparse.ArgumentParser:
                    help="do not fit the tracked trajectory to the masks through the soft renderer afterwards")
     p.add_argument("--smooth", action="store_true",
                    help="run the particle smoother over the whole input before the refinement (and write its spread)")
+
+
+def tracking_argv(ns: argparse.Namespace) -> list[str]:
+    """The command-line options of :func:`add_tracking_options` that ``ns`` sets to other than their
+    defaults, as ``track.py`` arguments (what a batch hands its workers)."""
+    p = argparse.ArgumentParser(add_help=False)
+    add_tracking_options(p)
+    argv: list[str] = []
+    for action in p._actions:
+        v = getattr(ns, action.dest, action.default)
+        if v == action.default:
+            continue
+        flag = action.option_strings[-1]
+        argv += [flag] if isinstance(action, argparse._StoreTrueAction) else [flag, str(v)]
+    return argv
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = OneLineParser(prog="track.py", description=DESCRIPTION,
+                                epilog="With no input the demo runs (a held-out CMU walk rendered from the side).")
+    p.add_argument("--model", type=Path, action="append",
+                   help=f"trained model or bank of activities (default {DEMO_MODEL}, trained if missing); given "
+                        "several times, a bank of those models (named by their configs)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--masks", type=Path, nargs="+", metavar="FOLDER",
+                     help="folder(s) of PNG/JPEG silhouettes (non-zero = person); several are tracked in one batch")
+    src.add_argument("--video", type=Path, nargs="+", metavar="FILE",
+                     help="video file(s); silhouettes by background subtraction; several are tracked in one batch")
+    src.add_argument("--trial", help="CMU trial SS_TT rendered as synthetic silhouettes (with ground truth)")
+    p.add_argument("--heading", type=_finite, default=DEMO_HEADING_DEG,
+                   help="with --trial: body yaw relative to the camera, degrees (default 90: side view)")
+    p.add_argument("--walk-through", action="store_true",
+                   help="with --trial: the person walks through the scene as recorded and a pinhole camera sees "
+                        "it (default: on the spot, weak perspective)")
+    p.add_argument("--out", type=Path, help="output folder (default runs/track/<input name>); with several inputs, "
+                                            "one folder per input under it")
+    p.add_argument("--data", help="CMU data root (default: MOTIONBASE_DATA or the cache)")
+    add_tracking_options(p)
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out after its last finished frame (re-initialising there)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -208,6 +233,89 @@ def _truth_metrics(model, tracked, truth, likelihood) -> dict:
     }
 
 
+@dataclass
+class _Input:
+    """One input of a run, read: its masks and everything its outputs need."""
+
+    masks: object
+    fps: float
+    label: str
+    camera: object
+    out: Path
+    backgrounds: object = None  # the frames the overlay is drawn on: the video's, else the masks
+    truth: object = None
+    input_s: float = 0.0
+
+
+def input_labels(paths: Sequence[Path]) -> list[str]:
+    """A name for each input path, unique among them: its name, with as many parent folders
+    joined before it (``a_b_name``) as needed to tell two inputs of one name apart.
+
+    Raises:
+        ConfigError: the same input twice.
+    """
+    resolved = [Path(p).resolve() for p in paths]
+    dup = {str(p) for p in resolved if resolved.count(p) > 1}
+    if dup:
+        raise ConfigError(f"the same input is given twice: {sorted(dup)[0]}")
+    stem = lambda p: p.stem if p.is_file() or p.suffix.lower() in VIDEO_SUFFIXES else p.name  # noqa: E731
+    depth = [0] * len(resolved)
+    while True:
+        labels = ["_".join([q.name for q in reversed(p.parents[:d])] + [stem(p)]) if d else stem(p)
+                  for p, d in zip(resolved, depth)]
+        clash = {lab for lab in labels if labels.count(lab) > 1}
+        if not clash:
+            return labels
+        for i, lab in enumerate(labels):
+            if lab in clash:
+                depth[i] += 1
+
+
+def _read_input(args, kind: str, source, demo: bool, model, out: Path | None) -> _Input:
+    """Read one input (a rendered trial, a mask folder or a video) as ``args`` say."""
+    from motionbase.render.camera import ImageCamera
+
+    clock = time.perf_counter()
+    truth = backgrounds = None
+    if kind == "trial":
+        from motionbase.training import load_trial
+        from motionbase.body.skeleton import Skeleton
+        from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
+
+        fps = args.fps or model.fps
+        tr = load_trial(source, args.data, fps)
+        rng = _frames(args.frames if args.frames else (DEMO_FRAMES if demo else None), tr.motion.n_frames)
+        truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(args.heading),
+                                fps, focal=DEFAULT_FOCAL if args.walk_through else None,
+                                root_motion=args.walk_through)
+        masks, label, camera = truth.masks, f"{source}_h{args.heading:g}", truth.camera
+    elif kind == "masks":
+        from motionbase.vision.masks import load_mask_folder
+
+        masks = load_mask_folder(source)
+        rng = _frames(args.frames, masks.shape[0])
+        masks, fps = masks[rng.start : rng.stop], args.fps or DEFAULT_MASK_FPS
+        camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
+        label = Path(source).name
+    else:
+        from motionbase.vision.video import masks_from_frames, read_video
+
+        if not Path(source).is_file():
+            raise InputError(f"video not found: {source}")
+        video = read_video(source)  # decoded once, in a child process
+        if args.fps is None and not (isinstance(video.fps, (int, float)) and math.isfinite(video.fps) and video.fps > 0):
+            raise InputError(f"{source}: the video gives no usable frame rate ({video.fps!r}); pass --fps")
+        masks = masks_from_frames(video.frames, method=args.background)
+        rng = _frames(args.frames, masks.shape[0])
+        fps = args.fps or float(video.fps)
+        masks, label = masks[rng.start : rng.stop], Path(source).stem
+        backgrounds = video.frames[rng.start : rng.stop]
+        camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
+    out = out or (Path("runs/demo") if demo else Path("runs/track") / label)
+    return _Input(masks=masks, fps=fps, label=label, camera=camera, out=out, backgrounds=backgrounds, truth=truth,
+                  input_s=time.perf_counter() - clock)
+
+
 def _main(argv: Sequence[str] | None) -> int:
     # the wall clock the user waits on: from the process's start when run as a command (argv None),
     # from this call when called with arguments from Python
@@ -228,10 +336,12 @@ def _main(argv: Sequence[str] | None) -> int:
         torch.empty(0, device=device)
     except (RuntimeError, ValueError, AssertionError) as e:  # torch asserts on a CUDA-less build
         raise ConfigError(f"--device {args.device!r} is not available here ({e})") from None
-
-    from motionbase.render.camera import ImageCamera
-    from motionbase.track.particle_filter import FilterSettings
-    from motionbase.track.tracker import Tracker, TrackerSettings
+    kind, sources = (("trial", [args.trial or DEMO_TRIAL]) if demo or args.trial else
+                     ("masks", args.masks) if args.masks is not None else ("video", args.video))
+    if len(sources) > 1:  # one output folder per input under --out (default runs/track/<input name>)
+        outs = [(args.out or Path("runs/track")) / lab for lab in input_labels(sources)]
+    else:
+        outs = [args.out]
 
     timings: dict = {"start_s": args.wall_clock()}  # process start → arguments read (interpreter, imports)
     clock = time.perf_counter()
@@ -247,144 +357,170 @@ def _main(argv: Sequence[str] | None) -> int:
                 raise ConfigError("--resume continues one model's run; with a bank of activities, track again")
             bank, model = model, model.models[0]
     timings["model_s"] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    truth = None
-    backgrounds = None  # the frames the overlay is drawn on: the video's, else the masks
-    if demo or args.trial:
-        from motionbase.training import load_trial
-        from motionbase.body.skeleton import Skeleton
-        from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
+    inputs = [_read_input(args, kind, src, demo, model, out) for src, out in zip(sources, outs)]
+    if len(inputs) > 1:
+        seen: dict = {}
+        for inp in inputs:
+            if inp.out.resolve() in seen:
+                raise ConfigError(f"inputs {seen[inp.out.resolve()]} and {inp.label} would both write {inp.out}/")
+            seen[inp.out.resolve()] = inp.label
+    for inp in inputs:
+        inp.out.mkdir(parents=True, exist_ok=True)
+    _track_inputs(args, model, bank, inputs, timings, progress)
+    for inp in inputs:
+        summary = json.loads((inp.out / "summary.json").read_text())
+        n_new, rate, wall = summary["tracked_frames"], summary["fps_achieved"], summary["wall_seconds"]
+        line = (f"track.py: tracked {n_new} frames at {rate if rate is not None else float('nan'):.1f} fps with "
+                f"{args.particles} particles ({n_new / wall if wall > 0 else float('nan'):.1f} fps end to end, "
+                f"{wall:.1f} s in all); outputs in {inp.out}/")
+        print(line)
+        if "metrics" in summary:
+            mt = summary["metrics"]
+            print(f"track.py: MPJPE {mt['mpjpe_mm']:.1f} mm (PCA-oracle floor {mt['oracle_mpjpe_mm']:.1f} mm), "
+                  f"PA-MPJPE {mt['pa_mpjpe_mm']:.1f} mm, heading error {mt['heading_error_deg']:.1f} deg")
+    return 0
 
-        name = args.trial or DEMO_TRIAL
-        fps = args.fps or model.fps
-        tr = load_trial(name, args.data, fps)
-        rng = _frames(args.frames if args.frames else (DEMO_FRAMES if demo else None), tr.motion.n_frames)
-        truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(args.heading),
-                                fps, focal=DEFAULT_FOCAL if args.walk_through else None,
-                                root_motion=args.walk_through)
-        masks, label, camera = truth.masks, f"{name}_h{args.heading:g}", truth.camera
-    elif args.masks is not None:
-        from motionbase.vision.masks import load_mask_folder
 
-        masks = load_mask_folder(args.masks)
-        rng = _frames(args.frames, masks.shape[0])
-        masks, fps, label = masks[rng.start : rng.stop], args.fps or DEFAULT_MASK_FPS, args.masks.name
-        camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
-    else:
-        from motionbase.vision.video import masks_from_frames, read_video
-
-        if not args.video.is_file():
-            raise InputError(f"video not found: {args.video}")
-        video = read_video(args.video)  # decoded once, in a child process
-        if args.fps is None and not (isinstance(video.fps, (int, float)) and math.isfinite(video.fps) and video.fps > 0):
-            raise InputError(f"{args.video}: the video gives no usable frame rate ({video.fps!r}); pass --fps")
-        masks = masks_from_frames(video.frames, method=args.background)
-        rng = _frames(args.frames, masks.shape[0])
-        fps = args.fps or float(video.fps)
-        masks, label = masks[rng.start : rng.stop], args.video.stem
-        backgrounds = video.frames[rng.start : rng.stop]
-        camera = ImageCamera.for_input(tuple(masks.shape[-2:]), args.focal, args.fov)
-    timings["input_s"] = time.perf_counter() - clock
-    out = args.out or (Path("runs/demo") if demo else Path("runs/track") / label)
-    out.mkdir(parents=True, exist_ok=True)
-
+def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, progress: bool) -> None:
+    """Track every input and write its outputs: the inputs that share a model and a frame rate in
+    one batch of the filter (:meth:`~motionbase.track.tracker.Tracker.track_batch`), each exactly
+    as it would be tracked alone."""
+    from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.stream import TrackStream
+    from motionbase.track.tracker import Tracker, TrackerSettings
 
     settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
-    activity = None
-    if bank is not None:
-        # which activity the input shows: every model of the bank tracks it (its share of the
-        # particles) and the activity chain weighs them; the most probable one is then tracked in full
-        from motionbase.track.bank import BankTracker
+    chosen, activities = [], []
+    for inp in inputs:
+        activity, m = None, model
+        if bank is not None:
+            # which activity the input shows: every model of the bank tracks it (its share of the
+            # particles) and the activity chain weighs them; the most probable one is then tracked in full
+            from motionbase.track.bank import BankTracker
 
-        clock = time.perf_counter()
-        bt = BankTracker(bank, settings, fps=fps)
-        bres = bt.track(masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=camera)
-        timings["activity_s"] = time.perf_counter() - clock
-        model = bank[bres.main]
-        activity = {"activity": np.array(bres.activity_names()), "activity_prob": bres.prob.numpy(),
-                    "activity_names": np.array(bres.names), "main": bres.main_name, "segments": bres.segments(),
-                    "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
-                    "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
-                    "particles_each": bt.trackers[0].filter.settings.n_particles}
-        print(f"track.py: activity {bres.main_name} (mean probability "
-              f"{activity['mean_prob'][bres.main_name]:.2f}; {len(activity['segments'])} segment(s))", file=sys.stderr)
-    dynamics_fps = fps
-    if abs(fps - model.fps) > 1e-9 * model.fps and not model.can_retime:  # the model that tracks, chosen
-        print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one recording rate "
-              f"to refit its dynamics for that rate (retrain it with train.py from trials of one rate); tracking with "
-              f"its {model.fps:g} fps dynamics", file=sys.stderr)
-        dynamics_fps = model.fps
-    tracker = Tracker(model, settings, fps=fps, dynamics_fps=dynamics_fps)
-    stream = TrackStream(out, model, resume=args.resume)
-    if activity is not None:
-        stream.add_arrays(frames={"activity": activity["activity"], "activity_prob": activity["activity_prob"]},
-                          fixed={"activity_names": activity["activity_names"]})
-    done = stream.n_frames
-    if done > len(masks):
-        raise InputError(f"{out} holds {done} tracked frames but the input has only {len(masks)}: not the same input?")
-    if done:
-        print(f"track.py: resuming after {done} finished frames in {out}/", file=sys.stderr)
-    result = None
-    passes: dict = {"passes": ["filter"], "smoother": None, "refine": None}  # what ran after the filter
-    if done < len(masks):
+            clock = time.perf_counter()
+            bt = BankTracker(bank, settings, fps=inp.fps)
+            bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
+            m = bank[bres.main]
+            activity = {"activity": np.array(bres.activity_names()), "activity_prob": bres.prob.numpy(),
+                        "activity_names": np.array(bres.names), "main": bres.main_name, "segments": bres.segments(),
+                        "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
+                        "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
+                        "particles_each": bt.trackers[0].filter.settings.n_particles,
+                        "seconds": time.perf_counter() - clock}
+            which = f"{inp.label}: " if len(inputs) > 1 else ""
+            print(f"track.py: {which}activity {bres.main_name} (mean probability "
+                  f"{activity['mean_prob'][bres.main_name]:.2f}; {len(activity['segments'])} segment(s))",
+                  file=sys.stderr)
+        chosen.append(m)
+        activities.append(activity)
+    # inputs tracked together: one model, one input rate
+    groups: dict = {}
+    for i, (inp, m) in enumerate(zip(inputs, chosen)):
+        groups.setdefault((id(m), inp.fps), []).append(i)
+    for members in groups.values():
+        m, fps = chosen[members[0]], inputs[members[0]].fps
+        dynamics_fps = fps
+        if abs(fps - m.fps) > 1e-9 * m.fps and not m.can_retime:  # the model that tracks, chosen
+            print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one recording "
+                  f"rate to refit its dynamics for that rate (retrain it with train.py from trials of one rate); "
+                  f"tracking with its {m.fps:g} fps dynamics", file=sys.stderr)
+            dynamics_fps = m.fps
+        tracker = Tracker(m, settings, fps=fps, dynamics_fps=dynamics_fps)
+        _track_group(args, tracker, [inputs[i] for i in members], [activities[i] for i in members], timings, progress)
+
+
+def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[dict | None], common: dict,
+                 progress: bool) -> None:
+    """One batch of the filter over inputs that share a tracker, then each input's passes and outputs."""
+    from motionbase.track.stream import TrackStream
+
+    model = tracker.model
+    streams, dones, timings = [], [], []
+    for inp, activity in zip(inputs, activities):
+        t = {**common, "input_s": inp.input_s}
+        if activity is not None:
+            t["activity_s"] = activity["seconds"]
+        stream = TrackStream(inp.out, model, resume=args.resume)
+        if activity is not None:
+            stream.add_arrays(frames={"activity": activity["activity"], "activity_prob": activity["activity_prob"]},
+                              fixed={"activity_names": activity["activity_names"]})
+        done = stream.n_frames
+        if done > len(inp.masks):
+            raise InputError(f"{inp.out} holds {done} tracked frames but the input has only {len(inp.masks)}: "
+                             "not the same input?")
+        if done:
+            print(f"track.py: resuming after {done} finished frames in {inp.out}/", file=sys.stderr)
+        streams.append(stream)
+        dones.append(done)
+        timings.append(t)
+    todo = [i for i, inp in enumerate(inputs) if dones[i] < len(inp.masks)]
+    results: list = [None] * len(inputs)
+    # a file is known in full: after the filter the refinement runs over it (and the smoother with
+    # --smooth; BENCHMARKS.md, "Offline passes"), unless --online; a resumed run stays online
+    offline = [not args.online and not done for done in dones]
+    if todo:
         # one throw-away frame first: the compiled likelihood kernels are built (and cached on disk) on
         # their first call, which would otherwise count against the frame rate reported below
         clock = time.perf_counter()
-        tracker.track(masks[done : done + 1], torch.Generator().manual_seed(0), camera=camera)
-        timings["warmup_s"] = time.perf_counter() - clock
-        g = torch.Generator().manual_seed(args.seed + done)
+        first = inputs[todo[0]]
+        tracker.track(first.masks[dones[todo[0]] : dones[todo[0]] + 1], torch.Generator().manual_seed(0),
+                      camera=first.camera)
+        warmup = time.perf_counter() - clock
+        for i in todo:
+            timings[i]["warmup_s"] = warmup
 
-        def on_frame(t, d):
-            stream.write(d)
-            if "first_frame_s" not in timings:  # process start → first tracked frame written
-                timings["first_frame_s"] = args.wall_clock()
+        def on_frame(k, t, d):
+            i = todo[k]
+            streams[i].write(d)
+            if "first_frame_s" not in timings[i]:  # process start → first tracked frame written
+                timings[i]["first_frame_s"] = args.wall_clock()
 
-        # a file is known in full: after the filter the refinement runs over it (and the smoother with
-        # --smooth; BENCHMARKS.md, "Offline passes"), unless --online; a resumed run stays online
-        offline = not args.online and not done
-        smooth = offline and args.smooth
-        result = tracker.track(masks[done:], g, progress=progress, on_frame=on_frame, camera=camera,
-                               keep_clouds=smooth)
-        timings["loop_s"] = result.seconds
+        out = tracker.track_batch([inputs[i].masks[dones[i] :] for i in todo],
+                                  [torch.Generator().manual_seed(args.seed + dones[i]) for i in todo],
+                                  [inputs[i].camera for i in todo], progress=progress, on_frame=on_frame,
+                                  keep_clouds=args.smooth and any(offline[i] for i in todo))
+        for i, res in zip(todo, out):
+            results[i] = res if (args.smooth and offline[i]) else replace(res, clouds=None)
+            timings[i]["loop_s"] = res.seconds
+            if len(todo) > 1:
+                timings[i]["batch"] = len(todo)
+    for i, inp in enumerate(inputs):
+        result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None}
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
-        if offline and result.n_frames and bool(result.valid.any()) and (smooth or not args.no_refine):
-            spread = None
-            if smooth and result.clouds is not None:
-                clock = time.perf_counter()
-                smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
-                timings["smooth_s"] = time.perf_counter() - clock
-                spread = smoothed.spread
-                passes["passes"].append("smoother")
-                passes["smoother"] = {"seconds": round(timings["smooth_s"], 3),
-                                      "mean_spread_mm": float(np.nanmean(spread.numpy()))
-                                      if bool(torch.isfinite(spread).any()) else None}
-                result = replace(smoothed, clouds=None)
-            if not args.no_refine:
-                result, fit = tracker.refine(result, masks[done:], camera, progress=progress)
-                timings["refine_s"] = fit.seconds
-                passes["passes"].append("refine")
-                finite = lambda v: v if math.isfinite(v) else None  # noqa: E731 - no frame fitted: null, not NaN
-                passes["refine"] = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
-                                    "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
-                                    "terms_before": fit.terms_before, "terms_after": fit.terms_after,
-                                    "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
-                                    "width": fit.width}
-            stream.replace_estimates(done, result.base, result.heading, spread)
-    _write_outputs(out, model, tracker, stream, result, masks, fps, args, truth, label, camera, backgrounds, timings,
-                   passes, activity)
-    summary = json.loads((out / "summary.json").read_text())
-    n_new = result.n_frames if result is not None else 0
-    rate = result.fps if result is not None else float("nan")
-    wall = summary["wall_seconds"]
-    line = (f"track.py: tracked {n_new} frames at {rate:.1f} fps with {args.particles} particles "
-            f"({n_new / wall if wall > 0 else float('nan'):.1f} fps end to end, {wall:.1f} s in all); outputs in {out}/")
-    print(line)
-    if "metrics" in summary:
-        mt = summary["metrics"]
-        print(f"track.py: MPJPE {mt['mpjpe_mm']:.1f} mm (PCA-oracle floor {mt['oracle_mpjpe_mm']:.1f} mm), "
-              f"PA-MPJPE {mt['pa_mpjpe_mm']:.1f} mm, heading error {mt['heading_error_deg']:.1f} deg")
-    return 0
+        if result is not None and offline[i] and result.n_frames and bool(result.valid.any()) and (
+                args.smooth or not args.no_refine):
+            result = _offline_passes(args, tracker, result, inp, done, streams[i], passes, timings[i], progress)
+        _write_outputs(inp.out, model, tracker, streams[i], result, inp.masks, inp.fps, args, inp.truth, inp.label,
+                       inp.camera, inp.backgrounds, timings[i], passes, activities[i])
+
+
+def _offline_passes(args, tracker, result, inp: _Input, done: int, stream, passes: dict, timings: dict,
+                    progress: bool):
+    """The smoother (with ``--smooth``) and the refinement (unless ``--no-refine``) over a tracked input."""
+    spread = None
+    if args.smooth and result.clouds is not None:
+        clock = time.perf_counter()
+        smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
+        timings["smooth_s"] = time.perf_counter() - clock
+        spread = smoothed.spread
+        passes["passes"].append("smoother")
+        passes["smoother"] = {"seconds": round(timings["smooth_s"], 3),
+                              "mean_spread_mm": float(np.nanmean(spread.numpy()))
+                              if bool(torch.isfinite(spread).any()) else None}
+        result = replace(smoothed, clouds=None)
+    if not args.no_refine:
+        result, fit = tracker.refine(result, inp.masks[done:], inp.camera, progress=progress)
+        timings["refine_s"] = fit.seconds
+        passes["passes"].append("refine")
+        finite = lambda v: v if math.isfinite(v) else None  # noqa: E731 - no frame fitted: null, not NaN
+        passes["refine"] = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
+                            "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
+                            "terms_before": fit.terms_before, "terms_after": fit.terms_after,
+                            "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
+                            "width": fit.width}
+    stream.replace_estimates(done, result.base, result.heading, spread)
+    return result
 
 
 def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
@@ -440,6 +576,7 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "model_fps": model.fps,
         "dynamics_fps": tracker.dynamics_fps,
         "camera": camera.to_dict(),
+        "tracked_frames": result.n_frames if result is not None else 0,  # by this run (after those resumed)
         "fps_achieved": result.fps if result is not None else None,
         "wall_seconds": None,  # set last, once everything else is written
         "fps_end_to_end": None,
