@@ -7,36 +7,43 @@ filter, each input exactly as alone), and writes each input's folder under ``OUT
 ``track.py`` writes it, plus ``OUT/batch.json``: per input its status, frames, seconds and error.
 
 It is resumable: an input whose folder is complete (recorded done in ``batch.json`` and holding
-its ``summary.json``) is skipped; anything else there (a folder from a run that was killed) is
-removed and tracked again. A folder appears under ``OUT`` only complete: the driver writes it as
+its ``summary.json``) is skipped; an input's folder that is not (a run was killed while tracking
+it) is removed and the input tracked again; an input keeps the name its first run gave it. A folder
+under ``OUT`` that no record accounts for is never removed: the batch refuses to start. A folder appears under ``OUT`` only complete: the driver writes it as
 ``OUT/.partial-LABEL`` and renames it, and rewrites ``batch.json`` the same way.
 """
 from __future__ import annotations
 
+import hashlib
 import json
-import math
 import os
+import re
 import shutil
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from motionbase.batch.engine import ENGINES, make_engine
+from motionbase.batch.engine import ENGINES, check_engine, make_engine
 from motionbase.batch.worker import InputOutcome, InputSpec, track_group
 from motionbase.errors import ConfigError, InputError
 
-__all__ = ["run_batch", "BatchResult", "read_input_list", "input_kind", "BATCH_FILE", "DEFAULT_BATCH_SIZE", "ENGINES"]
+__all__ = ["run_batch", "BatchResult", "read_input_list", "input_kind", "available_cores", "BATCH_FILE",
+           "DEFAULT_BATCH_SIZE", "ENGINES"]
 
 #: The record of a batch, in its output folder.
 BATCH_FILE = "batch.json"
 #: Inputs a worker tracks in one batch of the filter (a group is also the unit that is redone after a kill).
 DEFAULT_BATCH_SIZE = 4
+#: Held (flock) by the batch running in OUT.
+LOCK_FILE = ".batch.lock"
 #: A folder being written under OUT, renamed to its label once complete.
 PARTIAL_PREFIX = ".partial-"
 #: Suffixes of the video files an input may be (any other file is refused).
-VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v")
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v", ".gif")
+
+
+_COMMENT = re.compile(r"(?:^|\s)#")
 
 
 @dataclass(frozen=True)
@@ -59,8 +66,8 @@ class BatchResult:
 
 
 def read_input_list(path: str | Path) -> list[Path]:
-    """The inputs of a list file: one path a line (blank lines and ``#`` comments skipped), a
-    relative path taken from the list file's folder.
+    """The inputs of a list file: one path a line (blank lines skipped; ``#`` at a line's start or
+    after a blank starts a comment), a relative path taken from the list file's folder.
 
     Raises:
         InputError: the file is missing or unreadable, or lists nothing.
@@ -72,7 +79,7 @@ def read_input_list(path: str | Path) -> list[Path]:
         raise InputError(f"cannot read the input list {path}: {e}") from None
     out = []
     for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
+        line = _COMMENT.split(line, 1)[0].strip()
         if line:
             p = Path(line).expanduser()
             out.append(p if p.is_absolute() else path.parent / p)
@@ -132,6 +139,64 @@ def _install(out: Path, outcome: InputOutcome) -> None:
     os.replace(part, final)
 
 
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _model_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _labels(paths: Sequence[Path], old: dict) -> list[str]:
+    """Each input's label: the one recorded for its path in an earlier run of this batch, else a new
+    one (:func:`~motionbase.cli.track.input_labels` over the new inputs) that no recorded input has."""
+    from motionbase.cli.track import input_labels
+
+    resolved = [str(p.resolve()) for p in paths]
+    recorded = {e.get("input"): lab for lab, e in old.items() if isinstance(e, dict)}
+    fresh = [p for p, r in zip(paths, resolved) if r not in recorded]
+    taken = set(old)
+    new = iter(input_labels(fresh)) if fresh else iter(())
+    labels = []
+    for r in resolved:
+        if r in recorded:
+            labels.append(recorded[r])
+            continue
+        base = next(new)
+        lab, k = base, 1
+        while lab in taken:  # an earlier run gave this name to another input
+            k += 1
+            lab = f"{base}-{k}"
+        taken.add(lab)
+        labels.append(lab)
+    input_labels([Path(r) for r in resolved])  # refuses the same input twice
+    return labels
+
+
+def _check_options(model: Path, options: Sequence[str]):
+    """``track.py``'s parse of the options (what it would refuse, refused)."""
+    from motionbase.cli import track as cli
+
+    ns = cli._parser().parse_args(["--model", str(model), *options])
+    for dest, flag in (("masks", "--masks"), ("video", "--video"), ("trial", "--trial"), ("out", "--out"),
+                       ("resume", "--resume"), ("model", "--model")):
+        value = getattr(ns, dest)
+        if (dest == "model" and value != [model]) or (dest != "model" and value not in (None, False)):
+            raise ConfigError(f"{flag} is the batch's to set, not a track option")
+    if ns.particles < 1:
+        raise ConfigError(f"--particles must be at least 1, got {ns.particles}")
+    cli.check_device(ns.device)
+    return ns
+
+
 def run_batch(model: str | Path, inputs: Sequence[str | Path], out: str | Path, options: Sequence[str] = (),
               engine: str = "local", address: str | None = None, workers: int | None = None,
               batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False) -> BatchResult:
@@ -140,58 +205,77 @@ def run_batch(model: str | Path, inputs: Sequence[str | Path], out: str | Path, 
     Args:
         model: the model (or bank) file.
         inputs: mask folders and video files.
-        out: the output folder: one folder per input (named by :func:`~motionbase.cli.track.input_labels`)
-            and ``batch.json``.
+        out: the output folder: one folder per input (named by :func:`~motionbase.cli.track.input_labels`;
+            an input keeps the name an earlier run of the batch gave it) and ``batch.json``.
         options: ``track.py`` options for every input (``["--particles", "500", "--no-overlay"]``).
         engine: ``"local"``, ``"dask"`` or ``"ray"``; address: the cluster's (``None``: one
             started on this machine for the batch); workers: parallel workers of a pool or local
-            cluster (default: the cores).
+            cluster (default: the cores this process may use; 1 on a GPU).
         batch_size: inputs per group.
         progress: a progress bar over the inputs.
 
     Raises:
-        ConfigError: bad settings, options ``track.py`` refuses, or an ``out`` made with another
-            model or other options. InputError: an unreadable ``batch.json``.
+        ConfigError: bad settings, options ``track.py`` refuses, an ``out`` made with another model
+            (or the same file retrained) or other options, another batch running in ``out``, or a
+            folder there that no record of this batch accounts for. InputError: an unreadable
+            ``batch.json``, a missing model.
     """
-    from tqdm.auto import tqdm
+    import fcntl
 
-    from motionbase.cli import track as cli
+    from tqdm.auto import tqdm
 
     t0 = time.perf_counter()
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ConfigError(f"--batch-size must be an int >= 1, got {batch_size!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"--workers must be at least 1, got {workers!r}")
     if not inputs:
         raise ConfigError("no input: give mask folders or videos, or --list FILE")
+    check_engine(engine, address)
     model = Path(model)
     if not model.is_file():
         raise InputError(f"model not found: {model}")
     options = [str(o) for o in options]
-    for bad in ("--model", "--masks", "--video", "--trial", "--out", "--resume"):
-        if bad in options:
-            raise ConfigError(f"{bad} is the batch's to set, not a track option")
-    ns = cli._parser().parse_args(["--model", str(model), *options])  # refuses what track.py would refuse
-    if ns.particles < 1:
-        raise ConfigError(f"--particles must be at least 1, got {ns.particles}")
+    ns = _check_options(model, options)
+    if workers is None and ns.device != "cpu":
+        workers = 1  # one process on the device, not one a core
+    from motionbase.cli.track import tracking_argv
+
+    options = tracking_argv(ns)  # one spelling of the same options, as recorded
     paths = [Path(p) for p in inputs]
-    labels = cli.input_labels(paths)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with open(out / LOCK_FILE, "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ConfigError(f"another batch is running in {out} (it holds {out / LOCK_FILE})") from None
+        return _run_locked(model, paths, out, options, engine, address, workers, batch_size, progress, t0, tqdm)
+
+
+def _run_locked(model: Path, paths: list[Path], out: Path, options: list[str], engine: str, address, workers,
+                batch_size: int, progress: bool, t0: float, tqdm) -> BatchResult:
     record_path = out / BATCH_FILE
     record = _read_record(record_path)
-    settings = {"model": str(model.resolve()), "options": options}
+    settings = {"model": str(model.resolve()), "model_sha256": _model_digest(model), "options": options}
     if record is not None and {k: record.get(k) for k in settings} != settings:
-        raise ConfigError(f"{out} holds a batch of model {record.get('model')} with options {record.get('options')}; "
-                          f"resume it with those, or give another --out")
+        raise ConfigError(f"{out} holds a batch of model {record.get('model')} (sha256 "
+                          f"{str(record.get('model_sha256'))[:12]}) with options {record.get('options')}; resume it "
+                          "with those, or give another --out")
     old = record["inputs"] if record is not None else {}
-    entries: dict = {}
+    labels = _labels(paths, old)
+    for label in labels:
+        if label not in old and (out / label).exists():
+            raise ConfigError(f"{out / label} is not part of this batch (not in {record_path}): move it away, or "
+                              "give another --out")
+    entries: dict = dict(old)  # inputs of earlier runs that this one does not list are kept
     todo: list[InputSpec] = []
     skipped = failed = 0
     for p in out.glob(f"{PARTIAL_PREFIX}*"):  # what a killed run was writing
         shutil.rmtree(p, ignore_errors=True)
     for label, p in zip(labels, paths):
         entry = old.get(label)
-        if _complete(out, label, entry) and entry.get("input") == str(p.resolve()):
-            entries[label] = entry
+        if _complete(out, label, entry):
             skipped += 1
             continue
         shutil.rmtree(out / label, ignore_errors=True)  # half-written by a killed run, or failed
@@ -205,10 +289,10 @@ def run_batch(model: str | Path, inputs: Sequence[str | Path], out: str | Path, 
     _write_json(record_path, record)
     done = 0
     if todo:
+        groups = [todo[i : i + batch_size] for i in range(0, len(todo), batch_size)]
         with make_engine(engine, address, workers) as eng:
             local = engine == "local" or not address
-            threads = max(1, (os.cpu_count() or 1) // eng.workers) if local else None
-            groups = [todo[i : i + batch_size] for i in range(0, len(todo), batch_size)]
+            threads = max(1, available_cores() // min(eng.workers, len(groups))) if local else None
             for k, group in enumerate(groups):
                 eng.submit(k, track_group, str(model.resolve()), group, options, threads)
             with tqdm(total=len(todo), desc="batch", unit="input", disable=not progress) as bar:

@@ -17,8 +17,18 @@ __all__ = ["ENGINES", "Engine", "LocalEngine", "DaskEngine", "RayEngine", "make_
 
 #: The engines ``--engine`` names.
 ENGINES = ("local", "dask", "ray")
+#: Times a group is sent again after its worker process died (the pool broke).
+POOL_RETRIES = 2
+#: Seconds to wait for a Dask scheduler given by address.
+DASK_CONNECT_TIMEOUT_S = 20
 #: Seconds between two looks of a pool worker at whether the process that started it is still there.
 PARENT_POLL_S = 1.0
+
+
+def _cores() -> int:
+    from motionbase.batch import available_cores
+
+    return available_cores()
 
 
 class Engine:
@@ -51,34 +61,63 @@ def _watch_parent(parent: int) -> None:
 
         while os.getppid() == parent:
             time.sleep(PARENT_POLL_S)
+        from motionbase.batch.worker import remove_work_folders
+
+        remove_work_folders(os.getpid())  # os._exit runs no finally
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="motionbase-parent-watch").start()
 
 
 class LocalEngine(Engine):
-    """A pool of ``workers`` processes on this machine (started afresh, not forked)."""
+    """A pool of ``workers`` processes on this machine (started afresh, not forked).
+
+    A worker that dies (killed for memory, a crash in compiled code) breaks a process pool for
+    every task in it: the pool is started again and the unfinished groups are sent again, each at
+    most :data:`POOL_RETRIES` times, so one group that kills its worker fails alone.
+    """
 
     def __init__(self, workers: int | None = None):
-        import multiprocessing as mp
-
-        self.workers = int(workers or os.cpu_count() or 1)
+        self.workers = int(workers or _cores())
         if self.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {workers}")
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                         initializer=_watch_parent, initargs=(os.getpid(),))
+        self._pool = self._new_pool()
         self._futures: dict = {}
+        self._work: dict = {}
+        self._tries: dict = {}
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        import multiprocessing as mp
+
+        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_watch_parent,
+                                   initargs=(os.getpid(),))
 
     def submit(self, key, fn, *args) -> None:
+        self._work[key] = (fn, args)
+        self._tries[key] = self._tries.get(key, 0) + 1
         self._futures[self._pool.submit(fn, *args)] = key
 
     def results(self):
+        from concurrent.futures.process import BrokenProcessPool
+
         while self._futures:
             done, _ = wait(list(self._futures), return_when=FIRST_COMPLETED)
+            broken = []
             for f in done:
                 key = self._futures.pop(f)
                 e = f.exception()
-                yield key, (e if e is not None else f.result())
+                if isinstance(e, BrokenProcessPool) and self._tries[key] <= POOL_RETRIES:
+                    broken.append(key)
+                else:
+                    yield key, (e if e is not None else f.result())
+            if broken:
+                # every unfinished future of the broken pool fails; send them all again on a new one
+                broken += [self._futures.pop(f) for f in list(self._futures)]
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._new_pool()
+                for key in broken:
+                    fn, args = self._work[key]
+                    self.submit(key, fn, *args)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -96,8 +135,8 @@ class DaskEngine(Engine):
         self._cluster = None
         if address:
             try:
-                self._client = Client(address, timeout="20s")
-            except (OSError, TimeoutError) as e:
+                self._client = Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S}s")
+            except (OSError, TimeoutError, ValueError) as e:
                 raise ConfigError(f"no Dask scheduler answers at {address} ({e})") from None
         else:
             import dask.config
@@ -107,21 +146,34 @@ class DaskEngine(Engine):
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                        if k != "MALLOC_TRIM_THRESHOLD_"}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
-                self._cluster = LocalCluster(n_workers=int(workers or os.cpu_count() or 1), threads_per_worker=1,
+                self._cluster = LocalCluster(n_workers=int(workers or _cores()), threads_per_worker=1,
                                              processes=True, dashboard_address=None, host="127.0.0.1")
-            self._client = Client(self._cluster)
-        self.workers = max(1, sum(w.get("nthreads", 1) for w in self._client.scheduler_info()["workers"].values()))
+            try:
+                self._client = Client(self._cluster)
+            except BaseException:
+                self._cluster.close()
+                raise
+        info = self._client.scheduler_info().get("workers", {})
+        if not info:
+            self.close()
+            raise ConfigError(f"the Dask scheduler at {address} has no workers")
+        self.workers = max(1, sum(w.get("nthreads", 1) for w in info.values()))
         self._futures: dict = {}
 
     def submit(self, key, fn, *args) -> None:
-        self._futures[self._client.submit(fn, *args, pure=False, key=f"motionbase-{key}-{os.getpid()}")] = key
+        self._futures[self._client.submit(fn, *args, pure=False)] = key  # pure=False: a key of its own
 
     def results(self):
         from distributed import as_completed
 
         for f in as_completed(list(self._futures)):
             key = self._futures.pop(f)
-            yield key, (f.exception() if f.status == "error" else f.result())
+            try:
+                yield key, f.result()
+            except BaseException as e:  # noqa: BLE001 - failed, cancelled or lost: that group's inputs fail
+                if isinstance(e, (KeyboardInterrupt, SystemExit)):
+                    raise
+                yield key, e
 
     def close(self) -> None:
         self._client.close()
@@ -143,8 +195,10 @@ class RayEngine(Engine):
             if address:
                 ray.init(address=address, log_to_driver=False, include_dashboard=False)
             else:
-                ray.init(num_cpus=int(workers or os.cpu_count() or 1), log_to_driver=False, include_dashboard=False)
-        except ConnectionError as e:
+                # "local": a Ray of its own, not one already running here nor RAY_ADDRESS's
+                ray.init(address="local", num_cpus=int(workers or _cores()), log_to_driver=False,
+                         include_dashboard=False)
+        except (ConnectionError, ValueError) as e:
             raise ConfigError(f"no Ray cluster answers at {address} ({e})") from None
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote: dict = {}
@@ -170,18 +224,33 @@ class RayEngine(Engine):
         self._ray.shutdown()
 
 
-def make_engine(name: str, address: str | None = None, workers: int | None = None) -> Engine:
-    """The engine ``name`` (one of :data:`ENGINES`).
+def check_engine(name: str, address: str | None = None) -> None:
+    """Refuse an engine that cannot run before anything is started or written.
 
     Raises:
         ConfigError: an unknown engine, an address for the local one, or a missing optional extra.
     """
+    if name not in ENGINES:
+        raise ConfigError(f"--engine must be one of {', '.join(ENGINES)}, got {name!r}")
+    if name == "local" and address:
+        raise ConfigError("--address names a cluster: use it with --engine dask or ray")
+    module = {"dask": "distributed", "ray": "ray"}.get(name)
+    if module is not None:
+        import importlib.util
+
+        if importlib.util.find_spec(module) is None:
+            raise ConfigError(f'--engine {name} needs {name.capitalize()}: pip install -e ".[cluster]"')
+
+
+def make_engine(name: str, address: str | None = None, workers: int | None = None) -> Engine:
+    """The engine ``name`` (one of :data:`ENGINES`).
+
+    Raises:
+        ConfigError: see :func:`check_engine`; a cluster that does not answer or has no workers.
+    """
+    check_engine(name, address)
     if name == "local":
-        if address:
-            raise ConfigError("--address names a cluster: use it with --engine dask or ray")
         return LocalEngine(workers)
     if name == "dask":
         return DaskEngine(address, workers)
-    if name == "ray":
-        return RayEngine(address, workers)
-    raise ConfigError(f"--engine must be one of {', '.join(ENGINES)}, got {name!r}")
+    return RayEngine(address, workers)

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -19,8 +21,13 @@ from typing import Sequence
 
 __all__ = ["InputSpec", "InputOutcome", "track_group", "set_threads"]
 
-#: The model loaded last in this process: (path, modification time, device, dtype) → model.
+#: The model loaded last in this process, (path, modification time, device, dtype) → model: a
+#: worker tracks group after group with the same model, and loads it once (one entry, under a lock:
+#: a Dask worker may run several groups in threads of one process).
 _MODEL_CACHE: dict = {}
+_MODEL_LOCK = threading.Lock()
+#: Prefix of a worker's scratch folders (its process id follows).
+WORK_PREFIX = "motionbase-batch-"
 
 
 @dataclass(frozen=True)
@@ -86,10 +93,19 @@ def _model(path: str, device: str, dtype: str):
     from motionbase.cli.track import _load_or_train_model
 
     key = (str(Path(path).resolve()), os.stat(path).st_mtime_ns, device, dtype)
-    if key not in _MODEL_CACHE:
-        _MODEL_CACHE.clear()
-        _MODEL_CACHE[key] = _load_or_train_model(Path(path), device, False, dtype)
-    return _MODEL_CACHE[key]
+    with _MODEL_LOCK:
+        model = _MODEL_CACHE.get(key)
+        if model is None:
+            model = _load_or_train_model(Path(path), device, False, dtype)
+            _MODEL_CACHE.clear()
+            _MODEL_CACHE[key] = model
+        return model
+
+
+def remove_work_folders(pid: int) -> None:
+    """Remove the scratch folders of process ``pid`` (a worker ending without its ``finally``)."""
+    for d in Path(tempfile.gettempdir()).glob(f"{WORK_PREFIX}{pid}-*"):
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def _message(e: BaseException) -> str:
@@ -125,7 +141,7 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
     set_threads(threads)
     args = cli._parser().parse_args(["--model", model, *options])
     args.wall_clock = (lambda t0=time.perf_counter(): time.perf_counter() - t0)
-    work = Path(tempfile.mkdtemp(prefix="motionbase-batch-"))
+    work = Path(tempfile.mkdtemp(prefix=f"{WORK_PREFIX}{os.getpid()}-"))
     outcomes: dict[str, InputOutcome] = {}
     try:
         loaded = _model(model, args.device, args.dtype)
@@ -147,7 +163,9 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
             if read:
                 cli._track_inputs(args, loaded, bank, [inp for _, inp in read], {"start_s": 0.0, "model_s": 0.0},
                                   False)
-        except Exception:  # noqa: BLE001 - one of them broke the batch: each on its own
+        except Exception as e:  # noqa: BLE001 - one of them broke the batch: each on its own
+            print(f"motionbase.batch: a group of {len(read)} failed together ({_message(e)}); tracking each alone",
+                  file=sys.stderr)
             clock = None
             for spec, inp in read:
                 shutil.rmtree(inp.out, ignore_errors=True)

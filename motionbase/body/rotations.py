@@ -13,6 +13,7 @@ package when it is first built.
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -30,6 +31,7 @@ def _load() -> ModuleType:
         if path.is_file():
             own = importlib.util.spec_from_file_location(_NAME, path)
             module = importlib.util.module_from_spec(own)
+            sys.modules[_NAME] = module  # registered, so that its functions pickle
             own.loader.exec_module(module)
             return module
     import pytorch_kinematics.transforms.rotation_conversions as module  # noqa: PLC0415 - the usual way

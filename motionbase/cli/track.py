@@ -247,6 +247,18 @@ class _Input:
     input_s: float = 0.0
 
 
+def check_device(name: str) -> None:
+    """Refuse a ``--device`` this machine does not have.
+
+    Raises:
+        ConfigError: an unknown device, or one not available here.
+    """
+    try:
+        torch.empty(0, device=torch.device(name))
+    except (RuntimeError, ValueError, AssertionError) as e:  # torch asserts on a CUDA-less build
+        raise ConfigError(f"--device {name!r} is not available here ({e})") from None
+
+
 def input_labels(paths: Sequence[Path]) -> list[str]:
     """A name for each input path, unique among them: its name, with as many parent folders
     joined before it (``a_b_name``) as needed to tell two inputs of one name apart.
@@ -266,9 +278,18 @@ def input_labels(paths: Sequence[Path]) -> list[str]:
         clash = {lab for lab in labels if labels.count(lab) > 1}
         if not clash:
             return labels
+        grown = False
         for i, lab in enumerate(labels):
-            if lab in clash:
+            if lab in clash and depth[i] < len(resolved[i].parents) - 1:
                 depth[i] += 1
+                grown = True
+        if not grown:  # the folders' names ran out (/a_b/c and /a/b/c): number what still clashes
+            seen: dict = {}
+            for i, lab in enumerate(labels):
+                if lab in clash:
+                    seen[lab] = seen.get(lab, 0) + 1
+                    labels[i] = f"{lab}-{seen[lab]}"
+            return labels
 
 
 def _read_input(args, kind: str, source, demo: bool, model, out: Path | None) -> _Input:
@@ -331,11 +352,7 @@ def _main(argv: Sequence[str] | None) -> int:
         raise ConfigError("--walk-through renders a CMU trial: use it with --trial (or the demo)")
     if (args.focal is not None or args.fov is not None) and (demo or args.trial):
         raise ConfigError("--focal and --fov describe the camera of real footage; a rendered trial carries its own")
-    try:
-        device = torch.device(args.device)
-        torch.empty(0, device=device)
-    except (RuntimeError, ValueError, AssertionError) as e:  # torch asserts on a CUDA-less build
-        raise ConfigError(f"--device {args.device!r} is not available here ({e})") from None
+    check_device(args.device)
     kind, sources = (("trial", [args.trial or DEMO_TRIAL]) if demo or args.trial else
                      ("masks", args.masks) if args.masks is not None else ("video", args.video))
     if len(sources) > 1:  # one output folder per input under --out (default runs/track/<input name>)

@@ -213,9 +213,9 @@ class ShapeContextLikelihood(nn.Module):
     def cost_batch(self, x: torch.Tensor, heading: torch.Tensor, descriptors: torch.Tensor) -> torch.Tensor:
         """Matching cost of eq. 3 of the particles of ``B`` sequences, each against its own query.
 
-        The ``B · N`` particles are rendered and matched in chunks of ``chunk_size`` (the chunks
-        run across sequences); each cost depends on its particle and its query only, so a
-        sequence's costs are those of :meth:`cost` on it alone.
+        Each sequence's particles are rendered and matched in chunks of ``chunk_size`` as
+        :meth:`cost` would on it alone, so its costs are those of :meth:`cost`, bit for bit, by
+        construction (a chunk never mixes sequences, whose matrix products could round otherwise).
 
         Shapes:
             x: (B, N, p), heading: (B, N), descriptors: (B, r, K) (the queries') → (B, N).
@@ -229,17 +229,14 @@ class ShapeContextLikelihood(nn.Module):
             raise ShapeError(f"heading must have shape ({B}, {N}), got {tuple(heading.shape)}")
         if descriptors.ndim != 3 or descriptors.shape[0] != B:
             raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
-        x = x.to(self.model.dtype).reshape(B * N, p)
-        heading = heading.to(self.model.dtype).reshape(B * N)
+        x = x.to(self.model.dtype)
+        heading = heading.to(self.model.dtype)
         out = []
         cs = self.settings.chunk_size
-        for i in range(0, B * N, cs):
-            j = min(i + cs, B * N)
-            sc = shape_context(self.contour(x[i:j], heading[i:j]))
-            # the chunk's particles of each sequence against that sequence's query
-            for b in range(i // N, (j - 1) // N + 1):
-                lo, hi = max(i, b * N), min(j, (b + 1) * N)
-                out.append(matching_cost(descriptors[b], sc[lo - i : hi - i], chunk_size=None))
+        for b in range(B):
+            for i in range(0, N, cs):
+                sc = shape_context(self.contour(x[b, i : i + cs], heading[b, i : i + cs]))
+                out.append(matching_cost(descriptors[b], sc, chunk_size=None))
         return torch.cat(out).reshape(B, N)
 
     def cost_of_joints(self, joints: torch.Tensor, query: Query) -> torch.Tensor:

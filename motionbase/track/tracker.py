@@ -31,7 +31,9 @@ sequence is given. The dynamics run at the input's frame rate (``Tracker(fps=…
 :meth:`~motionbase.model.MotionModel.dynamics_at`).
 
 The per-frame work is :meth:`Tracker.step` on an explicit :class:`TrackerState`; :meth:`Tracker.track`
-is the loop over a sequence. With ``travel=False`` the tracker is the one without any of this
+is the loop over a sequence. :meth:`Tracker.step_batch` and :meth:`Tracker.track_batch` do the same
+for several sequences at once, their particles weighed in one batch, each sequence's result equal
+bit for bit to its own run. With ``travel=False`` the tracker is the one without any of this
 (results equal, bit for bit, those of the loop it replaced with its depth-motion cue off).
 
 A silhouette whose outline runs along the image border (the person partly out of the frame) is

@@ -92,6 +92,9 @@ def test_track_py_refuses_the_same_input_twice(clips, walk_model_path, tmp_path,
 def test_input_labels_tell_inputs_of_one_name_apart(tmp_path):
     a, b, c = tmp_path / "s1" / "nm" / "090", tmp_path / "s2" / "nm" / "090", tmp_path / "s2" / "nm" / "000"
     assert input_labels([a, b, c]) == ["s1_nm_090", "s2_nm_090", "000"]
+    # folder names that join to the same label: numbered once the folders run out
+    labels = input_labels([Path("/a_b/c"), Path("/a/b/c"), Path("/q/b/c")])
+    assert labels == ["a_b_c-1", "a_b_c-2", "q_b_c"]
     assert input_labels([tmp_path / "x" / "walk.avi", tmp_path / "run"]) == ["walk", "run"]
     with pytest.raises(ConfigError, match="the same input is given twice"):
         input_labels([a, tmp_path / "s1" / "nm" / ".." / "nm" / "090"])
@@ -103,8 +106,9 @@ def test_input_labels_tell_inputs_of_one_name_apart(tmp_path):
 def test_an_input_list(tmp_path):
     (tmp_path / "lists").mkdir()
     f = tmp_path / "lists" / "inputs.txt"
-    f.write_text("# walks\n../a\n\n/abs/b   # a comment\n  c  \n")
-    assert read_input_list(f) == [tmp_path / "lists" / ".." / "a", Path("/abs/b"), tmp_path / "lists" / "c"]
+    f.write_text("# walks\n../a\n\n/abs/b   # a comment\n  c  \ntake#2\n")
+    assert read_input_list(f) == [tmp_path / "lists" / ".." / "a", Path("/abs/b"), tmp_path / "lists" / "c",
+                                  tmp_path / "lists" / "take#2"]
     (tmp_path / "empty.txt").write_text("# nothing\n\n")
     with pytest.raises(InputError, match="names no input"):
         read_input_list(tmp_path / "empty.txt")
@@ -223,15 +227,83 @@ def test_bad_batch_calls(clips, walk_model_path, tmp_path, capsys):
     assert "no input" in capsys.readouterr().err
     assert batch_main(["--model", str(tmp_path / "none.pt"), "--out", str(tmp_path / "o"), str(clips[0])]) == 2
     assert "model not found" in capsys.readouterr().err
-    with pytest.raises(ConfigError, match="--out is the batch's to set"):
-        run_batch(walk_model_path, clips[:1], tmp_path / "o", ["--out", "x"])
+    for opt in (["--out", "x"], ["--out=x"], ["--resume"], ["--model=other.pt"]):
+        with pytest.raises(ConfigError, match="is the batch's to set, not a track option"):
+            run_batch(walk_model_path, clips[:1], tmp_path / "o", opt)
+    with pytest.raises(ConfigError, match="--device 'cuda:7' is not available here"):
+        run_batch(walk_model_path, clips[:1], tmp_path / "o", ["--device", "cuda:7"])
+
+
+def test_a_resumed_batch_keeps_its_inputs_names_and_refuses_what_it_does_not_know(clips, walk_model_path, tmp_path):
+    out = tmp_path / "out"
+    run_batch(walk_model_path, clips[:2], out, OPTIONS, workers=1)
+    stamp = (out / clips[0].name / "summary.json").stat().st_mtime_ns
+    # another input of the same name joins: the finished ones keep their folders and are not redone
+    other = tmp_path / "elsewhere" / clips[0].name
+    other.parent.mkdir()
+    import shutil
+
+    shutil.copytree(clips[2], other)
+    res = run_batch(walk_model_path, [clips[0], other, clips[1]], out, OPTIONS, workers=1)
+    assert (res.done, res.skipped, res.failed) == (1, 2, 0)
+    rec = json.loads((out / BATCH_FILE).read_text())["inputs"]
+    assert rec[clips[0].name]["input"] == str(clips[0].resolve()) and stamp == (
+        out / clips[0].name / "summary.json").stat().st_mtime_ns
+    assert rec[f"{clips[0].name}-2"]["input"] == str(other.resolve()) and (out / f"{clips[0].name}-2").is_dir()
+    # a folder no record accounts for is never removed
+    (out / clips[3].name).mkdir()
+    with pytest.raises(ConfigError, match="is not part of this batch"):
+        run_batch(walk_model_path, [clips[3]], out, OPTIONS, workers=1)
+    # the same model file retrained (other bytes) is another model
+    model = tmp_path / "model.pt"
+    shutil.copy(walk_model_path, model)
+    run_batch(model, clips[:1], tmp_path / "m", OPTIONS, workers=1)
+    with open(model, "ab") as f:
+        f.write(b"\0")
+    with pytest.raises(ConfigError, match="resume it with those"):
+        run_batch(model, clips[:1], tmp_path / "m", OPTIONS, workers=1)
+
+
+def test_one_batch_at_a_time_in_a_folder(clips, walk_model_path, tmp_path):
+    import fcntl
+
+    from motionbase.batch import LOCK_FILE
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / LOCK_FILE, "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(ConfigError, match="another batch is running in"):
+            run_batch(walk_model_path, clips[:1], out, OPTIONS, workers=1)
+
+
+def _die_once(marker: str) -> int:
+    """Kill this worker process the first time (no marker yet), answer the second."""
+    m = Path(marker)
+    if not m.exists():
+        m.write_text("x")
+        os._exit(9)
+    return os.getpid()
+
+
+def test_the_local_pool_survives_a_worker_that_dies(tmp_path):
+    from motionbase.batch.engine import LocalEngine
+
+    with LocalEngine(2) as eng:
+        eng.submit("a", _die_once, str(tmp_path / "a"))
+        eng.submit("b", os.getpid)
+        got = dict(eng.results())
+    assert isinstance(got["a"], int) and isinstance(got["b"], int)
 
 
 # ------------------------------------------------------------------------------------ clusters
 
 
-def test_a_local_dask_cluster_gives_the_local_engines_poses(clips, walk_model_path, alone, tmp_path):
+def test_a_local_dask_cluster_gives_the_local_engines_poses(clips, walk_model_path, alone, tmp_path, monkeypatch):
     _needs("distributed")
+    import motionbase.batch.engine as engine
+
+    monkeypatch.setattr(engine, "DASK_CONNECT_TIMEOUT_S", 2)
     from distributed import LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -248,30 +320,10 @@ def test_a_local_dask_cluster_gives_the_local_engines_poses(clips, walk_model_pa
         run_batch(walk_model_path, clips[:1], tmp_path / "out2", OPTIONS, engine="dask", address="tcp://127.0.0.1:9")
 
 
-def test_a_local_ray_cluster_gives_the_local_engines_poses(clips, walk_model_path, alone, tmp_path):
+def test_a_local_ray_gives_the_local_engines_poses(clips, walk_model_path, alone, tmp_path):
     _needs("ray")
-    import secrets
-
-    token = tmp_path / "ray_token"
-    token.write_text(secrets.token_hex(32))
-    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0"}
-    port = "6391"
-    bin_dir = Path(sys.executable).parent
-    start = subprocess.run([str(bin_dir / "ray"), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", port,
-                            "--num-cpus", "2", "--include-dashboard=false", "--disable-usage-stats"],
-                           env=env, capture_output=True, text=True, timeout=180)
-    assert start.returncode == 0, start.stderr[-2000:]
-    old = os.environ.get("RAY_AUTH_TOKEN_PATH")
-    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
-    try:
-        res = run_batch(walk_model_path, clips[:3], tmp_path / "out", OPTIONS, engine="ray",
-                        address=f"127.0.0.1:{port}", batch_size=2)
-    finally:
-        if old is None:
-            del os.environ["RAY_AUTH_TOKEN_PATH"]
-        else:
-            os.environ["RAY_AUTH_TOKEN_PATH"] = old
-        subprocess.run([str(bin_dir / "ray"), "stop", "--force"], env=env, capture_output=True, timeout=120)
+    # no address: the engine starts a Ray of its own on this machine (two CPUs) and shuts it down
+    res = run_batch(walk_model_path, clips[:3], tmp_path / "out", OPTIONS, engine="ray", workers=2, batch_size=2)
     assert (res.done, res.failed) == (3, 0)
     for c in clips[:3]:
         assert _same_poses(tmp_path / "out" / c.name, alone[c.name])

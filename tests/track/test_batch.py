@@ -142,7 +142,7 @@ def replace_n(pf, n):
 
 def test_batched_costs_equal_a_loop_over_sequences(model, inputs):
     lk = _tracker(model).likelihood
-    lk = lk.with_settings(chunk_size=7)  # chunks that run across sequences
+    lk = lk.with_settings(chunk_size=3)  # several chunks per sequence
     g = torch.Generator().manual_seed(3)
     B, N, p = 3, 5, model.n_components
     x = (0.5 * torch.randn(B, N, p, generator=g, dtype=torch.float64)).to(model.dtype)
