@@ -24,8 +24,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from motionbase.batch.engine import ENGINES, check_engine, make_engine
+from motionbase.batch.engine import ENGINES, available_cores, check_engine, make_engine
 from motionbase.batch.worker import InputOutcome, InputSpec, track_group
+from motionbase.cli._common import error_message
+from motionbase.cli.track import VIDEO_SUFFIXES
 from motionbase.errors import ConfigError, InputError
 
 __all__ = ["run_batch", "BatchResult", "read_input_list", "input_kind", "available_cores", "BATCH_FILE",
@@ -39,8 +41,6 @@ DEFAULT_BATCH_SIZE = 4
 LOCK_FILE = ".batch.lock"
 #: A folder being written under OUT, renamed to its label once complete.
 PARTIAL_PREFIX = ".partial-"
-#: Suffixes of the video files an input may be (any other file is refused).
-VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v", ".gif")
 
 
 _COMMENT = re.compile(r"(?:^|\s)#")
@@ -139,14 +139,6 @@ def _install(out: Path, outcome: InputOutcome) -> None:
     os.replace(part, final)
 
 
-def available_cores() -> int:
-    """Cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
 def _model_digest(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -186,10 +178,10 @@ def _check_options(model: Path, options: Sequence[str]):
     from motionbase.cli import track as cli
 
     ns = cli._parser().parse_args(["--model", str(model), *options])
-    for dest, flag in (("masks", "--masks"), ("video", "--video"), ("trial", "--trial"), ("out", "--out"),
-                       ("resume", "--resume"), ("model", "--model")):
-        value = getattr(ns, dest)
-        if (dest == "model" and value != [model]) or (dest != "model" and value not in (None, False)):
+    given = {"--model": len(ns.model) > 1, **{f"--{d}": getattr(ns, d) not in (None, False)
+                                              for d in ("masks", "video", "trial", "out", "resume")}}
+    for flag, set_ in given.items():
+        if set_:
             raise ConfigError(f"{flag} is the batch's to set, not a track option")
     if ns.particles < 1:
         raise ConfigError(f"--particles must be at least 1, got {ns.particles}")
@@ -299,9 +291,7 @@ def _run_locked(model: Path, paths: list[Path], out: Path, options: list[str], e
                 for k, result in eng.results():
                     group = groups[k]
                     if isinstance(result, BaseException):  # the worker itself died
-                        from motionbase.batch.worker import _message
-
-                        result = [InputOutcome(s.label, False, error=f"worker failed: {_message(result)}")
+                        result = [InputOutcome(s.label, False, error=f"worker failed: {error_message(result)}")
                                   for s in group]
                     for oc in result:
                         if oc.ok:

@@ -13,7 +13,7 @@ from typing import Any, Callable, Iterator
 
 from motionbase.errors import ConfigError
 
-__all__ = ["ENGINES", "Engine", "LocalEngine", "DaskEngine", "RayEngine", "make_engine"]
+__all__ = ["available_cores", "check_engine", "ENGINES", "Engine", "LocalEngine", "DaskEngine", "RayEngine", "make_engine"]
 
 #: The engines ``--engine`` names.
 ENGINES = ("local", "dask", "ray")
@@ -25,10 +25,12 @@ DASK_CONNECT_TIMEOUT_S = 20
 PARENT_POLL_S = 1.0
 
 
-def _cores() -> int:
-    from motionbase.batch import available_cores
-
-    return available_cores()
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 class Engine:
@@ -78,7 +80,7 @@ class LocalEngine(Engine):
     """
 
     def __init__(self, workers: int | None = None):
-        self.workers = int(workers or _cores())
+        self.workers = int(workers or available_cores())
         if self.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {workers}")
         self._pool = self._new_pool()
@@ -146,7 +148,7 @@ class DaskEngine(Engine):
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                        if k != "MALLOC_TRIM_THRESHOLD_"}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
-                self._cluster = LocalCluster(n_workers=int(workers or _cores()), threads_per_worker=1,
+                self._cluster = LocalCluster(n_workers=int(workers or available_cores()), threads_per_worker=1,
                                              processes=True, dashboard_address=None, host="127.0.0.1")
             try:
                 self._client = Client(self._cluster)
@@ -196,7 +198,7 @@ class RayEngine(Engine):
                 ray.init(address=address, log_to_driver=False, include_dashboard=False)
             else:
                 # "local": a Ray of its own, not one already running here nor RAY_ADDRESS's
-                ray.init(address="local", num_cpus=int(workers or _cores()), log_to_driver=False,
+                ray.init(address="local", num_cpus=int(workers or available_cores()), log_to_driver=False,
                          include_dashboard=False)
         except (ConnectionError, ValueError) as e:
             raise ConfigError(f"no Ray cluster answers at {address} ({e})") from None

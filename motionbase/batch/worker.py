@@ -14,10 +14,11 @@ import sys
 import tempfile
 import threading
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
+
+from motionbase.cli._common import error_message
 
 __all__ = ["InputSpec", "InputOutcome", "track_group", "set_threads"]
 
@@ -108,17 +109,6 @@ def remove_work_folders(pid: int) -> None:
         shutil.rmtree(d, ignore_errors=True)
 
 
-def _message(e: BaseException) -> str:
-    from motionbase.cli._common import one_line
-    from motionbase.errors import MotionbaseError
-
-    if isinstance(e, (MotionbaseError, OSError)):
-        return one_line(str(e))
-    frames = traceback.extract_tb(e.__traceback__)
-    where = f" at {os.path.basename(frames[-1].filename)}:{frames[-1].lineno}" if frames else ""
-    return f"internal error: {type(e).__name__}{where}: {one_line(str(e))}"
-
-
 def _collect(folder: Path) -> dict:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
@@ -157,14 +147,14 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
                 inp.out.mkdir(parents=True)
                 read.append((spec, inp))
             except Exception as e:  # noqa: BLE001 - reported for this input, the others go on
-                outcomes[spec.label] = InputOutcome(spec.label, False, error=_message(e))
+                outcomes[spec.label] = InputOutcome(spec.label, False, error=error_message(e))
         clock = time.perf_counter()
         try:
             if read:
                 cli._track_inputs(args, loaded, bank, [inp for _, inp in read], {"start_s": 0.0, "model_s": 0.0},
                                   False)
         except Exception as e:  # noqa: BLE001 - one of them broke the batch: each on its own
-            print(f"motionbase.batch: a group of {len(read)} failed together ({_message(e)}); tracking each alone",
+            print(f"motionbase.batch: a group of {len(read)} failed together ({error_message(e)}); tracking each alone",
                   file=sys.stderr)
             clock = None
             for spec, inp in read:
@@ -175,7 +165,7 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
                     cli._track_inputs(args, loaded, bank, [inp], {"start_s": 0.0, "model_s": 0.0}, False)
                     outcomes[spec.label] = _done(spec, inp, time.perf_counter() - t0)
                 except Exception as e:  # noqa: BLE001
-                    outcomes[spec.label] = InputOutcome(spec.label, False, error=_message(e))
+                    outcomes[spec.label] = InputOutcome(spec.label, False, error=error_message(e))
         if clock is not None and read:
             total = time.perf_counter() - clock
             n = sum(len(inp.masks) for _, inp in read) or 1
@@ -183,7 +173,7 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
                 outcomes[spec.label] = _done(spec, inp, total * len(inp.masks) / n)
     except Exception as e:  # noqa: BLE001 - the model or the options: every input of the group fails
         for spec in inputs:
-            outcomes.setdefault(spec.label, InputOutcome(spec.label, False, error=_message(e)))
+            outcomes.setdefault(spec.label, InputOutcome(spec.label, False, error=error_message(e)))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return [outcomes[spec.label] for spec in inputs]

@@ -31,7 +31,7 @@ from typing import Callable, Sequence
 
 from motionbase.errors import ConfigError, MotionbaseError
 
-__all__ = ["run_cli", "one_line", "OneLineParser", "process_seconds", "EXIT_USAGE", "EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "TRACEBACK_ENV"]
+__all__ = ["run_cli", "one_line", "error_message", "OneLineParser", "process_seconds", "EXIT_USAGE", "EXIT_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "TRACEBACK_ENV"]
 
 #: Exit status for a user error (bad config, missing file, unreadable input).
 EXIT_ERROR = 2
@@ -67,6 +67,17 @@ def process_seconds() -> float:
 def one_line(text: str) -> str:
     """``text`` with its line breaks (and the blanks around them) replaced by ``" | "``."""
     return _LINE_BREAK.sub(" | ", str(text).strip())
+
+
+def error_message(e: BaseException) -> str:
+    """One line for an exception: its message for a user's mistake (a
+    :class:`~motionbase.errors.MotionbaseError` or an ``OSError``), else ``internal error: TYPE at
+    FILE:LINE: MESSAGE``."""
+    if isinstance(e, (MotionbaseError, OSError)):
+        return one_line(str(e))
+    frames = traceback.extract_tb(e.__traceback__)
+    where = f" at {os.path.basename(frames[-1].filename)}:{frames[-1].lineno}" if frames else ""
+    return f"internal error: {type(e).__name__}{where}: {one_line(str(e))}"
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -118,8 +129,6 @@ def _run(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None
     except Exception as e:  # noqa: BLE001 - the last line of defence of a command-line program
         if os.environ.get(TRACEBACK_ENV) == "1":
             raise
-        frames = traceback.extract_tb(e.__traceback__)
-        where = f" at {os.path.basename(frames[-1].filename)}:{frames[-1].lineno}" if frames else ""
-        print(f"{prog}: internal error: {type(e).__name__}{where}: {one_line(str(e))} (a bug in motionbase: please "
-              f"report it; set {TRACEBACK_ENV}=1 for the traceback)", file=sys.stderr)
+        print(f"{prog}: {error_message(e)} (a bug in motionbase: please report it; set {TRACEBACK_ENV}=1 for the "
+              "traceback)", file=sys.stderr)
         return EXIT_INTERNAL

@@ -375,12 +375,6 @@ def _main(argv: Sequence[str] | None) -> int:
             bank, model = model, model.models[0]
     timings["model_s"] = time.perf_counter() - clock
     inputs = [_read_input(args, kind, src, demo, model, out) for src, out in zip(sources, outs)]
-    if len(inputs) > 1:
-        seen: dict = {}
-        for inp in inputs:
-            if inp.out.resolve() in seen:
-                raise ConfigError(f"inputs {seen[inp.out.resolve()]} and {inp.label} would both write {inp.out}/")
-            seen[inp.out.resolve()] = inp.label
     for inp in inputs:
         inp.out.mkdir(parents=True, exist_ok=True)
     _track_inputs(args, model, bank, inputs, timings, progress)

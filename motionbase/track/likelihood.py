@@ -242,8 +242,9 @@ class ShapeContextLikelihood(nn.Module):
     def cost_of_joints(self, joints: torch.Tensor, query: Query) -> torch.Tensor:
         """Matching cost of eq. 3 of arbitrary world joints (N, J, 3) against the query → (N,)."""
         check_tensor(joints, "joints", trailing=(self.model.skeleton.n_joints, 3))
-        sc = shape_context(self.contour_of_joints(joints.to(self.model.dtype)))
-        return matching_cost(query.descriptors, sc, chunk_size=None)
+        if joints.ndim != 3:
+            raise ShapeError(f"joints must have shape (N, J, 3), got {tuple(joints.shape)}")
+        return self.cost_of_joints_batch(joints[None], query.descriptors[None])[0]
 
     def cost_of_joints_batch(self, joints: torch.Tensor, descriptors: torch.Tensor) -> torch.Tensor:
         """:meth:`cost_of_joints` of the bodies of ``B`` sequences, each against its own query.
