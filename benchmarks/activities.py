@@ -1,6 +1,6 @@
 """Which activity does a bank see? Weizmann walks and runs, held-out CMU clips, and clips that change activity.
 
-    python benchmarks/activities.py [--bank runs/activities/model.pt] [--section weizmann|cmu|switch|all]
+    python benchmarks/activities.py [--bank runs/activities/model.pt] [--section weizmann|cmu|switch|cost|all]
 
 ``weizmann``: the 20 Weizmann walk and run mask sequences (the label is in the name) and the other
 actions of one subject (no label in the bank: what it says is reported). ``cmu``: held-out CMU
@@ -8,7 +8,11 @@ clips (walks, runs, and boxing frames of 14_02 after the 3,000 trained on) rende
 in a slimmer, shorter build (lengths × 0.94, widths × 0.85) at three headings. ``switch``: CMU 127_04
 (walk, then run) and 16_57 (run, then stop) rendered walking through the scene under the pinhole
 camera: the frame where the bank's activity changes against the frame where the mocap root's
-horizontal speed crosses 2 m/s. The bank tracks with 200 particles in all (``N / K`` each).
+horizontal speed crosses 2 m/s. ``cost``: the bank's tracking loop against one model's (the
+walking model, all the particles) and against the activities' trackers stepped one after another
+(the bank before its kernels were batched over the models), interleaved, same sequences and seeds;
+the bank's estimates are checked equal to the loop's. The bank tracks with 200 particles in all
+(``N / K`` each).
 """
 from __future__ import annotations
 
@@ -126,10 +130,65 @@ def switch(bt: BankTracker) -> None:
     print()
 
 
+def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
+    """The bank's activities stepped one tracker after another on each frame (each its own kernels),
+    with the bank's seeding: the reference :func:`step_models` must equal."""
+    from motionbase.track.tracker import ObservationWindow
+
+    g = torch.Generator().manual_seed(seed)
+    trs = bt.trackers
+    gens = [torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g))) for _ in trs]
+    window = ObservationWindow(trs[0].observe, masks, trs[0].travel_frames)
+    states, frames = [tr.initial_state() for tr in trs], [[] for _ in trs]
+    for t in range(len(masks)):
+        obs = window.at(t)
+        for k, tr in enumerate(trs):
+            states[k], fr = tr.step(states[k], obs, gens[k], None, window.ahead(t))
+            frames[k].append(fr)
+        window.release(t)
+    return frames
+
+
+def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 3) -> None:
+    from motionbase.track.tracker import Tracker
+    from motionbase.vision.masks import load_weizmann_masks
+
+    one = Tracker(bt.bank.models[0], TrackerSettings(filter=FilterSettings(n_particles=particles)), bt.fps)
+    names = ["daria_walk", "denis_run"]
+    clips = {n: load_weizmann_masks(root / "weizmann/original_masks.mat", n) for n in names}
+    one.track(clips[names[0]][:4])  # compile and warm every kernel once
+    bt.track(clips[names[0]][:4])
+    print(f"| sequence | frames | one model, {particles} particles, s | bank, kernels batched over the models, s | "
+          "activities one after another, s | bank / one | bank / one after another |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    ratios, gains = [], []
+    for rep in range(repeats):
+        for n in names:
+            m = clips[n]
+            t0 = time.perf_counter()
+            one.track(m, torch.Generator().manual_seed(rep))
+            a = time.perf_counter() - t0
+            timed = {}
+            # the bank and the reference in alternating order: the machine's speed drifts within minutes
+            for which in (("bank", "loop") if rep % 2 == 0 else ("loop", "bank")):
+                t0 = time.perf_counter()
+                out = bt.track(m, torch.Generator().manual_seed(rep)) if which == "bank" else _one_after_another(bt, m, rep)
+                timed[which] = (time.perf_counter() - t0, out)
+            (b, res), (c, frames) = timed["bank"], timed["loop"]
+            for r, fr in zip(res.results, frames):
+                if not torch.equal(r.base, torch.stack([f.base for f in fr])):
+                    raise SystemExit(f"{n}: the bank's estimates differ from its activities' own steps")
+            ratios.append(b / a)
+            gains.append(c / b)
+            print(f"| {n} | {len(m)} | {a:.2f} | {b:.2f} | {c:.2f} | {b / a:.2f} | {b / c:.2f} |", flush=True)
+    print(f"\nbank / one model: median {float(np.median(ratios)):.2f} (range {min(ratios):.2f}–{max(ratios):.2f}); "
+          f"one after another / bank: median {float(np.median(gains)):.2f}; estimates equal on every run\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bank", default="runs/activities/model.pt")
-    ap.add_argument("--section", default="all", choices=("weizmann", "cmu", "switch", "all"))
+    ap.add_argument("--section", default="all", choices=("weizmann", "cmu", "switch", "cost", "all"))
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--frames", type=int, default=40, help="frames of each held-out CMU clip")
     ap.add_argument("--interact", action="store_true", help="the interacting step: particles move between activities")
@@ -148,6 +207,8 @@ def main() -> None:
         cmu(bt, args.frames)
     if args.section in ("switch", "all"):
         switch(bt)
+    if args.section in ("cost", "all"):
+        cost(bt, Path(args.real_root), args.particles)
     print(f"{time.perf_counter() - t0:.0f} s")
 
 

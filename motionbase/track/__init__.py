@@ -1,6 +1,13 @@
 """Tracking: likelihood, automatic initialisation, the particle filter and the tracker (paper Sec. 4–5)."""
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
-from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood, temperature_from_costs
+from motionbase.track.likelihood import (
+    LikelihoodSettings,
+    Query,
+    ShapeContextLikelihood,
+    cost_of_models,
+    cost_of_segment_sets,
+    temperature_from_costs,
+)
 from motionbase.track.particle_filter import FilterRun, FilterSettings, FilterState, FilterStep, ParticleFilter
 from motionbase.track.resampling import (
     RESAMPLERS,
@@ -14,7 +21,7 @@ from motionbase.track.resampling import (
     systematic,
 )
 from motionbase.track.observation import Observation, observe
-from motionbase.track.tracker import Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult
+from motionbase.track.tracker import Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult, step_models
 from motionbase.track.bank import BankResult, BankSettings, BankTracker, activity_posterior
 from motionbase.track.trajectory import (
     BodyExtent,
@@ -28,7 +35,8 @@ from motionbase.track.trajectory import (
 )
 
 __all__ = [
-    "ShapeContextLikelihood", "LikelihoodSettings", "Query", "temperature_from_costs",
+    "ShapeContextLikelihood", "LikelihoodSettings", "Query", "temperature_from_costs", "cost_of_models",
+    "cost_of_segment_sets",
     "InitSettings", "InitResult", "auto_initialise",
     "Observation", "observe",
     "BodyExtent", "body_extent", "root_from_box", "TravelEstimate", "travel_direction", "theil_sen_slope",
@@ -36,6 +44,6 @@ __all__ = [
     "ParticleFilter", "FilterSettings", "FilterState", "FilterStep", "FilterRun",
     "RESAMPLERS", "Resampler", "get_resampler", "effective_sample_size", "normalise_log_weights",
     "systematic", "stratified", "multinomial", "residual",
-    "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult",
+    "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "step_models",
     "BankTracker", "BankSettings", "BankResult", "activity_posterior",
 ]

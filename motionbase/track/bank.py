@@ -17,8 +17,12 @@ right one starts from the pose the others tracked. It is off by default: on the 
 fewer Weizmann clips right (17 of 20 against 19 side by side) and put 127_04's switch from walking to
 running 1.5 s early (0.6 s side by side): the improbable activities, fed the probable one's poses,
 fit nearly as well, which blurs the evidence (BENCHMARKS.md, "Several activities"). Either way the
-activities step in lockstep, one tracker each (``N / K`` particles by default): a Python loop over
-the K activities per frame, not one filter batched over them.
+activities step in lockstep, one tracker each (``N / K`` particles by default), through
+:func:`~motionbase.track.tracker.step_models`: every activity's particles, and then their
+estimates, are outlined and matched in one batch of the contour, histogram and χ² kernels, each
+activity's numbers equal to its tracker's own step bit for bit. What stays per activity is what
+its own model defines: the base space and kinematics that turn particles into bodies, the filter's
+AR(2) prediction and update, and the initialisations.
 """
 from __future__ import annotations
 
@@ -30,7 +34,7 @@ from typing import Optional, Sequence
 import torch
 
 from motionbase.errors import ConfigError, ShapeError
-from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult
+from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult, step_models
 
 __all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments"]
 
@@ -264,8 +268,8 @@ class BankTracker:
             obs = window.at(t)
             if camera is None:
                 camera = ImageCamera.for_input(obs.image_size)
-            for k, tr in enumerate(trs):
-                states[k], fr = tr.step(states[k], obs, gens[k], camera, window.ahead(t))
+            for k, (state, fr) in enumerate(step_models(trs, states, obs, gens, camera, window.ahead(t))):
+                states[k] = state
                 frames[k].append(fr)
             window.release(t)
             if interacting:  # the activities' probabilities after this frame decide what moves

@@ -31,6 +31,8 @@ __all__ = [
     "Query",
     "ShapeContextLikelihood",
     "temperature_from_costs",
+    "cost_of_models",
+    "cost_of_segment_sets",
     "MAD_TO_SIGMA",
 ]
 
@@ -187,11 +189,28 @@ class ShapeContextLikelihood(nn.Module):
         Shapes:
             joints: (N, J, 3) → (N, r, 2).
         """
-        a, b, rad = self.segments_of_joints(joints)
+        return self.contour_of_segments(*self.segments_of_joints(joints))
+
+    def contour_of_segments(self, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
+        """Model contour points of projected segments (:meth:`segments`), with this likelihood's
+        contour settings. Each body's points depend on its own segments alone.
+
+        Shapes:
+            a, b: (N, S, 2), radius: (N, S) canvas pixels → (N, r, 2).
+        """
         s = self.settings
-        cp = model_contour_points(a, b, rad, r=s.n_points, samples_per_segment=s.samples_per_segment,
+        cp = model_contour_points(a, b, radius, r=s.n_points, samples_per_segment=s.samples_per_segment,
                                   newton_steps=s.newton_steps)
         return cp.points
+
+    @property
+    def contour_key(self) -> tuple:
+        """What the contour and the match of projected segments depend on besides the segments:
+        likelihoods with equal keys and segment counts can outline and match their bodies in one
+        batch (:func:`cost_of_models`)."""
+        s = self.settings
+        return (s.n_points, s.samples_per_segment, s.newton_steps, int(self.model.geometry.start.shape[0]),
+                self.model.dtype, self.model.device)
 
     # ------------------------------------------------------------------------------------- cost
 
@@ -220,24 +239,7 @@ class ShapeContextLikelihood(nn.Module):
         Shapes:
             x: (B, N, p), heading: (B, N), descriptors: (B, r, K) (the queries') → (B, N).
         """
-        p = self.model.n_components
-        check_tensor(x, "x", trailing=(p,))
-        if x.ndim != 3:
-            raise ShapeError(f"x must have shape (B, N, {p}), got {tuple(x.shape)}")
-        B, N = x.shape[:2]
-        if heading.shape != (B, N):
-            raise ShapeError(f"heading must have shape ({B}, {N}), got {tuple(heading.shape)}")
-        if descriptors.ndim != 3 or descriptors.shape[0] != B:
-            raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
-        x = x.to(self.model.dtype)
-        heading = heading.to(self.model.dtype)
-        out = []
-        cs = self.settings.chunk_size
-        for b in range(B):
-            for i in range(0, N, cs):
-                sc = shape_context(self.contour(x[b, i : i + cs], heading[b, i : i + cs]))
-                out.append(matching_cost(descriptors[b], sc, chunk_size=None))
-        return torch.cat(out).reshape(B, N)
+        return self.cost_of_segments_batch(*self.segments_batch(x, heading), descriptors)
 
     def cost_of_joints(self, joints: torch.Tensor, query: Query) -> torch.Tensor:
         """Matching cost of eq. 3 of arbitrary world joints (N, J, 3) against the query → (N,)."""
@@ -261,6 +263,50 @@ class ShapeContextLikelihood(nn.Module):
         sc = shape_context(self.contour_of_joints(joints.reshape(B * N, J, 3).to(self.model.dtype)))
         return matching_cost(descriptors, sc.reshape(B, N, *sc.shape[1:]), chunk_size=None)
 
+    def segments_batch(self, x: torch.Tensor, heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Projected segments (:meth:`segments`) of the particles of ``B`` sequences, each sequence's
+        bodies put through the kinematics in chunks of ``chunk_size`` as :meth:`cost_batch` does.
+
+        Shapes:
+            x: (B, N, p), heading: (B, N) → a, b: (B, N, S, 2), radius: (B, N, S).
+        """
+        p = self.model.n_components
+        check_tensor(x, "x", trailing=(p,))
+        if x.ndim != 3:
+            raise ShapeError(f"x must have shape (B, N, {p}), got {tuple(x.shape)}")
+        B, N = x.shape[:2]
+        if heading.shape != (B, N):
+            raise ShapeError(f"heading must have shape ({B}, {N}), got {tuple(heading.shape)}")
+        x, heading = x.to(self.model.dtype), heading.to(self.model.dtype)
+        cs = self.settings.chunk_size
+        parts = [self.segments(x[b, i : i + cs], heading[b, i : i + cs]) for b in range(B) for i in range(0, N, cs)]
+        a, e, r = (torch.cat([q[k] for q in parts]) for k in range(3))
+        return a.reshape(B, N, *a.shape[1:]), e.reshape(B, N, *e.shape[1:]), r.reshape(B, N, -1)
+
+    def cost_of_segments_batch(self, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor,
+                               descriptors: torch.Tensor) -> torch.Tensor:
+        """Matching cost of eq. 3 of projected bodies of ``B`` sequences, each against its own query,
+        outlined and matched in chunks of ``chunk_size`` (a body's cost depends on its own segments
+        and its query alone, whatever else shares its chunk).
+
+        Shapes:
+            a, b: (B, N, S, 2), radius: (B, N, S), descriptors: (B, r, K) → (B, N).
+        """
+        check_tensor(a, "a", trailing=(None, 2))
+        if a.ndim != 4 or b.shape != a.shape or radius.shape != a.shape[:3]:
+            raise ShapeError(f"segments must be a, b (B, N, S, 2) and radius (B, N, S), got {tuple(a.shape)}, "
+                             f"{tuple(b.shape)} and {tuple(radius.shape)}")
+        B, N, S = radius.shape
+        if descriptors.ndim != 3 or descriptors.shape[0] != B:
+            raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
+        cs = self.settings.chunk_size
+        out = []
+        for k in range(B):
+            for i in range(0, N, cs):
+                sc = shape_context(self.contour_of_segments(a[k, i : i + cs], b[k, i : i + cs], radius[k, i : i + cs]))
+                out.append(matching_cost(descriptors[k], sc, chunk_size=None))
+        return torch.cat(out).reshape(B, N) if out else descriptors.new_zeros(B, N)
+
     def log_likelihood(self, cost: torch.Tensor, temperature: float | None = None) -> torch.Tensor:
         """``log p(O | x) = −C / λ`` (λ from the argument, else the settings).
 
@@ -282,3 +328,57 @@ class ShapeContextLikelihood(nn.Module):
     def with_settings(self, **changes) -> "ShapeContextLikelihood":
         """The same model with some settings changed."""
         return ShapeContextLikelihood(self.model, replace(self.settings, **changes))
+
+
+def cost_of_models(likelihoods, xs, headings, descriptors: torch.Tensor) -> list[torch.Tensor]:
+    """Matching costs of several models' particles (a bank's activities) against the same queries,
+    outlined and matched in one batch.
+
+    Each model's bodies go through its own base space, kinematics and body geometry
+    (:meth:`ShapeContextLikelihood.segments_batch`); the projected segments of all the models whose
+    likelihoods share a :attr:`~ShapeContextLikelihood.contour_key` are then outlined and matched
+    together, so K models cost one pass of the contour, histogram and χ² kernels instead of K. Every
+    body's cost is the one its own likelihood's :meth:`~ShapeContextLikelihood.cost_batch` gives,
+    bit for bit (a body's outline and match depend on its own segments and query alone).
+
+    Raises:
+        ShapeError: lists of different lengths, or models with different numbers of sequences.
+
+    Shapes:
+        xs: K of (B, N_k, p_k), headings: K of (B, N_k), descriptors: (B, r, K') → K of (B, N_k).
+    """
+    likelihoods, xs, headings = list(likelihoods), list(xs), list(headings)
+    if not (len(likelihoods) == len(xs) == len(headings)) or not likelihoods:
+        raise ShapeError(f"cost_of_models: {len(likelihoods)} likelihoods, {len(xs)} particle sets and "
+                         f"{len(headings)} heading sets; one of each per model, at least one")
+    for k, x in enumerate(xs):
+        if x.ndim != 3 or x.shape[0] != descriptors.shape[0]:
+            raise ShapeError(f"cost_of_models: model {k}'s particles must have shape (B, N, p) with "
+                             f"B = {descriptors.shape[0]} (the queries), got {tuple(x.shape)}")
+    return cost_of_segment_sets(likelihoods, [lk.segments_batch(x, h) for lk, x, h in zip(likelihoods, xs, headings)],
+                                descriptors)
+
+
+def cost_of_segment_sets(likelihoods, segments, descriptors: torch.Tensor) -> list[torch.Tensor]:
+    """:func:`cost_of_models` of bodies already projected: model k's segments ``(a, b, radius)``
+    (:meth:`ShapeContextLikelihood.segments_batch`) outlined and matched together with those of every
+    model whose likelihood has the same :attr:`~ShapeContextLikelihood.contour_key`.
+
+    Shapes:
+        segments: K of (a (B, N_k, S, 2), b (B, N_k, S, 2), radius (B, N_k, S)), descriptors: (B, r, K')
+        → K of (B, N_k).
+    """
+    likelihoods, segments = list(likelihoods), list(segments)
+    if len(likelihoods) != len(segments) or not likelihoods:
+        raise ShapeError(f"cost_of_segment_sets: {len(likelihoods)} likelihoods and {len(segments)} segment sets; "
+                         "one of each per model, at least one")
+    groups: dict[tuple, list[int]] = {}
+    for k, lk in enumerate(likelihoods):
+        groups.setdefault(lk.contour_key, []).append(k)
+    out: list = [None] * len(likelihoods)
+    for members in groups.values():
+        a, b, r = (torch.cat([segments[k][i] for k in members], dim=1) for i in range(3))
+        c = likelihoods[members[0]].cost_of_segments_batch(a, b, r, descriptors)
+        for k, part in zip(members, c.split([segments[k][2].shape[1] for k in members], dim=1)):
+            out[k] = part
+    return out

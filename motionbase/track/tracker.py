@@ -53,7 +53,7 @@ from motionbase.body.pose import unwrap_angles
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.camera import ImageCamera, upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
-from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood
+from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood, cost_of_segment_sets
 from motionbase.track.observation import CLIP_SIDES, Observation, observe
 from motionbase.track.particle_filter import FilterSettings, FilterState, ParticleFilter, wrap_angle
 from motionbase.track.smoother import ParticleCloud, SmootherSettings, backward_simulate, segments
@@ -70,7 +70,7 @@ from motionbase.track.trajectory import (
 )
 
 __all__ = ["TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Tracker", "root_relative_joints",
-           "unwrap_heading"]
+           "step_models", "unwrap_heading"]
 
 #: Smoothing of the running cost level (exponential moving average weight of a new frame).
 COST_LEVEL_RATE = 0.1
@@ -686,11 +686,23 @@ class Tracker:
 
     def _weigh(self, work: Sequence["_FrameWork"]) -> None:
         """Predict, weigh and update the filters of sequences that are tracking, in one batch."""
+        pred, seen = self._predict(work)
+        c = self.likelihood.cost_batch(pred.x_prev, seen, torch.stack([w.obs.query.descriptors for w in work]))
+        self._update(work, pred, c)
+        with torch.no_grad():
+            joints = self._estimate_joints(work)
+            cost = self.likelihood.cost_of_joints_batch(joints[:, None], torch.stack([w.obs.query.descriptors for w in work]))
+        self._set_estimates(work, joints, cost[:, 0])
+
+    def _predict(self, work: Sequence["_FrameWork"]) -> tuple[FilterState, torch.Tensor]:
+        """The tracking sequences' particles one frame on, and their headings as seen (the line of sight added)."""
+        pred = self.filter.predict(FilterState.cat([w.st["filter"] for w in work]), [w.generator for w in work])
+        return pred, torch.stack([_turn(pred.heading[i], w.sight) for i, w in enumerate(work)])
+
+    def _update(self, work: Sequence["_FrameWork"], pred: FilterState, c: torch.Tensor) -> None:
+        """Weigh the predicted particles by their costs ``c`` (B, N) and update the filters (outlier
+        frames predicted through; the direction of travel's heading term added)."""
         s, model, lk, pf = self.settings, self.model, self.likelihood, self.filter
-        gens = [w.generator for w in work]
-        pred = pf.predict(FilterState.cat([w.st["filter"] for w in work]), gens)
-        seen = torch.stack([_turn(pred.heading[i], w.sight) for i, w in enumerate(work)])
-        c = lk.cost_batch(pred.x_prev, seen, torch.stack([w.obs.query.descriptors for w in work]))
         lls = []
         for i, w in enumerate(work):
             st = w.st
@@ -709,14 +721,27 @@ class Tracker:
                     ll = ll + travel_log_prior(pred.heading[i : i + 1], float(w.travel.heading),
                                                float(w.travel.sigma), model.locomotion).to(ll)
                 lls.append(ll)
-        step = pf.update(pred, torch.cat(lls), gens)
+        step = pf.update(pred, torch.cat(lls), [w.generator for w in work])
         for i, w in enumerate(work):
             w.st.update(filter=step.state[i], x=step.mean[i], heading=step.heading_mean[i])
             w.out["ess"] = float(step.ess[i])
-        costs, extents = self._estimates([w.st["x"] for w in work], [w.st["heading"] for w in work],
-                                         [w.obs.query for w in work], [w.sight for w in work])
-        for w, cost, extent in zip(work, costs, extents):
-            w.out["cost"], w.st["extent"] = cost, extent
+
+    def _estimate_joints(self, work: Sequence["_FrameWork"]) -> torch.Tensor:
+        """The estimates' world joints as seen (B, J, 3)."""
+        return self._joints_seen([w.st["x"] for w in work], [w.st["heading"] for w in work], [w.sight for w in work])
+
+    def _set_estimates(self, work: Sequence["_FrameWork"], joints: torch.Tensor, costs: torch.Tensor) -> None:
+        extents = self._extent_of_joints(joints)
+        for i, w in enumerate(work):
+            w.out["cost"], w.st["extent"] = float(costs[i]), extents[i]
+
+    def _joints_seen(self, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor],
+                     sights: Sequence[float]) -> torch.Tensor:
+        with torch.no_grad():
+            # one body at a time through the kinematics: the base space's matrix product takes another
+            # BLAS path for one row than for several, and a sequence must not depend on its batch
+            return torch.cat([self.model.joints(x.unsqueeze(0), _turn(h, a).reshape(1))
+                              for x, h, a in zip(xs, headings, sights)])
 
     def _estimates(self, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor], queries: Sequence[Query],
                    sights: Sequence[float]) -> tuple[list[float], list[BodyExtent]]:
@@ -727,10 +752,7 @@ class Tracker:
             xs: B of (p,), headings: B of () → B costs and B extents of ().
         """
         with torch.no_grad():
-            # one body at a time through the kinematics: the base space's matrix product takes another
-            # BLAS path for one row than for several, and a sequence must not depend on its batch
-            joints = torch.cat([self.model.joints(x.unsqueeze(0), _turn(h, a).reshape(1))
-                                for x, h, a in zip(xs, headings, sights)])
+            joints = self._joints_seen(xs, headings, sights)
             desc = torch.stack([q.descriptors for q in queries])
             cost = self.likelihood.cost_of_joints_batch(joints[:, None], desc)[:, 0]
             e = self._extent_of_joints(joints)
@@ -981,6 +1003,47 @@ class Tracker:
         joints_world, joints_cam = root_relative_joints(model, poses)
         return (replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
                         passes=tuple(result.passes) + ("refine",)), fit)
+
+
+def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs: Observation,
+                generators: Sequence[torch.Generator], camera: Optional[ImageCamera] = None,
+                lookahead: Lookahead = (), keep_cloud: bool = False) -> list[tuple[TrackerState, TrackedFrame]]:
+    """:meth:`Tracker.step` of several trackers, each with its own model (a bank's activities), on the
+    same frame: the particles of all of them, and then their estimates, are outlined and matched
+    in one batch (:func:`~motionbase.track.likelihood.cost_of_segment_sets`).
+
+    Each tracker predicts and updates its own filter (the base spaces differ in dimension and
+    dynamics), puts its bodies through its own kinematics and body geometry, and draws from its own
+    generator in the order :meth:`Tracker.step` does, so each gets exactly what its own step would
+    give it, bit for bit. Initialisations and blank frames run per tracker.
+
+    Raises:
+        ShapeError: lists of different lengths, or an observation of another image size than the camera's.
+    """
+    trackers, states, generators = list(trackers), list(states), list(generators)
+    if not (len(trackers) == len(states) == len(generators)) or not trackers:
+        raise ShapeError(f"step_models: {len(trackers)} trackers, {len(states)} states and {len(generators)} "
+                         "generators; one of each per tracker, at least one")
+    work = [tr._begin(st, obs, g, camera, lookahead) for tr, st, g in zip(trackers, states, generators)]
+    live = [k for k, w in enumerate(work) if w.tracking]
+    if live:
+        desc = obs.query.descriptors[None]
+        lks = [trackers[k].likelihood for k in live]
+        preds = [trackers[k]._predict([work[k]]) for k in live]
+        costs = cost_of_segment_sets(lks, [lk.segments_batch(pred.x_prev, seen) for lk, (pred, seen) in zip(lks, preds)],
+                                     desc)
+        for k, (pred, _), c in zip(live, preds, costs):
+            trackers[k]._update([work[k]], pred, c)
+        with torch.no_grad():
+            joints = [trackers[k]._estimate_joints([work[k]]) for k in live]
+            segs = []
+            for lk, j in zip(lks, joints):
+                a, b, r = lk.segments_of_joints(j)
+                segs.append((a[None], b[None], r[None]))
+            costs = cost_of_segment_sets(lks, segs, desc)
+        for k, j, c in zip(live, joints, costs):
+            trackers[k]._set_estimates([work[k]], j, c[0])
+    return [tr._finish(w, keep_cloud) for tr, w in zip(trackers, work)]
 
 
 class ObservationWindow:

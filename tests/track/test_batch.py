@@ -167,3 +167,74 @@ def test_batched_costs_equal_a_loop_over_sequences(model, inputs):
         lk.cost_of_joints_batch(joints[0], desc)
     with pytest.raises(ShapeError, match=r"descriptors must have shape \(3, r, K\)"):
         lk.cost_of_joints_batch(joints, desc[0])
+
+
+# --------------------------------------------------------------------- several models, one frame
+
+
+def _model_trackers(walk, run):
+    """Three trackers on the same frames: walking and running (other base spaces and dynamics) at
+    different particle counts, and walking again with other contour settings (its own
+    batch of the kernels)."""
+    from motionbase.track.likelihood import LikelihoodSettings
+
+    return [Tracker(walk, TrackerSettings(filter=FilterSettings(n_particles=24), lost_patience=2)),
+            Tracker(run, TrackerSettings(filter=FilterSettings(n_particles=17), lost_patience=2)),
+            Tracker(walk, TrackerSettings(filter=FilterSettings(n_particles=9), lost_patience=2,
+                                          likelihood=LikelihoodSettings(newton_steps=1)))]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_several_models_on_one_frame_equal_their_own_steps(walk_model, run_model, inputs, dtype):
+    """step_models (a bank's step: every model's particles and estimates outlined and matched in one
+    batch) gives each tracker exactly what its own step gives: estimates, costs, particles, states."""
+    from motionbase.track.likelihood import cost_of_models
+    from motionbase.track.tracker import ObservationWindow, step_models
+
+    walk, run = (walk_model, run_model) if dtype == "float64" else \
+        (copy.deepcopy(walk_model).to(torch.float32), copy.deepcopy(run_model).to(torch.float32))
+    assert not torch.equal(walk.dynamics.M1, run.dynamics.M1)  # other models: other base spaces and dynamics
+    masks, camera = inputs[3]  # a box for three frames: lost, re-initialised; blank frames below
+    masks = masks.clone()
+    masks[11] = False
+    together, apart = _model_trackers(walk, run), _model_trackers(walk, run)
+    assert together[0].likelihood.contour_key == together[1].likelihood.contour_key != together[2].likelihood.contour_key
+    window = ObservationWindow(together[0].observe, masks, together[0].travel_frames)
+    g1 = [torch.Generator().manual_seed(k) for k in range(3)]
+    g2 = [torch.Generator().manual_seed(k) for k in range(3)]
+    s1 = [tr.initial_state() for tr in together]
+    s2 = [tr.initial_state() for tr in apart]
+    for t in range(masks.shape[0]):
+        obs = window.at(t)
+        done = step_models(together, s1, obs, g1, camera, window.ahead(t), keep_cloud=True)
+        for k, tr in enumerate(apart):
+            st, fr = tr.step(s2[k], obs, g2[k], camera, window.ahead(t), keep_cloud=True)
+            got_st, got_fr = done[k]
+            assert torch.equal(got_fr.base, fr.base) and torch.equal(got_fr.heading, fr.heading), (t, k)
+            for f in ("cost", "best_cost", "ess"):
+                assert math.isnan(getattr(fr, f)) and math.isnan(getattr(got_fr, f)) or getattr(got_fr, f) == getattr(fr, f)
+            assert (got_fr.lost, got_fr.reinit, got_fr.valid) == (fr.lost, fr.reinit, fr.valid)
+            assert torch.equal(torch.nan_to_num(got_fr.root, 7.0), torch.nan_to_num(fr.root, 7.0))
+            if fr.cloud is not None:
+                assert torch.equal(got_fr.cloud.x, fr.cloud.x) and torch.equal(got_fr.cloud.log_weights, fr.cloud.log_weights)
+            assert got_st.inits == st.inits and got_st.n_lost == st.n_lost
+            s2[k] = st
+        s1 = [d[0] for d in done]
+        window.release(t)
+    assert any(i["reason"] == "lost" for i in s1[0].inits)  # the boxed frames re-initialised
+    # the costs of several models' particles against one query: each model's own cost_batch
+    q = together[0].observe(masks[2]).query
+    g = torch.Generator().manual_seed(5)
+    xs = [(0.5 * torch.randn(2, n, m.n_components, generator=g, dtype=torch.float64)).to(m.dtype)
+          for n, m in ((6, walk), (4, run), (3, walk))]
+    hs = [(torch.rand(2, x.shape[1], generator=g, dtype=torch.float64) * 6 - 3).to(x.dtype) for x in xs]
+    desc = torch.stack([q.descriptors, together[0].observe(masks[4]).query.descriptors])
+    got = cost_of_models([tr.likelihood for tr in together], xs, hs, desc)
+    for tr, x, h, c in zip(together, xs, hs, got):
+        assert torch.equal(c, tr.likelihood.cost_batch(x, h, desc))
+    with pytest.raises(ShapeError, match=r"cost_of_models: 3 likelihoods, 2 particle sets and 3 heading sets"):
+        cost_of_models([tr.likelihood for tr in together], xs[:2], hs, desc)
+    with pytest.raises(ShapeError, match=r"model 1's particles must have shape \(B, N, p\) with B = 2"):
+        cost_of_models([tr.likelihood for tr in together], [xs[0], xs[1][0], xs[2]], hs, desc)
+    with pytest.raises(ShapeError, match=r"step_models: 3 trackers, 2 states and 3 generators"):
+        step_models(together, s1[:2], together[0].observe(masks[0]), g1, camera)
