@@ -1012,8 +1012,8 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
     same frame: the particles of all of them, and then their estimates, are outlined and matched
     in one batch (:func:`~motionbase.track.likelihood.cost_of_segment_sets`).
 
-    Each tracker predicts and updates its own filter (the base spaces differ in dimension and
-    dynamics), puts its bodies through its own kinematics and body geometry, and draws from its own
+    Each tracker predicts and updates its own filter (its base space and dynamics are its model's,
+    of their own dimension), puts its bodies through its own kinematics and body geometry, and draws from its own
     generator in the order :meth:`Tracker.step` does, so each gets exactly what its own step would
     give it, bit for bit. Initialisations and blank frames run per tracker.
 
