@@ -21,6 +21,7 @@ import torch
 
 from motionbase.config import _from_dict, apply_overrides, yaml_load
 from motionbase.errors import ConfigError
+from motionbase.track.refine import RefineSettings
 
 __all__ = ["EvalConfig", "load_eval_config", "run_benchmark"]
 
@@ -77,6 +78,8 @@ class EvalConfig:
     perspective: bool = False
     travel: bool = True
     contour_points: int = 64
+    #: the refinement's settings for the ``refined`` methods and the real sequences' refined overlap
+    refine: RefineSettings = field(default_factory=RefineSettings)
 
 
 #: ``tracker`` is the filter; ``smoothed``, ``refined`` and ``smoothed_refined`` add the offline
@@ -209,7 +212,7 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
             r = tracker.smooth(r, torch.Generator().manual_seed(seed))
             seconds += time.perf_counter() - t0
         if method.endswith("refined"):
-            r, fit = tracker.refine(r, masks, camera)
+            r, fit = tracker.refine(r, masks, camera, settings=cfg.refine)
             seconds += fit.seconds
         return Estimate(heading=r.heading, poses=r.poses, joints=r.joints, cost=r.cost, seconds=seconds,
                         root=r.root, root_measured=r.root_measured)
@@ -285,7 +288,7 @@ def _random_walk(tcfg, model):
 def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
     from motionbase.eval.metrics import crossing_direction, faces_crossing
     from motionbase.render.camera import ImageCamera
-    from motionbase.viz.overlay import model_overlap, overlay_frame
+    from motionbase.viz.overlay import Placement, model_overlap, overlay_frame
     from motionbase.vision.masks import load_gif_masks, load_weizmann_masks
 
     root = Path(cfg.real_root) if cfg.real_root else Path("../shared/data/real")
@@ -313,17 +316,21 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         sight = torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=res.heading.dtype)
         seen = res.heading + sight
         aligned, sils, ious = model_overlap(tracker.likelihood, res.base, seen, masks, res.valid)
-        refined_iou = None
+        refined_iou = refined_aligned_iou = None
         if any(m.endswith("refined") for m in cfg.methods):
-            # the same run refined: the overlap of the fitted trajectory, aligned and measured alike
-            ref, _ = tracker.refine(res, masks, camera)
+            # the same run refined: the overlap of the fitted trajectory, placed where the fit put it
+            # (and, beside it, the same bodies aligned as the filter's are, by the contours' similarity)
+            ref, fit = tracker.refine(res, masks, camera, settings=cfg.refine)
             refined_iou = float(np.nanmean(model_overlap(tracker.likelihood, ref.base, ref.heading + sight, masks,
-                                                         ref.valid)[2]))
+                                                         ref.valid, placement=Placement.of_fit(fit))[2]))
+            refined_aligned_iou = float(np.nanmean(model_overlap(tracker.likelihood, ref.base, ref.heading + sight,
+                                                                 masks, ref.valid)[2]))
         tiles = [overlay_frame(masks[t], aligned[t], model.skeleton.parents, silhouette=sils[t] if aligned[t] is not None else None)
                  for t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4)]
         sheet.append((name, tiles))
         rows.append({"sequence": name, "source": source, "model": model_name, "frames": res.n_frames,
                      "mean_iou": float(np.nanmean(ious)), "refined_mean_iou": refined_iou,
+                     "refined_aligned_mean_iou": refined_aligned_iou,
                      "mean_cost": float(np.nanmean(res.cost.numpy())),
                      "crossing": direction, "facing_travel": facing,
                      "reinits": int(res.reinit.sum()) - 1, "fps": res.fps})

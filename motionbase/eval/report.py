@@ -126,14 +126,21 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
             L.append(f"| {r['method']} | {r['particles']} | {r['mpjpe_mm']:.1f} | {r['pa_mpjpe_mm']:.1f} | {r['ambiguous_mpjpe_mm']:.1f} | "
                      f"{r['angle_error_deg']:.2f} | {r['heading_error_deg']:.1f} | {r['fps']:.1f} |")
     if real:
-        L += ["", "## Real silhouettes (no 3D ground truth)", "", "| sequence | source | model | frames | mean IoU | mean cost | "
-              "re-inits | crosses | faces that way | fps |",
-              "|---|---|---|---:|---:|---:|---:|---|---:|---:|"]
+        refined = any(r.get("refined_mean_iou") is not None for r in real)
+        extra = " refined IoU, placed by the fit | refined IoU, aligned |" if refined else ""
+        L += ["", "## Real silhouettes (no 3D ground truth)", "", "| sequence | source | model | frames | mean IoU |"
+              + extra + " mean cost | re-inits | crosses | faces that way | fps |",
+              "|---|---|---|---:|---:|" + ("---:|---:|" if refined else "") + "---:|---:|---|---:|---:|"]
         for r in real:
             crossing = {1: "right", -1: "left", 0: "–"}.get(r.get("crossing"), "–")
-            L.append(f"| {r['sequence']} | {r['source']} | {r['model']} | {r['frames']} | {r['mean_iou']:.3f} | "
+            cols = (f" {_fmt(r.get('refined_mean_iou'), 3)} | {_fmt(r.get('refined_aligned_mean_iou'), 3)} |"
+                    if refined else "")
+            L.append(f"| {r['sequence']} | {r['source']} | {r['model']} | {r['frames']} | {r['mean_iou']:.3f} |{cols} "
                      f"{r['mean_cost']:.2f} | {r['reinits']} | {crossing} | {_fmt(r.get('facing_travel'), 2)} | {r['fps']:.1f} |")
-        L += ["", "Overlays: `real_contact_sheet.png` (grey: silhouette, red: tracked model, green: skeleton)."]
+        L += ["", "Mean IoU: the filter's bodies aligned on the silhouettes by the similarity of their contours."
+              + (" Refined: the same runs refined, placed where the fit put each frame's body, and aligned as the "
+                 "filter's are." if refined else ""),
+              "", "Overlays: `real_contact_sheet.png` (grey: silhouette, red: tracked model, green: skeleton)."]
     if figures:
         from motionbase.viz.plots import plot_lines
 

@@ -2,7 +2,9 @@
 
 The likelihood renders the model on its own canvas (shape contexts ignore position and scale), so
 to draw it over the image the model is aligned to the silhouette by the similarity that maps its
-contour points' centroid and mean pairwise distance onto the silhouette's.
+contour points' centroid and mean pairwise distance onto the silhouette's. A refined trajectory
+comes with its own placement (the similarity and body width the refinement fitted per frame,
+:class:`Placement`), and is drawn and measured where the fit put it.
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from motionbase.render.silhouette import render_silhouette
 from motionbase.track.refine import similarity_to
 from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
 
-__all__ = ["AlignedModel", "align_model", "align_models", "shift_aligned", "model_silhouettes", "model_overlap",
+__all__ = ["AlignedModel", "Placement", "align_model", "align_models", "shift_aligned", "model_silhouettes", "model_overlap",
            "overlay_frame", "write_video", "silhouette_iou", "mask_iou"]
 
 
@@ -48,8 +50,35 @@ def align_model(likelihood, x: torch.Tensor, heading: torch.Tensor, mask) -> Ali
     return align_models(likelihood, x.reshape(1, -1), heading.reshape(1), [mask])[0]
 
 
+@dataclass(frozen=True)
+class Placement:
+    """Where a fit put the model in each frame's image: ``image = scale · canvas + shift``, the limbs'
+    radii times ``scale · width`` (the refinement's similarity and body-width factor,
+    :class:`~motionbase.track.refine.RefineResult`). NaN scale: a frame the fit did not place.
+
+    Shapes:
+        scale: (T,); shift: (T, 2) image pixels; width: a float.
+    """
+
+    scale: torch.Tensor
+    shift: torch.Tensor
+    width: float = 1.0
+
+    @classmethod
+    def of_fit(cls, fit, frames: int | None = None, offset: int = 0) -> "Placement":
+        """The placement of a :class:`~motionbase.track.refine.RefineResult` fitted over frames
+        ``offset …`` of a sequence of ``frames`` (default: the fit's own frames); frames before
+        ``offset`` are not placed."""
+        n = fit.scale.shape[0]
+        T = offset + n if frames is None else frames
+        scale = torch.full((T,), float("nan"), dtype=fit.scale.dtype, device=fit.scale.device)
+        shift = torch.full((T, 2), float("nan"), dtype=fit.shift.dtype, device=fit.shift.device)
+        scale[offset : offset + n], shift[offset : offset + n] = fit.scale, fit.shift
+        return cls(scale=scale, shift=shift, width=float(fit.width))
+
+
 def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequence,
-                 valid: Sequence[bool] | None = None) -> list[AlignedModel | None]:
+                 valid: Sequence[bool] | None = None, placement: Placement | None = None) -> list[AlignedModel | None]:
     """Map the model at each frame's (x, heading) onto that frame's silhouette, all frames in one
     batch through the likelihood's segments, contour points and joints.
 
@@ -59,18 +88,23 @@ def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequ
         heading: heading per frame (radians), as the camera sees the body.
         masks: one silhouette per frame.
         valid: frames to align (default all); the others, and blank masks, give ``None``.
+        placement: where a fit put the model (:class:`Placement`); frames it placed are put there,
+            the others by the similarity to their silhouette's contour (module docstring).
 
     Shapes:
         x: (T, D); heading: (T,); masks: T × (H, W) → list of T.
 
     Raises:
-        ShapeError: ``x``, ``heading``, ``masks`` and ``valid`` of different lengths.
+        ShapeError: ``x``, ``heading``, ``masks``, ``valid`` and the placement of different lengths.
     """
     T = x.shape[0]
     if x.ndim != 2 or tuple(heading.shape) != (T,) or len(masks) != T or (valid is not None and len(valid) != T):
         raise ShapeError(f"align_models needs x (T, D), heading (T,) and T masks (and T valid flags), got x "
                          f"{tuple(x.shape)}, heading {tuple(heading.shape)}, {len(masks)} masks"
                          + (f", {len(valid)} valid flags" if valid is not None else ""))
+    if placement is not None and (tuple(placement.scale.shape) != (T,) or tuple(placement.shift.shape) != (T, 2)):
+        raise ShapeError(f"align_models: a placement of {T} frames needs scale ({T},) and shift ({T}, 2), got "
+                         f"{tuple(placement.scale.shape)} and {tuple(placement.shift.shape)}")
     dtype = likelihood.model.dtype
     targets: list[torch.Tensor | None] = []
     for t in range(T):
@@ -93,8 +127,15 @@ def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequ
         joints = likelihood.camera.project(likelihood.model.joints(xk, hk))
         target = torch.stack([targets[t] for t in keep]).to(pts)
         s, shift = similarity_to(target, pts)  # per frame
+        width = torch.ones_like(s)
+        if placement is not None:
+            # the fit's own placement where it placed the frame: image = scale · canvas + shift
+            ps, pt = placement.scale[idx].to(s), placement.shift[idx].to(shift)
+            placed = torch.isfinite(ps) & torch.isfinite(pt).all(-1)
+            s, shift = torch.where(placed, ps, s), torch.where(placed[:, None], pt, shift)
+            width = torch.where(placed, torch.full_like(s, float(placement.width)), width)
         for k, t in enumerate(keep):
-            out[t] = AlignedModel(a=a[k] * s[k] + shift[k], b=b[k] * s[k] + shift[k], radius=rad[k] * s[k],
+            out[t] = AlignedModel(a=a[k] * s[k] + shift[k], b=b[k] * s[k] + shift[k], radius=rad[k] * s[k] * width[k],
                                   joints=joints[k] * s[k] + shift[k])
     return out
 
@@ -120,16 +161,17 @@ def model_silhouettes(aligned: Sequence[AlignedModel | None], image_size: tuple[
 
 
 def model_overlap(likelihood, x: torch.Tensor, heading: torch.Tensor, masks, valid: Sequence[bool] | None = None,
-                  image_size: tuple[int, int] | None = None) -> tuple[list[AlignedModel | None], torch.Tensor, list[float]]:
-    """The models of a sequence aligned on its masks (:func:`align_models`), their soft silhouettes
-    rendered once (:func:`model_silhouettes`) and each frame's IoU of the silhouette (``> 0.5``) with
-    its mask (NaN where no model was aligned).
+                  image_size: tuple[int, int] | None = None,
+                  placement: Placement | None = None) -> tuple[list[AlignedModel | None], torch.Tensor, list[float]]:
+    """The models of a sequence aligned on its masks (:func:`align_models`, with a fit's
+    ``placement`` where given), their soft silhouettes rendered once (:func:`model_silhouettes`) and
+    each frame's IoU of the silhouette (``> 0.5``) with its mask (NaN where no model was aligned).
 
     Shapes:
         x: (T, D); heading: (T,); masks: (T, H, W) → (T aligned, (T, H, W), T floats).
     """
     size = tuple(image_size) if image_size is not None else tuple(masks.shape[-2:])
-    aligned = align_models(likelihood, x, heading, masks, valid)
+    aligned = align_models(likelihood, x, heading, masks, valid, placement)
     sils = model_silhouettes(aligned, size)
     ious = [mask_iou(sils[t] > 0.5, masks[t]) if aligned[t] is not None else float("nan") for t in range(len(aligned))]
     return aligned, sils, ious

@@ -103,3 +103,23 @@ def test_the_benchmarks_tracker_takes_the_configs_settings(walk_model, tmp_path)
     assert t.settings.travel is False and t.settings.filter.n_particles == 17
     t = _tracker(walk_model, load_eval_config(tmp_path / "e.yaml", ["contour_points=64", "travel=true"]), 5)
     assert t.likelihood.settings.n_points == 64 and t.settings.travel is True
+
+
+def test_the_refined_method_takes_the_configs_refinement_and_reports_both_overlaps(cmu_root, real_root, tmp_path):
+    """``refine.*`` settings reach the refinement (validated as RefineSettings), and a real sequence's
+    refined overlap is reported placed by the fit and aligned as the filter's bodies are."""
+    with pytest.raises(ConfigError, match="unknown key refine.stpes"):
+        load_eval_config("configs/eval_ci.yaml", ["refine.stpes=3"])
+    with pytest.raises(ConfigError, match="RefineSettings.lr must be a finite number > 0"):
+        load_eval_config("configs/eval_ci.yaml", ["refine.lr=0"])
+    cfg = load_eval_config("configs/eval_ci.yaml", [f"data_root={cmu_root}", f"real_root={real_root}", f"output={tmp_path}",
+                                                    "methods=[tracker,refined]", "refine.steps=6", "frames=12"])
+    assert cfg.refine.steps == 6
+    res = run_benchmark(cfg, progress=False)
+    rows = {r["method"]: r for r in res["synthetic"]}
+    assert set(rows) == {"tracker", "refined"} and rows["refined"]["mpjpe_mm"] != rows["tracker"]["mpjpe_mm"]
+    (real,) = res["real"]
+    assert 0 < real["refined_aligned_mean_iou"] <= 1 and 0 < real["refined_mean_iou"] <= 1
+    assert res["config"]["refine"]["steps"] == 6
+    report = (tmp_path / "report.md").read_text()
+    assert "refined IoU, placed by the fit | refined IoU, aligned |" in report

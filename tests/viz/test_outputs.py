@@ -14,7 +14,7 @@ from motionbase.errors import ShapeError
 from motionbase.render.silhouette import render_silhouette
 from motionbase.track.tracker import Tracker
 from motionbase.viz.overlay import (
-    align_model, align_models, mask_iou, model_silhouettes, overlay_frame, silhouette_iou)
+    Placement, align_model, align_models, mask_iou, model_overlap, model_silhouettes, overlay_frame, silhouette_iou)
 from motionbase.vision.synthetic import render_sequence
 
 
@@ -92,3 +92,37 @@ def test_the_overlay_from_the_input_render_outlines_the_same_body(clip, scale):
     al = aligned[0]
     with pytest.raises(ShapeError, match="background's size"):
         overlay_frame(masks[0], al, tracker.model.skeleton.parents, 2, silhouette=sils[0][:10])
+
+
+def test_a_refined_trajectory_is_placed_where_the_fit_put_it(clip):
+    """The refinement's placement: the model's canvas segments times the fitted scale plus the fitted
+    shift, the radii times scale and width, on the frames the fit placed; the others aligned by the
+    similarity as without a placement. The fit's placement overlaps the masks at least as well as the
+    similarity puts the same refined bodies (it was fitted to them)."""
+    tracker, res, masks = clip
+    refined, fit = tracker.refine(res, masks)
+    T = len(masks)
+    place = Placement.of_fit(fit)
+    assert place.scale.shape == (T,) and place.shift.shape == (T, 2) and place.width == fit.width
+    scale, shift = place.scale.clone(), place.shift.clone()
+    scale[3] = float("nan")  # a frame the fit did not place
+    partial = Placement(scale=scale, shift=shift, width=1.3)
+    got = align_models(tracker.likelihood, refined.base, refined.heading, masks, placement=partial)
+    free = align_models(tracker.likelihood, refined.base, refined.heading, masks)
+    a, b, rad = tracker.likelihood.segments(refined.base, refined.heading)
+    for t in range(T):
+        if t == 3:
+            for f in ("a", "b", "radius", "joints"):
+                assert torch.equal(getattr(got[t], f), getattr(free[t], f))
+            continue
+        torch.testing.assert_close(got[t].a, a[t] * scale[t] + shift[t], rtol=0, atol=1e-12)
+        torch.testing.assert_close(got[t].b, b[t] * scale[t] + shift[t], rtol=0, atol=1e-12)
+        torch.testing.assert_close(got[t].radius, rad[t] * scale[t] * 1.3, rtol=0, atol=1e-12)
+    _, _, placed = model_overlap(tracker.likelihood, refined.base, refined.heading, masks, placement=place)
+    _, _, aligned = model_overlap(tracker.likelihood, refined.base, refined.heading, masks)
+    assert np.mean(placed) >= np.mean(aligned) - 0.01 and np.mean(placed) > 0.6
+    # a fit over the last frames of a longer sequence: the frames before are not placed
+    later = Placement.of_fit(fit, T + 4, 4)
+    assert torch.isnan(later.scale[:4]).all() and torch.equal(later.scale[4:], fit.scale)
+    with pytest.raises(ShapeError, match=r"a placement of 6 frames needs scale \(6,\) and shift \(6, 2\), got \(10,\)"):
+        align_models(tracker.likelihood, refined.base, refined.heading, masks, placement=later)
