@@ -8,8 +8,8 @@ Outputs in ``--out``: ``poses.npz`` (joints, poses, base coordinates, heading, c
 path ``root`` in the camera frame), ``motion.amc`` + ``skeleton.asf`` (the root moving through the
 scene in a world frame with Y up), ``overlay.mp4`` (or PNG frames), ``summary.json``, and
 ``frames.jsonl`` (one line per finished frame). ``motion.amc`` and ``frames.jsonl`` grow frame by
-frame and ``poses.npz`` is rewritten every 25 frames, so an interrupted run keeps its finished
-frames; ``--resume`` continues after them.
+frame and ``poses.npz`` is rewritten every 25 frames (less often on a long run), so an interrupted
+run keeps its finished frames; ``--resume`` continues after them.
 
 The input's camera: a rendered ``--trial`` carries its own; for masks and video it is a pinhole
 camera with the principal point at the image centre and a horizontal optical axis, whose focal

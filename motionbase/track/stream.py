@@ -2,7 +2,8 @@
 
 :class:`TrackStream` appends one JSON line per tracked frame to ``frames.jsonl`` (flushed and
 fsynced), appends the frame to ``motion.amc`` (readable at any time: every frame is complete before
-the next starts) and rewrites ``poses.npz`` atomically every ``npz_every`` frames. A later run with
+the next starts) and rewrites ``poses.npz`` atomically every ``npz_every`` frames (less often on a
+long run, so that the rewrites stay O(T) in all: see :data:`NPZ_GROWTH`). A later run with
 ``resume=True`` reads the finished frames back and continues after them.
 """
 from __future__ import annotations
@@ -27,8 +28,12 @@ STREAM_FILE = "frames.jsonl"
 #: The arrays of ``poses.npz`` the stream writes itself.
 _OWN_ARRAYS = frozenset({"joints", "joint_names", "poses", "channel_names", "base", "heading", "root", "root_measured",
                          "root_world", "travel", "cost", "valid", "lost", "reinit", "clipped", "spread"})
-#: Frames between two rewrites of ``poses.npz`` while tracking.
+#: Frames between two rewrites of ``poses.npz`` while tracking (on a short run).
 NPZ_EVERY = 25
+#: On a long run ``poses.npz`` is rewritten once the frames have grown by ``1 / NPZ_GROWTH`` since
+#: the last rewrite (when that is more than ``npz_every``): each rewrite holds every frame, so a
+#: fixed interval would write O(T²) bytes over a run, this schedule O(T).
+NPZ_GROWTH = 8
 
 
 class TrackStream:
@@ -38,7 +43,9 @@ class TrackStream:
         out: the output folder.
         model: the :class:`~motionbase.model.MotionModel` tracking (for AMC poses and joints).
         resume: keep the frames already in ``out`` (else start a new stream).
-        npz_every: rewrite ``poses.npz`` every this many frames.
+        npz_every: rewrite ``poses.npz`` every this many frames, or once the frames have grown by
+            an eighth (:data:`NPZ_GROWTH`) since the last rewrite when that is more (a long run's
+            rewrites stay O(T) in all); 0: only at :meth:`finish`.
     """
 
     def __init__(self, out: str | Path, model, resume: bool = False, npz_every: int = NPZ_EVERY):
@@ -65,6 +72,7 @@ class TrackStream:
         else:
             self.path.write_text("")
             self.amc.write_text(format_amc(torch.zeros(0, model.layout.n_channels, dtype=torch.float64), model.skeleton.asf))
+        self._next_npz = self._npz_due(len(self.records))
 
     # ------------------------------------------------------------------------------------- read
 
@@ -137,8 +145,14 @@ class TrackStream:
         self._poses.append(pose)
         self._note_root(rec)
         self._append_amc(len(self.records), self._with_translation(pose, self._running_translation()))
-        if self.npz_every > 0 and len(self.records) % self.npz_every == 0:
+        if self.npz_every > 0 and len(self.records) >= self._next_npz:
             self.write_npz()
+            self._next_npz = self._npz_due(len(self.records))
+
+    def _npz_due(self, n: int) -> int:
+        """The frame count at which ``poses.npz`` is next rewritten, after a rewrite at ``n`` frames."""
+        # n + max(npz_every, n / NPZ_GROWTH): every npz_every frames, geometric on a long run
+        return n + max(self.npz_every, n // NPZ_GROWTH)
 
     def _append_amc(self, number: int, pose: torch.Tensor) -> None:
         body = format_amc(pose.unsqueeze(0), self.model.skeleton.asf).split("\n")

@@ -31,6 +31,35 @@ def test_every_written_frame_is_readable(walk_model, tmp_path):
     assert a["joints"].shape == (3, 31, 3) and a["cost"].tolist() == [3.0, 4.0, 5.0]
 
 
+def test_poses_npz_is_rewritten_every_few_frames_then_geometrically(walk_model, tmp_path):
+    """Every ``npz_every`` frames on a short run; on a long one once the frames have grown by an
+    eighth, so the rows written over a run stay O(T) (a fixed interval writes T² / (2 · npz_every))."""
+    from motionbase.track.stream import NPZ_GROWTH
+
+    s = TrackStream(tmp_path, walk_model, npz_every=2)
+    at = []
+    write = s.write_npz
+    s.write_npz = lambda: (at.append(s.n_frames), write())[1]
+    T = 300
+    for k in range(T):
+        s.write(_frame(walk_model, k))
+    assert at[:8] == [2, 4, 6, 8, 10, 12, 14, 16]  # every npz_every frames while that is the larger step
+    gaps = np.diff(at)
+    assert (gaps >= 2).all() and all(g <= max(2, n // NPZ_GROWTH) for g, n in zip(gaps, at[:-1]))
+    assert T - at[-1] <= max(2, at[-1] // NPZ_GROWTH)  # the last frames wait at most one step
+    assert sum(at) <= (NPZ_GROWTH + 2) * T < T * T / 4  # rows written: O(T), not O(T²)
+    assert np.load(tmp_path / "poses.npz")["poses"].shape == (at[-1], 62)
+    s.finish()
+    assert np.load(tmp_path / "poses.npz")["poses"].shape == (T, 62)
+    again = TrackStream(tmp_path, walk_model, resume=True, npz_every=2)  # a resumed run goes on from its length
+    write_again = again.write_npz
+    again.write_npz = lambda: (at.append(again.n_frames), write_again())[1]
+    n = len(at)
+    for k in range(T, T + 40):
+        again.write(_frame(walk_model, k))
+    assert at[n] == T + T // NPZ_GROWTH
+
+
 def test_resume_reads_back_and_drops_a_torn_line(walk_model, tmp_path):
     s = TrackStream(tmp_path, walk_model)
     for k in range(4):
