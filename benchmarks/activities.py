@@ -137,7 +137,9 @@ def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
 
     g = torch.Generator().manual_seed(seed)
     trs = bt.trackers
-    gens = [torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g))) for _ in trs]
+    # the bank's seeding: a bank of one tracks with the generator itself
+    gens = [g] if len(trs) == 1 else [torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g)))
+                                      for _ in trs]
     window = ObservationWindow(trs[0].observe, masks, trs[0].travel_frames)
     states, frames = [tr.initial_state() for tr in trs], [[] for _ in trs]
     for t in range(len(masks)):
@@ -152,6 +154,10 @@ def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
 def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 3) -> None:
     from motionbase.track.tracker import Tracker
     from motionbase.vision.masks import load_weizmann_masks
+
+    if bt.bank_settings.interact:
+        raise SystemExit("--section cost compares the bank with its activities stepped apart, which do not "
+                         "interact: run it without --interact")
 
     one = Tracker(bt.bank.models[0], TrackerSettings(filter=FilterSettings(n_particles=particles)), bt.fps)
     names = ["daria_walk", "denis_run"]

@@ -498,24 +498,18 @@ def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[d
                 timings[i]["batch"] = len(todo)
     for i, inp in enumerate(inputs):
         result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None}
-        placement = None
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
         if result is not None and offline[i] and result.n_frames and bool(result.valid.any()) and (
                 args.smooth or not args.no_refine):
-            result, placement = _offline_passes(args, tracker, result, inp, done, streams[i], passes, timings[i],
-                                                progress)
+            result = _offline_passes(args, tracker, result, inp, done, streams[i], passes, timings[i], progress)
         _write_outputs(inp.out, model, tracker, streams[i], result, inp.masks, inp.fps, args, inp.truth, inp.label,
-                       inp.camera, inp.backgrounds, timings[i], passes, activities[i], placement)
+                       inp.camera, inp.backgrounds, timings[i], passes, activities[i])
 
 
 def _offline_passes(args, tracker, result, inp: _Input, done: int, stream, passes: dict, timings: dict,
                     progress: bool):
-    """The smoother (with ``--smooth``) and the refinement (unless ``--no-refine``) over a tracked
-    input: the result, and where the refinement placed the body in each frame of the input
-    (:class:`~motionbase.viz.overlay.Placement`; ``None`` without it)."""
-    from motionbase.viz.overlay import Placement
-
-    spread, placement = None, None
+    """The smoother (with ``--smooth``) and the refinement (unless ``--no-refine``) over a tracked input."""
+    spread, fit = None, None
     if args.smooth and result.clouds is not None:
         clock = time.perf_counter()
         smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
@@ -536,28 +530,22 @@ def _offline_passes(args, tracker, result, inp: _Input, done: int, stream, passe
                             "terms_before": fit.terms_before, "terms_after": fit.terms_after,
                             "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
                             "width": fit.width}
-        placement = Placement.of_fit(fit, done + result.n_frames, done)
-        # where the fit put the body on each frame: image = image_scale · canvas + image_shift
-        stream.add_arrays(frames={"image_scale": placement.scale.double().cpu().numpy(),
-                                  "image_shift": placement.shift.double().cpu().numpy()},
-                          fixed={"body_width": np.float64(placement.width)})
-    stream.replace_estimates(done, result.base, result.heading, spread)
-    return result, placement
+    # each frame's record keeps where the fit put the body (poses.npz: image_scale, image_shift, …)
+    stream.replace_estimates(done, result.base, result.heading, spread, fit)
+    return result
 
 
 def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float, args, truth, label: str,
-                   camera, backgrounds, timings: dict, passes: dict, activity: dict | None = None,
-                   placement=None) -> None:
+                   camera, backgrounds, timings: dict, passes: dict, activity: dict | None = None) -> None:
     """Every output file of a run, and ``summary.json`` last; ``timings`` (seconds per stage so far)
     gains the outputs' stages and goes into the summary, as ``passes`` (the passes that ran and the
     smoother's and refinement's records) does, and ``activity`` (what a bank of activities saw).
-    ``placement``: where the refinement put the body in each frame (the IoU and the overlay use it
-    on the frames it placed)."""
+    The IoU and the overlay place a refined body where the fit put it (the records' ``image``)."""
     from types import SimpleNamespace
 
     from motionbase.mocap.asf import save_asf
     from motionbase.mocap.bvh import save_bvh
-    from motionbase.viz.overlay import model_overlap
+    from motionbase.viz.overlay import Placement, model_overlap
 
     clock = time.perf_counter()
     stream.finish()
@@ -572,6 +560,10 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     # the body as the camera sees it (turned by the line of sight's azimuth), every frame aligned and
     # rendered once, in one batch: the IoU and the overlay's outline read the same render
     seen = heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=heading.dtype)
+    placement = None
+    if "image_scale" in A:  # where the refinement put the body (this run's, or a resumed one's)
+        placement = Placement(scale=torch.as_tensor(A["image_scale"]), shift=torch.as_tensor(A["image_shift"]),
+                              width=float(A["body_width"]))
     aligned_all, sils, ious = model_overlap(tracker.likelihood, base, seen, masks[: base.shape[0]], A["valid"],
                                             tuple(masks.shape[-2:]), placement)
     timings["iou_s"] = time.perf_counter() - clock

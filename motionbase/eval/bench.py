@@ -96,7 +96,12 @@ def load_eval_config(path: str | Path, overrides: Sequence[str] = ()) -> EvalCon
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: the config must be a mapping of keys")
     apply_overrides(data, overrides, f"{p} (override)")
-    cfg = _from_dict(EvalConfig, data, str(p))
+    try:
+        cfg = _from_dict(EvalConfig, data, str(p))
+    except ConfigError as e:
+        if str(e).startswith("RefineSettings."):  # raised by the refine section's own checks
+            raise ConfigError(f"{p}: refine.{str(e)[len('RefineSettings.'):]}") from None
+        raise
     bad = [m for m in cfg.methods if m not in METHODS]
     if bad:
         raise ConfigError(f"{p}: unknown methods {bad}; known: {list(METHODS)}")
@@ -316,21 +321,21 @@ def _real(cfg: EvalConfig, models: dict, out: Path) -> list[dict]:
         sight = torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=res.heading.dtype)
         seen = res.heading + sight
         aligned, sils, ious = model_overlap(tracker.likelihood, res.base, seen, masks, res.valid)
-        refined_iou = refined_aligned_iou = None
+        refined_iou = refined_placed_iou = None
         if any(m.endswith("refined") for m in cfg.methods):
-            # the same run refined: the overlap of the fitted trajectory, placed where the fit put it
-            # (and, beside it, the same bodies aligned as the filter's are, by the contours' similarity)
+            # the same run refined: the overlap of the fitted trajectory aligned as the filter's bodies are
+            # (by the contours' similarity), and placed where the fit put it
             ref, fit = tracker.refine(res, masks, camera, settings=cfg.refine)
+            refined_placed_iou = float(np.nanmean(model_overlap(tracker.likelihood, ref.base, ref.heading + sight,
+                                                                masks, ref.valid, placement=Placement.of_fit(fit))[2]))
             refined_iou = float(np.nanmean(model_overlap(tracker.likelihood, ref.base, ref.heading + sight, masks,
-                                                         ref.valid, placement=Placement.of_fit(fit))[2]))
-            refined_aligned_iou = float(np.nanmean(model_overlap(tracker.likelihood, ref.base, ref.heading + sight,
-                                                                 masks, ref.valid)[2]))
+                                                         ref.valid)[2]))
         tiles = [overlay_frame(masks[t], aligned[t], model.skeleton.parents, silhouette=sils[t] if aligned[t] is not None else None)
                  for t in (res.n_frames // 4, res.n_frames // 2, 3 * res.n_frames // 4)]
         sheet.append((name, tiles))
         rows.append({"sequence": name, "source": source, "model": model_name, "frames": res.n_frames,
                      "mean_iou": float(np.nanmean(ious)), "refined_mean_iou": refined_iou,
-                     "refined_aligned_mean_iou": refined_aligned_iou,
+                     "refined_placed_mean_iou": refined_placed_iou,
                      "mean_cost": float(np.nanmean(res.cost.numpy())),
                      "crossing": direction, "facing_travel": facing,
                      "reinits": int(res.reinit.sum()) - 1, "fps": res.fps})

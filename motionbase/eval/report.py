@@ -133,7 +133,7 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
               "|---|---|---|---:|---:|" + ("---:|---:|" if refined else "") + "---:|---:|---|---:|---:|"]
         for r in real:
             crossing = {1: "right", -1: "left", 0: "–"}.get(r.get("crossing"), "–")
-            cols = (f" {_fmt(r.get('refined_mean_iou'), 3)} | {_fmt(r.get('refined_aligned_mean_iou'), 3)} |"
+            cols = (f" {_fmt(r.get('refined_placed_mean_iou'), 3)} | {_fmt(r.get('refined_mean_iou'), 3)} |"
                     if refined else "")
             L.append(f"| {r['sequence']} | {r['source']} | {r['model']} | {r['frames']} | {r['mean_iou']:.3f} |{cols} "
                      f"{r['mean_cost']:.2f} | {r['reinits']} | {crossing} | {_fmt(r.get('facing_travel'), 2)} | {r['fps']:.1f} |")

@@ -19,8 +19,9 @@ running 1.5 s early (0.6 s side by side): the improbable activities, fed the pro
 fit nearly as well, which blurs the evidence (BENCHMARKS.md, "Several activities"). Either way the
 activities step in lockstep, one tracker each (``N / K`` particles by default), through
 :func:`~motionbase.track.tracker.step_models`: every activity's particles, and then their
-estimates, are outlined and matched in one batch of the contour, histogram and χ² kernels, each
-activity's numbers equal to its tracker's own step bit for bit. What stays per activity is what
+estimates, are outlined and matched in one batch of the contour, histogram and χ² kernels (the
+activities share their tracker settings, so their contour settings), each activity's numbers equal
+to its tracker's own step bit for bit. What stays per activity is what
 its own model defines: the base space and kinematics that turn particles into bodies, the filter's
 AR(2) prediction and update, and the initialisations.
 """

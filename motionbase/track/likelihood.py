@@ -209,7 +209,7 @@ class ShapeContextLikelihood(nn.Module):
         likelihoods with equal keys and segment counts can outline and match their bodies in one
         batch (:func:`cost_of_models`)."""
         s = self.settings
-        return (s.n_points, s.samples_per_segment, s.newton_steps, int(self.model.geometry.start.shape[0]),
+        return (s.n_points, s.samples_per_segment, s.newton_steps, s.chunk_size, int(self.model.geometry.start.shape[0]),
                 self.model.dtype, self.model.device)
 
     # ------------------------------------------------------------------------------------- cost
@@ -279,6 +279,10 @@ class ShapeContextLikelihood(nn.Module):
             raise ShapeError(f"heading must have shape ({B}, {N}), got {tuple(heading.shape)}")
         x, heading = x.to(self.model.dtype), heading.to(self.model.dtype)
         cs = self.settings.chunk_size
+        if B * N == 0:
+            S = int(self.model.geometry.start.shape[0])
+            z = x.new_zeros(B, N, S, 2)
+            return z, z.clone(), x.new_zeros(B, N, S)
         parts = [self.segments(x[b, i : i + cs], heading[b, i : i + cs]) for b in range(B) for i in range(0, N, cs)]
         a, e, r = (torch.cat([q[k] for q in parts]) for k in range(3))
         return a.reshape(B, N, *a.shape[1:]), e.reshape(B, N, *e.shape[1:]), r.reshape(B, N, -1)
@@ -367,11 +371,23 @@ def cost_of_segment_sets(likelihoods, segments, descriptors: torch.Tensor) -> li
     Shapes:
         segments: K of (a (B, N_k, S, 2), b (B, N_k, S, 2), radius (B, N_k, S)), descriptors: (B, r, K')
         → K of (B, N_k).
+
+    Raises:
+        ShapeError: lists of different lengths, or a segment set of other shapes than the queries'.
     """
     likelihoods, segments = list(likelihoods), list(segments)
     if len(likelihoods) != len(segments) or not likelihoods:
         raise ShapeError(f"cost_of_segment_sets: {len(likelihoods)} likelihoods and {len(segments)} segment sets; "
                          "one of each per model, at least one")
+    if descriptors.ndim != 3:
+        raise ShapeError(f"cost_of_segment_sets: descriptors must have shape (B, r, K), got {tuple(descriptors.shape)}")
+    B = descriptors.shape[0]
+    for k, seg in enumerate(segments):
+        a, b, r = seg
+        if a.ndim != 4 or a.shape[0] != B or a.shape[-1] != 2 or b.shape != a.shape or r.shape != a.shape[:3]:
+            raise ShapeError(f"cost_of_segment_sets: model {k}'s segments must be a, b (B, N, S, 2) and radius "
+                             f"(B, N, S) with B = {B} (the queries), got {tuple(a.shape)}, {tuple(b.shape)} and "
+                             f"{tuple(r.shape)}")
     groups: dict[tuple, list[int]] = {}
     for k, lk in enumerate(likelihoods):
         groups.setdefault(lk.contour_key, []).append(k)

@@ -110,8 +110,10 @@ class RefineResult:
 
     Attributes:
         base: refined base coordinates; heading: refined headings (relative to the optical axis, as
-            the tracker reports them); scale, shift: each frame's image similarity; width: the
-            body-width factor (1 unless fitted).
+            the tracker reports them); scale, shift: each frame's image similarity (image pixels =
+            scale · the likelihood's canvas + shift, NaN where no frame was fitted), of the body
+            turned by ``sight`` (the line of sight's azimuth, the body as the camera sees it: heading +
+            sight); width: the body-width factor (1 unless fitted).
         loss_before, loss_after: the total loss at the start and at the returned iterate;
         terms_before, terms_after: each weighted term at the start and there.
         iou_before, iou_after: mean hard IoU (model > 0.5 against the mask > 0.5) over the fitted
@@ -120,7 +122,7 @@ class RefineResult:
         steps: Adam steps taken; seconds: wall-clock time.
 
     Shapes:
-        base: (T, p); heading: (T,); scale: (T,); shift: (T, 2).
+        base: (T, p); heading: (T,); scale: (T,); shift: (T, 2); sight: (T,).
     """
 
     base: torch.Tensor
@@ -137,6 +139,7 @@ class RefineResult:
     steps: int = 0
     seconds: float = 0.0
     factor: int = 1
+    sight: Optional[torch.Tensor] = None
 
 
 def mean_pairwise_distance(p: torch.Tensor) -> torch.Tensor:
@@ -436,7 +439,7 @@ def refine_trajectory(
     return RefineResult(base=x.detach().clone(), heading=wrap_angle(h.detach()), scale=scale, shift=shift, width=float(log_w.detach().exp()),
                         loss_before=loss_before, loss_after=sum(after.values()), terms_before=before,
                         terms_after=after, iou_before=iou_before, iou_after=iou_after, steps=steps,
-                        seconds=time.perf_counter() - t_start, factor=f)
+                        seconds=time.perf_counter() - t_start, factor=f, sight=alpha.detach().clone())
 
 
 class Refiner(nn.Module):

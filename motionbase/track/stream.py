@@ -27,7 +27,8 @@ __all__ = ["TrackStream", "STREAM_FILE", "NPZ_EVERY"]
 STREAM_FILE = "frames.jsonl"
 #: The arrays of ``poses.npz`` the stream writes itself.
 _OWN_ARRAYS = frozenset({"joints", "joint_names", "poses", "channel_names", "base", "heading", "root", "root_measured",
-                         "root_world", "travel", "cost", "valid", "lost", "reinit", "clipped", "spread"})
+                         "root_world", "travel", "cost", "valid", "lost", "reinit", "clipped", "spread",
+                         "image_scale", "image_shift", "image_sight", "body_width"})
 #: Frames between two rewrites of ``poses.npz`` while tracking (on a short run).
 NPZ_EVERY = 25
 #: On a long run ``poses.npz`` is rewritten once the frames have grown by ``1 / NPZ_GROWTH`` since
@@ -244,9 +245,21 @@ class TrackStream:
             "clipped": np.array([r.get("clipped", False) for r in self.records], dtype=bool),
             # the smoother's joint spread over its draws (mm); NaN where no smoother ran
             "spread": np.array([np.nan if r.get("spread") is None else r["spread"] for r in self.records], dtype=float),
+            **self._image_arrays(),
             **{k: v[:n] for k, v in self._frame_extra.items()},
             **self._fixed_extra,
         }
+
+    def _image_arrays(self) -> dict[str, np.ndarray]:
+        """Where a refinement placed the body (:meth:`replace_estimates`): ``image_scale`` (T,),
+        ``image_shift`` (T, 2), ``image_sight`` (T,) (NaN on frames it did not place) and
+        ``body_width``; nothing when no refinement placed any frame."""
+        if not any("image" in r for r in self.records):
+            return {}
+        rows = np.array([r["image"][:4] if r.get("image") else [np.nan] * 4 for r in self.records], dtype=float)
+        widths = [r["image"][4] for r in self.records if r.get("image")]
+        return {"image_scale": rows[:, 0], "image_shift": rows[:, 1:3], "image_sight": rows[:, 3],
+                "body_width": np.float64(widths[0] if widths else 1.0)}
 
     def add_arrays(self, frames: dict | None = None, fixed: dict | None = None) -> None:
         """Arrays written into ``poses.npz`` beside the tracked ones (a bank's ``activity``):
@@ -272,14 +285,18 @@ class TrackStream:
         return target
 
     def replace_estimates(self, first: int, base: torch.Tensor, heading: torch.Tensor,
-                          spread: torch.Tensor | None = None) -> None:
+                          spread: torch.Tensor | None = None, fit=None) -> None:
         """Replace the estimates of frames ``first, first + 1, …`` by an offline pass's (smoothed or
         refined base coordinates and headings, and the smoother's spread in mm), keeping every other
         field; ``frames.jsonl`` is rewritten atomically and :meth:`finish` writes ``motion.amc`` and
-        ``poses.npz`` from them.
+        ``poses.npz`` from them. With ``fit`` (the refinement's
+        :class:`~motionbase.track.refine.RefineResult` of those frames) each record also keeps where
+        the fit placed the body (``image``: scale, shift x and y, line of sight, body width; null
+        where it placed none), so a resumed run draws the body there too.
 
         Shapes:
-            base: (n, p); heading: (n,); spread: (n,) with ``first + n`` the frames written so far.
+            base: (n, p); heading: (n,); spread: (n,) with ``first + n`` the frames written so far;
+            fit.scale: (n,), fit.shift: (n, 2), fit.sight: (n,).
 
         Raises:
             ShapeError: another number of frames or of base coordinates.
@@ -291,12 +308,22 @@ class TrackStream:
                              f"and heading ({max(n, 0)},), got {tuple(base.shape)} and {tuple(heading.shape)}")
         if spread is not None and tuple(spread.shape) != (n,):
             raise ShapeError(f"replace_estimates from frame {first} needs spread ({n},), got {tuple(spread.shape)}")
+        image = None
+        if fit is not None:
+            sight = fit.sight if fit.sight is not None else torch.zeros(n, dtype=fit.scale.dtype)
+            if tuple(fit.scale.shape) != (n,) or tuple(fit.shift.shape) != (n, 2) or tuple(sight.shape) != (n,):
+                raise ShapeError(f"replace_estimates from frame {first} needs a fit of {n} frames, got scale "
+                                 f"{tuple(fit.scale.shape)}, shift {tuple(fit.shift.shape)}, sight {tuple(sight.shape)}")
+            image = torch.cat([fit.scale[:, None], fit.shift, sight[:, None]], dim=1).detach().cpu().double()
         for k in range(n):
             rec = self.records[first + k]
             rec["base"] = [float(v) for v in base[k].detach().cpu().flatten().tolist()]
             rec["heading"] = float(heading[k])
             if spread is not None:
                 rec["spread"] = _finite_or_none(spread[k])
+            if image is not None:
+                row = image[k]
+                rec["image"] = [float(v) for v in row] + [float(fit.width)] if bool(torch.isfinite(row).all()) else None
         for t in range(first, len(self.records)):  # the poses on one Euler branch again
             self._poses[t] = self._pose(self.records[t], self._poses[t - 1] if t > 0 else None)
         self._rewrite_records()

@@ -1013,9 +1013,11 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
     in one batch (:func:`~motionbase.track.likelihood.cost_of_segment_sets`).
 
     Each tracker predicts and updates its own filter (its base space and dynamics are its model's,
-    of their own dimension), puts its bodies through its own kinematics and body geometry, and draws from its own
-    generator in the order :meth:`Tracker.step` does, so each gets exactly what its own step would
-    give it, bit for bit. Initialisations and blank frames run per tracker.
+    of their own dimension), puts its bodies through its own kinematics and body geometry, and draws
+    from its own generator in the order :meth:`Tracker.step` does, so each gets exactly what its own
+    step would give it, bit for bit (given a generator of its own: trackers sharing one draw in
+    another order than steps one after another would). Trackers with other contour settings are
+    outlined in batches of their own. Initialisations and blank frames run per tracker.
 
     Raises:
         ShapeError: lists of different lengths, or an observation of another image size than the camera's.

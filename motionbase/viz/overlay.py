@@ -8,6 +8,7 @@ comes with its own placement (the similarity and body width the refinement fitte
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -16,7 +17,7 @@ import cv2
 import numpy as np
 import torch
 
-from motionbase.errors import ShapeError
+from motionbase.errors import InputError, ShapeError
 from motionbase.render.silhouette import render_silhouette
 from motionbase.track.refine import similarity_to
 from motionbase.vision.contour import EmptySilhouetteError, mask_contour_points
@@ -54,23 +55,42 @@ def align_model(likelihood, x: torch.Tensor, heading: torch.Tensor, mask) -> Ali
 class Placement:
     """Where a fit put the model in each frame's image: ``image = scale · canvas + shift``, the limbs'
     radii times ``scale · width`` (the refinement's similarity and body-width factor,
-    :class:`~motionbase.track.refine.RefineResult`). NaN scale: a frame the fit did not place.
+    :class:`~motionbase.track.refine.RefineResult`), of the body as the camera sees it (its heading
+    plus the line of sight's azimuth, as :func:`align_models` takes it). NaN scale: a frame the fit
+    did not place.
 
     Shapes:
         scale: (T,); shift: (T, 2) image pixels; width: a float.
+
+    Raises:
+        ShapeError: scale and shift of other shapes. InputError: a width that is not finite and > 0.
     """
 
     scale: torch.Tensor
     shift: torch.Tensor
     width: float = 1.0
 
+    def __post_init__(self) -> None:
+        if self.scale.ndim != 1 or tuple(self.shift.shape) != (self.scale.shape[0], 2):
+            raise ShapeError(f"a Placement needs scale (T,) and shift (T, 2), got {tuple(self.scale.shape)} and "
+                             f"{tuple(self.shift.shape)}")
+        w = self.width
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0:
+            raise InputError(f"a Placement's width must be a finite number > 0, got {w!r}")
+
     @classmethod
     def of_fit(cls, fit, frames: int | None = None, offset: int = 0) -> "Placement":
         """The placement of a :class:`~motionbase.track.refine.RefineResult` fitted over frames
         ``offset …`` of a sequence of ``frames`` (default: the fit's own frames); frames before
-        ``offset`` are not placed."""
+        ``offset`` are not placed.
+
+        Raises:
+            ShapeError: ``frames`` too few to hold the fit's frames after ``offset``, or a negative offset.
+        """
         n = fit.scale.shape[0]
         T = offset + n if frames is None else frames
+        if offset < 0 or T < offset + n:
+            raise ShapeError(f"Placement.of_fit: a fit of {n} frames from frame {offset} does not fit in {T} frames")
         scale = torch.full((T,), float("nan"), dtype=fit.scale.dtype, device=fit.scale.device)
         shift = torch.full((T, 2), float("nan"), dtype=fit.shift.dtype, device=fit.shift.device)
         scale[offset : offset + n], shift[offset : offset + n] = fit.scale, fit.shift
@@ -130,7 +150,8 @@ def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequ
         width = torch.ones_like(s)
         if placement is not None:
             # the fit's own placement where it placed the frame: image = scale · canvas + shift
-            ps, pt = placement.scale[idx].to(s), placement.shift[idx].to(shift)
+            ps = placement.scale.to(s.device)[idx.to(s.device)].to(s)
+            pt = placement.shift.to(s.device)[idx.to(s.device)].to(shift)
             placed = torch.isfinite(ps) & torch.isfinite(pt).all(-1)
             s, shift = torch.where(placed, ps, s), torch.where(placed[:, None], pt, shift)
             width = torch.where(placed, torch.full_like(s, float(placement.width)), width)

@@ -251,7 +251,7 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     assert z["spread"].shape == (8,) and np.isfinite(z["spread"]).all() and (z["spread"] > 0).all()
     # where the fit put the body: every frame placed, the body's width as fitted (1: not fitted)
     assert z["image_scale"].shape == (8,) and z["image_shift"].shape == (8, 2) and float(z["body_width"]) == 1.0
-    assert (z["image_scale"] > 0).all() and np.isfinite(z["image_shift"]).all()
+    assert (z["image_scale"] > 0).all() and np.isfinite(z["image_shift"]).all() and np.isfinite(z["image_sight"]).all()
     skel = load_asf(out / "skeleton.asf")
     np.testing.assert_allclose(load_amc(out / "motion.amc", skel).poses.numpy(), z["poses"], atol=1e-9)
     runs = {}
@@ -261,6 +261,13 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
         runs[name] = (json.loads((tmp_path / name / "summary.json").read_text()), np.load(tmp_path / name / "poses.npz"))
     assert runs["default"][0]["passes"] == ["filter", "refine"] and np.isnan(runs["default"][1]["spread"]).all()
     assert "image_scale" in runs["default"][1] and "image_scale" not in runs["online"][1]
+    # a finished refined run resumed: nothing to track, the outputs rewritten with the body where the fit put it
+    assert track_main([*common, "--out", str(tmp_path / "default"), "--resume"]) == 0
+    again = json.loads((tmp_path / "default" / "summary.json").read_text())
+    z2 = np.load(tmp_path / "default" / "poses.npz")
+    for k in ("base", "image_scale", "image_shift", "image_sight"):
+        np.testing.assert_array_equal(z2[k], runs["default"][1][k])
+    assert again["mean_iou"] == pytest.approx(runs["default"][0]["mean_iou"], abs=1e-12)
     assert runs["online"][0]["passes"] == runs["no-refine"][0]["passes"] == ["filter"]
     assert runs["online"][0]["refine"] is None and runs["online"][0]["smoother"] is None
     assert runs["smooth-only"][0]["passes"] == ["filter", "smoother"] and runs["smooth-only"][0]["refine"] is None

@@ -105,21 +105,34 @@ def test_the_benchmarks_tracker_takes_the_configs_settings(walk_model, tmp_path)
     assert t.likelihood.settings.n_points == 64 and t.settings.travel is True
 
 
-def test_the_refined_method_takes_the_configs_refinement_and_reports_both_overlaps(cmu_root, real_root, tmp_path):
-    """``refine.*`` settings reach the refinement (validated as RefineSettings), and a real sequence's
-    refined overlap is reported placed by the fit and aligned as the filter's bodies are."""
+def test_the_refined_method_takes_the_configs_refinement_and_reports_both_overlaps(cmu_root, real_root, tmp_path,
+                                                                                  monkeypatch):
+    """``refine.*`` settings reach every refinement (validated as RefineSettings), and a real sequence's
+    refined overlap is reported aligned as the filter's bodies are and placed by the fit (better: the
+    fit placed its bodies on those masks; the two are equal at the fit's start, which is the
+    similarity alignment, so enough steps to move it are run)."""
+    from motionbase.track.tracker import Tracker
+
     with pytest.raises(ConfigError, match="unknown key refine.stpes"):
         load_eval_config("configs/eval_ci.yaml", ["refine.stpes=3"])
-    with pytest.raises(ConfigError, match="RefineSettings.lr must be a finite number > 0"):
+    with pytest.raises(ConfigError, match=r"eval_ci.yaml: refine.lr must be a finite number > 0, got 0.0"):
         load_eval_config("configs/eval_ci.yaml", ["refine.lr=0"])
+    seen = []
+    refine = Tracker.refine
+
+    def spy(self, *args, settings=None, **kw):
+        seen.append(settings)
+        return refine(self, *args, settings=settings, **kw)
+
+    monkeypatch.setattr(Tracker, "refine", spy)
     cfg = load_eval_config("configs/eval_ci.yaml", [f"data_root={cmu_root}", f"real_root={real_root}", f"output={tmp_path}",
-                                                    "methods=[tracker,refined]", "refine.steps=6", "frames=12"])
-    assert cfg.refine.steps == 6
+                                                    "methods=[tracker,refined]", "refine.steps=30", "frames=12"])
     res = run_benchmark(cfg, progress=False)
+    assert len(seen) == 2 and all(s is cfg.refine and s.steps == 30 for s in seen)  # the clip and the real sequence
     rows = {r["method"]: r for r in res["synthetic"]}
     assert set(rows) == {"tracker", "refined"} and rows["refined"]["mpjpe_mm"] != rows["tracker"]["mpjpe_mm"]
     (real,) = res["real"]
-    assert 0 < real["refined_aligned_mean_iou"] <= 1 and 0 < real["refined_mean_iou"] <= 1
-    assert res["config"]["refine"]["steps"] == 6
+    assert 0 < real["refined_mean_iou"] < real["refined_placed_mean_iou"] <= 1
+    assert res["config"]["refine"]["steps"] == 30
     report = (tmp_path / "report.md").read_text()
     assert "refined IoU, placed by the fit | refined IoU, aligned |" in report

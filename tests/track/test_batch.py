@@ -188,7 +188,7 @@ def _model_trackers(walk, run):
 def test_several_models_on_one_frame_equal_their_own_steps(walk_model, run_model, inputs, dtype):
     """step_models (a bank's step: every model's particles and estimates outlined and matched in one
     batch) gives each tracker exactly what its own step gives: estimates, costs, particles, states."""
-    from motionbase.track.likelihood import cost_of_models
+    from motionbase.track.likelihood import cost_of_models, cost_of_segment_sets
     from motionbase.track.tracker import ObservationWindow, step_models
 
     walk, run = (walk_model, run_model) if dtype == "float64" else \
@@ -232,6 +232,14 @@ def test_several_models_on_one_frame_equal_their_own_steps(walk_model, run_model
     got = cost_of_models([tr.likelihood for tr in together], xs, hs, desc)
     for tr, x, h, c in zip(together, xs, hs, got):
         assert torch.equal(c, tr.likelihood.cost_batch(x, h, desc))
+    empty = cost_of_models([together[0].likelihood], [xs[0][:, :0]], [hs[0][:, :0]], desc)  # no particles
+    assert empty[0].shape == (2, 0)
+    a, b, r = together[0].likelihood.segments_batch(xs[0], hs[0])
+    with pytest.raises(ShapeError, match=r"model 0's segments must be a, b \(B, N, S, 2\) and radius \(B, N, S\) "
+                                         r"with B = 2 \(the queries\)"):
+        cost_of_segment_sets([together[0].likelihood], [(a[0], b[0], r[0])], desc)
+    with pytest.raises(ShapeError, match=r"descriptors must have shape \(B, r, K\)"):
+        cost_of_segment_sets([together[0].likelihood], [(a, b, r)], desc[0])
     with pytest.raises(ShapeError, match=r"cost_of_models: 3 likelihoods, 2 particle sets and 3 heading sets"):
         cost_of_models([tr.likelihood for tr in together], xs[:2], hs, desc)
     with pytest.raises(ShapeError, match=r"model 1's particles must have shape \(B, N, p\) with B = 2"):

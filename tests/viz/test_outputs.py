@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from motionbase.errors import ShapeError
+from motionbase.errors import InputError, ShapeError
 from motionbase.render.silhouette import render_silhouette
 from motionbase.track.tracker import Tracker
 from motionbase.viz.overlay import (
@@ -107,9 +107,10 @@ def test_a_refined_trajectory_is_placed_where_the_fit_put_it(clip):
     scale, shift = place.scale.clone(), place.shift.clone()
     scale[3] = float("nan")  # a frame the fit did not place
     partial = Placement(scale=scale, shift=shift, width=1.3)
-    got = align_models(tracker.likelihood, refined.base, refined.heading, masks, placement=partial)
-    free = align_models(tracker.likelihood, refined.base, refined.heading, masks)
-    a, b, rad = tracker.likelihood.segments(refined.base, refined.heading)
+    seen = refined.heading + fit.sight  # the body as the camera sees it, as the fit placed it
+    got = align_models(tracker.likelihood, refined.base, seen, masks, placement=partial)
+    free = align_models(tracker.likelihood, refined.base, seen, masks)
+    a, b, rad = tracker.likelihood.segments(refined.base, seen)
     for t in range(T):
         if t == 3:
             for f in ("a", "b", "radius", "joints"):
@@ -118,11 +119,18 @@ def test_a_refined_trajectory_is_placed_where_the_fit_put_it(clip):
         torch.testing.assert_close(got[t].a, a[t] * scale[t] + shift[t], rtol=0, atol=1e-12)
         torch.testing.assert_close(got[t].b, b[t] * scale[t] + shift[t], rtol=0, atol=1e-12)
         torch.testing.assert_close(got[t].radius, rad[t] * scale[t] * 1.3, rtol=0, atol=1e-12)
-    _, _, placed = model_overlap(tracker.likelihood, refined.base, refined.heading, masks, placement=place)
-    _, _, aligned = model_overlap(tracker.likelihood, refined.base, refined.heading, masks)
+    _, _, placed = model_overlap(tracker.likelihood, refined.base, seen, masks, placement=place)
+    _, _, aligned = model_overlap(tracker.likelihood, refined.base, seen, masks)
     assert np.mean(placed) >= np.mean(aligned) - 0.01 and np.mean(placed) > 0.6
     # a fit over the last frames of a longer sequence: the frames before are not placed
     later = Placement.of_fit(fit, T + 4, 4)
     assert torch.isnan(later.scale[:4]).all() and torch.equal(later.scale[4:], fit.scale)
     with pytest.raises(ShapeError, match=r"a placement of 6 frames needs scale \(6,\) and shift \(6, 2\), got \(10,\)"):
-        align_models(tracker.likelihood, refined.base, refined.heading, masks, placement=later)
+        align_models(tracker.likelihood, refined.base, seen, masks, placement=later)
+    with pytest.raises(ShapeError, match=r"a fit of 6 frames from frame 2 does not fit in 7 frames"):
+        Placement.of_fit(fit, 7, 2)
+    with pytest.raises(ShapeError, match=r"a Placement needs scale \(T,\) and shift \(T, 2\), got \(6,\) and \(6,\)"):
+        Placement(scale=place.scale, shift=place.scale)
+    for bad in (0.0, float("nan"), True):
+        with pytest.raises(InputError, match="a Placement's width must be a finite number > 0"):
+            Placement(scale=place.scale, shift=place.shift, width=bad)
