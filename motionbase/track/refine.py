@@ -53,6 +53,8 @@ class RefineSettings:
         steps: at most this many Adam steps.
         lr: Adam's learning rate (the parameters are base coordinates, radians and log scales,
             all of order 1; the shift is in units of the body's image height).
+        placement_lr: Adam's learning rate for the image scale and shift (and the width factor);
+            ``None``: ``lr``.
         silhouette_weight: ``w_sil``, the soft-IoU term.
         shape_context_weight: ``w_sc``, the soft shape-context term (0: off, and no contour is traced).
         dynamics_weight: ``w_dyn``, the AR(2) negative log-likelihood.
@@ -71,6 +73,7 @@ class RefineSettings:
 
     steps: int = 40
     lr: float = 0.02
+    placement_lr: Optional[float] = None
     silhouette_weight: float = 1.0
     shape_context_weight: float = 0.0
     dynamics_weight: float = 0.05
@@ -93,6 +96,8 @@ class RefineSettings:
         if isinstance(self.max_height, bool) or not isinstance(self.max_height, int) or not (self.max_height == 0 or self.max_height >= 16):
             raise ConfigError(f"RefineSettings.max_height must be 0 (full resolution) or an integer >= 16, got {self.max_height!r}")
         _positive(self.lr, "lr", allow_zero=False)
+        if self.placement_lr is not None:
+            _positive(self.placement_lr, "placement_lr", allow_zero=False)
         for name in ("silhouette_weight", "shape_context_weight", "dynamics_weight", "heading_weight",
                      "prior_weight", "tolerance"):
             _positive(getattr(self, name), name)
@@ -363,14 +368,15 @@ def refine_trajectory(
         unit = max(tall / f, 1.0)  # the shift's unit: the person's height in the fitted pixels
     x = nn.Parameter(x0.clone())
     h = nn.Parameter(h0.clone())
-    params = [x, h]
+    params, placing = [x, h], []
     if K:
         log_s = nn.Parameter(scale0.log())
         u = nn.Parameter(shift0 / unit)
-        params += [log_s, u]
+        placing += [log_s, u]
     log_w = nn.Parameter(torch.zeros((), dtype=dtype, device=device))
     if s.width:
-        params.append(log_w)
+        placing.append(log_w)
+    params += placing
 
     # AR(2) terms: Q⁻¹ through its Cholesky factor
     problem = RefineProblem(
@@ -404,7 +410,10 @@ def refine_trajectory(
     loss_before = sum(before.values())
     iou_before = hard_iou()
     best, best_loss, history = snapshot(), loss_before, [loss_before]
-    opt = torch.optim.Adam(params, lr=s.lr)
+    groups = [{"params": [x, h], "lr": s.lr}]
+    if placing:  # the image similarity (and the width) at their own rate
+        groups.append({"params": placing, "lr": s.lr if s.placement_lr is None else s.placement_lr})
+    opt = torch.optim.Adam(groups)
     steps = 0
     bar = tqdm(total=s.steps, desc="refine", unit="step", disable=not progress, leave=False)
     for steps in range(1, s.steps + 1):

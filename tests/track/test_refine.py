@@ -123,7 +123,8 @@ def test_settings_and_shapes_are_checked(walk_model, scene):
     for bad, msg in ((dict(steps=-1), "steps"), (dict(lr=0), "lr"), (dict(dynamics_weight=-1), "dynamics_weight"),
                      (dict(max_height=8), "max_height"), (dict(patience=0), "patience"), (dict(width=1), "width"),
                      (dict(silhouette_weight=0, shape_context_weight=0), "nothing looks at the image"),
-                     (dict(heading_noise=0.0), "heading_noise"), (dict(margin=-2), "margin")):
+                     (dict(heading_noise=0.0), "heading_noise"), (dict(margin=-2), "margin"),
+                     (dict(placement_lr=0.0), "placement_lr must be a finite number > 0")):
         with pytest.raises(ConfigError, match=msg):
             RefineSettings(**bad)
     queries = [o.query for o in obs]
@@ -151,3 +152,18 @@ def test_tracker_refine_keeps_the_path_and_records_the_pass(walk_model, scene):
     assert float((ref.heading - res.heading).abs().max()) < math.pi
     with pytest.raises(ShapeError, match="masks"):
         tracker.refine(res, seq.masks[:3])
+
+
+def test_the_placement_takes_its_own_learning_rate(walk_model, scene):
+    """``placement_lr``: the image scale and shift move at their own rate; equal to ``lr`` it is the
+    single rate (bit for bit), and a rate of its own changes the placement."""
+    tracker, seq, x_true, obs = scene
+    queries = [o.query for o in obs]
+    valid = torch.ones(FRAMES, dtype=torch.bool)
+    h = seq.heading.to(walk_model.dtype)
+    x0 = x_true + 0.2
+    run = lambda **kw: refine_trajectory(tracker.likelihood, walk_model.dynamics, x0, h, seq.masks, valid, queries,  # noqa: E731
+                                         settings=RefineSettings(steps=8, **kw))
+    one, same, own = run(), run(placement_lr=0.02), run(placement_lr=0.005)
+    assert torch.equal(one.base, same.base) and torch.equal(one.scale, same.scale) and torch.equal(one.shift, same.shift)
+    assert not torch.equal(one.shift, own.shift) and torch.isfinite(own.shift).all()
