@@ -257,11 +257,20 @@ class ShapeContextLikelihood(nn.Module):
         check_tensor(joints, "joints", trailing=(self.model.skeleton.n_joints, 3))
         if joints.ndim != 4:
             raise ShapeError(f"joints must have shape (B, N, J, 3), got {tuple(joints.shape)}")
-        B, N, J = joints.shape[:3]
+        B = joints.shape[0]
         if descriptors.ndim != 3 or descriptors.shape[0] != B:
             raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
-        sc = shape_context(self.contour_of_joints(joints.reshape(B * N, J, 3).to(self.model.dtype)))
-        return matching_cost(descriptors, sc.reshape(B, N, *sc.shape[1:]), chunk_size=None)
+        return self.cost_of_segments_batch(*self.segments_of_joints_batch(joints), descriptors)
+
+    def segments_of_joints_batch(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Projected segments (:meth:`segments_of_joints`) of the bodies of ``B`` sequences.
+
+        Shapes:
+            joints: (B, N, J, 3) → a, b: (B, N, S, 2), radius: (B, N, S).
+        """
+        B, N, J = joints.shape[:3]
+        a, b, r = self.segments_of_joints(joints.reshape(B * N, J, 3).to(self.model.dtype))
+        return a.reshape(B, N, *a.shape[1:]), b.reshape(B, N, *b.shape[1:]), r.reshape(B, N, -1)
 
     def segments_batch(self, x: torch.Tensor, heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Projected segments (:meth:`segments`) of the particles of ``B`` sequences, each sequence's

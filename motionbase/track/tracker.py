@@ -686,12 +686,12 @@ class Tracker:
 
     def _weigh(self, work: Sequence["_FrameWork"]) -> None:
         """Predict, weigh and update the filters of sequences that are tracking, in one batch."""
+        desc = torch.stack([w.obs.query.descriptors for w in work])
         pred, seen = self._predict(work)
-        c = self.likelihood.cost_batch(pred.x_prev, seen, torch.stack([w.obs.query.descriptors for w in work]))
-        self._update(work, pred, c)
+        self._update(work, pred, self.likelihood.cost_batch(pred.x_prev, seen, desc))
         with torch.no_grad():
             joints = self._estimate_joints(work)
-            cost = self.likelihood.cost_of_joints_batch(joints[:, None], torch.stack([w.obs.query.descriptors for w in work]))
+            cost = self.likelihood.cost_of_joints_batch(joints[:, None], desc)
         self._set_estimates(work, joints, cost[:, 0])
 
     def _predict(self, work: Sequence["_FrameWork"]) -> tuple[FilterState, torch.Tensor]:
@@ -731,32 +731,19 @@ class Tracker:
         return self._joints_seen([w.st["x"] for w in work], [w.st["heading"] for w in work], [w.sight for w in work])
 
     def _set_estimates(self, work: Sequence["_FrameWork"], joints: torch.Tensor, costs: torch.Tensor) -> None:
+        """Each estimate's cost and the extent of its body as seen (B, J, 3) into its frame."""
         extents = self._extent_of_joints(joints)
         for i, w in enumerate(work):
             w.out["cost"], w.st["extent"] = float(costs[i]), extents[i]
 
     def _joints_seen(self, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor],
                      sights: Sequence[float]) -> torch.Tensor:
+        """World joints (B, J, 3) of bodies (B of (p,), B of ()) turned by the line of sight."""
         with torch.no_grad():
             # one body at a time through the kinematics: the base space's matrix product takes another
             # BLAS path for one row than for several, and a sequence must not depend on its batch
             return torch.cat([self.model.joints(x.unsqueeze(0), _turn(h, a).reshape(1))
                               for x, h, a in zip(xs, headings, sights)])
-
-    def _estimates(self, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor], queries: Sequence[Query],
-                   sights: Sequence[float]) -> tuple[list[float], list[BodyExtent]]:
-        """Each estimate's cost against its query and the extent of its body as seen (one forward
-        kinematics each, one batch of contours and matches).
-
-        Shapes:
-            xs: B of (p,), headings: B of () → B costs and B extents of ().
-        """
-        with torch.no_grad():
-            joints = self._joints_seen(xs, headings, sights)
-            desc = torch.stack([q.descriptors for q in queries])
-            cost = self.likelihood.cost_of_joints_batch(joints[:, None], desc)[:, 0]
-            e = self._extent_of_joints(joints)
-            return [float(v) for v in cost], [e[i] for i in range(len(xs))]
 
     def _finish(self, w: "_FrameWork", keep_cloud: bool) -> tuple[TrackerState, TrackedFrame]:
         s = self.settings
@@ -778,8 +765,8 @@ class Tracker:
                 if float(proposal.cost) < s.propose_ratio * out["cost"]:
                     self._adopt(w, proposal, "proposal")
         if w.usable:
-            if out["reinit"]:
-                (_,), (st["extent"],) = self._estimates([st["x"]], [st["heading"]], [q], [sight])
+            if out["reinit"]:  # the new start's body as seen (its cost is the initialisation's)
+                st["extent"] = self._extent_of_joints(self._joints_seen([st["x"]], [st["heading"]], [sight]))[0]
             st["gap"] = 0
 
         nan3 = torch.full((3,), float("nan"), dtype=torch.float64)
@@ -1038,13 +1025,10 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
             trackers[k]._update([work[k]], pred, c)
         with torch.no_grad():
             joints = [trackers[k]._estimate_joints([work[k]]) for k in live]
-            segs = []
-            for lk, j in zip(lks, joints):
-                a, b, r = lk.segments_of_joints(j)
-                segs.append((a[None], b[None], r[None]))
-            costs = cost_of_segment_sets(lks, segs, desc)
+            costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j[:, None]) for lk, j in zip(lks, joints)],
+                                         desc)
         for k, j, c in zip(live, joints, costs):
-            trackers[k]._set_estimates([work[k]], j, c[0])
+            trackers[k]._set_estimates([work[k]], j, c[:, 0])
     return [tr._finish(w, keep_cloud) for tr, w in zip(trackers, work)]
 
 
