@@ -234,7 +234,11 @@ def _from_dict(cls: type, data: dict, source: str, prefix: str = "") -> Any:
     if unknown:
         raise ConfigError(f"{source}: unknown key {prefix}{unknown[0]} (known: {', '.join(sorted(names))})")
     kwargs = {k: _coerce(v, hints[k], prefix + k, source) for k, v in data.items()}
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:  # a section's own checks (``RefineSettings.lr must …``): name the file and key
+        msg, own = str(e), cls.__name__ + "."
+        raise ConfigError(f"{source}: {prefix + msg[len(own):] if msg.startswith(own) else msg}") from None
 
 
 def config_from_dict(data: dict | None, source: str = "<dict>") -> TrainConfig:

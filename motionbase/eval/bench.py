@@ -96,12 +96,7 @@ def load_eval_config(path: str | Path, overrides: Sequence[str] = ()) -> EvalCon
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: the config must be a mapping of keys")
     apply_overrides(data, overrides, f"{p} (override)")
-    try:
-        cfg = _from_dict(EvalConfig, data, str(p))
-    except ConfigError as e:
-        if str(e).startswith("RefineSettings."):  # raised by the refine section's own checks
-            raise ConfigError(f"{p}: refine.{str(e)[len('RefineSettings.'):]}") from None
-        raise
+    cfg = _from_dict(EvalConfig, data, str(p))
     bad = [m for m in cfg.methods if m not in METHODS]
     if bad:
         raise ConfigError(f"{p}: unknown methods {bad}; known: {list(METHODS)}")

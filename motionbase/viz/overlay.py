@@ -79,22 +79,9 @@ class Placement:
             raise InputError(f"a Placement's width must be a finite number > 0, got {w!r}")
 
     @classmethod
-    def of_fit(cls, fit, frames: int | None = None, offset: int = 0) -> "Placement":
-        """The placement of a :class:`~motionbase.track.refine.RefineResult` fitted over frames
-        ``offset …`` of a sequence of ``frames`` (default: the fit's own frames); frames before
-        ``offset`` are not placed.
-
-        Raises:
-            ShapeError: ``frames`` too few to hold the fit's frames after ``offset``, or a negative offset.
-        """
-        n = fit.scale.shape[0]
-        T = offset + n if frames is None else frames
-        if offset < 0 or T < offset + n:
-            raise ShapeError(f"Placement.of_fit: a fit of {n} frames from frame {offset} does not fit in {T} frames")
-        scale = torch.full((T,), float("nan"), dtype=fit.scale.dtype, device=fit.scale.device)
-        shift = torch.full((T, 2), float("nan"), dtype=fit.shift.dtype, device=fit.shift.device)
-        scale[offset : offset + n], shift[offset : offset + n] = fit.scale, fit.shift
-        return cls(scale=scale, shift=shift, width=float(fit.width))
+    def of_fit(cls, fit) -> "Placement":
+        """The placement of a :class:`~motionbase.track.refine.RefineResult`, frame for frame."""
+        return cls(scale=fit.scale, shift=fit.shift, width=float(fit.width))
 
 
 def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequence,

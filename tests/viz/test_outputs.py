@@ -122,13 +122,9 @@ def test_a_refined_trajectory_is_placed_where_the_fit_put_it(clip):
     _, _, placed = model_overlap(tracker.likelihood, refined.base, seen, masks, placement=place)
     _, _, aligned = model_overlap(tracker.likelihood, refined.base, seen, masks)
     assert np.mean(placed) >= np.mean(aligned) - 0.01 and np.mean(placed) > 0.6
-    # a fit over the last frames of a longer sequence: the frames before are not placed
-    later = Placement.of_fit(fit, T + 4, 4)
-    assert torch.isnan(later.scale[:4]).all() and torch.equal(later.scale[4:], fit.scale)
+    longer = Placement(scale=torch.cat([place.scale, place.scale[:4]]), shift=torch.cat([place.shift, place.shift[:4]]))
     with pytest.raises(ShapeError, match=r"a placement of 6 frames needs scale \(6,\) and shift \(6, 2\), got \(10,\)"):
-        align_models(tracker.likelihood, refined.base, seen, masks, placement=later)
-    with pytest.raises(ShapeError, match=r"a fit of 6 frames from frame 2 does not fit in 7 frames"):
-        Placement.of_fit(fit, 7, 2)
+        align_models(tracker.likelihood, refined.base, seen, masks, placement=longer)
     with pytest.raises(ShapeError, match=r"a Placement needs scale \(T,\) and shift \(T, 2\), got \(6,\) and \(6,\)"):
         Placement(scale=place.scale, shift=place.scale)
     for bad in (0.0, float("nan"), True):
