@@ -14,8 +14,10 @@ weights) is
 
 with ``α_t`` the line of sight's azimuth (the body as the camera sees it) and ``M_t`` the mask
 cropped around the person. Frames without a usable silhouette enter the dynamics terms only. Adam
-(``torch.optim``) on any device; it stops after ``steps`` steps or once the loss has improved by
-less than ``tolerance`` (relative) over ``patience`` steps, and returns the best iterate.
+on any device (:class:`Adam`: ``torch.optim.Adam``'s update, operation by operation, without the
+1–1.6 s that ``torch.optim``'s first use in a process spends importing ``torch._dynamo``); it stops
+after ``steps`` steps or once the loss has improved by less than ``tolerance`` (relative) over
+``patience`` steps, and returns the best iterate.
 
 A pixel fit alone can raise the overlap while making the 3D pose worse (a silhouette does not see
 depth); the dynamics and prior terms keep the trajectory one the motion model finds likely, and
@@ -37,12 +39,76 @@ from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.silhouette import render_silhouette
 from motionbase.track.particle_filter import DEFAULT_HEADING_NOISE, wrap_angle
 
-__all__ = ["RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit", "Refiner", "mean_pairwise_distance"]
+__all__ = ["Adam", "RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit",
+           "Refiner", "mean_pairwise_distance"]
 
 
 def _positive(v, name: str, allow_zero: bool = True) -> None:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         raise ConfigError(f"RefineSettings.{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {v!r}")
+
+
+class Adam:
+    """Adam (Kingma & Ba 2015) over groups of parameters, each group at its own learning rate.
+
+    The update is ``torch.optim.Adam``'s (its single-tensor path, the one it takes on the CPU, with
+    β = (0.9, 0.999), ε = 1e-8, no weight decay), operation by operation, so its iterates equal
+    ``torch.optim.Adam``'s bit for bit there (tested). It is written out because ``torch.optim``'s
+    first use in a process imports ``torch._dynamo`` (``Optimizer.add_param_group`` is wrapped by
+    ``torch._disable_dynamo``): 1–1.6 s measured here, more than the whole fit of a short clip, paid
+    by every ``track.py`` run that refines. As in ``torch.optim``, a parameter whose ``grad`` is
+    ``None`` is not stepped, and each parameter counts its own steps.
+
+    Args:
+        groups: ``(parameters, learning rate)`` pairs.
+        betas: (β₁, β₂).
+        eps: ε.
+
+    Raises:
+        ConfigError: a learning rate, β or ε out of range.
+    """
+
+    def __init__(self, groups: Sequence[tuple[Sequence[torch.Tensor], float]], betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8) -> None:
+        b1, b2 = betas
+        if not (0.0 <= b1 < 1.0 and 0.0 <= b2 < 1.0):
+            raise ConfigError(f"Adam: betas must be in [0, 1), got {betas!r}")
+        if not (isinstance(eps, (int, float)) and math.isfinite(eps) and eps >= 0):
+            raise ConfigError(f"Adam: eps must be a finite number >= 0, got {eps!r}")
+        self.groups = []
+        for params, lr in groups:
+            if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
+                raise ConfigError(f"Adam: a learning rate must be a finite number > 0, got {lr!r}")
+            self.groups.append((list(params), float(lr)))
+        self.betas, self.eps = (float(b1), float(b2)), float(eps)
+        self.state: dict[int, list] = {}  # id(parameter) → [steps, m, v]
+
+    def zero_grad(self) -> None:
+        """Forget the gradients (``grad = None``, as ``torch.optim``'s default)."""
+        for params, _ in self.groups:
+            for q in params:
+                q.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        """One step of every parameter that has a gradient."""
+        b1, b2 = self.betas
+        for params, lr in self.groups:
+            for q in params:
+                if q.grad is None:
+                    continue
+                g = q.grad
+                st = self.state.setdefault(id(q), [0.0, torch.zeros_like(q), torch.zeros_like(q)])
+                st[0] += 1.0
+                m, v, k = st[1], st[2], st[0]
+                # m ← β₁ m + (1 − β₁) g
+                m.lerp_(g, 1 - b1)
+                # v ← β₂ v + (1 − β₂) g²
+                v.mul_(b2).addcmul_(g, g, value=1 - b2)
+                # θ ← θ − lr / (1 − β₁ᵏ) · m / (√v / √(1 − β₂ᵏ) + ε)
+                step_size = lr / (1 - b1**k)
+                denom = (v.sqrt() / (1 - b2**k) ** 0.5).add_(self.eps)
+                q.addcdiv_(m, denom, value=-step_size)
 
 
 @dataclass(frozen=True)
@@ -410,10 +476,10 @@ def refine_trajectory(
     loss_before = sum(before.values())
     iou_before = hard_iou()
     best, best_loss, history = snapshot(), loss_before, [loss_before]
-    groups = [{"params": [x, h], "lr": s.lr}]
+    groups = [([x, h], s.lr)]
     if placing:  # the image similarity (and the width) at their own rate
-        groups.append({"params": placing, "lr": s.lr if s.placement_lr is None else s.placement_lr})
-    opt = torch.optim.Adam(groups)
+        groups.append((placing, s.lr if s.placement_lr is None else s.placement_lr))
+    opt = Adam(groups)
     steps = 0
     bar = tqdm(total=s.steps, desc="refine", unit="step", disable=not progress, leave=False)
     for steps in range(1, s.steps + 1):

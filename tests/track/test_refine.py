@@ -167,3 +167,58 @@ def test_the_placement_takes_its_own_learning_rate(walk_model, scene):
     one, same, own = run(), run(placement_lr=0.02), run(placement_lr=0.005)
     assert torch.equal(one.base, same.base) and torch.equal(one.scale, same.scale) and torch.equal(one.shift, same.shift)
     assert not torch.equal(one.shift, own.shift) and torch.isfinite(own.shift).all()
+
+
+def test_adam_equals_torch_optim_adam_bit_for_bit(dtype, device):
+    """The refinement's Adam against torch.optim.Adam (the reference): two groups at their own rates,
+    a parameter left without a gradient on some steps (not stepped, its own step count), the same
+    iterates to the last bit; and no torch._dynamo import on the way (checked in a fresh process)."""
+    from motionbase.track.refine import Adam
+
+    g = torch.Generator().manual_seed(0)
+    init = [torch.randn(5, 3, generator=g, dtype=torch.float64), torch.randn(7, generator=g, dtype=torch.float64),
+            torch.randn((), generator=g, dtype=torch.float64)]
+    ours = [torch.nn.Parameter(v.to(device, dtype)) for v in init]
+    ref = [torch.nn.Parameter(v.to(device, dtype)) for v in init]
+    a = Adam([(ours[:2], 0.02), (ours[2:], 0.005)])
+    b = torch.optim.Adam([{"params": ref[:2], "lr": 0.02}, {"params": ref[2:], "lr": 0.005}], foreach=False)
+    targets = [torch.randn(v.shape, generator=g, dtype=torch.float64).to(device, dtype) for v in init]
+    for k in range(25):
+        for opt, ps in ((a, ours), (b, ref)):
+            opt.zero_grad()
+            used = ps if k % 3 else ps[:2]  # every third step the scalar gets no gradient
+            sum(((p - t) ** 4).sum() + torch.sin(p).sum() for p, t in zip(used, targets)).backward()
+            opt.step()
+        for p, q in zip(ours, ref):
+            assert torch.equal(p, q), f"step {k}: {(p - q).abs().max()}"
+    assert all(p.grad is not None for p in ours[:2])
+    a.zero_grad()
+    assert all(p.grad is None for p in ours)
+
+
+def test_adam_settings_are_checked():
+    from motionbase.track.refine import Adam
+
+    p = [torch.nn.Parameter(torch.zeros(2))]
+    for kwargs, msg in (({"groups": [(p, 0.0)]}, "learning rate must be a finite number > 0"),
+                        ({"groups": [(p, float("nan"))]}, "learning rate must be a finite number > 0"),
+                        ({"groups": [(p, True)]}, "learning rate must be a finite number > 0"),
+                        ({"groups": [(p, 0.1)], "betas": (1.0, 0.999)}, "betas must be in"),
+                        ({"groups": [(p, 0.1)], "eps": -1.0}, "eps must be a finite number >= 0")):
+        with pytest.raises(ConfigError, match=msg):
+            Adam(**kwargs)
+
+
+def test_refining_does_not_import_torch_dynamo(tmp_path):
+    """torch.optim's first use imports torch._dynamo (1–1.6 s); the refinement must not pay it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torch\n"
+            "from motionbase.track.refine import Adam\n"
+            "p = torch.nn.Parameter(torch.ones(3))\n"
+            "opt = Adam([([p], 0.1)])\n"
+            "(p ** 2).sum().backward(); opt.step()\n"
+            "print('torch._dynamo' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
