@@ -3,11 +3,27 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from motionbase.errors import DeviceError, DTypeError, ShapeError
 
-__all__ = ["check_tensor", "check_same_device", "check_floating"]
+__all__ = ["check_tensor", "check_same_device", "check_floating", "broadcast_shapes"]
+
+
+def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
+    """The broadcast of ``shapes`` (``torch.broadcast_shapes``' result), computed by numpy.
+
+    ``torch.broadcast_shapes``' first call in a process imports ``torch.fx.experimental.symbolic_shapes``
+    and sympy (0.36 s measured), paid by every command that builds a camera; numpy's is free.
+
+    Raises:
+        ShapeError: the shapes do not broadcast (the caller names them in its own message).
+    """
+    try:
+        return torch.Size(np.broadcast_shapes(*(tuple(int(n) for n in s) for s in shapes)))
+    except ValueError:
+        raise ShapeError(f"shapes {', '.join(str(tuple(s)) for s in shapes)} do not broadcast") from None
 
 
 def check_tensor(

@@ -37,7 +37,7 @@ import torch
 from torch import nn
 
 from motionbase.match import _chi2_cpu, _histogram_cpu
-from motionbase._validation import check_floating, check_same_device, check_tensor
+from motionbase._validation import broadcast_shapes, check_floating, check_same_device, check_tensor
 from motionbase.errors import ConfigError, DTypeError, ShapeError
 
 __all__ = [
@@ -145,8 +145,8 @@ def _check_descriptors(sc: object, name: str, min_ndim: int) -> torch.Tensor:
 
 def _broadcast(name_a: str, a: tuple[int, ...], name_b: str, b: tuple[int, ...]) -> torch.Size:
     try:
-        return torch.broadcast_shapes(a, b)
-    except RuntimeError:
+        return broadcast_shapes(a, b)
+    except ShapeError:
         raise ShapeError(
             f"leading dimensions of {name_a} {tuple(a)} and {name_b} {tuple(b)} do not broadcast"
         ) from None

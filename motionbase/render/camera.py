@@ -35,7 +35,7 @@ from kornia.geometry.camera.perspective import project_points
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch import nn
 
-from motionbase._validation import check_floating, check_same_device, check_tensor
+from motionbase._validation import broadcast_shapes, check_floating, check_same_device, check_tensor
 from motionbase.errors import ConfigError, ShapeError
 
 __all__ = [
@@ -83,8 +83,8 @@ _Number = Union[int, float]
 
 def _lead(*named: tuple[str, torch.Size]) -> torch.Size:
     try:
-        return torch.broadcast_shapes(*(s for _, s in named))
-    except RuntimeError:
+        return broadcast_shapes(*(s for _, s in named))
+    except ShapeError:
         desc = ", ".join(f"{n} {tuple(s)}" for n, s in named)
         raise ShapeError(f"leading (batch) dimensions do not broadcast: {desc}") from None
 

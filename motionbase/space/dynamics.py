@@ -21,7 +21,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from motionbase._validation import check_floating, check_same_device, check_tensor
+from motionbase._validation import broadcast_shapes, check_floating, check_same_device, check_tensor
 from motionbase.errors import ConfigError, DTypeError, InputError, ShapeError
 from motionbase.space.pca import (
     NotFittedError,
@@ -317,8 +317,8 @@ class AR2Dynamics(_ResizeOnLoad):
             check_tensor(t, n, trailing=(self.dim,))
             _check_like(t, n, self.noise_cov, "AR(2) model")
         try:
-            torch.broadcast_shapes(a.shape, b.shape)
-        except RuntimeError:
+            broadcast_shapes(a.shape, b.shape)
+        except ShapeError:
             raise ShapeError(
                 f"{an} {tuple(a.shape)} and {bn} {tuple(b.shape)} do not broadcast together"
             ) from None
