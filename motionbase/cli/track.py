@@ -9,7 +9,9 @@ path ``root`` in the camera frame), ``motion.amc`` + ``skeleton.asf`` (the root 
 scene in a world frame with Y up), ``overlay.mp4`` (or PNG frames), ``summary.json``, and
 ``frames.jsonl`` (one line per finished frame). ``motion.amc`` and ``frames.jsonl`` grow frame by
 frame and ``poses.npz`` is rewritten every 25 frames (less often on a long run), so an interrupted
-run keeps its finished frames; ``--resume`` continues after them.
+run keeps its finished frames; ``--resume`` continues after them. With a bank of activities,
+``activity.json`` holds the activity read on every frame, written before the tracking starts, so
+that ``--resume`` tracks on with the same activity's model.
 
 The input's camera: a rendered ``--trial`` carries its own; for masks and video it is a pinhole
 camera with the principal point at the image centre and a horizontal optical axis, whose focal
@@ -370,8 +372,6 @@ def _main(argv: Sequence[str] | None) -> int:
         if len(model) == 1:  # a bank of one tracks as its model
             model = model.models[0]
         else:
-            if args.resume:
-                raise ConfigError("--resume continues one model's run; with a bank of activities, track again")
             bank, model = model, model.models[0]
     timings["model_s"] = time.perf_counter() - clock
     inputs = [_read_input(args, kind, src, demo, model, out) for src, out in zip(sources, outs)]
@@ -405,23 +405,12 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
     for inp in inputs:
         activity, m = None, model
         if bank is not None:
-            # which activity the input shows: every model of the bank tracks it (its share of the
-            # particles) and the activity chain weighs them; the most probable one is then tracked in full
-            from motionbase.track.bank import BankTracker
-
-            clock = time.perf_counter()
-            bt = BankTracker(bank, settings, fps=inp.fps)
-            bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
-            m = bank[bres.main]
-            activity = {"activity": np.array(bres.activity_names()), "activity_prob": bres.prob.numpy(),
-                        "activity_names": np.array(bres.names), "main": bres.main_name, "segments": bres.segments(),
-                        "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
-                        "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
-                        "particles_each": bt.trackers[0].filter.settings.n_particles,
-                        "seconds": time.perf_counter() - clock}
+            activity = _activity(args, bank, settings, inp, progress)
+            m = bank[activity["main"]]
             which = f"{inp.label}: " if len(inputs) > 1 else ""
-            print(f"track.py: {which}activity {bres.main_name} (mean probability "
-                  f"{activity['mean_prob'][bres.main_name]:.2f}; {len(activity['segments'])} segment(s))",
+            how = f", read back from {ACTIVITY_FILE}" if activity["read_back"] else ""
+            print(f"track.py: {which}activity {activity['main']} (mean probability "
+                  f"{activity['mean_prob'][activity['main']]:.2f}; {len(activity['segments'])} segment(s){how})",
                   file=sys.stderr)
         chosen.append(m)
         activities.append(activity)
@@ -439,6 +428,64 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
             dynamics_fps = m.fps
         tracker = Tracker(m, settings, fps=fps, dynamics_fps=dynamics_fps)
         _track_group(args, tracker, [inputs[i] for i in members], [activities[i] for i in members], timings, progress)
+
+
+#: A bank's reading of the input's activity, written before the tracking starts: ``--resume`` reads it back.
+ACTIVITY_FILE = "activity.json"
+
+
+def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
+    """Which activity the input shows, per frame and over the input: every model of the bank tracks
+    it (its share of the particles) and the activity chain weighs them; the most probable one is then
+    tracked in full. Written to ``ACTIVITY_FILE`` in the input's output folder at once, so that a
+    resumed run (``--resume``) tracks on with the same model instead of recognising the input again.
+
+    Raises:
+        ConfigError: a resumed folder whose activity came from another bank.
+        InputError: a resumed folder's activity of another input's length, or a broken file.
+    """
+    path = inp.out / ACTIVITY_FILE
+    if args.resume and path.is_file():
+        return _read_activity(path, bank.names, len(inp.masks))
+    from motionbase.track.bank import BankTracker
+
+    clock = time.perf_counter()
+    bt = BankTracker(bank, settings, fps=inp.fps)
+    bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
+    activity = {"activity": np.array(bres.activity_names()), "activity_prob": bres.prob.numpy(),
+                "activity_names": np.array(bres.names), "main": bres.main_name, "segments": bres.segments(),
+                "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
+                "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
+                "particles_each": bt.trackers[0].filter.settings.n_particles,
+                "seconds": time.perf_counter() - clock, "read_back": False}
+    record = {"frames": len(inp.masks), "names": list(bres.names), "main": activity["main"],
+              "activity": activity["activity"].tolist(), "activity_prob": activity["activity_prob"].tolist(),
+              "segments": activity["segments"], "mean_prob": activity["mean_prob"], "mean_cost": activity["mean_cost"],
+              "particles_each": activity["particles_each"], "seconds": round(activity["seconds"], 3)}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record), encoding="utf-8")
+    tmp.replace(path)
+    return activity
+
+
+def _read_activity(path: Path, names: Sequence[str], frames: int) -> dict:
+    """The activity record a run wrote (:func:`_activity`), checked against this bank and input."""
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+        rec_names, main, act = [str(n) for n in rec["names"]], str(rec["main"]), [str(a) for a in rec["activity"]]
+        prob = np.asarray(rec["activity_prob"], dtype=np.float64)
+        fields = (rec["frames"], rec["segments"], rec["mean_prob"], rec["mean_cost"], rec["particles_each"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(f"{path}: not an activity record this program wrote ({type(e).__name__}: {e}); "
+                         "track again without --resume") from None
+    if rec_names != list(names):
+        raise ConfigError(f"{path}: the activity was read by a bank of {rec_names}, not of {list(names)}: resume "
+                          "with that bank, or give another --out")
+    if fields[0] != frames or len(act) != frames or prob.shape != (frames, len(names)) or main not in names:
+        raise InputError(f"{path}: an activity of {fields[0]} frames, but the input has {frames}: not the same input?")
+    return {"activity": np.array(act), "activity_prob": prob, "activity_names": np.array(rec_names), "main": main,
+            "segments": fields[1], "mean_prob": fields[2], "mean_cost": fields[3], "particles_each": fields[4],
+            "seconds": 0.0, "read_back": True}
 
 
 def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[dict | None], common: dict,
@@ -621,7 +668,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         # above), the runs of one activity, and each activity's mean probability and cost
         summary.update(activity=activity["main"], activities=[str(n) for n in activity["activity_names"]],
                        segments=activity["segments"], activity_mean_prob=activity["mean_prob"],
-                       activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"])
+                       activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"],
+                       activity_read_back=activity["read_back"])
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)

@@ -91,6 +91,12 @@ class TrackStream:
                     break
                 if rec.get("frame") != len(records):
                     raise InputError(f"{self.path}:{n}: frame {len(records)} expected, got {rec.get('frame')!r}")
+                p = self.model.n_components
+                if not isinstance(rec.get("base"), list) or len(rec["base"]) != p:
+                    got = len(rec["base"]) if isinstance(rec.get("base"), list) else rec.get("base")
+                    raise InputError(f"{self.path}:{n}: base coordinates of {got!r} dimensions, but this model's base "
+                                     f"space has {p}: the run was tracked with another model (resume with it, or "
+                                     "give another --out)")
                 records.append(rec)
         return records
 

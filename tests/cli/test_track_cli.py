@@ -327,10 +327,40 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     bank = save_bank(walk_run_bank, tmp_path / "bank.pt")
     rc = track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), "--particles", "40",
                      "--out", str(tmp_path / "out2"), "--no-progress", "--no-viewer", "--no-overlay", "--online"])
-    assert rc == 0 and json.loads((tmp_path / "out2" / "summary.json").read_text())["activities"] == ["walking", "running"]
+    out2 = tmp_path / "out2"
+    first = json.loads((out2 / "summary.json").read_text())
+    assert rc == 0 and first["activities"] == ["walking", "running"] and first["activity_read_back"] is False
+    A2 = np.load(out2 / "poses.npz")
+    # interrupted after 10 frames and resumed: the activity is read back, not recognised again, and
+    # the same model tracks on after the finished frames
+    lines = (out2 / "frames.jsonl").read_text().splitlines()
+    (out2 / "frames.jsonl").write_text("\n".join(lines[:10]) + "\n")
     capsys.readouterr()
-    for args, match in ((["--model", str(bank), "--resume"], "--resume continues one model's run"),
-                        (["--model", str(paths[0]), "--model", str(paths[0])], "two models named 'walk-test'")):
+    bank_args = ["--model", str(bank), "--masks", str(tmp_path / "masks"), "--particles", "40", "--out", str(out2),
+                 "--no-progress", "--no-viewer", "--no-overlay", "--online"]
+    assert track_main([*bank_args, "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "read back from activity.json" in err and "resuming after 10 finished frames" in err
+    again = json.loads((out2 / "summary.json").read_text())
+    assert again["frames"] == 16 and again["resumed_after"] == 10 and again["activity_read_back"] is True
+    for k in ("activity", "segments", "activity_mean_prob", "activity_mean_cost", "activity_particles_each"):
+        assert again[k] == first[k], k
+    B2 = np.load(out2 / "poses.npz")
+    np.testing.assert_array_equal(B2["activity"], A2["activity"])
+    np.testing.assert_array_equal(B2["activity_prob"], A2["activity_prob"])
+    np.testing.assert_array_equal(B2["base"][:10], A2["base"][:10])
+    # a record from another bank, of another input's length, or broken: refused in one line
+    record = json.loads((out2 / "activity.json").read_text())
+    (tmp_path / "short").mkdir()
+    save_mask_folder(masks[:12], tmp_path / "short")
+    for edit, extra, match in (({"names": ["a", "b"]}, [], "the activity was read by a bank of ['a', 'b']"),
+                               ({}, ["--masks", str(tmp_path / "short")], "an activity of 16 frames, but the input has 12"),
+                               (None, [], "not an activity record this program wrote")):
+        (out2 / "activity.json").write_text("{" if edit is None else json.dumps({**record, **edit}))
+        rc = track_main([*bank_args, "--resume", *extra])
+        err = capsys.readouterr().err
+        assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err
+    for args, match in ((["--model", str(paths[0]), "--model", str(paths[0])], "two models named 'walk-test'"),):
         rc = track_main([*args, "--masks", str(tmp_path / "masks"), "--out", str(tmp_path / "o3"), "--no-progress"])
         err = capsys.readouterr().err
         assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err

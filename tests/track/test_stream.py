@@ -78,6 +78,19 @@ def test_resume_reads_back_and_drops_a_torn_line(walk_model, tmp_path):
     assert fresh.n_frames == 0
 
 
+def test_resume_rejects_another_models_frames(walk_model, tmp_path):
+    s = TrackStream(tmp_path, walk_model)
+    s.write(_frame(walk_model, 0))
+    rec = json.loads((tmp_path / STREAM_FILE).read_text())
+    rec.update(frame=1, base=rec["base"] + [0.0])
+    with open(tmp_path / STREAM_FILE, "a") as f:
+        f.write(json.dumps(rec) + "\n")
+    p = walk_model.n_components
+    with pytest.raises(InputError, match=rf"frames.jsonl:2: base coordinates of {p + 1} dimensions, but this "
+                                         rf"model's base space has {p}: the run was tracked with another model"):
+        TrackStream(tmp_path, walk_model, resume=True)
+
+
 def test_resume_rejects_a_gap(walk_model, tmp_path):
     s = TrackStream(tmp_path, walk_model)
     s.write(_frame(walk_model, 0))
