@@ -537,7 +537,7 @@ def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[d
         out = tracker.track_batch([inputs[i].masks[dones[i] :] for i in todo],
                                   [torch.Generator().manual_seed(args.seed + dones[i]) for i in todo],
                                   [inputs[i].camera for i in todo], progress=progress, on_frame=on_frame,
-                                  keep_clouds=args.smooth and any(offline[i] for i in todo))
+                                  keep_clouds=args.smooth and any(offline[i] for i in todo), keep_observations=True)
         for i, res in zip(todo, out):
             results[i] = res if (args.smooth and offline[i]) else replace(res, clouds=None)
             timings[i]["loop_s"] = res.seconds
@@ -603,7 +603,12 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     clock = time.perf_counter()
     base = torch.as_tensor(A["base"], dtype=model.dtype)
     heading = torch.as_tensor(A["heading"], dtype=model.dtype)
-    observations = [tracker.observe(masks[t]) for t in range(base.shape[0])]
+    # each frame's observation: the loop's for the frames this run tracked, measured again for those resumed
+    first = base.shape[0] - (result.n_frames if result is not None else 0)
+    kept = result.observations if result is not None else None
+    observations = [tracker.observe(masks[t]) for t in range(first)] + (
+        list(kept) if kept is not None and len(kept) == base.shape[0] - first
+        else [tracker.observe(masks[t]) for t in range(first, base.shape[0])])
     # the body as the camera sees it (turned by the line of sight's azimuth), every frame aligned and
     # rendered once, in one batch: the IoU and the overlay's outline read the same render
     seen = heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=heading.dtype)

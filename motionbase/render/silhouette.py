@@ -50,6 +50,7 @@ __all__ = [
     "FIELD_TAIL_BOUND",
     "cutoff_error_bound",
     "DEFAULT_CHUNK_SIZE",
+    "RENDER_BACKENDS",
     "SHORT_SEGMENT_BETA",
     "ConvolutionKernel",
     "FieldWithGrad",
@@ -69,6 +70,10 @@ DEFAULT_THRESHOLD = 0.5
 #: long segment ``|∂F/∂h| = 2 T ln(1/T) / ρ`` (0.69/ρ for T = 0.5), so the 0.27→0.73 transition of the
 #: sigmoid is about ``2τ/|∂F/∂h|`` = 0.14 ρ pixels wide.
 DEFAULT_TAU = 0.05
+#: Implementations of the bounded field of :func:`render_silhouette`: ``"torch"`` (any device),
+#: ``"compiled"`` (the numba kernels of :mod:`motionbase.render._silhouette_cpu`: CPU float32/float64,
+#: with a cutoff) and ``"auto"`` (compiled where it applies, else torch).
+RENDER_BACKENDS = ("torch", "compiled", "auto")
 #: Particles rendered together: each temporary holds at most ``chunk_size · S · H · W`` elements.
 DEFAULT_CHUNK_SIZE = 8
 #: Segments with ``β = L/(√2 σ)`` below this use the Taylor branch of the segment integral (the
@@ -146,6 +151,7 @@ class SilhouetteSettings:
         row_chunk_size: pixel rows rendered together (``None``: the whole image; exact renders only).
         cutoff: evaluate each segment only within ``cutoff · σ`` of it (:func:`cutoff_error_bound`);
             ``None``: every segment at every pixel (exact).
+        backend: ``"torch"``, ``"compiled"`` or ``"auto"`` (:func:`render_silhouette`).
     """
 
     threshold: float = DEFAULT_THRESHOLD
@@ -153,6 +159,7 @@ class SilhouetteSettings:
     chunk_size: int = DEFAULT_CHUNK_SIZE
     row_chunk_size: int | None = None
     cutoff: float | None = DEFAULT_CUTOFF
+    backend: str = "torch"
 
     def __post_init__(self) -> None:
         _check_threshold(self.threshold)
@@ -161,6 +168,8 @@ class SilhouetteSettings:
         if self.row_chunk_size is not None:
             _check_chunk(self.row_chunk_size, "row_chunk_size")
         _check_cutoff(self.cutoff)
+        if self.backend not in RENDER_BACKENDS:
+            raise ConfigError(f"backend must be one of {RENDER_BACKENDS}, got {self.backend!r}")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -476,12 +485,12 @@ def segment_field(points, a, b, sigma, weight, return_grad=False):
 def render_silhouette(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, image_size: tuple[int, int],
                       threshold: float = ..., tau: float = ..., chunk_size: int = ...,
                       row_chunk_size: int | None = ..., return_field: Literal[False] = ...,
-                      cutoff: float | None = ...) -> torch.Tensor: ...
+                      cutoff: float | None = ..., backend: str = ...) -> torch.Tensor: ...
 @overload
 def render_silhouette(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, image_size: tuple[int, int],
                       threshold: float = ..., tau: float = ..., chunk_size: int = ...,
                       row_chunk_size: int | None = ..., *, return_field: Literal[True],
-                      cutoff: float | None = ...) -> SilhouetteRender: ...
+                      cutoff: float | None = ..., backend: str = ...) -> SilhouetteRender: ...
 def render_silhouette(
     a,
     b,
@@ -493,6 +502,7 @@ def render_silhouette(
     row_chunk_size=None,
     return_field=False,
     cutoff=DEFAULT_CUTOFF,
+    backend="torch",
 ):
     """Soft silhouette ``sigmoid((F − T)/τ)`` of the convolution curves at every pixel centre.
 
@@ -508,6 +518,13 @@ def render_silhouette(
     every temporary holds at most ``chunk_size · S · row_chunk_size · W`` elements. Under autograd the
     tensors saved for backward are kept for all chunks; use ``torch.no_grad()`` for pure rendering.
 
+    ``backend="compiled"`` (or ``"auto"``, where it applies: numba, CPU float32/float64 tensors and a
+    ``cutoff``) sums the bounded field with the kernels of :mod:`motionbase.render._silhouette_cpu`,
+    all particles at once, and differentiates it with their analytic backward (once; no double
+    backward): several times faster under autograd, equal to the torch path to rounding (it sums in
+    float64). The default stays ``"torch"``, so the synthetic sequences rendered with it stay bit for
+    bit those the benchmarks measured; the refinement asks for ``"auto"``.
+
     Args:
         a: segment start points in pixels (x right, y down; pixel (i, j) is the point (j, i)).
         b: segment end points in pixels.
@@ -519,6 +536,7 @@ def render_silhouette(
         row_chunk_size: pixel rows per chunk of an exact render (``None``: all rows).
         return_field: also return the field F.
         cutoff: kernel widths σ around each segment within which it is evaluated; ``None``: exact.
+        backend: ``"torch"``, ``"compiled"`` or ``"auto"`` (see above).
 
     Returns:
         The soft silhouette (N, H, W), or a :class:`SilhouetteRender` (silhouette and field) when
@@ -532,7 +550,8 @@ def render_silhouette(
     Raises:
         ShapeError, DTypeError, DeviceError: wrong shapes, non-float or mixed dtypes/devices.
         InputError: a non-positive radius.
-        ConfigError: bad threshold, tau, chunk sizes, cutoff or image_size.
+        ConfigError: bad threshold, tau, chunk sizes, cutoff, image_size or backend, or the
+            compiled backend where it does not apply.
     """
     h, w = _check_image_size(image_size)
     threshold = _check_threshold(threshold)
@@ -543,7 +562,9 @@ def render_silhouette(
     kern = convolution_kernel(a, b, radius, threshold)
     n = a.shape[0]
     t_all = _segment_terms(a, b, kern.sigma, kern.weight)  # (N, S)
-    if cutoff is not None:
+    if _use_compiled_field(backend, cutoff, a):
+        field = _bounded_field_compiled(a, b, kern.sigma, t_all, h, w, cutoff)
+    elif cutoff is not None:
         # chunked over particles, so the index of segment–pixel pairs stays bounded too
         fields = []
         for i0 in range(0, n, chunk_size):
@@ -593,6 +614,51 @@ def cutoff_error_bound(n_segments: int, cutoff: float = DEFAULT_CUTOFF) -> float
     return n_segments * FIELD_TAIL_BOUND * math.exp(-0.5 * k * k)
 
 
+def _use_compiled_field(backend: object, cutoff: float | None, a: torch.Tensor) -> bool:
+    """Whether ``backend`` selects the compiled field for this render (ConfigError if it cannot)."""
+    if backend not in RENDER_BACKENDS:
+        raise ConfigError(f"backend must be one of {RENDER_BACKENDS}, got {backend!r}")
+    if backend == "torch":
+        return False
+    from motionbase.render import _silhouette_cpu
+
+    applies = (_silhouette_cpu.AVAILABLE and cutoff is not None and a.device.type == "cpu"
+               and a.dtype in (torch.float32, torch.float64))
+    if backend == "compiled" and not applies:
+        raise ConfigError("the compiled backend needs numba, float32/float64 CPU tensors and a cutoff")
+    return applies
+
+
+def _boxes(a: torch.Tensor, b: torch.Tensor, sigma: torch.Tensor, h: int, w: int, cutoff: float,
+           idx: torch.dtype = torch.int64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each segment's pixel box, grown by ``cutoff · σ`` and clipped to the image: its top-left
+    pixel ``(x0, y0)`` and its width and height (0 when it lies outside).
+
+    Shapes:
+        a, b: (N, S, 2); sigma: (N, S) → four (N, S) tensors of ``idx``.
+    """
+    with torch.no_grad():
+        reach = (cutoff * sigma).unsqueeze(-1)
+        lo = (torch.minimum(a, b) - reach).ceil()
+        hi = (torch.maximum(a, b) + reach).floor()
+        x0 = lo[..., 0].clamp(0, w).to(idx)
+        y0 = lo[..., 1].clamp(0, h).to(idx)
+        bw = (hi[..., 0].clamp(-1, w - 1).to(idx) - x0 + 1).clamp_min(0)
+        bh = (hi[..., 1].clamp(-1, h - 1).to(idx) - y0 + 1).clamp_min(0)
+    return x0, y0, bw, bh
+
+
+def _bounded_field_compiled(a: torch.Tensor, b: torch.Tensor, sigma: torch.Tensor, t_all: _SegmentTerms, h: int,
+                            w: int, cutoff: float) -> torch.Tensor:
+    """:func:`_bounded_field` by the compiled kernels of :mod:`motionbase.render._silhouette_cpu` (the
+    same boxes and terms; summed in float64; its own analytic backward)."""
+    from motionbase.render import _silhouette_cpu
+
+    boxes = torch.stack(_boxes(a, b, sigma, h, w, cutoff), dim=-1)
+    terms = torch.stack([getattr(t_all, k) for k in _silhouette_cpu.TERMS], dim=-1)
+    return _silhouette_cpu.bounded_field_cpu(terms, t_all.short, boxes, h, w, cutoff)
+
+
 def _bounded_field(a: torch.Tensor, b: torch.Tensor, sigma: torch.Tensor, t_all: _SegmentTerms, h: int, w: int,
                    cutoff: float) -> torch.Tensor:
     """The field summed from every segment's pixels within ``cutoff · σ`` of its box (N, H, W).
@@ -604,14 +670,8 @@ def _bounded_field(a: torch.Tensor, b: torch.Tensor, sigma: torch.Tensor, t_all:
     """
     n, s = sigma.shape
     idx = torch.int32 if n * h * w < 2**31 else torch.int64
+    x0, y0, bw, bh = _boxes(a, b, sigma, h, w, cutoff, idx)
     with torch.no_grad():
-        reach = (cutoff * sigma).unsqueeze(-1)
-        lo = (torch.minimum(a, b) - reach).ceil()
-        hi = (torch.maximum(a, b) + reach).floor()
-        x0 = lo[..., 0].clamp(0, w).to(idx)
-        y0 = lo[..., 1].clamp(0, h).to(idx)
-        bw = (hi[..., 0].clamp(-1, w - 1).to(idx) - x0 + 1).clamp_min(0)
-        bh = (hi[..., 1].clamp(-1, h - 1).to(idx) - y0 + 1).clamp_min(0)
         area = (bw * bh).flatten().long()  # (N·S,) pixels of each segment's box
         # pixel index of each box's top-left corner, and the segments' integer constants side by side
         corner = (torch.arange(n, dtype=idx, device=a.device)[:, None] * (h * w) + y0 * w + x0).flatten()
@@ -679,7 +739,7 @@ class SoftSilhouetteRenderer(nn.Module):
         return render_silhouette(
             a, b, radius, image_size, threshold=settings.threshold, tau=settings.tau,
             chunk_size=settings.chunk_size, row_chunk_size=settings.row_chunk_size, return_field=return_field,
-            cutoff=settings.cutoff,
+            cutoff=settings.cutoff, backend=settings.backend,
         )
 
     def extra_repr(self) -> str:

@@ -302,7 +302,9 @@ def render_fit(likelihood, problem: RefineProblem, x: torch.Tensor, h: torch.Ten
     sc = log_s.exp()[:, None, None]
     off = (u * problem.unit)[:, None, :]
     # image = s · canvas + shift; the radii scale with s and the body-width factor
-    return render_silhouette(a * sc + off, b * sc + off, r * sc[..., 0] * log_w.exp(), tuple(problem.crops.shape[-2:]))
+    # the compiled field and its analytic backward where they apply (CPU), the torch path elsewhere
+    return render_silhouette(a * sc + off, b * sc + off, r * sc[..., 0] * log_w.exp(), tuple(problem.crops.shape[-2:]),
+                             backend="auto")
 
 
 def trajectory_loss(likelihood, problem: RefineProblem, settings: RefineSettings, x: torch.Tensor, h: torch.Tensor,

@@ -346,6 +346,9 @@ class TrackResult:
         spread: (T,) after :meth:`Tracker.smooth`, the standard deviation of the joints' positions
             over the smoothed draws, mm (mean over joints; NaN where not smoothed).
         passes: the passes that made these estimates (``"filter"``, ``"smoother"``, ``"refine"``).
+        observations: per frame the :class:`~motionbase.track.observation.Observation` the filter
+            read (``track(keep_observations=True)``), which :meth:`Tracker.refine` and the outputs
+            then read instead of measuring every mask again.
     """
 
     base: torch.Tensor
@@ -373,6 +376,7 @@ class TrackResult:
     clouds: Optional[list] = field(default=None, repr=False)
     spread: Optional[torch.Tensor] = None
     passes: tuple = ("filter",)
+    observations: Optional[list] = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:
@@ -797,6 +801,7 @@ class Tracker:
         on_frame: Callable[[int, dict], None] | None = None,
         camera: ImageCamera | None = None,
         keep_clouds: bool = False,
+        keep_observations: bool = False,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -810,10 +815,12 @@ class Tracker:
                 their size: the default field of view).
             keep_clouds: keep every frame's particles in the result (``clouds``), for :meth:`smooth`
                 (``T · N · (2p + 1)`` numbers).
+            keep_observations: keep every frame's observation in the result (``observations``;
+                ``r · (K + 2)`` numbers a frame), for :meth:`refine`.
         """
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
-                                keep_clouds)[0]
+                                keep_clouds, keep_observations)[0]
 
     def track_batch(
         self,
@@ -823,6 +830,7 @@ class Tracker:
         progress: bool = False,
         on_frame: Callable[[int, int, dict], None] | None = None,
         keep_clouds: bool = False,
+        keep_observations: bool = False,
     ) -> list[TrackResult]:
         """Track several sequences together, one frame of each a step (:meth:`step_batch`).
 
@@ -838,7 +846,7 @@ class Tracker:
             progress: a progress bar over all the frames.
             on_frame: called after every frame with the sequence's index, the frame's index and
                 :meth:`TrackedFrame.record`.
-            keep_clouds: as in :meth:`track`.
+            keep_clouds, keep_observations: as in :meth:`track`.
 
         Raises:
             ShapeError: lists of generators or cameras of another length than the sequences'.
@@ -855,11 +863,15 @@ class Tracker:
         windows = [ObservationWindow(self.observe, m, self.travel_frames) for m in sequences]
         states = [self.initial_state() for _ in range(n)]
         frames: list[list[TrackedFrame]] = [[] for _ in range(n)]
+        seen: list[list] = [[] for _ in range(n)]
         t0 = time.perf_counter()
         with tqdm(total=sum(lengths), desc="track", unit="frame", disable=not progress, leave=False) as bar:
             for t in range(max(lengths, default=0)):
                 active = [i for i in range(n) if t < lengths[i]]
                 obs = [windows[i].at(t) for i in active]
+                if keep_observations:
+                    for i, o in zip(active, obs):
+                        seen[i].append(o)
                 for i, o in zip(active, obs):
                     if cams[i] is None:
                         cams[i] = ImageCamera.for_input(o.image_size)
@@ -874,7 +886,8 @@ class Tracker:
                 bar.update(len(active))
         seconds = time.perf_counter() - t0
         total = max(1, sum(lengths))
-        return [self.result(frames[i], states[i], seconds * (lengths[i] / total if n > 1 else 1.0), cams[i])
+        return [replace(self.result(frames[i], states[i], seconds * (lengths[i] / total if n > 1 else 1.0), cams[i]),
+                        observations=seen[i] if keep_observations else None)
                 for i in range(n)]
 
     def result(self, frames: Sequence[TrackedFrame], state: TrackerState, seconds: float,
@@ -974,7 +987,8 @@ class Tracker:
         T = result.n_frames
         if len(masks) != T:
             raise ShapeError(f"refine: {len(masks)} masks for a result of {T} frames")
-        obs = [self.observe(masks[t]) for t in range(T)]
+        kept = result.observations
+        obs = list(kept) if kept is not None and len(kept) == T else [self.observe(masks[t]) for t in range(T)]
         camera = camera or result.camera or ImageCamera.for_input(obs[0].image_size)
         sight = torch.tensor([self.line_of_sight(o, camera) for o in obs], dtype=self.model.dtype)
         queries = [o.query if o.present else None for o in obs]

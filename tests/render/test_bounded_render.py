@@ -135,3 +135,75 @@ def test_the_cutoff_is_a_setting():
     for bad in (-1, 2.5, True):
         with pytest.raises(ConfigError, match="n_segments"):
             cutoff_error_bound(bad)
+
+
+# ---- the compiled field (motionbase.render._silhouette_cpu) against the torch path
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64], ids=["float32", "float64"])
+def test_the_compiled_field_equals_the_torch_path_within_the_cutoff_bound(dtype):
+    """Discs, short (Taylor) and long segments, boxes cut by the border and one off the image: the
+    compiled field against the torch path's, within the cutoff's bound (it also leaves out a box's
+    pixels farther than cutoff · σ from the segment), and never above it."""
+    gen = torch.Generator().manual_seed(4)
+    a, b, rad = _segments(gen, 5, 12, dtype=dtype)
+    a[4, 5], b[4, 5] = a[4, 5] - 500, b[4, 5] - 500  # off the image
+    for cutoff in (3.0, DEFAULT_CUTOFF):
+        ref = render_silhouette(a, b, rad, (60, 80), cutoff=cutoff, return_field=True)
+        got = render_silhouette(a, b, rad, (60, 80), cutoff=cutoff, return_field=True, backend="compiled")
+        assert got.field.dtype == dtype and got.field.shape == ref.field.shape
+        diff = ref.field.double() - got.field.double()
+        tol = 1e-5 if dtype == torch.float32 else 1e-12
+        assert float(diff.max()) <= cutoff_error_bound(12, cutoff) + tol
+        assert float(diff.min()) >= -tol
+        torch.testing.assert_close(got.silhouette, ref.silhouette, atol=cutoff_error_bound(12, cutoff) / (4 * DEFAULT_TAU) + 10 * tol, rtol=0)
+    assert render_silhouette(a[:0], b[:0], rad[0], (5, 4), backend="compiled").shape == (0, 5, 4)
+
+
+def test_the_compiled_gradients_equal_autograd_through_the_torch_path():
+    gen = torch.Generator().manual_seed(5)
+    a, b, rad = _segments(gen, 4, 10, size=(40, 50), length=15.0)
+    weights = torch.rand(4, 40, 50, generator=gen, dtype=F64)
+    grads = []
+    for backend in ("torch", "compiled"):
+        inputs = [x.clone().requires_grad_(True) for x in (a, b, rad)]
+        (render_silhouette(*inputs, (40, 50), backend=backend) * weights).sum().backward()
+        grads.append([x.grad for x in inputs])
+    for g_torch, g_compiled in zip(*grads):
+        # the pixels left out beyond cutoff · σ carry gradients below the bound as well
+        torch.testing.assert_close(g_compiled, g_torch, atol=1e-4, rtol=1e-6)
+        assert float(g_torch.abs().max()) > 0.1
+
+
+def test_the_compiled_field_passes_gradcheck():
+    a = torch.tensor([[[2.2, 2.5], [6.3, 4.1]], [[1.7, 3.2], [5.5, 5.5]]], dtype=F64)
+    b = torch.tensor([[[7.1, 3.6], [6.31, 4.12]], [[7.5, 1.9], [5.5, 5.5]]], dtype=F64)
+    rad = torch.tensor([[1.1, 0.9], [1.3, 1.0]], dtype=F64)
+    inputs = tuple(x.clone().requires_grad_(True) for x in (a, b, rad))
+
+    def fn(a_, b_, r_):  # a short segment, a disc and two long ones; the cutoff cuts inside the image
+        return render_silhouette(a_, b_, r_, (9, 10), tau=0.2, cutoff=2.0, backend="compiled")
+
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-6)
+
+
+def test_the_render_backend_is_checked_and_auto_takes_the_compiled_field_on_the_cpu(monkeypatch):
+    from motionbase.render import _silhouette_cpu
+
+    gen = torch.Generator().manual_seed(6)
+    a, b, rad = _segments(gen, 2, 4)
+    calls = []
+    real = _silhouette_cpu.bounded_field_cpu
+    monkeypatch.setattr(_silhouette_cpu, "bounded_field_cpu", lambda *args: calls.append(1) or real(*args))
+    render_silhouette(a, b, rad, (60, 80), backend="auto")
+    render_silhouette(a, b, rad, (60, 80))  # the default: the torch path
+    render_silhouette(a, b, rad, (60, 80), backend="auto", cutoff=None)  # exact: the torch path
+    assert calls == [1]
+    assert SoftSilhouetteRenderer(SilhouetteSettings(backend="auto"))(a, b, rad, (60, 80)).shape == (2, 60, 80)
+    assert calls == [1, 1]
+    for bad in ("numba", None, 1):
+        with pytest.raises(ConfigError, match="backend must be one of"):
+            render_silhouette(a, b, rad, (6, 8), backend=bad)
+        with pytest.raises(ConfigError, match="backend must be one of"):
+            SilhouetteSettings(backend=bad)
+    with pytest.raises(ConfigError, match="the compiled backend needs numba, float32/float64 CPU tensors and a cutoff"):
+        render_silhouette(a, b, rad, (6, 8), backend="compiled", cutoff=None)

@@ -154,6 +154,26 @@ def test_tracker_refine_keeps_the_path_and_records_the_pass(walk_model, scene):
         tracker.refine(res, seq.masks[:3])
 
 
+def test_the_observations_the_filter_read_are_kept_and_refined_with(walk_model, scene, monkeypatch):
+    """``keep_observations``: each frame's observation as the filter read it (equal to observing the
+    mask again); the refinement reads them instead of measuring the masks again, with the same fit."""
+    tracker, seq, x_true, obs = scene
+    plain = tracker.track(seq.masks, torch.Generator().manual_seed(0))
+    kept = tracker.track(seq.masks, torch.Generator().manual_seed(0), keep_observations=True)
+    assert plain.observations is None and len(kept.observations) == FRAMES
+    torch.testing.assert_close(kept.base, plain.base, rtol=0, atol=0)
+    for o, ref in zip(kept.observations, obs):
+        assert o.bbox == ref.bbox and torch.equal(o.query.points, ref.query.points)
+        assert torch.equal(o.query.descriptors, ref.query.descriptors)
+    a, fit_a = tracker.refine(plain, seq.masks)
+    calls = []
+    real = tracker.observe
+    monkeypatch.setattr(tracker, "observe", lambda m: calls.append(1) or real(m))
+    b, fit_b = tracker.refine(kept, seq.masks)
+    assert calls == [] and b.observations is kept.observations
+    assert torch.equal(a.base, b.base) and torch.equal(fit_a.scale, fit_b.scale)
+
+
 def test_the_placement_takes_its_own_learning_rate(walk_model, scene):
     """``placement_lr``: the image scale and shift move at their own rate; equal to ``lr`` it is the
     single rate (bit for bit), and a rate of its own changes the placement."""
