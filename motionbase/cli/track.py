@@ -404,7 +404,9 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
     chosen, activities = [], []
     for inp in inputs:
         activity, m = None, model
-        if bank is not None:
+        if bank is None:
+            _check_no_activity(args, inp)
+        else:
             activity = _activity(args, bank, settings, inp, progress)
             m = bank[activity["main"]]
             which = f"{inp.label}: " if len(inputs) > 1 else ""
@@ -444,9 +446,16 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
         ConfigError: a resumed folder whose activity came from another bank.
         InputError: a resumed folder's activity of another input's length, or a broken file.
     """
+    from motionbase.track.stream import STREAM_FILE
+
     path = inp.out / ACTIVITY_FILE
+    fingerprint = _input_fingerprint(inp.masks)
     if args.resume and path.is_file():
-        return _read_activity(path, bank.names, len(inp.masks))
+        return _read_activity(path, bank.names, len(inp.masks), fingerprint)
+    stream = inp.out / STREAM_FILE
+    if args.resume and stream.is_file() and stream.stat().st_size > 0:
+        raise ConfigError(f"{inp.out} holds tracked frames but no {ACTIVITY_FILE}: they were not tracked with a bank of "
+                          "activities; resume with their model, or give another --out")
     from motionbase.track.bank import BankTracker
 
     clock = time.perf_counter()
@@ -458,7 +467,7 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
                 "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
                 "particles_each": bt.trackers[0].filter.settings.n_particles,
                 "seconds": time.perf_counter() - clock, "read_back": False}
-    record = {"frames": len(inp.masks), "names": list(bres.names), "main": activity["main"],
+    record = {"frames": len(inp.masks), "input_sha256": fingerprint, "names": list(bres.names), "main": activity["main"],
               "activity": activity["activity"].tolist(), "activity_prob": activity["activity_prob"].tolist(),
               "segments": activity["segments"], "mean_prob": activity["mean_prob"], "mean_cost": activity["mean_cost"],
               "particles_each": activity["particles_each"], "seconds": round(activity["seconds"], 3)}
@@ -468,21 +477,50 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
     return activity
 
 
-def _read_activity(path: Path, names: Sequence[str], frames: int) -> dict:
+def _check_no_activity(args, inp: "_Input") -> None:
+    """A run with one model: it cannot resume a bank's run, and a fresh run drops a stale ``ACTIVITY_FILE``."""
+    path = inp.out / ACTIVITY_FILE
+    if not path.is_file():
+        return
+    if args.resume:
+        raise ConfigError(f"{inp.out} was tracked with a bank of activities ({ACTIVITY_FILE}): resume with that bank, "
+                          "or give another --out")
+    path.unlink()  # a new run in this folder: its frames will not be the bank's
+
+
+def _input_fingerprint(masks) -> str:
+    """SHA-256 of the masks' shape and pixels (non-zero = person): whether a resumed input is the same."""
+    import hashlib
+
+    m = np.asarray(masks.numpy() if isinstance(masks, torch.Tensor) else masks) != 0
+    h = hashlib.sha256(str(m.shape).encode())
+    h.update(np.packbits(m).tobytes())
+    return h.hexdigest()
+
+
+def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: str) -> dict:
     """The activity record a run wrote (:func:`_activity`), checked against this bank and input."""
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
         rec_names, main, act = [str(n) for n in rec["names"]], str(rec["main"]), [str(a) for a in rec["activity"]]
         prob = np.asarray(rec["activity_prob"], dtype=np.float64)
         fields = (rec["frames"], rec["segments"], rec["mean_prob"], rec["mean_cost"], rec["particles_each"])
+        stamp = str(rec["input_sha256"])
+        if not (isinstance(fields[1], list) and all(isinstance(sg, dict) for sg in fields[1])
+                and isinstance(fields[2], dict) and main in fields[2] and isinstance(fields[3], dict)):
+            raise ValueError("its segments or mean probabilities are not those of a record")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"{path}: not an activity record this program wrote ({type(e).__name__}: {e}); "
                          "track again without --resume") from None
     if rec_names != list(names):
         raise ConfigError(f"{path}: the activity was read by a bank of {rec_names}, not of {list(names)}: resume "
                           "with that bank, or give another --out")
-    if fields[0] != frames or len(act) != frames or prob.shape != (frames, len(names)) or main not in names:
-        raise InputError(f"{path}: an activity of {fields[0]} frames, but the input has {frames}: not the same input?")
+    if fields[0] != frames or len(act) != frames or stamp != fingerprint:
+        raise InputError(f"{path}: the activity of another input ({fields[0]} frames; this one has {frames}"
+                         f"{'' if fields[0] != frames else ', other masks'}): not the same input?")
+    if prob.shape != (frames, len(names)) or main not in names:
+        raise InputError(f"{path}: not an activity record this program wrote (probabilities of shape "
+                         f"{prob.shape}, main activity {main!r}); track again without --resume")
     return {"activity": np.array(act), "activity_prob": prob, "activity_names": np.array(rec_names), "main": main,
             "segments": fields[1], "mean_prob": fields[2], "mean_cost": fields[3], "particles_each": fields[4],
             "seconds": 0.0, "read_back": True}
@@ -524,6 +562,10 @@ def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[d
         first = inputs[todo[0]]
         tracker.track(first.masks[dones[todo[0]] : dones[todo[0]] + 1], torch.Generator().manual_seed(0),
                       camera=first.camera)
+        if not args.no_refine and any(offline[i] for i in todo):  # and the refinement's render kernels
+            from motionbase.render import _silhouette_cpu
+
+            _silhouette_cpu.warm_up()
         warmup = time.perf_counter() - clock
         for i in todo:
             timings[i]["warmup_s"] = warmup

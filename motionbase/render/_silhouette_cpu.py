@@ -36,23 +36,35 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None
     AVAILABLE = False
 
-__all__ = ["AVAILABLE", "TERMS", "bounded_field_cpu"]
+__all__ = ["AVAILABLE", "TERMS", "bounded_field_cpu", "warm_up"]
 
 #: The per-segment terms the kernels read, in their column order.
 TERMS = ("cx", "cy", "kx", "ky", "half_beta", "coef", "dx", "dy", "inv_2sigma2", "beta2", "weight")
 
 if AVAILABLE:
+    _njit = numba.njit(cache=True, nogil=True, error_model="numpy")
     _pjit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
 
+    @_njit
+    def _box_inside(boxes, n, s, h, w):  # pragma: no cover - compiled
+        """Whether segment s of particle n has a non-empty box inside the (h, w) image."""
+        x0, y0, bw, bh = boxes[n, s, 0], boxes[n, s, 1], boxes[n, s, 2], boxes[n, s, 3]
+        return bw > 0 and bh > 0 and x0 >= 0 and y0 >= 0 and x0 + bw <= w and y0 + bh <= h
+
+    @_njit
+    def _taylor_p(q2, b2):  # pragma: no cover - compiled
+        """P = 1 + (4q² − 2β²)/24 + (16q⁴ − 48q²β² + 12β⁴)/1920 (silhouette._field_short)."""
+        return 1.0 + (4.0 * q2 - 2.0 * b2) / 24.0 + (16.0 * q2 * q2 - 48.0 * q2 * b2 + 12.0 * b2 * b2) / 1920.0
+
     @_pjit
-    def _field_kernel(terms, short, boxes, w, lim, out):  # pragma: no cover - compiled
+    def _field_kernel(terms, short, boxes, h, w, lim, out):  # pragma: no cover - compiled
         """out[n, y·W + x] = Σ_s F_s(x, y) over the pixels of each segment's box within ``lim`` (float64)."""
         n_count, s_count = short.shape
         for n in numba.prange(n_count):
             for s in range(s_count):
+                if not _box_inside(boxes, n, s, h, w):
+                    continue  # empty, or not inside the image: never written out of bounds
                 x0, y0, bw, bh = boxes[n, s, 0], boxes[n, s, 1], boxes[n, s, 2], boxes[n, s, 3]
-                if bw <= 0 or bh <= 0:
-                    continue
                 t = terms[n, s]
                 cx, cy = t[0], t[1]
                 for r in range(bh):
@@ -70,10 +82,7 @@ if AVAILABLE:
                                 continue
                             e_ = math.exp(-r2)
                             q = (vx * t[6] + vy * t[7]) * i2
-                            q2 = q * q
-                            b2 = t[9]
-                            p = 1.0 + (4.0 * q2 - 2.0 * b2) / 24.0 + (16.0 * q2 * q2 - 48.0 * q2 * b2 + 12.0 * b2 * b2) / 1920.0
-                            f = t[10] * e_ * p
+                            f = t[10] * e_ * _taylor_p(q * q, t[9])
                         else:
                             # F_s = K exp(−ĥ²) (erfc(|m| − β/2) − erfc(|m| + β/2))
                             m = vx * t[2] + vy * t[3]
@@ -86,15 +95,15 @@ if AVAILABLE:
                         out[n, row + px] += f
 
     @_pjit
-    def _field_grad_kernel(terms, short, boxes, w, lim, gout, gterms):  # pragma: no cover - compiled
+    def _field_grad_kernel(terms, short, boxes, h, w, lim, gout, gterms):  # pragma: no cover - compiled
         """gterms[n, s, j] = Σ over the segment's pixels of ∂F_s/∂term_j · gout (float64)."""
         n_count, s_count = short.shape
         c2 = 2.0 / math.sqrt(math.pi)
         for n in numba.prange(n_count):
             for s in range(s_count):
+                if not _box_inside(boxes, n, s, h, w):
+                    continue  # empty, or not inside the image: never written out of bounds
                 x0, y0, bw, bh = boxes[n, s, 0], boxes[n, s, 1], boxes[n, s, 2], boxes[n, s, 3]
-                if bw <= 0 or bh <= 0:
-                    continue
                 t = terms[n, s]
                 cx, cy = t[0], t[1]
                 g_cx = g_cy = g_kx = g_ky = g_hb = g_k = 0.0
@@ -119,7 +128,7 @@ if AVAILABLE:
                             dot = vx * dx + vy * dy
                             q = dot * i2
                             q2 = q * q
-                            p = 1.0 + (4.0 * q2 - 2.0 * b2) / 24.0 + (16.0 * q2 * q2 - 48.0 * q2 * b2 + 12.0 * b2 * b2) / 1920.0
+                            p = _taylor_p(q2, b2)
                             # ∂P/∂q = q/3 + q³/30 − q β²/20 ;  ∂P/∂β² = −1/12 − q²/40 + β²/80
                             pq = q / 3.0 + q2 * q / 30.0 - q * b2 / 20.0
                             pb = -1.0 / 12.0 - q2 / 40.0 + b2 / 80.0
@@ -175,7 +184,7 @@ class _BoundedField(torch.autograd.Function):
         out = np.zeros((n, h * w), dtype=np.float64)
         lim = 0.5 * cutoff * cutoff
         if n:
-            _field_kernel(t64, sh, bx, w, lim, out)
+            _field_kernel(t64, sh, bx, h, w, lim, out)
         ctx.save_for_backward(terms, short, boxes)
         ctx.size, ctx.lim = (h, w), lim
         return torch.from_numpy(out).to(terms.dtype).reshape(n, h, w)
@@ -190,7 +199,7 @@ class _BoundedField(torch.autograd.Function):
         out = np.zeros(tuple(terms.shape), dtype=np.float64)
         if n:
             _field_grad_kernel(terms.detach().to(torch.float64).contiguous().numpy(), short.contiguous().numpy(),
-                               boxes.contiguous().numpy(), w, ctx.lim, g, out)
+                               boxes.contiguous().numpy(), h, w, ctx.lim, g, out)
         return torch.from_numpy(out).to(terms.dtype), None, None, None, None, None
 
 
@@ -204,3 +213,13 @@ def bounded_field_cpu(terms: torch.Tensor, short: torch.Tensor, boxes: torch.Ten
         ``(x0, y0, width, height)`` of each segment's pixel box → (N, H, W) in the terms' dtype.
     """
     return _BoundedField.apply(terms, short, boxes, int(h), int(w), float(cutoff))
+
+
+def warm_up() -> None:
+    """Build (or load from numba's disk cache) both kernels on a one-segment scene, so that their
+    first compilation (seconds, once per install) is not paid inside a timed fit."""
+    if not AVAILABLE:
+        return
+    terms = torch.zeros(1, 1, len(TERMS), dtype=torch.float64, requires_grad=True)
+    boxes = torch.tensor([[[0, 0, 2, 2]]], dtype=torch.int64)
+    bounded_field_cpu(terms, torch.zeros(1, 1, dtype=torch.bool), boxes, 2, 2, 1.0).sum().backward()

@@ -521,8 +521,9 @@ def render_silhouette(
     ``backend="compiled"`` (or ``"auto"``, where it applies: numba, CPU float32/float64 tensors and a
     ``cutoff``) sums the bounded field with the kernels of :mod:`motionbase.render._silhouette_cpu`,
     all particles at once, and differentiates it with their analytic backward (once; no double
-    backward): several times faster under autograd, equal to the torch path to rounding (it sums in
-    float64). The default stays ``"torch"``, so the synthetic sequences rendered with it stay bit for
+    backward): several times faster under autograd, and within the cutoff's error bound of the torch
+    path (it sums in float64, and also leaves out a box's pixels farther than ``cutoff · σ`` from the
+    segment itself). The default stays ``"torch"``, so the synthetic sequences rendered with it stay bit for
     bit those the benchmarks measured; the refinement asks for ``"auto"``.
 
     Args:
@@ -549,7 +550,7 @@ def render_silhouette(
 
     Raises:
         ShapeError, DTypeError, DeviceError: wrong shapes, non-float or mixed dtypes/devices.
-        InputError: a non-positive radius.
+        InputError: a non-positive radius, or non-finite coordinates or radii.
         ConfigError: bad threshold, tau, chunk sizes, cutoff, image_size or backend, or the
             compiled backend where it does not apply.
     """
@@ -560,6 +561,9 @@ def render_silhouette(
     rows = h if row_chunk_size is None else _check_chunk(row_chunk_size, "row_chunk_size")
     cutoff = _check_cutoff(cutoff)
     kern = convolution_kernel(a, b, radius, threshold)
+    for name, x in (("a", a), ("b", b), ("radius", radius)):
+        if not bool(torch.isfinite(x.detach()).all()):
+            raise InputError(f"render_silhouette: {name} holds NaN or infinite values")
     n = a.shape[0]
     t_all = _segment_terms(a, b, kern.sigma, kern.weight)  # (N, S)
     if _use_compiled_field(backend, cutoff, a):

@@ -73,13 +73,18 @@ class Adam:
         b1, b2 = betas
         if not (0.0 <= b1 < 1.0 and 0.0 <= b2 < 1.0):
             raise ConfigError(f"Adam: betas must be in [0, 1), got {betas!r}")
-        if not (isinstance(eps, (int, float)) and math.isfinite(eps) and eps >= 0):
+        if isinstance(eps, bool) or not (isinstance(eps, (int, float)) and math.isfinite(eps) and eps >= 0):
             raise ConfigError(f"Adam: eps must be a finite number >= 0, got {eps!r}")
         self.groups = []
+        seen: set[int] = set()
         for params, lr in groups:
             if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
                 raise ConfigError(f"Adam: a learning rate must be a finite number > 0, got {lr!r}")
-            self.groups.append((list(params), float(lr)))
+            params = list(params)
+            if any(id(q) in seen for q in params) or len({id(q) for q in params}) != len(params):
+                raise ConfigError("Adam: a parameter appears in more than one place of the groups")
+            seen.update(id(q) for q in params)
+            self.groups.append((params, float(lr)))
         self.betas, self.eps = (float(b1), float(b2)), float(eps)
         self.state: dict[int, list] = {}  # id(parameter) → [steps, m, v]
 

@@ -974,7 +974,10 @@ class Tracker:
         dynamics at the input's rate as the regulariser.
 
         Returns the refined result (base, heading, poses and joints replaced; the root's path kept)
-        and the fit's record (loss and IoU before and after, steps, time).
+        and the fit's record (loss and IoU before and after, steps, time). A result tracked with
+        ``keep_observations=True`` brings each frame's observation (its contour points, shape
+        contexts and line of sight), which is then used instead of observing ``masks`` again; the
+        masks must be the ones it was tracked on (they are still what the fit overlaps).
 
         Shapes:
             masks: (T, H, W) as given to :meth:`track`.

@@ -349,17 +349,33 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     np.testing.assert_array_equal(B2["activity"], A2["activity"])
     np.testing.assert_array_equal(B2["activity_prob"], A2["activity_prob"])
     np.testing.assert_array_equal(B2["base"][:10], A2["base"][:10])
-    # a record from another bank, of another input's length, or broken: refused in one line
+    # a record from another bank, of another input (its length, or its masks), or broken: refused in one line
     record = json.loads((out2 / "activity.json").read_text())
-    (tmp_path / "short").mkdir()
     save_mask_folder(masks[:12], tmp_path / "short")
+    save_mask_folder(masks.flip(-1), tmp_path / "mirrored")
     for edit, extra, match in (({"names": ["a", "b"]}, [], "the activity was read by a bank of ['a', 'b']"),
-                               ({}, ["--masks", str(tmp_path / "short")], "an activity of 16 frames, but the input has 12"),
+                               ({}, ["--masks", str(tmp_path / "short")], "another input (16 frames; this one has 12)"),
+                               ({}, ["--masks", str(tmp_path / "mirrored")], "this one has 16, other masks"),
+                               ({"mean_prob": {}}, [], "not an activity record this program wrote"),
                                (None, [], "not an activity record this program wrote")):
         (out2 / "activity.json").write_text("{" if edit is None else json.dumps({**record, **edit}))
         rc = track_main([*bank_args, "--resume", *extra])
         err = capsys.readouterr().err
         assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err
+    # one model cannot resume a bank's run; frames without a record are not a bank's to resume
+    (out2 / "activity.json").write_text(json.dumps(record))
+    one_args = ["--model", str(paths[1]), "--masks", str(tmp_path / "masks"), "--particles", "40", "--no-progress",
+                "--no-viewer", "--no-overlay", "--online"]
+    rc = track_main([*one_args, "--out", str(out2), "--resume"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "was tracked with a bank of activities (activity.json)" in err, err
+    (out2 / "activity.json").unlink()
+    rc = track_main([*bank_args, "--resume"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "holds tracked frames but no activity.json" in err, err
+    # a fresh run with one model in a bank's folder drops the bank's record
+    (out2 / "activity.json").write_text(json.dumps(record))
+    assert track_main([*one_args, "--out", str(out2)]) == 0 and not (out2 / "activity.json").exists()
     for args, match in ((["--model", str(paths[0]), "--model", str(paths[0])], "two models named 'walk-test'"),):
         rc = track_main([*args, "--masks", str(tmp_path / "masks"), "--out", str(tmp_path / "o3"), "--no-progress"])
         err = capsys.readouterr().err

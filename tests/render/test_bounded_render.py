@@ -207,3 +207,39 @@ def test_the_render_backend_is_checked_and_auto_takes_the_compiled_field_on_the_
             SilhouetteSettings(backend=bad)
     with pytest.raises(ConfigError, match="the compiled backend needs numba, float32/float64 CPU tensors and a cutoff"):
         render_silhouette(a, b, rad, (6, 8), backend="compiled", cutoff=None)
+
+
+@pytest.mark.parametrize("backend", ["torch", "compiled"])
+def test_non_finite_coordinates_are_an_input_error(backend):
+    from motionbase.errors import InputError
+
+    gen = torch.Generator().manual_seed(7)
+    a, b, rad = _segments(gen, 2, 4)
+    for bad in (math.nan, math.inf):
+        a2 = a.clone()
+        a2[1, 2, 0] = bad
+        with pytest.raises(InputError, match="render_silhouette: a holds NaN or infinite values"):
+            render_silhouette(a2, b, rad, (60, 80), backend=backend)
+        b2 = b.clone()
+        b2[0, 1, 1] = bad
+        with pytest.raises(InputError, match="render_silhouette: b holds NaN or infinite values"):
+            render_silhouette(a, b2, rad, (60, 80), backend=backend)
+
+
+def test_the_compiled_kernels_skip_boxes_outside_the_image():
+    """The kernels' own guard: a box not inside the image (as a NaN coordinate would give) is never
+    written, whatever the caller passes."""
+    from motionbase.render import _silhouette_cpu
+
+    terms = torch.zeros(1, 3, len(_silhouette_cpu.TERMS), dtype=F64)
+    terms[..., 0:2] = 5.0  # the centre c
+    terms[..., 2] = 0.3  # k_x
+    terms[..., 4] = 1.0  # β/2
+    terms[..., 5] = 1.0  # K
+    short = torch.zeros(1, 3, dtype=torch.bool)
+    boxes = torch.tensor([[[-(2**62), 0, 4, 4], [3, 3, 4, 4], [6, 6, 5, 5]]], dtype=torch.int64)  # bad, good, past the edge
+    field = _silhouette_cpu.bounded_field_cpu(terms, short, boxes, 8, 8, DEFAULT_CUTOFF)
+    assert field.shape == (1, 8, 8) and bool(torch.isfinite(field).all())
+    assert float(field[0, 3:7, 3:7].abs().sum()) > 0 and float(field[0, :3].abs().sum()) == 0.0
+    # the box past the edge would wrap its row 6, columns 8-10 onto row 7, columns 0-2
+    assert float(field[0, 7, :3].abs().sum()) == 0.0 and float(field[0, 6:, 7].abs().sum()) == 0.0

@@ -224,21 +224,29 @@ def test_adam_settings_are_checked():
                         ({"groups": [(p, float("nan"))]}, "learning rate must be a finite number > 0"),
                         ({"groups": [(p, True)]}, "learning rate must be a finite number > 0"),
                         ({"groups": [(p, 0.1)], "betas": (1.0, 0.999)}, "betas must be in"),
-                        ({"groups": [(p, 0.1)], "eps": -1.0}, "eps must be a finite number >= 0")):
+                        ({"groups": [(p, 0.1)], "eps": -1.0}, "eps must be a finite number >= 0"),
+                        ({"groups": [(p, 0.1)], "eps": True}, "eps must be a finite number >= 0"),
+                        ({"groups": [(p, 0.1), (p, 0.2)]}, "a parameter appears in more than one place"),
+                        ({"groups": [(p + p, 0.1)]}, "a parameter appears in more than one place")):
         with pytest.raises(ConfigError, match=msg):
             Adam(**kwargs)
 
 
-def test_refining_does_not_import_torch_dynamo(tmp_path):
-    """torch.optim's first use imports torch._dynamo (1–1.6 s); the refinement must not pay it."""
+def test_refining_does_not_import_torch_dynamo(walk_model_path):
+    """torch.optim's first use imports torch._dynamo (1–1.6 s); a track and its refinement, in a
+    fresh process, must not pay it."""
     import subprocess
     import sys
 
-    code = ("import sys, torch\n"
-            "from motionbase.track.refine import Adam\n"
-            "p = torch.nn.Parameter(torch.ones(3))\n"
-            "opt = Adam([([p], 0.1)])\n"
-            "(p ** 2).sum().backward(); opt.step()\n"
-            "print('torch._dynamo' in sys.modules)\n")
+    code = ("import sys, numpy as np, torch\n"
+            "from motionbase.model import load_model\n"
+            "from motionbase.track.particle_filter import FilterSettings\n"
+            "from motionbase.track.refine import RefineSettings\n"
+            "from motionbase.track.tracker import Tracker, TrackerSettings\n"
+            f"m = load_model({str(walk_model_path)!r})\n"
+            "masks = np.zeros((3, 120, 100), dtype=bool); masks[:, 20:100, 42:58] = True\n"
+            "tr = Tracker(m, TrackerSettings(filter=FilterSettings(n_particles=16)))\n"
+            "res, fit = tr.refine(tr.track(masks), masks, settings=RefineSettings(steps=3))\n"
+            "print(fit.steps, 'torch._dynamo' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert out.stdout.split()[-1] == "False", out.stdout

@@ -120,6 +120,11 @@ def test_track_cli_resumes_an_interrupted_run(walk_model_path, cmu_root, tmp_pat
     assert load_amc(out / "motion.amc", load_asf(out / "skeleton.asf")).n_frames == 8
     new = [json.loads(x) for x in (out / STREAM_FILE).read_text().splitlines()]
     assert [r["frame"] for r in new] == list(range(8)) and new[5]["reinit"]
+    # the overlap of the resumed run (observations measured again for frames 0-4, the loop's kept for
+    # 5-7) equals that of the same frames resumed once more (every observation measured again)
+    assert track_main(common + ["--resume"]) == 0
+    again = json.loads((out / "summary.json").read_text())
+    assert again["tracked_frames"] == 0 and again["mean_iou"] == pytest.approx(summary["mean_iou"], abs=1e-12)
 
 
 def test_the_root_path_streams_and_is_rewritten_at_the_end(walk_model, tmp_path):
