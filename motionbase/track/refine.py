@@ -103,7 +103,9 @@ class Adam:
                 if q.grad is None:
                     continue
                 g = q.grad
-                st = self.state.setdefault(id(q), [0.0, torch.zeros_like(q), torch.zeros_like(q)])
+                st = self.state.get(id(q))
+                if st is None:  # its first step: the moments start at 0
+                    st = self.state[id(q)] = [0.0, torch.zeros_like(q), torch.zeros_like(q)]
                 st[0] += 1.0
                 m, v, k = st[1], st[2], st[0]
                 # m ← β₁ m + (1 − β₁) g
