@@ -461,20 +461,25 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
     clock = time.perf_counter()
     bt = BankTracker(bank, settings, fps=inp.fps)
     bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
-    activity = {"activity": np.array(bres.activity_names()), "activity_prob": bres.prob.numpy(),
-                "activity_names": np.array(bres.names), "main": bres.main_name, "segments": bres.segments(),
-                "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
-                "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
-                "particles_each": bt.trackers[0].filter.settings.n_particles,
-                "seconds": time.perf_counter() - clock, "read_back": False}
-    record = {"frames": len(inp.masks), "input_sha256": fingerprint, "names": list(bres.names), "main": activity["main"],
-              "activity": activity["activity"].tolist(), "activity_prob": activity["activity_prob"].tolist(),
-              "segments": activity["segments"], "mean_prob": activity["mean_prob"], "mean_cost": activity["mean_cost"],
-              "particles_each": activity["particles_each"], "seconds": round(activity["seconds"], 3)}
+    seconds = time.perf_counter() - clock
+    record = {"frames": len(inp.masks), "input_sha256": fingerprint, "names": list(bres.names), "main": bres.main_name,
+              "activity": bres.activity_names(), "activity_prob": bres.prob.tolist(), "segments": bres.segments(),
+              "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
+              "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
+              "particles_each": bt.trackers[0].filter.settings.n_particles, "seconds": round(seconds, 3)}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
-    return activity
+    return _activity_of_record(record, seconds, read_back=False)
+
+
+def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
+    """What the rest of a run reads of an activity record (:func:`_activity`'s, or one read back)."""
+    return {"activity": np.array([str(a) for a in rec["activity"]]),
+            "activity_prob": np.asarray(rec["activity_prob"], dtype=np.float64),
+            "activity_names": np.array([str(n) for n in rec["names"]]), "main": str(rec["main"]),
+            "segments": rec["segments"], "mean_prob": rec["mean_prob"], "mean_cost": rec["mean_cost"],
+            "particles_each": rec["particles_each"], "seconds": seconds, "read_back": read_back}
 
 
 def _check_no_activity(args, inp: "_Input") -> None:
@@ -502,28 +507,26 @@ def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: s
     """The activity record a run wrote (:func:`_activity`), checked against this bank and input."""
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
-        rec_names, main, act = [str(n) for n in rec["names"]], str(rec["main"]), [str(a) for a in rec["activity"]]
-        prob = np.asarray(rec["activity_prob"], dtype=np.float64)
-        fields = (rec["frames"], rec["segments"], rec["mean_prob"], rec["mean_cost"], rec["particles_each"])
-        stamp = str(rec["input_sha256"])
-        if not (isinstance(fields[1], list) and all(isinstance(sg, dict) for sg in fields[1])
-                and isinstance(fields[2], dict) and main in fields[2] and isinstance(fields[3], dict)):
+        a = _activity_of_record(rec, 0.0, read_back=True)
+        rec_frames, stamp = rec["frames"], str(rec["input_sha256"])
+        if not (isinstance(a["segments"], list) and all(isinstance(sg, dict) for sg in a["segments"])
+                and isinstance(a["mean_prob"], dict) and a["main"] in a["mean_prob"] and isinstance(a["mean_cost"], dict)):
             raise ValueError("its segments or mean probabilities are not those of a record")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"{path}: not an activity record this program wrote ({type(e).__name__}: {e}); "
                          "track again without --resume") from None
+    rec_names = a["activity_names"].tolist()
     if rec_names != list(names):
         raise ConfigError(f"{path}: the activity was read by a bank of {rec_names}, not of {list(names)}: resume "
                           "with that bank, or give another --out")
-    if fields[0] != frames or len(act) != frames or stamp != fingerprint:
-        raise InputError(f"{path}: the activity of another input ({fields[0]} frames; this one has {frames}"
-                         f"{'' if fields[0] != frames else ', other masks'}): not the same input?")
-    if prob.shape != (frames, len(names)) or main not in names:
+    if rec_frames != frames or len(a["activity"]) != frames or stamp != fingerprint:
+        raise InputError(f"{path}: the activity of another input ({rec_frames} frames; this one has {frames}"
+                         f"{'' if rec_frames != frames else ', other masks'}): not the same input?")
+    prob = a["activity_prob"]
+    if prob.shape != (frames, len(names)) or a["main"] not in names:
         raise InputError(f"{path}: not an activity record this program wrote (probabilities of shape "
-                         f"{prob.shape}, main activity {main!r}); track again without --resume")
-    return {"activity": np.array(act), "activity_prob": prob, "activity_names": np.array(rec_names), "main": main,
-            "segments": fields[1], "mean_prob": fields[2], "mean_cost": fields[3], "particles_each": fields[4],
-            "seconds": 0.0, "read_back": True}
+                         f"{prob.shape}, main activity {a['main']!r}); track again without --resume")
+    return a
 
 
 def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[dict | None], common: dict,
@@ -647,10 +650,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     heading = torch.as_tensor(A["heading"], dtype=model.dtype)
     # each frame's observation: the loop's for the frames this run tracked, measured again for those resumed
     first = base.shape[0] - (result.n_frames if result is not None else 0)
-    kept = result.observations if result is not None else None
-    observations = [tracker.observe(masks[t]) for t in range(first)] + (
-        list(kept) if kept is not None and len(kept) == base.shape[0] - first
-        else [tracker.observe(masks[t]) for t in range(first, base.shape[0])])
+    observations = [tracker.observe(masks[t]) for t in range(first)] + tracker.observations_of(
+        result, masks[first : base.shape[0]])
     # the body as the camera sees it (turned by the line of sight's azimuth), every frame aligned and
     # rendered once, in one batch: the IoU and the overlay's outline read the same render
     seen = heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=heading.dtype)

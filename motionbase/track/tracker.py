@@ -468,6 +468,18 @@ class Tracker:
         s = self.settings
         return observe(mask, self.likelihood, s.min_area, s.border, s.clip_sides)
 
+    def observations_of(self, result: Optional["TrackResult"], masks) -> list[Observation]:
+        """Each frame's observation of ``masks``: those ``result`` kept
+        (``track(keep_observations=True)``) when it kept one per mask, else measured again.
+
+        Shapes:
+            masks: (T, H, W) → T observations.
+        """
+        kept = result.observations if result is not None else None
+        if kept is not None and len(kept) == len(masks):
+            return list(kept)
+        return [self.observe(masks[t]) for t in range(len(masks))]
+
     def query(self, mask) -> Optional[Query]:
         """The frame's query, or ``None`` when it has no usable silhouette."""
         return self.observe(mask).query
@@ -990,8 +1002,7 @@ class Tracker:
         T = result.n_frames
         if len(masks) != T:
             raise ShapeError(f"refine: {len(masks)} masks for a result of {T} frames")
-        kept = result.observations
-        obs = list(kept) if kept is not None and len(kept) == T else [self.observe(masks[t]) for t in range(T)]
+        obs = self.observations_of(result, masks)
         camera = camera or result.camera or ImageCamera.for_input(obs[0].image_size)
         sight = torch.tensor([self.line_of_sight(o, camera) for o in obs], dtype=self.model.dtype)
         queries = [o.query if o.present else None for o in obs]
