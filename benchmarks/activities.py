@@ -1,6 +1,7 @@
 """Which activity does a bank see? Weizmann walks and runs, held-out CMU clips, and clips that change activity.
 
     python benchmarks/activities.py [--bank runs/activities/model.pt] [--section weizmann|cmu|switch|cost|all]
+                                    [--walk-through] [--seeds 3] [--interact]
 
 ``weizmann``: the 20 Weizmann walk and run mask sequences (the label is in the name) and the other
 actions of one subject (no label in the bank: what it says is reported). ``cmu``: held-out CMU
@@ -8,7 +9,13 @@ clips (walks, runs, and boxing frames of 14_02 after the 3,000 trained on) rende
 in a slimmer, shorter build (lengths × 0.94, widths × 0.85) at three headings. ``switch``: CMU 127_04
 (walk, then run) and 16_57 (run, then stop) rendered walking through the scene under the pinhole
 camera: the frame where the bank's activity changes against the frame where the mocap root's
-horizontal speed crosses 2 m/s. ``cost``: the bank's tracking loop against one model's (the
+horizontal speed crosses 2 m/s, for ``--seeds`` seeds each.
+
+Every recognition row is read twice from the same tracking run: by the matching costs alone and
+with the person's speed of travel weighed too (``BankSettings.speed_evidence``, the default); the
+confusion tables are the default's. ``--walk-through`` renders the held-out CMU clips walking
+through the scene under the pinhole camera (the eval's protocol) instead of on the spot.
+``cost``: the bank's tracking loop against one model's (the
 walking model, all the particles) and against the activities' trackers stepped one after another
 (the bank before its kernels were batched over the models), interleaved, same sequences and seeds;
 the bank's estimates are checked equal to the loop's. The bank tracks with 200 particles in all
@@ -17,6 +24,7 @@ the bank's estimates are checked equal to the loop's. The bank tracks with 200 p
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import sys
 import time
@@ -44,6 +52,22 @@ CMU = [("16_32", 0, "walking"), ("16_47", 0, "walking"), ("07_01", 0, "walking")
 HEADINGS = (0.0, 60.0, 120.0)
 
 
+def _costs_alone(bt: BankTracker) -> BankTracker:
+    """The same bank reading its tracks by the matching costs alone (no speed of travel)."""
+    from dataclasses import replace
+
+    off = copy.copy(bt)
+    off.bank_settings = replace(bt.bank_settings, speed_evidence=False)
+    return off
+
+
+def _speed(r) -> str:
+    """The person's median measured speed over the clip, m/s."""
+    if r.speed is None or not bool(torch.isfinite(r.speed).any()):
+        return "–"
+    return f"{float(r.speed[torch.isfinite(r.speed)].median()):.2f}"
+
+
 def _confusion(rows: list[tuple[str, str]], names) -> str:
     labels = sorted({t for t, _ in rows})
     out = ["| truth \\ bank | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
@@ -55,79 +79,99 @@ def _confusion(rows: list[tuple[str, str]], names) -> str:
 def weizmann(bt: BankTracker, root: Path) -> None:
     from motionbase.vision.masks import load_weizmann_masks
 
-    print("| sequence | truth | bank | mean cost per activity | mean probability of the truth | segments | s |")
-    print("|---|---|---|---|---:|---|---:|")
-    rows = []
+    off = _costs_alone(bt)
+    print("| sequence | truth | bank, costs alone | bank, with the speed | speed m/s | mean cost per activity | "
+          "mean probability of the truth | segments | s |")
+    print("|---|---|---|---|---:|---|---:|---|---:|")
+    rows, rows_off = [], []
     for i, name in enumerate(WEIZMANN + OTHER):
         masks = load_weizmann_masks(root / "weizmann/original_masks.mat", name)
         truth = "running" if "_run" in name else "walking" if "_walk" in name else "–"
         t0 = time.perf_counter()
         r = bt.track(masks, torch.Generator().manual_seed(i))
+        r_off = off.weigh(r.results)
         costs = ", ".join(f"{k} {v:.2f}" for k, v in r.mean_costs().items())
         p = f"{float(r.prob[:, bt.names.index(truth)].mean()):.3f}" if truth in bt.names else "–"
         segs = " → ".join(f"{s['activity']} {s['start']}–{s['end']}" for s in r.segments())
         if truth != "–":
             rows.append((truth, r.main_name))
-        print(f"| {name} | {truth} | {r.main_name} | {costs} | {p} | {segs} | {time.perf_counter() - t0:.1f} |", flush=True)
-    right = sum(1 for t, b in rows if t == b)
-    print(f"\nWeizmann walks and runs: {right} of {len(rows)} right\n")
+            rows_off.append((truth, r_off.main_name))
+        print(f"| {name} | {truth} | {r_off.main_name} | {r.main_name} | {_speed(r)} | {costs} | {p} | {segs} | "
+              f"{time.perf_counter() - t0:.1f} |", flush=True)
+    right, right_off = (sum(1 for t, b in rr if t == b) for rr in (rows, rows_off))
+    print(f"\nWeizmann walks and runs: {right} of {len(rows)} right with the speed, {right_off} by the costs alone\n")
     print(_confusion(rows, bt.names) + "\n")
 
 
-def cmu(bt: BankTracker, frames: int) -> None:
+def cmu(bt: BankTracker, frames: int, walk_through: bool = False) -> None:
     from motionbase.eval.bench import BuildSpec, _render
     from motionbase.training import load_trial
 
     build = BuildSpec("slim-short", 0.94, 0.85)
-    print("| trial | truth | heading ° | bank | mean probability of the truth | mean cost per activity |")
-    print("|---|---|---:|---|---:|---|")
-    rows = []
+    off = _costs_alone(bt)
+    print(f"rendered {'walking through the scene, pinhole camera' if walk_through else 'on the spot, weak perspective'}\n")
+    print("| trial | truth | heading ° | bank, costs alone | bank, with the speed | speed m/s | "
+          "mean probability of the truth | mean cost per activity |")
+    print("|---|---|---:|---|---|---:|---:|---|")
+    rows, rows_off = [], []
     for i, (trial, start, truth) in enumerate(CMU):
         tr = load_trial(f"{trial}[{start}:{start + 6 * frames}]" if start else trial, None, bt.fps)
         for j, h in enumerate(HEADINGS):
-            seq = _render(tr, h, build, frames, bt.fps)
+            seq = _render(tr, h, build, frames, bt.fps, root_motion=walk_through, perspective=walk_through)
             r = bt.track(seq.masks, torch.Generator().manual_seed(100 * i + j), camera=seq.camera)
+            r_off = off.weigh(r.results)
             rows.append((truth, r.main_name))
+            rows_off.append((truth, r_off.main_name))
             costs = ", ".join(f"{k} {v:.2f}" for k, v in r.mean_costs().items())
-            print(f"| {trial} | {truth} | {h:g} | {r.main_name} | {float(r.prob[:, bt.names.index(truth)].mean()):.3f} | "
-                  f"{costs} |", flush=True)
-    right = sum(1 for t, b in rows if t == b)
-    print(f"\nheld-out CMU clips: {right} of {len(rows)} right ({100 * right / len(rows):.1f} %)\n")
+            print(f"| {trial} | {truth} | {h:g} | {r_off.main_name} | {r.main_name} | {_speed(r)} | "
+                  f"{float(r.prob[:, bt.names.index(truth)].mean()):.3f} | {costs} |", flush=True)
+    right, right_off = (sum(1 for t, b in rr if t == b) for rr in (rows, rows_off))
+    print(f"\nheld-out CMU clips: {right} of {len(rows)} right ({100 * right / len(rows):.1f} %) with the speed, "
+          f"{right_off} ({100 * right_off / len(rows):.1f} %) by the costs alone\n")
     print(_confusion(rows, bt.names) + "\n")
 
 
-def switch(bt: BankTracker) -> None:
+def switch(bt: BankTracker, seeds: int = 3) -> None:
     from motionbase.eval.bench import BuildSpec, _render
     from motionbase.training import load_trial
 
-    print("| trial | frames | speed crosses 2 m/s at | bank's segments | change into the activity after it, at | off by s |")
-    print("|---|---:|---:|---|---:|---:|")
+    off = _costs_alone(bt)
+    print("| trial | frames | seed | speed crosses 2 m/s at | reading | bank's segments | "
+          "change into the activity after it, at | off by s |")
+    print("|---|---:|---:|---:|---|---|---:|---:|")
     for i, trial in enumerate(["127_04", "16_57"]):
         tr = load_trial(trial, None, bt.fps)
         T = tr.motion.poses.shape[0]
         seq = _render(tr, 90.0, BuildSpec(), T, bt.fps, root_motion=True, perspective=True)
-        r = bt.track(seq.masks, torch.Generator().manual_seed(7 + i), camera=seq.camera)
-        root = tr.motion.poses[:, :3].double() * tr.asf.metres_per_unit  # root.tx, ty, tz
-        xz = root[:, [0, 2]].numpy()
-        speed = np.linalg.norm(np.gradient(xz, axis=0), axis=1) * bt.fps
-        k = max(1, int(round(0.5 * bt.fps)))
-        padded = np.pad(speed, (k // 2, k - 1 - k // 2), mode="edge")
-        speed = np.convolve(padded, np.ones(k) / k, mode="valid")  # half a second's mean
-        fast = speed > 2.0
-        cross = next((t for t in range(1, T) if fast[t] != fast[t - 1]), None)
-        segs = r.segments()
-        act = r.activity.tolist()
-        # the change into the activity the bank sees most after the crossing (the last run of it that starts there)
-        change = None
-        if cross is not None and len(segs) > 1:
-            after = max(set(act[cross:]), key=act[cross:].count)
-            starts = [sg["start"] for sg in segs[1:] if sg["activity"] == bt.names[after]]
-            change = min(starts, key=lambda f: abs(f - cross)) if starts else None
-        off = f"{abs(change - cross) / bt.fps:.2f}" if change is not None else "–"
-        runs = " → ".join(f"{sg['activity']} {sg['start']}–{sg['end']}" for sg in segs)
-        print(f"| {trial} | {T} | {cross if cross is not None else '–'} | {runs} | "
-              f"{change if change is not None else '–'} | {off} |", flush=True)
+        for seed in range(7 + i, 7 + i + 10 * seeds, 10):  # the first seed is the single-seed run's
+            tracked = bt.track(seq.masks, torch.Generator().manual_seed(seed), camera=seq.camera)
+            for reading, r in (("costs alone", off.weigh(tracked.results)), ("with the speed", tracked)):
+                _switch_row(bt, trial, T, seed, tr, r, reading)
     print()
+
+
+def _switch_row(bt: BankTracker, trial: str, T: int, seed: int, tr, r, reading: str) -> None:
+    """One reading of a switching clip: its segments and the change after the speed crossing."""
+    root = tr.motion.poses[:, :3].double() * tr.asf.metres_per_unit  # root.tx, ty, tz
+    xz = root[:, [0, 2]].numpy()
+    speed = np.linalg.norm(np.gradient(xz, axis=0), axis=1) * bt.fps
+    k = max(1, int(round(0.5 * bt.fps)))
+    padded = np.pad(speed, (k // 2, k - 1 - k // 2), mode="edge")
+    speed = np.convolve(padded, np.ones(k) / k, mode="valid")  # half a second's mean
+    fast = speed > 2.0
+    cross = next((t for t in range(1, T) if fast[t] != fast[t - 1]), None)
+    segs = r.segments()
+    act = r.activity.tolist()
+    # the change into the activity the bank sees most after the crossing (the last run of it that starts there)
+    change = None
+    if cross is not None and len(segs) > 1:
+        after = max(set(act[cross:]), key=act[cross:].count)
+        starts = [sg["start"] for sg in segs[1:] if sg["activity"] == bt.names[after]]
+        change = min(starts, key=lambda f: abs(f - cross)) if starts else None
+    off = f"{abs(change - cross) / bt.fps:.2f}" if change is not None else "–"
+    runs = " → ".join(f"{sg['activity']} {sg['start']}–{sg['end']}" for sg in segs)
+    print(f"| {trial} | {T} | {seed} | {cross if cross is not None else '–'} | {reading} | {runs} | "
+          f"{change if change is not None else '–'} | {off} |", flush=True)
 
 
 def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
@@ -198,6 +242,9 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--frames", type=int, default=40, help="frames of each held-out CMU clip")
     ap.add_argument("--interact", action="store_true", help="the interacting step: particles move between activities")
+    ap.add_argument("--seeds", type=int, default=3, help="seeds of each switching clip")
+    ap.add_argument("--walk-through", action="store_true",
+                    help="render the held-out CMU clips walking through the scene under the pinhole camera")
     ap.add_argument("--real-root", default=str(Path(__file__).resolve().parents[2] / "shared/data/real"))
     args = ap.parse_args()
     bank = load_model(args.bank, dtype=torch.float32)
@@ -210,9 +257,9 @@ def main() -> None:
     if args.section in ("weizmann", "all"):
         weizmann(bt, Path(args.real_root))
     if args.section in ("cmu", "all"):
-        cmu(bt, args.frames)
+        cmu(bt, args.frames, args.walk_through)
     if args.section in ("switch", "all"):
-        switch(bt)
+        switch(bt, args.seeds)
     if args.section in ("cost", "all"):
         cost(bt, Path(args.real_root), args.particles)
     print(f"{time.perf_counter() - t0:.0f} s")

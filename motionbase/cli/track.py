@@ -466,7 +466,8 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
               "activity": bres.activity_names(), "activity_prob": bres.prob.tolist(), "segments": bres.segments(),
               "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
               "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
-              "particles_each": bt.trackers[0].filter.settings.n_particles, "seconds": round(seconds, 3)}
+              "particles_each": bt.trackers[0].filter.settings.n_particles, "seconds": round(seconds, 3),
+              "speed_evidence": bres.speed is not None, "speed_mps": _median_speed(bres.speed)}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
@@ -479,7 +480,17 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
             "activity_prob": np.asarray(rec["activity_prob"], dtype=np.float64),
             "activity_names": np.array([str(n) for n in rec["names"]]), "main": str(rec["main"]),
             "segments": rec["segments"], "mean_prob": rec["mean_prob"], "mean_cost": rec["mean_cost"],
-            "particles_each": rec["particles_each"], "seconds": seconds, "read_back": read_back}
+            "particles_each": rec["particles_each"], "seconds": seconds, "read_back": read_back,
+            # records from before the speed of travel was weighed lack these two
+            "speed_evidence": bool(rec.get("speed_evidence", False)), "speed_mps": rec.get("speed_mps")}
+
+
+def _median_speed(speed) -> float | None:
+    """The person's median measured speed over the input (m/s, 3 decimals); None when never measured or not weighed."""
+    if speed is None:
+        return None
+    ok = speed[torch.isfinite(speed)]
+    return round(float(ok.median()), 3) if ok.numel() else None
 
 
 def _check_no_activity(args, inp: "_Input") -> None:
@@ -717,7 +728,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         summary.update(activity=activity["main"], activities=[str(n) for n in activity["activity_names"]],
                        segments=activity["segments"], activity_mean_prob=activity["mean_prob"],
                        activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"],
-                       activity_read_back=activity["read_back"])
+                       activity_read_back=activity["read_back"], activity_speed_evidence=activity["speed_evidence"],
+                       activity_speed_mps=activity["speed_mps"])
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)

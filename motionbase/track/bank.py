@@ -9,6 +9,23 @@ estimate's matching cost, ``log p(O_t | k) = −C_k,t / λ_a`` (eq. 3's cost, th
 activity). The forward pass gives the online probability of each activity, forward–backward the
 offline one (:func:`activity_posterior`).
 
+A person who travels through the scene says more: walkers go at about 1.1 m/s, runners at 2.8, a
+boxer shuffles about on the spot, and the silhouettes' outline barely tells these apart from the
+front. With ``speed_evidence`` (the default) each frame's evidence also weighs the person's ground
+speed ``v_t`` (:func:`~motionbase.track.trajectory.travel_speed` of the activities' tracked root
+paths over a centred window of ``speed_window`` seconds; the median over the activities) under each
+activity's speed learnt from its training mocap (``m_k``, :attr:`LocomotionStats.speed`), log-normal
+with spread ``σ_v``::
+
+    log p(v_t | k) = −(log v_t − log m_k)² / (2 σ_v²) / W
+
+counted once per window of ``W`` frames (every frame's speed reads the same window's path). A
+frame slower than ``min_speed`` tells nothing (a camera that follows the person, a treadmill and a
+boxer all look still), nor does one whose path was not measured (weak perspective: no depth), so
+mocap rendered on the spot and a panning camera are weighed by the costs alone
+(:func:`speed_log_evidence`). The online probabilities then read half a window ahead; the
+interacting step (below) weighs by the costs alone.
+
 With ``interact`` the filters exchange particles after every frame as the chain expects the
 activity to move (an interacting multiple-model particle filter): activity k's filter takes the
 share ``A_jk μ_j / Σ_i A_ik μ_i`` of its particles from activity j's, their poses carried across base
@@ -36,8 +53,10 @@ import torch
 
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult, step_models
+from motionbase.track.trajectory import DEFAULT_MIN_SPEED, DEFAULT_TRAVEL_WINDOW, speed_window_frames, travel_speed
 
-__all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments"]
+__all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments",
+           "speed_log_evidence"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +72,12 @@ class BankSettings:
         interact: after every frame, move particles between the activities' filters as the chain
             expects them to move (the interacting multiple-model step, module docstring), their poses
             carried across base spaces through the joint angles.
+        speed_evidence: weigh the person's speed of travel too (module docstring); used when every
+            activity's model has locomotion statistics.
+        speed_sigma: σ_v, the spread of log speed about an activity's own: between people (a walk
+            at 0.8–1.5 m/s) and of a path measured from the body's size (about 10 %).
+        speed_window: seconds of path each frame's speed is fitted over (W = its frames).
+        min_speed: m/s below which a frame's speed tells nothing.
     """
 
     switch_rate: float = 0.2
@@ -60,6 +85,10 @@ class BankSettings:
     split_particles: bool = True
     min_particles: int = 32
     interact: bool = False
+    speed_evidence: bool = True
+    speed_sigma: float = 0.3
+    speed_window: float = DEFAULT_TRAVEL_WINDOW
+    min_speed: float = DEFAULT_MIN_SPEED
 
     def __post_init__(self) -> None:
         r, lam = self.switch_rate, self.temperature
@@ -69,9 +98,47 @@ class BankSettings:
             raise ConfigError(f"temperature must be a finite number > 0, got {lam!r}")
         if isinstance(self.min_particles, bool) or not isinstance(self.min_particles, int) or self.min_particles < 1:
             raise ConfigError(f"min_particles must be an int >= 1, got {self.min_particles!r}")
-        for name in ("split_particles", "interact"):
+        for name in ("split_particles", "interact", "speed_evidence"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        for name, lo_open in (("speed_sigma", True), ("speed_window", True), ("min_speed", False)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 \
+                    or (lo_open and v == 0):
+                raise ConfigError(f"{name} must be a finite number {'>' if lo_open else '>='} 0, got {v!r}")
+
+
+#: The slowest an activity's own speed is taken to be (m/s): log m_k stays finite for one learnt standing still.
+MIN_ACTIVITY_SPEED = 0.05
+
+
+def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma: float, min_speed: float,
+                       frames_per_window: float) -> torch.Tensor:
+    """log p(v_t | k) of the person's speed under each activity's (module docstring), 0 where it tells nothing.
+
+    ``log p(v_t | k) = −(log v_t − log m_k)² / (2 σ²) / W`` on frames with a finite speed of at least
+    ``min_speed``; the terms common to every activity (``−log v_t − log σ − ½ log 2π``) are left
+    out, as they cancel in the activities' probabilities. ``m_k`` is held at
+    :data:`MIN_ACTIVITY_SPEED` or above.
+
+    Shapes:
+        speed: (T,) m/s (NaN: not measured), activity_speed: (K,) m/s → (T, K) float64.
+
+    Raises:
+        ShapeError: not a (T,) speed and a (K,) set of activity speeds. ConfigError: sigma or W not > 0.
+    """
+    if speed.ndim != 1 or activity_speed.ndim != 1:
+        raise ShapeError(f"speed must have shape (T,) and activity_speed (K,), got {tuple(speed.shape)} and "
+                         f"{tuple(activity_speed.shape)}")
+    for name, v in (("sigma", sigma), ("frames_per_window", frames_per_window)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
+            raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
+    v = speed.to(torch.float64)
+    m = activity_speed.to(torch.float64).clamp_min(MIN_ACTIVITY_SPEED)
+    usable = (torch.isfinite(v) & (v >= min_speed) & (v > 0))[:, None]
+    # log p(v | k) = −(log v − log m_k)² / (2σ²) / W
+    z = (torch.log(v.clamp_min(1e-300))[:, None] - torch.log(m)[None, :]) / sigma
+    return torch.where(usable, -0.5 * z * z / frames_per_window, torch.zeros_like(z))
 
 
 def log_transitions(K: int, switch: float) -> torch.Tensor:
@@ -147,13 +214,16 @@ class BankResult:
     Attributes:
         names: the activities, in the bank's order (K).
         results: each activity's own track (its :class:`TrackResult`, in its base space).
-        log_evidence: (T, K) ``−C_k,t / λ_a`` (0 where a frame had no cost).
+        log_evidence: (T, K) ``−C_k,t / λ_a`` (0 where a frame had no cost), plus the speed's
+            ``log p(v_t | k)`` where it was weighed.
         filtered: (T, K) online probability of each activity (the forward pass).
         prob: (T, K) offline probability (forward–backward).
         activity: (T,) index of the most probable activity per frame (of ``prob``).
         seconds: wall-clock time of all the activities' tracking loops.
         fps: the input's frame rate.
         moved: particles moved between activities by the interacting step, over the sequence.
+        speed: (T,) the person's ground speed, m/s (NaN where not measured), when the speed was weighed.
+        speed_log_evidence: (T, K) its ``log p(v_t | k)`` (:func:`speed_log_evidence`), then.
     """
 
     names: tuple[str, ...]
@@ -165,6 +235,8 @@ class BankResult:
     seconds: float
     fps: float
     moved: int = 0
+    speed: Optional[torch.Tensor] = None
+    speed_log_evidence: Optional[torch.Tensor] = None
 
     @property
     def n_frames(self) -> int:
@@ -232,6 +304,13 @@ class BankTracker:
     @property
     def names(self) -> tuple[str, ...]:
         return self.bank.names
+
+    @property
+    def uses_speed(self) -> bool:
+        """Whether the speed of travel is weighed: the setting, for a bank of several activities
+        whose models all have locomotion statistics (their own speed)."""
+        return (self.bank_settings.speed_evidence and len(self.trackers) > 1
+                and all(m.locomotion is not None for m in self.bank.models))
 
     @property
     def switch_probability(self) -> float:
@@ -357,10 +436,32 @@ class BankTracker:
         if len(results) != len(self.trackers):
             raise ConfigError(f"need one track per activity ({len(self.trackers)}), got {len(results)}")
         log_e = self.log_evidence(torch.stack([r.cost for r in results], dim=1))  # (T, K)
+        speed = speed_e = None
+        if self.uses_speed:
+            bs = self.bank_settings
+            speed = self.person_speed(results)
+            m = torch.tensor([mdl.locomotion.speed for mdl in self.bank.models], dtype=torch.float64)
+            speed_e = speed_log_evidence(speed, m, bs.speed_sigma, bs.min_speed,
+                                         speed_window_frames(bs.speed_window, self.fps))
+            log_e = log_e + speed_e
         filtered, prob = activity_posterior(log_e, self.switch_probability)
         return BankResult(names=self.names, results=tuple(results), log_evidence=log_e, filtered=filtered,
                           prob=prob, activity=prob.argmax(dim=1), seconds=float(sum(r.seconds for r in results)),
-                          fps=self.fps)
+                          fps=self.fps, speed=speed, speed_log_evidence=speed_e)
+
+    def person_speed(self, results: Sequence[TrackResult]) -> torch.Tensor:
+        """The person's ground speed per frame (m/s): the median over the activities' tracks of
+        :func:`~motionbase.track.trajectory.travel_speed` of their root paths (each placed with its
+        own bodies), NaN where none was measured.
+
+        Shapes:
+            returns (T,) float64.
+        """
+        T = results[0].n_frames if results else 0
+        nan = torch.full((T,), float("nan"), dtype=torch.float64)
+        rows = [travel_speed(r.root, r.root_measured, self.fps, self.bank_settings.speed_window)
+                if r.root is not None and r.root_measured is not None else nan for r in results]
+        return torch.stack(rows).nanmedian(dim=0).values if rows else nan
 
     def result_for(self, res: BankResult, name: Optional[str] = None) -> TrackResult:
         """One activity's track (default: the most probable over the sequence)."""

@@ -49,6 +49,8 @@ __all__ = [
     "travel_log_prior",
     "fill_path",
     "path_length",
+    "travel_speed",
+    "speed_window_frames",
     "camera_to_world",
     "camera_height",
     "MAD_TO_SIGMA",
@@ -475,6 +477,65 @@ def path_length(root: torch.Tensor, measured: torch.Tensor, fps: float,
     dist = float((smooth[1:] - smooth[:-1]).norm(dim=-1).sum())
     seconds = float(t[-1] - t[0])
     return dist, dist / seconds if seconds > 0 else 0.0
+
+
+def speed_window_frames(window: float, fps: float) -> int:
+    """Frames in :func:`travel_speed`'s centred window of ``window`` seconds: ``2h + 1``, ``h = max(1, round(window · fps / 2))``."""
+    return 2 * max(1, int(round(0.5 * window * fps))) + 1
+
+
+def travel_speed(root: torch.Tensor, measured: torch.Tensor, fps: float, window: float = DEFAULT_TRAVEL_WINDOW,
+                 min_fraction: float = 0.5, chunk: int = 1024) -> torch.Tensor:
+    """Ground speed (m/s) on every frame: the robust velocity of the measured path over a centred window.
+
+    Frame ``t``'s window holds the frames ``t − h … t + h``, ``h = round(window · fps / 2)`` (cut
+    at the ends of the sequence); ``v_X, v_Z`` are the Theil–Sen slopes of the measured positions'
+    ``X`` and ``Z`` against time over it (:func:`theil_sen_slope`: a few bad frames do not move
+    them), and the speed is ``|(v_X, v_Z)|``. NaN where fewer than ``max(5, ⌈min_fraction · (2h + 1)⌉)``
+    of the window's frames were measured.
+
+    Args:
+        root: the root in the camera frame, metres (Y is ignored).
+        measured: which frames' roots were measured (the others are not read).
+        fps: frames per second. window: seconds. min_fraction: in (0, 1].
+        chunk: frames whose windows are fitted at once (memory: ``chunk · (2h + 1)²`` numbers).
+
+    Shapes:
+        root: (T, 3), measured: (T,) bool → (T,) float64.
+
+    Raises:
+        ShapeError: mismatched shapes. ConfigError: a rate, window, fraction or chunk out of range.
+    """
+    check_tensor(root, "root", trailing=(3,))
+    check_tensor(measured, "measured", shape=(root.shape[0],))
+    for name, v in (("fps", fps), ("window", window)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
+            raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
+    if isinstance(min_fraction, bool) or not isinstance(min_fraction, (int, float)) or not 0 < min_fraction <= 1:
+        raise ConfigError(f"min_fraction must be a number in (0, 1], got {min_fraction!r}")
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ConfigError(f"chunk must be an int >= 1, got {chunk!r}")
+    T = root.shape[0]
+    n = speed_window_frames(window, fps)
+    h = n // 2
+    out = torch.full((T,), float("nan"), dtype=torch.float64)
+    if T == 0:
+        return out
+    ok = measured.detach().cpu().to(torch.bool)
+    g = root.detach().cpu().to(torch.float64)[:, [0, 2]]
+    g = torch.where(ok[:, None], g, torch.full_like(g, float("nan")))
+    nan = torch.full((h, 2), float("nan"), dtype=torch.float64)
+    padded = torch.cat([nan, g, nan])  # (T + 2h, 2): a window past an end reads NaN there
+    counts = torch.cat([torch.zeros(h), ok.to(torch.float64), torch.zeros(h)]).unfold(0, n, 1).sum(-1)  # (T,)
+    need = max(5, math.ceil(min_fraction * n))
+    t = torch.arange(-h, h + 1, dtype=torch.float64) / fps
+    for a in range(0, T, chunk):
+        b = min(T, a + chunk)
+        win = padded[a : b + 2 * h].unfold(0, n, 1)  # (b − a, 2, n)
+        # v_X, v_Z: Theil–Sen slopes over the window (pairs with a NaN end are skipped)
+        v = theil_sen_slope(t.expand(b - a, 2, n), win)  # (b − a, 2)
+        out[a:b] = torch.hypot(v[:, 0], v[:, 1])
+    return torch.where(counts >= need, out, torch.full_like(out, float("nan")))
 
 
 def camera_to_world(root: torch.Tensor, camera_height: float) -> torch.Tensor:

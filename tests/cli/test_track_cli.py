@@ -330,6 +330,8 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     out2 = tmp_path / "out2"
     first = json.loads((out2 / "summary.json").read_text())
     assert rc == 0 and first["activities"] == ["walking", "running"] and first["activity_read_back"] is False
+    # daria runs through the view: the speed of travel was weighed, at about a runner's
+    assert first["activity_speed_evidence"] is True and 1.5 < first["activity_speed_mps"] < 4.0
     A2 = np.load(out2 / "poses.npz")
     # interrupted after 10 frames and resumed: the activity is read back, not recognised again, and
     # the same model tracks on after the finished frames
@@ -343,7 +345,8 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     assert "read back from activity.json" in err and "resuming after 10 finished frames" in err
     again = json.loads((out2 / "summary.json").read_text())
     assert again["frames"] == 16 and again["resumed_after"] == 10 and again["activity_read_back"] is True
-    for k in ("activity", "segments", "activity_mean_prob", "activity_mean_cost", "activity_particles_each"):
+    for k in ("activity", "segments", "activity_mean_prob", "activity_mean_cost", "activity_particles_each",
+              "activity_speed_evidence", "activity_speed_mps"):
         assert again[k] == first[k], k
     B2 = np.load(out2 / "poses.npz")
     np.testing.assert_array_equal(B2["activity"], A2["activity"])
@@ -362,6 +365,13 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
         rc = track_main([*bank_args, "--resume", *extra])
         err = capsys.readouterr().err
         assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err
+    # a record from before the speed of travel was weighed still resumes
+    (out2 / "activity.json").write_text(json.dumps({k: v for k, v in record.items()
+                                                    if k not in ("speed_evidence", "speed_mps")}))
+    assert track_main([*bank_args, "--resume"]) == 0
+    old = json.loads((out2 / "summary.json").read_text())
+    assert old["activity_speed_evidence"] is False and old["activity_speed_mps"] is None
+    assert old["activity"] == first["activity"]
     # one model cannot resume a bank's run; frames without a record are not a bank's to resume
     (out2 / "activity.json").write_text(json.dumps(record))
     one_args = ["--model", str(paths[1]), "--masks", str(tmp_path / "masks"), "--particles", "40", "--no-progress",

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +10,14 @@ import torch
 
 from motionbase.bank import as_bank
 from motionbase.errors import ConfigError, ShapeError
-from motionbase.track.bank import BankSettings, BankTracker, activity_posterior, activity_segments
+from motionbase.track.bank import (
+    MIN_ACTIVITY_SPEED,
+    BankSettings,
+    BankTracker,
+    activity_posterior,
+    activity_segments,
+    speed_log_evidence,
+)
 from motionbase.track.particle_filter import FilterSettings
 from motionbase.track.tracker import Tracker, TrackerSettings
 from motionbase.vision.synthetic import render_sequence
@@ -109,7 +117,11 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
                       ({"temperature": 0}, "temperature must be a finite number > 0"),
                       ({"min_particles": 0}, "min_particles must be an int >= 1"),
                       ({"interact": "no"}, "interact must be True or False, got 'no'"),
-                      ({"split_particles": 1}, "split_particles must be True or False")):
+                      ({"split_particles": 1}, "split_particles must be True or False"),
+                      ({"speed_evidence": None}, "speed_evidence must be True or False"),
+                      ({"speed_sigma": 0}, "speed_sigma must be a finite number > 0, got 0"),
+                      ({"speed_window": -1.0}, "speed_window must be a finite number > 0"),
+                      ({"min_speed": math.inf}, "min_speed must be a finite number >= 0")):
         with pytest.raises(ConfigError, match=match):
             BankSettings(**kw)
     bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=10)))
@@ -156,3 +168,69 @@ def test_no_switching_moves_no_particle_and_equals_the_bank_of_filters(walk_run_
     again = BankTracker(walk_run_bank, settings, BankSettings(interact=True)).track(
         seq.masks, torch.Generator().manual_seed(2), camera=seq.camera)
     assert again.moved == m.moved and all(torch.equal(a.base, b.base) for a, b in zip(again.results, m.results))
+
+
+def test_speed_log_evidence_against_the_formula():
+    v = torch.tensor([1.2, 3.0, 0.1, math.nan, 0.4, 0.0], dtype=torch.float64)
+    m = torch.tensor([1.1, 2.8, 0.0], dtype=torch.float64)
+    got = speed_log_evidence(v, m, 0.3, 0.4, 25)
+    want = np.zeros((6, 3))
+    for t, vt in enumerate(v.tolist()):
+        for k, mk in enumerate(m.tolist()):
+            if math.isfinite(vt) and vt >= 0.4:
+                want[t, k] = -((math.log(vt) - math.log(max(mk, MIN_ACTIVITY_SPEED))) ** 2) / (2 * 0.3**2) / 25
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-12, atol=0)
+    assert got.dtype == torch.float64 and (got[[2, 3, 5]] == 0).all()  # too slow, unmeasured, still: nothing
+    assert int(got[0].argmax()) == 0 and int(got[1].argmax()) == 1  # a walker's speed, a runner's
+    with pytest.raises(ShapeError, match=r"speed must have shape \(T,\) and activity_speed \(K,\)"):
+        speed_log_evidence(v[:, None], m, 0.3, 0.4, 25)
+    with pytest.raises(ConfigError, match="sigma must be a positive finite number"):
+        speed_log_evidence(v, m, 0.0, 0.4, 25)
+
+
+def test_the_speed_of_travel_tells_a_tie_apart(walk_run_bank, heldout_walk):
+    """Two activities with the same costs on every frame: a path at a runner's speed makes running
+    the more probable, one at a walker's walking, one standing still (or not measured) neither."""
+    walk, run = walk_run_bank.models
+    assert walk.locomotion.speed < 2.0 < run.locomotion.speed
+    seq = render_sequence(walk.skeleton, heldout_walk.motion.poses[40:70], math.radians(90), 25,
+                          image_size=(120, 120))
+    bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=64)))
+    assert bt.uses_speed
+    tracked = bt.track(seq.masks, torch.Generator().manual_seed(0), camera=seq.camera).results
+    T = seq.masks.shape[0]
+    cost = torch.full((T,), 5.0, dtype=torch.float64)
+    t = torch.arange(T, dtype=torch.float64) / 25
+
+    def path(speed, measured=True):
+        root = torch.stack([speed * t, torch.zeros(T, dtype=torch.float64), torch.full((T,), 5.0)], 1)
+        return [replace(r, cost=cost, root=root, root_measured=torch.full((T,), measured)) for r in tracked]
+
+    fast, slow, still = bt.weigh(path(3.0)), bt.weigh(path(1.1)), bt.weigh(path(0.0))
+    assert fast.main_name == "running" and slow.main_name == "walking"
+    torch.testing.assert_close(fast.speed, torch.full((T,), 3.0, dtype=torch.float64))
+    assert fast.speed_log_evidence.shape == (T, 2) and (still.speed_log_evidence == 0).all()
+    torch.testing.assert_close(still.prob, torch.full((T, 2), 0.5, dtype=torch.float64))
+    unmeasured = bt.weigh(path(3.0, measured=False))
+    assert torch.isnan(unmeasured.speed).all() and (unmeasured.prob == 0.5).all()
+    # the setting off: the costs alone, no speed read
+    off = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=64)),
+                      BankSettings(speed_evidence=False))
+    res = off.weigh(path(3.0))
+    assert not off.uses_speed and res.speed is None and res.speed_log_evidence is None
+    torch.testing.assert_close(res.prob, torch.full((T, 2), 0.5, dtype=torch.float64))
+    # the person's speed is the median over the activities' paths
+    mixed = path(3.0)[:1] + path(1.0)[1:]
+    assert float(bt.person_speed(mixed)[15]) == pytest.approx(1.0)  # the lower median of two
+    # a model without locomotion statistics: the costs alone
+    bare = BankTracker(type(walk_run_bank)({"walking": walk, "running": _without_locomotion(run)}),
+                       TrackerSettings(filter=FilterSettings(n_particles=64)))
+    assert not bare.uses_speed
+
+
+def _without_locomotion(model):
+    import copy
+
+    other = copy.copy(model)
+    other.locomotion = None
+    return other

@@ -19,9 +19,11 @@ from motionbase.track.trajectory import (
     locomotion_stats,
     path_length,
     root_from_box,
+    speed_window_frames,
     theil_sen_slope,
     travel_direction,
     travel_log_prior,
+    travel_speed,
 )
 from motionbase.vision.synthetic import render_sequence
 
@@ -310,6 +312,63 @@ def test_path_length_keeps_a_straight_walk_and_smooths_jitter():
     assert path_length(p, torch.zeros(50, dtype=torch.bool), 25.0) == (0.0, 0.0)
     with pytest.raises(ConfigError, match="fps"):
         path_length(p, measured, 0)
+
+
+def _travel_speed_loop(root, measured, fps, window, min_fraction=0.5):
+    """Each frame's window read one frame at a time, the slopes by the pair loop (the test's reference)."""
+    T = root.shape[0]
+    h = max(1, int(round(0.5 * window * fps)))
+    need = max(5, math.ceil(min_fraction * (2 * h + 1)))
+    out = np.full(T, np.nan)
+    for t in range(T):
+        ks = [k for k in range(t - h, t + h + 1) if 0 <= k < T and measured[k]]
+        if len(ks) >= need:
+            tt = [(k - t) / fps for k in ks]
+            vx = _theil_sen_loop(tt, [float(root[k, 0]) for k in ks])
+            vz = _theil_sen_loop(tt, [float(root[k, 2]) for k in ks])
+            out[t] = math.hypot(vx, vz)
+    return out
+
+
+def test_travel_speed_against_a_window_loop():
+    g = torch.Generator().manual_seed(5)
+    T, fps = 60, 25.0
+    t = torch.arange(T, dtype=torch.float64) / fps
+    speed = 1.0 + 2.0 * (t / t[-1])  # a walk that speeds up into a run
+    x = torch.cumsum(speed, 0) / fps
+    root = torch.stack([0.8 * x, 0.1 * torch.randn(T, generator=g, dtype=torch.float64), 5.0 - 0.6 * x], 1)
+    root = root + 0.02 * torch.randn(T, 3, generator=g, dtype=torch.float64)
+    root[17, 0] += 2.0  # a bad frame: Theil–Sen ignores it
+    measured = torch.rand(T, generator=g) > 0.2
+    measured[40:52] = False  # a gap longer than half a window
+    for window, frac in ((1.0, 0.5), (0.4, 0.9)):
+        want = _travel_speed_loop(root, measured, fps, window, frac)
+        got = travel_speed(root, measured, fps, window, frac)
+        assert got.dtype == torch.float64 and got.shape == (T,)
+        np.testing.assert_allclose(got.numpy(), want, atol=1e-12, equal_nan=True)
+        torch.testing.assert_close(travel_speed(root, measured, fps, window, frac, chunk=7), got, equal_nan=True,
+                                   atol=0, rtol=0)
+        assert torch.isnan(got[44:48]).all()  # the gap's middle: too few measured frames
+        if window == 1.0:
+            assert torch.isfinite(got[20:30]).all()
+            torch.testing.assert_close(got[25:35], speed[25:35], atol=0.15, rtol=0)  # about the path's own speed
+    assert speed_window_frames(1.0, 25.0) == 25 and speed_window_frames(0.01, 25.0) == 3
+    # the speed of a straight walk at 1.3 m/s, the unmeasured frames' garbage not read
+    _, line = _line(0.8, 1.3, n=40)
+    line[::3] = math.nan
+    every = torch.ones(40, dtype=torch.bool)
+    every[::3] = False
+    torch.testing.assert_close(travel_speed(line, every, 25.0)[10:30], torch.full((20,), 1.3, dtype=torch.float64))
+    assert travel_speed(torch.zeros(0, 3), torch.zeros(0, dtype=torch.bool), 25.0).shape == (0,)
+    assert torch.isnan(travel_speed(line, torch.zeros(40, dtype=torch.bool), 25.0)).all()
+    for kw, match in (({"fps": 0}, "fps must be a positive finite number"),
+                      ({"window": math.inf}, "window must be a positive finite number"),
+                      ({"min_fraction": 0}, r"min_fraction must be a number in \(0, 1\]"),
+                      ({"chunk": 0}, "chunk must be an int >= 1")):
+        with pytest.raises(ConfigError, match=match):
+            travel_speed(line, every, **{"fps": 25.0, **kw})
+    with pytest.raises(ShapeError):
+        travel_speed(line, every[:10], 25.0)
 
 
 def test_world_frame_and_camera_height():
