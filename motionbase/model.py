@@ -35,7 +35,7 @@ from motionbase.space import AR2Dynamics, BaseSpace, MixturePrior, resample_sequ
 from motionbase.track.trajectory import LocomotionStats
 
 __all__ = ["MotionModel", "RetimeData", "save_model", "load_model", "model_payload", "model_from_payload",
-           "CHECKPOINT_VERSION", "STATE_KINDS", "BANK_FORMAT"]
+           "model_fingerprint", "CHECKPOINT_VERSION", "STATE_KINDS", "BANK_FORMAT"]
 
 #: Version of the checkpoint layout written; version 1 (no locomotion statistics, no motion to
 #: retime the dynamics with) still loads, any other is an error.
@@ -294,6 +294,25 @@ _CHECKSUM_KEYS = ("asf", "state", "fps", "n_components", "n_clusters", "segment_
 def _hash_tensor(h, name: str, t: torch.Tensor) -> None:
     h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
     h.update(t.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+
+
+def model_fingerprint(model: "MotionModel") -> str:
+    """SHA-256 of what a model tracks with, the same whichever dtype or device it was loaded on.
+
+    Over the skeleton's ASF name and sizes, the frame rate, the state kind, and every tensor of the
+    state dict by name and shape, its floating values rounded to float32 (a float32 load of a float64
+    checkpoint gives the same fingerprint). ``track.py --resume`` compares it with the one a run was
+    started with, so that frames tracked by one model are not continued by another.
+    """
+    h = hashlib.sha256()
+    meta = {"asf": model.skeleton.asf.name, "channels": model.layout.n_channels, "state": model.state,
+            "fps": float(model.fps), "n_components": int(model.n_components)}
+    h.update(json.dumps(meta, sort_keys=True).encode())
+    sd = model.state_dict()
+    for name in sorted(sd):
+        t = sd[name].detach().cpu()
+        _hash_tensor(h, name, t.to(torch.float32) if t.is_floating_point() else t)
+    return h.hexdigest()
 
 
 def _checksum(payload: dict[str, Any]) -> str:

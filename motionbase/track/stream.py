@@ -4,7 +4,9 @@
 fsynced), appends the frame to ``motion.amc`` (readable at any time: every frame is complete before
 the next starts) and rewrites ``poses.npz`` atomically every ``npz_every`` frames (less often on a
 long run, so that the rewrites stay O(T) in all: see :data:`NPZ_GROWTH`). A later run with
-``resume=True`` reads the finished frames back and continues after them.
+``resume=True`` reads the finished frames back and continues after them, with the same model:
+``stream.json`` keeps the fingerprint of the model that started the run
+(:func:`~motionbase.model.model_fingerprint`), and a resume with another is refused.
 """
 from __future__ import annotations
 
@@ -21,10 +23,12 @@ from motionbase.errors import ConfigError, InputError, ShapeError
 from motionbase.mocap.amc import format_amc
 from motionbase.track.trajectory import camera_height, camera_to_world, fill_path
 
-__all__ = ["TrackStream", "STREAM_FILE", "NPZ_EVERY"]
+__all__ = ["TrackStream", "STREAM_FILE", "STREAM_MODEL_FILE", "NPZ_EVERY"]
 
 #: Per-frame records of a tracking run.
 STREAM_FILE = "frames.jsonl"
+#: Which model a tracking run's frames came from (its fingerprint and name).
+STREAM_MODEL_FILE = "stream.json"
 #: The arrays of ``poses.npz`` the stream writes itself.
 _OWN_ARRAYS = frozenset({"joints", "joint_names", "poses", "channel_names", "base", "heading", "root", "root_measured",
                          "root_world", "travel", "cost", "valid", "lost", "reinit", "clipped", "spread",
@@ -43,10 +47,16 @@ class TrackStream:
     Args:
         out: the output folder.
         model: the :class:`~motionbase.model.MotionModel` tracking (for AMC poses and joints).
-        resume: keep the frames already in ``out`` (else start a new stream).
+        resume: keep the frames already in ``out`` (else start a new stream); they must have been
+            tracked by ``model`` (the fingerprint in ``stream.json``; a folder from before it was
+            kept resumes unchecked, and is stamped now).
         npz_every: rewrite ``poses.npz`` every this many frames, or once the frames have grown by
             an eighth (:data:`NPZ_GROWTH`) since the last rewrite when that is more (a long run's
             rewrites stay O(T) in all); 0: only at :meth:`finish`.
+
+    Raises:
+        ConfigError: resuming frames that another model tracked.
+        InputError: resuming a broken ``stream.json`` or ``frames.jsonl``.
     """
 
     def __init__(self, out: str | Path, model, resume: bool = False, npz_every: int = NPZ_EVERY):
@@ -62,7 +72,15 @@ class TrackStream:
         self._last_root: list[float] | None = None
         self._frame_extra: dict[str, np.ndarray] = {}
         self._fixed_extra: dict[str, np.ndarray] = {}
-        if resume and self.path.is_file():
+        from motionbase.model import model_fingerprint
+
+        fingerprint = model_fingerprint(model)
+        resuming = resume and self.path.is_file()
+        if resuming:
+            self._check_model(fingerprint)
+        # written before any frame: a run killed after its first frames is stamped with its model
+        self._write_model(fingerprint)
+        if resuming:
             self.records = self._read()
             for rec in self.records:
                 self._note_root(rec)
@@ -76,6 +94,35 @@ class TrackStream:
         self._next_npz = self._npz_due(len(self.records))
 
     # ------------------------------------------------------------------------------------- read
+
+    def _check_model(self, fingerprint: str) -> None:
+        """Refuse to resume frames another model tracked (``stream.json``'s fingerprint)."""
+        path = self.out / STREAM_MODEL_FILE
+        if not path.is_file():
+            return  # a run from before the fingerprint was kept
+        try:
+            rec = json.loads(path.read_text(encoding="utf-8"))
+            theirs, name = str(rec["model_fingerprint"]), rec.get("model_name")
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise InputError(f"{path}: not a stream record this program wrote ({type(e).__name__}: {e}); "
+                             "track again without --resume") from None
+        if theirs != fingerprint:
+            which = f"the model {name!r}" if name else "another model"
+            mine = self._model_name()
+            raise ConfigError(f"{self.out}: its frames were tracked with {which} (fingerprint {theirs[:12]}), not with "
+                              f"{repr(mine) if mine else 'this one'} ({fingerprint[:12]}): resume with that model, "
+                              "or give another --out")
+
+    def _model_name(self) -> str | None:
+        cfg = getattr(self.model, "config", None)
+        name = cfg.get("name") if isinstance(cfg, dict) else None
+        return str(name) if name else None
+
+    def _write_model(self, fingerprint: str) -> None:
+        path = self.out / STREAM_MODEL_FILE
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps({"model_fingerprint": fingerprint, "model_name": self._model_name()}), encoding="utf-8")
+        tmp.replace(path)
 
     def _read(self) -> list[dict]:
         records = []

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from motionbase.cli.track import main as track_main
-from motionbase.errors import InputError
+from motionbase.errors import ConfigError, InputError
 from motionbase.mocap import load_amc, load_asf
-from motionbase.track.stream import STREAM_FILE, TrackStream
+from motionbase.track.stream import STREAM_FILE, STREAM_MODEL_FILE, TrackStream
 
 
 def _frame(model, k):
@@ -91,6 +91,36 @@ def test_resume_rejects_another_models_frames(walk_model, tmp_path):
         TrackStream(tmp_path, walk_model, resume=True)
 
 
+def test_resume_refuses_frames_another_model_tracked(walk_model, run_model, walk_model_path, tmp_path):
+    """A model of the same base-space size (both 5-D) passed the dimension check before the
+    fingerprint was kept; now it is refused, while the same checkpoint in another dtype resumes."""
+    from motionbase.model import load_model, model_fingerprint
+
+    assert run_model.n_components == walk_model.n_components
+    s = TrackStream(tmp_path, walk_model)
+    for k in range(3):
+        s.write(_frame(walk_model, k))
+    stamp = json.loads((tmp_path / STREAM_MODEL_FILE).read_text())
+    assert stamp == {"model_fingerprint": model_fingerprint(walk_model), "model_name": "walk-test"}
+    with pytest.raises(ConfigError, match=r"its frames were tracked with the model 'walk-test' \(fingerprint "
+                                          r"[0-9a-f]{12}\), not with 'run-test' \([0-9a-f]{12}\): resume with that model"):
+        TrackStream(tmp_path, run_model, resume=True)
+    assert TrackStream(tmp_path, run_model).n_frames == 0  # a fresh run in the folder is another model's to start
+    s = TrackStream(tmp_path, walk_model)
+    for k in range(3):
+        s.write(_frame(walk_model, k))
+    f32, f64 = (load_model(walk_model_path, dtype=d) for d in (torch.float32, torch.float64))
+    assert model_fingerprint(f32) == model_fingerprint(f64) == model_fingerprint(walk_model)
+    assert TrackStream(tmp_path, f32, resume=True).n_frames == 3
+    # a folder from before the fingerprint was kept resumes unchecked, and is stamped
+    (tmp_path / STREAM_MODEL_FILE).unlink()
+    assert TrackStream(tmp_path, walk_model, resume=True).n_frames == 3
+    assert (tmp_path / STREAM_MODEL_FILE).is_file()
+    (tmp_path / STREAM_MODEL_FILE).write_text("{")
+    with pytest.raises(InputError, match=r"stream.json: not a stream record this program wrote"):
+        TrackStream(tmp_path, walk_model, resume=True)
+
+
 def test_resume_rejects_a_gap(walk_model, tmp_path):
     s = TrackStream(tmp_path, walk_model)
     s.write(_frame(walk_model, 0))
@@ -101,7 +131,7 @@ def test_resume_rejects_a_gap(walk_model, tmp_path):
         TrackStream(tmp_path, walk_model, resume=True)
 
 
-def test_track_cli_resumes_an_interrupted_run(walk_model_path, cmu_root, tmp_path, capsys):
+def test_track_cli_resumes_an_interrupted_run(walk_model_path, run_model, cmu_root, tmp_path, capsys):
     out = tmp_path / "run"
     common = ["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:8", "--particles", "20",
               "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay"]
@@ -125,6 +155,16 @@ def test_track_cli_resumes_an_interrupted_run(walk_model_path, cmu_root, tmp_pat
     assert track_main(common + ["--resume"]) == 0
     again = json.loads((out / "summary.json").read_text())
     assert again["tracked_frames"] == 0 and again["mean_iou"] == pytest.approx(summary["mean_iou"], abs=1e-12)
+    # resumed with another model of the same base-space size: refused in one line, nothing written
+    from motionbase.model import save_model
+
+    other = ["--model", str(save_model(run_model, tmp_path / "run.pt")), *common[2:]]
+    before = (out / STREAM_FILE).read_text()
+    capsys.readouterr()
+    assert track_main(other + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "its frames were tracked with the model 'walk-test'" in err and len(err.strip().splitlines()) == 1, err
+    assert (out / STREAM_FILE).read_text() == before
 
 
 def test_the_root_path_streams_and_is_rewritten_at_the_end(walk_model, tmp_path):
