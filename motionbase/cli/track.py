@@ -155,6 +155,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, action="append",
                    help=f"trained model or bank of activities (default {DEMO_MODEL}, trained if missing); given "
                         "several times, a bank of those models (named by their configs)")
+    p.add_argument("--no-speed", action="store_true",
+                   help="with a bank: tell the activities apart by the silhouettes' costs alone, not also by the "
+                        "person's speed of travel (for a camera that moves)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--masks", type=Path, nargs="+", metavar="FOLDER",
                      help="folder(s) of PNG/JPEG silhouettes (non-zero = person); several are tracked in one batch")
@@ -459,7 +462,9 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
     from motionbase.track.bank import BankTracker
 
     clock = time.perf_counter()
-    bt = BankTracker(bank, settings, fps=inp.fps)
+    from motionbase.track.bank import BankSettings
+
+    bt = BankTracker(bank, settings, BankSettings(speed_evidence=not args.no_speed), fps=inp.fps)
     bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
     seconds = time.perf_counter() - clock
     record = {"frames": len(inp.masks), "input_sha256": fingerprint, "names": list(bres.names), "main": bres.main_name,
@@ -467,7 +472,8 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
               "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
               "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
               "particles_each": bt.trackers[0].filter.settings.n_particles, "seconds": round(seconds, 3),
-              "speed_evidence": bres.speed is not None, "speed_mps": _median_speed(bres.speed)}
+              "speed_evidence": bres.speed is not None, "speed_mps": _median_speed(bres.speed),
+              "speed_frames": int((bres.speed_log_evidence != 0).any(dim=1).sum()) if bres.speed is not None else 0}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
@@ -481,8 +487,9 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
             "activity_names": np.array([str(n) for n in rec["names"]]), "main": str(rec["main"]),
             "segments": rec["segments"], "mean_prob": rec["mean_prob"], "mean_cost": rec["mean_cost"],
             "particles_each": rec["particles_each"], "seconds": seconds, "read_back": read_back,
-            # records from before the speed of travel was weighed lack these two
-            "speed_evidence": bool(rec.get("speed_evidence", False)), "speed_mps": rec.get("speed_mps")}
+            # records from before the speed of travel was weighed lack these three
+            "speed_evidence": rec.get("speed_evidence", False), "speed_mps": rec.get("speed_mps"),
+            "speed_frames": rec.get("speed_frames", 0)}
 
 
 def _median_speed(speed) -> float | None:
@@ -523,6 +530,12 @@ def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: s
         if not (isinstance(a["segments"], list) and all(isinstance(sg, dict) for sg in a["segments"])
                 and isinstance(a["mean_prob"], dict) and a["main"] in a["mean_prob"] and isinstance(a["mean_cost"], dict)):
             raise ValueError("its segments or mean probabilities are not those of a record")
+        v = a["speed_mps"]
+        if not (isinstance(a["speed_evidence"], bool) and (v is None or (isinstance(v, (int, float))
+                and not isinstance(v, bool) and math.isfinite(v) and v >= 0))
+                and isinstance(a["speed_frames"], int) and not isinstance(a["speed_frames"], bool)
+                and 0 <= a["speed_frames"] <= len(a["activity"])):
+            raise ValueError("its speed of travel is not that of a record")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"{path}: not an activity record this program wrote ({type(e).__name__}: {e}); "
                          "track again without --resume") from None
@@ -729,7 +742,7 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
                        segments=activity["segments"], activity_mean_prob=activity["mean_prob"],
                        activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"],
                        activity_read_back=activity["read_back"], activity_speed_evidence=activity["speed_evidence"],
-                       activity_speed_mps=activity["speed_mps"])
+                       activity_speed_mps=activity["speed_mps"], activity_speed_frames=activity["speed_frames"])
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)

@@ -21,9 +21,13 @@ with spread ``σ_v``::
 
 counted once per window of ``W`` frames (every frame's speed reads the same window's path). A
 frame slower than ``min_speed`` tells nothing (a camera that follows the person, a treadmill and a
-boxer all look still), nor does one whose path was not measured (weak perspective: no depth), so
-mocap rendered on the spot and a panning camera are weighed by the costs alone
-(:func:`speed_log_evidence`). The online probabilities then read half a window ahead; the
+boxer all look still), nor does one whose path was not measured, nor any frame under a
+weak-perspective camera (its depth is the camera's, so only the sideways part of a walk would be
+seen), nor a window of fewer than 5 frames (an input at 2.5 frames/s or less, with the 1 s
+window): mocap rendered on the spot and a panning camera are weighed by the costs alone
+(:func:`speed_log_evidence`), as long as their path stays below ``min_speed`` (a body the bank
+cannot pose, e.g. bending, can read a false speed from its size). Blank frames, which have no
+costs, still have the speed. The online probabilities then read half a window ahead; the
 interacting step (below) weighs by the costs alone.
 
 With ``interact`` the filters exchange particles after every frame as the chain expects the
@@ -56,7 +60,7 @@ from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings
 from motionbase.track.trajectory import DEFAULT_MIN_SPEED, DEFAULT_TRAVEL_WINDOW, speed_window_frames, travel_speed
 
 __all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments",
-           "speed_log_evidence"]
+           "speed_log_evidence", "MIN_SPEED_WINDOW_FRAMES"]
 
 
 @dataclass(frozen=True)
@@ -110,6 +114,8 @@ class BankSettings:
 
 #: The slowest an activity's own speed is taken to be (m/s): log m_k stays finite for one learnt standing still.
 MIN_ACTIVITY_SPEED = 0.05
+#: The fewest frames a speed's window may hold for the speed to be weighed (the Theil–Sen fit's minimum).
+MIN_SPEED_WINDOW_FRAMES = 5
 
 
 def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma: float, min_speed: float,
@@ -125,7 +131,8 @@ def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma:
         speed: (T,) m/s (NaN: not measured), activity_speed: (K,) m/s → (T, K) float64.
 
     Raises:
-        ShapeError: not a (T,) speed and a (K,) set of activity speeds. ConfigError: sigma or W not > 0.
+        ShapeError: not a (T,) speed and a (K,) set of activity speeds. ConfigError: sigma or W not
+            > 0, or min_speed not >= 0.
     """
     if speed.ndim != 1 or activity_speed.ndim != 1:
         raise ShapeError(f"speed must have shape (T,) and activity_speed (K,), got {tuple(speed.shape)} and "
@@ -133,6 +140,8 @@ def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma:
     for name, v in (("sigma", sigma), ("frames_per_window", frames_per_window)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
             raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
+    if isinstance(min_speed, bool) or not isinstance(min_speed, (int, float)) or not 0 <= min_speed < math.inf:
+        raise ConfigError(f"min_speed must be a finite number >= 0, got {min_speed!r}")
     v = speed.to(torch.float64)
     m = activity_speed.to(torch.float64).clamp_min(MIN_ACTIVITY_SPEED)
     usable = (torch.isfinite(v) & (v >= min_speed) & (v > 0))[:, None]
@@ -216,7 +225,8 @@ class BankResult:
         results: each activity's own track (its :class:`TrackResult`, in its base space).
         log_evidence: (T, K) ``−C_k,t / λ_a`` (0 where a frame had no cost), plus the speed's
             ``log p(v_t | k)`` where it was weighed.
-        filtered: (T, K) online probability of each activity (the forward pass).
+        filtered: (T, K) online probability of each activity (the forward pass; with the speed
+            weighed, each frame's speed reads half a window ahead).
         prob: (T, K) offline probability (forward–backward).
         activity: (T,) index of the most probable activity per frame (of ``prob``).
         seconds: wall-clock time of all the activities' tracking loops.
@@ -308,9 +318,11 @@ class BankTracker:
     @property
     def uses_speed(self) -> bool:
         """Whether the speed of travel is weighed: the setting, for a bank of several activities
-        whose models all have locomotion statistics (their own speed)."""
+        whose models all have locomotion statistics (their own speed), at a frame rate that puts at
+        least :data:`MIN_SPEED_WINDOW_FRAMES` frames in the speed's window."""
         return (self.bank_settings.speed_evidence and len(self.trackers) > 1
-                and all(m.locomotion is not None for m in self.bank.models))
+                and all(m.locomotion is not None for m in self.bank.models)
+                and speed_window_frames(self.bank_settings.speed_window, self.fps) >= MIN_SPEED_WINDOW_FRAMES)
 
     @property
     def switch_probability(self) -> float:
@@ -450,18 +462,25 @@ class BankTracker:
                           fps=self.fps, speed=speed, speed_log_evidence=speed_e)
 
     def person_speed(self, results: Sequence[TrackResult]) -> torch.Tensor:
-        """The person's ground speed per frame (m/s): the median over the activities' tracks of
+        """The person's ground speed per frame (m/s): the median over the activities' tracks (the
+        mean of the middle two for an even count) of
         :func:`~motionbase.track.trajectory.travel_speed` of their root paths (each placed with its
-        own bodies), NaN where none was measured.
+        own bodies), NaN where none was measured. A track without a path, or seen by a
+        weak-perspective camera (no depth measured), has no speed.
 
         Shapes:
             returns (T,) float64.
         """
         T = results[0].n_frames if results else 0
         nan = torch.full((T,), float("nan"), dtype=torch.float64)
-        rows = [travel_speed(r.root, r.root_measured, self.fps, self.bank_settings.speed_window)
-                if r.root is not None and r.root_measured is not None else nan for r in results]
-        return torch.stack(rows).nanmedian(dim=0).values if rows else nan
+
+        def speed_of(r: TrackResult) -> torch.Tensor:
+            if r.root is None or r.root_measured is None or (r.camera is not None and not r.camera.perspective):
+                return nan
+            return travel_speed(r.root, r.root_measured, self.fps, self.bank_settings.speed_window)
+
+        rows = [speed_of(r) for r in results]
+        return torch.nanquantile(torch.stack(rows), 0.5, dim=0) if rows else nan
 
     def result_for(self, res: BankResult, name: Optional[str] = None) -> TrackResult:
         """One activity's track (default: the most probable over the sequence)."""

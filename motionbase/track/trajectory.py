@@ -488,11 +488,11 @@ def travel_speed(root: torch.Tensor, measured: torch.Tensor, fps: float, window:
                  min_fraction: float = 0.5, chunk: int = 1024) -> torch.Tensor:
     """Ground speed (m/s) on every frame: the robust velocity of the measured path over a centred window.
 
-    Frame ``t``'s window holds the frames ``t − h … t + h``, ``h = round(window · fps / 2)`` (cut
+    Frame ``t``'s window holds the frames ``t − h … t + h``, ``h = max(1, round(window · fps / 2))`` (cut
     at the ends of the sequence); ``v_X, v_Z`` are the Theil–Sen slopes of the measured positions'
     ``X`` and ``Z`` against time over it (:func:`theil_sen_slope`: a few bad frames do not move
     them), and the speed is ``|(v_X, v_Z)|``. NaN where fewer than ``max(5, ⌈min_fraction · (2h + 1)⌉)``
-    of the window's frames were measured.
+    of the window's frames were measured (so everywhere for a window of fewer than 5 frames).
 
     Args:
         root: the root in the camera frame, metres (Y is ignored).

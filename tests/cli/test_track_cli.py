@@ -309,13 +309,14 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     paths = [save_model(m, tmp_path / f"{n}.pt") for n, m in walk_run_bank]
     out = tmp_path / "out"
     rc = track_main(["--model", str(paths[0]), "--model", str(paths[1]), "--masks", str(tmp_path / "masks"),
-                     "--particles", "60", "--out", str(out), "--no-progress", "--no-viewer", "--no-refine"])
+                     "--particles", "60", "--out", str(out), "--no-progress", "--no-viewer", "--no-refine", "--no-speed"])
     assert rc == 0
     assert "track.py: activity " in capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["activities"] == ["walk-test", "run-test"] and summary["activity"] in summary["activities"]
     assert summary["activity_particles_each"] == 32 and summary["segments"][0]["start"] == 0
     assert summary["segments"][-1]["end"] == 16 and "activity_s" in summary["timings"]
+    assert summary["activity_speed_evidence"] is False and summary["activity_speed_frames"] == 0  # --no-speed
     A = np.load(out / "poses.npz")
     assert A["activity"].shape == (16,) and A["activity_prob"].shape == (16, 2)
     np.testing.assert_allclose(A["activity_prob"].sum(axis=1), 1.0, atol=1e-9)
@@ -332,6 +333,7 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     assert rc == 0 and first["activities"] == ["walking", "running"] and first["activity_read_back"] is False
     # daria runs through the view: the speed of travel was weighed, at about a runner's
     assert first["activity_speed_evidence"] is True and 1.5 < first["activity_speed_mps"] < 4.0
+    assert 0 < first["activity_speed_frames"] <= 16
     A2 = np.load(out2 / "poses.npz")
     # interrupted after 10 frames and resumed: the activity is read back, not recognised again, and
     # the same model tracks on after the finished frames
@@ -346,7 +348,7 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     again = json.loads((out2 / "summary.json").read_text())
     assert again["frames"] == 16 and again["resumed_after"] == 10 and again["activity_read_back"] is True
     for k in ("activity", "segments", "activity_mean_prob", "activity_mean_cost", "activity_particles_each",
-              "activity_speed_evidence", "activity_speed_mps"):
+              "activity_speed_evidence", "activity_speed_mps", "activity_speed_frames"):
         assert again[k] == first[k], k
     B2 = np.load(out2 / "poses.npz")
     np.testing.assert_array_equal(B2["activity"], A2["activity"])
@@ -360,6 +362,8 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
                                ({}, ["--masks", str(tmp_path / "short")], "another input (16 frames; this one has 12)"),
                                ({}, ["--masks", str(tmp_path / "mirrored")], "this one has 16, other masks"),
                                ({"mean_prob": {}}, [], "not an activity record this program wrote"),
+                               ({"speed_mps": "fast"}, [], "its speed of travel is not that of a record"),
+                               ({"speed_frames": 99}, [], "its speed of travel is not that of a record"),
                                (None, [], "not an activity record this program wrote")):
         (out2 / "activity.json").write_text("{" if edit is None else json.dumps({**record, **edit}))
         rc = track_main([*bank_args, "--resume", *extra])
@@ -367,10 +371,11 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
         assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err
     # a record from before the speed of travel was weighed still resumes
     (out2 / "activity.json").write_text(json.dumps({k: v for k, v in record.items()
-                                                    if k not in ("speed_evidence", "speed_mps")}))
+                                                    if k not in ("speed_evidence", "speed_mps", "speed_frames")}))
     assert track_main([*bank_args, "--resume"]) == 0
     old = json.loads((out2 / "summary.json").read_text())
     assert old["activity_speed_evidence"] is False and old["activity_speed_mps"] is None
+    assert old["activity_speed_frames"] == 0
     assert old["activity"] == first["activity"]
     # one model cannot resume a bank's run; frames without a record are not a bank's to resume
     (out2 / "activity.json").write_text(json.dumps(record))

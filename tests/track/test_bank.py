@@ -12,12 +12,14 @@ from motionbase.bank import as_bank
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.track.bank import (
     MIN_ACTIVITY_SPEED,
+    MIN_SPEED_WINDOW_FRAMES,
     BankSettings,
     BankTracker,
     activity_posterior,
     activity_segments,
     speed_log_evidence,
 )
+from motionbase.render.camera import ImageCamera
 from motionbase.track.particle_filter import FilterSettings
 from motionbase.track.tracker import Tracker, TrackerSettings
 from motionbase.vision.synthetic import render_sequence
@@ -184,8 +186,13 @@ def test_speed_log_evidence_against_the_formula():
     assert int(got[0].argmax()) == 0 and int(got[1].argmax()) == 1  # a walker's speed, a runner's
     with pytest.raises(ShapeError, match=r"speed must have shape \(T,\) and activity_speed \(K,\)"):
         speed_log_evidence(v[:, None], m, 0.3, 0.4, 25)
-    with pytest.raises(ConfigError, match="sigma must be a positive finite number"):
-        speed_log_evidence(v, m, 0.0, 0.4, 25)
+    with pytest.raises(ShapeError, match=r"activity_speed \(K,\), got \(6,\) and \(1, 3\)"):
+        speed_log_evidence(v, m[None], 0.3, 0.4, 25)
+    for args, match in (((0.0, 0.4, 25), "sigma must be a positive finite number"),
+                        ((0.3, 0.4, 0), "frames_per_window must be a positive finite number"),
+                        ((0.3, math.nan, 25), "min_speed must be a finite number >= 0")):
+        with pytest.raises(ConfigError, match=match):
+            speed_log_evidence(v, m, *args)
 
 
 def test_the_speed_of_travel_tells_a_tie_apart(walk_run_bank, heldout_walk):
@@ -202,12 +209,21 @@ def test_the_speed_of_travel_tells_a_tie_apart(walk_run_bank, heldout_walk):
     cost = torch.full((T,), 5.0, dtype=torch.float64)
     t = torch.arange(T, dtype=torch.float64) / 25
 
+    pinhole = ImageCamera.for_input((120, 120))
+
     def path(speed, measured=True):
         root = torch.stack([speed * t, torch.zeros(T, dtype=torch.float64), torch.full((T,), 5.0)], 1)
-        return [replace(r, cost=cost, root=root, root_measured=torch.full((T,), measured)) for r in tracked]
+        return [replace(r, cost=cost, root=root, root_measured=torch.full((T,), measured), camera=pinhole)
+                for r in tracked]
 
     fast, slow, still = bt.weigh(path(3.0)), bt.weigh(path(1.1)), bt.weigh(path(0.0))
     assert fast.main_name == "running" and slow.main_name == "walking"
+    # the evidence is the costs' plus the speed's, at one window's weight
+    m = torch.tensor([walk.locomotion.speed, run.locomotion.speed], dtype=torch.float64)
+    bs = bt.bank_settings
+    want = bt.log_evidence(torch.stack([cost, cost], 1)) + speed_log_evidence(fast.speed, m, bs.speed_sigma, bs.min_speed, 25)
+    torch.testing.assert_close(fast.log_evidence, want, atol=0, rtol=0)
+    assert int((fast.speed_log_evidence != 0).any(dim=1).sum()) == int(torch.isfinite(fast.speed).sum()) > 0
     torch.testing.assert_close(fast.speed, torch.full((T,), 3.0, dtype=torch.float64))
     assert fast.speed_log_evidence.shape == (T, 2) and (still.speed_log_evidence == 0).all()
     torch.testing.assert_close(still.prob, torch.full((T, 2), 0.5, dtype=torch.float64))
@@ -219,13 +235,25 @@ def test_the_speed_of_travel_tells_a_tie_apart(walk_run_bank, heldout_walk):
     res = off.weigh(path(3.0))
     assert not off.uses_speed and res.speed is None and res.speed_log_evidence is None
     torch.testing.assert_close(res.prob, torch.full((T, 2), 0.5, dtype=torch.float64))
-    # the person's speed is the median over the activities' paths
+    # the person's speed is the median over the activities' paths (of two: their mean); a track
+    # without a path, or under a weak-perspective camera, has none
     mixed = path(3.0)[:1] + path(1.0)[1:]
-    assert float(bt.person_speed(mixed)[15]) == pytest.approx(1.0)  # the lower median of two
+    assert float(bt.person_speed(mixed)[15]) == pytest.approx(2.0)
+    weak = replace(mixed[1], camera=replace(pinhole, perspective=False, depth=5.0))
+    assert float(bt.person_speed([mixed[0], weak])[15]) == pytest.approx(3.0)
+    assert float(bt.person_speed([mixed[0], replace(mixed[1], root=None)])[15]) == pytest.approx(3.0)
+    # a clip shorter than half a window has no speed anywhere
+    short = [replace(r, cost=cost[:10], root=r.root[:10], root_measured=r.root_measured[:10]) for r in path(3.0)]
+    assert torch.isnan(bt.person_speed(short)).all()
     # a model without locomotion statistics: the costs alone
     bare = BankTracker(type(walk_run_bank)({"walking": walk, "running": _without_locomotion(run)}),
                        TrackerSettings(filter=FilterSettings(n_particles=64)))
     assert not bare.uses_speed
+    # a bank of one weighs nothing; a 0.1 s window at 25 frames/s holds 3 frames: too few to weigh
+    assert not BankTracker(as_bank(walk), TrackerSettings(filter=FilterSettings(n_particles=32))).uses_speed
+    narrow = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=64)),
+                         BankSettings(speed_window=0.1))
+    assert MIN_SPEED_WINDOW_FRAMES == 5 and not narrow.uses_speed and narrow.weigh(path(3.0)).speed is None
 
 
 def _without_locomotion(model):
