@@ -299,14 +299,18 @@ def _hash_tensor(h, name: str, t: torch.Tensor) -> None:
 def model_fingerprint(model: "MotionModel") -> str:
     """SHA-256 of what a model tracks with, the same whichever dtype or device it was loaded on.
 
-    Over the skeleton's ASF name and sizes, the frame rate, the state kind, and every tensor of the
-    state dict by name and shape, its floating values rounded to float32 (a float32 load of a float64
-    checkpoint gives the same fingerprint). ``track.py --resume`` compares it with the one a run was
-    started with, so that frames tracked by one model are not continued by another.
+    Over the skeleton's ASF text (bone axes, directions and lengths), the frame rate, the state kind,
+    the locomotion statistics, the retiming data's rate, and every tensor of the state dict by name
+    and shape, its floating values rounded to float32 (a float32 load of a float64 checkpoint gives
+    the same fingerprint). ``track.py --resume`` compares it with the one of the model that tracked
+    a run's frames, so that they are not continued by another.
     """
     h = hashlib.sha256()
-    meta = {"asf": model.skeleton.asf.name, "channels": model.layout.n_channels, "state": model.state,
-            "fps": float(model.fps), "n_components": int(model.n_components)}
+    loc, retime = getattr(model, "locomotion", None), getattr(model, "retime", None)
+    meta = {"asf": format_asf(model.skeleton.asf), "channels": model.layout.n_channels, "state": model.state,
+            "fps": float(model.fps), "n_components": int(model.n_components),
+            "locomotion": loc.to_dict() if loc is not None else None,
+            "retime_fps": float(retime.fps) if retime is not None else None}
     h.update(json.dumps(meta, sort_keys=True).encode())
     sd = model.state_dict()
     for name in sorted(sd):

@@ -400,7 +400,7 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
     one batch of the filter (:meth:`~motionbase.track.tracker.Tracker.track_batch`), each exactly
     as it would be tracked alone."""
     from motionbase.track.particle_filter import FilterSettings
-    from motionbase.track.stream import TrackStream
+    from motionbase.track.stream import TrackStream, check_resume
     from motionbase.track.tracker import Tracker, TrackerSettings
 
     settings = TrackerSettings(filter=FilterSettings(n_particles=args.particles))
@@ -417,6 +417,8 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
             print(f"track.py: {which}activity {activity['main']} (mean probability "
                   f"{activity['mean_prob'][activity['main']]:.2f}; {len(activity['segments'])} segment(s){how})",
                   file=sys.stderr)
+        if args.resume:  # every input's frames checked against its model before any is tracked
+            check_resume(inp.out, m)
         chosen.append(m)
         activities.append(activity)
     # inputs tracked together: one model, one input rate

@@ -5,8 +5,9 @@ fsynced), appends the frame to ``motion.amc`` (readable at any time: every frame
 the next starts) and rewrites ``poses.npz`` atomically every ``npz_every`` frames (less often on a
 long run, so that the rewrites stay O(T) in all: see :data:`NPZ_GROWTH`). A later run with
 ``resume=True`` reads the finished frames back and continues after them, with the same model:
-``stream.json`` keeps the fingerprint of the model that started the run
-(:func:`~motionbase.model.model_fingerprint`), and a resume with another is refused.
+``stream.json`` keeps the fingerprint of the model that tracked the frames
+(:func:`~motionbase.model.model_fingerprint`), and a resume with another is refused
+(:func:`check_resume`).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from motionbase.errors import ConfigError, InputError, ShapeError
 from motionbase.mocap.amc import format_amc
 from motionbase.track.trajectory import camera_height, camera_to_world, fill_path
 
-__all__ = ["TrackStream", "STREAM_FILE", "STREAM_MODEL_FILE", "NPZ_EVERY"]
+__all__ = ["TrackStream", "check_resume", "STREAM_FILE", "STREAM_MODEL_FILE", "NPZ_EVERY"]
 
 #: Per-frame records of a tracking run.
 STREAM_FILE = "frames.jsonl"
@@ -41,6 +42,79 @@ NPZ_EVERY = 25
 NPZ_GROWTH = 8
 
 
+def _model_name(model) -> str | None:
+    cfg = getattr(model, "config", None)
+    name = cfg.get("name") if isinstance(cfg, dict) else None
+    return str(name) if name else None
+
+
+def _holds_frames(path: Path) -> bool:
+    """Whether a ``frames.jsonl`` has at least one line with something on it."""
+    with open(path, encoding="utf-8") as f:
+        return any(line.strip() for line in f)
+
+
+def check_resume(out: str | Path, model, fingerprint: str | None = None) -> None:
+    """Refuse to resume the frames in ``out`` with ``model`` if another model tracked them.
+
+    Compares ``model``'s fingerprint (:func:`~motionbase.model.model_fingerprint`) with the one in
+    ``out/stream.json``. Nothing to check (returns) when ``out`` holds no tracked frame, or no
+    ``stream.json`` (a folder from before the fingerprint was kept: resumed unchecked). Reads only:
+    ``track.py`` checks every input before it tracks any.
+
+    Raises:
+        ConfigError: the frames were tracked with another model.
+        InputError: a ``stream.json`` that is not one this program wrote.
+    """
+    out = Path(out)
+    frames, stamp = out / STREAM_FILE, out / STREAM_MODEL_FILE
+    if not frames.is_file() or not _holds_frames(frames):
+        return
+    if not stamp.exists():
+        return
+    if fingerprint is None:
+        from motionbase.model import model_fingerprint
+
+        fingerprint = model_fingerprint(model)
+    try:
+        rec = json.loads(stamp.read_text(encoding="utf-8"))
+        if not isinstance(rec, dict):
+            raise ValueError(f"a {type(rec).__name__}, not a mapping")
+        theirs, name = rec["model_fingerprint"], rec.get("model_name")
+        if not (isinstance(theirs, str) and len(theirs) == 64 and all(c in "0123456789abcdef" for c in theirs)):
+            raise ValueError(f"model_fingerprint {theirs!r} is not a SHA-256 hex digest")
+        if name is not None and not isinstance(name, str):
+            raise ValueError(f"model_name {name!r} is not a string")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(f"{stamp}: not a stream record this program wrote ({type(e).__name__}: {e}); "
+                         "track again without --resume") from None
+    if theirs != fingerprint:
+        which = f"the model {name!r}" if name else "another model"
+        mine = _model_name(model)
+        raise ConfigError(f"{out}: its frames were tracked with {which} (fingerprint {theirs[:12]}), not with "
+                          f"{repr(mine) if mine else 'this one'} ({fingerprint[:12]}): resume with that model, "
+                          "or give another --out")
+
+
+def _write_stamp(out: Path, fingerprint: str, name: str | None) -> None:
+    """``stream.json`` atomically and durably (the file and its folder fsynced, as the frames are)."""
+    path = out / STREAM_MODEL_FILE
+    if path.exists() and not path.is_file():
+        raise InputError(f"{path}: not a file; give another --out")
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(json.dumps({"model_fingerprint": fingerprint, "model_name": name}))
+        f.flush()
+        os.fsync(f.fileno())
+    tmp.replace(path)
+    if hasattr(os, "O_DIRECTORY"):  # the rename itself on disk (POSIX)
+        fd = os.open(out, os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 class TrackStream:
     """Per-frame writer of a tracking run in ``out``.
 
@@ -48,8 +122,8 @@ class TrackStream:
         out: the output folder.
         model: the :class:`~motionbase.model.MotionModel` tracking (for AMC poses and joints).
         resume: keep the frames already in ``out`` (else start a new stream); they must have been
-            tracked by ``model`` (the fingerprint in ``stream.json``; a folder from before it was
-            kept resumes unchecked, and is stamped now).
+            tracked by ``model`` (:func:`check_resume`: the fingerprint in ``stream.json``; a folder
+            from before it was kept resumes unchecked, and is stamped with ``model`` now).
         npz_every: rewrite ``poses.npz`` every this many frames, or once the frames have grown by
             an eighth (:data:`NPZ_GROWTH`) since the last rewrite when that is more (a long run's
             rewrites stay O(T) in all); 0: only at :meth:`finish`.
@@ -75,13 +149,10 @@ class TrackStream:
         from motionbase.model import model_fingerprint
 
         fingerprint = model_fingerprint(model)
-        resuming = resume and self.path.is_file()
-        if resuming:
-            self._check_model(fingerprint)
-        # written before any frame: a run killed after its first frames is stamped with its model
-        self._write_model(fingerprint)
-        if resuming:
+        if resume and self.path.is_file():
+            check_resume(self.out, model, fingerprint)
             self.records = self._read()
+        if self.records:
             for rec in self.records:
                 self._note_root(rec)
                 # each pose on the root Euler branch of the one before, as when it was first written
@@ -91,38 +162,12 @@ class TrackStream:
         else:
             self.path.write_text("")
             self.amc.write_text(format_amc(torch.zeros(0, model.layout.n_channels, dtype=torch.float64), model.skeleton.asf))
+        # stamped once the folder holds this model's frames only (none yet, or the resumed ones), and
+        # before the next frame is written: no crash leaves one model's frames under another's stamp
+        _write_stamp(self.out, fingerprint, _model_name(model))
         self._next_npz = self._npz_due(len(self.records))
 
     # ------------------------------------------------------------------------------------- read
-
-    def _check_model(self, fingerprint: str) -> None:
-        """Refuse to resume frames another model tracked (``stream.json``'s fingerprint)."""
-        path = self.out / STREAM_MODEL_FILE
-        if not path.is_file():
-            return  # a run from before the fingerprint was kept
-        try:
-            rec = json.loads(path.read_text(encoding="utf-8"))
-            theirs, name = str(rec["model_fingerprint"]), rec.get("model_name")
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise InputError(f"{path}: not a stream record this program wrote ({type(e).__name__}: {e}); "
-                             "track again without --resume") from None
-        if theirs != fingerprint:
-            which = f"the model {name!r}" if name else "another model"
-            mine = self._model_name()
-            raise ConfigError(f"{self.out}: its frames were tracked with {which} (fingerprint {theirs[:12]}), not with "
-                              f"{repr(mine) if mine else 'this one'} ({fingerprint[:12]}): resume with that model, "
-                              "or give another --out")
-
-    def _model_name(self) -> str | None:
-        cfg = getattr(self.model, "config", None)
-        name = cfg.get("name") if isinstance(cfg, dict) else None
-        return str(name) if name else None
-
-    def _write_model(self, fingerprint: str) -> None:
-        path = self.out / STREAM_MODEL_FILE
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps({"model_fingerprint": fingerprint, "model_name": self._model_name()}), encoding="utf-8")
-        tmp.replace(path)
 
     def _read(self) -> list[dict]:
         records = []

@@ -94,6 +94,8 @@ def test_resume_rejects_another_models_frames(walk_model, tmp_path):
 def test_resume_refuses_frames_another_model_tracked(walk_model, run_model, walk_model_path, tmp_path):
     """A model of the same base-space size (both 5-D) passed the dimension check before the
     fingerprint was kept; now it is refused, while the same checkpoint in another dtype resumes."""
+    import copy
+
     from motionbase.model import load_model, model_fingerprint
 
     assert run_model.n_components == walk_model.n_components
@@ -105,20 +107,51 @@ def test_resume_refuses_frames_another_model_tracked(walk_model, run_model, walk
     with pytest.raises(ConfigError, match=r"its frames were tracked with the model 'walk-test' \(fingerprint "
                                           r"[0-9a-f]{12}\), not with 'run-test' \([0-9a-f]{12}\): resume with that model"):
         TrackStream(tmp_path, run_model, resume=True)
-    assert TrackStream(tmp_path, run_model).n_frames == 0  # a fresh run in the folder is another model's to start
-    s = TrackStream(tmp_path, walk_model)
-    for k in range(3):
-        s.write(_frame(walk_model, k))
+    # one number of the model changed is another model
+    nudged = copy.deepcopy(walk_model)
+    with torch.no_grad():
+        nudged.key_frames[0, 0] += 1e-3
+    assert model_fingerprint(nudged) != model_fingerprint(walk_model)
+    with pytest.raises(ConfigError, match="its frames were tracked with the model 'walk-test'"):
+        TrackStream(tmp_path, nudged, resume=True)
+    # the same checkpoint loaded in another dtype is the same model
     f32, f64 = (load_model(walk_model_path, dtype=d) for d in (torch.float32, torch.float64))
     assert model_fingerprint(f32) == model_fingerprint(f64) == model_fingerprint(walk_model)
     assert TrackStream(tmp_path, f32, resume=True).n_frames == 3
-    # a folder from before the fingerprint was kept resumes unchecked, and is stamped
+    # a fresh run in the folder is another model's to start; a folder with no frames resumes with any
+    assert TrackStream(tmp_path, run_model).n_frames == 0
+    assert json.loads((tmp_path / STREAM_MODEL_FILE).read_text())["model_name"] == "run-test"
+    assert TrackStream(tmp_path, walk_model, resume=True).n_frames == 0
+    s = TrackStream(tmp_path, walk_model)
+    for k in range(3):
+        s.write(_frame(walk_model, k))
+    # a folder from before the fingerprint was kept resumes unchecked, and is stamped with its model
     (tmp_path / STREAM_MODEL_FILE).unlink()
     assert TrackStream(tmp_path, walk_model, resume=True).n_frames == 3
-    assert (tmp_path / STREAM_MODEL_FILE).is_file()
-    (tmp_path / STREAM_MODEL_FILE).write_text("{")
-    with pytest.raises(InputError, match=r"stream.json: not a stream record this program wrote"):
+    assert json.loads((tmp_path / STREAM_MODEL_FILE).read_text()) == stamp
+    with pytest.raises(ConfigError):
+        TrackStream(tmp_path, run_model, resume=True)
+    # ... but not stamped by a model that its frames then refuse (another base-space size)
+    (tmp_path / STREAM_MODEL_FILE).unlink()
+    rec = json.loads((tmp_path / STREAM_FILE).read_text().splitlines()[-1])
+    with open(tmp_path / STREAM_FILE, "a") as f:
+        f.write(json.dumps({**rec, "frame": 3, "base": rec["base"] + [0.0]}) + "\n")
+    with pytest.raises(InputError, match="base coordinates of 6 dimensions"):
         TrackStream(tmp_path, walk_model, resume=True)
+    assert not (tmp_path / STREAM_MODEL_FILE).exists()
+    for text, match in (("{", "JSONDecodeError"), ("[]", "a list, not a mapping"),
+                        ('{"model_fingerprint": null}', "model_fingerprint None is not a SHA-256 hex digest"),
+                        ('{"model_fingerprint": "abc"}', "is not a SHA-256 hex digest"),
+                        (json.dumps({**stamp, "model_name": 5}), "model_name 5 is not a string")):
+        (tmp_path / STREAM_MODEL_FILE).write_text(text)
+        with pytest.raises(InputError, match=rf"stream.json: not a stream record this program wrote \(.*{match}"):
+            TrackStream(tmp_path, walk_model, resume=True)
+    (tmp_path / STREAM_MODEL_FILE).unlink()
+    (tmp_path / STREAM_MODEL_FILE).mkdir()
+    with pytest.raises(InputError, match=r"stream.json: not a stream record this program wrote \(IsADirectoryError"):
+        TrackStream(tmp_path, walk_model, resume=True)
+    with pytest.raises(InputError, match="stream.json: not a file; give another --out"):
+        TrackStream(tmp_path, walk_model)
 
 
 def test_resume_rejects_a_gap(walk_model, tmp_path):
@@ -159,12 +192,13 @@ def test_track_cli_resumes_an_interrupted_run(walk_model_path, run_model, cmu_ro
     from motionbase.model import save_model
 
     other = ["--model", str(save_model(run_model, tmp_path / "run.pt")), *common[2:]]
-    before = (out / STREAM_FILE).read_text()
+    kept = ("frames.jsonl", "stream.json", "motion.amc", "summary.json", "poses.npz")
+    before = {n: (out / n).read_bytes() for n in kept}
     capsys.readouterr()
     assert track_main(other + ["--resume"]) == 2
     err = capsys.readouterr().err
     assert "its frames were tracked with the model 'walk-test'" in err and len(err.strip().splitlines()) == 1, err
-    assert (out / STREAM_FILE).read_text() == before
+    assert {n: (out / n).read_bytes() for n in kept} == before
 
 
 def test_the_root_path_streams_and_is_rewritten_at_the_end(walk_model, tmp_path):
