@@ -414,8 +414,9 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
             m = bank[activity["main"]]
             which = f"{inp.label}: " if len(inputs) > 1 else ""
             how = f", read back from {ACTIVITY_FILE}" if activity["read_back"] else ""
+            speed = f"; moving at {activity['speed_mps']:.2f} m/s" if activity["speed_mps"] is not None else ""
             print(f"track.py: {which}activity {activity['main']} (mean probability "
-                  f"{activity['mean_prob'][activity['main']]:.2f}; {len(activity['segments'])} segment(s){how})",
+                  f"{activity['mean_prob'][activity['main']]:.2f}; {len(activity['segments'])} segment(s){speed}{how})",
                   file=sys.stderr)
         if args.resume:  # every input's frames checked against its model before any is tracked
             check_resume(inp.out, m)

@@ -333,6 +333,7 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     assert rc == 0 and first["activities"] == ["walking", "running"] and first["activity_read_back"] is False
     # daria runs through the view: the speed of travel was weighed, at about a runner's
     assert first["activity_speed_evidence"] is True and 1.5 < first["activity_speed_mps"] < 4.0
+    assert f"moving at {first['activity_speed_mps']:.2f} m/s" in capsys.readouterr().err
     assert 0 < first["activity_speed_frames"] <= 16
     A2 = np.load(out2 / "poses.npz")
     # interrupted after 10 frames and resumed: the activity is read back, not recognised again, and
