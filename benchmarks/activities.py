@@ -63,9 +63,7 @@ def _costs_alone(bt: BankTracker) -> BankTracker:
 
 def _speed(r) -> str:
     """The person's median measured speed over the clip, m/s."""
-    if r.speed is None or not bool(torch.isfinite(r.speed).any()):
-        return "–"
-    return f"{float(r.speed[torch.isfinite(r.speed)].median()):.2f}"
+    return "–" if r.median_speed is None else f"{r.median_speed:.2f}"
 
 
 def _confusion(rows: list[tuple[str, str]], names) -> str:

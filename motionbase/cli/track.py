@@ -462,11 +462,9 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
     if args.resume and stream.is_file() and stream.stat().st_size > 0:
         raise ConfigError(f"{inp.out} holds tracked frames but no {ACTIVITY_FILE}: they were not tracked with a bank of "
                           "activities; resume with their model, or give another --out")
-    from motionbase.track.bank import BankTracker
+    from motionbase.track.bank import BankSettings, BankTracker
 
     clock = time.perf_counter()
-    from motionbase.track.bank import BankSettings
-
     bt = BankTracker(bank, settings, BankSettings(speed_evidence=not args.no_speed), fps=inp.fps)
     bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
     seconds = time.perf_counter() - clock
@@ -475,8 +473,9 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
               "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
               "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
               "particles_each": bt.trackers[0].filter.settings.n_particles, "seconds": round(seconds, 3),
-              "speed_evidence": bres.speed is not None, "speed_mps": _median_speed(bres.speed),
-              "speed_frames": int((bres.speed_log_evidence != 0).any(dim=1).sum()) if bres.speed is not None else 0}
+              "speed_evidence": bres.speed is not None,
+              "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
+              "speed_frames": bres.speed_frames}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
@@ -494,13 +493,6 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
             "speed_evidence": rec.get("speed_evidence", False), "speed_mps": rec.get("speed_mps"),
             "speed_frames": rec.get("speed_frames", 0)}
 
-
-def _median_speed(speed) -> float | None:
-    """The person's median measured speed over the input (m/s, 3 decimals); None when never measured or not weighed."""
-    if speed is None:
-        return None
-    ok = speed[torch.isfinite(speed)]
-    return round(float(ok.median()), 3) if ok.numel() else None
 
 
 def _check_no_activity(args, inp: "_Input") -> None:

@@ -36,6 +36,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from motionbase._fs import fsync_dir
 from motionbase.errors import DataNotFoundError, DownloadError, InputError
 
 __all__ = [
@@ -214,7 +215,7 @@ def download_file(
         tmp.unlink(missing_ok=True)
         _remove_empty(created)
         raise
-    _fsync_dir(dest.parent)
+    fsync_dir(dest.parent)
     return dest
 
 
@@ -270,22 +271,6 @@ def _reason(r: object) -> str:
     if isinstance(r, BaseException):
         return f"{type(r).__name__}: {r}" if str(r) else type(r).__name__
     return str(r)
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make the rename durable where the OS allows opening a folder (POSIX)."""
-    if os.name != "posix":
-        return
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _writable_dir(folder: Path) -> bool:

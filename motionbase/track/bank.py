@@ -57,10 +57,16 @@ import torch
 
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult, step_models
-from motionbase.track.trajectory import DEFAULT_MIN_SPEED, DEFAULT_TRAVEL_WINDOW, speed_window_frames, travel_speed
+from motionbase.track.trajectory import (
+    DEFAULT_MIN_SPEED,
+    DEFAULT_TRAVEL_WINDOW,
+    MIN_SPEED_WINDOW_FRAMES,
+    speed_window_frames,
+    travel_speed,
+)
 
 __all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments",
-           "speed_log_evidence", "MIN_SPEED_WINDOW_FRAMES"]
+           "speed_log_evidence"]
 
 
 @dataclass(frozen=True)
@@ -114,8 +120,6 @@ class BankSettings:
 
 #: The slowest an activity's own speed is taken to be (m/s): log m_k stays finite for one learnt standing still.
 MIN_ACTIVITY_SPEED = 0.05
-#: The fewest frames a speed's window may hold for the speed to be weighed (the Theil–Sen fit's minimum).
-MIN_SPEED_WINDOW_FRAMES = 5
 
 
 def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma: float, min_speed: float,
@@ -268,6 +272,22 @@ class BankResult:
     def segments(self) -> list[dict]:
         """The runs of one activity (:func:`activity_segments`)."""
         return activity_segments(self.activity.tolist(), self.names, self.fps)
+
+    @property
+    def median_speed(self) -> Optional[float]:
+        """The person's median measured speed over the sequence (m/s); None when the speed was not
+        weighed or never measured."""
+        if self.speed is None:
+            return None
+        ok = self.speed[torch.isfinite(self.speed)]
+        return float(ok.median()) if ok.numel() else None
+
+    @property
+    def speed_frames(self) -> int:
+        """Frames on which the speed was weighed (it told something)."""
+        if self.speed_log_evidence is None:
+            return 0
+        return int((self.speed_log_evidence != 0).any(dim=1).sum())
 
     def mean_costs(self) -> dict[str, float]:
         """Each activity's mean matching cost over the frames it has one."""

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from motionbase._fs import fsync_dir
 from motionbase.errors import ConfigError, InputError, ShapeError
 from motionbase.mocap.amc import format_amc
 from motionbase.track.trajectory import camera_height, camera_to_world, fill_path
@@ -107,12 +108,7 @@ def _write_stamp(out: Path, fingerprint: str, name: str | None) -> None:
         f.flush()
         os.fsync(f.fileno())
     tmp.replace(path)
-    if hasattr(os, "O_DIRECTORY"):  # the rename itself on disk (POSIX)
-        fd = os.open(out, os.O_DIRECTORY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    fsync_dir(out)  # the rename itself on disk
 
 
 class TrackStream:

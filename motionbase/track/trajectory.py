@@ -51,6 +51,7 @@ __all__ = [
     "path_length",
     "travel_speed",
     "speed_window_frames",
+    "MIN_SPEED_WINDOW_FRAMES",
     "camera_to_world",
     "camera_height",
     "MAD_TO_SIGMA",
@@ -66,6 +67,8 @@ MAD_TO_SIGMA = 1.4826
 DEFAULT_TRAVEL_WINDOW = 1.0
 #: Ground speed (m/s) below which a window does not travel (a slow walk is about 0.8 m/s).
 DEFAULT_MIN_SPEED = 0.4
+#: The fewest measured frames a window's speed is fitted to (:func:`travel_speed`).
+MIN_SPEED_WINDOW_FRAMES = 5
 #: An activity travels when at least this fraction of its training windows move at ``min_speed``.
 TRAVELLING_FRACTION = 0.5
 #: Smallest spread (radians) of facing minus travel a model may claim (guards a degenerate fit).
@@ -492,7 +495,8 @@ def travel_speed(root: torch.Tensor, measured: torch.Tensor, fps: float, window:
     at the ends of the sequence); ``v_X, v_Z`` are the Theil–Sen slopes of the measured positions'
     ``X`` and ``Z`` against time over it (:func:`theil_sen_slope`: a few bad frames do not move
     them), and the speed is ``|(v_X, v_Z)|``. NaN where fewer than ``max(5, ⌈min_fraction · (2h + 1)⌉)``
-    of the window's frames were measured (so everywhere for a window of fewer than 5 frames).
+    of the window's frames were measured (so everywhere for a window of fewer than 5 frames,
+    :data:`MIN_SPEED_WINDOW_FRAMES`).
 
     Args:
         root: the root in the camera frame, metres (Y is ignored).
@@ -527,7 +531,7 @@ def travel_speed(root: torch.Tensor, measured: torch.Tensor, fps: float, window:
     nan = torch.full((h, 2), float("nan"), dtype=torch.float64)
     padded = torch.cat([nan, g, nan])  # (T + 2h, 2): a window past an end reads NaN there
     counts = torch.cat([torch.zeros(h), ok.to(torch.float64), torch.zeros(h)]).unfold(0, n, 1).sum(-1)  # (T,)
-    need = max(5, math.ceil(min_fraction * n))
+    need = max(MIN_SPEED_WINDOW_FRAMES, math.ceil(min_fraction * n))
     t = torch.arange(-h, h + 1, dtype=torch.float64) / fps
     for a in range(0, T, chunk):
         b = min(T, a + chunk)

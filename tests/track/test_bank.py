@@ -12,7 +12,6 @@ from motionbase.bank import as_bank
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.track.bank import (
     MIN_ACTIVITY_SPEED,
-    MIN_SPEED_WINDOW_FRAMES,
     BankSettings,
     BankTracker,
     activity_posterior,
@@ -22,6 +21,7 @@ from motionbase.track.bank import (
 from motionbase.render.camera import ImageCamera
 from motionbase.track.particle_filter import FilterSettings
 from motionbase.track.tracker import Tracker, TrackerSettings
+from motionbase.track.trajectory import MIN_SPEED_WINDOW_FRAMES
 from motionbase.vision.synthetic import render_sequence
 
 
@@ -224,6 +224,8 @@ def test_the_speed_of_travel_tells_a_tie_apart(walk_run_bank, heldout_walk):
     want = bt.log_evidence(torch.stack([cost, cost], 1)) + speed_log_evidence(fast.speed, m, bs.speed_sigma, bs.min_speed, 25)
     torch.testing.assert_close(fast.log_evidence, want, atol=0, rtol=0)
     assert int((fast.speed_log_evidence != 0).any(dim=1).sum()) == int(torch.isfinite(fast.speed).sum()) > 0
+    assert fast.speed_frames == int(torch.isfinite(fast.speed).sum()) and fast.median_speed == pytest.approx(3.0)
+    assert still.speed_frames == 0 and still.median_speed == pytest.approx(0.0)
     torch.testing.assert_close(fast.speed, torch.full((T,), 3.0, dtype=torch.float64))
     assert fast.speed_log_evidence.shape == (T, 2) and (still.speed_log_evidence == 0).all()
     torch.testing.assert_close(still.prob, torch.full((T, 2), 0.5, dtype=torch.float64))
