@@ -70,6 +70,8 @@ __all__ = [
     "DEFAULT_INIT_SPREAD",
     "DEFAULT_INIT_HEADING_SPREAD",
     "DEFAULT_MAX_SPECTRAL_RADIUS",
+    "predict_filters",
+    "update_filters",
 ]
 
 #: particles per sequence.
@@ -544,15 +546,29 @@ class ParticleFilter(nn.Module):
             state (B, N, p) -> state with x_prev = x_t, x_prev2 = x_{t−1}
         """
         self._check_state(state)
+        B = state.n_sequences
+        return self._predict(state, generator, [(B, self._noise_tril(), self.settings.heading_noise)])
+
+    @staticmethod
+    def _predict(state: FilterState, generator: GeneratorArg, blocks: Sequence[tuple]) -> FilterState:
+        """:meth:`predict` of a checked state whose rows come in ``blocks`` of ``(rows, s L_Q, σ_h)``,
+        each block with its own noise (the filters of :func:`predict_filters`)."""
         B, N, p = state.x_prev.shape
         with torch.no_grad():
             eps = _draw(torch.randn, generator, (B,), (N, p), state.x_prev)
             eta = _draw(torch.randn, generator, (B,), (N,), state.x_prev)
             z = torch.cat([state.x_prev, state.x_prev2], dim=-1)  # (B, N, 2p)
+            if len(blocks) == 1:
+                noise = eps @ blocks[0][1].transpose(0, 1)
+                sigma_h = blocks[0][2]
+            else:  # one product per block (its rows round as they would alone), σ_h per row
+                noise = torch.cat([eps[a:b] @ L.transpose(0, 1)
+                                   for (a, b), (_, L, _) in zip(_bounds([n for n, _, _ in blocks]), blocks)])
+                sigma_h = torch.cat([eta.new_full((n, 1), float(sh)) for n, _, sh in blocks])
             # x_t = M1 x_{t−1} + M2 x_{t−2} + v_t,  v_t = s L_Q ε            (paper eq. 6)
-            x_t = torch.matmul(z, state.M.transpose(1, 2)) + eps @ self._noise_tril().transpose(0, 1)
+            x_t = torch.matmul(z, state.M.transpose(1, 2)) + noise
             # h_t = h_{t−1} + σ_h η
-            heading = wrap_angle(state.heading + self.settings.heading_noise * eta)
+            heading = wrap_angle(state.heading + sigma_h * eta)
         return replace(state, x_prev=x_t, x_prev2=state.x_prev, heading=heading)
 
     # ---------------------------------------------------------------- update
@@ -594,6 +610,13 @@ class ParticleFilter(nn.Module):
         """
         self._check_state(state)
         ll = self._check_log_likelihood(log_likelihood, state, "log_likelihood")
+        return self._update(state, ll, generator, self._rls_cap() if self.settings.rls else None)
+
+    def _update(self, state: FilterState, ll: torch.Tensor, generator: GeneratorArg,
+                cap: torch.Tensor | None) -> FilterStep:
+        """:meth:`update` of a checked state and log-likelihood; ``cap``: ``tr P_0`` of the RLS
+        anti-windup, () or one per sequence (B,) (the filters of :func:`update_filters`; None
+        without RLS); the other settings are this filter's."""
         B, N, p = state.x_prev.shape
         with torch.no_grad():
             prior = state.log_weights
@@ -630,7 +653,7 @@ class ParticleFilter(nn.Module):
                 heading=torch.gather(state.heading, 1, ancestors),
                 log_weights=torch.where(resampled[:, None], torch.full_like(log_w, -math.log(N)), log_w),
             )
-            new = self.correct_dynamics(new, mean, lost)
+            new = self._correct_dynamics(new, mean, lost, cap)
         return FilterStep(
             mean=mean, heading_mean=heading_mean, best=best, best_heading=best_heading, ess=ess,
             resampled=resampled, log_likelihood=ll, log_evidence=log_evidence, lost=lost, state=new,
@@ -659,6 +682,16 @@ class ParticleFilter(nn.Module):
         check_tensor(lost, "lost", shape=(B,))
         if lost.dtype != torch.bool:
             raise DTypeError(f"lost must be a bool tensor, got {lost.dtype}")
+        return self._correct_dynamics(state, estimate, lost, self._rls_cap() if self.settings.rls else None)
+
+    def _rls_cap(self) -> torch.Tensor:
+        """``tr P_0``, the anti-windup's bound on ``tr P`` (a () tensor)."""
+        return self.rls_initial_P().diagonal().sum()
+
+    def _correct_dynamics(self, state: FilterState, estimate: torch.Tensor, lost: torch.Tensor,
+                          cap: torch.Tensor | None) -> FilterState:
+        """:meth:`correct_dynamics` of checked arguments with the anti-windup bound ``cap``, () or (B,)."""
+        B, p = state.est_prev.shape
         s = self.settings
         with torch.no_grad():
             finite_est = torch.isfinite(estimate).all(dim=-1)
@@ -678,7 +711,6 @@ class ParticleFilter(nn.Module):
                 P_new = (P - gain[:, :, None] * Pz[:, None, :]) / lam
                 P_new = 0.5 * (P_new + P_new.transpose(1, 2))
                 # anti-windup: tr P <= tr P_0
-                cap = self.rls_initial_P().diagonal().sum()
                 tr = P_new.diagonal(dim1=1, dim2=2).sum(-1)
                 P_new = P_new * torch.where(tr > cap, cap / tr, torch.ones_like(tr))[:, None, None]
                 ok = (
@@ -775,3 +807,106 @@ class ParticleFilter(nn.Module):
         s = self.settings
         return (f"n_particles={s.n_particles}, resampler={s.resampler!r}, "
                 f"ess_threshold={s.ess_threshold}, rls={s.rls}")
+
+
+# --------------------------------------------------------------------------------------------
+# several filters in one batch
+# --------------------------------------------------------------------------------------------
+def _joinable(filters: Sequence[ParticleFilter], states: Sequence[FilterState], generators: Sequence) -> bool:
+    """Whether the filters' states can be worked on as one batch: the same particle count, dimension,
+    dtype and device, the same settings apart from the heading noise, and one generator per
+    sequence (a single generator draws one block for its whole batch, so only a batch of one
+    keeps its numbers when joined)."""
+    if len(filters) < 2:
+        return False
+    first = filters[0]
+    ref = replace(first.settings, heading_noise=0.0)
+    for pf, st, g in zip(filters, states, generators):
+        if (not isinstance(pf, ParticleFilter) or not isinstance(st, FilterState)
+                or replace(pf.settings, heading_noise=0.0) != ref or pf.dim != first.dim
+                or pf._ref.dtype != first._ref.dtype or pf._ref.device != first._ref.device):
+            return False
+        if isinstance(g, torch.Generator) and st.n_sequences != 1:
+            return False
+    return True
+
+
+def _generators(states: Sequence[FilterState], generators: Sequence) -> list:
+    """One generator per sequence of the joined batch."""
+    out = []
+    for st, g in zip(states, generators):
+        out.extend([g] if isinstance(g, torch.Generator) else list(g))
+    return out
+
+
+def _bounds(sizes: Sequence[int]) -> list[tuple[int, int]]:
+    """Row ranges ``[(start, end)]`` of consecutive blocks of ``sizes`` rows."""
+    ends = torch.tensor(list(sizes)).cumsum(0).tolist()
+    return list(zip([0, *ends[:-1]], ends))
+
+
+def _check_lists(what: str, n: int, **lists) -> None:
+    if n < 1 or any(len(v) != n for v in lists.values()):
+        raise ShapeError(f"{what}: " + ", ".join(f"{len(v)} {k}" for k, v in lists.items())
+                         + "; one of each per filter, at least one")
+
+
+def predict_filters(filters: Sequence[ParticleFilter], states: Sequence[FilterState],
+                    generators: Sequence[GeneratorArg]) -> list[FilterState]:
+    """:meth:`ParticleFilter.predict` of several filters (each its own dynamics, e.g. a bank's
+    activities), each on its own state, in one batch.
+
+    Each filter's state comes out exactly as its own ``predict`` gives it (bit for bit): its rows
+    draw from their own generators in the same order, and each filter's noise is applied to its own
+    rows. Filters that cannot share a batch (another particle count, dimension, dtype, device or
+    setting than the first's, or one generator for several sequences) are predicted one by one.
+
+    Raises:
+        ShapeError: lists of different lengths, or empty; what :meth:`ParticleFilter.predict` raises.
+
+    Shapes:
+        states: K of (B_k, N, p) -> K of (B_k, N, p)
+    """
+    filters, states, generators = list(filters), list(states), list(generators)
+    _check_lists("predict_filters", len(filters), filters=filters, states=states, generators=generators)
+    if not _joinable(filters, states, generators):
+        return [pf.predict(st, g) for pf, st, g in zip(filters, states, generators)]
+    for pf, st in zip(filters, states):
+        pf._check_state(st)
+    blocks = [(st.n_sequences, pf._noise_tril(), pf.settings.heading_noise) for pf, st in zip(filters, states)]
+    joined = ParticleFilter._predict(FilterState.cat(states), _generators(states, generators), blocks)
+    return [joined[a:b] for a, b in _bounds([st.n_sequences for st in states])]
+
+
+def update_filters(filters: Sequence[ParticleFilter], states: Sequence[FilterState],
+                   log_likelihoods: Sequence[torch.Tensor], generators: Sequence[GeneratorArg]) -> list[FilterStep]:
+    """:meth:`ParticleFilter.update` of several filters, each on its own predicted state and
+    log-likelihood, in one batch (each filter's RLS bound its own); each filter's step equals its
+    own ``update``'s bit for bit. Filters that cannot share a batch (:func:`predict_filters`) are
+    updated one by one.
+
+    Raises:
+        ShapeError: lists of different lengths, or empty; what :meth:`ParticleFilter.update` raises.
+
+    Shapes:
+        states: K of (B_k, N, p), log_likelihoods: K of (B_k, N) -> K FilterSteps of B_k sequences
+    """
+    filters, states, lls, generators = list(filters), list(states), list(log_likelihoods), list(generators)
+    _check_lists("update_filters", len(filters), filters=filters, states=states, log_likelihoods=lls,
+                 generators=generators)
+    if not _joinable(filters, states, generators):
+        return [pf.update(st, ll, g) for pf, st, ll, g in zip(filters, states, lls, generators)]
+    checked = []
+    for pf, st, ll in zip(filters, states, lls):
+        pf._check_state(st)
+        checked.append(pf._check_log_likelihood(ll, st, "log_likelihood"))
+    sizes = [st.n_sequences for st in states]
+    first = filters[0]
+    cap = (torch.cat([pf._rls_cap().expand(n) for pf, n in zip(filters, sizes)])
+           if first.settings.rls else None)
+    step = first._update(FilterState.cat(states), torch.cat(checked), _generators(states, generators), cap)
+    out = []
+    for a, b in _bounds(sizes):
+        out.append(replace(step, **{f.name: getattr(step, f.name)[a:b] for f in fields(step) if f.name != "state"},
+                           state=step.state[a:b]))
+    return out

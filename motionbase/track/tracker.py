@@ -55,7 +55,15 @@ from motionbase.render.camera import ImageCamera, upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood, cost_of_segment_sets
 from motionbase.track.observation import CLIP_SIDES, Observation, observe
-from motionbase.track.particle_filter import FilterSettings, FilterState, ParticleFilter, wrap_angle
+from motionbase.track.particle_filter import (
+    FilterSettings,
+    FilterState,
+    FilterStep,
+    ParticleFilter,
+    predict_filters,
+    update_filters,
+    wrap_angle,
+)
 from motionbase.track.smoother import ParticleCloud, SmootherSettings, backward_simulate, segments
 from motionbase.track.trajectory import (
     BodyExtent,
@@ -713,12 +721,24 @@ class Tracker:
     def _predict(self, work: Sequence["_FrameWork"]) -> tuple[FilterState, torch.Tensor]:
         """The tracking sequences' particles one frame on, and their headings as seen (the line of sight added)."""
         pred = self.filter.predict(FilterState.cat([w.st["filter"] for w in work]), [w.generator for w in work])
-        return pred, torch.stack([_turn(pred.heading[i], w.sight) for i, w in enumerate(work)])
+        return pred, self._seen(work, pred)
+
+    @staticmethod
+    def _seen(work: Sequence["_FrameWork"], pred: FilterState) -> torch.Tensor:
+        """The predicted particles' headings as seen (B, N): the line of sight added."""
+        return torch.stack([_turn(pred.heading[i], w.sight) for i, w in enumerate(work)])
 
     def _update(self, work: Sequence["_FrameWork"], pred: FilterState, c: torch.Tensor) -> None:
         """Weigh the predicted particles by their costs ``c`` (B, N) and update the filters (outlier
         frames predicted through; the direction of travel's heading term added)."""
-        s, model, lk, pf = self.settings, self.model, self.likelihood, self.filter
+        step = self.filter.update(pred, self._log_likelihoods(work, pred, c), [w.generator for w in work])
+        self._updated(work, step)
+
+    def _log_likelihoods(self, work: Sequence["_FrameWork"], pred: FilterState, c: torch.Tensor) -> torch.Tensor:
+        """The predicted particles' log-likelihoods (B, N) from their costs ``c`` (B, N): an outlier
+        frame's are all −inf (predicted through; flagged in its work), the direction of travel's
+        heading term added."""
+        s, model, lk = self.settings, self.model, self.likelihood
         lls = []
         for i, w in enumerate(work):
             st = w.st
@@ -737,7 +757,11 @@ class Tracker:
                     ll = ll + travel_log_prior(pred.heading[i : i + 1], float(w.travel.heading),
                                                float(w.travel.sigma), model.locomotion).to(ll)
                 lls.append(ll)
-        step = pf.update(pred, torch.cat(lls), [w.generator for w in work])
+        return torch.cat(lls)
+
+    @staticmethod
+    def _updated(work: Sequence["_FrameWork"], step: FilterStep) -> None:
+        """The filters' step into their sequences' states."""
         for i, w in enumerate(work):
             w.st.update(filter=step.state[i], x=step.mean[i], heading=step.heading_mean[i])
             w.out["ess"] = float(step.ess[i])
@@ -1025,10 +1049,12 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
                 lookahead: Lookahead = (), keep_cloud: bool = False) -> list[tuple[TrackerState, TrackedFrame]]:
     """:meth:`Tracker.step` of several trackers, each with its own model (a bank's activities), on the
     same frame: the particles of all of them, and then their estimates, are outlined and matched
-    in one batch (:func:`~motionbase.track.likelihood.cost_of_segment_sets`).
+    in one batch (:func:`~motionbase.track.likelihood.cost_of_segment_sets`), and their filters
+    predict and update in one batch (:func:`~motionbase.track.particle_filter.predict_filters`,
+    :func:`~motionbase.track.particle_filter.update_filters`: each filter's own dynamics, noise and
+    RLS bound on its own rows; filters of another base-space dimension or particle count one by one).
 
-    Each tracker predicts and updates its own filter (its base space and dynamics are its model's,
-    of their own dimension), puts its bodies through its own kinematics and body geometry, and draws
+    Each tracker puts its bodies through its own kinematics and body geometry, and draws
     from its own generator in the order :meth:`Tracker.step` does, so each gets exactly what its own
     step would give it, bit for bit (given a generator of its own: trackers sharing one draw in
     another order than steps one after another would). Trackers with other contour settings are
@@ -1046,11 +1072,14 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
     if live:
         desc = obs.query.descriptors[None]
         lks = [trackers[k].likelihood for k in live]
-        preds = [trackers[k]._predict([work[k]]) for k in live]
-        costs = cost_of_segment_sets(lks, [lk.segments_batch(pred.x_prev, seen) for lk, (pred, seen) in zip(lks, preds)],
+        filters = [trackers[k].filter for k in live]
+        preds = predict_filters(filters, [work[k].st["filter"] for k in live], [[work[k].generator] for k in live])
+        seen = [Tracker._seen([work[k]], pred) for k, pred in zip(live, preds)]
+        costs = cost_of_segment_sets(lks, [lk.segments_batch(pred.x_prev, h) for lk, pred, h in zip(lks, preds, seen)],
                                      desc)
-        for k, (pred, _), c in zip(live, preds, costs):
-            trackers[k]._update([work[k]], pred, c)
+        lls = [trackers[k]._log_likelihoods([work[k]], pred, c) for k, pred, c in zip(live, preds, costs)]
+        for k, step in zip(live, update_filters(filters, preds, lls, [[work[k].generator] for k in live])):
+            Tracker._updated([work[k]], step)
         with torch.no_grad():
             joints = [trackers[k]._estimate_joints([work[k]]) for k in live]
             costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j[:, None]) for lk, j in zip(lks, joints)],

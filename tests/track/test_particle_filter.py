@@ -18,6 +18,8 @@ from motionbase.track.particle_filter import (
     ParticleFilter,
     _clamp_radius,
     circular_mean,
+    predict_filters,
+    update_filters,
     wrap_angle,
 )
 from motionbase.track.resampling import RESAMPLERS
@@ -143,6 +145,104 @@ def test_batched_equals_separate_runs_with_per_sequence_generators(resampler):
             assert torch.equal(getattr(batched, name)[b:b + 1], getattr(single, name)), (b, name)
         for name in FilterState.__dataclass_fields__:
             assert torch.equal(getattr(batched.state[b], name), getattr(single.state, name)), (b, name)
+
+
+# ------------------------------------------------------------------ several filters in one batch
+def _other_filters(N: int, dtype=F64, device="cpu", **settings) -> list[ParticleFilter]:
+    """Three filters of other dynamics, noise, heading noise and RLS bound (a bank's activities)."""
+    dyn = [_dynamics(dtype=dtype, device=device),
+           _dynamics(M1 * 0.9, M2 * 0.5, Q * 3.0, dtype=dtype, device=device),
+           _dynamics(np.eye(2) * 0.6, np.zeros((2, 2)), np.diag([0.2, 0.01]), dtype=dtype, device=device)]
+    dyn[1].normal_matrix.copy_(torch.eye(4, dtype=dtype) * 30.0)  # another RLS P_0, so another anti-windup bound
+    return [ParticleFilter(d, FilterSettings(n_particles=N, heading_noise=hn, **settings))
+            for d, hn in zip(dyn, (0.02, 0.11, 0.0))]
+
+
+@pytest.mark.parametrize("rls", [True, False])
+def test_filters_in_one_batch_equal_their_own_steps(rls, device, dtype):
+    N, T = 48, 10
+    filters = _other_filters(N, dtype, device, rls=rls, rls_forgetting=0.9)
+    sizes = (1, 2, 1)
+    y = torch.randn(4, T, 2, generator=_gen(3), dtype=dtype).to(device)
+    rows = [slice(0, 1), slice(1, 3), slice(3, 4)]
+    states = [pf.init(torch.randn(n, 2, generator=_gen(k), dtype=dtype).to(device),
+                      torch.full((n,), 0.3 * k, dtype=dtype, device=device),
+                      generator=[_gen(10 * k + b) for b in range(n)]) for k, (pf, n) in enumerate(zip(filters, sizes))]
+    own = list(states)
+    gens = [[_gen(100 + 10 * k + b) for b in range(n)] for k, n in enumerate(sizes)]
+    own_gens = [[_gen(100 + 10 * k + b) for b in range(n)] for k, n in enumerate(sizes)]
+    resampled = []
+    for t in range(T):
+        preds = predict_filters(filters, states, gens)
+        lls = [-0.5 * ((pr.x_prev - y[r, t, None]) ** 2).sum(-1) / 2.0 for pr, r in zip(preds, rows)]
+        steps = update_filters(filters, preds, lls, gens)
+        for k, (pf, r) in enumerate(zip(filters, rows)):
+            pred = pf.predict(own[k], own_gens[k])
+            for name in FilterState.__dataclass_fields__:
+                assert torch.equal(getattr(preds[k], name), getattr(pred, name)), (t, k, name)
+            ref = pf.update(pred, -0.5 * ((pred.x_prev - y[r, t, None]) ** 2).sum(-1) / 2.0, own_gens[k])
+            for name in FilterStep.__dataclass_fields__:
+                if name != "state":
+                    assert torch.equal(getattr(steps[k], name), getattr(ref, name)), (t, k, name)
+            for name in FilterState.__dataclass_fields__:
+                assert torch.equal(getattr(steps[k].state, name), getattr(ref.state, name)), (t, k, name)
+            own[k] = ref.state
+            resampled.extend(ref.resampled.tolist())
+        states = [st.state for st in steps]
+    assert any(resampled) and not all(resampled)
+    if rls:  # the filters' matrices moved, each its own way
+        assert not torch.equal(states[0].M[0], states[1].M[0])
+
+
+def test_filters_that_cannot_share_a_batch_step_one_by_one():
+    # another particle count, another setting, or one generator for two sequences: each filter alone
+    N = 16
+    base = _other_filters(N)
+    cases = [
+        [base[0], ParticleFilter(_dynamics(), FilterSettings(n_particles=N + 4))],
+        [base[0], ParticleFilter(_dynamics(), FilterSettings(n_particles=N, ess_threshold=0.9))],
+        [base[0], base[1]],
+    ]
+    for case_i, filters in enumerate(cases):
+        sizes = (1, 2) if case_i == 2 else (1, 1)
+        states = [pf.init(torch.zeros(n, 2, dtype=F64), torch.zeros(n, dtype=F64), generator=_gen(k))
+                  for k, (pf, n) in enumerate(zip(filters, sizes))]
+        gens = [[_gen(7)], _gen(8)] if case_i == 2 else [[_gen(7)], [_gen(8)]]
+        ref_gens = [[_gen(7)], _gen(8)] if case_i == 2 else [[_gen(7)], [_gen(8)]]
+        preds = predict_filters(filters, states, gens)
+        refs = [pf.predict(st, g) for pf, st, g in zip(filters, states, ref_gens)]
+        for a, b in zip(preds, refs):
+            assert torch.equal(a.x_prev, b.x_prev) and torch.equal(a.heading, b.heading)
+        lls = [-(pr.x_prev ** 2).sum(-1) for pr in preds]
+        steps = update_filters(filters, preds, lls, gens)
+        ref_steps = [pf.update(pr, ll, g) for pf, pr, ll, g in zip(filters, refs, lls, ref_gens)]
+        for a, b in zip(steps, ref_steps):
+            assert torch.equal(a.mean, b.mean) and torch.equal(a.state.M, b.state.M)
+
+
+def test_filters_in_one_batch_errors():
+    filters = _other_filters(8)
+    states = [pf.init(torch.zeros(1, 2, dtype=F64), torch.zeros(1, dtype=F64), spread=0, heading_spread=0)
+              for pf in filters]
+    gens = [[_gen(k)] for k in range(3)]
+    with pytest.raises(ShapeError, match="predict_filters: 3 filters, 2 states, 3 generators"):
+        predict_filters(filters, states[:2], gens)
+    with pytest.raises(ShapeError, match="at least one"):
+        predict_filters([], [], [])
+    with pytest.raises(ShapeError, match="update_filters: 3 filters, 3 states, 1 log_likelihoods"):
+        update_filters(filters, states, [torch.zeros(1, 8, dtype=F64)], gens)
+    with pytest.raises(ShapeError, match=r"state.x_prev must have shape \(B, N, 2\)"):
+        predict_filters(filters, [states[0], replace_x(states[1]), states[2]], gens)
+    with pytest.raises(ShapeError, match="log_likelihood"):
+        update_filters(filters, states, [torch.zeros(1, 8, dtype=F64), torch.zeros(1, 7, dtype=F64),
+                                         torch.zeros(1, 8, dtype=F64)], gens)
+
+
+def replace_x(state: FilterState) -> FilterState:
+    """The state with a base space of 3 dimensions (not the filter's 2)."""
+    from dataclasses import replace
+
+    return replace(state, x_prev=torch.zeros(1, 8, 3, dtype=F64))
 
 
 def test_single_generator_is_deterministic():
