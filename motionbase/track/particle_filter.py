@@ -37,6 +37,7 @@ RLS guards (so that a bad frame cannot make the predictions diverge):
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Callable, Sequence
@@ -550,23 +551,30 @@ class ParticleFilter(nn.Module):
         return self._predict(state, generator, [(B, self._noise_tril(), self.settings.heading_noise)])
 
     @staticmethod
-    def _predict(state: FilterState, generator: GeneratorArg, blocks: Sequence[tuple]) -> FilterState:
+    def _predict(state: FilterState, generator: GeneratorArg,
+                 blocks: Sequence[tuple[int, torch.Tensor, float]]) -> FilterState:
         """:meth:`predict` of a checked state whose rows come in ``blocks`` of ``(rows, s L_Q, σ_h)``,
-        each block with its own noise (the filters of :func:`predict_filters`)."""
+        each block with its own noise (the filters of :func:`predict_filters`).
+
+        Shapes:
+            state (B, N, p), each block's s L_Q (p, p), Σ rows = B -> state (B, N, p)
+        """
         B, N, p = state.x_prev.shape
         with torch.no_grad():
             eps = _draw(torch.randn, generator, (B,), (N, p), state.x_prev)
             eta = _draw(torch.randn, generator, (B,), (N,), state.x_prev)
-            z = torch.cat([state.x_prev, state.x_prev2], dim=-1)  # (B, N, 2p)
-            if len(blocks) == 1:
-                noise = eps @ blocks[0][1].transpose(0, 1)
-                sigma_h = blocks[0][2]
-            else:  # one product per block (its rows round as they would alone), σ_h per row
-                noise = torch.cat([eps[a:b] @ L.transpose(0, 1)
-                                   for (a, b), (_, L, _) in zip(_bounds([n for n, _, _ in blocks]), blocks)])
-                sigma_h = torch.cat([eta.new_full((n, 1), float(sh)) for n, _, sh in blocks])
             # x_t = M1 x_{t−1} + M2 x_{t−2} + v_t,  v_t = s L_Q ε            (paper eq. 6)
-            x_t = torch.matmul(z, state.M.transpose(1, 2)) + noise
+            # one product per block, from tensors of its own: a block's rows then round as they would
+            # alone (float32 products of a view that starts off a 16-byte boundary round otherwise)
+            x_t = torch.cat([
+                torch.matmul(torch.cat([state.x_prev[a:b], state.x_prev2[a:b]], dim=-1), state.M[a:b].transpose(1, 2))
+                + eps[a:b] @ L.transpose(0, 1)
+                for (a, b), (_, L, _) in zip(_bounds([n for n, _, _ in blocks]), blocks)]) if len(blocks) > 1 else \
+                torch.matmul(torch.cat([state.x_prev, state.x_prev2], dim=-1), state.M.transpose(1, 2)) \
+                + eps @ blocks[0][1].transpose(0, 1)
+            # σ_h per row
+            sigma_h = blocks[0][2] if len(blocks) == 1 else torch.cat([eta.new_full((n, 1), float(sh))
+                                                                      for n, _, sh in blocks])
             # h_t = h_{t−1} + σ_h η
             heading = wrap_angle(state.heading + sigma_h * eta)
         return replace(state, x_prev=x_t, x_prev2=state.x_prev, heading=heading)
@@ -812,40 +820,62 @@ class ParticleFilter(nn.Module):
 # --------------------------------------------------------------------------------------------
 # several filters in one batch
 # --------------------------------------------------------------------------------------------
-def _joinable(filters: Sequence[ParticleFilter], states: Sequence[FilterState], generators: Sequence) -> bool:
-    """Whether the filters' states can be worked on as one batch: the same particle count, dimension,
-    dtype and device, the same settings apart from the heading noise, and one generator per
-    sequence (a single generator draws one block for its whole batch, so only a batch of one
-    keeps its numbers when joined)."""
-    if len(filters) < 2:
-        return False
-    first = filters[0]
-    ref = replace(first.settings, heading_noise=0.0)
-    for pf, st, g in zip(filters, states, generators):
-        if (not isinstance(pf, ParticleFilter) or not isinstance(st, FilterState)
-                or replace(pf.settings, heading_noise=0.0) != ref or pf.dim != first.dim
-                or pf._ref.dtype != first._ref.dtype or pf._ref.device != first._ref.device):
-            return False
-        if isinstance(g, torch.Generator) and st.n_sequences != 1:
-            return False
-    return True
+def _join_key(pf: ParticleFilter, state: FilterState, generator) -> tuple | None:
+    """What filters must share to be worked on as one batch (None: this one cannot be joined): the
+    class, the particle count and dimension of the filter and of its state, dtype, device, the
+    settings apart from the heading noise, and one generator per sequence (a single generator
+    draws one block for its whole batch, so only a batch of one keeps its numbers when joined)."""
+    if not isinstance(pf, ParticleFilter) or not isinstance(state, FilterState) or state.x_prev.ndim != 3:
+        return None
+    if isinstance(generator, torch.Generator):
+        if state.n_sequences != 1:
+            return None
+    elif (isinstance(generator, (str, bytes)) or not isinstance(generator, Sequence)
+          or len(generator) != state.n_sequences or not all(isinstance(g, torch.Generator) for g in generator)):
+        return None
+    ref = pf._ref
+    return (type(pf), replace(pf.settings, heading_noise=0.0), pf.dim, tuple(state.x_prev.shape[1:]), ref.dtype,
+            ref.device)
 
 
-def _generators(states: Sequence[FilterState], generators: Sequence) -> list:
-    """One generator per sequence of the joined batch."""
+def _groups(filters: Sequence[ParticleFilter], states: Sequence[FilterState], generators: Sequence) -> list[list[int]]:
+    """The filters in batches: those of one join key together (in order), the others alone. A
+    generator given to several filters makes every filter go alone: a joined batch draws all its
+    process noise before its heading noise, so a shared generator's order would change."""
+    rows = [[g] if isinstance(g, torch.Generator) else list(g) if isinstance(g, Sequence) else [g] for g in generators]
+    ids = [id(g) for r in rows for g in r]
+    if len(set(ids)) != len(ids):
+        return [[k] for k in range(len(filters))]
+    groups: dict = {}
+    out: list[list[int]] = []
+    for k, (pf, st, g) in enumerate(zip(filters, states, generators)):
+        key = _join_key(pf, st, g)
+        if key is None:
+            out.append([k])
+        elif key in groups:
+            groups[key].append(k)
+        else:
+            groups[key] = [k]
+            out.append(groups[key])
+    return out
+
+
+def _generators(generators: Sequence) -> list:
+    """One generator per sequence of a joined batch."""
     out = []
-    for st, g in zip(states, generators):
+    for g in generators:
         out.extend([g] if isinstance(g, torch.Generator) else list(g))
     return out
 
 
 def _bounds(sizes: Sequence[int]) -> list[tuple[int, int]]:
     """Row ranges ``[(start, end)]`` of consecutive blocks of ``sizes`` rows."""
-    ends = torch.tensor(list(sizes)).cumsum(0).tolist()
+    ends = list(itertools.accumulate(sizes))
     return list(zip([0, *ends[:-1]], ends))
 
 
 def _check_lists(what: str, n: int, **lists) -> None:
+    """ShapeError unless every list has ``n >= 1`` items (one per filter)."""
     if n < 1 or any(len(v) != n for v in lists.values()):
         raise ShapeError(f"{what}: " + ", ".join(f"{len(v)} {k}" for k, v in lists.items())
                          + "; one of each per filter, at least one")
@@ -858,55 +888,70 @@ def predict_filters(filters: Sequence[ParticleFilter], states: Sequence[FilterSt
 
     Each filter's state comes out exactly as its own ``predict`` gives it (bit for bit): its rows
     draw from their own generators in the same order, and each filter's noise is applied to its own
-    rows. Filters that cannot share a batch (another particle count, dimension, dtype, device or
-    setting than the first's, or one generator for several sequences) are predicted one by one.
+    rows. Filters are batched with those of the same class, particle count, dimension, dtype, device
+    and settings (all but the heading noise); a filter given one generator for several sequences,
+    or anything but a generator per sequence, is predicted on its own, and a generator given to
+    several filters makes every filter go on its own (a batch draws all its process noise first).
 
     Raises:
-        ShapeError: lists of different lengths, or empty; what :meth:`ParticleFilter.predict` raises.
+        ShapeError: lists of different lengths, or empty; what :meth:`ParticleFilter.predict` raises
+            (ShapeError, DTypeError, DeviceError).
 
     Shapes:
-        states: K of (B_k, N, p) -> K of (B_k, N, p)
+        states: K of (B_k, N_k, p_k), generators: K of a generator or B_k of them -> K of (B_k, N_k, p_k)
     """
     filters, states, generators = list(filters), list(states), list(generators)
     _check_lists("predict_filters", len(filters), filters=filters, states=states, generators=generators)
-    if not _joinable(filters, states, generators):
-        return [pf.predict(st, g) for pf, st, g in zip(filters, states, generators)]
-    for pf, st in zip(filters, states):
-        pf._check_state(st)
-    blocks = [(st.n_sequences, pf._noise_tril(), pf.settings.heading_noise) for pf, st in zip(filters, states)]
-    joined = ParticleFilter._predict(FilterState.cat(states), _generators(states, generators), blocks)
-    return [joined[a:b] for a, b in _bounds([st.n_sequences for st in states])]
+    out: list = [None] * len(filters)
+    for group in _groups(filters, states, generators):
+        if len(group) == 1:
+            k = group[0]
+            out[k] = filters[k].predict(states[k], generators[k])
+            continue
+        for k in group:
+            filters[k]._check_state(states[k])
+        blocks = [(states[k].n_sequences, filters[k]._noise_tril(), filters[k].settings.heading_noise) for k in group]
+        joined = ParticleFilter._predict(FilterState.cat([states[k] for k in group]),
+                                         _generators([generators[k] for k in group]), blocks)
+        for k, (a, b) in zip(group, _bounds([n for n, _, _ in blocks])):
+            out[k] = joined[a:b]
+    return out
 
 
 def update_filters(filters: Sequence[ParticleFilter], states: Sequence[FilterState],
                    log_likelihoods: Sequence[torch.Tensor], generators: Sequence[GeneratorArg]) -> list[FilterStep]:
     """:meth:`ParticleFilter.update` of several filters, each on its own predicted state and
     log-likelihood, in one batch (each filter's RLS bound its own); each filter's step equals its
-    own ``update``'s bit for bit. Filters that cannot share a batch (:func:`predict_filters`) are
-    updated one by one.
+    own ``update``'s bit for bit. Filters are batched as in :func:`predict_filters`.
 
     Raises:
-        ShapeError: lists of different lengths, or empty; what :meth:`ParticleFilter.update` raises.
+        ShapeError: lists of different lengths, or empty; what :meth:`ParticleFilter.update` raises
+            (ShapeError, DTypeError, DeviceError).
 
     Shapes:
-        states: K of (B_k, N, p), log_likelihoods: K of (B_k, N) -> K FilterSteps of B_k sequences
+        states: K of (B_k, N_k, p_k), log_likelihoods: K of (B_k, N_k), generators: K of a generator
+        or B_k of them -> K FilterSteps of B_k sequences
     """
     filters, states, lls, generators = list(filters), list(states), list(log_likelihoods), list(generators)
     _check_lists("update_filters", len(filters), filters=filters, states=states, log_likelihoods=lls,
                  generators=generators)
-    if not _joinable(filters, states, generators):
-        return [pf.update(st, ll, g) for pf, st, ll, g in zip(filters, states, lls, generators)]
-    checked = []
-    for pf, st, ll in zip(filters, states, lls):
-        pf._check_state(st)
-        checked.append(pf._check_log_likelihood(ll, st, "log_likelihood"))
-    sizes = [st.n_sequences for st in states]
-    first = filters[0]
-    cap = (torch.cat([pf._rls_cap().expand(n) for pf, n in zip(filters, sizes)])
-           if first.settings.rls else None)
-    step = first._update(FilterState.cat(states), torch.cat(checked), _generators(states, generators), cap)
-    out = []
-    for a, b in _bounds(sizes):
-        out.append(replace(step, **{f.name: getattr(step, f.name)[a:b] for f in fields(step) if f.name != "state"},
-                           state=step.state[a:b]))
+    out: list = [None] * len(filters)
+    for group in _groups(filters, states, generators):
+        if len(group) == 1:
+            k = group[0]
+            out[k] = filters[k].update(states[k], lls[k], generators[k])
+            continue
+        checked = []
+        for k in group:
+            filters[k]._check_state(states[k])
+            checked.append(filters[k]._check_log_likelihood(lls[k], states[k], "log_likelihood"))
+        sizes = [states[k].n_sequences for k in group]
+        first = filters[group[0]]
+        cap = (torch.cat([filters[k]._rls_cap().expand(n) for k, n in zip(group, sizes)])
+               if first.settings.rls else None)
+        step = first._update(FilterState.cat([states[k] for k in group]), torch.cat(checked),
+                             _generators([generators[k] for k in group]), cap)
+        for k, (a, b) in zip(group, _bounds(sizes)):
+            out[k] = replace(step, **{f.name: getattr(step, f.name)[a:b] for f in fields(step) if f.name != "state"},
+                             state=step.state[a:b])
     return out

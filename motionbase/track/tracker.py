@@ -1052,7 +1052,8 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
     in one batch (:func:`~motionbase.track.likelihood.cost_of_segment_sets`), and their filters
     predict and update in one batch (:func:`~motionbase.track.particle_filter.predict_filters`,
     :func:`~motionbase.track.particle_filter.update_filters`: each filter's own dynamics, noise and
-    RLS bound on its own rows; filters of another base-space dimension or particle count one by one).
+    RLS bound on its own rows; those of the same particle count, base-space dimension and filter
+    settings but the heading noise in one batch, the others on their own).
 
     Each tracker puts its bodies through its own kinematics and body geometry, and draws
     from its own generator in the order :meth:`Tracker.step` does, so each gets exactly what its own

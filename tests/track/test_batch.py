@@ -174,11 +174,12 @@ def test_batched_costs_equal_a_loop_over_sequences(model, inputs):
 
 def _model_trackers(walk, run):
     """Three trackers on the same frames: walking and running (other base spaces and dynamics) at
-    different particle counts, and walking again with other contour settings (its own
-    batch of the kernels)."""
+    the same particle count (their filters in one batch; 17 · p odd, so the running rows start off
+    a 16-byte boundary), and walking again at another count with other contour settings (its own
+    batch of the kernels and its own filter step)."""
     from motionbase.track.likelihood import LikelihoodSettings
 
-    return [Tracker(walk, TrackerSettings(filter=FilterSettings(n_particles=24), lost_patience=2)),
+    return [Tracker(walk, TrackerSettings(filter=FilterSettings(n_particles=17), lost_patience=2)),
             Tracker(run, TrackerSettings(filter=FilterSettings(n_particles=17), lost_patience=2)),
             Tracker(walk, TrackerSettings(filter=FilterSettings(n_particles=9), lost_patience=2,
                                           likelihood=LikelihoodSettings(newton_steps=1)))]

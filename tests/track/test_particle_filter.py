@@ -1,6 +1,7 @@
 """Particle filter against a numpy Kalman filter, per-sequence independence, RLS and guards, errors."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -148,24 +149,29 @@ def test_batched_equals_separate_runs_with_per_sequence_generators(resampler):
 
 
 # ------------------------------------------------------------------ several filters in one batch
-def _other_filters(N: int, dtype=F64, device="cpu", **settings) -> list[ParticleFilter]:
-    """Three filters of other dynamics, noise, heading noise and RLS bound (a bank's activities)."""
-    dyn = [_dynamics(dtype=dtype, device=device),
-           _dynamics(M1 * 0.9, M2 * 0.5, Q * 3.0, dtype=dtype, device=device),
-           _dynamics(np.eye(2) * 0.6, np.zeros((2, 2)), np.diag([0.2, 0.01]), dtype=dtype, device=device)]
-    dyn[1].normal_matrix.copy_(torch.eye(4, dtype=dtype) * 30.0)  # another RLS P_0, so another anti-windup bound
+def _other_filters(N: int, dtype=F64, device="cpu", p: int = 2, **settings) -> list[ParticleFilter]:
+    """Three filters of other dynamics, noise, heading noise and RLS bound (a bank's activities), in
+    ``p`` dimensions (2: the module's model and two others; otherwise block-diagonal copies of it)."""
+    def grow(a: np.ndarray) -> np.ndarray:  # the 2-D matrix repeated along the diagonal, cut to p
+        return np.kron(np.eye((p + 1) // 2), a)[:p, :p]
+
+    dyn = [_dynamics(grow(M1), grow(M2), grow(Q), dtype=dtype, device=device),
+           _dynamics(grow(M1) * 0.9, grow(M2) * 0.5, grow(Q) * 3.0, dtype=dtype, device=device),
+           _dynamics(np.eye(p) * 0.6, np.zeros((p, p)), grow(np.diag([0.2, 0.01])), dtype=dtype, device=device)]
+    dyn[1].normal_matrix.copy_(torch.eye(2 * p, dtype=dtype) * 30.0)  # another RLS P_0, so another anti-windup bound
     return [ParticleFilter(d, FilterSettings(n_particles=N, heading_noise=hn, **settings))
             for d, hn in zip(dyn, (0.02, 0.11, 0.0))]
 
 
-@pytest.mark.parametrize("rls", [True, False])
-def test_filters_in_one_batch_equal_their_own_steps(rls, device, dtype):
-    N, T = 48, 10
-    filters = _other_filters(N, dtype, device, rls=rls, rls_forgetting=0.9)
+@pytest.mark.parametrize("rls,N,p", [(True, 48, 2), (False, 48, 2), (True, 37, 5)])
+def test_filters_in_one_batch_equal_their_own_steps(rls, N, p, device, dtype):
+    # N = 37, p = 5: an odd N·p puts the later filters' rows of the joined batch off a 16-byte boundary
+    T = 10
+    filters = _other_filters(N, dtype, device, p, rls=rls, rls_forgetting=0.9)
     sizes = (1, 2, 1)
-    y = torch.randn(4, T, 2, generator=_gen(3), dtype=dtype).to(device)
+    y = torch.randn(4, T, p, generator=_gen(3), dtype=dtype).to(device)
     rows = [slice(0, 1), slice(1, 3), slice(3, 4)]
-    states = [pf.init(torch.randn(n, 2, generator=_gen(k), dtype=dtype).to(device),
+    states = [pf.init(torch.randn(n, p, generator=_gen(k), dtype=dtype).to(device),
                       torch.full((n,), 0.3 * k, dtype=dtype, device=device),
                       generator=[_gen(10 * k + b) for b in range(n)]) for k, (pf, n) in enumerate(zip(filters, sizes))]
     own = list(states)
@@ -220,6 +226,29 @@ def test_filters_that_cannot_share_a_batch_step_one_by_one():
             assert torch.equal(a.mean, b.mean) and torch.equal(a.state.M, b.state.M)
 
 
+def test_filters_sharing_a_generator_step_one_by_one():
+    # one generator for two filters: drawn in the order of one filter after the other, as alone
+    filters = _other_filters(16)[:2]
+    states = [pf.init(torch.zeros(1, 2, dtype=F64), torch.zeros(1, dtype=F64), generator=_gen(k))
+              for k, pf in enumerate(filters)]
+    g, g_ref = _gen(9), _gen(9)
+    preds = predict_filters(filters, states, [[g], [g]])
+    refs = [pf.predict(st, [g_ref]) for pf, st in zip(filters, states)]
+    for a, b in zip(preds, refs):
+        assert torch.equal(a.x_prev, b.x_prev) and torch.equal(a.heading, b.heading)
+    # a filter given the wrong number of generators gets its own predict's error
+    two = filters[1].init(torch.zeros(2, 2, dtype=F64), torch.zeros(2, dtype=F64), generator=_gen(3))
+    with pytest.raises(ShapeError, match="generators for a batch of shape"):
+        predict_filters(filters, [states[0], two], [[_gen(1)], [_gen(2)]])
+    with pytest.raises(DTypeError, match="generator must be a torch.Generator"):
+        predict_filters(filters, states, [[_gen(1)], None])
+
+
+def _with_dim_3(state: FilterState) -> FilterState:
+    """The state with a base space of 3 dimensions (not the filter's 2)."""
+    return dataclasses.replace(state, x_prev=torch.zeros(1, 8, 3, dtype=F64))
+
+
 def test_filters_in_one_batch_errors():
     filters = _other_filters(8)
     states = [pf.init(torch.zeros(1, 2, dtype=F64), torch.zeros(1, dtype=F64), spread=0, heading_spread=0)
@@ -232,17 +261,12 @@ def test_filters_in_one_batch_errors():
     with pytest.raises(ShapeError, match="update_filters: 3 filters, 3 states, 1 log_likelihoods"):
         update_filters(filters, states, [torch.zeros(1, 8, dtype=F64)], gens)
     with pytest.raises(ShapeError, match=r"state.x_prev must have shape \(B, N, 2\)"):
-        predict_filters(filters, [states[0], replace_x(states[1]), states[2]], gens)
+        predict_filters(filters, [states[0], _with_dim_3(states[1]), states[2]], gens)
     with pytest.raises(ShapeError, match="log_likelihood"):
         update_filters(filters, states, [torch.zeros(1, 8, dtype=F64), torch.zeros(1, 7, dtype=F64),
                                          torch.zeros(1, 8, dtype=F64)], gens)
 
 
-def replace_x(state: FilterState) -> FilterState:
-    """The state with a base space of 3 dimensions (not the filter's 2)."""
-    from dataclasses import replace
-
-    return replace(state, x_prev=torch.zeros(1, 8, 3, dtype=F64))
 
 
 def test_single_generator_is_deterministic():
