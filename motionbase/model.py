@@ -13,7 +13,7 @@ import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import torch
 from torch import nn
@@ -35,7 +35,7 @@ from motionbase.space import AR2Dynamics, BaseSpace, MixturePrior, resample_sequ
 from motionbase.track.trajectory import LocomotionStats
 
 __all__ = ["MotionModel", "RetimeData", "save_model", "load_model", "model_payload", "model_from_payload",
-           "model_fingerprint", "CHECKPOINT_VERSION", "STATE_KINDS", "BANK_FORMAT"]
+           "model_fingerprint", "poses_of_models", "CHECKPOINT_VERSION", "STATE_KINDS", "BANK_FORMAT"]
 
 #: Version of the checkpoint layout written; version 1 (no locomotion statistics, no motion to
 #: retime the dynamics with) still loads, any other is an error.
@@ -214,29 +214,11 @@ class MotionModel(nn.Module):
         """
         check_tensor(x, "x", trailing=(self.n_components,))
         s = self.base.reconstruct(x)
-        L = self.layout
         if heading is None:
             heading = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
         if heading.shape != x.shape[:-1]:
             raise ShapeError(f"heading must have shape {tuple(x.shape[:-1])}, got {tuple(heading.shape)}")
-        if self.state == "canonical":
-            # G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)
-            yxz = torch.cat([heading.unsqueeze(-1), s[..., :2]], dim=-1)
-            G = rotations.euler_angles_to_matrix(yxz, "YXZ")
-            dofs = s[..., 2:]
-        else:
-            # G = Ry(heading) · G_raw
-            G = yaw_matrix(heading) @ root_rotation(s[..., :3], L)
-            dofs = s[..., 3:]
-        ref = None
-        if reference is not None:
-            ref = reference[..., list(L.rotation)].to(s.dtype)
-            ref = torch.deg2rad(ref) if L.degrees else ref
-        ang = _root_angles_from_matrix(G, L, ref)
-        out = s.new_zeros(*s.shape[:-1], L.n_channels)
-        out[..., list(L.rotation)] = L._from_rad(ang)
-        out[..., list(L.dofs)] = L._from_rad(dofs)
-        return out
+        return _state_to_amc(s, heading, self.layout, self.state, reference)
 
     def joints(self, x: torch.Tensor, heading: torch.Tensor | None = None) -> torch.Tensor:
         """Root-relative joint positions (metres, world frame) of base coordinates."""
@@ -289,6 +271,84 @@ class MotionModel(nn.Module):
 
 
 _CHECKSUM_KEYS = ("asf", "state", "fps", "n_components", "n_clusters", "segment_names", "config")
+
+
+
+def _state_to_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, state: str,
+                  reference: torch.Tensor | None = None) -> torch.Tensor:
+    """AMC channels (degrees; root translation 0) of state vectors ``s`` turned by ``heading``: what
+    :meth:`MotionModel.base_to_amc` does after the base space's reconstruction, row by row.
+
+    Shapes:
+        s: (..., D), heading: (...), reference: (..., C) or None → (..., C).
+    """
+    L = layout
+    if state == "canonical":
+        # G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)
+        yxz = torch.cat([heading.unsqueeze(-1), s[..., :2]], dim=-1)
+        G = rotations.euler_angles_to_matrix(yxz, "YXZ")
+        dofs = s[..., 2:]
+    else:
+        # G = Ry(heading) · G_raw
+        G = yaw_matrix(heading) @ root_rotation(s[..., :3], L)
+        dofs = s[..., 3:]
+    ref = None
+    if reference is not None:
+        ref = reference[..., list(L.rotation)].to(s.dtype)
+        ref = torch.deg2rad(ref) if L.degrees else ref
+    ang = _root_angles_from_matrix(G, L, ref)
+    out = s.new_zeros(*s.shape[:-1], L.n_channels)
+    out[..., list(L.rotation)] = L._from_rad(ang)
+    out[..., list(L.dofs)] = L._from_rad(dofs)
+    return out
+
+
+def _layout_key(m: "MotionModel") -> tuple:
+    """What models must share for their state vectors to become AMC poses in one batch."""
+    L = m.layout
+    return (L.channel_names, L.translation, L.rotation, L.dofs, L.root_order, tuple(L.orientation.flatten().tolist()),
+            L.degrees, L.metres_per_unit, m.state, m.dtype, m.device)
+
+
+def poses_of_models(models: Sequence["MotionModel"], xs: Sequence[torch.Tensor],
+                    headings: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+    """:meth:`MotionModel.base_to_amc` of several models (a bank's activities), each on its own base
+    coordinates: each model's base space reconstructs its own state vectors, and the rest (the root's
+    rotation from the heading, its Euler angles, the channels) runs in one batch for the models of
+    one pose layout and state kind. Each model's poses equal its own ``base_to_amc``'s bit for bit.
+
+    Raises:
+        ShapeError: lists of different lengths, or empty; coordinates that are not (..., p) of their
+            model, or headings of another shape than their coordinates' leading dimensions.
+
+    Shapes:
+        xs: K of (..., p_k), headings: K of (...) → K of (..., C_k).
+    """
+    models, xs, headings = list(models), list(xs), list(headings)
+    if not (len(models) == len(xs) == len(headings)) or not models:
+        raise ShapeError(f"poses_of_models: {len(models)} models, {len(xs)} coordinate sets and {len(headings)} "
+                         "heading sets; one of each per model, at least one")
+    states = []
+    for m, x, h in zip(models, xs, headings):
+        check_tensor(x, "x", trailing=(m.n_components,))
+        if h.shape != x.shape[:-1]:
+            raise ShapeError(f"heading must have shape {tuple(x.shape[:-1])}, got {tuple(h.shape)}")
+        states.append(m.base.reconstruct(x))
+    groups: dict[tuple, list[int]] = {}
+    for i, m in enumerate(models):
+        groups.setdefault(_layout_key(m), []).append(i)
+    out: list = [None] * len(models)
+    for group in groups.values():
+        m = models[group[0]]
+        D = states[group[0]].shape[-1]
+        flat = _state_to_amc(torch.cat([states[i].reshape(-1, D) for i in group]),
+                             torch.cat([headings[i].reshape(-1) for i in group]), m.layout, m.state)
+        start = 0
+        for i in group:
+            n = headings[i].numel()
+            out[i] = flat[start:start + n].reshape(*headings[i].shape, flat.shape[-1])
+            start += n
+    return out
 
 
 def _hash_tensor(h, name: str, t: torch.Tensor) -> None:

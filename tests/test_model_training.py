@@ -9,8 +9,8 @@ import torch
 
 from motionbase.cli.train import main as train_main
 from motionbase.config import config_from_dict
-from motionbase.errors import CheckpointError, ConfigError, DataNotFoundError
-from motionbase.model import CHECKPOINT_VERSION, load_model, save_model
+from motionbase.errors import CheckpointError, ConfigError, DataNotFoundError, ShapeError
+from motionbase.model import CHECKPOINT_VERSION, _layout_key, load_model, poses_of_models, save_model
 from motionbase.training import load_trial, table1_row, train
 
 
@@ -142,11 +142,26 @@ def test_loading_onto_a_missing_device_is_a_clear_error(trained, tmp_path):
         load_model(p, device="cuda")
 
 
-def test_raw_state_model(cmu_root):
+def test_raw_state_model(cmu_root, trained, walk_model):
     res = train(small_cfg(cmu_root, state="raw"), progress=False)
     assert res.model.base.dim == 59
     x = res.model.key_frames
     assert res.model.joints(x, torch.zeros(4, dtype=x.dtype)).shape == (4, 31, 3)
+    # several models' poses in one batch (those of one layout and state kind together): each its own base_to_amc
+    models = [trained.model, res.model, walk_model, trained.model]
+    assert _layout_key(models[0]) == _layout_key(models[2]) != _layout_key(models[1])
+    g = torch.Generator().manual_seed(2)
+    xs = [torch.randn(3, n, m.n_components, generator=g, dtype=torch.float64).to(m.dtype)
+          for n, m in zip((2, 1, 4, 3), models)]
+    hs = [(torch.rand(x.shape[:-1], generator=g, dtype=torch.float64) * 6 - 3).to(x.dtype) for x in xs]
+    for m, x, h, q in zip(models, xs, hs, poses_of_models(models, xs, hs)):
+        assert q.shape == (*x.shape[:-1], 62) and torch.equal(q, m.base_to_amc(x, h))
+    with pytest.raises(ShapeError, match="poses_of_models: 2 models, 1 coordinate sets and 2 heading sets"):
+        poses_of_models(models[:2], xs[:1], hs[:2])
+    with pytest.raises(ShapeError, match=r"x must have shape \(\.\.\., 5\)"):
+        poses_of_models(models[:2], [xs[0], xs[1][..., :4]], hs[:2])
+    with pytest.raises(ShapeError, match=r"heading must have shape \(3, 2\), got \(3, 1\)"):
+        poses_of_models(models[:2], xs[:2], [hs[1], hs[1]])
 
 
 def test_training_errors(cmu_root):

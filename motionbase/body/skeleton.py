@@ -34,8 +34,9 @@ from motionbase._validation import check_floating, check_tensor
 from motionbase.body import rotations
 from motionbase.mocap.asf import AsfData, amc_channel_layout, amc_channel_names
 from motionbase.mocap.errors import MocapFormatError
+from motionbase.errors import DeviceError, ShapeError
 
-__all__ = ["Skeleton", "FKResult", "euler_matrix"]
+__all__ = ["Skeleton", "FKResult", "euler_matrix", "joints_of_skeletons"]
 
 _ROT_DOFS = ("rx", "ry", "rz")
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
@@ -335,11 +336,13 @@ class Skeleton(nn.Module):
         return FKResult(joints=joints.reshape(*lead, self.n_joints, 3),
                         rotations=rots.reshape(*lead, self.n_joints, 3, 3))
 
-    def _levels_fk(self, x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _levels_fk(self, x: torch.Tensor, lengths: torch.Tensor, constants: dict | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
         """Joints (B, J, 3) and global rotations (B, J, 3, 3) of SI channels x (B, C) and lengths (B, S),
         one batched step per depth of the bone tree (the module docstring's equations), the joints in
-        breadth-first order inside."""
-        k = self._fk
+        breadth-first order inside. ``constants``: this skeleton's, or those of
+        :func:`joints_of_skeletons` (the per-skeleton ones, :data:`PER_SKELETON_CONSTANTS`, one per row)."""
+        k = self._fk if constants is None else constants
         B, J = x.shape[0], self.n_joints
         x0 = torch.cat([x, x.new_zeros(B, 1)], dim=-1)  # the last column: the zero angle of an unused slot
         theta = x0[:, k["slot_channel"]]  # (B, J, 3)
@@ -391,3 +394,71 @@ class Skeleton(nn.Module):
 
     def extra_repr(self) -> str:
         return f"name={self.asf.name!r}, joints={self.n_joints}, channels={self.n_channels}"
+
+
+#: The bone-level FK constants that differ between skeletons of one topology (the bones' axes, their
+#: directions and the root's position): one per row when skeletons share a batch.
+PER_SKELETON_CONSTANTS = ("pre", "post", "directions", "position")
+
+
+def _topology(skel: Skeleton) -> tuple:
+    """What skeletons must share for their bodies to go through the bone-level FK in one batch: the
+    channels, joints, tree, every bone's DOFs and the root's order (so every index constant), dtype
+    and device."""
+    asf = skel.asf
+    return (tuple(skel.channel_names), tuple(skel.joint_names), skel.parents, tuple(tuple(b.dof) for b in asf.bones),
+            tuple(asf.root.order), skel.lengths.dtype, skel.lengths.device)
+
+
+def joints_of_skeletons(skeletons: Sequence[Skeleton], poses: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+    """:meth:`Skeleton.forward` (joint positions, metres, world frame) of several skeletons, each on its
+    own AMC poses, in one batch of the bone-level forward kinematics.
+
+    Skeletons of one topology (the same channels, bones, tree and DOFs: CMU subjects' ASF files)
+    share a batch, each row with its own skeleton's bone lengths, axes, directions and root
+    position; the others go on their own. Every skeleton's joints equal its own ``forward``'s bit for
+    bit (the kinematics work row by row).
+
+    Raises:
+        ShapeError: lists of different lengths, or poses that are not (..., C) of their skeleton.
+        DTypeError, DeviceError: what :meth:`Skeleton.forward_kinematics` raises.
+
+    Shapes:
+        poses: K of (..., C_k) AMC channels -> K of (..., J_k, 3).
+    """
+    skeletons, poses = list(skeletons), list(poses)
+    if len(skeletons) != len(poses) or not skeletons:
+        raise ShapeError(f"joints_of_skeletons: {len(skeletons)} skeletons and {len(poses)} poses; one of each "
+                         "per skeleton, at least one")
+    out: list = [None] * len(skeletons)
+    groups: dict = {}
+    for i, skel in enumerate(skeletons):
+        groups.setdefault(_topology(skel), []).append(i)
+    for group in groups.values():
+        if len(group) == 1:
+            out[group[0]] = skeletons[group[0]](poses[group[0]])
+            continue
+        xs, Ls, leads = [], [], []
+        for i in group:
+            skel, pose = skeletons[i], poses[i]
+            check_tensor(pose, "poses", trailing=(skel.n_channels,))
+            check_floating(pose, "poses")
+            if pose.device != skel.lengths.device:
+                raise DeviceError(f"poses are on {pose.device} but the skeleton is on {skel.lengths.device}; "
+                                  "call skel.to(device)")
+            lead = pose.shape[:-1]
+            x = pose.reshape(-1, skel.n_channels).to(skel.lengths.dtype) * skel.channel_to_si
+            xs.append(x)
+            Ls.append(skel.lengths.expand(x.shape[0], skel.lengths.shape[-1]))
+            leads.append(lead)
+        first = skeletons[group[0]]
+        k = dict(first._fk)
+        for name in PER_SKELETON_CONSTANTS:
+            k[name] = torch.cat([skeletons[i]._fk[name].expand(x.shape[0], *skeletons[i]._fk[name].shape)
+                                 for i, x in zip(group, xs)])
+        joints, _ = first._levels_fk(torch.cat(xs), torch.cat(Ls), k)
+        start = 0
+        for i, x, lead in zip(group, xs, leads):
+            out[i] = joints[start:start + x.shape[0]].reshape(*lead, first.n_joints, 3)
+            start += x.shape[0]
+    return out

@@ -41,11 +41,12 @@ fit nearly as well, which blurs the evidence (BENCHMARKS.md, "Several activities
 activities step in lockstep, one tracker each (``N / K`` particles by default), through
 :func:`~motionbase.track.tracker.step_models`: every activity's particles, and then their
 estimates, are outlined and matched in one batch of the contour, histogram and χ² kernels (the
-activities share their tracker settings, so their contour settings), and their filters predict
-and update in one batch (each activity's AR(2) dynamics, noise and RLS state on its own rows),
-each activity's numbers equal to its tracker's own step bit for bit. What stays per activity is
-what its own model defines: the base space and kinematics that turn particles into bodies, and
-the initialisations.
+activities share their tracker settings, so their contour settings), their filters predict
+and update in one batch (each activity's AR(2) dynamics, noise and RLS state on its own rows), and
+their bodies go through one batch of the forward kinematics (each row with its own skeleton's
+bones), each activity's numbers equal to its tracker's own step bit for bit. What stays per
+activity is what its own model defines: the base space that turns particles into poses, the body
+geometry they are projected with, and the initialisations.
 """
 from __future__ import annotations
 

@@ -279,14 +279,8 @@ class ShapeContextLikelihood(nn.Module):
         Shapes:
             x: (B, N, p), heading: (B, N) → a, b: (B, N, S, 2), radius: (B, N, S).
         """
-        p = self.model.n_components
-        check_tensor(x, "x", trailing=(p,))
-        if x.ndim != 3:
-            raise ShapeError(f"x must have shape (B, N, {p}), got {tuple(x.shape)}")
+        x, heading = self._particles(x, heading)
         B, N = x.shape[:2]
-        if heading.shape != (B, N):
-            raise ShapeError(f"heading must have shape ({B}, {N}), got {tuple(heading.shape)}")
-        x, heading = x.to(self.model.dtype), heading.to(self.model.dtype)
         cs = self.settings.chunk_size
         if B * N == 0:
             S = int(self.model.geometry.start.shape[0])
@@ -295,6 +289,17 @@ class ShapeContextLikelihood(nn.Module):
         parts = [self.segments(x[b, i : i + cs], heading[b, i : i + cs]) for b in range(B) for i in range(0, N, cs)]
         a, e, r = (torch.cat([q[k] for q in parts]) for k in range(3))
         return a.reshape(B, N, *a.shape[1:]), e.reshape(B, N, *e.shape[1:]), r.reshape(B, N, -1)
+
+    def _particles(self, x: torch.Tensor, heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checked particles (B, N, p) and headings (B, N) in the model's dtype."""
+        p = self.model.n_components
+        check_tensor(x, "x", trailing=(p,))
+        if x.ndim != 3:
+            raise ShapeError(f"x must have shape (B, N, {p}), got {tuple(x.shape)}")
+        B, N = x.shape[:2]
+        if heading.shape != (B, N):
+            raise ShapeError(f"heading must have shape ({B}, {N}), got {tuple(heading.shape)}")
+        return x.to(self.model.dtype), heading.to(self.model.dtype)
 
     def cost_of_segments_batch(self, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor,
                                descriptors: torch.Tensor) -> torch.Tensor:
@@ -368,8 +373,60 @@ def cost_of_models(likelihoods, xs, headings, descriptors: torch.Tensor) -> list
         if x.ndim != 3 or x.shape[0] != descriptors.shape[0]:
             raise ShapeError(f"cost_of_models: model {k}'s particles must have shape (B, N, p) with "
                              f"B = {descriptors.shape[0]} (the queries), got {tuple(x.shape)}")
-    return cost_of_segment_sets(likelihoods, [lk.segments_batch(x, h) for lk, x, h in zip(likelihoods, xs, headings)],
-                                descriptors)
+    return cost_of_segment_sets(likelihoods, segment_sets(likelihoods, xs, headings), descriptors)
+
+
+def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """:meth:`ShapeContextLikelihood.segments_batch` of several likelihoods (a bank's activities), each
+    on its own particles, their bodies through one batch of the forward kinematics.
+
+    Every chunk of ``chunk_size`` particles (as :meth:`~ShapeContextLikelihood.segments_batch` takes
+    them) gets its state vectors from its own model's base space, turned into AMC poses in one batch
+    for the models of one pose layout (:func:`~motionbase.model.poses_of_models`); the bodies of all
+    the models whose skeletons share a topology then go through one batch of the bone-level kinematics
+    (:func:`~motionbase.body.skeleton.joints_of_skeletons`, each row with its own skeleton), and each
+    chunk is projected with its own model's body geometry. Each model's segments equal its own
+    ``segments_batch``'s bit for bit.
+
+    Raises:
+        ShapeError: lists of different lengths, or empty; particles that are not (B, N, p) of their
+            model, or headings that are not (B, N).
+
+    Shapes:
+        xs: K of (B_k, N_k, p_k), headings: K of (B_k, N_k) → K of (a (B_k, N_k, S_k, 2),
+        b (B_k, N_k, S_k, 2), radius (B_k, N_k, S_k)).
+    """
+    from motionbase.body.skeleton import joints_of_skeletons
+    from motionbase.model import poses_of_models
+
+    likelihoods, xs, headings = list(likelihoods), list(xs), list(headings)
+    if not (len(likelihoods) == len(xs) == len(headings)) or not likelihoods:
+        raise ShapeError(f"segment_sets: {len(likelihoods)} likelihoods, {len(xs)} particle sets and "
+                         f"{len(headings)} heading sets; one of each per model, at least one")
+    if len(likelihoods) == 1:
+        return [likelihoods[0].segments_batch(xs[0], headings[0])]
+    chunks: list[tuple[int, torch.Tensor, torch.Tensor]] = []  # (model, the chunk's particles, headings)
+    shapes = []
+    for k, (lk, x, h) in enumerate(zip(likelihoods, xs, headings)):
+        x, h = lk._particles(x, h)
+        B, N = x.shape[:2]
+        shapes.append((B, N))
+        cs = lk.settings.chunk_size
+        chunks.extend((k, x[b, i : i + cs], h[b, i : i + cs]) for b in range(B) for i in range(0, N, cs))
+    models = [likelihoods[k].model for k, _, _ in chunks]
+    poses = poses_of_models(models, [x for _, x, _ in chunks], [h for _, _, h in chunks])
+    joints = joints_of_skeletons([m.skeleton for m in models], poses)
+    parts: list[list] = [[] for _ in likelihoods]
+    for (k, _, _), j in zip(chunks, joints):
+        parts[k].append(likelihoods[k].segments_of_joints(j))
+    out = []
+    for k, (lk, (B, N)) in enumerate(zip(likelihoods, shapes)):
+        if B * N == 0:
+            out.append(lk.segments_batch(xs[k], headings[k]))
+            continue
+        a, e, r = (torch.cat([q[i] for q in parts[k]]) for i in range(3))
+        out.append((a.reshape(B, N, *a.shape[1:]), e.reshape(B, N, *e.shape[1:]), r.reshape(B, N, -1)))
+    return out
 
 
 def cost_of_segment_sets(likelihoods, segments, descriptors: torch.Tensor) -> list[torch.Tensor]:

@@ -50,10 +50,17 @@ from typing import Callable, Optional, Sequence, Union
 import torch
 
 from motionbase.body.pose import unwrap_angles
+from motionbase.body.skeleton import joints_of_skeletons
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.camera import ImageCamera, upright_rotation
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
-from motionbase.track.likelihood import LikelihoodSettings, Query, ShapeContextLikelihood, cost_of_segment_sets
+from motionbase.track.likelihood import (
+    LikelihoodSettings,
+    Query,
+    ShapeContextLikelihood,
+    cost_of_segment_sets,
+    segment_sets,
+)
 from motionbase.track.observation import CLIP_SIDES, Observation, observe
 from motionbase.track.particle_filter import (
     FilterSettings,
@@ -1055,7 +1062,11 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
     RLS bound on its own rows; those of the same particle count, base-space dimension and filter
     settings but the heading noise in one batch, the others on their own).
 
-    Each tracker puts its bodies through its own kinematics and body geometry, and draws
+    Each tracker's bodies take their poses from its own base space and go through the kinematics
+    of its own skeleton, the bodies of all the trackers whose skeletons share a topology in one
+    batch (:func:`~motionbase.track.likelihood.segment_sets`,
+    :func:`~motionbase.body.skeleton.joints_of_skeletons`), and are projected with its own body
+    geometry. Each tracker draws
     from its own generator in the order :meth:`Tracker.step` does, so each gets exactly what its own
     step would give it, bit for bit (given a generator of its own: trackers sharing one draw in
     another order than steps one after another would). Trackers with other contour settings are
@@ -1076,13 +1087,18 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
         filters = [trackers[k].filter for k in live]
         preds = predict_filters(filters, [work[k].st["filter"] for k in live], [[work[k].generator] for k in live])
         seen = [Tracker._seen([work[k]], pred) for k, pred in zip(live, preds)]
-        costs = cost_of_segment_sets(lks, [lk.segments_batch(pred.x_prev, h) for lk, pred, h in zip(lks, preds, seen)],
-                                     desc)
+        costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen), desc)
         lls = [trackers[k]._log_likelihoods([work[k]], pred, c) for k, pred, c in zip(live, preds, costs)]
         for k, step in zip(live, update_filters(filters, preds, lls, [[work[k].generator] for k in live])):
             Tracker._updated([work[k]], step)
+        from motionbase.model import poses_of_models
+
         with torch.no_grad():
-            joints = [trackers[k]._estimate_joints([work[k]]) for k in live]
+            # each estimate's pose from its own base space, the bodies through one batch of the kinematics
+            models = [trackers[k].model for k in live]
+            poses = poses_of_models(models, [work[k].st["x"].unsqueeze(0) for k in live],
+                                    [_turn(work[k].st["heading"], work[k].sight).reshape(1) for k in live])
+            joints = joints_of_skeletons([m.skeleton for m in models], poses)
             costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j[:, None]) for lk, j in zip(lks, joints)],
                                          desc)
         for k, j, c in zip(live, joints, costs):

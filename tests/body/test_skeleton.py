@@ -170,6 +170,52 @@ def test_bone_levels_equal_the_chain_on_a_skeleton_unlike_cmus(cmu_root):
     torch.testing.assert_close(a.rotations, b.rotations, atol=1e-12, rtol=0)
 
 
+def _same_topology_other_constants(cmu_root: Path):
+    """Subject 16's skeleton with another root position and orientation and other bone axes (the same
+    channels, bones and DOFs: one topology, other per-skeleton constants)."""
+    from motionbase.body import Skeleton
+    from motionbase.mocap.asf import parse_asf
+
+    text = (cmu_root / "subjects/16/16.asf").read_text()
+    text = text.replace("position 0 0 0", "position 1 2 3", 1).replace("orientation 0 0 0", "orientation 10 -25 40", 1)
+    lines = text.splitlines()
+    i = lines.index(next(line for line in lines if line.strip() == "name lfemur"))
+    j = next(k for k in range(i, i + 6) if lines[k].strip().startswith("axis"))
+    lines[j] = "     axis 5 -10 20  XYZ"
+    return Skeleton(parse_asf("\n".join(lines), "16.asf, moved and turned"))
+
+
+@pytest.mark.parametrize("n", [1, 37])
+def test_skeletons_in_one_batch_equal_their_own_kinematics(cmu_root, dtype, n):
+    """joints_of_skeletons: subjects 07, 16, 35 and a moved and turned 16 in one batch (one topology),
+    and a skeleton of another topology on its own, each equal to its own forward bit for bit."""
+    from motionbase.body import Skeleton
+    from motionbase.body.skeleton import _topology, joints_of_skeletons
+    from motionbase.mocap.asf import parse_asf
+
+    skels = [load_asf(cmu_root / f"subjects/{s}/{s}.asf") for s in ("07", "16", "35")]
+    skels.append(_same_topology_other_constants(cmu_root))
+    other_text = (cmu_root / "subjects/07/07.asf").read_text().replace("order TX TY TZ RX RY RZ", "order TX TY TZ RZ RY RX", 1)
+    skels.append(Skeleton(parse_asf(other_text, "07.asf, another root order")))
+    skels = [s.to(dtype) for s in skels]
+    assert len({_topology(s) for s in skels}) == 2
+    assert not torch.equal(skels[1]._fk["position"], skels[3]._fk["position"])
+    g = torch.Generator().manual_seed(3)
+    poses = [(40 * torch.randn(n, 2, s.n_channels, generator=g, dtype=torch.float64)).to(dtype) for s in skels]
+    got = joints_of_skeletons(skels, poses)
+    for s, q, j in zip(skels, poses, got):
+        assert j.shape == (n, 2, 31, 3)
+        assert torch.equal(j, s(q))
+    with pytest.raises(ShapeError, match="2 skeletons and 1 poses"):
+        joints_of_skeletons(skels[:2], poses[:1])
+    with pytest.raises(ShapeError, match="at least one"):
+        joints_of_skeletons([], [])
+    with pytest.raises(ShapeError, match=r"poses must have shape \(\.\.\., 62\)"):
+        joints_of_skeletons(skels[:2], [poses[0], poses[1][..., :61]])
+    with pytest.raises(DTypeError, match="floating-point"):
+        joints_of_skeletons(skels[:2], [poses[0], poses[1].long()])
+
+
 def test_joint_names_and_channels(cmu_root):
     skel = load_asf(cmu_root / "subjects/07/07.asf")
     assert skel.joint_names[0] == "root" and len(skel.joint_names) == 31

@@ -186,6 +186,33 @@ def _model_trackers(walk, run):
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_segment_sets_equal_each_models_own_segments(walk_model, run_model, dtype):
+    """segment_sets (every model's particle chunks through one batch of the kinematics) equals each
+    likelihood's own segments_batch bit for bit, in chunks of other sizes and with a model without
+    particles."""
+    from motionbase.track.likelihood import LikelihoodSettings, ShapeContextLikelihood, segment_sets
+
+    walk, run = (walk_model, run_model) if dtype == "float64" else \
+        (copy.deepcopy(walk_model).to(torch.float32), copy.deepcopy(run_model).to(torch.float32))
+    lks = [ShapeContextLikelihood(walk, LikelihoodSettings(chunk_size=4)), ShapeContextLikelihood(run),
+           ShapeContextLikelihood(walk, LikelihoodSettings(chunk_size=3)), ShapeContextLikelihood(run)]
+    g = torch.Generator().manual_seed(11)
+    xs = [(0.7 * torch.randn(2, n, 5, generator=g, dtype=torch.float64)).to(walk.dtype) for n in (10, 7, 5, 0)]
+    hs = [(torch.rand(2, x.shape[1], generator=g, dtype=torch.float64) * 6 - 3).to(walk.dtype) for x in xs]
+    got = segment_sets(lks, xs, hs)
+    for lk, x, h, seg in zip(lks, xs, hs, got):
+        for a, b in zip(seg, lk.segments_batch(x, h)):
+            assert a.shape == b.shape and torch.equal(a, b)
+    assert got[3][0].shape == (2, 0, walk.geometry.start.shape[0], 2)
+    with pytest.raises(ShapeError, match="segment_sets: 2 likelihoods, 1 particle sets and 2 heading sets"):
+        segment_sets(lks[:2], xs[:1], hs[:2])
+    with pytest.raises(ShapeError, match=r"x must have shape \(B, N, 5\)"):
+        segment_sets(lks[:2], [xs[0], xs[1][0]], hs[:2])
+    with pytest.raises(ShapeError, match=r"heading must have shape \(2, 7\)"):
+        segment_sets(lks[:2], xs[:2], [hs[0], hs[1][:, :3]])
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_several_models_on_one_frame_equal_their_own_steps(walk_model, run_model, inputs, dtype):
     """step_models (a bank's step: every model's particles and estimates outlined and matched in one
     batch) gives each tracker exactly what its own step gives: estimates, costs, particles, states."""
