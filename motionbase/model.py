@@ -273,7 +273,6 @@ class MotionModel(nn.Module):
 _CHECKSUM_KEYS = ("asf", "state", "fps", "n_components", "n_clusters", "segment_names", "config")
 
 
-
 def _state_to_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, state: str,
                   reference: torch.Tensor | None = None) -> torch.Tensor:
     """AMC channels (degrees; root translation 0) of state vectors ``s`` turned by ``heading``: what
@@ -306,8 +305,8 @@ def _state_to_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, st
 def _layout_key(m: "MotionModel") -> tuple:
     """What models must share for their state vectors to become AMC poses in one batch."""
     L = m.layout
-    return (L.channel_names, L.translation, L.rotation, L.dofs, L.root_order, tuple(L.orientation.flatten().tolist()),
-            L.degrees, L.metres_per_unit, m.state, m.dtype, m.device)
+    return (L.channel_names, L.translation, L.rotation, L.dofs, L.root_order,
+            L.orientation.detach().cpu().numpy().tobytes(), L.degrees, L.metres_per_unit, m.state, m.dtype, m.device)
 
 
 def poses_of_models(models: Sequence["MotionModel"], xs: Sequence[torch.Tensor],
@@ -315,7 +314,8 @@ def poses_of_models(models: Sequence["MotionModel"], xs: Sequence[torch.Tensor],
     """:meth:`MotionModel.base_to_amc` of several models (a bank's activities), each on its own base
     coordinates: each model's base space reconstructs its own state vectors, and the rest (the root's
     rotation from the heading, its Euler angles, the channels) runs in one batch for the models of
-    one pose layout and state kind. Each model's poses equal its own ``base_to_amc``'s bit for bit.
+    one pose layout and state kind. Each model's poses equal its own ``base_to_amc``'s bit for bit
+    (their gradients, to rounding).
 
     Raises:
         ShapeError: lists of different lengths, or empty; coordinates that are not (..., p) of their

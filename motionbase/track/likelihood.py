@@ -352,8 +352,8 @@ def cost_of_models(likelihoods, xs, headings, descriptors: torch.Tensor) -> list
     """Matching costs of several models' particles (a bank's activities) against the same queries,
     outlined and matched in one batch.
 
-    Each model's bodies go through its own base space, kinematics and body geometry
-    (:meth:`ShapeContextLikelihood.segments_batch`); the projected segments of all the models whose
+    Each model's bodies go through its own base space and body geometry, the kinematics of all of
+    them in one batch (:func:`segment_sets`); the projected segments of all the models whose
     likelihoods share a :attr:`~ShapeContextLikelihood.contour_key` are then outlined and matched
     together, so K models cost one pass of the contour, histogram and χ² kernels instead of K. Every
     body's cost is the one its own likelihood's :meth:`~ShapeContextLikelihood.cost_batch` gives,
@@ -385,8 +385,9 @@ def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Te
     for the models of one pose layout (:func:`~motionbase.model.poses_of_models`); the bodies of all
     the models whose skeletons share a topology then go through one batch of the bone-level kinematics
     (:func:`~motionbase.body.skeleton.joints_of_skeletons`, each row with its own skeleton), and each
-    chunk is projected with its own model's body geometry. Each model's segments equal its own
-    ``segments_batch``'s bit for bit.
+    chunk is projected with its own model's body geometry; consecutive chunks share a pass while
+    their rows fit in the largest ``chunk_size``, so memory stays bounded. Each model's segments
+    equal its own ``segments_batch``'s bit for bit (their gradients, to rounding).
 
     Raises:
         ShapeError: lists of different lengths, or empty; particles that are not (B, N, p) of their
@@ -413,12 +414,20 @@ def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Te
         shapes.append((B, N))
         cs = lk.settings.chunk_size
         chunks.extend((k, x[b, i : i + cs], h[b, i : i + cs]) for b in range(B) for i in range(0, N, cs))
-    models = [likelihoods[k].model for k, _, _ in chunks]
-    poses = poses_of_models(models, [x for _, x, _ in chunks], [h for _, _, h in chunks])
-    joints = joints_of_skeletons([m.skeleton for m in models], poses)
     parts: list[list] = [[] for _ in likelihoods]
-    for (k, _, _), j in zip(chunks, joints):
-        parts[k].append(likelihoods[k].segments_of_joints(j))
+    # consecutive chunks share a pass while their rows fit in the largest chunk_size (memory stays bounded)
+    bound = max(lk.settings.chunk_size for lk in likelihoods)
+    passes: list[list] = []
+    for c in chunks:
+        if passes and sum(q[1].shape[0] for q in passes[-1]) + c[1].shape[0] <= bound:
+            passes[-1].append(c)
+        else:
+            passes.append([c])
+    for batch in passes:
+        models = [likelihoods[k].model for k, _, _ in batch]
+        poses = poses_of_models(models, [x for _, x, _ in batch], [h for _, _, h in batch])
+        for (k, _, _), j in zip(batch, joints_of_skeletons([m.skeleton for m in models], poses)):
+            parts[k].append(likelihoods[k].segments_of_joints(j))
     out = []
     for k, (lk, (B, N)) in enumerate(zip(likelihoods, shapes)):
         if B * N == 0:

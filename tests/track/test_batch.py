@@ -204,6 +204,13 @@ def test_segment_sets_equal_each_models_own_segments(walk_model, run_model, dtyp
         for a, b in zip(seg, lk.segments_batch(x, h)):
             assert a.shape == b.shape and torch.equal(a, b)
     assert got[3][0].shape == (2, 0, walk.geometry.start.shape[0], 2)
+    # chunks of at most 4 rows: the kinematics in passes of at most 4 rows, the same segments
+    small = [lks[0], ShapeContextLikelihood(run, LikelihoodSettings(chunk_size=3))]
+    for lk, x, h, seg in zip(small, xs, hs, segment_sets(small, xs[:2], hs[:2])):
+        assert all(torch.equal(a, b) for a, b in zip(seg, lk.segments_batch(x, h)))
+    # no particles at all
+    for seg in segment_sets(lks[:2], [xs[3], xs[3]], [hs[3], hs[3]]):
+        assert seg[0].shape == (2, 0, walk.geometry.start.shape[0], 2) and seg[2].shape == (2, 0, seg[0].shape[2])
     with pytest.raises(ShapeError, match="segment_sets: 2 likelihoods, 1 particle sets and 2 heading sets"):
         segment_sets(lks[:2], xs[:1], hs[:2])
     with pytest.raises(ShapeError, match=r"x must have shape \(B, N, 5\)"):
