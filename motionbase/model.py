@@ -328,6 +328,8 @@ def poses_of_models(models: Sequence["MotionModel"], xs: Sequence[torch.Tensor],
     if not (len(models) == len(xs) == len(headings)) or not models:
         raise ShapeError(f"poses_of_models: {len(models)} models, {len(xs)} coordinate sets and {len(headings)} "
                          "heading sets; one of each per model, at least one")
+    if len(models) == 1:
+        return [models[0].base_to_amc(xs[0], headings[0])]
     states = []
     for m, x, h in zip(models, xs, headings):
         check_tensor(x, "x", trailing=(m.n_components,))

@@ -308,20 +308,9 @@ class Skeleton(nn.Module):
             poses: (C,), (B, C) or (B, T, C) — any leading dims.
             returns FKResult with joints (..., J, 3) and rotations (..., J, 3, 3).
         """
-        check_tensor(poses, "poses", trailing=(self.n_channels,))
-        check_floating(poses, "poses")
-        if units not in ("amc", "si"):
-            raise ValueError(f"units must be 'amc' or 'si', got {units!r}")
         if method not in ("levels", "chain"):
             raise ValueError(f"method must be 'levels' or 'chain', got {method!r}")
-        lead = poses.shape[:-1]
-        x = poses.reshape(-1, self.n_channels).to(self.lengths.dtype)
-        if x.device != self.lengths.device:
-            from motionbase.errors import DeviceError
-
-            raise DeviceError(f"poses are on {x.device} but the skeleton is on {self.lengths.device}; call skel.to(device)")
-        if units == "amc":
-            x = x * self.channel_to_si
+        lead, x = self._si_rows(poses, units)
         L = self.lengths if lengths is None else check_tensor(lengths, "lengths", trailing=(len(self.asf.bones),))
         L = L.to(self.lengths.dtype).expand(*lead, L.shape[-1]).reshape(-1, L.shape[-1])
         if method == "chain":
@@ -335,6 +324,25 @@ class Skeleton(nn.Module):
             joints, rots = self._levels_fk(x, L)
         return FKResult(joints=joints.reshape(*lead, self.n_joints, 3),
                         rotations=rots.reshape(*lead, self.n_joints, 3, 3))
+
+    def _si_rows(self, poses: torch.Tensor, units: str) -> tuple[torch.Size, torch.Tensor]:
+        """Checked poses as rows of SI channels: their leading shape, and x (B, C) in the skeleton's
+        dtype, radians and metres.
+
+        Raises:
+            ShapeError, DTypeError: poses that are not floating (..., C). ValueError: units not
+                ``"amc"`` or ``"si"``. DeviceError: poses on another device than the skeleton.
+        """
+        check_tensor(poses, "poses", trailing=(self.n_channels,))
+        check_floating(poses, "poses")
+        if units not in ("amc", "si"):
+            raise ValueError(f"units must be 'amc' or 'si', got {units!r}")
+        x = poses.reshape(-1, self.n_channels).to(self.lengths.dtype)
+        if x.device != self.lengths.device:
+            raise DeviceError(f"poses are on {x.device} but the skeleton is on {self.lengths.device}; call skel.to(device)")
+        if units == "amc":
+            x = x * self.channel_to_si
+        return poses.shape[:-1], x
 
     def _levels_fk(self, x: torch.Tensor, lengths: torch.Tensor, constants: dict | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -430,6 +438,8 @@ def joints_of_skeletons(skeletons: Sequence[Skeleton], poses: Sequence[torch.Ten
     if len(skeletons) != len(poses) or not skeletons:
         raise ShapeError(f"joints_of_skeletons: {len(skeletons)} skeletons and {len(poses)} poses; one of each "
                          "per skeleton, at least one")
+    if len(skeletons) == 1:
+        return [skeletons[0](poses[0])]
     out: list = [None] * len(skeletons)
     groups: dict = {}
     for i, skel in enumerate(skeletons):
@@ -440,14 +450,8 @@ def joints_of_skeletons(skeletons: Sequence[Skeleton], poses: Sequence[torch.Ten
             continue
         xs, Ls, leads = [], [], []
         for i in group:
-            skel, pose = skeletons[i], poses[i]
-            check_tensor(pose, "poses", trailing=(skel.n_channels,))
-            check_floating(pose, "poses")
-            if pose.device != skel.lengths.device:
-                raise DeviceError(f"poses are on {pose.device} but the skeleton is on {skel.lengths.device}; "
-                                  "call skel.to(device)")
-            lead = pose.shape[:-1]
-            x = pose.reshape(-1, skel.n_channels).to(skel.lengths.dtype) * skel.channel_to_si
+            skel = skeletons[i]
+            lead, x = skel._si_rows(poses[i], "amc")
             xs.append(x)
             Ls.append(skel.lengths.expand(x.shape[0], skel.lengths.shape[-1]))
             leads.append(lead)

@@ -279,16 +279,7 @@ class ShapeContextLikelihood(nn.Module):
         Shapes:
             x: (B, N, p), heading: (B, N) → a, b: (B, N, S, 2), radius: (B, N, S).
         """
-        x, heading = self._particles(x, heading)
-        B, N = x.shape[:2]
-        cs = self.settings.chunk_size
-        if B * N == 0:
-            S = int(self.model.geometry.start.shape[0])
-            z = x.new_zeros(B, N, S, 2)
-            return z, z.clone(), x.new_zeros(B, N, S)
-        parts = [self.segments(x[b, i : i + cs], heading[b, i : i + cs]) for b in range(B) for i in range(0, N, cs)]
-        a, e, r = (torch.cat([q[k] for q in parts]) for k in range(3))
-        return a.reshape(B, N, *a.shape[1:]), e.reshape(B, N, *e.shape[1:]), r.reshape(B, N, -1)
+        return segment_sets([self], [x], [heading])[0]
 
     def _particles(self, x: torch.Tensor, heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Checked particles (B, N, p) and headings (B, N) in the model's dtype."""
@@ -404,14 +395,12 @@ def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Te
     if not (len(likelihoods) == len(xs) == len(headings)) or not likelihoods:
         raise ShapeError(f"segment_sets: {len(likelihoods)} likelihoods, {len(xs)} particle sets and "
                          f"{len(headings)} heading sets; one of each per model, at least one")
-    if len(likelihoods) == 1:
-        return [likelihoods[0].segments_batch(xs[0], headings[0])]
     chunks: list[tuple[int, torch.Tensor, torch.Tensor]] = []  # (model, the chunk's particles, headings)
-    shapes = []
+    checked = []
     for k, (lk, x, h) in enumerate(zip(likelihoods, xs, headings)):
         x, h = lk._particles(x, h)
+        checked.append(x)
         B, N = x.shape[:2]
-        shapes.append((B, N))
         cs = lk.settings.chunk_size
         chunks.extend((k, x[b, i : i + cs], h[b, i : i + cs]) for b in range(B) for i in range(0, N, cs))
     parts: list[list] = [[] for _ in likelihoods]
@@ -429,11 +418,14 @@ def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Te
         for (k, _, _), j in zip(batch, joints_of_skeletons([m.skeleton for m in models], poses)):
             parts[k].append(likelihoods[k].segments_of_joints(j))
     out = []
-    for k, (lk, (B, N)) in enumerate(zip(likelihoods, shapes)):
+    for lk, x, part in zip(likelihoods, checked, parts):
+        B, N = x.shape[:2]
         if B * N == 0:
-            out.append(lk.segments_batch(xs[k], headings[k]))
+            S = int(lk.model.geometry.start.shape[0])
+            z = x.new_zeros(B, N, S, 2)
+            out.append((z, z.clone(), x.new_zeros(B, N, S)))
             continue
-        a, e, r = (torch.cat([q[i] for q in parts[k]]) for i in range(3))
+        a, e, r = (torch.cat([q[i] for q in part]) for i in range(3))
         out.append((a.reshape(B, N, *a.shape[1:]), e.reshape(B, N, *e.shape[1:]), r.reshape(B, N, -1)))
     return out
 

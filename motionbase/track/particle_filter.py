@@ -842,8 +842,7 @@ def _groups(filters: Sequence[ParticleFilter], states: Sequence[FilterState], ge
     """The filters in batches: those of one join key together (in order), the others alone. A
     generator given to several filters makes every filter go alone: a joined batch draws all its
     process noise before its heading noise, so a shared generator's order would change."""
-    rows = [[g] if isinstance(g, torch.Generator) else list(g) if isinstance(g, Sequence) else [g] for g in generators]
-    ids = [id(g) for r in rows for g in r]
+    ids = [id(g) for g in _generators(generators)]
     if len(set(ids)) != len(ids):
         return [[k] for k in range(len(filters))]
     groups: dict = {}
@@ -861,10 +860,11 @@ def _groups(filters: Sequence[ParticleFilter], states: Sequence[FilterState], ge
 
 
 def _generators(generators: Sequence) -> list:
-    """One generator per sequence of a joined batch."""
+    """The generators of every sequence, in order (a filter's single generator, or anything that is
+    not a sequence of them, counts as one)."""
     out = []
     for g in generators:
-        out.extend([g] if isinstance(g, torch.Generator) else list(g))
+        out.extend(list(g) if isinstance(g, Sequence) and not isinstance(g, (str, bytes)) else [g])
     return out
 
 

@@ -786,11 +786,7 @@ class Tracker:
     def _joints_seen(self, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor],
                      sights: Sequence[float]) -> torch.Tensor:
         """World joints (B, J, 3) of bodies (B of (p,), B of ()) turned by the line of sight."""
-        with torch.no_grad():
-            # one body at a time through the kinematics: the base space's matrix product takes another
-            # BLAS path for one row than for several, and a sequence must not depend on its batch
-            return torch.cat([self.model.joints(x.unsqueeze(0), _turn(h, a).reshape(1))
-                              for x, h, a in zip(xs, headings, sights)])
+        return torch.cat(_joints_as_seen([self.model] * len(xs), xs, headings, sights))
 
     def _finish(self, w: "_FrameWork", keep_cloud: bool) -> tuple[TrackerState, TrackedFrame]:
         s = self.settings
@@ -1091,14 +1087,9 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
         lls = [trackers[k]._log_likelihoods([work[k]], pred, c) for k, pred, c in zip(live, preds, costs)]
         for k, step in zip(live, update_filters(filters, preds, lls, [[work[k].generator] for k in live])):
             Tracker._updated([work[k]], step)
-        from motionbase.model import poses_of_models
-
         with torch.no_grad():
-            # each estimate's pose from its own base space, the bodies through one batch of the kinematics
-            models = [trackers[k].model for k in live]
-            poses = poses_of_models(models, [work[k].st["x"].unsqueeze(0) for k in live],
-                                    [_turn(work[k].st["heading"], work[k].sight).reshape(1) for k in live])
-            joints = joints_of_skeletons([m.skeleton for m in models], poses)
+            joints = _joints_as_seen([trackers[k].model for k in live], [work[k].st["x"] for k in live],
+                                     [work[k].st["heading"] for k in live], [work[k].sight for k in live])
             costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j[:, None]) for lk, j in zip(lks, joints)],
                                          desc)
         for k, j, c in zip(live, joints, costs):
@@ -1133,6 +1124,21 @@ class ObservationWindow:
         """Forget frames up to ``t`` (done with)."""
         for k in [k for k in self._cache if k <= t]:
             del self._cache[k]
+
+
+def _joints_as_seen(models: Sequence, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor],
+                    sights: Sequence[float]) -> list[torch.Tensor]:
+    """World joints (1, J, 3) of single bodies (each (p,) and () with its own model) turned by their
+    lines of sight: each body through its model's base space on its own (the base space's matrix
+    product takes another BLAS path for one row than for several, and a sequence must not depend on
+    its batch), the bodies through one batch of the kinematics
+    (:func:`~motionbase.model.poses_of_models`, :func:`~motionbase.body.skeleton.joints_of_skeletons`)."""
+    from motionbase.model import poses_of_models
+
+    with torch.no_grad():
+        poses = poses_of_models(models, [x.unsqueeze(0) for x in xs],
+                                [_turn(h, a).reshape(1) for h, a in zip(headings, sights)])
+        return joints_of_skeletons([m.skeleton for m in models], poses)
 
 
 def _turn(heading: torch.Tensor, sight: float) -> torch.Tensor:
