@@ -50,17 +50,17 @@ def check_tensor(
     if not isinstance(x, torch.Tensor):
         raise DTypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if shape is not None:
-        want = "(" + ", ".join(str(s) for s in shape) + ")"
         if x.ndim != len(shape) or any(
             isinstance(s, int) and s != d for s, d in zip(shape, x.shape)
         ):
+            want = "(" + ", ".join(str(s) for s in shape) + ")"  # the message is built only when it is raised
             raise ShapeError(f"{name} must have shape {want}, got {tuple(x.shape)}")
     if min_ndim is not None and x.ndim < min_ndim:
         raise ShapeError(f"{name} must have at least {min_ndim} dimensions, got shape {tuple(x.shape)}")
     if trailing is not None:
         k = len(trailing)
-        want = "(..., " + ", ".join("*" if s is None else str(s) for s in trailing) + ")"
         if x.ndim < k or any(s is not None and s != d for s, d in zip(trailing, x.shape[x.ndim - k:])):
+            want = "(..., " + ", ".join("*" if s is None else str(s) for s in trailing) + ")"
             raise ShapeError(f"{name} must have shape {want}, got {tuple(x.shape)}")
     return x
 

@@ -212,7 +212,7 @@ class FilterState:
         """
         if isinstance(index, int):
             index = slice(index, index + 1 if index != -1 else None)
-        return FilterState(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+        return FilterState(**{f: getattr(self, f)[index] for f in _STATE_FIELDS})
 
     @staticmethod
     def cat(states: Sequence["FilterState"]) -> "FilterState":
@@ -232,7 +232,7 @@ class FilterState:
         shapes = {tuple(st.x_prev.shape[1:]) for st in states}
         if len(shapes) != 1:
             raise ShapeError(f"FilterState.cat: states of different (N, p): {sorted(shapes)}")
-        return FilterState(**{f.name: torch.cat([getattr(st, f.name) for st in states]) for f in fields(FilterState)})
+        return FilterState(**{f: torch.cat([getattr(st, f) for st in states]) for f in _STATE_FIELDS})
 
 
 @dataclass(frozen=True)
@@ -267,6 +267,11 @@ class FilterStep:
     log_evidence: torch.Tensor
     lost: torch.Tensor
     state: FilterState = field(repr=False)
+
+
+#: the fields of the states and steps, in order (``dataclasses.fields`` costs more than the indexing it serves)
+_STATE_FIELDS = tuple(f.name for f in fields(FilterState))
+_STEP_FIELDS = tuple(f.name for f in fields(FilterStep))
 
 
 @dataclass(frozen=True)
@@ -427,8 +432,8 @@ class ParticleFilter(nn.Module):
         }
         for name, shape in want.items():
             check_tensor(getattr(state, name), f"state.{name}", shape=shape)
-        for f in fields(state):
-            _check_like(getattr(state, f.name), f"state.{f.name}", self._ref, "AR(2) model")
+        for f in _STATE_FIELDS:
+            _check_like(getattr(state, f), f"state.{f}", self._ref, "AR(2) model")
         return state
 
     def _noise_tril(self) -> torch.Tensor:
@@ -952,6 +957,6 @@ def update_filters(filters: Sequence[ParticleFilter], states: Sequence[FilterSta
         step = first._update(FilterState.cat([states[k] for k in group]), torch.cat(checked),
                              _generators([generators[k] for k in group]), cap)
         for k, (a, b) in zip(group, _bounds(sizes)):
-            out[k] = replace(step, **{f.name: getattr(step, f.name)[a:b] for f in fields(step) if f.name != "state"},
+            out[k] = replace(step, **{f: getattr(step, f)[a:b] for f in _STEP_FIELDS if f != "state"},
                              state=step.state[a:b])
     return out
