@@ -426,6 +426,7 @@ class _FrameWork:
     travel: Optional[TravelEstimate]
     lost: bool = False
     tracking: bool = False
+    propose: Optional[bool] = None
     out: dict = field(default_factory=lambda: {"cost": float("nan"), "best": float("nan"), "ess": float("nan"),
                                                 "reinit": False})
 
@@ -615,7 +616,7 @@ class Tracker:
 
     def step(self, state: TrackerState, obs: Observation, generator: torch.Generator,
              camera: Optional[ImageCamera] = None, lookahead: Lookahead = (),
-             keep_cloud: bool = False) -> tuple[TrackerState, TrackedFrame]:
+             keep_cloud: bool = False, propose: Optional[bool] = None) -> tuple[TrackerState, TrackedFrame]:
         """Track one frame: the state after it and what was found on it.
 
         Args:
@@ -626,19 +627,24 @@ class Tracker:
             lookahead: the next frames' observations (or a function returning them, called only
                 when needed): the direction of travel is read from them at a (re)start.
             keep_cloud: return the filter's particles after this frame in the frame (for the smoother).
+            propose: whether the initialisation runs as a proposal on this frame (when it is tracked
+                and not lost): ``None`` follows ``settings.propose_every`` (every that many frames
+                after the last initialisation), ``True`` runs it, ``False`` does not (a bank that
+                shares one model's proposals between its activities decides so).
 
         Raises:
             ShapeError: an observation of another image size than the camera's.
         """
-        return self.step_batch([state], [obs], [generator], [camera], [lookahead], keep_cloud)[0]
+        return self.step_batch([state], [obs], [generator], [camera], [lookahead], keep_cloud, [propose])[0]
 
     def step_batch(self, states: Sequence[TrackerState], observations: Sequence[Observation],
                    generators: Sequence[torch.Generator], cameras: Sequence[Optional[ImageCamera]] | None = None,
-                   lookaheads: Sequence[Lookahead] | None = None,
-                   keep_cloud: bool = False) -> list[tuple[TrackerState, TrackedFrame]]:
+                   lookaheads: Sequence[Lookahead] | None = None, keep_cloud: bool = False,
+                   proposals: Sequence[Optional[bool]] | None = None) -> list[tuple[TrackerState, TrackedFrame]]:
         """:meth:`step` on one frame of each of several sequences, the particles of all of them in one batch.
 
-        Every sequence has its own state, observation, generator, camera and look-ahead, and gets
+        Every sequence has its own state, observation, generator, camera, look-ahead and ``propose``
+        (``proposals``, default all ``None``), and gets
         exactly what :meth:`step` would give it alone (bit for bit): its random numbers come from its
         own generator in the same order, and the batched work (the particles' costs, the filter's
         update, the estimates' costs) is done row by row. Initialisations and blank frames run per
@@ -651,10 +657,12 @@ class Tracker:
         n = len(states)
         cameras = [None] * n if cameras is None else list(cameras)
         lookaheads = [()] * n if lookaheads is None else list(lookaheads)
-        if not (len(observations) == len(generators) == len(cameras) == len(lookaheads) == n):
+        proposals = [None] * n if proposals is None else list(proposals)
+        if not (len(observations) == len(generators) == len(cameras) == len(lookaheads) == len(proposals) == n):
             raise ShapeError(f"step_batch: {n} states, {len(observations)} observations, {len(generators)} generators, "
-                             f"{len(cameras)} cameras and {len(lookaheads)} look-aheads; one of each per sequence")
-        work = [self._begin(*args) for args in zip(states, observations, generators, cameras, lookaheads)]
+                             f"{len(cameras)} cameras, {len(lookaheads)} look-aheads and {len(proposals)} proposal "
+                             "flags; one of each per sequence")
+        work = [self._begin(*args) for args in zip(states, observations, generators, cameras, lookaheads, proposals)]
         tracking = [w for w in work if w.tracking]
         if tracking:
             self._weigh(tracking)
@@ -665,7 +673,7 @@ class Tracker:
     # (proposals, the root's place on the path, the new state)
 
     def _begin(self, state: TrackerState, obs: Observation, generator: torch.Generator,
-               camera: Optional[ImageCamera], lookahead: Lookahead) -> "_FrameWork":
+               camera: Optional[ImageCamera], lookahead: Lookahead, propose: Optional[bool] = None) -> "_FrameWork":
         s = self.settings
         pf = self.filter
         camera = camera or ImageCamera.for_input(obs.image_size)
@@ -674,9 +682,11 @@ class Tracker:
         t = state.frame
         st = {f: getattr(state, f) for f in ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x",
                                              "heading", "extent", "path", "start_travel", "last_travel_try")}
+        if propose is not None and not isinstance(propose, bool):
+            raise ConfigError(f"propose must be None, True or False, got {propose!r}")
         w = _FrameWork(t=t, obs=obs, generator=generator, camera=camera, st=st, inits=list(state.inits),
                        usable=obs.present and not (obs.clipped and s.skip_clipped), sight=self.line_of_sight(obs, camera),
-                       travel=self.travel_of(st["path"], t))
+                       travel=self.travel_of(st["path"], t), propose=propose)
         if w.travel is None and st["start_travel"] is not None and t < st["start_travel"][1]:
             w.travel = st["start_travel"][0]
         if not w.usable:
@@ -803,7 +813,7 @@ class Tracker:
                 proposal = self.initialise(q, w.generator, None, window, sight)
                 if float(proposal.cost) <= s.travel_accept * out["cost"]:
                     self._adopt(w, proposal, "travel")
-            elif every and (t - w.inits[-1]["frame"]) % every == 0:
+            elif (every and (t - w.inits[-1]["frame"]) % every == 0) if w.propose is None else w.propose:
                 proposal = self.initialise(q, w.generator, None, window, sight)
                 if float(proposal.cost) < s.propose_ratio * out["cost"]:
                     self._adopt(w, proposal, "proposal")
@@ -1049,7 +1059,8 @@ class Tracker:
 
 def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs: Observation,
                 generators: Sequence[torch.Generator], camera: Optional[ImageCamera] = None,
-                lookahead: Lookahead = (), keep_cloud: bool = False) -> list[tuple[TrackerState, TrackedFrame]]:
+                lookahead: Lookahead = (), keep_cloud: bool = False,
+                proposals: Sequence[Optional[bool]] | None = None) -> list[tuple[TrackerState, TrackedFrame]]:
     """:meth:`Tracker.step` of several trackers, each with its own model (a bank's activities), on the
     same frame: the particles of all of them, and then their estimates, are outlined and matched
     in one batch (:func:`~motionbase.track.likelihood.cost_of_segment_sets`), and their filters
@@ -1067,15 +1078,18 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
     step would give it, bit for bit (given a generator of its own: trackers sharing one draw in
     another order than steps one after another would). Trackers with other contour settings are
     outlined in batches of their own. Initialisations and blank frames run per tracker.
+    ``proposals``: each tracker's ``propose`` (:meth:`Tracker.step`; default all ``None``, each its
+    own schedule).
 
     Raises:
         ShapeError: lists of different lengths, or an observation of another image size than the camera's.
     """
     trackers, states, generators = list(trackers), list(states), list(generators)
-    if not (len(trackers) == len(states) == len(generators)) or not trackers:
-        raise ShapeError(f"step_models: {len(trackers)} trackers, {len(states)} states and {len(generators)} "
-                         "generators; one of each per tracker, at least one")
-    work = [tr._begin(st, obs, g, camera, lookahead) for tr, st, g in zip(trackers, states, generators)]
+    proposals = [None] * len(trackers) if proposals is None else list(proposals)
+    if not (len(trackers) == len(states) == len(generators) == len(proposals)) or not trackers:
+        raise ShapeError(f"step_models: {len(trackers)} trackers, {len(states)} states, {len(generators)} "
+                         f"generators and {len(proposals)} proposal flags; one of each per tracker, at least one")
+    work = [tr._begin(st, obs, g, camera, lookahead, p) for tr, st, g, p in zip(trackers, states, generators, proposals)]
     live = [k for k, w in enumerate(work) if w.tracking]
     if live:
         desc = obs.query.descriptors[None]

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from motionbase.errors import ShapeError
+from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.camera import ImageCamera
 from motionbase.track.particle_filter import FilterSettings, FilterState
 from motionbase.track.tracker import Tracker, TrackerSettings
@@ -110,6 +110,8 @@ def test_bad_batches_are_refused(model64, inputs):
     obs = tr.observe(m[0])
     with pytest.raises(ShapeError, match="1 states, 2 observations"):
         tr.step_batch([tr.initial_state()], [obs, obs], [torch.Generator()])
+    with pytest.raises(ShapeError, match="1 look-aheads and 2 proposal flags"):
+        tr.step_batch([tr.initial_state()], [obs], [torch.Generator()], proposals=[None, None])
     wrong = ImageCamera.for_input((99, 99))
     with pytest.raises(ShapeError, match=r"the observation is \(160, 120\) pixels but the camera's images are \(99, 99\)"):
         tr.step_batch([tr.initial_state()], [obs], [torch.Generator()], [wrong])
@@ -241,9 +243,11 @@ def test_several_models_on_one_frame_equal_their_own_steps(walk_model, run_model
     s2 = [tr.initial_state() for tr in apart]
     for t in range(masks.shape[0]):
         obs = window.at(t)
-        done = step_models(together, s1, obs, g1, camera, window.ahead(t), keep_cloud=True)
+        # each tracker's proposal: its own schedule, run, or skipped, by frame
+        props = [None if t % 4 == 0 else (t + k) % 3 == 0 for k in range(3)]
+        done = step_models(together, s1, obs, g1, camera, window.ahead(t), keep_cloud=True, proposals=props)
         for k, tr in enumerate(apart):
-            st, fr = tr.step(s2[k], obs, g2[k], camera, window.ahead(t), keep_cloud=True)
+            st, fr = tr.step(s2[k], obs, g2[k], camera, window.ahead(t), keep_cloud=True, propose=props[k])
             got_st, got_fr = done[k]
             assert torch.equal(got_fr.base, fr.base) and torch.equal(got_fr.heading, fr.heading), (t, k)
             for f in ("cost", "best_cost", "ess"):
@@ -279,5 +283,9 @@ def test_several_models_on_one_frame_equal_their_own_steps(walk_model, run_model
         cost_of_models([tr.likelihood for tr in together], xs[:2], hs, desc)
     with pytest.raises(ShapeError, match=r"model 1's particles must have shape \(B, N, p\) with B = 2"):
         cost_of_models([tr.likelihood for tr in together], [xs[0], xs[1][0], xs[2]], hs, desc)
-    with pytest.raises(ShapeError, match=r"step_models: 3 trackers, 2 states and 3 generators"):
+    with pytest.raises(ShapeError, match=r"step_models: 3 trackers, 2 states, 3 generators and 3 proposal flags"):
         step_models(together, s1[:2], together[0].observe(masks[0]), g1, camera)
+    with pytest.raises(ShapeError, match=r"step_models: 3 trackers, 3 states, 3 generators and 1 proposal flags"):
+        step_models(together, s1, together[0].observe(masks[0]), g1, camera, proposals=[True])
+    with pytest.raises(ConfigError, match=r"propose must be None, True or False, got 1"):
+        step_models(together, s1, together[0].observe(masks[0]), g1, camera, proposals=[None, 1, None])

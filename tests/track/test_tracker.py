@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+from motionbase.errors import ConfigError
 from motionbase.eval.metrics import EVAL_JOINTS, heading_error, mpjpe
 from motionbase.track.particle_filter import FilterSettings
 from motionbase.track.tracker import Tracker, TrackerSettings
@@ -77,3 +78,58 @@ def test_a_bystander_blob_is_ignored_and_noise_is_survived(walk_model, side_walk
     noisy = masks ^ (torch.rand(masks.shape, generator=g) < 0.01)
     res = _tracker(walk_model, 30).track(noisy, torch.Generator().manual_seed(4))
     assert res.valid.all() and torch.isfinite(res.joints).all() and torch.isfinite(res.cost).all()
+
+
+def _counting_initialisations(tr: Tracker, frame: list, boost_call: int | None = None) -> list:
+    """Record the frame (``frame[0]``) of every initialisation the tracker runs; the ``boost_call``-th
+    one's cost is cut so that it is adopted (its track's level stays in reach: 0.7×)."""
+    from dataclasses import replace
+
+    ran, initialise = [], tr.initialise
+
+    def counted(*args, **kwargs):
+        ran.append(frame[0])
+        init = initialise(*args, **kwargs)
+        return replace(init, cost=init.cost * 0.7) if len(ran) == boost_call else init
+
+    tr.initialise = counted
+    return ran
+
+
+@pytest.mark.parametrize("every", [4, 6])
+def test_proposals_run_every_so_many_frames_after_each_initialisation(walk_model, side_walk, every):
+    """The initialisation runs at the start and then, as a proposal, on the frames t where
+    t − t_init is a multiple of propose_every, t_init the last initialisation adopted before t
+    (the second proposal is made to look better than the track, so at least one is adopted)."""
+    masks = side_walk.masks[:24]
+    tr = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20), propose_every=every,
+                                             propose_ratio=1.0))
+    frame = [0]
+    ran = _counting_initialisations(tr, frame, boost_call=3)
+    state, g = tr.initial_state(), torch.Generator().manual_seed(2)
+    for frame[0] in range(len(masks)):
+        state, out = tr.step(state, tr.observe(masks[frame[0]]), g)
+        assert out.valid and not out.lost
+    adopted = [i["frame"] for i in state.inits]
+    assert [i["reason"] for i in state.inits] == ["start"] + ["proposal"] * (len(adopted) - 1)
+    assert ran[2] in adopted
+    expected = [0] + [t for t in range(1, len(masks)) if (t - max(a for a in adopted if a < t)) % every == 0]
+    assert ran == expected
+
+
+def test_a_frame_proposes_when_told(walk_model, side_walk):
+    """step(propose=True) runs the proposal on a tracked frame whatever the schedule, False skips
+    it, None keeps the schedule (every 5 frames here); the track is the same as proposing on those
+    frames by the schedule."""
+    masks = side_walk.masks[:16]
+    told = {3: True, 5: False, 7: True, 8: True, 12: None}
+    tr = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20), propose_every=5,
+                                             propose_ratio=0.01))  # never adopted: the schedule stays put
+    frame = [0]
+    ran = _counting_initialisations(tr, frame)
+    state, g = tr.initial_state(), torch.Generator().manual_seed(3)
+    for frame[0] in range(len(masks)):
+        state, out = tr.step(state, tr.observe(masks[frame[0]]), g, propose=told.get(frame[0], None))
+    assert ran == [0, 3, 7, 8, 10, 15] and len(state.inits) == 1
+    with pytest.raises(ConfigError, match="propose must be None, True or False, got 'yes'"):
+        tr.step(state, tr.observe(masks[0]), g, propose="yes")
