@@ -1,7 +1,8 @@
 """Which activity does a bank see? Weizmann walks and runs, held-out CMU clips, and clips that change activity.
 
     python benchmarks/activities.py [--bank runs/activities/model.pt] [--section weizmann|cmu|switch|cost|all]
-                                    [--walk-through] [--seeds 3] [--interact]
+                                    [--walk-through] [--seeds 3] [--interact] [--own-proposals]
+                                    [--seed-shift 0]
 
 ``weizmann``: the 20 Weizmann walk and run mask sequences (the label is in the name) and the other
 actions of one subject (no label in the bank: what it says is reported). ``cmu``: held-out CMU
@@ -37,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
 from motionbase.model import load_model  # noqa: E402
-from motionbase.track.bank import BankSettings, BankTracker  # noqa: E402
+from motionbase.track.bank import BankSettings, BankTracker, forward_step, log_transitions  # noqa: E402
 from motionbase.track.particle_filter import FilterSettings  # noqa: E402
 from motionbase.track.tracker import TrackerSettings  # noqa: E402
 
@@ -50,6 +51,8 @@ CMU = [("16_32", 0, "walking"), ("16_47", 0, "walking"), ("07_01", 0, "walking")
        ("16_55", 0, "running"), ("09_01", 0, "running"), ("35_17", 0, "running"), ("02_03", 0, "running"),
        ("14_02", 3600, "boxing"), ("14_02", 4400, "boxing")]
 HEADINGS = (0.0, 60.0, 120.0)
+#: ``--seed-shift s`` tracks every recognition clip with its seed + s × this (0: the recorded runs' seeds)
+SEED_SHIFT = 10_000
 
 
 def _costs_alone(bt: BankTracker) -> BankTracker:
@@ -74,7 +77,7 @@ def _confusion(rows: list[tuple[str, str]], names) -> str:
     return "\n".join(out)
 
 
-def weizmann(bt: BankTracker, root: Path) -> None:
+def weizmann(bt: BankTracker, root: Path, shift: int = 0) -> None:
     from motionbase.vision.masks import load_weizmann_masks
 
     off = _costs_alone(bt)
@@ -86,7 +89,7 @@ def weizmann(bt: BankTracker, root: Path) -> None:
         masks = load_weizmann_masks(root / "weizmann/original_masks.mat", name)
         truth = "running" if "_run" in name else "walking" if "_walk" in name else "–"
         t0 = time.perf_counter()
-        r = bt.track(masks, torch.Generator().manual_seed(i))
+        r = bt.track(masks, torch.Generator().manual_seed(SEED_SHIFT * shift + i))
         r_off = off.weigh(r.results)
         costs = ", ".join(f"{k} {v:.2f}" for k, v in r.mean_costs().items())
         p = f"{float(r.prob[:, bt.names.index(truth)].mean()):.3f}" if truth in bt.names else "–"
@@ -101,7 +104,7 @@ def weizmann(bt: BankTracker, root: Path) -> None:
     print(_confusion(rows, bt.names) + "\n")
 
 
-def cmu(bt: BankTracker, frames: int, walk_through: bool = False) -> None:
+def cmu(bt: BankTracker, frames: int, walk_through: bool = False, shift: int = 0) -> None:
     from motionbase.eval.bench import BuildSpec, _render
     from motionbase.training import load_trial
 
@@ -116,7 +119,7 @@ def cmu(bt: BankTracker, frames: int, walk_through: bool = False) -> None:
         tr = load_trial(f"{trial}[{start}:{start + 6 * frames}]" if start else trial, None, bt.fps)
         for j, h in enumerate(HEADINGS):
             seq = _render(tr, h, build, frames, bt.fps, root_motion=walk_through, perspective=walk_through)
-            r = bt.track(seq.masks, torch.Generator().manual_seed(100 * i + j), camera=seq.camera)
+            r = bt.track(seq.masks, torch.Generator().manual_seed(SEED_SHIFT * shift + 100 * i + j), camera=seq.camera)
             r_off = off.weigh(r.results)
             rows.append((truth, r.main_name))
             rows_off.append((truth, r_off.main_name))
@@ -184,12 +187,19 @@ def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
                                       for _ in trs]
     window = ObservationWindow(trs[0].observe, masks, trs[0].travel_frames)
     states, frames = [tr.initial_state() for tr in trs], [[] for _ in trs]
+    logA = log_transitions(len(trs), bt.switch_probability)
+    log_mu, credit = None, torch.zeros(len(trs), dtype=torch.float64)
     for t in range(len(masks)):
         obs = window.at(t)
+        proposals, credit = bt.proposals_at(t, log_mu, credit)  # the bank's shared proposals, if it shares them
         for k, tr in enumerate(trs):
-            states[k], fr = tr.step(states[k], obs, gens[k], None, window.ahead(t))
+            states[k], fr = tr.step(states[k], obs, gens[k], None, window.ahead(t),
+                                    propose=None if proposals is None else proposals[k])
             frames[k].append(fr)
         window.release(t)
+        if proposals is not None:
+            costs = torch.tensor([float(f[-1].cost) for f in frames], dtype=torch.float64)
+            log_mu = forward_step(log_mu, bt.log_evidence(costs), logA)
     return frames
 
 
@@ -240,6 +250,10 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--frames", type=int, default=40, help="frames of each held-out CMU clip")
     ap.add_argument("--interact", action="store_true", help="the interacting step: particles move between activities")
+    ap.add_argument("--own-proposals", action="store_true",
+                    help="every activity proposes on its own schedule (BankSettings.share_proposals off)")
+    ap.add_argument("--seed-shift", type=int, default=0,
+                    help=f"track the recognition clips with other seeds: each one's + this × {SEED_SHIFT}")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of each switching clip")
     ap.add_argument("--walk-through", action="store_true",
                     help="render the held-out CMU clips walking through the scene under the pinhole camera")
@@ -247,15 +261,16 @@ def main() -> None:
     args = ap.parse_args()
     bank = load_model(args.bank, dtype=torch.float32)
     bt = BankTracker(bank, TrackerSettings(filter=FilterSettings(n_particles=args.particles)),
-                     BankSettings(interact=args.interact))
+                     BankSettings(interact=args.interact, share_proposals=not args.own_proposals))
     print(f"machine: {machine()}; bank {list(bt.names)}, {args.particles} particles in all "
           f"({bt.trackers[0].filter.settings.n_particles} each), switch rate {bt.bank_settings.switch_rate:g}/s, "
-          f"λ_a {bt.bank_settings.temperature:g}, {'interacting' if bt.bank_settings.interact else 'side by side'}\n")
+          f"λ_a {bt.bank_settings.temperature:g}, {'interacting' if bt.bank_settings.interact else 'side by side'}, "
+          f"{'proposals shared' if bt.shares_proposals else 'each activity its own proposals'}\n")
     t0 = time.perf_counter()
     if args.section in ("weizmann", "all"):
-        weizmann(bt, Path(args.real_root))
+        weizmann(bt, Path(args.real_root), args.seed_shift)
     if args.section in ("cmu", "all"):
-        cmu(bt, args.frames, args.walk_through)
+        cmu(bt, args.frames, args.walk_through, args.seed_shift)
     if args.section in ("switch", "all"):
         switch(bt, args.seeds)
     if args.section in ("cost", "all"):

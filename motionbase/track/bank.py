@@ -47,6 +47,15 @@ their bodies go through one batch of the forward kinematics (each row with its o
 bones), each activity's numbers equal to its tracker's own step bit for bit. What stays per
 activity is what its own model defines: the base space that turns particles into poses, the body
 geometry they are projected with, and the initialisations.
+
+A bank searches about as often as one model. Each tracker would also run the initialisation as a
+proposal every ``propose_every`` frames (``TrackerSettings``), K searches where one model runs one,
+and these were most of a bank's extra cost. With ``share_proposals`` (the default) the bank runs one
+proposal on every ``propose_every``-th frame and gives it to one activity by smooth weighted
+round-robin on the activities' online probabilities by the costs (:func:`proposal_turn`): the
+activity the bank believes in is searched about as often as one model's track, the others now and
+then. A lost track's re-initialisation, and a track's return to the direction of travel, stay each
+activity's own.
 """
 from __future__ import annotations
 
@@ -68,7 +77,7 @@ from motionbase.track.trajectory import (
 )
 
 __all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments",
-           "speed_log_evidence"]
+           "proposal_turn", "speed_log_evidence"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +90,11 @@ class BankSettings:
         split_particles: give each activity ``N / K`` of the tracker's N particles (at least
             ``min_particles``), so that a bank costs about what one model does; otherwise N each.
         min_particles: the fewest particles an activity gets when they are split.
+        share_proposals: the bank runs one proposal (``TrackerSettings.propose_every``) every
+            ``propose_every`` frames, as one model does, and gives it to the activities in
+            proportion to their online probability by the costs so far (:func:`proposal_turn`), so
+            that a bank searches about as often as one model; otherwise every activity proposes on
+            its own schedule (K times the searches).
         interact: after every frame, move particles between the activities' filters as the chain
             expects them to move (the interacting multiple-model step, module docstring), their poses
             carried across base spaces through the joint angles.
@@ -96,6 +110,7 @@ class BankSettings:
     temperature: float = 1.0
     split_particles: bool = True
     min_particles: int = 32
+    share_proposals: bool = True
     interact: bool = False
     speed_evidence: bool = True
     speed_sigma: float = 0.3
@@ -110,7 +125,7 @@ class BankSettings:
             raise ConfigError(f"temperature must be a finite number > 0, got {lam!r}")
         if isinstance(self.min_particles, bool) or not isinstance(self.min_particles, int) or self.min_particles < 1:
             raise ConfigError(f"min_particles must be an int >= 1, got {self.min_particles!r}")
-        for name in ("split_particles", "interact", "speed_evidence"):
+        for name in ("split_particles", "share_proposals", "interact", "speed_evidence"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
         for name, lo_open in (("speed_sigma", True), ("speed_window", True), ("min_speed", False)):
@@ -208,6 +223,23 @@ def activity_posterior(log_evidence: torch.Tensor, switch: float) -> tuple[torch
     return alpha.exp(), post.exp()
 
 
+def proposal_turn(credit: torch.Tensor, prob: torch.Tensor) -> tuple[int, torch.Tensor]:
+    """Which activity proposes at a bank's proposal frame (``BankSettings.share_proposals``), by
+    smooth weighted round-robin on the activities' probabilities: every activity's credit grows by
+    its probability, the one with the most credit (the first of a tie) proposes and gives up their
+    sum. Over many frames each activity proposes in proportion to its probability, interleaved;
+    equal probabilities take turns.
+
+    Shapes:
+        credit: (K,) (zeros before the first), prob: (K,) → (k, the credit after (K,)).
+    """
+    # c_j ← c_j + μ_j;  k = argmax_j c_j;  c_k ← c_k − Σ_j μ_j
+    c = credit + prob
+    k = int(c.argmax())
+    c[k] -= prob.sum()
+    return k, c
+
+
 def activity_segments(activity: Sequence[int], names: Sequence[str], fps: float) -> list[dict]:
     """Runs of one activity: ``[{"start": frame, "end": frame (exclusive), "activity": name,
     "seconds": …}]`` in order."""
@@ -238,6 +270,8 @@ class BankResult:
         seconds: wall-clock time of all the activities' tracking loops.
         fps: the input's frame rate.
         moved: particles moved between activities by the interacting step, over the sequence.
+        proposers: with ``share_proposals``, the activity given each proposal frame's proposal, as
+            ``(frame, index)`` pairs (it ran if that activity's track was tracked there and not lost).
         speed: (T,) the person's ground speed, m/s (NaN where not measured), when the speed was weighed.
         speed_log_evidence: (T, K) its ``log p(v_t | k)`` (:func:`speed_log_evidence`), then.
     """
@@ -251,6 +285,7 @@ class BankResult:
     seconds: float
     fps: float
     moved: int = 0
+    proposers: tuple = ()
     speed: Optional[torch.Tensor] = None
     speed_log_evidence: Optional[torch.Tensor] = None
 
@@ -358,7 +393,8 @@ class BankTracker:
         Each frame is observed once for all activities; each activity's tracker steps on it with its
         own generator (seeded from ``generator`` in turn; a bank of one uses ``generator`` itself and
         tracks exactly as its model's :class:`Tracker`), then the chain's forward step weighs them and,
-        with ``interact``, particles move between them (:meth:`interact`).
+        with ``interact``, particles move between them (:meth:`interact`). With ``share_proposals``,
+        on every ``propose_every``-th frame one activity proposes (:meth:`proposals_at`), the others not.
         """
         from tqdm.auto import tqdm
 
@@ -374,26 +410,54 @@ class BankTracker:
         window = ObservationWindow(trs[0].observe, masks, trs[0].travel_frames)  # one observation for all
         states = [tr.initial_state() for tr in trs]
         frames: list[list] = [[] for _ in trs]
-        log_mu = None
-        moved = 0
+        log_mu, credit = None, torch.zeros(K, dtype=torch.float64)
+        moved, proposers = 0, []
         interacting = self.bank_settings.interact and K > 1 and self.switch_probability > 0
         t0 = time.perf_counter()
         for t in tqdm(range(len(masks)), desc="track (bank)", unit="frame", disable=not progress, leave=False):
             obs = window.at(t)
             if camera is None:
                 camera = ImageCamera.for_input(obs.image_size)
-            for k, (state, fr) in enumerate(step_models(trs, states, obs, gens, camera, window.ahead(t))):
+            proposals, credit = self.proposals_at(t, log_mu, credit)
+            if proposals is not None and True in proposals:
+                proposers.append((t, proposals.index(True)))
+            for k, (state, fr) in enumerate(step_models(trs, states, obs, gens, camera, window.ahead(t),
+                                                        proposals=proposals)):
                 states[k] = state
                 frames[k].append(fr)
             window.release(t)
-            if interacting:  # the activities' probabilities after this frame decide what moves
+            if interacting or proposals is not None:  # the activities' online probabilities after this frame
                 costs = torch.tensor([float(f[-1].cost) for f in frames], dtype=torch.float64)
                 log_mu = forward_step(log_mu, self.log_evidence(costs), logA)
+            if interacting:  # decide what moves
                 states, n = self.interact(states, log_mu.exp(), mix_gen)
                 moved += n
         seconds = time.perf_counter() - t0
         results = tuple(tr.result(fr, st, seconds / K, camera) for tr, fr, st in zip(trs, frames, states))
-        return replace(self.weigh(results), moved=moved)
+        return replace(self.weigh(results), moved=moved, proposers=tuple(proposers))
+
+    @property
+    def shares_proposals(self) -> bool:
+        """Whether the activities share one model's proposals (``share_proposals``, several
+        activities, ``propose_every`` > 0)."""
+        return self.bank_settings.share_proposals and len(self.trackers) > 1 and self.settings.propose_every > 0
+
+    def proposals_at(self, t: int, log_mu: Optional[torch.Tensor], credit: torch.Tensor
+                     ) -> tuple[Optional[list], torch.Tensor]:
+        """Each activity's ``propose`` on frame ``t`` (:meth:`Tracker.step`) and the turn's credit
+        after it: ``None`` (each its own schedule) unless :attr:`shares_proposals`; then all
+        ``False`` but, on every ``propose_every``-th frame after the first, the one
+        :func:`proposal_turn` gives the proposal by the online probabilities ``exp(log_mu)`` (K,)
+        after frame t − 1 (equal before any)."""
+        if not self.shares_proposals:
+            return None, credit
+        K = len(self.trackers)
+        out = [False] * K
+        if t > 0 and t % self.settings.propose_every == 0:
+            prob = torch.full((K,), 1.0 / K, dtype=torch.float64) if log_mu is None else log_mu.exp()
+            k, credit = proposal_turn(credit, prob)
+            out[k] = True
+        return out, credit
 
     def log_evidence(self, costs: torch.Tensor) -> torch.Tensor:
         """log p(O_t | k) = −C_k,t / λ_a of the activities' costs on each frame; a frame where an

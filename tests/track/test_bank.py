@@ -16,6 +16,9 @@ from motionbase.track.bank import (
     BankTracker,
     activity_posterior,
     activity_segments,
+    forward_step,
+    log_transitions,
+    proposal_turn,
     speed_log_evidence,
 )
 from motionbase.render.camera import ImageCamera
@@ -120,6 +123,7 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
                       ({"min_particles": 0}, "min_particles must be an int >= 1"),
                       ({"interact": "no"}, "interact must be True or False, got 'no'"),
                       ({"split_particles": 1}, "split_particles must be True or False"),
+                      ({"share_proposals": "yes"}, "share_proposals must be True or False, got 'yes'"),
                       ({"speed_evidence": None}, "speed_evidence must be True or False"),
                       ({"speed_sigma": 0}, "speed_sigma must be a finite number > 0, got 0"),
                       ({"speed_window": -1.0}, "speed_window must be a finite number > 0"),
@@ -133,6 +137,91 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
         bt.weigh([None])
     with pytest.raises(KeyError, match=r"no activity 'boxing' in the bank; it holds \['walking', 'running'\]"):
         bt.result_for(None, "boxing")
+
+
+def _swrr_reference(probs: list[list[float]]) -> list[int]:
+    """Smooth weighted round-robin in plain Python: add each weight, pick the largest (first of a
+    tie), take the total off it."""
+    credit, out = [0.0] * len(probs[0]), []
+    for p in probs:
+        credit = [c + w for c, w in zip(credit, p)]
+        k = max(range(len(p)), key=lambda j: (credit[j], -j))
+        credit[k] -= float(torch.tensor(p, dtype=torch.float64).sum())  # the total as torch sums it
+        out.append(k)
+    return out
+
+
+def test_proposal_turns_follow_the_probabilities():
+    def turns(probs):
+        credit, out = torch.zeros(len(probs[0]), dtype=torch.float64), []
+        for p in probs:
+            k, credit = proposal_turn(credit, torch.tensor(p, dtype=torch.float64))
+            out.append(k)
+        return out
+
+    assert turns([[0.5, 0.5]] * 6) == [0, 1, 0, 1, 0, 1]  # equal probabilities take turns
+    third = turns([[1 / 3] * 3] * 30)
+    assert all(sorted(third[i : i + 3]) == [0, 1, 2] for i in range(0, 30, 3))  # each once in every three
+    got = turns([[0.5, 0.3, 0.2]] * 10)
+    assert [got.count(k) for k in range(3)] == [5, 3, 2] and got == _swrr_reference([[0.5, 0.3, 0.2]] * 10)
+    g = torch.Generator().manual_seed(0)
+    probs = torch.softmax(3 * torch.randn(200, 4, generator=g, dtype=torch.float64), dim=1).tolist()
+    assert turns(probs) == _swrr_reference(probs)
+    assert turns([[1.0, 0.0]] * 4) == [0, 0, 0, 0]
+    credit = torch.zeros(2, dtype=torch.float64)
+    k, after = proposal_turn(credit, torch.tensor([0.25, 0.75], dtype=torch.float64))
+    assert k == 1 and after.tolist() == [0.25, -0.25] and credit.tolist() == [0.0, 0.0]  # the credit given is kept
+
+
+def test_the_activities_share_one_models_proposals(walk_run_bank, heldout_walk, monkeypatch):
+    """share_proposals: every propose_every-th frame one activity proposes, the one the online
+    probabilities (by the costs) give the turn to; the others do not. Off, each keeps its own schedule."""
+    import motionbase.track.bank as bank_module
+
+    seq = render_sequence(walk_run_bank.models[0].skeleton, heldout_walk.motion.poses[40:66], math.radians(80), 25,
+                          image_size=(160, 160))
+    settings = TrackerSettings(filter=FilterSettings(n_particles=40), propose_every=5)
+    frame, step = [None], bank_module.step_models
+
+    def stepped(trackers, states, *args, **kwargs):  # the frame being stepped
+        frame[0] = states[0].frame
+        return step(trackers, states, *args, **kwargs)
+
+    monkeypatch.setattr(bank_module, "step_models", stepped)
+
+    def tracked(bs):
+        bt = BankTracker(walk_run_bank, settings, bs)
+        ran = {k: [] for k in range(2)}
+        for k, tr in enumerate(bt.trackers):
+            def counted(*args, _k=k, _initialise=tr.initialise, **kwargs):
+                ran[_k].append(frame[0])
+                return _initialise(*args, **kwargs)
+
+            tr.initialise = counted
+        return bt, bt.track(seq.masks, torch.Generator().manual_seed(3), camera=seq.camera), ran
+
+    bt, res, ran = tracked(BankSettings())
+    assert bt.shares_proposals
+    assert [f for f, _ in res.proposers] == [5, 10, 15, 20, 25]
+    assert not any(r.lost.any() for r in res.results)
+    for k in range(2):
+        assert ran[k] == [0] + [f for f, j in res.proposers if j == k]
+    # the turns are the online chain's by the costs, frame by frame
+    logA = log_transitions(2, bt.switch_probability)
+    log_mu, credit, want = None, torch.zeros(2, dtype=torch.float64), []
+    for t in range(seq.masks.shape[0]):
+        if t and t % 5 == 0:
+            prob = torch.full((2,), 0.5, dtype=torch.float64) if log_mu is None else log_mu.exp()
+            k, credit = proposal_turn(credit, prob)
+            want.append((t, k))
+        costs = torch.tensor([float(r.cost[t]) for r in res.results], dtype=torch.float64)
+        log_mu = forward_step(log_mu, bt.log_evidence(costs), logA)
+    assert list(res.proposers) == want
+    bt, res, ran = tracked(BankSettings(share_proposals=False))
+    assert not bt.shares_proposals and res.proposers == ()
+    assert all(ran[k][:1] == [0] and {5, 10, 15, 20, 25} <= set(ran[k]) for k in range(2))
+    assert not BankTracker(walk_run_bank, replace(settings, propose_every=0)).shares_proposals
+    assert not BankTracker(as_bank(walk_run_bank.models[0]), settings).shares_proposals
 
 
 def test_a_pose_carried_across_base_spaces_round_trips_within_their_error(walk_run_bank):
