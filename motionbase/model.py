@@ -23,6 +23,8 @@ from motionbase.body import rotations
 from motionbase.body.geometry import BodyGeometry
 from motionbase.body.pose import (
     PoseLayout,
+    _nearest_branch,
+    _root_angle_branches,
     _root_angles_from_matrix,
     amc_to_canonical,
     amc_to_state,
@@ -282,15 +284,7 @@ def _state_to_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, st
         s: (..., D), heading: (...), reference: (..., C) or None → (..., C).
     """
     L = layout
-    if state == "canonical":
-        # G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)
-        yxz = torch.cat([heading.unsqueeze(-1), s[..., :2]], dim=-1)
-        G = rotations.euler_angles_to_matrix(yxz, "YXZ")
-        dofs = s[..., 2:]
-    else:
-        # G = Ry(heading) · G_raw
-        G = yaw_matrix(heading) @ root_rotation(s[..., :3], L)
-        dofs = s[..., 3:]
+    G, dofs = _root_matrix_and_dofs(s, heading, L, state)
     ref = None
     if reference is not None:
         ref = reference[..., list(L.rotation)].to(s.dtype)
@@ -299,6 +293,41 @@ def _state_to_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, st
     out = s.new_zeros(*s.shape[:-1], L.n_channels)
     out[..., list(L.rotation)] = L._from_rad(ang)
     out[..., list(L.dofs)] = L._from_rad(dofs)
+    return out
+
+
+def _root_matrix_and_dofs(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout,
+                          state: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The root's rotation G (..., 3, 3) turned by ``heading`` and the joint DOFs (..., D') (radians)
+    of state vectors ``s`` (..., D)."""
+    if state == "canonical":
+        # G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)
+        yxz = torch.cat([heading.unsqueeze(-1), s[..., :2]], dim=-1)
+        return rotations.euler_angles_to_matrix(yxz, "YXZ"), s[..., 2:]
+    # G = Ry(heading) · G_raw
+    return yaw_matrix(heading) @ root_rotation(s[..., :3], layout), s[..., 3:]
+
+
+def _state_to_continuous_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, state: str) -> torch.Tensor:
+    """AMC channels of a sequence of state vectors, each row's root Euler branch following the row
+    before it: :func:`_state_to_amc` of row t with row t − 1's output as its reference (row 0 with
+    none), the rotations of all the rows in one batch and only the choice of branch row by row.
+
+    Shapes:
+        s: (T, D), heading: (T,) → (T, C).
+    """
+    L = layout
+    G, dofs = _root_matrix_and_dofs(s, heading, L, state)
+    a, b = _root_angle_branches(G, L)
+    out = s.new_zeros(s.shape[0], L.n_channels)
+    out[:, list(L.dofs)] = L._from_rad(dofs)
+    rows, previous = [], None
+    for t in range(s.shape[0]):
+        # the branch nearest the previous row's angles, as that row's channels hold them
+        ang = a[t] if previous is None else _nearest_branch(a[t], b[t], L._to_rad(previous))
+        previous = L._from_rad(ang)
+        rows.append(previous)
+    out[:, list(L.rotation)] = torch.stack(rows)
     return out
 
 

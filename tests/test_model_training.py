@@ -1,6 +1,7 @@
 """Training a model from real CMU walks, the checkpoint round trip and the train CLI."""
 from __future__ import annotations
 
+import copy
 import json
 import math
 
@@ -156,6 +157,20 @@ def test_raw_state_model(cmu_root, trained, walk_model):
     hs = [(torch.rand(x.shape[:-1], generator=g, dtype=torch.float64) * 6 - 3).to(x.dtype) for x in xs]
     for m, x, h, q in zip(models, xs, hs, poses_of_models(models, xs, hs)):
         assert q.shape == (*x.shape[:-1], 62) and torch.equal(q, m.base_to_amc(x, h))
+    # a track's poses, the root's Euler branch following the frame before: the frame-by-frame loop's
+    # bit for bit (the rotations in one batch), for both state kinds, in float64 and float32
+    from motionbase.track.tracker import _continuous_poses
+
+    for m in (res.model, trained.model, copy.deepcopy(res.model).to(torch.float32)):
+        base = (0.3 * torch.randn(60, m.n_components, generator=g, dtype=torch.float64)).cumsum(0).to(m.dtype)
+        heading = (0.4 * torch.randn(60, generator=g, dtype=torch.float64)).cumsum(0).to(m.dtype)  # turns past ±π
+        rows = [m.base_to_amc(base[:1], heading[:1])]
+        for t in range(1, 60):
+            rows.append(m.base_to_amc(base[t : t + 1], heading[t : t + 1], reference=rows[-1]))
+        want = torch.cat(rows)
+        assert torch.equal(_continuous_poses(m, base, heading), want)
+        assert (want[:, list(m.layout.rotation)].diff(dim=0).abs() > 180).sum() == 0  # continuous: no jumps of a turn
+    assert _continuous_poses(res.model, base[:0], heading[:0]).shape == (0, 62)
     with pytest.raises(ShapeError, match="poses_of_models: 2 models, 1 coordinate sets and 2 heading sets"):
         poses_of_models(models[:2], xs[:1], hs[:2])
     with pytest.raises(ShapeError, match=r"x must have shape \(\.\.\., 5\)"):

@@ -167,15 +167,29 @@ def root_rotation(angles: torch.Tensor, layout: PoseLayout) -> torch.Tensor:
 
 def _root_angles_from_matrix(R: torch.Tensor, layout: PoseLayout, reference: torch.Tensor | None) -> torch.Tensor:
     """(rx, ry, rz) in radians with ``root_rotation(angles) == R``, on the branch nearest ``reference``."""
+    a, b = _root_angle_branches(R, layout)
+    return a if reference is None else _nearest_branch(a, b, reference)
+
+
+def _root_angle_branches(R: torch.Tensor, layout: PoseLayout) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two Tait–Bryan solutions (rx, ry, rz) in radians of ``root_rotation(angles) == R``: the
+    principal one and the other.
+
+    Shapes:
+        R: (..., 3, 3) → two of (..., 3).
+    """
     conv = layout.root_order[::-1]
     Rc = layout.orientation.to(R).transpose(-1, -2) @ R
     a = rotations.matrix_to_euler_angles(Rc, conv)  # principal branch, angles in conv order
     # the other Tait–Bryan solution: (a0 + π, π − a1, a2 + π)
     b = torch.stack([a[..., 0] + math.pi, math.pi - a[..., 1], a[..., 2] + math.pi], dim=-1)
     back = torch.tensor([conv.index(c) for c in "XYZ"], device=R.device)
-    a, b = a[..., back], b[..., back]
-    if reference is None:
-        return a
+    return a[..., back], b[..., back]
+
+
+def _nearest_branch(a: torch.Tensor, b: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Of the branches ``a`` and ``b`` (..., 3), each moved by whole turns next to ``reference``
+    (..., 3), the one nearer it (L1)."""
     two_pi = 2 * math.pi
 
     def nearest(x: torch.Tensor) -> torch.Tensor:
