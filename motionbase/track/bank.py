@@ -53,9 +53,10 @@ proposal every ``propose_every`` frames (``TrackerSettings``), K searches where 
 and these were most of a bank's extra cost. With ``share_proposals`` (the default) the bank runs one
 proposal on every ``propose_every``-th frame and gives it to one activity by smooth weighted
 round-robin on the activities' online probabilities by the costs (:func:`proposal_turn`): the
-activity the bank believes in is searched about as often as one model's track, the others now and
-then. A lost track's re-initialisation, and a track's return to the direction of travel, stay each
-activity's own.
+activity the bank believes in is searched about as often as one model's track, the others while
+they are probable (an activity the chain has all but ruled out is not searched again until it
+becomes probable; ``proposal_floor`` gives each a share whatever its probability). A lost track's
+re-initialisation, and a track's return to the direction of travel, stay each activity's own.
 """
 from __future__ import annotations
 
@@ -90,11 +91,18 @@ class BankSettings:
         split_particles: give each activity ``N / K`` of the tracker's N particles (at least
             ``min_particles``), so that a bank costs about what one model does; otherwise N each.
         min_particles: the fewest particles an activity gets when they are split.
-        share_proposals: the bank runs one proposal (``TrackerSettings.propose_every``) every
-            ``propose_every`` frames, as one model does, and gives it to the activities in
-            proportion to their online probability by the costs so far (:func:`proposal_turn`), so
+        share_proposals: the bank runs one proposal (``TrackerSettings.propose_every``) on every
+            frame ``t`` that is a multiple of ``propose_every`` (one model counts from its last
+            initialisation), and gives it to an activity by its weight (:func:`proposal_turn`), so
             that a bank searches about as often as one model; otherwise every activity proposes on
             its own schedule (K times the searches).
+        proposal_floor: ε, the part of the shared proposals spread evenly over the activities: an
+            activity's weight is ``(1 − ε) μ_k + ε / K`` of its online probability μ_k by the costs
+            so far, so each proposes on at least ε / K of the proposal frames however improbable it
+            is. At 0 (the default) an activity the chain has all but ruled out is not searched
+            again until it becomes probable; at 0.3, searching the improbable activities made them
+            fit better and named the wrong one at the end of a walk-to-run clip (BENCHMARKS.md,
+            "One model's proposals, shared").
         interact: after every frame, move particles between the activities' filters as the chain
             expects them to move (the interacting multiple-model step, module docstring), their poses
             carried across base spaces through the joint angles.
@@ -111,6 +119,7 @@ class BankSettings:
     split_particles: bool = True
     min_particles: int = 32
     share_proposals: bool = True
+    proposal_floor: float = 0.0
     interact: bool = False
     speed_evidence: bool = True
     speed_sigma: float = 0.3
@@ -123,6 +132,9 @@ class BankSettings:
             raise ConfigError(f"switch_rate must be a finite number >= 0, got {r!r}")
         if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam <= 0:
             raise ConfigError(f"temperature must be a finite number > 0, got {lam!r}")
+        eps = self.proposal_floor
+        if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not 0 <= eps <= 1:
+            raise ConfigError(f"proposal_floor must be a number in [0, 1], got {eps!r}")
         if isinstance(self.min_particles, bool) or not isinstance(self.min_particles, int) or self.min_particles < 1:
             raise ConfigError(f"min_particles must be an int >= 1, got {self.min_particles!r}")
         for name in ("split_particles", "share_proposals", "interact", "speed_evidence"):
@@ -230,9 +242,16 @@ def proposal_turn(credit: torch.Tensor, prob: torch.Tensor) -> tuple[int, torch.
     sum. Over many frames each activity proposes in proportion to its probability, interleaved;
     equal probabilities take turns.
 
+    Raises:
+        ShapeError: ``credit`` and ``prob`` not tensors of one shape (K,), K ≥ 1.
+
     Shapes:
         credit: (K,) (zeros before the first), prob: (K,) → (k, the credit after (K,)).
     """
+    if not (isinstance(credit, torch.Tensor) and isinstance(prob, torch.Tensor)) or credit.ndim != 1 \
+            or prob.shape != credit.shape or credit.numel() == 0:
+        shapes = [tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__ for x in (credit, prob)]
+        raise ShapeError(f"credit and prob must both have shape (K,), got {shapes[0]} and {shapes[1]}")
     # c_j ← c_j + μ_j;  k = argmax_j c_j;  c_k ← c_k − Σ_j μ_j
     c = credit + prob
     k = int(c.argmax())
@@ -271,7 +290,8 @@ class BankResult:
         fps: the input's frame rate.
         moved: particles moved between activities by the interacting step, over the sequence.
         proposers: with ``share_proposals``, the activity given each proposal frame's proposal, as
-            ``(frame, index)`` pairs (it ran if that activity's track was tracked there and not lost).
+            ``(frame, index)`` pairs (it ran if that activity's track was tracked there, not lost,
+            and not sent back to the direction of travel's headings instead).
         speed: (T,) the person's ground speed, m/s (NaN where not measured), when the speed was weighed.
         speed_log_evidence: (T, K) its ``log p(v_t | k)`` (:func:`speed_log_evidence`), then.
     """
@@ -447,15 +467,19 @@ class BankTracker:
         """Each activity's ``propose`` on frame ``t`` (:meth:`Tracker.step`) and the turn's credit
         after it: ``None`` (each its own schedule) unless :attr:`shares_proposals`; then all
         ``False`` but, on every ``propose_every``-th frame after the first, the one
-        :func:`proposal_turn` gives the proposal by the online probabilities ``exp(log_mu)`` (K,)
-        after frame t − 1 (equal before any)."""
+        :func:`proposal_turn` gives the proposal by the weights ``(1 − ε) μ + ε / K`` of the online
+        probabilities ``μ = exp(log_mu)`` (K,) after frame t − 1 (equal before any), ε the
+        ``proposal_floor``. The turn is spent if that activity's track does not propose there
+        (:meth:`Tracker.step`'s ``propose``)."""
         if not self.shares_proposals:
             return None, credit
         K = len(self.trackers)
         out = [False] * K
         if t > 0 and t % self.settings.propose_every == 0:
-            prob = torch.full((K,), 1.0 / K, dtype=torch.float64) if log_mu is None else log_mu.exp()
-            k, credit = proposal_turn(credit, prob)
+            eps = float(self.bank_settings.proposal_floor)
+            mu = torch.full((K,), 1.0 / K, dtype=torch.float64) if log_mu is None else log_mu.exp()
+            # w_k = (1 − ε) μ_k + ε / K
+            k, credit = proposal_turn(credit, (1 - eps) * mu + eps / K)
             out[k] = True
         return out, credit
 

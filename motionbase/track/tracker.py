@@ -627,13 +627,16 @@ class Tracker:
             lookahead: the next frames' observations (or a function returning them, called only
                 when needed): the direction of travel is read from them at a (re)start.
             keep_cloud: return the filter's particles after this frame in the frame (for the smoother).
-            propose: whether the initialisation runs as a proposal on this frame (when it is tracked
-                and not lost): ``None`` follows ``settings.propose_every`` (every that many frames
-                after the last initialisation), ``True`` runs it, ``False`` does not (a bank that
-                shares one model's proposals between its activities decides so).
+            propose: whether the initialisation runs as a proposal on this frame: ``None`` follows
+                ``settings.propose_every`` (every that many frames after the last initialisation),
+                ``True`` runs it, ``False`` does not (a bank that shares one model's proposals
+                between its activities decides so). A frame that is not tracked (blank, a (re)start)
+                or is lost proposes nothing, nor does one whose track is sent back to the direction
+                of travel's headings (that search runs instead).
 
         Raises:
             ShapeError: an observation of another image size than the camera's.
+            ConfigError: ``propose`` not None, True or False.
         """
         return self.step_batch([state], [obs], [generator], [camera], [lookahead], keep_cloud, [propose])[0]
 
@@ -653,6 +656,7 @@ class Tracker:
         Raises:
             ShapeError: lists of different lengths, or an observation of another image size than
                 its camera's.
+            ConfigError: a ``proposals`` flag not None, True or False.
         """
         n = len(states)
         cameras = [None] * n if cameras is None else list(cameras)
@@ -662,6 +666,7 @@ class Tracker:
             raise ShapeError(f"step_batch: {n} states, {len(observations)} observations, {len(generators)} generators, "
                              f"{len(cameras)} cameras, {len(lookaheads)} look-aheads and {len(proposals)} proposal "
                              "flags; one of each per sequence")
+        _check_proposals(proposals)
         work = [self._begin(*args) for args in zip(states, observations, generators, cameras, lookaheads, proposals)]
         tracking = [w for w in work if w.tracking]
         if tracking:
@@ -682,8 +687,6 @@ class Tracker:
         t = state.frame
         st = {f: getattr(state, f) for f in ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x",
                                              "heading", "extent", "path", "start_travel", "last_travel_try")}
-        if propose is not None and not isinstance(propose, bool):
-            raise ConfigError(f"propose must be None, True or False, got {propose!r}")
         w = _FrameWork(t=t, obs=obs, generator=generator, camera=camera, st=st, inits=list(state.inits),
                        usable=obs.present and not (obs.clipped and s.skip_clipped), sight=self.line_of_sight(obs, camera),
                        travel=self.travel_of(st["path"], t), propose=propose)
@@ -1083,12 +1086,14 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
 
     Raises:
         ShapeError: lists of different lengths, or an observation of another image size than the camera's.
+        ConfigError: a ``proposals`` flag not None, True or False.
     """
     trackers, states, generators = list(trackers), list(states), list(generators)
     proposals = [None] * len(trackers) if proposals is None else list(proposals)
     if not (len(trackers) == len(states) == len(generators) == len(proposals)) or not trackers:
         raise ShapeError(f"step_models: {len(trackers)} trackers, {len(states)} states, {len(generators)} "
                          f"generators and {len(proposals)} proposal flags; one of each per tracker, at least one")
+    _check_proposals(proposals)
     work = [tr._begin(st, obs, g, camera, lookahead, p) for tr, st, g, p in zip(trackers, states, generators, proposals)]
     live = [k for k, w in enumerate(work) if w.tracking]
     if live:
@@ -1109,6 +1114,13 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
         for k, j, c in zip(live, joints, costs):
             trackers[k]._set_estimates([work[k]], j, c[:, 0])
     return [tr._finish(w, keep_cloud) for tr, w in zip(trackers, work)]
+
+
+def _check_proposals(proposals: Sequence) -> None:
+    """ConfigError unless every flag is None, True or False (checked before any sequence's frame starts)."""
+    for p in proposals:
+        if p is not None and not isinstance(p, bool):
+            raise ConfigError(f"propose must be None, True or False, got {p!r}")
 
 
 class ObservationWindow:

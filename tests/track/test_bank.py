@@ -124,6 +124,8 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
                       ({"interact": "no"}, "interact must be True or False, got 'no'"),
                       ({"split_particles": 1}, "split_particles must be True or False"),
                       ({"share_proposals": "yes"}, "share_proposals must be True or False, got 'yes'"),
+                      ({"proposal_floor": 1.5}, r"proposal_floor must be a number in \[0, 1\], got 1.5"),
+                      ({"proposal_floor": True}, "proposal_floor must be a number in"),
                       ({"speed_evidence": None}, "speed_evidence must be True or False"),
                       ({"speed_sigma": 0}, "speed_sigma must be a finite number > 0, got 0"),
                       ({"speed_window": -1.0}, "speed_window must be a finite number > 0"),
@@ -171,6 +173,10 @@ def test_proposal_turns_follow_the_probabilities():
     credit = torch.zeros(2, dtype=torch.float64)
     k, after = proposal_turn(credit, torch.tensor([0.25, 0.75], dtype=torch.float64))
     assert k == 1 and after.tolist() == [0.25, -0.25] and credit.tolist() == [0.0, 0.0]  # the credit given is kept
+    with pytest.raises(ShapeError, match=r"credit and prob must both have shape \(K,\), got \(2,\) and \(1,\)"):
+        proposal_turn(credit, torch.tensor([1.0], dtype=torch.float64))
+    with pytest.raises(ShapeError, match=r"credit and prob must both have shape \(K,\), got \(1, 2\) and \(2,\)"):
+        proposal_turn(credit[None], torch.tensor([0.5, 0.5], dtype=torch.float64))
 
 
 def test_the_activities_share_one_models_proposals(walk_run_bank, heldout_walk, monkeypatch):
@@ -211,12 +217,16 @@ def test_the_activities_share_one_models_proposals(walk_run_bank, heldout_walk, 
     log_mu, credit, want = None, torch.zeros(2, dtype=torch.float64), []
     for t in range(seq.masks.shape[0]):
         if t and t % 5 == 0:
-            prob = torch.full((2,), 0.5, dtype=torch.float64) if log_mu is None else log_mu.exp()
-            k, credit = proposal_turn(credit, prob)
+            mu = torch.full((2,), 0.5, dtype=torch.float64) if log_mu is None else log_mu.exp()
+            k, credit = proposal_turn(credit, mu)
             want.append((t, k))
         costs = torch.tensor([float(r.cost[t]) for r in res.results], dtype=torch.float64)
         log_mu = forward_step(log_mu, bt.log_evidence(costs), logA)
     assert list(res.proposers) == want
+    # a floor of 1: the proposals spread evenly whatever the probabilities, in turn
+    bt, res, ran = tracked(BankSettings(proposal_floor=1.0))
+    assert [k for _, k in res.proposers] == [0, 1, 0, 1, 0]
+    assert all(ran[k] == [0] + [f for f, j in res.proposers if j == k] for k in range(2))
     bt, res, ran = tracked(BankSettings(share_proposals=False))
     assert not bt.shares_proposals and res.proposers == ()
     assert all(ran[k][:1] == [0] and {5, 10, 15, 20, 25} <= set(ran[k]) for k in range(2))
@@ -245,7 +255,9 @@ def test_no_switching_moves_no_particle_and_equals_the_bank_of_filters(walk_run_
                           image_size=(160, 160))
     settings = TrackerSettings(filter=FilterSettings(n_particles=64))
     runs = {}
-    for name, bs in (("still", BankSettings(switch_rate=0.0, interact=True)), ("apart", BankSettings(interact=False)),
+    # each activity its own proposals: shared ones follow the chain, whose switch rate differs here
+    for name, bs in (("still", BankSettings(switch_rate=0.0, interact=True, share_proposals=False)),
+                     ("apart", BankSettings(interact=False, share_proposals=False)),
                      ("mixing", BankSettings(interact=True))):
         runs[name] = BankTracker(walk_run_bank, settings, bs).track(seq.masks, torch.Generator().manual_seed(2),
                                                                      camera=seq.camera)

@@ -112,6 +112,10 @@ def test_bad_batches_are_refused(model64, inputs):
         tr.step_batch([tr.initial_state()], [obs, obs], [torch.Generator()])
     with pytest.raises(ShapeError, match="1 look-aheads and 2 proposal flags"):
         tr.step_batch([tr.initial_state()], [obs], [torch.Generator()], proposals=[None, None])
+    g = torch.Generator().manual_seed(0)
+    with pytest.raises(ConfigError, match="propose must be None, True or False, got 'no'"):
+        tr.step_batch([tr.initial_state()] * 2, [obs, obs], [g, torch.Generator()], proposals=[None, "no"])
+    assert torch.equal(g.get_state(), torch.Generator().manual_seed(0).get_state())  # refused before any draw
     wrong = ImageCamera.for_input((99, 99))
     with pytest.raises(ShapeError, match=r"the observation is \(160, 120\) pixels but the camera's images are \(99, 99\)"):
         tr.step_batch([tr.initial_state()], [obs], [torch.Generator()], [wrong])

@@ -80,9 +80,9 @@ def test_a_bystander_blob_is_ignored_and_noise_is_survived(walk_model, side_walk
     assert res.valid.all() and torch.isfinite(res.joints).all() and torch.isfinite(res.cost).all()
 
 
-def _counting_initialisations(tr: Tracker, frame: list, boost_call: int | None = None) -> list:
-    """Record the frame (``frame[0]``) of every initialisation the tracker runs; the ``boost_call``-th
-    one's cost is cut so that it is adopted (its track's level stays in reach: 0.7×)."""
+def _counting_initialisations(tr: Tracker, frame: list, boost_frame: int | None = None) -> list:
+    """Record the frame (``frame[0]``) of every initialisation the tracker runs; the one on frame
+    ``boost_frame`` has its cost cut so that it is adopted (its track's level stays in reach: 0.7×)."""
     from dataclasses import replace
 
     ran, initialise = [], tr.initialise
@@ -90,7 +90,7 @@ def _counting_initialisations(tr: Tracker, frame: list, boost_call: int | None =
     def counted(*args, **kwargs):
         ran.append(frame[0])
         init = initialise(*args, **kwargs)
-        return replace(init, cost=init.cost * 0.7) if len(ran) == boost_call else init
+        return replace(init, cost=init.cost * 0.7) if frame[0] == boost_frame else init
 
     tr.initialise = counted
     return ran
@@ -99,28 +99,27 @@ def _counting_initialisations(tr: Tracker, frame: list, boost_call: int | None =
 @pytest.mark.parametrize("every", [4, 6])
 def test_proposals_run_every_so_many_frames_after_each_initialisation(walk_model, side_walk, every):
     """The initialisation runs at the start and then, as a proposal, on the frames t where
-    t − t_init is a multiple of propose_every, t_init the last initialisation adopted before t
-    (the second proposal is made to look better than the track, so at least one is adopted)."""
+    t − t_init is a multiple of propose_every, t_init the last initialisation adopted before t. A
+    proposal forced on frame 5 (off the schedule's grid) is made to look better than the track, so
+    it is adopted and the schedule starts again from it."""
     masks = side_walk.masks[:24]
     tr = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20), propose_every=every,
                                              propose_ratio=1.0))
     frame = [0]
-    ran = _counting_initialisations(tr, frame, boost_call=3)
+    ran = _counting_initialisations(tr, frame, boost_frame=5)
     state, g = tr.initial_state(), torch.Generator().manual_seed(2)
     for frame[0] in range(len(masks)):
-        state, out = tr.step(state, tr.observe(masks[frame[0]]), g)
+        state, out = tr.step(state, tr.observe(masks[frame[0]]), g, propose=True if frame[0] == 5 else None)
         assert out.valid and not out.lost
     adopted = [i["frame"] for i in state.inits]
-    assert [i["reason"] for i in state.inits] == ["start"] + ["proposal"] * (len(adopted) - 1)
-    assert ran[2] in adopted
-    expected = [0] + [t for t in range(1, len(masks)) if (t - max(a for a in adopted if a < t)) % every == 0]
+    assert adopted[:2] == [0, 5] and [i["reason"] for i in state.inits] == ["start"] + ["proposal"] * (len(adopted) - 1)
+    expected = [0] + [t for t in range(1, len(masks))
+                      if t == 5 or (t - max(a for a in adopted if a < t)) % every == 0]
     assert ran == expected
-
-
+    assert [f for f in ran if f > 5][0] == 5 + every  # the grid moved to the adopted frame
 def test_a_frame_proposes_when_told(walk_model, side_walk):
     """step(propose=True) runs the proposal on a tracked frame whatever the schedule, False skips
-    it, None keeps the schedule (every 5 frames here); the track is the same as proposing on those
-    frames by the schedule."""
+    it, None keeps the schedule (every 5 frames here)."""
     masks = side_walk.masks[:16]
     told = {3: True, 5: False, 7: True, 8: True, 12: None}
     tr = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20), propose_every=5,
