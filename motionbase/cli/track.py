@@ -475,7 +475,9 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
               "particles_each": bt.trackers[0].filter.settings.n_particles, "seconds": round(seconds, 3),
               "speed_evidence": bres.speed is not None,
               "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
-              "speed_frames": bres.speed_frames}
+              "speed_frames": bres.speed_frames,
+              # the shared proposals: [frame, activity] of each proposal frame's turn (None: each its own)
+              "proposals": [[f, bres.names[k]] for f, k in bres.proposers] if bt.shares_proposals else None}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
@@ -491,7 +493,7 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
             "particles_each": rec["particles_each"], "seconds": seconds, "read_back": read_back,
             # records from before the speed of travel was weighed lack these three
             "speed_evidence": rec.get("speed_evidence", False), "speed_mps": rec.get("speed_mps"),
-            "speed_frames": rec.get("speed_frames", 0)}
+            "speed_frames": rec.get("speed_frames", 0), "proposals": rec.get("proposals")}
 
 
 
@@ -531,6 +533,11 @@ def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: s
                 and isinstance(a["speed_frames"], int) and not isinstance(a["speed_frames"], bool)
                 and 0 <= a["speed_frames"] <= len(a["activity"])):
             raise ValueError("its speed of travel is not that of a record")
+        turns = a["proposals"]
+        if not (turns is None or (isinstance(turns, list) and all(
+                isinstance(p, list) and len(p) == 2 and isinstance(p[0], int) and not isinstance(p[0], bool)
+                and 0 <= p[0] < len(a["activity"]) and p[1] in a["mean_prob"] for p in turns))):
+            raise ValueError("its proposals are not [frame, activity] pairs of its frames and activities")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"{path}: not an activity record this program wrote ({type(e).__name__}: {e}); "
                          "track again without --resume") from None
@@ -737,7 +744,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
                        segments=activity["segments"], activity_mean_prob=activity["mean_prob"],
                        activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"],
                        activity_read_back=activity["read_back"], activity_speed_evidence=activity["speed_evidence"],
-                       activity_speed_mps=activity["speed_mps"], activity_speed_frames=activity["speed_frames"])
+                       activity_speed_mps=activity["speed_mps"], activity_speed_frames=activity["speed_frames"],
+                       activity_proposals=activity["proposals"])
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)

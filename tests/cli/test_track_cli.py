@@ -317,6 +317,9 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     assert summary["activity_particles_each"] == 32 and summary["segments"][0]["start"] == 0
     assert summary["segments"][-1]["end"] == 16 and "activity_s" in summary["timings"]
     assert summary["activity_speed_evidence"] is False and summary["activity_speed_frames"] == 0  # --no-speed
+    # one model's proposals, shared: frame 10's went to one of the activities
+    assert [f for f, _ in summary["activity_proposals"]] == [10]
+    assert summary["activity_proposals"][0][1] in summary["activities"]
     A = np.load(out / "poses.npz")
     assert A["activity"].shape == (16,) and A["activity_prob"].shape == (16, 2)
     np.testing.assert_allclose(A["activity_prob"].sum(axis=1), 1.0, atol=1e-9)
@@ -349,7 +352,7 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     again = json.loads((out2 / "summary.json").read_text())
     assert again["frames"] == 16 and again["resumed_after"] == 10 and again["activity_read_back"] is True
     for k in ("activity", "segments", "activity_mean_prob", "activity_mean_cost", "activity_particles_each",
-              "activity_speed_evidence", "activity_speed_mps", "activity_speed_frames"):
+              "activity_speed_evidence", "activity_speed_mps", "activity_speed_frames", "activity_proposals"):
         assert again[k] == first[k], k
     B2 = np.load(out2 / "poses.npz")
     np.testing.assert_array_equal(B2["activity"], A2["activity"])
@@ -365,18 +368,22 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
                                ({"mean_prob": {}}, [], "not an activity record this program wrote"),
                                ({"speed_mps": "fast"}, [], "its speed of travel is not that of a record"),
                                ({"speed_frames": 99}, [], "its speed of travel is not that of a record"),
+                               ({"proposals": [[10, "boxing"]]}, [], "its proposals are not [frame, activity] pairs"),
+                               ({"proposals": [[99, "walking"]]}, [], "its proposals are not [frame, activity] pairs"),
                                (None, [], "not an activity record this program wrote")):
         (out2 / "activity.json").write_text("{" if edit is None else json.dumps({**record, **edit}))
         rc = track_main([*bank_args, "--resume", *extra])
         err = capsys.readouterr().err
         assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err
     # a record from before the speed of travel was weighed still resumes
+    # (or the proposals were shared)
     (out2 / "activity.json").write_text(json.dumps({k: v for k, v in record.items()
-                                                    if k not in ("speed_evidence", "speed_mps", "speed_frames")}))
+                                                    if k not in ("speed_evidence", "speed_mps", "speed_frames",
+                                                                 "proposals")}))
     assert track_main([*bank_args, "--resume"]) == 0
     old = json.loads((out2 / "summary.json").read_text())
     assert old["activity_speed_evidence"] is False and old["activity_speed_mps"] is None
-    assert old["activity_speed_frames"] == 0
+    assert old["activity_speed_frames"] == 0 and old["activity_proposals"] is None
     assert old["activity"] == first["activity"]
     # one model cannot resume a bank's run; frames without a record are not a bank's to resume
     (out2 / "activity.json").write_text(json.dumps(record))
