@@ -1,7 +1,7 @@
 """Which activity does a bank see? Weizmann walks and runs, held-out CMU clips, and clips that change activity.
 
     python benchmarks/activities.py [--bank runs/activities/model.pt] [--section weizmann|cmu|switch|cost|all]
-                                    [--walk-through] [--seeds 3] [--interact] [--own-proposals]
+                                    [--walk-through] [--seeds 3] [--interact] [--own-proposals] [--proposal-floor 0]
                                     [--seed-shift 0]
 
 ``weizmann``: the 20 Weizmann walk and run mask sequences (the label is in the name) and the other
@@ -252,6 +252,8 @@ def main() -> None:
     ap.add_argument("--interact", action="store_true", help="the interacting step: particles move between activities")
     ap.add_argument("--own-proposals", action="store_true",
                     help="every activity proposes on its own schedule (BankSettings.share_proposals off)")
+    ap.add_argument("--proposal-floor", type=float, default=0.0,
+                    help="BankSettings.proposal_floor: the share of the shared proposals spread evenly")
     ap.add_argument("--seed-shift", type=int, default=0,
                     help=f"track the recognition clips with other seeds: each one's + this × {SEED_SHIFT}")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of each switching clip")
@@ -261,7 +263,8 @@ def main() -> None:
     args = ap.parse_args()
     bank = load_model(args.bank, dtype=torch.float32)
     bt = BankTracker(bank, TrackerSettings(filter=FilterSettings(n_particles=args.particles)),
-                     BankSettings(interact=args.interact, share_proposals=not args.own_proposals))
+                     BankSettings(interact=args.interact, share_proposals=not args.own_proposals,
+                                  proposal_floor=args.proposal_floor))
     print(f"machine: {machine()}; bank {list(bt.names)}, {args.particles} particles in all "
           f"({bt.trackers[0].filter.settings.n_particles} each), switch rate {bt.bank_settings.switch_rate:g}/s, "
           f"λ_a {bt.bank_settings.temperature:g}, {'interacting' if bt.bank_settings.interact else 'side by side'}, "

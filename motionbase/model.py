@@ -287,7 +287,7 @@ def _state_to_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, st
     G, dofs = _root_matrix_and_dofs(s, heading, L, state)
     ref = None
     if reference is not None:
-        ref = reference[..., list(L.rotation)].to(s.dtype)
+        ref = reference[..., list(L.rotation)].to(device=s.device, dtype=s.dtype)  # the stream's is on the CPU
         ref = torch.deg2rad(ref) if L.degrees else ref
     ang = _root_angles_from_matrix(G, L, ref)
     out = s.new_zeros(*s.shape[:-1], L.n_channels)

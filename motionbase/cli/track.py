@@ -476,7 +476,8 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
               "speed_evidence": bres.speed is not None,
               "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
               "speed_frames": bres.speed_frames,
-              # the shared proposals: [frame, activity] of each proposal frame's turn (None: each its own)
+              # the shared proposals: [frame, activity] of each proposal frame's turn (None: each activity
+              # its own; a record from before this key reads back None too)
               "proposals": [[f, bres.names[k]] for f, k in bres.proposers] if bt.shares_proposals else None}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")

@@ -98,8 +98,8 @@ class BankSettings:
             its own schedule (K times the searches).
         proposal_floor: ε, the part of the shared proposals spread evenly over the activities: an
             activity's weight is ``(1 − ε) μ_k + ε / K`` of its online probability μ_k by the costs
-            so far, so each proposes on at least ε / K of the proposal frames however improbable it
-            is. At 0 (the default) an activity the chain has all but ruled out is not searched
+            so far, so each proposes on about ε / K or more of the proposal frames (over a run)
+            however improbable it is; read only with ``share_proposals``. At 0 (the default) an activity the chain has all but ruled out is not searched
             again until it becomes probable; at 0.3, searching the improbable activities made them
             fit better and named the wrong one at the end of a walk-to-run clip (BENCHMARKS.md,
             "One model's proposals, shared").

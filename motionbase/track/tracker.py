@@ -1181,8 +1181,8 @@ def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor,
     if base.shape[0] == 0:
         return torch.zeros(0, model.layout.n_channels, dtype=base.dtype, device=base.device)
     # each frame through the base space on its own (one row takes another BLAS path than several,
-    # and a frame's pose must not depend on the sequence's length: the stream writes them one by
-    # one); the root's rotations in one batch, its Euler branch following the frame before
+    # and a frame's pose must not depend on the sequence's length); the root's rotations in one
+    # batch, its Euler branch following the frame before
     s = torch.cat([model.base.reconstruct(base[t : t + 1]) for t in range(base.shape[0])])
     poses = _state_to_continuous_amc(s, heading, model.layout, model.state)
     if root_world is not None and bool(torch.isfinite(root_world).all()):

@@ -370,6 +370,9 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
                                ({"speed_frames": 99}, [], "its speed of travel is not that of a record"),
                                ({"proposals": [[10, "boxing"]]}, [], "its proposals are not [frame, activity] pairs"),
                                ({"proposals": [[99, "walking"]]}, [], "its proposals are not [frame, activity] pairs"),
+                               ({"proposals": "all"}, [], "its proposals are not [frame, activity] pairs"),
+                               ({"proposals": [[True, "walking"]]}, [], "its proposals are not [frame, activity] pairs"),
+                               ({"proposals": [[10]]}, [], "its proposals are not [frame, activity] pairs"),
                                (None, [], "not an activity record this program wrote")):
         (out2 / "activity.json").write_text("{" if edit is None else json.dumps({**record, **edit}))
         rc = track_main([*bank_args, "--resume", *extra])

@@ -177,6 +177,10 @@ def test_proposal_turns_follow_the_probabilities():
         proposal_turn(credit, torch.tensor([1.0], dtype=torch.float64))
     with pytest.raises(ShapeError, match=r"credit and prob must both have shape \(K,\), got \(1, 2\) and \(2,\)"):
         proposal_turn(credit[None], torch.tensor([0.5, 0.5], dtype=torch.float64))
+    with pytest.raises(ShapeError, match=r"got \(0,\) and \(0,\)"):
+        proposal_turn(credit[:0], credit[:0])
+    with pytest.raises(ShapeError, match=r"got \(2,\) and list"):
+        proposal_turn(credit, [0.5, 0.5])
 
 
 def test_the_activities_share_one_models_proposals(walk_run_bank, heldout_walk, monkeypatch):
@@ -223,10 +227,20 @@ def test_the_activities_share_one_models_proposals(walk_run_bank, heldout_walk, 
         costs = torch.tensor([float(r.cost[t]) for r in res.results], dtype=torch.float64)
         log_mu = forward_step(log_mu, bt.log_evidence(costs), logA)
     assert list(res.proposers) == want
-    # a floor of 1: the proposals spread evenly whatever the probabilities, in turn
+    # a floor of 1: the proposals spread evenly whatever the probabilities, in turn; of 0.3: the
+    # turns by the weights 0.7 μ + 0.3 / 2
     bt, res, ran = tracked(BankSettings(proposal_floor=1.0))
     assert [k for _, k in res.proposers] == [0, 1, 0, 1, 0]
     assert all(ran[k] == [0] + [f for f, j in res.proposers if j == k] for k in range(2))
+    bt, res, ran = tracked(BankSettings(proposal_floor=0.3))
+    log_mu, credit, want = None, torch.zeros(2, dtype=torch.float64), []
+    for t in range(seq.masks.shape[0]):
+        if t and t % 5 == 0:
+            k, credit = proposal_turn(credit, 0.7 * log_mu.exp() + 0.3 / 2)
+            want.append((t, k))
+        costs = torch.tensor([float(r.cost[t]) for r in res.results], dtype=torch.float64)
+        log_mu = forward_step(log_mu, bt.log_evidence(costs), logA)
+    assert list(res.proposers) == want and {k for _, k in want} == {0, 1}
     bt, res, ran = tracked(BankSettings(share_proposals=False))
     assert not bt.shares_proposals and res.proposers == ()
     assert all(ran[k][:1] == [0] and {5, 10, 15, 20, 25} <= set(ran[k]) for k in range(2))

@@ -117,6 +117,8 @@ def test_proposals_run_every_so_many_frames_after_each_initialisation(walk_model
                       if t == 5 or (t - max(a for a in adopted if a < t)) % every == 0]
     assert ran == expected
     assert [f for f in ran if f > 5][0] == 5 + every  # the grid moved to the adopted frame
+
+
 def test_a_frame_proposes_when_told(walk_model, side_walk):
     """step(propose=True) runs the proposal on a tracked frame whatever the schedule, False skips
     it, None keeps the schedule (every 5 frames here)."""
