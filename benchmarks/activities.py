@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
 from motionbase.model import load_model  # noqa: E402
-from motionbase.track.bank import BankSettings, BankTracker, forward_step, log_transitions  # noqa: E402
+from motionbase.track.bank import BankSettings, BankTracker  # noqa: E402
 from motionbase.track.particle_filter import FilterSettings  # noqa: E402
 from motionbase.track.tracker import TrackerSettings  # noqa: E402
 
@@ -187,7 +187,6 @@ def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
                                       for _ in trs]
     window = ObservationWindow(trs[0].observe, masks, trs[0].travel_frames)
     states, frames = [tr.initial_state() for tr in trs], [[] for _ in trs]
-    logA = log_transitions(len(trs), bt.switch_probability)
     log_mu, credit = None, torch.zeros(len(trs), dtype=torch.float64)
     for t in range(len(masks)):
         obs = window.at(t)
@@ -198,8 +197,7 @@ def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
             frames[k].append(fr)
         window.release(t)
         if proposals is not None:
-            costs = torch.tensor([float(f[-1].cost) for f in frames], dtype=torch.float64)
-            log_mu = forward_step(log_mu, bt.log_evidence(costs), logA)
+            log_mu = bt.online_step(log_mu, [f[-1].cost for f in frames])
     return frames
 
 

@@ -99,10 +99,11 @@ class BankSettings:
         proposal_floor: ε, the part of the shared proposals spread evenly over the activities: an
             activity's weight is ``(1 − ε) μ_k + ε / K`` of its online probability μ_k by the costs
             so far, so each proposes on about ε / K or more of the proposal frames (over a run)
-            however improbable it is; read only with ``share_proposals``. At 0 (the default) an activity the chain has all but ruled out is not searched
-            again until it becomes probable; at 0.3, searching the improbable activities made them
-            fit better and named the wrong one at the end of a walk-to-run clip (BENCHMARKS.md,
-            "One model's proposals, shared").
+            however improbable it is; read only with ``share_proposals``. At 0 (the default) an
+            activity the chain has all but ruled out is not searched again until it becomes
+            probable; at 0.3, searching the improbable activities made them fit better and named
+            the wrong one at the end of a walk-to-run clip (BENCHMARKS.md, "One model's proposals,
+            shared").
         interact: after every frame, move particles between the activities' filters as the chain
             expects them to move (the interacting multiple-model step, module docstring), their poses
             carried across base spaces through the joint angles.
@@ -426,7 +427,6 @@ class BankTracker:
         gens = [g] if K == 1 else [torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g)))
                                    for _ in range(K)]
         mix_gen = torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,), generator=g))) if K > 1 else None
-        logA = log_transitions(K, self.switch_probability)
         window = ObservationWindow(trs[0].observe, masks, trs[0].travel_frames)  # one observation for all
         states = [tr.initial_state() for tr in trs]
         frames: list[list] = [[] for _ in trs]
@@ -447,8 +447,7 @@ class BankTracker:
                 frames[k].append(fr)
             window.release(t)
             if interacting or proposals is not None:  # the activities' online probabilities after this frame
-                costs = torch.tensor([float(f[-1].cost) for f in frames], dtype=torch.float64)
-                log_mu = forward_step(log_mu, self.log_evidence(costs), logA)
+                log_mu = self.online_step(log_mu, [f[-1].cost for f in frames])
             if interacting:  # decide what moves
                 states, n = self.interact(states, log_mu.exp(), mix_gen)
                 moved += n
@@ -482,6 +481,13 @@ class BankTracker:
             k, credit = proposal_turn(credit, (1 - eps) * mu + eps / K)
             out[k] = True
         return out, credit
+
+    def online_step(self, log_mu: Optional[torch.Tensor], costs: Sequence[float]) -> torch.Tensor:
+        """The chain's forward step on one frame by its costs alone: log μ_t (K,) from log μ_{t−1}
+        (``None`` before the first frame) and each activity's estimate cost on frame t (K floats;
+        NaN where it has none)."""
+        c = torch.tensor([float(v) for v in costs], dtype=torch.float64)
+        return forward_step(log_mu, self.log_evidence(c), log_transitions(len(self.trackers), self.switch_probability))
 
     def log_evidence(self, costs: torch.Tensor) -> torch.Tensor:
         """log p(O_t | k) = −C_k,t / λ_a of the activities' costs on each frame; a frame where an
