@@ -18,8 +18,10 @@ confusion tables are the default's. ``--walk-through`` renders the held-out CMU 
 through the scene under the pinhole camera (the eval's protocol) instead of on the spot.
 ``cost``: the bank's tracking loop against one model's (the
 walking model, all the particles) and against the activities' trackers stepped one after another
-(the bank before its kernels were batched over the models), interleaved, same sequences and seeds;
-the bank's estimates are checked equal to the loop's. The bank tracks with 200 particles in all
+(the bank before its kernels were batched over the models), same sequences and seeds, six repeats
+that run the three in each of their six orders once (the machine's speed drifts within minutes, and
+whichever runs first in a repeat must not always be the same); the bank's estimates are checked
+equal to the loop's. The bank tracks with 200 particles in all
 (``N / K`` each).
 """
 from __future__ import annotations
@@ -201,7 +203,9 @@ def _one_after_another(bt: BankTracker, masks, seed: int) -> list[list]:
     return frames
 
 
-def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 3) -> None:
+def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 6) -> None:
+    from itertools import permutations
+
     from motionbase.track.tracker import Tracker
     from motionbase.vision.masks import load_weizmann_masks
 
@@ -214,29 +218,33 @@ def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 3) -> None:
     clips = {n: load_weizmann_masks(root / "weizmann/original_masks.mat", n) for n in names}
     one.track(clips[names[0]][:4])  # compile and warm every kernel once
     bt.track(clips[names[0]][:4])
-    print(f"| sequence | frames | one model, {particles} particles, s | bank, kernels batched over the models, s | "
+    print(f"| sequence | frames | order | one model, {particles} particles, s | bank, kernels batched over the models, s | "
           "activities one after another, s | bank / one | bank / one after another |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---|---:|---:|---:|---:|---:|")
+    # the three in every order in turn (six repeats: each order once): the machine's speed drifts within minutes
+    orders = list(permutations(("one", "bank", "loop")))
     ratios, gains = [], []
     for rep in range(repeats):
+        order = orders[rep % len(orders)]
         for n in names:
             m = clips[n]
-            t0 = time.perf_counter()
-            one.track(m, torch.Generator().manual_seed(rep))
-            a = time.perf_counter() - t0
             timed = {}
-            # the bank and the reference in alternating order: the machine's speed drifts within minutes
-            for which in (("bank", "loop") if rep % 2 == 0 else ("loop", "bank")):
+            for which in order:
+                run = {"one": lambda: one.track(m, torch.Generator().manual_seed(rep)),
+                       "bank": lambda: bt.track(m, torch.Generator().manual_seed(rep)),
+                       "loop": lambda: _one_after_another(bt, m, rep)}[which]
                 t0 = time.perf_counter()
-                out = bt.track(m, torch.Generator().manual_seed(rep)) if which == "bank" else _one_after_another(bt, m, rep)
+                out = run()
                 timed[which] = (time.perf_counter() - t0, out)
+            a = timed["one"][0]
             (b, res), (c, frames) = timed["bank"], timed["loop"]
             for r, fr in zip(res.results, frames):
                 if not torch.equal(r.base, torch.stack([f.base for f in fr])):
                     raise SystemExit(f"{n}: the bank's estimates differ from its activities' own steps")
             ratios.append(b / a)
             gains.append(c / b)
-            print(f"| {n} | {len(m)} | {a:.2f} | {b:.2f} | {c:.2f} | {b / a:.2f} | {b / c:.2f} |", flush=True)
+            print(f"| {n} | {len(m)} | {', '.join(order)} | {a:.2f} | {b:.2f} | {c:.2f} | {b / a:.2f} | {b / c:.2f} |",
+                  flush=True)
     print(f"\nbank / one model: median {float(np.median(ratios)):.2f} (range {min(ratios):.2f}–{max(ratios):.2f}); "
           f"one after another / bank: median {float(np.median(gains)):.2f}; estimates equal on every run\n")
 
