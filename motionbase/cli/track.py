@@ -648,7 +648,7 @@ def _offline_passes(args, tracker, result, inp: _Input, done: int, stream, passe
                             "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
                             "terms_before": fit.terms_before, "terms_after": fit.terms_after,
                             "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
-                            "width": fit.width}
+                            "width": [round(float(v), 4) for v in fit.width]}
     # each frame's record keeps where the fit put the body (poses.npz: image_scale, image_shift, …)
     stream.replace_estimates(done, result.base, result.heading, spread, fit)
     return result
@@ -685,7 +685,7 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     placement = None
     if "image_scale" in A:  # where the refinement put the body (this run's, or a resumed one's)
         placement = Placement(scale=torch.as_tensor(A["image_scale"]), shift=torch.as_tensor(A["image_shift"]),
-                              width=float(A["body_width"]))
+                              width=torch.as_tensor(A["body_width"], dtype=torch.float64))
     aligned_all, sils, ious = model_overlap(tracker.likelihood, base, seen, masks[: base.shape[0]], A["valid"],
                                             tuple(masks.shape[-2:]), placement)
     timings["iou_s"] = time.perf_counter() - clock

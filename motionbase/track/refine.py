@@ -3,17 +3,19 @@
 Once a sequence is tracked (and, optionally, smoothed), every frame's estimate is the start of one
 joint fit, all frames in one batch: the base coordinates ``x_t``, the heading ``h_t`` and, per frame,
 the image similarity (log scale ``log s_t`` and shift ``u_t``) that places the rendered body on the
-mask, with an optional per-sequence body-width factor. The loss (:class:`RefineSettings` holds its
-weights) is
+mask, and the body's shape over the sequence: a width factor per segment (left and right tied, the
+default), one for the whole body, or none. The loss (:class:`RefineSettings` holds its weights) is
 
     L = w_sil  · mean_t (1 − IoU_soft(S(x_t, h_t + α_t; s_t, u_t), M_t))      (the soft renderer)
       + w_sc   · mean_t C_soft(x_t, h_t + α_t) / r                            (soft shape contexts)
       + w_dyn  · mean_t ½ v_tᵀ Q⁻¹ v_t / p,   v_t = x_t − M1 x_{t−1} − M2 x_{t−2}   (AR(2), eq. 6)
       + w_head · mean_t ½ ((h_t − h_{t−1}) / σ_h)²                             (the heading's walk)
       + w_prior · mean_t −log p(x_t) / p                                      (the mixture, eq. 4)
+      + w_width · mean_g (log w_g)²                                            (the widths near the body's)
 
-with ``α_t`` the line of sight's azimuth (the body as the camera sees it) and ``M_t`` the mask
-cropped around the person. Frames without a usable silhouette enter the dynamics terms only. Adam
+with ``α_t`` the line of sight's azimuth (the body as the camera sees it), ``M_t`` the mask
+cropped around the person and ``w_g`` the fitted width factors (each segment's radius times its
+group's; :func:`width_groups`). Frames without a usable silhouette enter the dynamics terms only. Adam
 on any device (:class:`Adam`: ``torch.optim.Adam``'s update, operation by operation, without the
 1–1.6 s that ``torch.optim``'s first use in a process spends importing ``torch._dynamo``); it stops
 after ``steps`` steps or once the loss has improved by less than ``tolerance`` (relative) over
@@ -22,6 +24,12 @@ after ``steps`` steps or once the loss has improved by less than ``tolerance`` (
 A pixel fit alone can raise the overlap while making the 3D pose worse (a silhouette does not see
 depth); the dynamics and prior terms keep the trajectory one the motion model finds likely, and
 the benchmark judges the result on 3D error first (BENCHMARKS.md, "Offline passes").
+
+The widths are the body's shape as the silhouettes show it, which the capsule body's fixed radii
+miss: clothes, hair, a mask's blur, a torso wider than it is deep. On the Weizmann walks and runs
+they fit legs up to about 1.8 times the body's radii and arms about 0.6, and raise the refined
+overlap from 0.70 to 0.79 mean IoU while the 3D error of the synthetic walks and runs stays where
+it was (BENCHMARKS.md, "Per-segment widths"). They are 2D only: the joints do not depend on them.
 """
 from __future__ import annotations
 
@@ -40,7 +48,28 @@ from motionbase.render.silhouette import render_silhouette
 from motionbase.track.particle_filter import DEFAULT_HEADING_NOISE, wrap_angle
 
 __all__ = ["Adam", "RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit",
-           "Refiner", "mean_pairwise_distance"]
+           "Refiner", "mean_pairwise_distance", "width_groups", "WIDTH_MODES"]
+
+#: What :attr:`RefineSettings.width` may fit: nothing, one factor for the whole body, one per segment group.
+WIDTH_MODES = ("none", "body", "segments")
+
+
+def width_groups(names: Sequence[str]) -> tuple[tuple[str, ...], torch.Tensor]:
+    """The segment groups that share a width factor: a segment whose name is ``l`` or ``r`` followed by
+    a name that the other side's segment also has (``lfemur``, ``rfemur``) shares its factor with it
+    (a body is as wide on the left as on the right); every other segment is a group of its own.
+
+    Returns the groups' names (``femur`` for the pair, in order of first appearance) and each
+    segment's group index.
+
+    Shapes:
+        names: S names → (G names, (S,) long).
+    """
+    names = [str(n) for n in names]
+    have = set(names)
+    key = [n[1:] if n[:1] in ("l", "r") and ("r" if n[0] == "l" else "l") + n[1:] in have else n for n in names]
+    groups = tuple(dict.fromkeys(key))
+    return groups, torch.tensor([groups.index(k) for k in key], dtype=torch.long)
 
 
 def _positive(v, name: str, allow_zero: bool = True) -> None:
@@ -126,16 +155,21 @@ class RefineSettings:
         steps: at most this many Adam steps.
         lr: Adam's learning rate (the parameters are base coordinates, radians and log scales,
             all of order 1; the shift is in units of the body's image height).
-        placement_lr: Adam's learning rate for the image scale and shift (and the width factor);
+        placement_lr: Adam's learning rate for the image scale and shift (and the width factors);
             ``None``: ``lr``.
         silhouette_weight: ``w_sil``, the soft-IoU term.
         shape_context_weight: ``w_sc``, the soft shape-context term (0: off, and no contour is traced).
         dynamics_weight: ``w_dyn``, the AR(2) negative log-likelihood.
         heading_weight: ``w_head``, the heading random walk's negative log-likelihood.
         prior_weight: ``w_prior``, the mixture prior's negative log-likelihood.
+        width_weight: ``w_width``, the pull of the fitted width factors' logs towards 0 (the body's own
+            radii); read only when widths are fitted.
         heading_noise: ``σ_h``, radians per frame (default: the particle filter's default;
             :meth:`Tracker.refine <motionbase.track.tracker.Tracker.refine>` passes the tracker's).
-        width: fit a per-sequence body-width factor too.
+        width: the body's shape fitted over the sequence (:data:`WIDTH_MODES`): ``"segments"`` (the
+            default) a width factor per segment group (:func:`width_groups`: left and right tied),
+            ``"body"`` one factor for every segment, ``"none"`` the body's radii as they are. ``True``
+            and ``False`` are read as ``"body"`` and ``"none"``.
         margin: pixels of canvas around each mask's bounding box.
         max_height: the masks are fitted at a resolution where the person is at most this many
             pixels tall (crops averaged over f × f blocks, f an integer; 0: full resolution); the
@@ -152,8 +186,9 @@ class RefineSettings:
     dynamics_weight: float = 0.05
     heading_weight: float = 0.01
     prior_weight: float = 0.0
+    width_weight: float = 0.1
     heading_noise: Optional[float] = None
-    width: bool = False
+    width: str = "segments"
     margin: int = 8
     max_height: int = 40
     tolerance: float = 5e-4
@@ -172,12 +207,15 @@ class RefineSettings:
         if self.placement_lr is not None:
             _positive(self.placement_lr, "placement_lr", allow_zero=False)
         for name in ("silhouette_weight", "shape_context_weight", "dynamics_weight", "heading_weight",
-                     "prior_weight", "tolerance"):
+                     "prior_weight", "width_weight", "tolerance"):
             _positive(getattr(self, name), name)
         if self.heading_noise is not None:
             _positive(self.heading_noise, "heading_noise", allow_zero=False)
-        if not isinstance(self.width, bool):
-            raise ConfigError(f"RefineSettings.width must be true or false, got {self.width!r}")
+        if isinstance(self.width, bool):  # the setting's earlier form: fit one body width, or none
+            object.__setattr__(self, "width", "body" if self.width else "none")
+        if self.width not in WIDTH_MODES:
+            raise ConfigError(f"RefineSettings.width must be one of {', '.join(WIDTH_MODES)} (or true / false), "
+                              f"got {self.width!r}")
         if self.silhouette_weight == 0 and self.shape_context_weight == 0:
             raise ConfigError("RefineSettings: silhouette_weight and shape_context_weight are both 0: nothing looks at the image")
 
@@ -191,7 +229,8 @@ class RefineResult:
             the tracker reports them); scale, shift: each frame's image similarity (image pixels =
             scale · the likelihood's canvas + shift, NaN where no frame was fitted), of the body
             turned by ``sight`` (the line of sight's azimuth, the body as the camera sees it: heading +
-            sight); width: the body-width factor (1 unless fitted).
+            sight); width: each segment's width factor (its radius times this; all 1 unless fitted,
+            all one value for ``width="body"``).
         loss_before, loss_after: the total loss at the start and at the returned iterate;
         terms_before, terms_after: each weighted term at the start and there.
         iou_before, iou_after: mean hard IoU (model > 0.5 against the mask > 0.5) over the fitted
@@ -200,14 +239,14 @@ class RefineResult:
         steps: Adam steps taken; seconds: wall-clock time.
 
     Shapes:
-        base: (T, p); heading: (T,); scale: (T,); shift: (T, 2); sight: (T,).
+        base: (T, p); heading: (T,); scale: (T,); shift: (T, 2); width: (S,); sight: (T,).
     """
 
     base: torch.Tensor
     heading: torch.Tensor
     scale: torch.Tensor
     shift: torch.Tensor
-    width: float
+    width: torch.Tensor
     loss_before: float
     loss_after: float
     terms_before: dict = field(default_factory=dict)
@@ -279,10 +318,12 @@ class RefineProblem:
         M1, M2, noise_tril: the AR(2) matrices and the Cholesky factor of ``Q``;
         sigma_h: the heading walk's std; unit: pixels per unit of the shift parameter;
         query_points: the silhouettes' contour points in crop pixels (for the shape-context term).
+        width_group: each segment's width group (:func:`width_groups`; all 0 for one body width),
+            ``None`` where no width is fitted.
 
     Shapes:
         frames: (K,); crops: (K, H, W); area: (K,); alpha: (T,); M1, M2, noise_tril: (p, p);
-        query_points: (K, r, 2).
+        query_points: (K, r, 2); width_group: (S,).
     """
 
     frames: torch.Tensor
@@ -295,6 +336,7 @@ class RefineProblem:
     sigma_h: float
     unit: float
     query_points: Optional[torch.Tensor]
+    width_group: Optional[torch.Tensor] = None
 
 
 def render_fit(likelihood, problem: RefineProblem, x: torch.Tensor, h: torch.Tensor, log_s: torch.Tensor,
@@ -302,7 +344,7 @@ def render_fit(likelihood, problem: RefineProblem, x: torch.Tensor, h: torch.Ten
     """The soft silhouettes of the fitted frames on their crops (differentiable in every argument).
 
     Shapes:
-        x: (T, p); h: (T,); log_s: (K,); u: (K, 2); log_w: () → (K, H, W).
+        x: (T, p); h: (T,); log_s: (K,); u: (K, 2); log_w: () or (S,) (each segment's) → (K, H, W).
     """
     k = problem.frames
     a, b, r = likelihood.segments(x[k], h[k] + problem.alpha[k])
@@ -319,7 +361,7 @@ def trajectory_loss(likelihood, problem: RefineProblem, settings: RefineSettings
     """Each weighted term of the refinement's loss (the module docstring gives them), as 0-d tensors.
 
     Shapes:
-        x: (T, p); h: (T,); log_s: (K,); u: (K, 2); log_w: () → dict of ().
+        x: (T, p); h: (T,); log_s: (K,); u: (K, 2); log_w: () or (S,) (each segment's) → dict of ().
     """
     s, pr = settings, problem
     T, p = x.shape
@@ -348,6 +390,12 @@ def trajectory_loss(likelihood, problem: RefineProblem, settings: RefineSettings
     if s.prior_weight > 0:
         # −log p(x_t) / p  (eq. 4)
         out["prior"] = s.prior_weight * (-likelihood.model.prior.log_prob(x)).mean() / p
+    if s.width != "none" and s.width_weight > 0 and pr.width_group is not None:
+        # mean_g (log w_g)² = Σ_s (log w_s)² / (n_g(s) G): each group once (its segments share its log width)
+        g = pr.width_group
+        n = torch.bincount(g)
+        lw = log_w.expand(g.shape[0]).to(x)
+        out["width"] = s.width_weight * (lw ** 2 / n[g].to(x)).sum() / int((n > 0).sum())
     return out
 
 
@@ -448,10 +496,21 @@ def refine_trajectory(
         log_s = nn.Parameter(scale0.log())
         u = nn.Parameter(shift0 / unit)
         placing += [log_s, u]
-    log_w = nn.Parameter(torch.zeros((), dtype=dtype, device=device))
-    if s.width:
-        placing.append(log_w)
+    # the width factors: one per group of segments (left and right tied), one for the body, or none
+    # (a body has at least one segment: BodyGeometry refuses none)
+    S = int(model.geometry.start.shape[0])
+    if s.width == "segments":
+        group = width_groups(model.geometry.segment_names)[1].to(device)
+    else:
+        group = torch.zeros(S, dtype=torch.long, device=device)
+    log_wg = nn.Parameter(torch.zeros(int(group.max()) + 1, dtype=dtype, device=device))
+    if s.width != "none":
+        placing.append(log_wg)
     params += placing
+
+    def seg_log_w() -> torch.Tensor:
+        # each segment's log width is its group's
+        return log_wg[group]
 
     # AR(2) terms: Q⁻¹ through its Cholesky factor
     problem = RefineProblem(
@@ -460,19 +519,20 @@ def refine_trajectory(
         M1=dynamics.M1.detach().to(device, dtype), M2=dynamics.M2.detach().to(device, dtype),
         noise_tril=dynamics.noise_scale_tril.detach().to(device, dtype),
         sigma_h=float(s.heading_noise if s.heading_noise is not None else DEFAULT_HEADING_NOISE), unit=unit if K else 1.0,
-        query_points=query_points if s.shape_context_weight > 0 else None)
+        query_points=query_points if s.shape_context_weight > 0 else None,
+        width_group=group if s.width != "none" else None)
     if not K:
         log_s = torch.zeros(0, dtype=dtype, device=device)
         u = torch.zeros(0, 2, dtype=dtype, device=device)
 
     def terms() -> dict:
-        return trajectory_loss(likelihood, problem, s, x, h, log_s, u, log_w)
+        return trajectory_loss(likelihood, problem, s, x, h, log_s, u, seg_log_w())
 
     def hard_iou() -> float:
         if not K:
             return float("nan")
         with torch.no_grad():
-            sil = render_fit(likelihood, problem, x, h, log_s, u, log_w) > 0.5
+            sil = render_fit(likelihood, problem, x, h, log_s, u, seg_log_w()) > 0.5
             m = M > 0.5
             return float(((sil & m).sum((-1, -2)) / (sil | m).sum((-1, -2)).clamp_min(1)).mean())
 
@@ -486,7 +546,7 @@ def refine_trajectory(
     iou_before = hard_iou()
     best, best_loss, history = snapshot(), loss_before, [loss_before]
     groups = [([x, h], s.lr)]
-    if placing:  # the image similarity (and the width) at their own rate
+    if placing:  # the image similarity (and the widths) at their own rate
         groups.append((placing, s.lr if s.placement_lr is None else s.placement_lr))
     opt = Adam(groups)
     steps = 0
@@ -520,7 +580,7 @@ def refine_trajectory(
         # back to full-resolution image pixels: p = f · (p_reduced + ½) − ½ + origin
         scale[kidx] = f * log_s.detach().exp()
         shift[kidx] = f * (u.detach() * unit + 0.5) - 0.5 + orig
-    return RefineResult(base=x.detach().clone(), heading=wrap_angle(h.detach()), scale=scale, shift=shift, width=float(log_w.detach().exp()),
+    return RefineResult(base=x.detach().clone(), heading=wrap_angle(h.detach()), scale=scale, shift=shift, width=seg_log_w().detach().exp(),
                         loss_before=loss_before, loss_after=sum(after.values()), terms_before=before,
                         terms_after=after, iou_before=iou_before, iou_after=iou_after, steps=steps,
                         seconds=time.perf_counter() - t_start, factor=f, sight=alpha.detach().clone())

@@ -347,13 +347,15 @@ class TrackStream:
     def _image_arrays(self) -> dict[str, np.ndarray]:
         """Where a refinement placed the body (:meth:`replace_estimates`): ``image_scale`` (T,),
         ``image_shift`` (T, 2), ``image_sight`` (T,) (NaN on frames it did not place) and
-        ``body_width``; nothing when no refinement placed any frame."""
+        ``body_width``, the body's width factors (S,) (a single one, (), from a run written before
+        they were fitted per segment); nothing when no refinement placed any frame."""
         if not any("image" in r for r in self.records):
             return {}
         rows = np.array([r["image"][:4] if r.get("image") else [np.nan] * 4 for r in self.records], dtype=float)
-        widths = [r["image"][4] for r in self.records if r.get("image")]
+        widths = [r["image"][4:] for r in self.records if r.get("image")]
+        w = np.asarray(widths[0] if widths else [1.0], dtype=np.float64)
         return {"image_scale": rows[:, 0], "image_shift": rows[:, 1:3], "image_sight": rows[:, 3],
-                "body_width": np.float64(widths[0] if widths else 1.0)}
+                "body_width": w if w.size > 1 else np.float64(w[0])}
 
     def add_arrays(self, frames: dict | None = None, fixed: dict | None = None) -> None:
         """Arrays written into ``poses.npz`` beside the tracked ones (a bank's ``activity``):
@@ -385,12 +387,13 @@ class TrackStream:
         field; ``frames.jsonl`` is rewritten atomically and :meth:`finish` writes ``motion.amc`` and
         ``poses.npz`` from them. With ``fit`` (the refinement's
         :class:`~motionbase.track.refine.RefineResult` of those frames) each record also keeps where
-        the fit placed the body (``image``: scale, shift x and y, line of sight, body width; null
-        where it placed none), so a resumed run draws the body there too.
+        the fit placed the body (``image``: scale, shift x and y, line of sight, then the body's
+        width factors, one per segment (one value in a run written before the widths were fitted per
+        segment); null where it placed none), so a resumed run draws the body there too.
 
         Shapes:
             base: (n, p); heading: (n,); spread: (n,) with ``first + n`` the frames written so far;
-            fit.scale: (n,), fit.shift: (n, 2), fit.sight: (n,).
+            fit.scale: (n,), fit.shift: (n, 2), fit.sight: (n,), fit.width: (S,) (or a float).
 
         Raises:
             ShapeError: another number of frames or of base coordinates.
@@ -409,6 +412,7 @@ class TrackStream:
                 raise ShapeError(f"replace_estimates from frame {first} needs a fit of {n} frames, got scale "
                                  f"{tuple(fit.scale.shape)}, shift {tuple(fit.shift.shape)}, sight {tuple(sight.shape)}")
             image = torch.cat([fit.scale[:, None], fit.shift, sight[:, None]], dim=1).detach().cpu().double()
+            widths = [float(v) for v in torch.as_tensor(fit.width, dtype=torch.float64).reshape(-1)]
         for k in range(n):
             rec = self.records[first + k]
             rec["base"] = [float(v) for v in base[k].detach().cpu().flatten().tolist()]
@@ -417,7 +421,7 @@ class TrackStream:
                 rec["spread"] = _finite_or_none(spread[k])
             if image is not None:
                 row = image[k]
-                rec["image"] = [float(v) for v in row] + [float(fit.width)] if bool(torch.isfinite(row).all()) else None
+                rec["image"] = [float(v) for v in row] + widths if bool(torch.isfinite(row).all()) else None
         for t in range(first, len(self.records)):  # the poses on one Euler branch again
             self._poses[t] = self._pose(self.records[t], self._poses[t - 1] if t > 0 else None)
         self._rewrite_records()

@@ -3,8 +3,8 @@
 The likelihood renders the model on its own canvas (shape contexts ignore position and scale), so
 to draw it over the image the model is aligned to the silhouette by the similarity that maps its
 contour points' centroid and mean pairwise distance onto the silhouette's. A refined trajectory
-comes with its own placement (the similarity and body width the refinement fitted per frame,
-:class:`Placement`), and is drawn and measured where the fit put it.
+comes with its own placement (the similarity the refinement fitted per frame and the body's widths
+it fitted over the sequence, :class:`Placement`), and is drawn and measured where the fit put it.
 """
 from __future__ import annotations
 
@@ -54,34 +54,57 @@ def align_model(likelihood, x: torch.Tensor, heading: torch.Tensor, mask) -> Ali
 @dataclass(frozen=True)
 class Placement:
     """Where a fit put the model in each frame's image: ``image = scale · canvas + shift``, the limbs'
-    radii times ``scale · width`` (the refinement's similarity and body-width factor,
+    radii times ``scale · width`` (the refinement's similarity and width factors,
     :class:`~motionbase.track.refine.RefineResult`), of the body as the camera sees it (its heading
     plus the line of sight's azimuth, as :func:`align_models` takes it). NaN scale: a frame the fit
     did not place.
 
     Shapes:
-        scale: (T,); shift: (T, 2) image pixels; width: a float.
+        scale: (T,); shift: (T, 2) image pixels; width: a float (every segment's), or (S,) each
+        segment's factor.
 
     Raises:
-        ShapeError: scale and shift of other shapes. InputError: a width that is not finite and > 0.
+        ShapeError: scale and shift of other shapes, or a width tensor of more than one dimension.
+        InputError: a width that is not finite and > 0.
     """
 
     scale: torch.Tensor
     shift: torch.Tensor
-    width: float = 1.0
+    width: float | torch.Tensor = 1.0
 
     def __post_init__(self) -> None:
         if self.scale.ndim != 1 or tuple(self.shift.shape) != (self.scale.shape[0], 2):
             raise ShapeError(f"a Placement needs scale (T,) and shift (T, 2), got {tuple(self.scale.shape)} and "
                              f"{tuple(self.shift.shape)}")
         w = self.width
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0:
+        if isinstance(w, (torch.Tensor, np.ndarray)):
+            w = torch.as_tensor(w, dtype=torch.float64)
+            if w.ndim > 1:
+                raise ShapeError(f"a Placement's width must be a float or one factor per segment (S,), got shape "
+                                 f"{tuple(w.shape)}")
+            if not bool((torch.isfinite(w) & (w > 0)).all()):
+                raise InputError(f"a Placement's widths must be finite numbers > 0, got {w.tolist()!r}")
+            object.__setattr__(self, "width", float(w) if w.ndim == 0 else w)
+        elif isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0:
             raise InputError(f"a Placement's width must be a finite number > 0, got {w!r}")
 
     @classmethod
     def of_fit(cls, fit) -> "Placement":
         """The placement of a :class:`~motionbase.track.refine.RefineResult`, frame for frame."""
-        return cls(scale=fit.scale, shift=fit.shift, width=float(fit.width))
+        return cls(scale=fit.scale, shift=fit.shift, width=fit.width.detach().cpu())
+
+    def segment_widths(self, n_segments: int) -> torch.Tensor:
+        """Each segment's width factor (S,) float64: the float repeated, or the tensor itself.
+
+        Raises:
+            ShapeError: a width tensor of another length than ``n_segments``.
+        """
+        if isinstance(self.width, torch.Tensor):
+            if self.width.shape[0] != n_segments:
+                raise ShapeError(f"a Placement of {self.width.shape[0]} segment widths for a body of {n_segments} "
+                                 "segments")
+            return self.width
+        return torch.full((n_segments,), float(self.width), dtype=torch.float64)
 
 
 def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequence,
@@ -134,14 +157,14 @@ def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequ
         joints = likelihood.camera.project(likelihood.model.joints(xk, hk))
         target = torch.stack([targets[t] for t in keep]).to(pts)
         s, shift = similarity_to(target, pts)  # per frame
-        width = torch.ones_like(s)
+        width = torch.ones_like(rad)  # each frame's segments' width factors
         if placement is not None:
             # the fit's own placement where it placed the frame: image = scale · canvas + shift
             ps = placement.scale.to(s.device)[idx.to(s.device)].to(s)
             pt = placement.shift.to(s.device)[idx.to(s.device)].to(shift)
             placed = torch.isfinite(ps) & torch.isfinite(pt).all(-1)
             s, shift = torch.where(placed, ps, s), torch.where(placed[:, None], pt, shift)
-            width = torch.where(placed, torch.full_like(s, float(placement.width)), width)
+            width = torch.where(placed[:, None], placement.segment_widths(rad.shape[-1]).to(rad)[None], width)
         for k, t in enumerate(keep):
             out[t] = AlignedModel(a=a[k] * s[k] + shift[k], b=b[k] * s[k] + shift[k], radius=rad[k] * s[k] * width[k],
                                   joints=joints[k] * s[k] + shift[k])

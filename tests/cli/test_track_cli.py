@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -244,13 +245,18 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     assert summary["smoother"]["seconds"] > 0 and summary["smoother"]["mean_spread_mm"] > 0
     r = summary["refine"]
     assert r["loss_after"] <= r["loss_before"] and 0 < r["steps"] <= 40 and r["seconds"] > 0
-    assert set(r["terms_before"]) == {"silhouette", "dynamics", "heading"} and summary["timings"]["refine_s"] > 0
+    assert set(r["terms_before"]) == {"silhouette", "dynamics", "heading", "width"} and summary["timings"]["refine_s"] > 0
     z = np.load(out / "poses.npz")
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     np.testing.assert_allclose(np.array([rec["base"] for rec in records]), z["base"], atol=1e-6)
     assert z["spread"].shape == (8,) and np.isfinite(z["spread"]).all() and (z["spread"] > 0).all()
-    # where the fit put the body: every frame placed, the body's width as fitted (1: not fitted)
-    assert z["image_scale"].shape == (8,) and z["image_shift"].shape == (8, 2) and float(z["body_width"]) == 1.0
+    # where the fit put the body: every frame placed, each segment's width as fitted (the default: per
+    # segment group, left and right tied), the same in every record and in the summary
+    S = len(records[0]["image"]) - 4
+    assert z["image_scale"].shape == (8,) and z["image_shift"].shape == (8, 2) and z["body_width"].shape == (S,) and S > 1
+    assert (z["body_width"] > 0).all() and not np.allclose(z["body_width"], 1.0)
+    assert all(rec["image"][4:] == records[0]["image"][4:] for rec in records)
+    np.testing.assert_allclose(r["width"], z["body_width"], atol=1e-4)
     assert (z["image_scale"] > 0).all() and np.isfinite(z["image_shift"]).all() and np.isfinite(z["image_sight"]).all()
     skel = load_asf(out / "skeleton.asf")
     np.testing.assert_allclose(load_amc(out / "motion.amc", skel).poses.numpy(), z["poses"], atol=1e-9)
@@ -265,9 +271,20 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     assert track_main([*common, "--out", str(tmp_path / "default"), "--resume"]) == 0
     again = json.loads((tmp_path / "default" / "summary.json").read_text())
     z2 = np.load(tmp_path / "default" / "poses.npz")
-    for k in ("base", "image_scale", "image_shift", "image_sight"):
+    for k in ("base", "image_scale", "image_shift", "image_sight", "body_width"):
         np.testing.assert_array_equal(z2[k], runs["default"][1][k])
     assert again["mean_iou"] == pytest.approx(runs["default"][0]["mean_iou"], abs=1e-12)
+    # a run written before the widths were fitted per segment (one width in each record) resumes with it
+    old = tmp_path / "old-widths"
+    shutil.copytree(tmp_path / "default", old)
+    lines = [json.loads(line) for line in (old / "frames.jsonl").read_text().splitlines()]
+    for rec in lines:
+        rec["image"] = rec["image"][:4] + [1.25]
+    (old / "frames.jsonl").write_text("".join(json.dumps(rec) + "\n" for rec in lines))
+    assert track_main([*common, "--out", str(old), "--resume"]) == 0
+    z3 = np.load(old / "poses.npz")
+    assert z3["body_width"].shape == () and float(z3["body_width"]) == 1.25
+    assert math.isfinite(json.loads((old / "summary.json").read_text())["mean_iou"])
     assert runs["online"][0]["passes"] == runs["no-refine"][0]["passes"] == ["filter"]
     assert runs["online"][0]["refine"] is None and runs["online"][0]["smoother"] is None
     assert runs["smooth-only"][0]["passes"] == ["filter", "smoother"] and runs["smooth-only"][0]["refine"] is None

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from motionbase.errors import ConfigError, ShapeError
-from motionbase.track.refine import RefineProblem, RefineSettings, refine_trajectory, render_fit, trajectory_loss
+from motionbase.track.refine import (RefineProblem, RefineSettings, refine_trajectory, render_fit, trajectory_loss,
+                                    width_groups)
 from motionbase.track.tracker import Tracker
 from motionbase.vision.synthetic import render_sequence
 
@@ -84,9 +85,14 @@ def test_frames_without_a_silhouette_are_carried_by_the_dynamics(walk_model, sce
     assert torch.isfinite(fit.base).all() and torch.isnan(fit.scale[4]) and torch.isfinite(fit.scale[[3, 5]]).all()
 
 
-@pytest.mark.parametrize("term", ["silhouette", "shape_context", "dynamics", "heading", "prior"])
+@pytest.mark.parametrize("term", ["silhouette", "silhouette per segment", "shape_context", "dynamics", "heading", "prior",
+                                  "width"])
 def test_every_term_passes_gradcheck_in_float64(walk_model, scene, term):
+    """Each term's gradient in float64; the silhouette also with a width factor per segment (the radii
+    times each segment's), and the width term on its per-segment log widths (each group counted once)."""
     tracker, seq, x_true, obs = scene
+    per_segment = term in ("silhouette per segment", "width")
+    term = "silhouette" if term == "silhouette per segment" else term
     assert walk_model.dtype == torch.float64
     T, K = 3, 2
     lk = tracker.likelihood
@@ -95,8 +101,9 @@ def test_every_term_passes_gradcheck_in_float64(walk_model, scene, term):
     pr = RefineProblem(frames=torch.arange(K), crops=crops, area=crops.sum((-1, -2)), alpha=torch.zeros(T, dtype=torch.float64),
                        M1=walk_model.dynamics.M1.detach(), M2=walk_model.dynamics.M2.detach(),
                        noise_tril=torch.linalg.cholesky(walk_model.dynamics.noise_cov), sigma_h=0.05, unit=60.0,
-                       query_points=q[:, :16])
-    weights = {k: 0.0 for k in ("silhouette_weight", "shape_context_weight", "dynamics_weight", "heading_weight", "prior_weight")}
+                       query_points=q[:, :16], width_group=width_groups(walk_model.geometry.segment_names)[1])
+    weights = {k: 0.0 for k in ("silhouette_weight", "shape_context_weight", "dynamics_weight", "heading_weight", "prior_weight",
+                                "width_weight")}
     weights[f"{term}_weight"] = 1.0
     if term != "silhouette" and term != "shape_context":
         weights["silhouette_weight"] = 1e-9  # settings need an image term; its share is nothing here
@@ -108,7 +115,9 @@ def test_every_term_passes_gradcheck_in_float64(walk_model, scene, term):
         a, b, _ = lk.segments(x_true[:K], seq.heading[:K].double())
         mid = 0.5 * (a + b).mean(1)
     u = ((torch.tensor([40.0, 60.0], dtype=torch.float64) - 0.5 * mid) / 60.0).requires_grad_(True)
-    log_w = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    S = walk_model.geometry.start.shape[0]
+    log_w = (0.2 * torch.randn(S, generator=torch.Generator().manual_seed(1), dtype=torch.float64) if per_segment
+             else torch.zeros((), dtype=torch.float64)).requires_grad_(True)
     fn = lambda *args: trajectory_loss(lk, pr, st, *args)[term]  # noqa: E731
     value = float(fn(x, h, log_s, u, log_w).detach())
     assert math.isfinite(value) and value != 0  # the term is on (the prior's −log p may be negative)
@@ -250,3 +259,77 @@ def test_refining_does_not_import_torch_dynamo(walk_model_path):
             "print(fit.steps, 'torch._dynamo' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split()[-1] == "False", out.stdout
+
+
+def test_width_groups_tie_left_and_right():
+    """Each l/r pair shares a group (named without the side), every other segment is its own group, in
+    order of first appearance; a side letter without a partner on the other side is part of the name."""
+    names = ["lfemur", "ltibia", "rfemur", "rtibia", "lowerback", "head", "lhand", "rhand", "rogue"]
+    groups, index = width_groups(names)
+    assert groups == ("femur", "tibia", "lowerback", "head", "hand", "rogue")
+    assert index.tolist() == [0, 1, 0, 1, 2, 3, 4, 4, 5]
+    # a plain reference: pair by the name after the side letter when the mirrored name exists
+    for n, g in zip(names, index.tolist()):
+        other = {"l": "r", "r": "l"}.get(n[0], "") + n[1:]
+        assert groups[g] == (n[1:] if other in names else n)
+
+
+def test_the_width_modes_fit_what_they_say(walk_model, scene):
+    """``width``: "none" leaves every factor at 1 (and no width term), "body" fits one factor for all
+    segments, "segments" one per group with left and right equal; True and False read as "body" and
+    "none"; another value is a ConfigError naming the modes."""
+    tracker, seq, x_true, obs = scene
+    assert RefineSettings().width == "segments" and RefineSettings(width=True).width == "body"
+    assert RefineSettings(width=False).width == "none"
+    with pytest.raises(ConfigError, match=r"RefineSettings.width must be one of none, body, segments \(or true / false\), "
+                                          r"got 'legs'"):
+        RefineSettings(width="legs")
+    with pytest.raises(ConfigError, match="width_weight"):
+        RefineSettings(width_weight=-0.1)
+    queries, valid = [o.query for o in obs], torch.ones(FRAMES, dtype=torch.bool)
+    h = seq.heading.to(walk_model.dtype)
+    names = walk_model.geometry.segment_names
+    _, index = width_groups(names)
+    fits = {}
+    for mode in ("none", "body", "segments"):
+        fits[mode] = fit = refine_trajectory(tracker.likelihood, walk_model.dynamics, x_true, h, seq.masks, valid, queries,
+                                             settings=RefineSettings(steps=8, width=mode))
+        assert fit.width.shape == (len(names),) and torch.isfinite(fit.width).all() and (fit.width > 0).all()
+        assert ("width" in fit.terms_after) == (mode != "none")
+    assert torch.equal(fits["none"].width, torch.ones(len(names), dtype=fits["none"].width.dtype))
+    assert fits["body"].width.unique().numel() == 1 and not torch.allclose(fits["body"].width, torch.ones(1).double())
+    w = fits["segments"].width
+    for g in range(int(index.max()) + 1):  # one value per group: left equals right
+        assert w[index == g].unique().numel() == 1
+    assert w.unique().numel() > 1
+
+
+def test_per_segment_widths_recover_a_body_of_another_shape(walk_model, heldout_walk):
+    """The tracker's own body rendered with thicker legs (femur and tibia × 1.4) and thinner upper arms
+    (× 0.7): refined from the true trajectory, the fitted factors move towards those, and the fit
+    overlaps the masks better than with the body's own radii (the joints are what they were: the
+    3D error stays that of the true start)."""
+    import copy
+
+    poses = heldout_walk.motion.poses[20 : 20 + FRAMES]
+    names = walk_model.geometry.segment_names
+    true_w = torch.tensor([1.4 if n[1:] in ("femur", "tibia") else 0.7 if n[1:] == "humerus" else 1.0 for n in names],
+                          dtype=torch.float64)
+    geom = copy.deepcopy(walk_model.geometry)
+    geom.base_radius.mul_(true_w)
+    seq = render_sequence(walk_model.skeleton, poses, math.radians(90), 25, image_size=(200, 200), geometry=geom)
+    with torch.no_grad():
+        x_true, _ = walk_model.amc_to_base(poses.to(walk_model.dtype))
+    tracker = Tracker(walk_model)
+    queries = [tracker.observe(m).query for m in seq.masks]
+    valid = torch.ones(FRAMES, dtype=torch.bool)
+    h = seq.heading.to(walk_model.dtype)
+    run = lambda mode: refine_trajectory(tracker.likelihood, walk_model.dynamics, x_true, h, seq.masks, valid, queries,  # noqa: E731
+                                         settings=RefineSettings(steps=60, patience=60, width=mode, max_height=0))
+    plain, shaped = run("none"), run("segments")
+    w = dict(zip(names, shaped.width.tolist()))
+    print({k: round(v, 2) for k, v in w.items()}, f"IoU {plain.iou_after:.3f} → {shaped.iou_after:.3f}")
+    assert w["lfemur"] > 1.15 and w["ltibia"] > 1.15 and w["lhumerus"] < 0.9
+    assert shaped.iou_after > plain.iou_after + 0.01
+    err = lambda fit: float((_joints(walk_model, fit.base, fit.heading) - _joints(walk_model, x_true, h)).norm(dim=-1).mean())  # noqa: E731
+    assert err(shaped) <= err(plain) + 0.005

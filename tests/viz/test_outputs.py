@@ -96,14 +96,14 @@ def test_the_overlay_from_the_input_render_outlines_the_same_body(clip, scale):
 
 def test_a_refined_trajectory_is_placed_where_the_fit_put_it(clip):
     """The refinement's placement: the model's canvas segments times the fitted scale plus the fitted
-    shift, the radii times scale and width, on the frames the fit placed; the others aligned by the
-    similarity as without a placement. The fit's placement overlaps the masks at least as well as the
-    similarity puts the same refined bodies (it was fitted to them)."""
+    shift, the radii times scale and width (one for the body, or each segment's), on the frames the fit
+    placed; the others aligned by the similarity as without a placement. The fit's placement overlaps
+    the masks at least as well as the similarity puts the same refined bodies (it was fitted to them)."""
     tracker, res, masks = clip
     refined, fit = tracker.refine(res, masks)
     T = len(masks)
     place = Placement.of_fit(fit)
-    assert place.scale.shape == (T,) and place.shift.shape == (T, 2) and place.width == fit.width
+    assert place.scale.shape == (T,) and place.shift.shape == (T, 2) and torch.equal(place.width, fit.width.double())
     scale, shift = place.scale.clone(), place.shift.clone()
     scale[3] = float("nan")  # a frame the fit did not place
     partial = Placement(scale=scale, shift=shift, width=1.3)
@@ -119,6 +119,15 @@ def test_a_refined_trajectory_is_placed_where_the_fit_put_it(clip):
         torch.testing.assert_close(got[t].a, a[t] * scale[t] + shift[t], rtol=0, atol=1e-12)
         torch.testing.assert_close(got[t].b, b[t] * scale[t] + shift[t], rtol=0, atol=1e-12)
         torch.testing.assert_close(got[t].radius, rad[t] * scale[t] * 1.3, rtol=0, atol=1e-12)
+    # each segment's own factor: the radii times it, segment by segment
+    S = rad.shape[-1]
+    w = torch.linspace(0.6, 1.8, S, dtype=torch.float64)
+    per = align_models(tracker.likelihood, refined.base, seen, masks,
+                       placement=Placement(scale=scale, shift=shift, width=w))
+    for t in range(T):
+        if t != 3:
+            torch.testing.assert_close(per[t].radius, rad[t] * scale[t] * w.to(rad), rtol=0, atol=1e-12)
+    assert torch.equal(per[3].radius, free[3].radius)
     _, _, placed = model_overlap(tracker.likelihood, refined.base, seen, masks, placement=place)
     _, _, aligned = model_overlap(tracker.likelihood, refined.base, seen, masks)
     assert np.mean(placed) >= np.mean(aligned) - 0.01 and np.mean(placed) > 0.6
@@ -130,3 +139,13 @@ def test_a_refined_trajectory_is_placed_where_the_fit_put_it(clip):
     for bad in (0.0, float("nan"), True):
         with pytest.raises(InputError, match="a Placement's width must be a finite number > 0"):
             Placement(scale=place.scale, shift=place.shift, width=bad)
+    with pytest.raises(InputError, match=r"a Placement's widths must be finite numbers > 0, got \[1.0, 0.0\]"):
+        Placement(scale=place.scale, shift=place.shift, width=torch.tensor([1.0, 0.0]))
+    with pytest.raises(ShapeError, match=r"a Placement's width must be a float or one factor per segment \(S,\), "
+                                         r"got shape \(2, 2\)"):
+        Placement(scale=place.scale, shift=place.shift, width=torch.ones(2, 2))
+    # a 0-d tensor (a run's body_width written before the widths were per segment) is the float
+    assert Placement(scale=place.scale, shift=place.shift, width=torch.tensor(1.2)).width == pytest.approx(1.2)
+    with pytest.raises(ShapeError, match=f"a Placement of 3 segment widths for a body of {S} segments"):
+        align_models(tracker.likelihood, refined.base, seen, masks,
+                     placement=Placement(scale=scale, shift=shift, width=torch.ones(3)))
