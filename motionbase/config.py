@@ -181,7 +181,14 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
         if value is None and type(None) in args:
             return None
         inner = [a for a in args if a is not type(None)]
-        return _coerce(value, inner[0], key, source)
+        # each arm in turn (``str | bool``: a name, or true / false); the first arm's error if none takes it
+        first = None
+        for arm in inner:
+            try:
+                return _coerce(value, arm, key, source)
+            except ConfigError as e:
+                first = first or e
+        raise first
     if origin is list:
         (item,) = typing.get_args(tp)
         if not isinstance(value, list):

@@ -46,6 +46,23 @@ def test_shipped_configs_load():
         assert isinstance(cfg, TrainConfig) and cfg.data.trials
 
 
+def test_the_refinement_width_takes_a_mode_or_the_old_true_false(tmp_path):
+    """``refine.width`` is a name (``str | bool``): a YAML true / false still loads as the setting's
+    earlier form ("body", "none"), a mode by its name; another name is the settings' ConfigError."""
+    from pathlib import Path
+
+    from motionbase.eval.bench import load_eval_config
+
+    p = Path(__file__).resolve().parents[1] / "configs" / "eval.yaml"
+    assert load_eval_config(p).refine.width == "segments"
+    for value, mode in (("true", "body"), ("false", "none"), ("segments", "segments"), ("body", "body"), ("none", "none")):
+        assert load_eval_config(p, [f"refine.width={value}"]).refine.width == mode
+    with pytest.raises(ConfigError, match=r"eval.yaml: refine.width must be one of none, body, segments \(or true / false\), got .legs."):
+        load_eval_config(p, ["refine.width=legs"])
+    with pytest.raises(ConfigError, match="refine.width"):
+        load_eval_config(p, ["refine.width=[1, 2]"])
+
+
 def test_overrides(tmp_path):
     p = write(tmp_path, "name: w\ndata:\n  trials: [16_15]\n")
     cfg = load_config(p, ["data.trials=[07_01,16_15]", "model.n_components=4", "output.dir=/tmp/x", "model.fps=30"])

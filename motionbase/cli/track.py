@@ -648,7 +648,8 @@ def _offline_passes(args, tracker, result, inp: _Input, done: int, stream, passe
                             "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
                             "terms_before": fit.terms_before, "terms_after": fit.terms_after,
                             "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
-                            "width": [round(float(v), 4) for v in fit.width]}
+                            "width": {name: round(float(v), 4)
+                                      for name, v in zip(tracker.model.geometry.segment_names, fit.width)}}
     # each frame's record keeps where the fit put the body (poses.npz: image_scale, image_shift, …)
     stream.replace_estimates(done, result.base, result.heading, spread, fit)
     return result

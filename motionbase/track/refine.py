@@ -67,9 +67,12 @@ def width_groups(names: Sequence[str]) -> tuple[tuple[str, ...], torch.Tensor]:
     """
     names = [str(n) for n in names]
     have = set(names)
-    key = [n[1:] if n[:1] in ("l", "r") and ("r" if n[0] == "l" else "l") + n[1:] in have else n for n in names]
-    groups = tuple(dict.fromkeys(key))
-    return groups, torch.tensor([groups.index(k) for k in key], dtype=torch.long)
+    # a pair's key is apart from every single segment's (``lfoot``, ``rfoot`` and a plain ``foot`` are two groups)
+    key = [("pair", n[1:]) if len(n) > 1 and n[0] in "lr" and ("r" if n[0] == "l" else "l") + n[1:] in have
+           else ("one", n) for n in names]
+    order = list(dict.fromkeys(key))
+    index = torch.tensor([order.index(k) for k in key], dtype=torch.long)
+    return tuple(k[1] for k in order), index
 
 
 def _positive(v, name: str, allow_zero: bool = True) -> None:
@@ -168,8 +171,12 @@ class RefineSettings:
             :meth:`Tracker.refine <motionbase.track.tracker.Tracker.refine>` passes the tracker's).
         width: the body's shape fitted over the sequence (:data:`WIDTH_MODES`): ``"segments"`` (the
             default) a width factor per segment group (:func:`width_groups`: left and right tied),
-            ``"body"`` one factor for every segment, ``"none"`` the body's radii as they are. ``True``
-            and ``False`` are read as ``"body"`` and ``"none"``.
+            ``"body"`` one factor for every segment, ``"none"`` the body's radii as they are (the
+            refinement before the widths were fitted, bit for bit). ``True`` and ``False`` (the
+            setting's earlier form) are read as ``"body"`` and ``"none"``; the fit of ``True`` before
+            then had no ``width_weight`` pull, so ``width="body", width_weight=0`` repeats it. The
+            widths enter the silhouette term, the overlay and the IoU; the soft shape-context term
+            (off by default) traces the body's own radii.
         margin: pixels of canvas around each mask's bounding box.
         max_height: the masks are fitted at a resolution where the person is at most this many
             pixels tall (crops averaged over f × f blocks, f an integer; 0: full resolution); the
@@ -188,7 +195,7 @@ class RefineSettings:
     prior_weight: float = 0.0
     width_weight: float = 0.1
     heading_noise: Optional[float] = None
-    width: str = "segments"
+    width: str | bool = "segments"
     margin: int = 8
     max_height: int = 40
     tolerance: float = 5e-4

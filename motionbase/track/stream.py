@@ -34,7 +34,7 @@ STREAM_MODEL_FILE = "stream.json"
 #: The arrays of ``poses.npz`` the stream writes itself.
 _OWN_ARRAYS = frozenset({"joints", "joint_names", "poses", "channel_names", "base", "heading", "root", "root_measured",
                          "root_world", "travel", "cost", "valid", "lost", "reinit", "clipped", "spread",
-                         "image_scale", "image_shift", "image_sight", "body_width"})
+                         "image_scale", "image_shift", "image_sight", "body_width", "body_segments"})
 #: Frames between two rewrites of ``poses.npz`` while tracking (on a short run).
 NPZ_EVERY = 25
 #: On a long run ``poses.npz`` is rewritten once the frames have grown by ``1 / NPZ_GROWTH`` since
@@ -185,6 +185,12 @@ class TrackStream:
                     raise InputError(f"{self.path}:{n}: base coordinates of {got!r} dimensions, but this model's base "
                                      f"space has {p}: the run was tracked with another model (resume with it, or "
                                      "give another --out)")
+                image = rec.get("image")
+                S = int(self.model.geometry.start.shape[0])
+                if image is not None and not (isinstance(image, list) and len(image) in (5, 4 + S)
+                                              and all(isinstance(v, (int, float)) for v in image)):
+                    raise InputError(f"{self.path}:{n}: a placement ('image') of scale, shift x and y, line of sight "
+                                     f"and 1 or {S} body widths was expected, got {image!r}")
                 records.append(rec)
         return records
 
@@ -347,15 +353,20 @@ class TrackStream:
     def _image_arrays(self) -> dict[str, np.ndarray]:
         """Where a refinement placed the body (:meth:`replace_estimates`): ``image_scale`` (T,),
         ``image_shift`` (T, 2), ``image_sight`` (T,) (NaN on frames it did not place) and
-        ``body_width``, the body's width factors (S,) (a single one, (), from a run written before
-        they were fitted per segment); nothing when no refinement placed any frame."""
+        ``body_width``, the body's width factors (S,) over the sequence, with ``body_segments`` (S,)
+        their segments' names (a single factor, (), from a run written before they were fitted per
+        segment); nothing when no refinement placed any frame."""
         if not any("image" in r for r in self.records):
             return {}
         rows = np.array([r["image"][:4] if r.get("image") else [np.nan] * 4 for r in self.records], dtype=float)
         widths = [r["image"][4:] for r in self.records if r.get("image")]
+        # one refinement placed them all (a resumed run is not refined), so every placed record has the same
         w = np.asarray(widths[0] if widths else [1.0], dtype=np.float64)
-        return {"image_scale": rows[:, 0], "image_shift": rows[:, 1:3], "image_sight": rows[:, 3],
-                "body_width": w if w.size > 1 else np.float64(w[0])}
+        out = {"image_scale": rows[:, 0], "image_shift": rows[:, 1:3], "image_sight": rows[:, 3],
+               "body_width": w if w.size > 1 else np.float64(w[0])}
+        if w.size > 1:
+            out["body_segments"] = np.array(self.model.geometry.segment_names)
+        return out
 
     def add_arrays(self, frames: dict | None = None, fixed: dict | None = None) -> None:
         """Arrays written into ``poses.npz`` beside the tracked ones (a bank's ``activity``):
@@ -393,7 +404,7 @@ class TrackStream:
 
         Shapes:
             base: (n, p); heading: (n,); spread: (n,) with ``first + n`` the frames written so far;
-            fit.scale: (n,), fit.shift: (n, 2), fit.sight: (n,), fit.width: (S,) (or a float).
+            fit.scale: (n,), fit.shift: (n, 2), fit.sight: (n,), fit.width: (S,).
 
         Raises:
             ShapeError: another number of frames or of base coordinates.

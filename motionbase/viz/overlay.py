@@ -79,12 +79,12 @@ class Placement:
         w = self.width
         if isinstance(w, (torch.Tensor, np.ndarray)):
             w = torch.as_tensor(w, dtype=torch.float64)
-            if w.ndim > 1:
+            if w.ndim > 1 or (w.ndim == 1 and w.numel() == 0):
                 raise ShapeError(f"a Placement's width must be a float or one factor per segment (S,), got shape "
                                  f"{tuple(w.shape)}")
             if not bool((torch.isfinite(w) & (w > 0)).all()):
                 raise InputError(f"a Placement's widths must be finite numbers > 0, got {w.tolist()!r}")
-            object.__setattr__(self, "width", float(w) if w.ndim == 0 else w)
+            object.__setattr__(self, "width", float(w) if w.ndim == 0 else w.detach().clone())  # not the caller's
         elif isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0:
             raise InputError(f"a Placement's width must be a finite number > 0, got {w!r}")
 
@@ -125,7 +125,8 @@ def align_models(likelihood, x: torch.Tensor, heading: torch.Tensor, masks: Sequ
         x: (T, D); heading: (T,); masks: T × (H, W) → list of T.
 
     Raises:
-        ShapeError: ``x``, ``heading``, ``masks``, ``valid`` and the placement of different lengths.
+        ShapeError: ``x``, ``heading``, ``masks``, ``valid`` and the placement of different lengths, or
+            a placement's segment widths of another count than the body's segments.
     """
     T = x.shape[0]
     if x.ndim != 2 or tuple(heading.shape) != (T,) or len(masks) != T or (valid is not None and len(valid) != T):

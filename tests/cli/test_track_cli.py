@@ -256,7 +256,8 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     assert z["image_scale"].shape == (8,) and z["image_shift"].shape == (8, 2) and z["body_width"].shape == (S,) and S > 1
     assert (z["body_width"] > 0).all() and not np.allclose(z["body_width"], 1.0)
     assert all(rec["image"][4:] == records[0]["image"][4:] for rec in records)
-    np.testing.assert_allclose(r["width"], z["body_width"], atol=1e-4)
+    np.testing.assert_allclose(list(r["width"].values()), z["body_width"], atol=1e-4)
+    assert list(r["width"]) == list(z["body_segments"]) and len(z["body_segments"]) == S
     assert (z["image_scale"] > 0).all() and np.isfinite(z["image_shift"]).all() and np.isfinite(z["image_sight"]).all()
     skel = load_asf(out / "skeleton.asf")
     np.testing.assert_allclose(load_amc(out / "motion.amc", skel).poses.numpy(), z["poses"], atol=1e-9)
@@ -283,8 +284,18 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     (old / "frames.jsonl").write_text("".join(json.dumps(rec) + "\n" for rec in lines))
     assert track_main([*common, "--out", str(old), "--resume"]) == 0
     z3 = np.load(old / "poses.npz")
-    assert z3["body_width"].shape == () and float(z3["body_width"]) == 1.25
-    assert math.isfinite(json.loads((old / "summary.json").read_text())["mean_iou"])
+    assert z3["body_width"].shape == () and float(z3["body_width"]) == 1.25 and "body_segments" not in z3
+    old_iou = json.loads((old / "summary.json").read_text())["mean_iou"]
+    assert math.isfinite(old_iou) and old_iou != pytest.approx(again["mean_iou"], abs=1e-6)  # 1.25 is what it drew
+    # a placement record of the wrong length is refused with its file and line, not drawn
+    for rec in lines:
+        rec["image"] = rec["image"][:3]
+    (old / "frames.jsonl").write_text("".join(json.dumps(rec) + "\n" for rec in lines))
+    capsys.readouterr()
+    assert track_main([*common, "--out", str(old), "--resume"]) != 0
+    err = capsys.readouterr().err
+    assert "frames.jsonl:1: a placement ('image') of scale, shift x and y, line of sight and 1 or" in err
+    assert "Traceback" not in err
     assert runs["online"][0]["passes"] == runs["no-refine"][0]["passes"] == ["filter"]
     assert runs["online"][0]["refine"] is None and runs["online"][0]["smoother"] is None
     assert runs["smooth-only"][0]["passes"] == ["filter", "smoother"] and runs["smooth-only"][0]["refine"] is None

@@ -4,6 +4,7 @@ resolution reduction keeps the fit in the masks' pixels, and bad settings and sh
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -268,10 +269,38 @@ def test_width_groups_tie_left_and_right():
     groups, index = width_groups(names)
     assert groups == ("femur", "tibia", "lowerback", "head", "hand", "rogue")
     assert index.tolist() == [0, 1, 0, 1, 2, 3, 4, 4, 5]
-    # a plain reference: pair by the name after the side letter when the mirrored name exists
-    for n, g in zip(names, index.tolist()):
-        other = {"l": "r", "r": "l"}.get(n[0], "") + n[1:]
-        assert groups[g] == (n[1:] if other in names else n)
+    # a pair stays apart from a single segment of its name, and the bare letters l and r are not a pair
+    groups, index = width_groups(["lfoot", "foot", "rfoot", "l", "r"])
+    assert groups == ("foot", "foot", "l", "r") and index.tolist() == [0, 1, 0, 2, 3]
+    # the CMU skeleton: every l/r bone with its partner, the spine and head each alone
+    groups, index = width_groups(("lfemur", "rfemur", "lowerback", "head"))
+    assert index.tolist() == [0, 0, 1, 2]
+
+
+def test_the_width_term_is_the_mean_over_groups_of_the_squared_log_widths(walk_model, scene):
+    """``w_width · mean_g (log w_g)²`` against a plain loop over the groups, for per-segment log widths
+    that share their group's value, and for one body width (a 0-d log width)."""
+    tracker, seq, x_true, obs = scene
+    names = walk_model.geometry.segment_names
+    groups, index = width_groups(names)
+    lw_group = torch.linspace(-0.5, 0.7, len(groups), dtype=torch.float64)
+    pr = RefineProblem(frames=torch.zeros(0, dtype=torch.long), crops=torch.zeros(0, 1, 1, dtype=torch.float64),
+                       area=torch.zeros(0, dtype=torch.float64), alpha=torch.zeros(FRAMES, dtype=torch.float64),
+                       M1=walk_model.dynamics.M1.detach(), M2=walk_model.dynamics.M2.detach(),
+                       noise_tril=torch.linalg.cholesky(walk_model.dynamics.noise_cov), sigma_h=0.05, unit=1.0,
+                       query_points=None, width_group=index)
+    st = RefineSettings(width_weight=0.3, dynamics_weight=0, heading_weight=0)
+    empty = torch.zeros(0, dtype=torch.float64)
+    got = trajectory_loss(tracker.likelihood, pr, st, x_true, seq.heading.double(), empty, empty.reshape(0, 2),
+                          lw_group[index])["width"]
+    want = 0.3 * sum(float(v) ** 2 for v in lw_group) / len(groups)
+    assert float(got) == pytest.approx(want, rel=1e-12)
+    body = replace(pr, width_group=torch.zeros(len(names), dtype=torch.long))
+    got = trajectory_loss(tracker.likelihood, body, replace(st, width="body"), x_true, seq.heading.double(), empty,
+                          empty.reshape(0, 2), torch.tensor(0.4, dtype=torch.float64))["width"]
+    assert float(got) == pytest.approx(0.3 * 0.16, rel=1e-12)
+    assert "width" not in trajectory_loss(tracker.likelihood, pr, replace(st, width="none"), x_true,
+                                          seq.heading.double(), empty, empty.reshape(0, 2), lw_group[index])
 
 
 def test_the_width_modes_fit_what_they_say(walk_model, scene):
