@@ -316,8 +316,17 @@ class BankResult:
 
     @property
     def main(self) -> int:
-        """Index of the activity most probable over the whole sequence (the highest mean of ``prob``)."""
-        return int(self.prob.mean(dim=0).argmax())
+        """Index of the activity the whole sequence shows: the highest total log-evidence
+        ``Σ_t log p(O_t | k)`` (the costs', and the speed's where it was weighed), the sequence's
+        likelihood with activity k held throughout (equal priors; the first of a tie).
+
+        The per-frame probabilities (``prob``) let the activity change; where two activities fit
+        about equally well and the evidence swings between them, the mean of ``prob`` follows
+        whichever wins the longer runs, while the total counts every frame's evidence once. Over 240
+        recognition tracks (BENCHMARKS.md, "The sequence's activity") it named 235 right against
+        the mean's 232, and at least 19 of the 20 Weizmann walks and runs on each of three sets of
+        seeds (the mean: 18 on one)."""
+        return int(self.log_evidence.sum(dim=0).argmax())
 
     @property
     def main_name(self) -> str:
@@ -599,7 +608,7 @@ class BankTracker:
         return torch.nanquantile(torch.stack(rows), 0.5, dim=0) if rows else nan
 
     def result_for(self, res: BankResult, name: Optional[str] = None) -> TrackResult:
-        """One activity's track (default: the most probable over the sequence)."""
+        """One activity's track (default: the one the sequence shows, :attr:`BankResult.main`)."""
         if name is not None and name not in self.names:
             raise KeyError(f"no activity {name!r} in the bank; it holds {list(self.names)}")
         k = res.main if name is None else self.names.index(name)

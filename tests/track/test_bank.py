@@ -12,6 +12,7 @@ from motionbase.bank import as_bank
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.track.bank import (
     MIN_ACTIVITY_SPEED,
+    BankResult,
     BankSettings,
     BankTracker,
     activity_posterior,
@@ -379,3 +380,32 @@ def _without_locomotion(model):
     other = copy.copy(model)
     other.locomotion = None
     return other
+
+
+def test_the_sequence_s_activity_is_the_one_with_the_highest_total_evidence():
+    """``BankResult.main``: the activity with the highest Σ_t log p(O_t | k), not the highest mean of the
+    per-frame probabilities. Activity 0 wins 30 frames by 0.3 each, activity 1 wins 10 by 1.5 each
+    (in total 1 by 6): the chain, which may switch, gives 0 the longer run and the higher mean; the
+    sequence as a whole is better explained by 1. With switching off the two agree (the posterior
+    is then the softmax of the totals on every frame)."""
+    e = torch.zeros(40, 2, dtype=torch.float64)
+    e[:30, 1] = -0.3
+    e[30:, 0] = -1.5
+
+    def result(switch):
+        filtered, prob = activity_posterior(e, switch)
+        return BankResult(names=("a", "b"), results=(), log_evidence=e, filtered=filtered, prob=prob,
+                          activity=prob.argmax(dim=1), seconds=0.0, fps=25.0)
+
+    r = result(1 - math.exp(-0.2 / 25))
+    assert int(r.prob.mean(dim=0).argmax()) == 0  # the mean of the probabilities says a ...
+    assert r.main == 1 and r.main_name == "b"  # ... the whole sequence says b
+    assert [s["activity"] for s in r.segments()] == ["a", "b"]
+    still = result(0.0)
+    torch.testing.assert_close(still.prob[0], torch.softmax(e.sum(0), 0))
+    assert still.main == int(still.prob.mean(dim=0).argmax()) == 1
+    # a tie goes to the first
+    tie = BankResult(names=("a", "b"), results=(), log_evidence=torch.zeros(5, 2, dtype=torch.float64),
+                     filtered=torch.full((5, 2), 0.5), prob=torch.full((5, 2), 0.5),
+                     activity=torch.zeros(5, dtype=torch.long), seconds=0.0, fps=25.0)
+    assert tie.main == 0
