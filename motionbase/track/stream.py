@@ -167,6 +167,8 @@ class TrackStream:
 
     def _read(self) -> list[dict]:
         records = []
+        p = self.model.n_components
+        S = int(self.model.geometry.start.shape[0])  # the body's segments: a placement record's widths
         with open(self.path, encoding="utf-8") as f:
             for n, line in enumerate(f, 1):
                 line = line.strip()
@@ -179,14 +181,12 @@ class TrackStream:
                     break
                 if rec.get("frame") != len(records):
                     raise InputError(f"{self.path}:{n}: frame {len(records)} expected, got {rec.get('frame')!r}")
-                p = self.model.n_components
                 if not isinstance(rec.get("base"), list) or len(rec["base"]) != p:
                     got = len(rec["base"]) if isinstance(rec.get("base"), list) else rec.get("base")
                     raise InputError(f"{self.path}:{n}: base coordinates of {got!r} dimensions, but this model's base "
                                      f"space has {p}: the run was tracked with another model (resume with it, or "
                                      "give another --out)")
                 image = rec.get("image")
-                S = int(self.model.geometry.start.shape[0])
                 if image is not None and not (isinstance(image, list) and len(image) in (5, 4 + S)
                                               and all(isinstance(v, (int, float)) for v in image)):
                     raise InputError(f"{self.path}:{n}: a placement ('image') of scale, shift x and y, line of sight "
