@@ -3,6 +3,7 @@
     python benchmarks/activities.py [--bank runs/activities/model.pt] [--section weizmann|cmu|switch|cost|all]
                                     [--walk-through] [--seeds 3] [--interact] [--own-proposals] [--proposal-floor 0]
                                     [--seed-shift 0]
+                                    [--repeats 6]
 
 ``weizmann``: the 20 Weizmann walk and run mask sequences (the label is in the name) and the other
 actions of one subject (no label in the bank: what it says is reported). ``cmu``: held-out CMU
@@ -16,13 +17,12 @@ Every recognition row is read twice from the same tracking run: by the matching 
 with the person's speed of travel weighed too (``BankSettings.speed_evidence``, the default); the
 confusion tables are the default's. ``--walk-through`` renders the held-out CMU clips walking
 through the scene under the pinhole camera (the eval's protocol) instead of on the spot.
-``cost``: the bank's tracking loop against one model's (the
-walking model, all the particles) and against the activities' trackers stepped one after another
-(the bank before its kernels were batched over the models), same sequences and seeds, six repeats
-that run the three in each of their six orders once (the machine's speed drifts within minutes, and
+``cost``: the bank's tracking loop against one model's (the walking model, all the particles) and
+against the activities' trackers stepped one after another (the bank before its kernels were
+batched over the models), same sequences and seeds, ``--repeats`` repeats (6 by default) that run
+the three in each of their six orders in turn (the machine's speed drifts within minutes, and
 whichever runs first in a repeat must not always be the same); the bank's estimates are checked
-equal to the loop's. The bank tracks with 200 particles in all
-(``N / K`` each).
+equal to the loop's. The bank tracks with 200 particles in all (``N / K`` each).
 """
 from __future__ import annotations
 
@@ -263,6 +263,8 @@ def main() -> None:
     ap.add_argument("--seed-shift", type=int, default=0,
                     help=f"track the recognition clips with other seeds: each one's + this × {SEED_SHIFT}")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of each switching clip")
+    ap.add_argument("--repeats", type=int, default=6,
+                    help="repeats of the cost section (each runs the three in one of their six orders, in turn)")
     ap.add_argument("--walk-through", action="store_true",
                     help="render the held-out CMU clips walking through the scene under the pinhole camera")
     ap.add_argument("--real-root", default=str(Path(__file__).resolve().parents[2] / "shared/data/real"))
@@ -283,7 +285,7 @@ def main() -> None:
     if args.section in ("switch", "all"):
         switch(bt, args.seeds)
     if args.section in ("cost", "all"):
-        cost(bt, Path(args.real_root), args.particles)
+        cost(bt, Path(args.real_root), args.particles, args.repeats)
     print(f"{time.perf_counter() - t0:.0f} s")
 
 
