@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from motionbase.config import ACTIVITY_NAME
-from motionbase.errors import CheckpointError, ConfigError
+from motionbase.errors import ActivityError, CheckpointError, ConfigError
 from motionbase.model import BANK_FORMAT, MotionModel, _write_payload, model_from_payload, model_payload
 
 __all__ = ["MotionBank", "save_bank", "bank_from_payload", "BANK_VERSION", "as_bank"]
@@ -72,7 +72,7 @@ class MotionBank(nn.Module):
     def __getitem__(self, key: Union[int, str]) -> MotionModel:
         if isinstance(key, str):
             if key not in self.names:
-                raise KeyError(f"no activity {key!r} in the bank; it holds {list(self.names)}")
+                raise ActivityError(f"no activity {key!r} in the bank; it holds {list(self.names)}")
             return self.models[self.names.index(key)]
         return self.models[key]
 

@@ -16,6 +16,7 @@ __all__ = [
     "DataNotFoundError",
     "DownloadError",
     "InputError",
+    "ActivityError",
 ]
 
 
@@ -53,3 +54,10 @@ class DownloadError(MotionbaseError, OSError):
 
 class InputError(MotionbaseError, ValueError):
     """User input (masks, video, images) cannot be used; the message says why."""
+
+
+class ActivityError(MotionbaseError, KeyError):
+    """A bank of activities holds no activity of that name; the message names the ones it holds."""
+
+    def __str__(self) -> str:  # the message as given, not KeyError's repr of it
+        return str(self.args[0]) if self.args else ""

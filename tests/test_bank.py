@@ -1,6 +1,7 @@
 """A bank of activities: its checkpoint, its config, train.py writing one."""
 from __future__ import annotations
 
+import copy
 import json
 
 import pytest
@@ -54,6 +55,10 @@ def test_bank_errors(walk_model, walk_run_bank, tmp_path):
         MotionBank({"walk ing": walk_model})
     with pytest.raises(ConfigError, match="bank component 'x' is a str, not a MotionModel"):
         MotionBank({"x": "model.pt"})
+    other = copy.deepcopy(walk_model)
+    other.skeleton.channel_names = other.skeleton.channel_names[:-1]  # a skeleton of another joint-angle layout
+    with pytest.raises(ConfigError, match="bank components 'walking' and 'other' have different AMC channels"):
+        MotionBank({"walking": walk_model, "other": other})
     with pytest.raises(ConfigError, match="save_bank takes a MotionBank, got MotionModel"):
         save_bank(walk_model, tmp_path / "b.pt")
     path = save_bank(walk_run_bank, tmp_path / "bank.pt")

@@ -67,7 +67,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from motionbase.errors import ConfigError, ShapeError
+from motionbase.errors import ActivityError, ConfigError, ShapeError
 from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult, step_models
 from motionbase.track.trajectory import (
     DEFAULT_MIN_SPEED,
@@ -325,7 +325,8 @@ class BankResult:
         whichever wins the longer runs, while the total counts every frame's evidence once. Over 240
         recognition tracks (BENCHMARKS.md, "The sequence's activity") it named 235 right against
         the mean's 232, and at least 19 of the 20 Weizmann walks and runs on each of three sets of
-        seeds (the mean: 18 on one)."""
+        seeds (the mean: 18 on one). On a sequence without evidence (:attr:`recognised` False) it
+        is 0."""
         return int(self.log_evidence.sum(dim=0).argmax())
 
     @property
@@ -348,6 +349,20 @@ class BankResult:
             return None
         ok = self.speed[torch.isfinite(self.speed)]
         return float(ok.median()) if ok.numel() else None
+
+    @property
+    def evidence_frames(self) -> int:
+        """Frames on which every activity's track had a cost (the person was seen and matched by each)."""
+        if not self.results:
+            return 0
+        return int(torch.isfinite(torch.stack([r.cost for r in self.results], dim=1)).all(dim=1).sum())
+
+    @property
+    def recognised(self) -> bool:
+        """Whether any frame told the activities apart (:attr:`evidence_frames` > 0). Without one (no
+        frame showed the person) :attr:`main` and :attr:`activity` are the bank's first activity by
+        default, not a reading of the input."""
+        return self.evidence_frames > 0
 
     @property
     def speed_frames(self) -> int:
@@ -397,6 +412,10 @@ class BankTracker:
 
         self.trackers = [Tracker(m, per, rate, dynamics_rate(m)) for _, m in self.bank]
         self.fps = rate
+        #: indices of the activities whose dynamics run at their model's own rate, not the input's
+        #: (a model at another rate that keeps no training motion to refit them)
+        self.unretimed: tuple[int, ...] = tuple(k for k, (_, m) in enumerate(self.bank)
+                                                if abs(dynamics_rate(m) - rate) > 1e-9 * rate)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -511,20 +530,40 @@ class BankTracker:
 
     def carry(self, x: torch.Tensor, source: int, target: int) -> torch.Tensor:
         """Base coordinates (..., p_source) of one activity as the other's (..., p_target), through
-        the joint angles: ``project_target(reconstruct_source(x))`` (heading-free).
+        the joint angles: ``project_target(reconstruct_source(x))`` (:meth:`carry_with_heading`'s
+        coordinates, without the heading the target may split off).
 
         Shapes:
             x: (..., p_source) → (..., p_target).
         """
+        return self.carry_with_heading(x, source, target)[0]
+
+    def carry_with_heading(self, x: torch.Tensor, source: int, target: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Base coordinates of one activity as the other's, and the heading the target's state splits
+        off the pose: the body ``reconstruct_source(x)`` at heading 0 is ``(project_target(·), Δh)``
+        in the target's space, so a particle at heading ``h`` in the source is one at ``h + Δh`` in
+        the target. ``Δh`` is the yaw a ``"raw"`` model keeps inside its root rotation, carried into
+        a ``"canonical"`` one; 0 from a canonical model, and always 0 into a raw one.
+
+        Shapes:
+            x: (..., p_source) → (..., p_target) and Δh (...,) radians.
+        """
         src, dst = self.bank.models[source], self.bank.models[target]
         with torch.no_grad():
             poses = src.base_to_amc(x.to(src.dtype))
-            return dst.amc_to_base(poses)[0].to(x.dtype)
+            y, dh = dst.amc_to_base(poses)
+            return y.to(x.dtype), dh.to(x.dtype)
+
+    def _splits_yaw(self, source: int, target: int) -> bool:
+        """Whether a pose carried from ``source`` into ``target`` gives up a yaw to the heading (a raw
+        model's pose into a canonical model)."""
+        return self.bank.models[source].state == "raw" and self.bank.models[target].state == "canonical"
 
     def interact(self, states: list, mu: torch.Tensor, generator: torch.Generator) -> tuple[list, int]:
         """The interacting step after a frame: activity k's filter takes, for each other activity j, the
         share ``A_jk μ_j / Σ_i A_ik μ_i`` of its particles from j's cloud (drawn by weight, x_{t−1} and
-        x_{t−2} carried into k's base space, the heading kept), in place of as many of its own
+        x_{t−2} carried into k's base space, the heading kept, plus the yaw of x_{t−1} a raw model's
+        pose gives up to a canonical one: :meth:`carry_with_heading`), in place of as many of its own
         (chosen at random); those get the mean weight ``1/N``. Activities that are not tracking (at
         a start, lost) neither give nor take. Returns the new states and how many particles moved.
 
@@ -559,9 +598,12 @@ class BankTracker:
                 pick = torch.multinomial(fj.log_weights[0].exp().cpu(), rows.numel(), replacement=True,
                                          generator=generator).to(fj.x_prev.device)
                 rows = rows.to(x1.device)
-                x1[0, rows] = self.carry(fj.x_prev[0, pick], j, k).to(x1)
+                y1, dh = self.carry_with_heading(fj.x_prev[0, pick], j, k)
+                x1[0, rows] = y1.to(x1)
                 x2[0, rows] = self.carry(fj.x_prev2[0, pick], j, k).to(x2)
-                hd[0, rows] = fj.heading[0, pick].to(hd)
+                # h_k = h_j + Δh (the yaw a raw model's pose holds, split off by a canonical one; else 0)
+                hd[0, rows] = (fj.heading[0, pick] + dh.to(fj.heading)).to(hd) if self._splits_yaw(j, k) \
+                    else fj.heading[0, pick].to(hd)
                 lw[0, rows] = -math.log(N)
             lw = lw - torch.logsumexp(lw, dim=-1, keepdim=True)
             moved += n_in
@@ -605,11 +647,11 @@ class BankTracker:
             return travel_speed(r.root, r.root_measured, self.fps, self.bank_settings.speed_window)
 
         rows = [speed_of(r) for r in results]
-        return torch.nanquantile(torch.stack(rows), 0.5, dim=0) if rows else nan
+        return torch.nanquantile(torch.stack(rows), 0.5, dim=0) if rows and T > 0 else nan
 
     def result_for(self, res: BankResult, name: Optional[str] = None) -> TrackResult:
         """One activity's track (default: the one the sequence shows, :attr:`BankResult.main`)."""
         if name is not None and name not in self.names:
-            raise KeyError(f"no activity {name!r} in the bank; it holds {list(self.names)}")
+            raise ActivityError(f"no activity {name!r} in the bank; it holds {list(self.names)}")
         k = res.main if name is None else self.names.index(name)
         return res.results[k]

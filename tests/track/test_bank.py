@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from motionbase.bank import as_bank
-from motionbase.errors import ConfigError, ShapeError
+from motionbase.errors import ActivityError, ConfigError, ShapeError
 from motionbase.track.bank import (
     MIN_ACTIVITY_SPEED,
     BankResult,
@@ -138,8 +138,101 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
     assert bt.switch_probability == pytest.approx(1 - math.exp(-0.2 / 25))
     with pytest.raises(ConfigError, match=r"need one track per activity \(2\), got 1"):
         bt.weigh([None])
-    with pytest.raises(KeyError, match=r"no activity 'boxing' in the bank; it holds \['walking', 'running'\]"):
-        bt.result_for(None, "boxing")
+    for call in (lambda: bt.result_for(None, "boxing"), lambda: walk_run_bank["boxing"]):
+        with pytest.raises(ActivityError, match=r"no activity 'boxing' in the bank; it holds \['walking', 'running'\]"):
+            call()
+    with pytest.raises(KeyError):  # a KeyError too, for code that catches one
+        walk_run_bank["boxing"]
+    assert str(ActivityError("no activity 'x'")) == "no activity 'x'"  # the message as given, not quoted
+
+
+def test_an_empty_sequence_and_one_without_a_person_name_no_activity(walk_run_bank):
+    bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=40)))
+    assert bt.uses_speed  # the speed of travel is weighed: its median over no frame must not fail
+    empty = bt.track(torch.zeros(0, 120, 120))
+    assert empty.prob.shape == (0, 2) and empty.segments() == [] and not empty.recognised
+    assert empty.evidence_frames == 0 and empty.speed.shape == (0,)
+    blank = bt.track(torch.zeros(6, 120, 120))
+    assert blank.evidence_frames == 0 and not blank.recognised and blank.main == 0  # the first by default
+    torch.testing.assert_close(blank.prob, torch.full((6, 2), 0.5, dtype=torch.float64))
+
+
+def test_activities_that_cannot_refit_their_dynamics_are_listed(walk_run_bank):
+    import copy
+
+    from motionbase.bank import MotionBank
+
+    walk, run = walk_run_bank.models
+    old = copy.deepcopy(run)
+    old.retime = None
+    bank = MotionBank({"walking": walk, "old": old})
+    assert BankTracker(bank, fps=30.0).unretimed == (1,)
+    assert BankTracker(bank, fps=25.0).unretimed == ()  # at the models' own rate
+    assert BankTracker(walk_run_bank, fps=30.0).unretimed == ()
+
+
+@pytest.fixture(scope="module")
+def raw_walk_model(cmu_root):
+    """A walking model whose state keeps the root's yaw (``state: raw``), trained once per module."""
+    from motionbase.config import config_from_dict
+    from motionbase.training import train
+
+    cfg = config_from_dict({
+        "name": "walk-raw",
+        "data": {"trials": ["16_15", "16_16", "16_21", "16_22", "16_31"], "root": str(cmu_root), "download": False},
+        "model": {"n_components": 5, "n_clusters": 4, "fps": 25, "state": "raw"},
+        "output": {"figures": False},
+    })
+    return train(cfg, progress=False).model
+
+
+def test_a_pose_carried_from_a_raw_into_a_canonical_model_keeps_its_yaw(raw_walk_model, walk_run_bank):
+    """A raw model holds the root's yaw in its state; the canonical one splits it off as the
+    heading, which the carry hands back (and the interacting step adds to the particle's)."""
+    from motionbase.bank import MotionBank
+
+    walk, run = walk_run_bank.models
+    bt = BankTracker(MotionBank({"raw": raw_walk_model, "walking": walk, "running": run}))
+    x = raw_walk_model.prior.sample(200, generator=torch.Generator().manual_seed(0))  # walks, each its own yaw
+    y, dh = bt.carry_with_heading(x, 0, 1)
+    assert y.shape == (200, walk.n_components) and dh.shape == (200,)
+    assert float(dh.abs().max()) > 0.1  # up to 7°: the raw space's yaws are not 0
+    target = raw_walk_model.joints(x)  # root-relative joints in the world frame: the yaw shows
+    kept = (walk.joints(y, dh) - target).norm(dim=-1).mean(dim=-1)
+    dropped = (walk.joints(y) - target).norm(dim=-1).mean(dim=-1)
+    # the same body, within the canonical space's reconstruction error (0.5 mm measured); dropping
+    # the yaw turns it away (8 mm on average, up to 28 mm)
+    assert float(kept.mean()) < 0.002 and float(dropped.mean()) > 5 * float(kept.mean())
+    torch.testing.assert_close(bt.carry(x, 0, 1), y)
+    # from a canonical model there is no yaw to hand over, and a raw model takes it into its state
+    _, dh_cc = bt.carry_with_heading(walk.key_frames, 1, 2)
+    _, dh_cr = bt.carry_with_heading(walk.key_frames, 1, 0)
+    assert float(dh_cc.abs().max()) < 1e-5 and bool((dh_cr == 0).all())
+    assert bt._splits_yaw(0, 1) and not bt._splits_yaw(1, 0) and not bt._splits_yaw(1, 2)
+
+
+def test_the_interacting_step_turns_a_raw_models_particles_by_the_yaw_it_gives_up(raw_walk_model, walk_run_bank,
+                                                                                  heldout_walk, monkeypatch):
+    from motionbase.bank import MotionBank
+
+    walk = walk_run_bank.models[0]
+    seq = render_sequence(walk.skeleton, heldout_walk.motion.poses[40:50], math.radians(90), 25, image_size=(160, 160))
+    bt = BankTracker(MotionBank({"raw": raw_walk_model, "walking": walk}),
+                     TrackerSettings(filter=FilterSettings(n_particles=64)), BankSettings(interact=True, switch_rate=5.0))
+
+    def run():
+        return bt.track(seq.masks, torch.Generator().manual_seed(4), camera=seq.camera)
+
+    plain = run()
+    assert plain.moved > 0 and all(bool(torch.isfinite(r.heading).all()) for r in plain.results)
+    carry = BankTracker.carry_with_heading
+    monkeypatch.setattr(BankTracker, "carry_with_heading", lambda self, x, j, k: (carry(self, x, j, k)[0],
+                                                                                  carry(self, x, j, k)[1] + 0.5))
+    turned = run()
+    # the yaw reaches the headings of the particles a raw model hands to a canonical one, and no other
+    assert not torch.equal(turned.results[1].heading, plain.results[1].heading)
+    n = int(torch.nonzero(turned.results[1].heading != plain.results[1].heading)[0])  # the first frame it shows
+    torch.testing.assert_close(turned.results[0].heading[: n + 1], plain.results[0].heading[: n + 1])
 
 
 def _swrr_reference(probs: list[list[float]]) -> list[int]:
