@@ -138,8 +138,8 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
         bank = None
         from motionbase.bank import MotionBank
 
-        if isinstance(loaded, MotionBank):
-            bank, loaded = (None, loaded.models[0]) if len(loaded) == 1 else (loaded, loaded.models[0])
+        if isinstance(loaded, MotionBank):  # a bank of one tracks as its model, and names its activity
+            bank, loaded = loaded, loaded.models[0]
         read = []
         for spec in inputs:
             try:

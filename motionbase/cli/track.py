@@ -48,6 +48,8 @@ DEMO_CONFIG = Path("configs/walking.yaml")
 DEMO_TRIAL = "16_32"
 DEMO_HEADING_DEG = 90.0
 DEMO_FRAMES = "0:75"
+#: ``--switch-rate``'s default: :class:`~motionbase.track.bank.BankSettings`' own
+BANK_SWITCH_RATE = 0.2
 #: Frame rate assumed for a mask folder when --fps is not given.
 DEFAULT_MASK_FPS = 25.0
 #: File suffixes of videos (an input path with one is named by its stem).
@@ -65,6 +67,19 @@ def _positive(name: str):
             raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
         if not (math.isfinite(v) and v > 0):
             raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+        return v
+    return parse
+
+
+def _non_negative(name: str):
+    """An argparse type: a finite number >= 0."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and v >= 0):
+            raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
         return v
     return parse
 
@@ -127,11 +142,22 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-overlay", action="store_true", help="do not write the overlay video")
     p.add_argument("--no-viewer", action="store_true", help="do not write the interactive viewer (viewer.html)")
     p.add_argument("--online", action="store_true",
-                   help="the filter alone, each frame from the past only (no offline pass after it; what --resume does)")
+                   help="the filter alone, each frame from the past only (no offline pass after it; what --resume "
+                        "does); a bank still reads the input's activity over all of it first (poses.npz's "
+                        "activity_prob_online: each frame's from the past only)")
     p.add_argument("--no-refine", action="store_true",
                    help="do not fit the tracked trajectory to the masks through the soft renderer afterwards")
     p.add_argument("--smooth", action="store_true",
                    help="run the particle smoother over the whole input before the refinement (and write its spread)")
+    p.add_argument("--no-speed", action="store_true",
+                   help="with a bank: tell the activities apart by the silhouettes' costs alone, not also by the "
+                        "person's speed of travel (for a camera that moves)")
+    p.add_argument("--switch-rate", type=_non_negative("--switch-rate"), default=BANK_SWITCH_RATE,
+                   help=f"with a bank: expected changes of activity per second (default {BANK_SWITCH_RATE:g}; 0: the "
+                        "activity never changes)")
+    p.add_argument("--interact", action="store_true",
+                   help="with a bank: move particles between the activities' filters as the activity chain expects "
+                        "(their poses carried across base spaces) instead of tracking them side by side")
 
 
 def tracking_argv(ns: argparse.Namespace) -> list[str]:
@@ -154,10 +180,8 @@ def _parser() -> argparse.ArgumentParser:
                                 epilog="With no input the demo runs (a held-out CMU walk rendered from the side).")
     p.add_argument("--model", type=Path, action="append",
                    help=f"trained model or bank of activities (default {DEMO_MODEL}, trained if missing); given "
-                        "several times, a bank of those models (named by their configs)")
-    p.add_argument("--no-speed", action="store_true",
-                   help="with a bank: tell the activities apart by the silhouettes' costs alone, not also by the "
-                        "person's speed of travel (for a camera that moves)")
+                        "several times, a bank of those models, each named NAME as --model NAME=PATH, else by its "
+                        "config's name, else by its folder's")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--masks", type=Path, nargs="+", metavar="FOLDER",
                      help="folder(s) of PNG/JPEG silhouettes (non-zero = person); several are tracked in one batch")
@@ -179,32 +203,49 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _named_path(q: Path) -> tuple[str | None, Path]:
+    """``--model``'s ``NAME=PATH`` as ``(NAME, PATH)``, or ``(None, q)`` for a plain path: one with no
+    ``=``, a file that exists as written, or one whose part before the first ``=`` is not an activity
+    name (a letter, then letters, digits, ``_`` or ``-``)."""
+    from motionbase.config import ACTIVITY_NAME
+
+    text = str(q)
+    name, _, rest = text.partition("=")
+    if not rest or q.exists() or not ACTIVITY_NAME.match(name):
+        return None, q
+    return name, Path(rest)
+
+
 def _load_or_train_model(path, device: str, progress: bool, dtype: str = "float32"):
     """The model (or bank) of ``--model``: one path, several (a bank of them), or none (the demo's)."""
     from motionbase.model import load_model
 
     dt = getattr(torch, dtype)
-    paths = [path] if isinstance(path, Path) else list(path or [])
-    if len(paths) > 1:
+    named = [_named_path(q) for q in ([path] if isinstance(path, Path) else list(path or []))]
+    if len(named) > 1 or (named and named[0][0] is not None):
         from motionbase.bank import MotionBank, as_bank
         from motionbase.config import ACTIVITY_NAME
         from motionbase.model import MotionModel
 
         models: dict = {}
-        for q in paths:
+        for given, q in named:
             loaded = load_model(q, device=device, dtype=dt)
-            if isinstance(loaded, MotionModel):  # named by its config, else by its folder (runs/<name>/model.pt)
+            if isinstance(loaded, MotionModel):  # NAME=, else its config's name, else its folder's (runs/<name>/)
                 label = str((loaded.config or {}).get("name") or "")
                 folder = q.resolve().parent.name
-                loaded = as_bank(loaded, label if ACTIVITY_NAME.match(label)
+                loaded = as_bank(loaded, given if given is not None else label if ACTIVITY_NAME.match(label)
                                  else folder if ACTIVITY_NAME.match(folder) else None)
+            elif given is not None:
+                raise ConfigError(f"--model {given}={q}: a name is for one model, and {q} is a bank of "
+                                  f"{list(loaded.names)} (give it without the name)")
             for name, m in loaded:
                 if name in models:
-                    raise ConfigError(f"two models named {name!r} (--model {q}); a bank needs one model per activity")
+                    raise ConfigError(f"two models named {name!r} (--model {q}); a bank needs one model per "
+                                      "activity: name them with --model NAME=PATH")
                 models[name] = m
         return MotionBank(models)
-    if paths:
-        return load_model(paths[0], device=device, dtype=dt)
+    if named:
+        return load_model(named[0][1], device=device, dtype=dt)
     if not DEMO_MODEL.is_file():
         from motionbase.cli.train import run_training
         from motionbase.config import load_config
@@ -371,11 +412,8 @@ def _main(argv: Sequence[str] | None) -> int:
     bank = None
     from motionbase.bank import MotionBank
 
-    if isinstance(model, MotionBank):
-        if len(model) == 1:  # a bank of one tracks as its model
-            model = model.models[0]
-        else:
-            bank, model = model, model.models[0]
+    if isinstance(model, MotionBank):  # a bank of one tracks as its model, and names its activity
+        bank, model = model, model.models[0]
     timings["model_s"] = time.perf_counter() - clock
     inputs = [_read_input(args, kind, src, demo, model, out) for src, out in zip(sources, outs)]
     for inp in inputs:
@@ -415,9 +453,13 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
             which = f"{inp.label}: " if len(inputs) > 1 else ""
             how = f", read back from {ACTIVITY_FILE}" if activity["read_back"] else ""
             speed = f"; moving at {activity['speed_mps']:.2f} m/s" if activity["speed_mps"] is not None else ""
-            print(f"track.py: {which}activity {activity['main']} (mean probability "
-                  f"{activity['mean_prob'][activity['main']]:.2f}; {len(activity['segments'])} segment(s){speed}{how})",
-                  file=sys.stderr)
+            if activity["recognised"]:
+                print(f"track.py: {which}activity {activity['main']} (mean probability "
+                      f"{activity['mean_prob'][activity['main']]:.2f}; {len(activity['segments'])} segment(s)"
+                      f"{speed}{how})", file=sys.stderr)
+            else:
+                print(f"track.py: {which}no activity: no frame showed the person to the bank's models; tracking "
+                      f"with {activity['main']}'s{how}", file=sys.stderr)
         if args.resume:  # every input's frames checked against its model before any is tracked
             check_resume(inp.out, m)
         chosen.append(m)
@@ -462,27 +504,56 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
     if args.resume and stream.is_file() and stream.stat().st_size > 0:
         raise ConfigError(f"{inp.out} holds tracked frames but no {ACTIVITY_FILE}: they were not tracked with a bank of "
                           "activities; resume with their model, or give another --out")
-    from motionbase.track.bank import BankSettings, BankTracker
+    from motionbase.track.bank import BankTracker, activity_segments
 
     clock = time.perf_counter()
-    bt = BankTracker(bank, settings, BankSettings(speed_evidence=not args.no_speed), fps=inp.fps)
-    bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
+    T = len(inp.masks)
+    if len(bank) == 1:
+        # a bank of one: its activity throughout, not measured (the model tracks once, in full, as itself)
+        name = bank.names[0]
+        record = {"frames": T, "input_sha256": fingerprint, "names": [name], "main": name, "recognised": True,
+                  "activity": [name] * T, "activity_prob": [[1.0]] * T, "activity_prob_online": [[1.0]] * T,
+                  "segments": activity_segments([0] * T, bank.names, inp.fps), "mean_prob": {name: 1.0},
+                  "mean_cost": {name: None}, "particles_each": settings.filter.n_particles, "seconds": 0.0,
+                  "speed_evidence": False, "speed_mps": None, "speed_frames": 0, "proposals": None,
+                  "switch_rate": None, "interact": False}
+    else:
+        bt = BankTracker(bank, settings, _bank_settings(args), fps=inp.fps)
+        for k in bt.unretimed:
+            m = bank.models[k]
+            print(f"track.py: note: input at {inp.fps:g} fps, but activity {bank.names[k]!r} keeps no training motion "
+                  f"to refit its dynamics for that rate; it is weighed with its {m.fps:g} fps dynamics",
+                  file=sys.stderr)
+        bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
+        ok = bres.recognised  # a frame showed the person to every activity
+        record = {"frames": T, "input_sha256": fingerprint, "names": list(bres.names), "main": bres.main_name,
+                  "recognised": ok, "activity": bres.activity_names() if ok else [""] * T,
+                  "activity_prob": bres.prob.tolist(), "activity_prob_online": bres.filtered.tolist(),
+                  "segments": bres.segments() if ok else [],
+                  "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
+                  "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
+                  "particles_each": bt.trackers[0].filter.settings.n_particles,
+                  "seconds": round(time.perf_counter() - clock, 3),
+                  "speed_evidence": bres.speed is not None,
+                  "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
+                  "speed_frames": bres.speed_frames,
+                  # the shared proposals: [frame, activity] of each proposal frame's turn (None: each activity
+                  # its own; a record from before this key reads back None too)
+                  "proposals": [[f, bres.names[k]] for f, k in bres.proposers] if bt.shares_proposals else None,
+                  "switch_rate": bt.bank_settings.switch_rate, "interact": bt.bank_settings.interact,
+                  "moved": bres.moved}
     seconds = time.perf_counter() - clock
-    record = {"frames": len(inp.masks), "input_sha256": fingerprint, "names": list(bres.names), "main": bres.main_name,
-              "activity": bres.activity_names(), "activity_prob": bres.prob.tolist(), "segments": bres.segments(),
-              "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
-              "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
-              "particles_each": bt.trackers[0].filter.settings.n_particles, "seconds": round(seconds, 3),
-              "speed_evidence": bres.speed is not None,
-              "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
-              "speed_frames": bres.speed_frames,
-              # the shared proposals: [frame, activity] of each proposal frame's turn (None: each activity
-              # its own; a record from before this key reads back None too)
-              "proposals": [[f, bres.names[k]] for f, k in bres.proposers] if bt.shares_proposals else None}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
     return _activity_of_record(record, seconds, read_back=False)
+
+
+def _bank_settings(args):
+    """The activity chain's settings of the command line (``--no-speed``, ``--switch-rate``, ``--interact``)."""
+    from motionbase.track.bank import BankSettings
+
+    return BankSettings(speed_evidence=not args.no_speed, switch_rate=args.switch_rate, interact=args.interact)
 
 
 def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
@@ -494,7 +565,13 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
             "particles_each": rec["particles_each"], "seconds": seconds, "read_back": read_back,
             # records from before the speed of travel was weighed lack these three
             "speed_evidence": rec.get("speed_evidence", False), "speed_mps": rec.get("speed_mps"),
-            "speed_frames": rec.get("speed_frames", 0), "proposals": rec.get("proposals")}
+            "speed_frames": rec.get("speed_frames", 0), "proposals": rec.get("proposals"),
+            # records from before these: every one had evidence, kept no online probabilities, and
+            # tracked side by side (the chain's switch rate not kept)
+            "recognised": rec.get("recognised", True), "switch_rate": rec.get("switch_rate"),
+            "interact": rec.get("interact", False), "moved": rec.get("moved", 0),
+            "activity_prob_online": (None if rec.get("activity_prob_online") is None
+                                     else np.asarray(rec["activity_prob_online"], dtype=np.float64))}
 
 
 
@@ -534,6 +611,15 @@ def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: s
                 and isinstance(a["speed_frames"], int) and not isinstance(a["speed_frames"], bool)
                 and 0 <= a["speed_frames"] <= len(a["activity"])):
             raise ValueError("its speed of travel is not that of a record")
+        online, T, K = a["activity_prob_online"], len(a["activity"]), len(a["activity_names"])
+        rate, moved = a["switch_rate"], a["moved"]
+        if not ((rate is None or (isinstance(rate, (int, float)) and not isinstance(rate, bool) and math.isfinite(rate)
+                                  and rate >= 0)) and isinstance(a["interact"], bool)
+                and isinstance(moved, int) and not isinstance(moved, bool) and moved >= 0):
+            raise ValueError("its switch rate, interaction or moved particles are not those of a record")
+        if not (isinstance(a["recognised"], bool) and (online is None or online.shape == (T, K))
+                and (a["recognised"] or (not a["segments"] and all(n == "" for n in a["activity"])))):
+            raise ValueError("its online probabilities or its recognition are not those of a record")
         turns = a["proposals"]
         if not (turns is None or (isinstance(turns, list) and all(
                 isinstance(p, list) and len(p) == 2 and isinstance(p[0], int) and not isinstance(p[0], bool)
@@ -569,8 +655,10 @@ def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[d
             t["activity_s"] = activity["seconds"]
         stream = TrackStream(inp.out, model, resume=args.resume)
         if activity is not None:
-            stream.add_arrays(frames={"activity": activity["activity"], "activity_prob": activity["activity_prob"]},
-                              fixed={"activity_names": activity["activity_names"]})
+            frames = {"activity": activity["activity"], "activity_prob": activity["activity_prob"]}
+            if activity["activity_prob_online"] is not None:
+                frames["activity_prob_online"] = activity["activity_prob_online"]
+            stream.add_arrays(frames=frames, fixed={"activity_names": activity["activity_names"]})
         done = stream.n_frames
         if done > len(inp.masks):
             raise InputError(f"{inp.out} holds {done} tracked frames but the input has only {len(inp.masks)}: "
@@ -742,12 +830,14 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
     if activity is not None:
         # a bank of activities: the one most probable over the input (whose model made the estimates
         # above), the runs of one activity, and each activity's mean probability and cost
-        summary.update(activity=activity["main"], activities=[str(n) for n in activity["activity_names"]],
+        summary.update(activity=activity["main"] if activity["recognised"] else None,
+                       activities=[str(n) for n in activity["activity_names"]],
                        segments=activity["segments"], activity_mean_prob=activity["mean_prob"],
                        activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"],
                        activity_read_back=activity["read_back"], activity_speed_evidence=activity["speed_evidence"],
                        activity_speed_mps=activity["speed_mps"], activity_speed_frames=activity["speed_frames"],
-                       activity_proposals=activity["proposals"])
+                       activity_proposals=activity["proposals"], activity_switch_rate=activity["switch_rate"],
+                       activity_interact=activity["interact"], activity_moved=activity["moved"])
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)
@@ -794,7 +884,7 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
                                                         ("RE-INIT", A["reinit"][t], (0, 140, 230)),
                                                         ("CLIPPED", A["clipped"][t], (150, 0, 150))) if on]
         lines = [f"frame {t}", f"cost {cost:.2f}" if np.isfinite(cost) else "no silhouette"]
-        if "activity" in A:  # tracked with a bank: the activity seen on this frame and its probability
+        if "activity" in A and A["activity"][t]:  # tracked with a bank: the activity seen on this frame, its probability
             k = list(A["activity_names"]).index(A["activity"][t])
             lines.append(f"{A['activity'][t]} {A['activity_prob'][t, k]:.2f}")
         annotate(left, lines, flags)

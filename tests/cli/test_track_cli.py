@@ -434,3 +434,126 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
         rc = track_main([*args, "--masks", str(tmp_path / "masks"), "--out", str(tmp_path / "o3"), "--no-progress"])
         err = capsys.readouterr().err
         assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_bank_of_one_names_its_activity_and_tracks_bit_for_bit_as_its_model(walk_model, walk_model_path, real_root,
+                                                                               tmp_path, capsys):
+    from motionbase.bank import MotionBank, save_bank
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    masks = load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_walk")[:8]
+    save_mask_folder(masks, tmp_path / "masks")
+    common = ["--masks", str(tmp_path / "masks"), "--particles", "20", "--no-progress", "--no-viewer", "--no-overlay",
+              "--online"]
+    bank = save_bank(MotionBank({"walking": walk_model}), tmp_path / "one.pt")
+    for name, model in (("bank", bank), ("model", walk_model_path)):
+        assert track_main(["--model", str(model), *common, "--out", str(tmp_path / name)]) == 0
+    assert "track.py: activity walking (mean probability 1.00; 1 segment(s))" in capsys.readouterr().err
+    s = json.loads((tmp_path / "bank" / "summary.json").read_text())
+    assert s["activity"] == "walking" and s["activities"] == ["walking"]
+    assert s["segments"] == [{"start": 0, "end": 8, "activity": "walking", "seconds": 0.32}]
+    assert s["activity_mean_prob"] == {"walking": 1.0} and s["activity_mean_cost"] == {"walking": None}
+    A, B = np.load(tmp_path / "bank" / "poses.npz"), np.load(tmp_path / "model" / "poses.npz")
+    assert list(A["activity"]) == ["walking"] * 8 and A["activity_prob"].shape == (8, 1)
+    np.testing.assert_array_equal(A["activity_prob"], 1.0)
+    np.testing.assert_array_equal(A["activity_prob_online"], 1.0)
+    np.testing.assert_array_equal(A["base"], B["base"])  # tracked once, as the model alone
+    np.testing.assert_array_equal(A["heading"], B["heading"])
+    assert "activity" not in B and "activity" not in json.loads((tmp_path / "model" / "summary.json").read_text())
+
+
+def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(walk_model_path, walk_run_bank,
+                                                                              real_root, cmu_root, tmp_path, capsys):
+    from motionbase.bank import save_bank
+    from motionbase.cli.track import BANK_SWITCH_RATE, _parser
+    from motionbase.model import _checksum
+    from motionbase.track.bank import BankSettings
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    assert BANK_SWITCH_RATE == BankSettings().switch_rate and _parser().parse_args([]).switch_rate == BANK_SWITCH_RATE
+    masks = load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_run")[:12]
+    save_mask_folder(masks, tmp_path / "masks")
+    common = ["--particles", "40", "--no-progress", "--no-viewer", "--no-overlay", "--online"]
+    bank = save_bank(walk_run_bank, tmp_path / "bank.pt")
+    # the chain's switch rate and the interacting step from the command line, written with the activity
+    out = tmp_path / "interact"
+    assert track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, "--out", str(out),
+                       "--switch-rate", "2", "--interact"]) == 0
+    capsys.readouterr()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["activity_switch_rate"] == 2.0 and s["activity_interact"] is True and s["activity_moved"] > 0
+    A = np.load(out / "poses.npz")
+    assert A["activity_prob_online"].shape == (12, 2)
+    np.testing.assert_allclose(A["activity_prob_online"].sum(axis=1), 1.0, atol=1e-9)
+    record = json.loads((out / "activity.json").read_text())
+    np.testing.assert_array_equal(np.asarray(record["activity_prob_online"]), A["activity_prob_online"])
+    assert record["switch_rate"] == 2.0 and record["interact"] is True
+    for bad in (["--switch-rate", "-1"], ["--switch-rate", "often"], ["--switch-rate", "inf"]):
+        rc = track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, *bad])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and "--switch-rate" in err[0], err
+    # a record's switch rate, interaction and online probabilities are checked when read back
+    lines = (out / "frames.jsonl").read_text().splitlines()
+    (out / "frames.jsonl").write_text("\n".join(lines[:6]) + "\n")
+    for edit in ({"switch_rate": -1}, {"switch_rate": True}, {"interact": "yes"}, {"moved": -3},
+                 {"activity_prob_online": [[1.0]]}, {"recognised": "no"}, {"recognised": False}):
+        (out / "activity.json").write_text(json.dumps({**record, **edit}))
+        rc = track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, "--out", str(out),
+                         "--resume"])
+        err = capsys.readouterr().err
+        assert rc == 2 and "not an activity record this program wrote" in err and len(err.strip().splitlines()) == 1
+    # no frame shows the person: no activity is named (not the bank's first by default), no segment
+    save_mask_folder(torch.zeros_like(masks[:6]), tmp_path / "blank")
+    out = tmp_path / "blank-out"
+    assert track_main(["--model", str(bank), "--masks", str(tmp_path / "blank"), *common, "--out", str(out)]) == 0
+    assert "no activity: no frame showed the person" in capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["activity"] is None and s["segments"] == [] and s["activities"] == ["walking", "running"]
+    assert list(np.load(out / "poses.npz")["activity"]) == [""] * 6
+    # several models: named on the command line, else two of one config's name are refused with the way out
+    rc = track_main(["--model", str(walk_model_path), "--model", str(walk_model_path), "--masks",
+                     str(tmp_path / "masks"), *common, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "two models named 'walk-test'" in err and "--model NAME=PATH" in err
+    rc = track_main(["--model", f"kept={bank}", "--masks", str(tmp_path / "masks"), *common, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "a name is for one model" in err and "['walking', 'running']" in err
+    # an old model that cannot refit its dynamics for the input's rate: said of it while the bank weighs it
+    v1 = torch.load(walk_model_path, weights_only=True)
+    for k in ("locomotion", "retime"):
+        del v1[k]
+    v1["version"] = 1
+    v1["checksum"] = _checksum(v1)
+    torch.save(v1, tmp_path / "v1.pt")
+    out = tmp_path / "named"
+    rc = track_main(["--model", f"old={tmp_path / 'v1.pt'}", "--model", f"new={walk_model_path}", "--trial", "16_32",
+                     "--frames", "0:6", "--fps", "30", "--data", str(cmu_root), *common, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    notes = [ln for ln in err.splitlines() if ln.startswith("track.py: note:") and "activity 'old'" in ln]
+    assert len(notes) == 1 and "weighed with its 25 fps dynamics" in notes[0]
+    assert json.loads((out / "summary.json").read_text())["activities"] == ["old", "new"]
+
+
+def test_several_inputs_with_a_bank_each_get_their_own_activity_and_a_model_is_named_by_its_folder(
+        walk_model, run_model, real_root, tmp_path, capsys):
+    import copy
+
+    from motionbase.model import save_model
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    for name in ("daria_walk", "daria_run"):
+        save_mask_folder(load_weizmann_masks(real_root / "weizmann/original_masks.mat", name)[:14], tmp_path / name)
+    unnamed = copy.deepcopy(walk_model)
+    unnamed.config = {**unnamed.config, "name": "walk test"}  # not an activity name: the folder names it
+    paths = [save_model(unnamed, tmp_path / "strider" / "model.pt"), save_model(run_model, tmp_path / "run.pt")]
+    out = tmp_path / "out"
+    assert track_main(["--model", str(paths[0]), "--model", str(paths[1]), "--masks", str(tmp_path / "daria_walk"),
+                       str(tmp_path / "daria_run"), "--particles", "60", "--out", str(out), "--no-progress",
+                       "--no-viewer", "--no-overlay", "--online", "--no-speed"]) == 0
+    err = capsys.readouterr().err
+    assert "daria_walk: activity strider" in err and "daria_run: activity run-test" in err, err
+    for name, activity in (("daria_walk", "strider"), ("daria_run", "run-test")):
+        s = json.loads((out / name / "summary.json").read_text())
+        assert s["activities"] == ["strider", "run-test"] and s["activity"] == activity
+        assert json.loads((out / name / "activity.json").read_text())["main"] == activity
