@@ -48,6 +48,8 @@ DEMO_CONFIG = Path("configs/walking.yaml")
 DEMO_TRIAL = "16_32"
 DEMO_HEADING_DEG = 90.0
 DEMO_FRAMES = "0:75"
+#: the most segments of a bank's reading that the activity's line lists (more: their count alone)
+MAX_SEGMENTS_SAID = 6
 #: ``--switch-rate``'s default: :class:`~motionbase.track.bank.BankSettings`' own
 BANK_SWITCH_RATE = 0.2
 #: Frame rate assumed for a mask folder when --fps is not given.
@@ -454,8 +456,11 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
             how = f", read back from {ACTIVITY_FILE}" if activity["read_back"] else ""
             speed = f"; moving at {activity['speed_mps']:.2f} m/s" if activity["speed_mps"] is not None else ""
             if activity["recognised"]:
+                segs = activity["segments"]
+                runs = (": " + ", ".join(f"{sg['activity']} {sg['start']}–{sg['end']}" for sg in segs)
+                        if 1 < len(segs) <= MAX_SEGMENTS_SAID else "")
                 print(f"track.py: {which}activity {activity['main']} (mean probability "
-                      f"{activity['mean_prob'][activity['main']]:.2f}; {len(activity['segments'])} segment(s)"
+                      f"{activity['mean_prob'][activity['main']]:.2f}; {len(segs)} segment(s){runs}"
                       f"{speed}{how})", file=sys.stderr)
             else:
                 print(f"track.py: {which}no activity: no frame showed the person to the bank's models; tracking "

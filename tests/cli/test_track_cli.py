@@ -502,6 +502,13 @@ def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(w
                          "--resume"])
         err = capsys.readouterr().err
         assert rc == 2 and "not an activity record this program wrote" in err and len(err.strip().splitlines()) == 1
+    # a reading of several segments lists them on the activity's line
+    two = [{"start": 0, "end": 6, "activity": "running", "seconds": 0.24},
+           {"start": 6, "end": 12, "activity": "walking", "seconds": 0.24}]
+    (out / "activity.json").write_text(json.dumps({**record, "segments": two}))
+    assert track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, "--out", str(out),
+                       "--resume"]) == 0
+    assert "2 segment(s): running 0–6, walking 6–12" in capsys.readouterr().err
     # no frame shows the person: no activity is named (not the bank's first by default), no segment
     save_mask_folder(torch.zeros_like(masks[:6]), tmp_path / "blank")
     out = tmp_path / "blank-out"
