@@ -249,6 +249,16 @@ def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 6) -> None:
           f"one after another / bank: median {float(np.median(gains)):.2f}; estimates equal on every run\n")
 
 
+def _at_least_one(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+    return v
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bank", default="runs/activities/model.pt")
@@ -263,7 +273,7 @@ def main() -> None:
     ap.add_argument("--seed-shift", type=int, default=0,
                     help=f"track the recognition clips with other seeds: each one's + this × {SEED_SHIFT}")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of each switching clip")
-    ap.add_argument("--repeats", type=int, default=6,
+    ap.add_argument("--repeats", type=_at_least_one, default=6,
                     help="repeats of the cost section (each runs the three in one of their six orders, in turn)")
     ap.add_argument("--walk-through", action="store_true",
                     help="render the held-out CMU clips walking through the scene under the pinhole camera")

@@ -41,7 +41,7 @@ class MotionBank(nn.Module):
 
     Raises:
         ConfigError: no model, a bad or repeated name, a component that is not a MotionModel, or
-            components whose AMC channels differ.
+            components whose AMC channels, dtypes or devices differ.
     """
 
     def __init__(self, models: Mapping[str, MotionModel]):
@@ -60,6 +60,11 @@ class MotionBank(nn.Module):
             if models[n].skeleton.channel_names != models[first].skeleton.channel_names:
                 raise ConfigError(f"bank components {first!r} and {n!r} have different AMC channels; "
                                   "a bank's models must share the joint-angle layout")
+        for n in names[1:]:
+            a, b = models[first], models[n]
+            if (a.dtype, a.device) != (b.dtype, b.device):
+                raise ConfigError(f"bank components {first!r} ({a.dtype}, {a.device}) and {n!r} ({b.dtype}, "
+                                  f"{b.device}) differ in dtype or device; move them to one with .to(...)")
         self.names: tuple[str, ...] = tuple(names)
         self.models = nn.ModuleList([models[n] for n in names])
 

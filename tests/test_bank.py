@@ -59,6 +59,10 @@ def test_bank_errors(walk_model, walk_run_bank, tmp_path):
     other.skeleton.channel_names = other.skeleton.channel_names[:-1]  # a skeleton of another joint-angle layout
     with pytest.raises(ConfigError, match="bank components 'walking' and 'other' have different AMC channels"):
         MotionBank({"walking": walk_model, "other": other})
+    other = copy.deepcopy(walk_model).to(torch.float32 if walk_model.dtype == torch.float64 else torch.float64)
+    with pytest.raises(ConfigError, match=r"bank components 'walking' \(torch.float(32|64), cpu\) and 'other' .* differ "
+                                          r"in dtype or device"):
+        MotionBank({"walking": walk_model, "other": other})
     with pytest.raises(ConfigError, match="save_bank takes a MotionBank, got MotionModel"):
         save_bank(walk_model, tmp_path / "b.pt")
     path = save_bank(walk_run_bank, tmp_path / "bank.pt")

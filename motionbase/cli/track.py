@@ -146,7 +146,8 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--online", action="store_true",
                    help="the filter alone, each frame from the past only (no offline pass after it; what --resume "
                         "does); a bank still reads the input's activity over all of it first (poses.npz's "
-                        "activity_prob_online: each frame's from the past only)")
+                        "activity_prob_online: each frame's from the frames up to it, and half a speed window "
+                        "ahead where the speed is weighed)")
     p.add_argument("--no-refine", action="store_true",
                    help="do not fit the tracked trajectory to the masks through the soft renderer afterwards")
     p.add_argument("--smooth", action="store_true",
@@ -183,7 +184,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, action="append",
                    help=f"trained model or bank of activities (default {DEMO_MODEL}, trained if missing); given "
                         "several times, a bank of those models, each named NAME as --model NAME=PATH, else by its "
-                        "config's name, else by its folder's")
+                        "config's name, else by its folder's (one NAME=PATH alone: a bank of one named activity); "
+                        "a resumed bank run reads its activity back, and the bank's options then do nothing")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--masks", type=Path, nargs="+", metavar="FOLDER",
                      help="folder(s) of PNG/JPEG silhouettes (non-zero = person); several are tracked in one batch")
@@ -417,6 +419,7 @@ def _main(argv: Sequence[str] | None) -> int:
     if isinstance(model, MotionBank):  # a bank of one tracks as its model, and names its activity
         bank, model = model, model.models[0]
     timings["model_s"] = time.perf_counter() - clock
+    _note_unused_bank_options(args, bank)
     inputs = [_read_input(args, kind, src, demo, model, out) for src, out in zip(sources, outs)]
     for inp in inputs:
         inp.out.mkdir(parents=True, exist_ok=True)
@@ -476,10 +479,12 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
     for members in groups.values():
         m, fps = chosen[members[0]], inputs[members[0]].fps
         dynamics_fps = fps
+        said = all(a is not None and a["main"] in a.get("noted", ()) for a in (activities[i] for i in members))
         if abs(fps - m.fps) > 1e-9 * m.fps and not m.can_retime:  # the model that tracks, chosen
-            print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one recording "
-                  f"rate to refit its dynamics for that rate (retrain it with train.py from trials of one rate); "
-                  f"tracking with its {m.fps:g} fps dynamics", file=sys.stderr)
+            if not said:  # (the bank's pass said it of this activity)
+                print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one "
+                      f"recording rate to refit its dynamics for that rate (retrain it with train.py from trials of "
+                      f"one rate); tracking with its {m.fps:g} fps dynamics", file=sys.stderr)
             dynamics_fps = m.fps
         tracker = Tracker(m, settings, fps=fps, dynamics_fps=dynamics_fps)
         _track_group(args, tracker, [inputs[i] for i in members], [activities[i] for i in members], timings, progress)
@@ -503,10 +508,12 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
 
     path = inp.out / ACTIVITY_FILE
     fingerprint = _input_fingerprint(inp.masks)
-    if args.resume and path.is_file():
+    if args.resume and path.is_file():  # (the chain's options then do nothing: the reading is the record's)
         return _read_activity(path, bank.names, len(inp.masks), fingerprint)
     stream = inp.out / STREAM_FILE
-    if args.resume and stream.is_file() and stream.stat().st_size > 0:
+    # (a bank of one measures nothing: a run of its model alone, from before a bank of one wrote its
+    # record, resumes with it)
+    if args.resume and len(bank) > 1 and stream.is_file() and stream.stat().st_size > 0:
         raise ConfigError(f"{inp.out} holds tracked frames but no {ACTIVITY_FILE}: they were not tracked with a bank of "
                           "activities; resume with their model, or give another --out")
     from motionbase.track.bank import BankTracker, activity_segments
@@ -527,8 +534,8 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
         for k in bt.unretimed:
             m = bank.models[k]
             print(f"track.py: note: input at {inp.fps:g} fps, but activity {bank.names[k]!r} keeps no training motion "
-                  f"to refit its dynamics for that rate; it is weighed with its {m.fps:g} fps dynamics",
-                  file=sys.stderr)
+                  f"to refit its dynamics for that rate (retrain it with train.py from trials of one rate); it is "
+                  f"weighed, and tracks if chosen, with its {m.fps:g} fps dynamics", file=sys.stderr)
         bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
         ok = bres.recognised  # a frame showed the person to every activity
         record = {"frames": T, "input_sha256": fingerprint, "names": list(bres.names), "main": bres.main_name,
@@ -548,10 +555,23 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
                   "switch_rate": bt.bank_settings.switch_rate, "interact": bt.bank_settings.interact,
                   "moved": bres.moved}
     seconds = time.perf_counter() - clock
+    noted = [bank.names[k] for k in bt.unretimed] if len(bank) > 1 else []
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
-    return _activity_of_record(record, seconds, read_back=False)
+    return {**_activity_of_record(record, seconds, read_back=False), "noted": noted}
+
+
+def _note_unused_bank_options(args, bank) -> None:
+    """A note when ``--no-speed``, ``--switch-rate`` or ``--interact`` is given without a bank of
+    several activities, which alone reads them (the run goes on)."""
+    given = [flag for flag, on in (("--no-speed", args.no_speed), ("--switch-rate", args.switch_rate != BANK_SWITCH_RATE),
+                                   ("--interact", args.interact)) if on]
+    if given and (bank is None or len(bank) < 2):
+        what = "one model" if bank is None else "a bank of one activity"
+        one = len(given) == 1
+        print(f"track.py: note: {', '.join(given)} {'is' if one else 'are'} for a bank of several activities; with "
+              f"{what} {'it does' if one else 'they do'} nothing", file=sys.stderr)
 
 
 def _bank_settings(args):
@@ -640,6 +660,11 @@ def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: s
     if rec_frames != frames or len(a["activity"]) != frames or stamp != fingerprint:
         raise InputError(f"{path}: the activity of another input ({rec_frames} frames; this one has {frames}"
                          f"{'' if rec_frames != frames else ', other masks'}): not the same input?")
+    known = set(names)
+    if not (all(n in known or (n == "" and not a["recognised"]) for n in a["activity"].tolist())
+            and all(sg.get("activity") in known for sg in a["segments"])):
+        raise InputError(f"{path}: not an activity record this program wrote (its frames or segments name "
+                         "activities the bank does not hold); track again without --resume")
     prob = a["activity_prob"]
     if prob.shape != (frames, len(names)) or a["main"] not in names:
         raise InputError(f"{path}: not an activity record this program wrote (probabilities of shape "

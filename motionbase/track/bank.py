@@ -68,6 +68,7 @@ from typing import Optional, Sequence
 import torch
 
 from motionbase.errors import ActivityError, ConfigError, ShapeError
+from motionbase.track.particle_filter import wrap_angle
 from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult, step_models
 from motionbase.track.trajectory import (
     DEFAULT_MIN_SPEED,
@@ -359,9 +360,10 @@ class BankResult:
 
     @property
     def recognised(self) -> bool:
-        """Whether any frame told the activities apart (:attr:`evidence_frames` > 0). Without one (no
-        frame showed the person) :attr:`main` and :attr:`activity` are the bank's first activity by
-        default, not a reading of the input."""
+        """Whether the activities' costs were weighed on any frame (:attr:`evidence_frames` > 0: the
+        speed of travel is measured from the same tracks). Without one (no frame showed the person)
+        :attr:`main` and :attr:`activity` are the bank's first activity by default, not a reading
+        of the input."""
         return self.evidence_frames > 0
 
     @property
@@ -390,6 +392,10 @@ class BankTracker:
         bank_settings: the activity chain.
         fps: the input's frame rate (default: the first activity's model rate); each activity's
             dynamics are refit for it (a model that cannot retime its dynamics keeps its own rate).
+
+    Raises:
+        ConfigError: a ``switch_rate`` above ``fps · ln K`` (K activities), where the chain's prior
+            would rather change activity on every frame than keep it.
     """
 
     def __init__(self, bank, settings: TrackerSettings = TrackerSettings(),
@@ -410,6 +416,12 @@ class BankTracker:
             # a model that keeps no training motion to refit its dynamics tracks at its own rate
             return rate if abs(rate - m.fps) <= 1e-9 * m.fps or m.can_retime else m.fps
 
+        top = rate * math.log(K) if K > 1 else math.inf
+        if bank_settings.switch_rate > top:
+            # s = 1 − exp(−r / fps) ≤ (K − 1) / K ⇔ r ≤ fps · ln K: staying at least as likely as each move
+            raise ConfigError(f"switch_rate {bank_settings.switch_rate:g} per second is above {top:.3g}, fps · ln K at "
+                              f"{rate:g} fps with {K} activities: the chain would rather change activity on every "
+                              "frame than keep it")
         self.trackers = [Tracker(m, per, rate, dynamics_rate(m)) for _, m in self.bank]
         self.fps = rate
         #: indices of the activities whose dynamics run at their model's own rate, not the input's
@@ -602,7 +614,7 @@ class BankTracker:
                 x1[0, rows] = y1.to(x1)
                 x2[0, rows] = self.carry(fj.x_prev2[0, pick], j, k).to(x2)
                 # h_k = h_j + Δh (the yaw a raw model's pose holds, split off by a canonical one; else 0)
-                hd[0, rows] = (fj.heading[0, pick] + dh.to(fj.heading)).to(hd) if self._splits_yaw(j, k) \
+                hd[0, rows] = wrap_angle(fj.heading[0, pick] + dh.to(fj.heading)).to(hd) if self._splits_yaw(j, k) \
                     else fj.heading[0, pick].to(hd)
                 lw[0, rows] = -math.log(N)
             lw = lw - torch.logsumexp(lw, dim=-1, keepdim=True)

@@ -327,3 +327,25 @@ def test_a_local_ray_gives_the_local_engines_poses(clips, walk_model_path, alone
     assert (res.done, res.failed) == (3, 0)
     for c in clips[:3]:
         assert _same_poses(tmp_path / "out" / c.name, alone[c.name])
+
+
+def test_a_batch_with_a_bank_forwards_its_options_and_names_each_inputs_activity(clips, walk_run_bank, tmp_path, capsys):
+    from motionbase.bank import save_bank
+
+    bank = save_bank(walk_run_bank, tmp_path / "bank.pt")
+    chain = ["--switch-rate", "1.5", "--no-speed"]
+    for c in clips[:2]:
+        assert track_main(["--model", str(bank), "--masks", str(c), "--out", str(tmp_path / "alone" / c.name),
+                           "--no-progress", *OPTIONS, *chain]) == 0
+    lst = tmp_path / "inputs.txt"
+    lst.write_text("\n".join(str(c) for c in clips[:2]) + "\n")
+    out = tmp_path / "out"
+    assert batch_main(["--model", str(bank), "--out", str(out), "--list", str(lst), "--batch-size", "2",
+                       "--workers", "1", "--no-progress", *OPTIONS, *chain]) == 0
+    assert "batch: 2 tracked" in capsys.readouterr().out
+    for c in clips[:2]:
+        s, ref = (json.loads((d / c.name / "summary.json").read_text()) for d in (out, tmp_path / "alone"))
+        assert s["activity_switch_rate"] == 1.5 and s["activity_speed_evidence"] is False  # the options reached it
+        assert s["activity"] == ref["activity"] and s["segments"] == ref["segments"]
+        assert _same_poses(out / c.name, tmp_path / "alone" / c.name)
+        assert (out / c.name / "activity.json").is_file()

@@ -460,6 +460,25 @@ def test_a_bank_of_one_names_its_activity_and_tracks_bit_for_bit_as_its_model(wa
     np.testing.assert_array_equal(A["base"], B["base"])  # tracked once, as the model alone
     np.testing.assert_array_equal(A["heading"], B["heading"])
     assert "activity" not in B and "activity" not in json.loads((tmp_path / "model" / "summary.json").read_text())
+    # a run of the model alone (as a bank of one ran before it named its activity) resumes with the bank
+    lines = (tmp_path / "model" / "frames.jsonl").read_text().splitlines()
+    (tmp_path / "model" / "frames.jsonl").write_text("\n".join(lines[:5]) + "\n")
+    assert track_main(["--model", str(bank), *common, "--out", str(tmp_path / "model"), "--resume"]) == 0
+    assert "resuming after 5 finished frames" in capsys.readouterr().err
+    assert json.loads((tmp_path / "model" / "summary.json").read_text())["activity"] == "walking"
+    # the bank's options with one model: said to do nothing, and the run goes on
+    for model, what in ((walk_model_path, "one model"), (bank, "a bank of one activity")):
+        assert track_main(["--model", str(model), *common, "--out", str(tmp_path / "o"), "--interact",
+                           "--switch-rate", "1"]) == 0
+        err = capsys.readouterr().err
+        assert f"note: --switch-rate, --interact are for a bank of several activities; with {what} they do nothing" in err
+    # one NAME=PATH alone: a bank of one named activity; a file whose name holds '=' is a path
+    assert track_main(["--model", f"stroll={walk_model_path}", *common, "--out", str(tmp_path / "named")]) == 0
+    assert json.loads((tmp_path / "named" / "summary.json").read_text())["activity"] == "stroll"
+    odd = tmp_path / "a=b.pt"
+    shutil.copy(walk_model_path, odd)
+    assert track_main(["--model", str(odd), *common, "--out", str(tmp_path / "odd")]) == 0
+    assert "activity" not in json.loads((tmp_path / "odd" / "summary.json").read_text())
 
 
 def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(walk_model_path, walk_run_bank,
@@ -496,7 +515,9 @@ def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(w
     lines = (out / "frames.jsonl").read_text().splitlines()
     (out / "frames.jsonl").write_text("\n".join(lines[:6]) + "\n")
     for edit in ({"switch_rate": -1}, {"switch_rate": True}, {"interact": "yes"}, {"moved": -3},
-                 {"activity_prob_online": [[1.0]]}, {"recognised": "no"}, {"recognised": False}):
+                 {"activity_prob_online": [[1.0]]}, {"recognised": "no"}, {"recognised": False},
+                 {"activity": ["boxing"] * 12}, {"activity": [""] * 12},
+                 {"segments": [{"start": 0, "end": 12, "activity": "boxing", "seconds": 0.48}]}):
         (out / "activity.json").write_text(json.dumps({**record, **edit}))
         rc = track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, "--out", str(out),
                          "--resume"])
@@ -509,10 +530,24 @@ def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(w
     assert track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, "--out", str(out),
                        "--resume"]) == 0
     assert "2 segment(s): running 0–6, walking 6–12" in capsys.readouterr().err
+    np.testing.assert_array_equal(np.load(out / "poses.npz")["activity_prob_online"],
+                                  np.asarray(record["activity_prob_online"]))  # read back, written again
+    many = [{"start": t, "end": t + 1, "activity": "running", "seconds": 0.04} for t in range(7)]
+    (out / "activity.json").write_text(json.dumps({**record, "segments": many}))
+    assert track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, "--out", str(out),
+                       "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "7 segment(s)" in err and "running 0–1" not in err
+    # a switch rate at which the chain would rather change activity every frame: refused in one line
+    rc = track_main(["--model", str(bank), "--masks", str(tmp_path / "masks"), *common, "--switch-rate", "18"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "switch_rate 18 per second is above 17.3" in err[0], err
     # no frame shows the person: no activity is named (not the bank's first by default), no segment
     save_mask_folder(torch.zeros_like(masks[:6]), tmp_path / "blank")
     out = tmp_path / "blank-out"
-    assert track_main(["--model", str(bank), "--masks", str(tmp_path / "blank"), *common, "--out", str(out)]) == 0
+    drawn = [a for a in common if a != "--no-overlay"]
+    assert track_main(["--model", str(bank), "--masks", str(tmp_path / "blank"), *drawn, "--out", str(out)]) == 0
+    assert (out / "overlay.mp4").is_file() or any(out.glob("overlay*"))
     assert "no activity: no frame showed the person" in capsys.readouterr().err
     s = json.loads((out / "summary.json").read_text())
     assert s["activity"] is None and s["segments"] == [] and s["activities"] == ["walking", "running"]
@@ -537,8 +572,8 @@ def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(w
                      "--frames", "0:6", "--fps", "30", "--data", str(cmu_root), *common, "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 0, err
-    notes = [ln for ln in err.splitlines() if ln.startswith("track.py: note:") and "activity 'old'" in ln]
-    assert len(notes) == 1 and "weighed with its 25 fps dynamics" in notes[0]
+    notes = [ln for ln in err.splitlines() if ln.startswith("track.py: note:")]
+    assert len(notes) == 1 and "activity 'old'" in notes[0] and "weighed, and tracks if chosen, with its 25 fps" in notes[0]
     assert json.loads((out / "summary.json").read_text())["activities"] == ["old", "new"]
 
 

@@ -133,6 +133,11 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
                       ({"min_speed": math.inf}, "min_speed must be a finite number >= 0")):
         with pytest.raises(ConfigError, match=match):
             BankSettings(**kw)
+    # r ≤ fps · ln K: staying at least as likely as each move (25 ln 2 = 17.33 per second)
+    with pytest.raises(ConfigError, match=r"switch_rate 18 per second is above 17.3, fps · ln K at 25 fps with 2"):
+        BankTracker(walk_run_bank, bank_settings=BankSettings(switch_rate=18.0))
+    assert BankTracker(walk_run_bank, bank_settings=BankSettings(switch_rate=17.0)).switch_probability < 0.5
+    BankTracker(as_bank(walk_run_bank.models[0]), bank_settings=BankSettings(switch_rate=100.0))  # one: no chain
     bt = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=10)))
     assert [t.filter.settings.n_particles for t in bt.trackers] == [32, 32]  # at least min_particles each
     assert bt.switch_probability == pytest.approx(1 - math.exp(-0.2 / 25))
