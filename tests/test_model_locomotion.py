@@ -12,6 +12,7 @@ from motionbase.config import config_from_dict
 from motionbase.errors import CheckpointError, ConfigError, ShapeError
 from motionbase.model import RetimeData, _checksum, load_model, save_model
 from motionbase.space import AR2Dynamics, resample_sequence
+from tests._ref.checkpoints import version_1_checkpoint
 from motionbase.training import _state_of, load_trial, train
 
 
@@ -111,13 +112,7 @@ def test_checkpoint_v2_round_trip_and_v1_still_loads(walk_model, tmp_path):
     assert again.retime.fps == walk_model.retime.fps
     torch.testing.assert_close(again.dynamics_at(30).M1, walk_model.dynamics_at(30).M1)
     # a version-1 checkpoint (before this session): no statistics, no retiming data, its own checksum
-    v1 = torch.load(p, weights_only=True)
-    for k in ("locomotion", "retime"):
-        del v1[k]
-    v1["version"] = 1
-    v1["checksum"] = _checksum(v1)
-    torch.save(v1, tmp_path / "v1.pt")
-    old = load_model(tmp_path / "v1.pt")
+    old = load_model(version_1_checkpoint(p, tmp_path / "v1.pt"))
     assert old.locomotion is None and old.retime is None and not old.can_retime
     assert old.dynamics_at(25) is old.dynamics
     with pytest.raises(ConfigError, match="retrain it"):

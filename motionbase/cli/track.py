@@ -60,30 +60,28 @@ VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4
 MAX_INPUT_FPS = 1000.0
 
 
-def _positive(name: str):
-    """An argparse type: a finite number > 0 (argparse names the option ``name`` in its message)."""
+def _number(name: str, strict: bool):
+    """An argparse type: a finite number > 0 (``strict``) or >= 0 (argparse names the option
+    ``name`` in its message)."""
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+        if not (math.isfinite(v) and (v > 0 if strict else v >= 0)):
+            raise argparse.ArgumentTypeError(f"must be a finite number {'>' if strict else '>='} 0, got {text!r}")
         return v
     return parse
+
+
+def _positive(name: str):
+    """An argparse type: a finite number > 0."""
+    return _number(name, strict=True)
 
 
 def _non_negative(name: str):
     """An argparse type: a finite number >= 0."""
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and v >= 0):
-            raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
-        return v
-    return parse
+    return _number(name, strict=False)
 
 
 def _fps(text: str) -> float:

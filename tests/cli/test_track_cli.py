@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from motionbase.cli.track import main as track_main
+from tests._ref.checkpoints import version_1_checkpoint
 from motionbase.mocap import load_amc, load_asf
 
 
@@ -199,15 +200,7 @@ def test_dtype_option_loads_the_model_in_that_precision(walk_model_path):
 
 
 def test_an_old_checkpoint_tracks_at_its_own_rate_with_a_note(walk_model_path, cmu_root, tmp_path, capsys):
-    from motionbase.model import _checksum
-
-    v1 = torch.load(walk_model_path, weights_only=True)
-    for k in ("locomotion", "retime"):
-        del v1[k]
-    v1["version"] = 1
-    v1["checksum"] = _checksum(v1)
-    old = tmp_path / "v1.pt"
-    torch.save(v1, old)
+    old = version_1_checkpoint(walk_model_path, tmp_path / "v1.pt")
     out = tmp_path / "out"
     rc = track_main(["--model", str(old), "--trial", "16_32", "--frames", "0:6", "--fps", "30", "--particles", "10",
                      "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-overlay"])
@@ -485,7 +478,6 @@ def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(w
                                                                               real_root, cmu_root, tmp_path, capsys):
     from motionbase.bank import save_bank
     from motionbase.cli.track import BANK_SWITCH_RATE, _parser
-    from motionbase.model import _checksum
     from motionbase.track.bank import BankSettings
     from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
 
@@ -561,12 +553,7 @@ def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(w
     err = capsys.readouterr().err
     assert rc == 2 and "a name is for one model" in err and "['walking', 'running']" in err
     # an old model that cannot refit its dynamics for the input's rate: said of it while the bank weighs it
-    v1 = torch.load(walk_model_path, weights_only=True)
-    for k in ("locomotion", "retime"):
-        del v1[k]
-    v1["version"] = 1
-    v1["checksum"] = _checksum(v1)
-    torch.save(v1, tmp_path / "v1.pt")
+    version_1_checkpoint(walk_model_path, tmp_path / "v1.pt")
     out = tmp_path / "named"
     rc = track_main(["--model", f"old={tmp_path / 'v1.pt'}", "--model", f"new={walk_model_path}", "--trial", "16_32",
                      "--frames", "0:6", "--fps", "30", "--data", str(cmu_root), *common, "--out", str(out)])
