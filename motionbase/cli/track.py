@@ -599,14 +599,28 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
 
 
 def _check_no_activity(args, inp: "_Input") -> None:
-    """A run with one model: it cannot resume a bank's run, and a fresh run drops a stale ``ACTIVITY_FILE``."""
+    """A run with one model: it cannot resume a bank's run (but can a bank of one's, which tracked as
+    its model; :func:`~motionbase.track.stream.check_resume` then checks the model), and a fresh run
+    drops a stale ``ACTIVITY_FILE``."""
     path = inp.out / ACTIVITY_FILE
     if not path.is_file():
         return
     if args.resume:
+        names = _record_names(path)
+        if names is not None and len(names) == 1:
+            return
         raise ConfigError(f"{inp.out} was tracked with a bank of activities ({ACTIVITY_FILE}): resume with that bank, "
                           "or give another --out")
     path.unlink()  # a new run in this folder: its frames will not be the bank's
+
+
+def _record_names(path: Path) -> list | None:
+    """The activities an ``ACTIVITY_FILE`` names (``None``: not a record that can be read)."""
+    try:
+        names = json.loads(path.read_text(encoding="utf-8")).get("names")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return names if isinstance(names, list) else None
 
 
 def _input_fingerprint(masks) -> str:

@@ -459,6 +459,12 @@ def test_a_bank_of_one_names_its_activity_and_tracks_bit_for_bit_as_its_model(wa
     assert track_main(["--model", str(bank), *common, "--out", str(tmp_path / "model"), "--resume"]) == 0
     assert "resuming after 5 finished frames" in capsys.readouterr().err
     assert json.loads((tmp_path / "model" / "summary.json").read_text())["activity"] == "walking"
+    # and a bank of one's run resumes with its model alone (the same model: its frames are checked)
+    lines = (tmp_path / "bank" / "frames.jsonl").read_text().splitlines()
+    (tmp_path / "bank" / "frames.jsonl").write_text("\n".join(lines[:5]) + "\n")
+    assert track_main(["--model", str(walk_model_path), *common, "--out", str(tmp_path / "bank"), "--resume"]) == 0
+    assert "resuming after 5 finished frames" in capsys.readouterr().err
+    np.testing.assert_array_equal(np.load(tmp_path / "bank" / "poses.npz")["base"][:5], A["base"][:5])
     # the bank's options with one model: said to do nothing, and the run goes on
     for model, what in ((walk_model_path, "one model"), (bank, "a bank of one activity")):
         assert track_main(["--model", str(model), *common, "--out", str(tmp_path / "o"), "--interact",
