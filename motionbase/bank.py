@@ -57,11 +57,10 @@ class MotionBank(nn.Module):
                 raise ConfigError(f"bank component {n!r} is a {type(m).__name__}, not a MotionModel")
         first = names[0]
         for n in names[1:]:
-            if models[n].skeleton.channel_names != models[first].skeleton.channel_names:
+            a, b = models[first], models[n]
+            if b.skeleton.channel_names != a.skeleton.channel_names:
                 raise ConfigError(f"bank components {first!r} and {n!r} have different AMC channels; "
                                   "a bank's models must share the joint-angle layout")
-        for n in names[1:]:
-            a, b = models[first], models[n]
             if (a.dtype, a.device) != (b.dtype, b.device):
                 raise ConfigError(f"bank components {first!r} ({a.dtype}, {a.device}) and {n!r} ({b.dtype}, "
                                   f"{b.device}) differ in dtype or device; move them to one with .to(...)")
@@ -75,11 +74,17 @@ class MotionBank(nn.Module):
         return iter(zip(self.names, self.models))
 
     def __getitem__(self, key: Union[int, str]) -> MotionModel:
-        if isinstance(key, str):
-            if key not in self.names:
-                raise ActivityError(f"no activity {key!r} in the bank; it holds {list(self.names)}")
-            return self.models[self.names.index(key)]
-        return self.models[key]
+        return self.models[self.index(key) if isinstance(key, str) else key]
+
+    def index(self, name: str) -> int:
+        """The position of activity ``name`` in the bank.
+
+        Raises:
+            ActivityError: no activity of that name (the message names the ones the bank holds).
+        """
+        if name not in self.names:
+            raise ActivityError(f"no activity {name!r} in the bank; it holds {list(self.names)}")
+        return self.names.index(name)
 
     @property
     def dtype(self) -> torch.dtype:

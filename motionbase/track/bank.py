@@ -67,7 +67,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from motionbase.errors import ActivityError, ConfigError, ShapeError
+from motionbase.errors import ConfigError, ShapeError
 from motionbase.track.particle_filter import wrap_angle
 from motionbase.track.tracker import ObservationWindow, Tracker, TrackerSettings, TrackResult, step_models
 from motionbase.track.trajectory import (
@@ -662,8 +662,10 @@ class BankTracker:
         return torch.nanquantile(torch.stack(rows), 0.5, dim=0) if rows and T > 0 else nan
 
     def result_for(self, res: BankResult, name: Optional[str] = None) -> TrackResult:
-        """One activity's track (default: the one the sequence shows, :attr:`BankResult.main`)."""
-        if name is not None and name not in self.names:
-            raise ActivityError(f"no activity {name!r} in the bank; it holds {list(self.names)}")
-        k = res.main if name is None else self.names.index(name)
+        """One activity's track (default: the one the sequence shows, :attr:`BankResult.main`).
+
+        Raises:
+            ActivityError: no activity ``name`` in the bank.
+        """
+        k = res.main if name is None else self.bank.index(name)
         return res.results[k]
