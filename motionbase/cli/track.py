@@ -477,7 +477,9 @@ def _track_inputs(args, model, bank, inputs: Sequence[_Input], timings: dict, pr
     for members in groups.values():
         m, fps = chosen[members[0]], inputs[members[0]].fps
         dynamics_fps = fps
-        said = all(a is not None and a["main"] in a.get("noted", ()) for a in (activities[i] for i in members))
+        # a bank's own pass (a fresh one, of several activities) notes each activity it cannot retime
+        said = all(a is not None and not a["read_back"] and len(a["activity_names"]) > 1
+                   for a in (activities[i] for i in members))
         if abs(fps - m.fps) > 1e-9 * m.fps and not m.can_retime:  # the model that tracks, chosen
             if not said:  # (the bank's pass said it of this activity)
                 print(f"track.py: note: input at {fps:g} fps, but this model keeps no training motion at one "
@@ -527,6 +529,7 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
                   "mean_cost": {name: None}, "particles_each": settings.filter.n_particles, "seconds": 0.0,
                   "speed_evidence": False, "speed_mps": None, "speed_frames": 0, "proposals": None,
                   "switch_rate": None, "interact": False}
+        seconds = time.perf_counter() - clock
     else:
         bt = BankTracker(bank, settings, _bank_settings(args), fps=inp.fps)
         for k in bt.unretimed:
@@ -535,6 +538,7 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
                   f"to refit its dynamics for that rate (retrain it with train.py from trials of one rate); it is "
                   f"weighed, and tracks if chosen, with its {m.fps:g} fps dynamics", file=sys.stderr)
         bres = bt.track(inp.masks, torch.Generator().manual_seed(args.seed), progress=progress, camera=inp.camera)
+        seconds = time.perf_counter() - clock
         ok = bres.recognised  # a frame showed the person to every activity
         record = {"frames": T, "input_sha256": fingerprint, "names": list(bres.names), "main": bres.main_name,
                   "recognised": ok, "activity": bres.activity_names() if ok else [""] * T,
@@ -543,7 +547,7 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
                   "mean_prob": {n: round(float(v), 4) for n, v in zip(bres.names, bres.prob.mean(dim=0))},
                   "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
                   "particles_each": bt.trackers[0].filter.settings.n_particles,
-                  "seconds": round(time.perf_counter() - clock, 3),
+                  "seconds": round(seconds, 3),
                   "speed_evidence": bres.speed is not None,
                   "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
                   "speed_frames": bres.speed_frames,
@@ -552,12 +556,10 @@ def _activity(args, bank, settings, inp: "_Input", progress: bool) -> dict:
                   "proposals": [[f, bres.names[k]] for f, k in bres.proposers] if bt.shares_proposals else None,
                   "switch_rate": bt.bank_settings.switch_rate, "interact": bt.bank_settings.interact,
                   "moved": bres.moved}
-    seconds = time.perf_counter() - clock
-    noted = [bank.names[k] for k in bt.unretimed] if len(bank) > 1 else []
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
-    return {**_activity_of_record(record, seconds, read_back=False), "noted": noted}
+    return _activity_of_record(record, seconds, read_back=False)
 
 
 def _note_unused_bank_options(args, bank) -> None:
