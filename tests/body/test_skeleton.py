@@ -37,7 +37,11 @@ def test_fk_matches_numpy_reference_on_every_subject(cmu_root):
             ref = np.stack([pos[n] for n in skel.joint_names])
             np.testing.assert_allclose(joints[t].numpy(), ref, atol=1e-6, rtol=0)
         checked += 1
-    assert checked == 13
+    # one per skeleton that trials.tsv lists (15 when written)
+    lines = (cmu_root / "trials.tsv").read_text().splitlines()
+    kind = lines[0].split("\t").index("kind")
+    assert checked == sum(line.split("\t")[kind] == "asf" for line in lines[1:] if line.strip())
+    assert checked >= 13
 
 
 def test_float32_within_1e4(cmu_root):

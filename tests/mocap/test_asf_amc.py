@@ -30,6 +30,14 @@ def all_trials(cmu_root: Path):
         yield asf, sorted(asf.parent.glob("*.amc"))
 
 
+def tsv_counts(cmu_root: Path) -> tuple[int, int]:
+    """(skeletons, AMC trials) as ``trials.tsv`` lists them (its ``kind`` column)."""
+    lines = (cmu_root / "trials.tsv").read_text().splitlines()
+    kind = lines[0].split("\t").index("kind")
+    kinds = [line.split("\t")[kind] for line in lines[1:] if line.strip()]
+    return kinds.count("asf"), kinds.count("amc")
+
+
 def test_every_cmu_file_loads(cmu_root):
     n_asf = n_amc = 0
     for asf_path, amcs in all_trials(cmu_root):
@@ -43,7 +51,9 @@ def test_every_cmu_file_loads(cmu_root):
             assert m.poses.dtype == torch.float64 and m.poses.shape[1] == 62
             assert m.first_frame == 1 and m.fps == 120.0
             assert torch.isfinite(m.poses).all()
-    assert (n_asf, n_amc) == (13, 130)
+    # every file trials.tsv lists is there and loads (15 skeletons and 139 trials when written)
+    assert (n_asf, n_amc) == tsv_counts(cmu_root)
+    assert n_asf >= 13 and n_amc >= 130
 
 
 def test_frame_counts_match_trials_tsv(cmu_root):
