@@ -104,7 +104,10 @@ class ModelConfig:
 
     ``state`` is ``"canonical"`` (heading-free, used for tracking; DESIGN §3) or ``"raw"`` (the
     paper's 59-D vector, as in its Table 1). p is ``n_components``, or, when ``variance`` (a
-    fraction of the variance to keep) is given, the smallest p that reaches it.
+    fraction of the variance to keep) is given, the smallest p that reaches it. ``mirror``: learn
+    from every clip and its left/right mirror as well (:mod:`motionbase.body.mirror`), so that the
+    exchange of the legs is an exact linear map of the base space onto itself (what the tracker's
+    two readings of a silhouette need); off, the model is the paper's.
     """
 
     state: str = "canonical"
@@ -115,6 +118,7 @@ class ModelConfig:
     prior_reg: float = 1e-3
     em_iterations: int = 0
     fps: float = 25.0
+    mirror: bool = False
 
 
 @dataclass

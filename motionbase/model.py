@@ -222,6 +222,23 @@ class MotionModel(nn.Module):
             raise ShapeError(f"heading must have shape {tuple(x.shape[:-1])}, got {tuple(heading.shape)}")
         return _state_to_amc(s, heading, self.layout, self.state, reference)
 
+    def base_mirror(self):
+        """The left/right exchange of the body in base coordinates
+        (:class:`~motionbase.body.mirror.BaseMirror`: exact when the model was trained with
+        ``model.mirror``, else projected back onto the space, with its residual).
+
+        Raises:
+            ConfigError: a ``"raw"`` model (its heading is inside the state; the exchange needs the
+                heading-canonical state).
+            ShapeError: the skeleton has no left/right mirror.
+        """
+        from motionbase.body.mirror import base_mirror, channel_mirror
+
+        if self.state != "canonical":
+            raise ConfigError("the left/right mirror of the base space needs a canonical model, this one is "
+                              f"{self.state!r}")
+        return base_mirror(self.base.mean, self.base.basis, channel_mirror(self.skeleton, "canonical"))
+
     def joints(self, x: torch.Tensor, heading: torch.Tensor | None = None) -> torch.Tensor:
         """Root-relative joint positions (metres, world frame) of base coordinates."""
         return self.skeleton(self.base_to_amc(x, heading))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -173,6 +173,9 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     for tr in trials:
         if tuple(tr.motion.channel_names) != layout.channel_names:
             raise ConfigError(f"trial {tr.spec}: its skeleton's channels differ from the model skeleton's ({body_asf.name})")
+    originals = trials
+    if m.mirror:  # every clip and its left/right mirror (the exchange then maps the space onto itself)
+        trials = trials + [mirror_trial(tr) for tr in trials]
     states = [_state_of(tr.motion.poses, layout, m.state) for tr in trials]
     splits = [_split(s.shape[0], cfg.data.heldout_fraction) for s in states]
     train_states = [s[:k] for s, k in zip(states, splits)]
@@ -204,7 +207,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
         pose = trials[ti].motion.poses[row].clone()
         pose[list(layout.translation)] = 0.0
         key_poses.append(pose)
-        key_sources.append({"trial": str(trials[ti].spec), "frame": row, "source_row": trials[ti].first_row
+        key_sources.append({"trial": str(trials[ti].spec), "mirrored": ti >= len(originals), "frame": row, "source_row": trials[ti].first_row
                             + int(round(row * trials[ti].source_fps / m.fps))})
     done("motion phases")
 
@@ -228,7 +231,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     done("AR(2) dynamics")
 
     # ---- how the activity moves through the scene; the motion that retimes the dynamics
-    locomotion = _locomotion(trials, layout, m.fps)
+    locomotion = _locomotion(originals, layout, m.fps)
     retime = _retime_data(trials, splits, base, layout, m.state)
     done("locomotion")
 
@@ -251,13 +254,36 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
         locomotion=locomotion,
         retime=retime,
     )
-    report = _report(cfg, trials, layout, states, splits, base, km, prior, dyn, held_eval, fine, key_sources)
+    n = len(originals)
+    report = _report(cfg, originals, layout, states[:n], splits[:n], base, km, prior, dyn, held_eval, fine, key_sources)
+    report["mirror"] = _mirror_report(model) if m.mirror else None
     report["locomotion"] = _locomotion_report(locomotion)
     report["retime"] = {"fps": retime.fps, "sequences": len(retime.sequences), "frames": retime.frames} if retime else None
     done("report")
     bar.close()
     report["timings_s"] = timings
-    return TrainResult(model=model, report=report, trials=trials, train_coords=coords, labels=km.labels)
+    return TrainResult(model=model, report=report, trials=originals, train_coords=coords, labels=km.labels)
+
+
+def mirror_trial(trial: LoadedTrial) -> LoadedTrial:
+    """A trial's left/right mirror: every frame exchanged and the clip reflected in the world's
+    ``x = 0`` plane (:func:`~motionbase.body.mirror.channel_mirror`, ``kind="amc"``).
+
+    Raises:
+        ShapeError: the trial's skeleton has no left/right mirror.
+    """
+    from types import SimpleNamespace
+
+    from motionbase.body.mirror import channel_mirror
+
+    mirror = channel_mirror(SimpleNamespace(asf=trial.asf, channel_names=trial.motion.channel_names), "amc")
+    flip = lambda mo: None if mo is None else replace(mo, poses=mirror(mo.poses))  # noqa: E731
+    return replace(trial, motion=flip(trial.motion), source_motion=flip(trial.source_motion))
+
+
+def _mirror_report(model: MotionModel) -> dict:
+    """How exactly the exchange maps the base space onto itself (0 for a mirror-trained model)."""
+    return {"residual": model.base_mirror().residual}
 
 
 def _locomotion(trials: list[LoadedTrial], layout: PoseLayout, fps: float) -> LocomotionStats | None:
