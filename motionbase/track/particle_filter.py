@@ -49,6 +49,7 @@ from motionbase._validation import check_floating, check_tensor
 from motionbase.errors import ConfigError, DeviceError, DTypeError, InputError, ShapeError
 from motionbase.space.dynamics import DEFAULT_RLS_DELTA, AR2Dynamics
 from motionbase.space.pca import _check_like
+from motionbase.track.modes import ModeSettings, cloud_modes
 from motionbase.track.resampling import (
     GeneratorArg,
     _draw,
@@ -87,6 +88,9 @@ DEFAULT_RLS_FORGETTING = 0.995
 DEFAULT_INIT_SPREAD = 1.0
 #: std of the particles' headings around an initial heading, radians.
 DEFAULT_INIT_HEADING_SPREAD = 0.1
+#: what a frame's estimate is: "mode", the cloud's dominant mode (:mod:`motionbase.track.modes`), or
+#: "mean", the weighted mean (the paper's; it averages across the two readings of a bimodal cloud).
+ESTIMATES = ("mode", "mean")
 #: bound on the spectral radius of RLS-corrected AR(2) companion matrices (1 = marginally stable,
 #: which keeps periodic motions such as walking while bounding the mean predictions).
 DEFAULT_MAX_SPECTRAL_RADIUS = 1.0
@@ -130,6 +134,10 @@ class FilterSettings:
         init_spread: default spread of :meth:`ParticleFilter.init` around an estimate, in units of
             ``L_Q`` (>= 0).
         init_heading_spread: default heading spread of :meth:`ParticleFilter.init`, radians (>= 0).
+        estimate: ``"mode"`` (default): each frame's estimate, and the RLS regressor, is the cloud's
+            dominant mode, the strongest other mode kept as the alternative; ``"mean"``: the
+            weighted mean (the paper's), which a bimodal cloud puts between its two readings.
+        modes: how the modes are found (:class:`~motionbase.track.modes.ModeSettings`).
     """
 
     n_particles: int = DEFAULT_N_PARTICLES
@@ -143,6 +151,8 @@ class FilterSettings:
     max_spectral_radius: float = DEFAULT_MAX_SPECTRAL_RADIUS
     init_spread: float = DEFAULT_INIT_SPREAD
     init_heading_spread: float = DEFAULT_INIT_HEADING_SPREAD
+    estimate: str = "mode"
+    modes: ModeSettings = field(default_factory=ModeSettings)
 
     def __post_init__(self) -> None:
         n = self.n_particles
@@ -159,6 +169,10 @@ class FilterSettings:
         _real(self.max_spectral_radius, "max_spectral_radius", 0.0, low_open=True)
         _real(self.init_spread, "init_spread", 0.0)
         _real(self.init_heading_spread, "init_heading_spread", 0.0)
+        if self.estimate not in ESTIMATES:
+            raise ConfigError(f"estimate must be one of {ESTIMATES}, got {self.estimate!r}")
+        if not isinstance(self.modes, ModeSettings):
+            raise ConfigError(f"modes must be a ModeSettings, got {type(self.modes).__name__}")
 
 
 @dataclass(frozen=True)
@@ -242,6 +256,11 @@ class FilterStep:
     Attributes:
         mean: weighted mean of the particles' ``x`` (after reweighting, before resampling).
         heading_mean: circular weighted mean ``atan2(Σ w sin h, Σ w cos h)``.
+        estimate, estimate_heading: the frame's estimate (:attr:`FilterSettings.estimate`): the
+            dominant mode of the reweighted cloud, or the weighted mean.
+        estimate_weight: the weight of the estimate's mode (1 for the mean).
+        alt, alt_heading, alt_weight: the strongest other mode and its weight (NaN and 0 where
+            there is none, and for the mean).
         best, best_heading: the maximum-weight particle.
         ess: effective sample size after reweighting (before resampling).
         resampled: which sequences were resampled.
@@ -253,12 +272,19 @@ class FilterStep:
         state: the filter state after this frame.
 
     Shapes:
-        mean, best: (B, p); heading_mean, best_heading, ess, resampled, log_evidence, lost: (B,);
+        mean, estimate, alt, best: (B, p); heading_mean, estimate_heading, estimate_weight,
+        alt_heading, alt_weight, best_heading, ess, resampled, log_evidence, lost: (B,);
         log_likelihood: (B, N)
     """
 
     mean: torch.Tensor
     heading_mean: torch.Tensor
+    estimate: torch.Tensor
+    estimate_heading: torch.Tensor
+    estimate_weight: torch.Tensor
+    alt: torch.Tensor
+    alt_heading: torch.Tensor
+    alt_weight: torch.Tensor
     best: torch.Tensor
     best_heading: torch.Tensor
     ess: torch.Tensor
@@ -439,6 +465,16 @@ class ParticleFilter(nn.Module):
     def _noise_tril(self) -> torch.Tensor:
         # L = s · chol(Q)
         return self.settings.process_noise_scale * self.dynamics.noise_scale_tril.detach()
+
+    def mode_scale(self) -> torch.Tensor:
+        """σ of the mode search: each dimension's standard deviation of the dynamics' noise,
+        ``sqrt(diag Q)`` (the unscaled noise's: a filter without process noise still has modes).
+
+        Shapes:
+            -> (p,)
+        """
+        sigma = self.dynamics.noise_scale_tril.detach().norm(dim=1)
+        return torch.where(sigma > 0, sigma, torch.ones_like(sigma))
 
     # ---------------------------------------------------------------- init
     def init(
@@ -623,13 +659,14 @@ class ParticleFilter(nn.Module):
         """
         self._check_state(state)
         ll = self._check_log_likelihood(log_likelihood, state, "log_likelihood")
-        return self._update(state, ll, generator, self._rls_cap() if self.settings.rls else None)
+        return self._update(state, ll, generator, self._rls_cap() if self.settings.rls else None, self.mode_scale())
 
     def _update(self, state: FilterState, ll: torch.Tensor, generator: GeneratorArg,
-                cap: torch.Tensor | None) -> FilterStep:
+                cap: torch.Tensor | None, scale: torch.Tensor) -> FilterStep:
         """:meth:`update` of a checked state and log-likelihood; ``cap``: ``tr P_0`` of the RLS
         anti-windup, () or one per sequence (B,) (the filters of :func:`update_filters`; None
-        without RLS); the other settings are this filter's."""
+        without RLS); ``scale``: the mode search's σ, (p,) or one per sequence (B, p); the other
+        settings are this filter's."""
         B, N, p = state.x_prev.shape
         with torch.no_grad():
             prior = state.log_weights
@@ -651,7 +688,15 @@ class ParticleFilter(nn.Module):
             best_idx = log_w.argmax(dim=-1)
             best = torch.gather(state.x_prev, 1, best_idx[:, None, None].expand(B, 1, p))[:, 0]
             best_heading = torch.gather(state.heading, 1, best_idx[:, None])[:, 0]
-            lost = no_mass | ~torch.isfinite(mean).all(dim=-1)
+            if self.settings.estimate == "mode":
+                modes = cloud_modes(state.x_prev, state.heading, log_w, scale, self.settings.modes)
+                est, est_h, est_w = modes.x, modes.heading, modes.weight
+                alt, alt_h, alt_w = modes.alt_x, modes.alt_heading, modes.alt_weight
+            else:
+                est, est_h, est_w = mean, heading_mean, torch.ones_like(heading_mean)
+                alt, alt_h, alt_w = torch.full_like(mean, math.nan), torch.full_like(heading_mean, math.nan), \
+                    torch.zeros_like(heading_mean)
+            lost = no_mass | ~torch.isfinite(est).all(dim=-1)
 
             # resample where ESS < threshold · N
             resampled = ess < self.settings.ess_threshold * N
@@ -666,9 +711,10 @@ class ParticleFilter(nn.Module):
                 heading=torch.gather(state.heading, 1, ancestors),
                 log_weights=torch.where(resampled[:, None], torch.full_like(log_w, -math.log(N)), log_w),
             )
-            new = self._correct_dynamics(new, mean, lost, cap)
+            new = self._correct_dynamics(new, est, lost, cap)
         return FilterStep(
-            mean=mean, heading_mean=heading_mean, best=best, best_heading=best_heading, ess=ess,
+            mean=mean, heading_mean=heading_mean, estimate=est, estimate_heading=est_h, estimate_weight=est_w,
+            alt=alt, alt_heading=alt_h, alt_weight=alt_w, best=best, best_heading=best_heading, ess=ess,
             resampled=resampled, log_likelihood=ll, log_evidence=log_evidence, lost=lost, state=new,
         )
 
@@ -954,8 +1000,9 @@ def update_filters(filters: Sequence[ParticleFilter], states: Sequence[FilterSta
         first = filters[group[0]]
         cap = (torch.cat([filters[k]._rls_cap().expand(n) for k, n in zip(group, sizes)])
                if first.settings.rls else None)
+        scale = torch.cat([filters[k].mode_scale().expand(n, -1) for k, n in zip(group, sizes)])
         step = first._update(FilterState.cat([states[k] for k in group]), torch.cat(checked),
-                             _generators([generators[k] for k in group]), cap)
+                             _generators([generators[k] for k in group]), cap, scale)
         for k, (a, b) in zip(group, _bounds(sizes)):
             out[k] = replace(step, **{f: getattr(step, f)[a:b] for f in _STEP_FIELDS if f != "state"},
                              state=step.state[a:b])

@@ -188,8 +188,9 @@ def test_filters_in_one_batch_equal_their_own_steps(rls, N, p, device, dtype):
                 assert torch.equal(getattr(preds[k], name), getattr(pred, name)), (t, k, name)
             ref = pf.update(pred, -0.5 * ((pred.x_prev - y[r, t, None]) ** 2).sum(-1) / 2.0, own_gens[k])
             for name in FilterStep.__dataclass_fields__:
-                if name != "state":
-                    assert torch.equal(getattr(steps[k], name), getattr(ref, name)), (t, k, name)
+                if name != "state":  # (the alternative mode is NaN where a cloud has one mode)
+                    a, b = getattr(steps[k], name), getattr(ref, name)
+                    assert a.shape == b.shape and bool(((a == b) | (a.isnan() & b.isnan())).all()), (t, k, name)
             for name in FilterState.__dataclass_fields__:
                 assert torch.equal(getattr(steps[k].state, name), getattr(ref.state, name)), (t, k, name)
             own[k] = ref.state
