@@ -34,7 +34,8 @@ STREAM_MODEL_FILE = "stream.json"
 #: The arrays of ``poses.npz`` the stream writes itself.
 _OWN_ARRAYS = frozenset({"joints", "joint_names", "poses", "channel_names", "base", "heading", "root", "root_measured",
                          "root_world", "travel", "cost", "valid", "lost", "reinit", "clipped", "spread",
-                         "image_scale", "image_shift", "image_sight", "body_width", "body_segments"})
+                         "image_scale", "image_shift", "image_sight", "body_width", "body_segments",
+                         "alt_joints", "alt_base", "alt_heading", "reading_prob", "reading_evidence", "ambiguous"})
 #: Frames between two rewrites of ``poses.npz`` while tracking (on a short run).
 NPZ_EVERY = 25
 #: On a long run ``poses.npz`` is rewritten once the frames have grown by ``1 / NPZ_GROWTH`` since
@@ -237,6 +238,13 @@ class TrackStream:
             "down": _finite_or_none(frame.get("down")),
             "travel": _finite_or_none(frame.get("travel")),
         }
+        if frame.get("alt_base") is not None:  # the other reading of the silhouette
+            rec["alt_base"] = [float(v) for v in torch.as_tensor(frame["alt_base"]).flatten().tolist()]
+            rec["alt_heading"] = float(frame["alt_heading"])
+        for key in ("reading_prob", "reading_evidence"):
+            v = frame.get(key)
+            if v is not None:
+                rec[key] = float(v) if math.isfinite(float(v)) else None
         with open(self.path, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
             f.flush()
@@ -346,9 +354,41 @@ class TrackStream:
             # the smoother's joint spread over its draws (mm); NaN where no smoother ran
             "spread": np.array([np.nan if r.get("spread") is None else r["spread"] for r in self.records], dtype=float),
             **self._image_arrays(),
+            **self._reading_arrays(heading),
             **{k: v[:n] for k, v in self._frame_extra.items()},
             **self._fixed_extra,
         }
+
+    def _reading_arrays(self, heading: np.ndarray) -> dict[str, np.ndarray]:
+        """The other reading of each frame's silhouette (:meth:`~motionbase.track.tracker.Tracker.readings_of`):
+        ``alt_joints`` (T, J, 3) root-relative in the camera frame, ``alt_base`` (T, p),
+        ``alt_heading`` (T,) (on the branch of 2π nearest the estimate's), NaN where none was
+        weighed; ``reading_prob`` (T,), the estimate's probability against it; ``reading_evidence``
+        (T,), the log-odds the silhouette and the cloud alone gave; ``ambiguous`` (T,), the frames
+        whose silhouette did not tell the two apart. Nothing when no frame weighed readings."""
+        from motionbase.track.tracker import AMBIGUOUS_LOG_ODDS, root_relative_joints
+
+        if not any("reading_prob" in r or "alt_base" in r for r in self.records):
+            return {}
+        m = self.model
+        n, p, J = len(self.records), m.n_components, m.skeleton.n_joints
+        alt = np.full((n, p), np.nan)
+        alt_h = np.full(n, np.nan)
+        joints = np.full((n, J, 3), np.nan)
+        have = [k for k, r in enumerate(self.records) if r.get("alt_base") is not None]
+        if have:
+            alt[have] = np.array([self.records[k]["alt_base"] for k in have], dtype=float)
+            h = np.array([self.records[k]["alt_heading"] for k in have], dtype=float)
+            alt_h[have] = heading[have] + np.remainder(h - heading[have] + np.pi, 2 * np.pi) - np.pi
+            # one row at a time, as the estimates' poses (the base space's product takes another BLAS
+            # path for several rows, whose bits depend on the threads)
+            poses = torch.stack([self._pose({"base": list(alt[k]), "heading": float(alt_h[k])}, None) for k in have])
+            _, cam = root_relative_joints(m, poses)
+            joints[have] = cam.cpu().numpy()
+        num = lambda key: np.array([np.nan if r.get(key) is None else r[key] for r in self.records], dtype=float)  # noqa: E731
+        evidence = num("reading_evidence")
+        return {"alt_joints": joints, "alt_base": alt, "alt_heading": alt_h, "reading_prob": num("reading_prob"),
+                "reading_evidence": evidence, "ambiguous": np.nan_to_num(evidence, nan=np.inf) < AMBIGUOUS_LOG_ODDS}
 
     def _image_arrays(self) -> dict[str, np.ndarray]:
         """Where a refinement placed the body (:meth:`replace_estimates`): ``image_scale`` (T,),

@@ -49,6 +49,7 @@ from typing import Callable, Optional, Sequence, Union
 
 import torch
 
+from motionbase.body.mirror import depth_mirror_heading
 from motionbase.body.pose import unwrap_angles
 from motionbase.body.skeleton import joints_of_skeletons
 from motionbase.errors import ConfigError, ShapeError
@@ -142,6 +143,18 @@ def _number(v: object, name: str, lo: float, hi: float = math.inf, lo_open: bool
         raise ConfigError(f"TrackerSettings.{name} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
 
 
+#: :attr:`TrackerSettings.reading_continuity`: the continuity term's width in noise units (the
+#: estimates are noisier than the dynamics' noise: two frames' process noise and the mode's own spread).
+DEFAULT_READING_CONTINUITY = 2.0
+#: :attr:`TrackerSettings.mirror_jump`: the share of particles that jump to their depth mirror per frame.
+DEFAULT_MIRROR_JUMP = 0.1
+#: A reading's evidence (log-odds of the silhouette and the cloud, motion left out) below this
+#: does not tell it from the other: the frame is ambiguous (log 3: odds of three to one).
+AMBIGUOUS_LOG_ODDS = math.log(3.0)
+#: A base space whose mirror residual is at most this has the exact left/right exchange.
+MIRROR_RESIDUAL_TOLERANCE = 1e-6
+
+
 @dataclass(frozen=True)
 class TrackerSettings:
     """Settings of :class:`Tracker`.
@@ -184,6 +197,18 @@ class TrackerSettings:
             axis, the tracked state) shows the silhouette of heading ``h + α`` on the likelihood's
             centred canvas; particles, initialisations and estimates are scored there. ``α = 0``
             under weak perspective. Across a 60° field of view it reaches ±30°.
+        readings: choose each frame's estimate among the silhouette's readings
+            (:meth:`Tracker.readings_of`): the cloud's dominant mode and its strongest other mode
+            and, for a model whose base space has the left/right mirror
+            (:meth:`~motionbase.model.MotionModel.base_mirror`), the depth mirror of each; the one
+            the silhouette, the cloud's weight and the motion so far make most probable. Off: the
+            filter's estimate (:attr:`FilterSettings.estimate`).
+        reading_continuity: ``κ``, the width of the continuity term in units of the dynamics'
+            noise: a reading ``r`` scores ``log w_r − C_r / λ − ½ ‖L⁻¹ (x_r − x̂) / κ‖²
+            − ½ (Δh / (κ σ_h))²`` with ``x̂ = M1 x_{t−1} + M2 x_{t−2}`` the dynamics' prediction
+            from the last two estimates (>= 0; 0 leaves the motion so far out).
+        mirror_jump: the probability per frame that a particle jumps to its depth mirror
+            (:meth:`Tracker._mirror_jumps`; in [0, 1]; only for a model with the exact mirror).
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -205,6 +230,9 @@ class TrackerSettings:
     travel_accept: float = 1.5
     travel_lookahead: bool = True
     line_of_sight: bool = True
+    readings: bool = True
+    reading_continuity: float = DEFAULT_READING_CONTINUITY
+    mirror_jump: float = DEFAULT_MIRROR_JUMP
 
     def __post_init__(self) -> None:
         for name in ("lost_factor", "min_area", "border"):
@@ -225,13 +253,15 @@ class TrackerSettings:
         sides = self.clip_sides
         if isinstance(sides, str) or not isinstance(sides, (tuple, list)) or not set(sides) <= set(CLIP_SIDES):
             raise ConfigError(f"TrackerSettings.clip_sides must be a tuple of {CLIP_SIDES}, got {sides!r}")
-        for name in ("skip_clipped", "travel", "travel_lookahead", "line_of_sight"):
+        for name in ("skip_clipped", "travel", "travel_lookahead", "line_of_sight", "readings"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"TrackerSettings.{name} must be a bool, got {getattr(self, name)!r}")
         _number(self.travel_window, "travel_window", 0.0, 60.0)
         _number(self.travel_min_speed, "travel_min_speed", 0.0, 100.0, lo_open=False)
         _number(self.travel_max_sigma, "travel_max_sigma", 0.0, math.pi)
         _number(self.travel_accept, "travel_accept", 0.0)
+        _number(self.reading_continuity, "reading_continuity", 0.0, lo_open=False)
+        _number(self.mirror_jump, "mirror_jump", 0.0, 1.0, lo_open=False)
 
 
 @dataclass(frozen=True)
@@ -256,9 +286,11 @@ class TrackerState:
             direction of travel.
         inits: every initialisation so far: ``{"frame", "reason", "bin", "cost", "temperature",
             "evaluations"}``.
+        x_prev: the estimate before the last (``None`` right after an initialisation): with ``x``
+            it predicts the next, which the choice among the readings is continuous with.
 
     Shapes:
-        x: (p,); heading: ().
+        x, x_prev: (p,); heading: ().
     """
 
     frame: int
@@ -275,6 +307,7 @@ class TrackerState:
     start_travel: Optional[tuple] = None
     last_travel_try: float = -math.inf
     inits: tuple = ()
+    x_prev: Optional[torch.Tensor] = None
 
 
 @dataclass(frozen=True)
@@ -293,9 +326,16 @@ class TrackedFrame:
         down: how far the estimate's body reaches below its root, metres (to the ground).
         travel: the direction of travel used on this frame (``None``: silent).
         cloud: the filter's particles after this frame (kept when asked for: the smoother's input).
+        alt_base, alt_heading: the other reading of the silhouette (:meth:`Tracker.readings_of`;
+            ``None`` where none was weighed: blank frames, (re)starts, ``readings`` off).
+        reading_prob: the estimate's probability against the other reading (silhouette, cloud and
+            the motion so far; NaN where none was weighed).
+        reading_evidence: the log-odds of the estimate against the other reading from the
+            silhouette and the cloud alone (the motion left out); below
+            :data:`AMBIGUOUS_LOG_ODDS` the silhouette did not tell them apart.
 
     Shapes:
-        base: (p,); heading: (); root: (3,).
+        base, alt_base: (p,); heading, alt_heading: (); root: (3,).
     """
 
     frame: int
@@ -312,6 +352,10 @@ class TrackedFrame:
     down: float
     travel: Optional[TravelEstimate] = None
     cloud: Optional[ParticleCloud] = field(default=None, repr=False)
+    alt_base: Optional[torch.Tensor] = None
+    alt_heading: Optional[torch.Tensor] = None
+    reading_prob: float = float("nan")
+    reading_evidence: float = float("nan")
 
     @property
     def root_measured(self) -> bool:
@@ -324,7 +368,11 @@ class TrackedFrame:
                 "lost": self.lost, "reinit": self.reinit, "clipped": self.clipped,
                 "root": [float(v) for v in self.root.tolist()] if self.root_measured else None,
                 "down": self.down if math.isfinite(self.down) else None,
-                "travel": float(tr.heading) if tr is not None else None}
+                "travel": float(tr.heading) if tr is not None else None,
+                "alt_base": [float(v) for v in self.alt_base.tolist()] if self.alt_base is not None else None,
+                "alt_heading": float(self.alt_heading) if self.alt_heading is not None else None,
+                "reading_prob": self.reading_prob if math.isfinite(self.reading_prob) else None,
+                "reading_evidence": self.reading_evidence if math.isfinite(self.reading_evidence) else None}
 
 
 @dataclass(frozen=True)
@@ -364,6 +412,12 @@ class TrackResult:
         observations: per frame the :class:`~motionbase.track.observation.Observation` the filter
             read (``track(keep_observations=True)``), which :meth:`Tracker.refine` and the outputs
             then read instead of measuring every mask again.
+        alt_base, alt_heading: (T, p), (T,) the other reading of each frame's silhouette
+            (:meth:`Tracker.readings_of`; NaN where none was weighed).
+        alt_joints: (T, J, 3) its root-relative joints in the camera frame (NaN likewise).
+        reading_prob: (T,) the estimate's probability against the other reading (NaN likewise).
+        reading_evidence: (T,) the log-odds of the estimate against the other from the silhouette
+            and the cloud alone (NaN likewise; +inf where the cloud had one mode and the model no mirror).
     """
 
     base: torch.Tensor
@@ -392,6 +446,19 @@ class TrackResult:
     spread: Optional[torch.Tensor] = None
     passes: tuple = ("filter",)
     observations: Optional[list] = field(default=None, repr=False)
+    alt_base: Optional[torch.Tensor] = None
+    alt_heading: Optional[torch.Tensor] = None
+    alt_joints: Optional[torch.Tensor] = None
+    reading_prob: Optional[torch.Tensor] = None
+    reading_evidence: Optional[torch.Tensor] = None
+
+    @property
+    def ambiguous(self) -> torch.Tensor:
+        """(T,) frames whose silhouette (and cloud) did not tell the estimate from the other
+        reading (:attr:`reading_evidence` below :data:`AMBIGUOUS_LOG_ODDS`)."""
+        if self.reading_evidence is None:
+            return torch.zeros(self.n_frames, dtype=torch.bool)
+        return self.reading_evidence < AMBIGUOUS_LOG_ODDS
 
     @property
     def n_frames(self) -> int:
@@ -468,6 +535,8 @@ class Tracker:
         #: whether the direction of travel is used: the setting, for a model whose activity travels
         self.uses_travel = bool(settings.travel and loc is not None and loc.travels)
         self.travel_frames = max(2, int(round(settings.travel_window * self.fps)))
+        #: the left/right exchange in base coordinates, where the model has it exactly (else None)
+        self._mirror = _exact_mirror(model) if settings.readings else None
         g = model.geometry
         self._segments = (g.start, g.end, g.radius)
         self._nominal = self._nominal_extent()
@@ -686,7 +755,8 @@ class Tracker:
             raise ShapeError(f"the observation is {obs.image_size} pixels but the camera's images are {camera.image_size}")
         t = state.frame
         st = {f: getattr(state, f) for f in ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x",
-                                             "heading", "extent", "path", "start_travel", "last_travel_try")}
+                                             "heading", "extent", "path", "start_travel", "last_travel_try",
+                                             "x_prev")}
         w = _FrameWork(t=t, obs=obs, generator=generator, camera=camera, st=st, inits=list(state.inits),
                        usable=obs.present and not (obs.clipped and s.skip_clipped), sight=self.line_of_sight(obs, camera),
                        travel=self.travel_of(st["path"], t), propose=propose)
@@ -697,7 +767,7 @@ class Tracker:
             w.lost = True
             if st["filter"] is not None:
                 step = pf.step(st["filter"], self._blank_loglik, generator)
-                st.update(filter=step.state, x=step.mean[0], heading=step.heading_mean[0])
+                st.update(filter=step.state, x=step.estimate[0], heading=step.estimate_heading[0], x_prev=st["x"])
                 w.out["ess"] = float(step.ess[0])
             st["gap"] += 1
         elif st["need_init"] or st["gap"] > s.max_gap:
@@ -724,7 +794,7 @@ class Tracker:
                         "temperature": init.temperature, "evaluations": init.n_evaluations})
         x0, h0 = init.x.to(model.device, model.dtype), init.heading.to(model.device, model.dtype)
         w.st.update(temperature=init.temperature, filter=pf.init(x0.unsqueeze(0), h0.reshape(1), generator=w.generator),
-                    level=float(init.cost), need_init=False, n_lost=0, x=x0, heading=h0)
+                    level=float(init.cost), need_init=False, n_lost=0, x=x0, heading=h0, x_prev=None)
         w.out.update(cost=float(init.cost), best=float(init.shortlist_cost.min()), reinit=True,
                      ess=float(pf.settings.n_particles))
 
@@ -733,10 +803,14 @@ class Tracker:
         desc = torch.stack([w.obs.query.descriptors for w in work])
         pred, seen = self._predict(work)
         self._update(work, pred, self.likelihood.cost_batch(pred.x_prev, seen, desc))
-        with torch.no_grad():
-            joints = self._estimate_joints(work)
-            cost = self.likelihood.cost_of_joints_batch(joints[:, None], desc)
-        self._set_estimates(work, joints, cost[:, 0])
+        if all("estimate_joints" in w.out for w in work):  # the readings rendered and scored the estimates
+            joints = torch.stack([w.out.pop("estimate_joints") for w in work])
+            cost = torch.tensor([w.out.pop("estimate_cost") for w in work], dtype=joints.dtype)
+        else:
+            with torch.no_grad():
+                joints = self._estimate_joints(work)
+                cost = self.likelihood.cost_of_joints_batch(joints[:, None], desc)[:, 0]
+        self._set_estimates(work, joints, cost)
 
     def _predict(self, work: Sequence["_FrameWork"]) -> tuple[FilterState, torch.Tensor]:
         """The tracking sequences' particles one frame on, and their headings as seen (the line of sight added)."""
@@ -779,12 +853,119 @@ class Tracker:
                 lls.append(ll)
         return torch.cat(lls)
 
-    @staticmethod
-    def _updated(work: Sequence["_FrameWork"], step: FilterStep) -> None:
-        """The filters' step into their sequences' states."""
+    def _updated(self, work: Sequence["_FrameWork"], step: FilterStep) -> None:
+        """The filters' step into their sequences' states, each estimate chosen among the readings."""
+        readings = self.readings_of(work, step) if self.settings.readings else None
         for i, w in enumerate(work):
-            w.st.update(filter=step.state[i], x=step.mean[i], heading=step.heading_mean[i])
+            if readings is None:
+                x, h = step.estimate[i], step.estimate_heading[i]
+            else:
+                r = readings[i]
+                x, h = r.x, r.heading
+                w.out.update(alt_base=r.alt_x, alt_heading=r.alt_heading, reading_prob=r.prob,
+                             reading_evidence=r.evidence, estimate_joints=r.joints, estimate_cost=r.cost)
+            w.st.update(filter=self._mirror_jumps(step.state[i], w.generator, w.sight), x=x, heading=h,
+                        x_prev=w.st["x"])
             w.out["ess"] = float(step.ess[i])
+
+    def _mirror_jumps(self, state: FilterState, generator: torch.Generator, sight: float) -> FilterState:
+        """Jump proposals along the depth mirror: each particle becomes its mirror
+        ``(x M + c, π − h − 2α)`` (its last two states and its heading) with probability
+        :attr:`TrackerSettings.mirror_jump`, so that both readings of the silhouette keep
+        particles wherever the silhouette cannot tell them apart (an orthographic camera casts the
+        same silhouette for both, and their weights stay; where perspective tells, the next
+        weighing does). One ``rand(N)`` from the sequence's generator per frame."""
+        rho = self.settings.mirror_jump
+        bm = self._mirror
+        if bm is None or rho <= 0:
+            return state
+        N = state.x_prev.shape[1]
+        u = torch.rand(N, generator=generator, dtype=torch.float64)
+        jump = (u < rho).to(state.x_prev.device)[None, :]
+        return replace(state, x_prev=torch.where(jump[..., None], bm(state.x_prev), state.x_prev),
+                       x_prev2=torch.where(jump[..., None], bm(state.x_prev2), state.x_prev2),
+                       heading=torch.where(jump, depth_mirror_heading(state.heading, sight), state.heading))
+
+    def readings_of(self, work: Sequence["_FrameWork"], step: FilterStep) -> list["Reading"]:
+        """Each tracking sequence's reading of its silhouette: the frame's estimate and the other.
+
+        The candidates are the cloud's dominant mode and its strongest other mode
+        (:class:`~motionbase.track.particle_filter.FilterStep`) and, where the model has the exact
+        left/right mirror, the depth mirror of each, ``(x M + c, π − h − 2α)``
+        (:mod:`motionbase.body.mirror`), which under an orthographic camera casts the same
+        silhouette. Each scores
+
+            S_r = log w_r − (C_r − C_src(r)) / λ − ½ ‖L⁻¹ (x_r − x̂) / κ‖² − ½ (wrap(h_r − h_{t−1}) / (κ σ_h))²
+
+        (``w_r`` the weight of its mode, ``C`` the rendered cost: a mirror differs from its mode
+        only where perspective or the body's asymmetry tells; ``x̂ = M1 x_{t−1} + M2 x_{t−2}``);
+        the best is the estimate. The other reading is the best candidate of the other branch (the
+        mirrors against the modes), or the other mode for a model without the mirror.
+        """
+        bm, lk, dyn = self._mirror, self.likelihood, self.filter.dynamics
+        kappa = self.settings.reading_continuity
+        L = self.filter._noise_tril()
+        if not bool((L.diagonal() > 0).all()):
+            L = dyn.noise_scale_tril.detach()
+        sigma_h = self.filter.settings.heading_noise
+        cands = []
+        for i, w in enumerate(work):
+            xs = [step.estimate[i]]
+            hs = [step.estimate_heading[i]]
+            lw = [math.log(max(float(step.estimate_weight[i]), 1e-12))]
+            if bool(torch.isfinite(step.alt[i]).all()) and float(step.alt_weight[i]) > 0:
+                xs.append(step.alt[i])
+                hs.append(step.alt_heading[i])
+                lw.append(math.log(float(step.alt_weight[i])))
+            n = len(xs)
+            branch = [0] * n
+            if bm is not None:
+                for k in range(n):
+                    xs.append(bm(xs[k]))
+                    hs.append(depth_mirror_heading(hs[k], w.sight))
+                    lw.append(lw[k])
+                branch += [1] * n
+            cands.append((xs, hs, lw, branch, n))
+        K = 4 if bm is not None else 2  # a fixed width: a sequence's numbers must not depend on its batch
+        flat_x, flat_h, flat_a = [], [], []
+        for (xs, hs, _, _, _), w in zip(cands, work):
+            pad = K - len(xs)
+            flat_x += xs + [xs[0]] * pad
+            flat_h += hs + [hs[0]] * pad
+            flat_a += [w.sight] * K
+        with torch.no_grad():
+            joints = self._joints_seen(flat_x, flat_h, flat_a)
+            desc = torch.stack([w.obs.query.descriptors for w in work])
+            costs = lk.cost_of_joints_batch(joints.reshape(len(work), K, *joints.shape[1:]), desc)
+        out = []
+        for i, ((xs, hs, lw, branch, n), w) in enumerate(zip(cands, work)):
+            lam = w.st["temperature"]
+            c = [float(v) for v in costs[i, : len(xs)]]
+            # evidence: log w_r − (C_r − C_src(r)) / λ
+            ev = [lw[k] - (c[k] - c[k % n]) / lam for k in range(len(xs))]
+            total = list(ev)
+            x1, x2, h1 = w.st["x"], w.st["x_prev"], w.st["heading"]
+            if kappa > 0 and x1 is not None:
+                with torch.no_grad():
+                    pred = dyn.predict(x1, x2) if x2 is not None else x1
+                    diff = torch.stack(xs) - pred
+                    z = torch.linalg.solve_triangular(L, diff.T, upper=False).T / kappa
+                    cont = -0.5 * z.pow(2).sum(-1)
+                    if sigma_h > 0:
+                        dh = torch.remainder(torch.stack(hs) - h1 + math.pi, 2 * math.pi) - math.pi
+                        cont = cont - 0.5 * (dh / (kappa * sigma_h)) ** 2
+                total = [e + float(v) for e, v in zip(ev, cont)]
+            best = max(range(len(xs)), key=lambda k: total[k])
+            others = [k for k in range(len(xs)) if (branch[k] != branch[best] if bm is not None else k != best)]
+            if others:
+                o = max(others, key=lambda k: total[k])
+                prob = 1.0 / (1.0 + math.exp(min(700.0, total[o] - total[best])))
+                out.append(Reading(x=xs[best], heading=hs[best], alt_x=xs[o], alt_heading=hs[o], prob=prob,
+                                   evidence=ev[best] - ev[o], cost=c[best], joints=joints[i * K + best]))
+            else:
+                out.append(Reading(x=xs[best], heading=hs[best], alt_x=None, alt_heading=None, prob=1.0,
+                                   evidence=math.inf, cost=c[best], joints=joints[i * K + best]))
+        return out
 
     def _estimate_joints(self, work: Sequence["_FrameWork"]) -> torch.Tensor:
         """The estimates' world joints as seen (B, J, 3)."""
@@ -835,12 +1016,14 @@ class Tracker:
         new = TrackerState(frame=t + 1, filter=st["filter"], temperature=st["temperature"], level=st["level"],
                            need_init=st["need_init"], gap=st["gap"], n_lost=st["n_lost"], x=st["x"],
                            heading=st["heading"], extent=st["extent"], path=path, start_travel=st["start_travel"],
-                           last_travel_try=st["last_travel_try"], inits=tuple(w.inits))
+                           last_travel_try=st["last_travel_try"], inits=tuple(w.inits), x_prev=st["x_prev"])
         frame = TrackedFrame(frame=t, base=st["x"].detach().clone(), heading=st["heading"].detach().clone(),
                              cost=out["cost"], best_cost=out["best"], ess=out["ess"], valid=w.usable, lost=w.lost,
                              reinit=out["reinit"], clipped=w.obs.clipped, root=root, down=down, travel=w.travel,
                              cloud=ParticleCloud.from_state(st["filter"]) if keep_cloud and st["filter"] is not None
-                             else None)
+                             else None, alt_base=out.get("alt_base"), alt_heading=out.get("alt_heading"),
+                             reading_prob=out.get("reading_prob", float("nan")),
+                             reading_evidence=out.get("reading_evidence", float("nan")))
         return new, frame
 
     # ------------------------------------------------------------------------------------ track
@@ -964,6 +1147,7 @@ class Tracker:
         travel = torch.tensor([float(fr.travel.heading) if fr.travel is not None else float("nan") for fr in frames],
                               dtype=torch.float64)
         lam = state.temperature
+        alt_base, alt_heading, alt_joints = self._alternatives(frames, base, heading)
         return TrackResult(
             base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
             cost=f("cost"), best_cost=f("best_cost"), ess=f("ess"), valid=f("valid", torch.bool),
@@ -972,7 +1156,34 @@ class Tracker:
             root=root, root_measured=measured, root_world=world, travel=travel, camera=camera,
             camera_height=cam_h, dynamics_fps=self._dynamics_fps,
             clouds=[fr.cloud for fr in frames] if any(fr.cloud is not None for fr in frames) else None,
+            alt_base=alt_base, alt_heading=alt_heading, alt_joints=alt_joints,
+            reading_prob=f("reading_prob"), reading_evidence=f("reading_evidence"),
         )
+
+    def _alternatives(self, frames: Sequence[TrackedFrame], base: torch.Tensor, heading: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The frames' other readings (T, p), (T,) and their camera-frame joints (T, J, 3), NaN
+        where none was weighed; the heading on the branch nearest the estimate's (unwrapped)."""
+        model = self.model
+        T, p = base.shape
+        have = torch.tensor([fr.alt_base is not None for fr in frames], dtype=torch.bool)
+        alt = torch.full((T, p), float("nan"), dtype=base.dtype, device=base.device)
+        alt_h = torch.full((T,), float("nan"), dtype=heading.dtype, device=heading.device)
+        J = model.skeleton.n_joints
+        joints = torch.full((T, J, 3), float("nan"), dtype=base.dtype, device=base.device)
+        if not bool(have.any()):
+            return alt, alt_h, joints
+        idx = have.nonzero()[:, 0]
+        xa = torch.stack([frames[k].alt_base for k in idx.tolist()]).to(base)
+        ha = torch.stack([frames[k].alt_heading.reshape(()) for k in idx.tolist()]).to(heading)
+        # the branch of 2π nearest the estimate's unwrapped heading
+        ha = heading[idx] + torch.remainder(ha - heading[idx] + math.pi, 2 * math.pi) - math.pi
+        alt[idx], alt_h[idx] = xa, ha
+        with torch.no_grad():
+            poses = _continuous_poses(model, xa, ha)
+        _, cam = root_relative_joints(model, poses)
+        joints[idx] = cam.to(joints)
+        return alt, alt_h, joints
 
     # ---------------------------------------------------------------------------------- smooth
 
@@ -1105,7 +1316,7 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
         costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen), desc)
         lls = [trackers[k]._log_likelihoods([work[k]], pred, c) for k, pred, c in zip(live, preds, costs)]
         for k, step in zip(live, update_filters(filters, preds, lls, [[work[k].generator] for k in live])):
-            Tracker._updated([work[k]], step)
+            trackers[k]._updated([work[k]], step)
         with torch.no_grad():
             joints = _joints_as_seen([trackers[k].model for k in live], [work[k].st["x"] for k in live],
                                      [work[k].st["heading"] for k in live], [work[k].sight for k in live])
@@ -1114,6 +1325,37 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
         for k, j, c in zip(live, joints, costs):
             trackers[k]._set_estimates([work[k]], j, c[:, 0])
     return [tr._finish(w, keep_cloud) for tr, w in zip(trackers, work)]
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One frame's chosen reading of the silhouette and the other (:meth:`Tracker.readings_of`).
+
+    ``cost`` is the estimate's matching cost and ``joints`` its world joints as seen.
+
+    Shapes:
+        x, alt_x: (p,) (alt_x None where there is no other); heading, alt_heading: (); joints: (J, 3).
+    """
+
+    x: torch.Tensor
+    heading: torch.Tensor
+    alt_x: Optional[torch.Tensor]
+    alt_heading: Optional[torch.Tensor]
+    prob: float
+    evidence: float
+    cost: float
+    joints: torch.Tensor
+
+
+def _exact_mirror(model):
+    """The model's :class:`~motionbase.body.mirror.BaseMirror` where it is exact (a model trained
+    with ``model.mirror``), else None (a raw model, an asymmetric skeleton, a space learnt without
+    the mirrors: the exchange would leave the space)."""
+    try:
+        bm = model.base_mirror()
+    except (ConfigError, ShapeError, AttributeError):
+        return None
+    return bm if bm.residual <= MIRROR_RESIDUAL_TOLERANCE else None
 
 
 def _check_proposals(proposals: Sequence) -> None:

@@ -53,8 +53,9 @@ def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, w
         masks = _faulty(walking_at_45.masks)
     else:
         masks = walking_at_45.masks
-    tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40), travel=False, line_of_sight=False,
-                                        propose_every=7))
+    # the old loop's estimate was the weighted mean, read as it is (no choice among the readings)
+    tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40, estimate="mean"), travel=False,
+                                        line_of_sight=False, propose_every=7, readings=False))
     new = tr.track(masks, torch.Generator().manual_seed(5))
     old, inits = legacy_track(tr, masks, torch.Generator().manual_seed(5))
     assert torch.equal(new.base, torch.stack(old["base"]))
