@@ -22,8 +22,12 @@ DEFAULT_FPS = 25.0
 
 
 def write_run_viewer(run: str | Path, out: str | Path | None = None, fps: float | None = None,
-                     label: str | None = None) -> Path:
+                     label: str | None = None, truth=None) -> Path:
     """Write the viewer of the tracking run in folder ``run``; returns the file.
+
+    The other reading of each frame's silhouette (``poses.npz``'s ``alt_joints``), where the run
+    kept one, is a ghost switched on from the legend; ``truth`` (T, J, 3), root-relative joints in
+    the tracking camera's frame (a rendered trial's), is drawn where the estimate is.
 
     Raises:
         DataNotFoundError: the folder lacks ``poses.npz`` or ``skeleton.asf``.
@@ -44,6 +48,7 @@ def write_run_viewer(run: str | Path, out: str | Path | None = None, fps: float 
         z = np.load(run / "poses.npz")
         poses = torch.as_tensor(z["poses"], dtype=torch.float64)
         cost = torch.as_tensor(z["cost"], dtype=torch.float64) if "cost" in z else None
+        alt = torch.as_tensor(z["alt_joints"], dtype=torch.float64) if "alt_joints" in z else None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, TypeError) as e:
         raise InputError(f"{run / 'poses.npz'}: not a tracking run's poses ({type(e).__name__}: {e})") from None
     skel = Skeleton(read_asf(run / "skeleton.asf"))
@@ -65,9 +70,18 @@ def write_run_viewer(run: str | Path, out: str | Path | None = None, fps: float 
     fps = float(fps)
     with torch.no_grad():
         joints = skel(poses)
+    from motionbase.render.camera import upright_rotation
+
+    # root-relative joints in the tracking camera's frame → the world frame, at the estimate's root
+    R = upright_rotation(0.0, dtype=torch.float64)
+    at_root = lambda cam: torch.as_tensor(cam, dtype=torch.float64) @ R + joints[:, :1]  # noqa: E731
+    if alt is not None and tuple(alt.shape) != tuple(joints.shape):
+        raise InputError(f"{run / 'poses.npz'}: alt_joints of shape {tuple(alt.shape)} do not match the poses' "
+                         f"{tuple(joints.shape)}")
     title = f"motionbase: {label or summary.get('input', run.name)} ({joints.shape[0]} frames)"
     return write_viewer(Path(out) if out else run / "viewer.html", joints, list(skel.parents), fps, cost=cost,
-                        title=title)
+                        title=title, alternative=at_root(alt) if alt is not None else None,
+                        truth=at_root(truth[: joints.shape[0]]) if truth is not None else None)
 
 
 def _main(argv: Sequence[str] | None) -> int:

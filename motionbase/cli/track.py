@@ -261,7 +261,9 @@ def _load_or_train_model(path, device: str, progress: bool, dtype: str = "float3
 
 def _truth_metrics(model, tracked, truth, likelihood) -> dict:
     """Errors against the synthetic ground truth, next to the PCA-oracle floor."""
-    from motionbase.eval.metrics import EVAL_JOINTS, heading_error, joint_angle_error, mirror_rate, mpjpe, pa_mpjpe
+    from motionbase.eval.metrics import (EVAL_JOINTS, depth_ambiguous_mpjpe, heading_error, joint_angle_error,
+                                         left_right_swap, mirror_rate, mpjpe, one_reading_mpjpe, pa_mpjpe,
+                                         phase_against_share)
 
     idx = model.skeleton.joint_index(EVAL_JOINTS)
     gt = truth.root_relative_camera.to(tracked.joints)
@@ -278,7 +280,16 @@ def _truth_metrics(model, tracked, truth, likelihood) -> dict:
         "joint_angle_error_deg": float(joint_angle_error(tracked.poses, truth.poses.to(tracked.poses), dofs).mean()),
         "heading_error_deg": math.degrees(float(heading_error(tracked.heading, truth.heading.to(tracked.heading)).mean())),
         "mirror_rate": mirror_rate(tracked.heading, truth.heading.to(tracked.heading)),
+        "one_reading_mpjpe_mm": 1000 * one_reading_mpjpe(pred[:, idx], gt[:, idx], left_right_swap(EVAL_JOINTS)),
+        "best_reading_mpjpe_mm": 1000 * float(depth_ambiguous_mpjpe(pred[:, idx], gt[:, idx],
+                                                                   left_right_swap(EVAL_JOINTS)).mean()),
+        "phase_against_share": _json_number(phase_against_share(pred[:, idx], gt[:, idx], EVAL_JOINTS)),
     }
+
+
+def _json_number(v: float) -> float | None:
+    """``v``, or None where it is not finite (JSON has no NaN)."""
+    return v if math.isfinite(v) else None
 
 
 @dataclass
@@ -433,6 +444,16 @@ def _main(argv: Sequence[str] | None) -> int:
             mt = summary["metrics"]
             print(f"track.py: MPJPE {mt['mpjpe_mm']:.1f} mm (PCA-oracle floor {mt['oracle_mpjpe_mm']:.1f} mm), "
                   f"PA-MPJPE {mt['pa_mpjpe_mm']:.1f} mm, heading error {mt['heading_error_deg']:.1f} deg")
+            against = mt["phase_against_share"]
+            print(f"track.py: one reading per clip {mt['one_reading_mpjpe_mm']:.1f} mm, best reading per frame "
+                  f"{mt['best_reading_mpjpe_mm']:.1f} mm (an oracle figure)"
+                  + (f", legs swinging against the truth on {100 * against:.0f} % of the frames"
+                     if against is not None else ""))
+        rd = summary.get("readings")
+        if rd and rd["ambiguous"]:
+            print(f"track.py: the silhouette has two readings on {100 * rd['ambiguous_share']:.0f} % of the frames "
+                  "and nothing told them apart there (which leg is in front, or the depth mirror); the other is in "
+                  "poses.npz (alt_joints, reading_prob)")
     return 0
 
 
@@ -833,7 +854,8 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         from motionbase.view import write_run_viewer
 
         clock = time.perf_counter()
-        viewer = write_run_viewer(out, out / "viewer.html", fps=fps, label=label).name
+        viewer = write_run_viewer(out, out / "viewer.html", fps=fps, label=label,
+                                  truth=truth.root_relative_camera if truth is not None else None).name
         timings["viewer_s"] = time.perf_counter() - clock
     iou = np.array(ious, dtype=float)
     n_reinit = int(A["reinit"].sum())
@@ -869,6 +891,7 @@ def _write_outputs(out: Path, model, tracker, stream, result, masks, fps: float,
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, stream.root_path()["camera_height"]),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
+        "readings": _readings_summary(A),
         **passes,
     }
     if activity is not None:
@@ -911,7 +934,14 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
     scale = max(1, math.ceil(READABLE_HEIGHT / ch))
     root = A["root"]
     joints = A["joints"] + root[:, None, :]  # camera frame, absolute
-    true_joints = truth.joints_camera.numpy() if truth is not None else None
+    # the truth drawn where the estimate is (its pose beside the estimate's, not where the renderer put
+    # a body whose depth a weak-perspective image does not fix), its path from the estimate's first root
+    true_joints = true_path = None
+    if truth is not None:
+        true_joints = truth.root_relative_camera[:T].numpy() + root[:, None, :]
+        true_root = truth.joints_camera[:T, 0].numpy()
+        first = np.flatnonzero(np.isfinite(root).all(-1))
+        true_path = true_root - true_root[first[0]] + root[first[0]] if first.size else None
     pts = [joints] + ([true_joints] if true_joints is not None else [])
     bounds = panel_bounds(np.concatenate([p.reshape(-1, 3) for p in pts]), camera_height)
     size = (ch * scale, max(240, (ch * scale) // 2))
@@ -934,9 +964,30 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
         annotate(left, lines, flags)
         panel = scene_panel(joints[t], parents, root[: t + 1], float(A["heading"][t]), bounds, size,
                             camera_height, true_joints[t] if true_joints is not None else None,
-                            truth.joints_camera[: t + 1, 0].numpy() if truth is not None else None)
+                            true_path[: t + 1] if true_path is not None else None)
         frames.append(side_by_side(left, panel))
     return write_video(frames, path, fps)
+
+
+#: A clip's reading is called ambiguous when at least this share of its weighed frames was not told
+#: apart from the other reading by the silhouette.
+AMBIGUOUS_SHARE = 0.5
+
+
+def _readings_summary(A: dict) -> dict | None:
+    """Where the silhouette had two readings the run could not tell apart (``poses.npz``'s
+    ``ambiguous``): the frames, their share of the frames that weighed readings, and whether the
+    clip as a whole is ambiguous; None when no frame weighed readings."""
+    if "ambiguous" not in A:
+        return None
+    weighed = np.isfinite(A["reading_evidence"]) | np.isfinite(A["reading_prob"])
+    amb = A["ambiguous"] & weighed
+    n = int(weighed.sum())
+    share = float(amb.sum()) / n if n else None
+    prob = A["reading_prob"][weighed]
+    return {"weighed_frames": n, "ambiguous_frames": [int(t) for t in np.flatnonzero(amb)],
+            "ambiguous_share": share, "ambiguous": bool(share is not None and share >= AMBIGUOUS_SHARE),
+            "mean_prob": float(np.nanmean(prob)) if n and np.isfinite(prob).any() else None}
 
 
 def _path_summary(A: dict, fps: float, camera_height) -> dict:

@@ -78,6 +78,10 @@ class EvalConfig:
     perspective: bool = False
     travel: bool = True
     contour_points: int = 64
+    #: the filter's estimate ("mode" or "mean", :attr:`~motionbase.track.particle_filter.FilterSettings.estimate`)
+    #: and whether the tracker chooses among the readings (:attr:`~motionbase.track.tracker.TrackerSettings.readings`)
+    estimate: str = "mode"
+    readings: bool = True
     #: the refinement's settings for the ``refined`` methods and the real sequences' refined overlap
     refine: RefineSettings = field(default_factory=RefineSettings)
 
@@ -144,8 +148,10 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
         left_right_swap,
         mirror_rate,
         mpjpe,
+        one_reading_mpjpe,
         pa_mpjpe,
         path_errors,
+        phase_against_share,
     )
 
     idx = model.skeleton.joint_index(EVAL_JOINTS)
@@ -157,6 +163,8 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
         "mpjpe_mm": float(per_frame.mean()),
         "pa_mpjpe_mm": float(1000 * pa_mpjpe(pred, gt).mean()),
         "ambiguous_mpjpe_mm": float(1000 * depth_ambiguous_mpjpe(pred, gt, left_right_swap(EVAL_JOINTS)).mean()),
+        "one_reading_mpjpe_mm": 1000 * one_reading_mpjpe(pred, gt, left_right_swap(EVAL_JOINTS)),
+        "phase_against_share": phase_against_share(pred, gt, EVAL_JOINTS),
         "angle_error_deg": float(joint_angle_error(est.poses, truth.poses.to(est.poses), dofs).mean()),
         "heading_error_deg": math.degrees(float(heading_error(est.heading, truth.heading.to(est.heading)).mean())),
         "median_heading_error_deg": math.degrees(float(heading_error(est.heading, truth.heading.to(est.heading)).median())),
@@ -194,7 +202,8 @@ def _tracker(model, cfg: EvalConfig, particles: int):
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import Tracker, TrackerSettings
 
-    return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles), travel=cfg.travel,
+    return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles, estimate=cfg.estimate),
+                                          travel=cfg.travel, readings=cfg.readings,
                                           likelihood=LikelihoodSettings(n_points=cfg.contour_points)))
 
 

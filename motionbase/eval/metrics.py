@@ -181,6 +181,77 @@ def depth_ambiguous_mpjpe(pred: torch.Tensor, gt: torch.Tensor, swap: Sequence[i
     return torch.minimum(mpjpe(pred, gt), mpjpe(pred, depth_mirror(gt, swap)))
 
 
+def one_reading_mpjpe(pred: torch.Tensor, gt: torch.Tensor, swap: Sequence[int]) -> float:
+    """MPJPE with one reading per clip: the clip's mean MPJPE against the truth as it is, or against
+    its depth mirror throughout, whichever is lower. A clip read in the mirror from start to end is
+    forgiven (nothing in an orthographic silhouette tells the two apart); a flip mid-clip is not.
+
+    Shapes:
+        pred, gt: (T, J, 3) root-relative camera frame → a float (metres).
+    """
+    _pair(pred, gt)
+    return float(torch.minimum(mpjpe(pred, gt).mean(), mpjpe(pred, depth_mirror(gt, swap)).mean()))
+
+
+#: :func:`phase_against_share` counts a frame where the truth's legs move by at least this share of
+#: their fastest step (slower frames, near the turning points of a swing, carry no direction).
+PHASE_MIN_SPEED = 0.2
+
+
+def leg_phase(joints: torch.Tensor, facing: torch.Tensor, names: Sequence[str]) -> torch.Tensor:
+    """The signed gait phase of each frame: how far the left foot is ahead of the right along
+    ``facing`` (``(lfoot − rfoot) · f``), metres.
+
+    Shapes:
+        joints: (T, J, 3) root-relative, facing: (T, 3) unit vectors in the same frame → (T,).
+    """
+    check_tensor(joints, "joints", trailing=(len(names), 3))
+    pos = {n: i for i, n in enumerate(names)}
+    if "lfoot" not in pos or "rfoot" not in pos:
+        raise ShapeError(f"the joints must include lfoot and rfoot, got {list(names)}")
+    d = joints[..., pos["lfoot"], :] - joints[..., pos["rfoot"], :]
+    return (d * facing.to(d)).sum(-1)
+
+
+def truth_facing(gt: torch.Tensor, names: Sequence[str]) -> torch.Tensor:
+    """The truth's horizontal facing direction per frame in the camera frame (OpenCV axes, y
+    down): perpendicular to its hip axis ``lfemur − rfemur`` in the ground plane.
+
+    Shapes:
+        gt: (T, J, 3) → (T, 3).
+    """
+    pos = {n: i for i, n in enumerate(names)}
+    lr = gt[..., pos["lfemur"], :] - gt[..., pos["rfemur"], :]
+    lr = torch.stack([lr[..., 0], torch.zeros_like(lr[..., 0]), lr[..., 2]], -1)
+    # f = (lfemur − rfemur) × down (its sign does not matter: the estimate and the truth are read along the same f)
+    down = torch.tensor([0.0, 1.0, 0.0], dtype=gt.dtype, device=gt.device).expand_as(lr)
+    f = torch.linalg.cross(lr, down)
+    return f / f.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+
+
+def phase_against_share(pred: torch.Tensor, gt: torch.Tensor, names: Sequence[str],
+                        min_speed: float = PHASE_MIN_SPEED) -> float:
+    """The share of frames where the estimate's gait phase (:func:`leg_phase`, along the truth's
+    facing) moves against the truth's: the legs swing the other way (a leg exchange, or a swing
+    that reversed). Frames where the truth's phase moves slower than ``min_speed`` of its fastest
+    are not counted; NaN when none is left.
+
+    Shapes:
+        pred, gt: (T, J, 3) root-relative, the same frame → a float in [0, 1].
+    """
+    _pair(pred, gt)
+    f = truth_facing(gt, names)
+    dp = torch.diff(leg_phase(pred, f, names))
+    dg = torch.diff(leg_phase(gt, f, names))
+    if dg.numel() == 0:
+        return float("nan")
+    counted = dg.abs() >= min_speed * float(dg.abs().max())
+    if not bool(counted.any()):
+        return float("nan")
+    against = (dp * dg < 0) & counted
+    return float(against.sum()) / float(counted.sum())
+
+
 def crossing_direction(centroid_x: torch.Tensor, min_pixels: float = 10.0) -> int:
     """Which way a person crosses the image: ``+1`` to the right, ``−1`` to the left, ``0`` neither.
 

@@ -45,7 +45,8 @@ def summarise(rows: list[dict]) -> dict:
     for (split, method), rs in sorted(groups.items()):
         out[f"{split}/{method}"] = {
             "sequences": len(rs),
-            **{k: _mean(rs, k) for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "angle_error_deg",
+            **{k: _mean(rs, k) for k in ("mpjpe_mm", "pa_mpjpe_mm", "ambiguous_mpjpe_mm", "one_reading_mpjpe_mm",
+                                          "phase_against_share", "angle_error_deg",
                                           "heading_error_deg", "mirror_rate", "oracle_mpjpe_mm",
                                           "oracle_ambiguous_mpjpe_mm", "oracle_angle_error_deg", "fps",
                                           "root_error_m", "path_direction_error_deg")},
@@ -53,6 +54,8 @@ def summarise(rows: list[dict]) -> dict:
         }
         o = out[f"{split}/{method}"]
         o["oracle_ratio"] = o["mpjpe_mm"] / o["oracle_mpjpe_mm"] if o["oracle_mpjpe_mm"] else float("nan")
+        o["one_reading_oracle_ratio"] = (o["one_reading_mpjpe_mm"] / o["oracle_mpjpe_mm"] if o["oracle_mpjpe_mm"]
+                                         else float("nan"))
         oa = o["oracle_ambiguous_mpjpe_mm"]
         o["ambiguous_oracle_ratio"] = o["ambiguous_mpjpe_mm"] / oa if oa and np.isfinite(oa) else float("nan")
     return out
@@ -96,19 +99,25 @@ def write_report(results: dict, out: Path, figures: bool = True) -> Path:
           f"{cfg.get('contour_points', 64)} contour points.", ""]
     if summary:
         L += ["## Synthetic sequences (mean over sequences, headings and builds)", "",
-              "| split / method | runs | MPJPE mm | PA-MPJPE mm | depth-ambiguous MPJPE mm | angle err ° | heading err ° | "
-              "median heading err ° | mirror rate | oracle mm | MPJPE / oracle | ambiguous / oracle | root err m | "
-              "path direction err ° | fps |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              "| split / method | runs | MPJPE mm | PA-MPJPE mm | one reading per clip mm | best reading per frame "
+              "(oracle) mm | phase against truth | angle err ° | heading err ° | "
+              "median heading err ° | mirror rate | oracle mm | MPJPE / oracle | one reading / oracle | "
+              "ambiguous / oracle | root err m | path direction err ° | fps |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for k, v in summary.items():
-            L.append(f"| {k} | {v['sequences']} | {v['mpjpe_mm']:.1f} | {v['pa_mpjpe_mm']:.1f} | {v['ambiguous_mpjpe_mm']:.1f} | "
+            L.append(f"| {k} | {v['sequences']} | {v['mpjpe_mm']:.1f} | {v['pa_mpjpe_mm']:.1f} | "
+                     f"{_fmt(v['one_reading_mpjpe_mm'], 1)} | {v['ambiguous_mpjpe_mm']:.1f} | "
+                     f"{_fmt(100 * v['phase_against_share'], 1)} % | "
                      f"{v['angle_error_deg']:.2f} | {v['heading_error_deg']:.1f} | {v['median_heading_error_deg']:.1f} | "
                      f"{v['mirror_rate']:.2f} | {v['oracle_mpjpe_mm']:.1f} | {v['oracle_ratio']:.2f} | "
-                     f"{v['ambiguous_oracle_ratio']:.2f} | {_fmt(v['root_error_m'], 2)} | "
+                     f"{_fmt(v['one_reading_oracle_ratio'], 2)} | {v['ambiguous_oracle_ratio']:.2f} | {_fmt(v['root_error_m'], 2)} | "
                      f"{_fmt(v['path_direction_error_deg'], 1)} | {v['fps']:.1f} |")
-        L += ["", "Depth-ambiguous MPJPE: per frame the smaller of the errors against the ground truth and "
-              "against its reflection through the image plane with left and right exchanged (the two have "
-              "the same silhouette); the plain MPJPE is the headline figure."]
+        L += ["", "One reading per clip: the clip's MPJPE against the truth, or against its depth mirror (the "
+              "reflection through the image plane with left and right exchanged, which casts the same "
+              "orthographic silhouette) throughout, whichever is lower; a flip mid-clip is not forgiven. Best "
+              "reading per frame: per frame the smaller of the two, an oracle figure (it knows the truth). "
+              "Phase against truth: the share of frames whose legs swing the other way from the truth's. "
+              "The plain MPJPE is the headline figure."]
         L += ["", "### Targets", ""] + _target_lines(summary, real)
         L += ["", "### Every run", "", "| trial | split | heading ° | build | method | MPJPE mm | PA mm | ambiguous mm | "
               "angle ° | heading ° | median heading ° | oracle mm | moved m | root err m | path direction err ° |",

@@ -21,12 +21,14 @@ import torch
 from motionbase._validation import check_tensor
 from motionbase.errors import ShapeError
 
-__all__ = ["viewer_html", "write_viewer", "SKELETON_COLOUR", "TRUTH_COLOUR"]
+__all__ = ["viewer_html", "write_viewer", "SKELETON_COLOUR", "TRUTH_COLOUR", "ALTERNATIVE_COLOUR"]
 
 #: Colour of the tracked skeleton.
 SKELETON_COLOUR = "#d62728"
 #: Colour of a ground-truth skeleton drawn beside it.
 TRUTH_COLOUR = "#1f77b4"
+#: Colour of the other reading of the silhouette, a ghost switched on from the legend.
+ALTERNATIVE_COLOUR = "rgba(120, 120, 120, 0.55)"
 #: Spacing of the ground grid, metres.
 GRID_STEP = 0.5
 
@@ -64,7 +66,8 @@ def _bones(joints: np.ndarray, parents: Sequence[int]) -> tuple[list, list, list
 
 
 def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: Optional[torch.Tensor] = None,
-                root: Optional[torch.Tensor] = None, title: str = "motionbase", truth: Optional[torch.Tensor] = None) -> str:
+                root: Optional[torch.Tensor] = None, title: str = "motionbase", truth: Optional[torch.Tensor] = None,
+                alternative: Optional[torch.Tensor] = None) -> str:
     """The viewer page of a motion.
 
     Args:
@@ -75,9 +78,11 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
         root: the root's path in the world frame (default the first joint's positions).
         title: the page's title.
         truth: ground-truth joints in the same frame, drawn in :data:`TRUTH_COLOUR`.
+        alternative: the other reading of each frame's silhouette (NaN rows where there is none),
+            a ghost in :data:`ALTERNATIVE_COLOUR`, hidden until switched on from the legend.
 
     Shapes:
-        joints: (T, J, 3); cost: (T,); root: (T, 3); truth: (T, J, 3) → str (HTML).
+        joints: (T, J, 3); cost: (T,); root: (T, 3); truth, alternative: (T, J, 3) → str (HTML).
 
     Raises:
         ShapeError: inconsistent shapes, or no frame.
@@ -93,6 +98,8 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
     J = joints.detach().cpu().double().numpy()
     R = J[:, 0] if root is None else check_tensor(root, "root", shape=(T, 3)).detach().cpu().double().numpy()
     G = None if truth is None else check_tensor(truth, "truth", shape=tuple(joints.shape)).detach().cpu().double().numpy()
+    A = None if alternative is None else check_tensor(alternative, "alternative",
+                                                      shape=tuple(joints.shape)).detach().cpu().double().numpy()
     c = np.full(T, np.nan) if cost is None else check_tensor(cost, "cost", shape=(T,)).detach().cpu().double().numpy()
     pts = np.concatenate([J.reshape(-1, 3)] + ([G.reshape(-1, 3)] if G is not None else []))
     pts = pts[np.isfinite(pts).all(-1)]
@@ -119,6 +126,9 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
     def skeleton(t: int, data: np.ndarray, colour: str, name: str) -> dict:
         # a plain trace dict: the animation frames skip plotly's per-property validation (it took
         # most of the page's time), the figure itself is built and validated by plotly as usual
+        if not np.isfinite(data[t]).all():  # no such body on this frame: an empty trace
+            return dict(type="scatter3d", x=[], y=[], z=[], mode="lines+markers", name=name,
+                        line=dict(color=colour, width=6), marker=dict(size=2, color=colour))
         xs, ys, zs = _bones(data[t], parents)
         return dict(type="scatter3d", x=xs, y=ys, z=zs, mode="lines+markers", name=name,
                     line=dict(color=colour, width=6), marker=dict(size=2, color=colour))
@@ -127,7 +137,11 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
     dynamic = [2]
     if G is not None:
         fig.add_trace(go.Scatter3d(**skeleton(0, G, TRUTH_COLOUR, "truth")), row=1, col=1)
-        dynamic.append(3)
+        dynamic.append(len(fig.data) - 1)
+    if A is not None:
+        fig.add_trace(go.Scatter3d(**skeleton(0, A, ALTERNATIVE_COLOUR, "other reading"), visible="legendonly"),
+                      row=1, col=1)
+        dynamic.append(len(fig.data) - 1)
     frames_axis = np.arange(T)
     fig.add_trace(go.Scatter(x=frames_axis, y=c, mode="lines", line=dict(color="#555555"), name="cost",
                              showlegend=False), row=2, col=1)
@@ -139,6 +153,8 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
         data = [skeleton(t, J, SKELETON_COLOUR, "tracked")]
         if G is not None:
             data.append(skeleton(t, G, TRUTH_COLOUR, "truth"))
+        if A is not None:
+            data.append(skeleton(t, A, ALTERNATIVE_COLOUR, "other reading"))
         data.append(dict(type="scatter", x=[t], y=[None if not np.isfinite(c[t]) else float(c[t])]))
         frames.append(dict(data=data, traces=dynamic, name=str(t)))
     step_ms = 1000.0 / fps

@@ -108,3 +108,74 @@ def test_depth_ambiguous_heading_error():
     torch.testing.assert_close(torch.rad2deg(depth_ambiguous_heading_error(pred, gt)), want, atol=1e-9, rtol=0)
     with pytest.raises(ShapeError, match="same shape"):
         depth_ambiguous_heading_error(torch.zeros(2), torch.zeros(3))
+
+
+def _side_walk_joints(T=40):
+    """A stick walker in the camera frame (OpenCV axes), seen from the side: facing +x, the feet
+    swinging along x in antiphase; the hips along the camera's z."""
+    from motionbase.eval.metrics import EVAL_JOINTS
+
+    names = list(EVAL_JOINTS)
+    J = len(names)
+    t = torch.arange(T, dtype=torch.float64)
+    phase = 2 * math.pi * t / 25.0
+    joints = torch.zeros(T, J, 3, dtype=torch.float64)
+    g = torch.Generator().manual_seed(5)
+    joints += 0.05 * torch.randn(1, J, 3, generator=g, dtype=torch.float64)
+    pos = {n: i for i, n in enumerate(names)}
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        joints[:, pos[side + "femur"], 2] = 0.1 * sign  # hips across the line of sight
+        joints[:, pos[side + "foot"], 0] = 0.3 * sign * torch.sin(phase)
+        joints[:, pos[side + "foot"], 1] = 0.9
+    return joints, names
+
+
+def test_one_reading_per_clip_forgives_a_clip_read_mirrored_but_not_a_flip():
+    from motionbase.eval.metrics import depth_mirror, left_right_swap, one_reading_mpjpe
+
+    gt, names = _side_walk_joints()
+    swap = left_right_swap(names)
+    assert one_reading_mpjpe(gt, gt, swap) == 0.0
+    mirrored = depth_mirror(gt, swap)
+    assert float(mpjpe(mirrored, gt).mean()) > 0.05
+    assert one_reading_mpjpe(mirrored, gt, swap) < 1e-12
+    flipped = torch.cat([gt[:20], mirrored[20:]])
+    strict = float(mpjpe(flipped, gt).mean())
+    one = one_reading_mpjpe(flipped, gt, swap)
+    # numpy reference: the lower of the two whole-clip means
+    a = np.linalg.norm(flipped.numpy() - gt.numpy(), axis=-1).mean()
+    b = np.linalg.norm(flipped.numpy() - mirrored.numpy(), axis=-1).mean()
+    assert math.isclose(one, min(a, b), rel_tol=1e-12)
+    assert 0 < one <= strict
+
+
+def test_phase_against_counts_the_frames_whose_legs_swing_the_other_way():
+    from motionbase.eval.metrics import PHASE_MIN_SPEED, depth_mirror, left_right_swap, phase_against_share
+
+    gt, names = _side_walk_joints()
+    assert phase_against_share(gt, gt, names) == 0.0
+    # in a side view the depth mirror is the exchange of the legs: every counted frame is against
+    assert phase_against_share(depth_mirror(gt, left_right_swap(names)), gt, names) == 1.0
+    # a swing that reverses at its fastest, at the legs' crossing of frame 25 (the estimate plays the
+    # clip backwards from there): every frame after it is against
+    back = torch.cat([gt[:26], torch.flip(gt[11:25], [0])])
+    share = phase_against_share(back, gt, names)
+    # reference: a loop over the frames
+    pos = {n: i for i, n in enumerate(names)}
+    s_gt = (gt[:, pos["lfoot"], 0] - gt[:, pos["rfoot"], 0]).numpy()
+    s_pr = (back[:, pos["lfoot"], 0] - back[:, pos["rfoot"], 0]).numpy()
+    dg, dp = np.diff(s_gt), np.diff(s_pr)
+    counted = np.abs(dg) >= PHASE_MIN_SPEED * np.abs(dg).max()
+    want = float(((dg * dp < 0) & counted).sum()) / float(counted.sum())
+    assert math.isclose(share, want, rel_tol=1e-12) and 0.2 < share < 0.8
+
+
+def test_phase_against_errors():
+    from motionbase.eval.metrics import EVAL_JOINTS, leg_phase, phase_against_share
+
+    gt, names = _side_walk_joints()
+    with pytest.raises(ShapeError, match="same shape"):
+        phase_against_share(gt[:, :3], gt, names)
+    with pytest.raises(ShapeError, match="lfoot and rfoot"):
+        leg_phase(gt[:, :2], torch.zeros(gt.shape[0], 3, dtype=torch.float64), ["lfemur", "rfemur"])
+    assert math.isnan(phase_against_share(gt[:1], gt[:1], list(EVAL_JOINTS)))
