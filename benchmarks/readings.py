@@ -16,6 +16,10 @@ PCA-oracle floor (the truth's own base-space projection):
 
 The loop's seconds are the batch's (every seed), measured in the same process, so the variants'
 times compare. ``--refine`` adds the gradient refinement (``track.py``'s default) per seed.
+
+``--speed R``: instead, the tracking loop's frame rate of one sequence (seed 0, float32 as
+``track.py`` loads it, 200 particles) per variant, the variants run in turn R times and the best
+of each kept (the machine's speed drifts; alternating keeps the comparison fair).
 """
 from __future__ import annotations
 
@@ -50,6 +54,7 @@ def main() -> None:
     ap.add_argument("--variants", default="mean,mode,readings")
     ap.add_argument("--refine", action="store_true")
     ap.add_argument("--data", default=str(HERE.parent / "shared/data/cmu"))
+    ap.add_argument("--speed", type=int, default=0, help="rounds of the frame-rate comparison (0: accuracy)")
     args = ap.parse_args()
 
     from motionbase.body.skeleton import Skeleton
@@ -64,6 +69,9 @@ def main() -> None:
     seeds = _seeds(args.seeds)
     settings = {"mean": TrackerSettings(filter=FilterSettings(estimate="mean"), readings=False),
                 "mode": TrackerSettings(readings=False), "readings": TrackerSettings()}
+    if args.speed:
+        _speed(args, settings)
+        return
     print(f"machine: {machine()}; seeds {args.seeds}; refine {'on' if args.refine else 'off'}")
     print()
     print("| model | variant | within 1.15× oracle | worst mm | median mm | per seed mm | loop s |")
@@ -100,6 +108,36 @@ def main() -> None:
         med = 0.5 * (srt[(len(srt) - 1) // 2] + srt[len(srt) // 2])
         print(f"| {Path(path).parent.name} (oracle {oracle:.1f} mm) | {name} | {ok} of {len(errs)} | {max(errs):.1f} | "
               f"{med:.1f} | {' '.join(f'{e:.0f}' for e in errs)} | {loop:.1f} |", flush=True)
+
+
+def _speed(args, settings: dict) -> None:
+    from motionbase.body.skeleton import Skeleton
+    from motionbase.model import load_model
+    from motionbase.track.tracker import Tracker
+    from motionbase.training import load_trial
+    from motionbase.vision.synthetic import render_sequence
+
+    names = args.variants.split(",")
+    trackers, clips = {}, {}
+    for name in names:
+        mirrored = name.startswith("mirror-")
+        model = load_model(args.mirror_model if mirrored else args.model, dtype=torch.float32)
+        tr = load_trial("16_32", args.data, model.fps)
+        clips[name] = render_sequence(Skeleton(tr.asf), tr.motion.poses[0:75], math.radians(90), model.fps,
+                                      focal=None, root_motion=False)
+        trackers[name] = Tracker(model, settings[name.removeprefix("mirror-")], fps=model.fps)
+        trackers[name].track(clips[name].masks[:1], torch.Generator().manual_seed(0), camera=clips[name].camera)
+    best = {n: 0.0 for n in names}
+    for _ in range(args.speed):
+        for n in names:
+            r = trackers[n].track(clips[n].masks, torch.Generator().manual_seed(0), camera=clips[n].camera)
+            best[n] = max(best[n], r.fps)
+    print(f"machine: {machine()}; 75 frames, 200 particles, float32, best of {args.speed} alternating rounds")
+    print()
+    print("| variant | loop frames/s | against the first |")
+    print("|---|---:|---:|")
+    for n in names:
+        print(f"| {n} | {best[n]:.1f} | {best[n] / best[names[0]]:.2f} |")
 
 
 if __name__ == "__main__":

@@ -70,6 +70,21 @@ def walk_model(cmu_root):
 
 
 @pytest.fixture(scope="session")
+def walk_mirror_model(cmu_root):
+    """The session's walking model trained on every clip and its left/right mirror (``model.mirror``)."""
+    from motionbase.config import config_from_dict
+    from motionbase.training import train
+
+    cfg = config_from_dict({
+        "name": "walk-mirror-test",
+        "data": {"trials": ["16_15", "16_16", "16_21", "16_22", "16_31"], "root": str(cmu_root), "download": False},
+        "model": {"n_components": 5, "n_clusters": 4, "fps": 25, "mirror": True},
+        "output": {"figures": False},
+    })
+    return train(cfg, progress=False).model
+
+
+@pytest.fixture(scope="session")
 def walk_model_path(walk_model, tmp_path_factory):
     from motionbase.model import save_model
 

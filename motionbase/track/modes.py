@@ -40,7 +40,7 @@ DEFAULT_BASIN = 2.5
 #: Mean-shift steps from the densest particle.
 DEFAULT_MEAN_SHIFT_STEPS = 3
 #: The density is evaluated at this many of the heaviest particles (all of a smaller cloud).
-DEFAULT_MODE_SEEDS = 256
+DEFAULT_MODE_SEEDS = 64
 #: Particles per chunk of the density's sum.
 CHUNK = 1024
 

@@ -143,9 +143,10 @@ def _number(v: object, name: str, lo: float, hi: float = math.inf, lo_open: bool
         raise ConfigError(f"TrackerSettings.{name} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
 
 
-#: :attr:`TrackerSettings.reading_continuity`: the continuity term's width in noise units (the
-#: estimates are noisier than the dynamics' noise: two frames' process noise and the mode's own spread).
-DEFAULT_READING_CONTINUITY = 2.0
+#: :attr:`TrackerSettings.reading_continuity`: 0, the motion so far left out of the choice (on the
+#: demo's seeds a width of 2 noise units chose worse than the weights alone: BENCHMARKS.md, "The
+#: silhouette's two readings").
+DEFAULT_READING_CONTINUITY = 0.0
 #: :attr:`TrackerSettings.mirror_jump`: the share of particles that jump to their depth mirror per frame.
 DEFAULT_MIRROR_JUMP = 0.1
 #: A reading's evidence (log-odds of the silhouette and the cloud, motion left out) below this
@@ -206,7 +207,8 @@ class TrackerSettings:
         reading_continuity: ``κ``, the width of the continuity term in units of the dynamics'
             noise: a reading ``r`` scores ``log w_r − C_r / λ − ½ ‖L⁻¹ (x_r − x̂) / κ‖²
             − ½ (Δh / (κ σ_h))²`` with ``x̂ = M1 x_{t−1} + M2 x_{t−2}`` the dynamics' prediction
-            from the last two estimates (>= 0; 0 leaves the motion so far out).
+            from the last two estimates (>= 0; 0, the default, leaves the motion so far out: the
+            estimate is then the heavier reading).
         mirror_jump: the probability per frame that a particle jumps to its depth mirror
             (:meth:`Tracker._mirror_jumps`; in [0, 1]; only for a model with the exact mirror).
     """

@@ -30,7 +30,19 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     np.testing.assert_allclose(motion.poses.numpy(), z["poses"], atol=1e-9)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 8 and summary["particles"] == 30 and summary["reinits"] == 0
-    assert set(summary["metrics"]) >= {"mpjpe_mm", "pa_mpjpe_mm", "oracle_mpjpe_mm", "heading_error_deg"}
+    assert set(summary["metrics"]) >= {"mpjpe_mm", "pa_mpjpe_mm", "oracle_mpjpe_mm", "heading_error_deg",
+                                       "one_reading_mpjpe_mm", "best_reading_mpjpe_mm", "phase_against_share"}
+    mt = summary["metrics"]
+    assert mt["best_reading_mpjpe_mm"] <= mt["one_reading_mpjpe_mm"] <= mt["mpjpe_mm"] + 1e-9
+    assert "one reading per clip" in printed and "an oracle figure" in printed
+    # the other reading of every weighed frame, and where the silhouette did not tell them apart
+    assert z["alt_joints"].shape == (8, 31, 3) and z["reading_prob"].shape == (8,) and z["ambiguous"].dtype == bool
+    rd = summary["readings"]
+    assert rd["weighed_frames"] == int(np.isfinite(z["reading_prob"]).sum()) == 7  # all but the start
+    assert rd["ambiguous_frames"] == [int(t) for t in np.flatnonzero(z["ambiguous"])]
+    assert rd["ambiguous_share"] == pytest.approx(len(rd["ambiguous_frames"]) / 7)
+    viewer = (out / summary["viewer"]).read_text()
+    assert "other reading" in viewer and '"truth"' in viewer
     assert 0 < summary["mean_iou"] <= 1
     assert (out / summary["overlay"]).exists()
     # honest rates: the loop's and the whole command's (from this call, in-process)
@@ -592,3 +604,28 @@ def test_several_inputs_with_a_bank_each_get_their_own_activity_and_a_model_is_n
         s = json.loads((out / name / "summary.json").read_text())
         assert s["activities"] == ["strider", "run-test"] and s["activity"] == activity
         assert json.loads((out / name / "activity.json").read_text())["main"] == activity
+
+
+def test_an_ambiguous_clip_is_said_so(walk_model_path, cmu_root, tmp_path, capsys, monkeypatch):
+    import motionbase.cli.track as cli
+
+    monkeypatch.setattr(cli, "AMBIGUOUS_SHARE", 0.0)  # every clip counts as ambiguous
+    out = tmp_path / "trial"
+    assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:5", "--particles", "20",
+                       "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-refine", "--no-overlay",
+                       "--no-viewer"]) == 0
+    printed = capsys.readouterr().out
+    assert "the silhouette has two readings on" in printed and "alt_joints" in printed
+    assert json.loads((out / "summary.json").read_text())["readings"]["ambiguous"] is True
+
+
+def test_readings_summary_by_hand():
+    from motionbase.cli.track import _readings_summary
+
+    A = {"ambiguous": np.array([False, True, True, False, True]),
+         "reading_evidence": np.array([np.nan, 0.1, 0.2, 3.0, 0.5]),
+         "reading_prob": np.array([np.nan, 0.9, 0.6, 1.0, 0.7])}
+    rd = _readings_summary(A)
+    assert rd == {"weighed_frames": 4, "ambiguous_frames": [1, 2, 4], "ambiguous_share": 0.75, "ambiguous": True,
+                  "mean_prob": pytest.approx(0.8)}
+    assert _readings_summary({}) is None
