@@ -15,7 +15,8 @@ PCA-oracle floor (the truth's own base-space projection):
   whose readings include the depth mirror and whose particles jump to it).
 
 The loop's seconds are the batch's (every seed), measured in the same process, so the variants'
-times compare. ``--refine`` adds the gradient refinement (``track.py``'s default) per seed.
+times compare. ``--refine`` adds ``track.py``'s offline passes per seed: the readings decided
+over the clip (:meth:`Tracker.decode_readings`), then the gradient refinement.
 
 ``--speed R``: instead, the tracking loop's frame rate of one sequence (seed 0, float32 as
 ``track.py`` loads it, 200 particles) per variant, the variants run in turn R times and the best
@@ -100,8 +101,8 @@ def main() -> None:
         loop = time.perf_counter() - t0
         errs = []
         for r in results:
-            if args.refine:
-                r, _ = tracker.refine(r, truth.masks, truth.camera)
+            if args.refine:  # as track.py: the readings decided over the clip, then the refinement
+                r, _ = tracker.refine(tracker.decode_readings(r), truth.masks, truth.camera)
             errs.append(1000 * float(mpjpe(r.joints[:, idx], gt[:, idx].to(r.joints)).mean()))
         ok = sum(e <= WITHIN * oracle for e in errs)
         srt = sorted(errs)

@@ -769,7 +769,7 @@ def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[d
             if len(todo) > 1:
                 timings[i]["batch"] = len(todo)
     for i, inp in enumerate(inputs):
-        result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None}
+        result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None, "decode": None}
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
         if result is not None and offline[i] and result.n_frames and bool(result.valid.any()) and (
                 args.smooth or not args.no_refine):
@@ -780,8 +780,17 @@ def _track_group(args, tracker, inputs: Sequence[_Input], activities: Sequence[d
 
 def _offline_passes(args, tracker, result, inp: _Input, done: int, stream, passes: dict, timings: dict,
                     progress: bool):
-    """The smoother (with ``--smooth``) and the refinement (unless ``--no-refine``) over a tracked input."""
+    """The readings decided over the whole clip, the smoother (with ``--smooth``) and the refinement
+    (unless ``--no-refine``) over a tracked input."""
     spread, fit = None, None
+    clock = time.perf_counter()
+    decoded = tracker.decode_readings(result)
+    if decoded is not result:
+        timings["readings_s"] = time.perf_counter() - clock
+        passes["passes"].append("readings")
+        swapped = int(((decoded.base != result.base).any(-1)).sum())
+        passes["decode"] = {"seconds": round(timings["readings_s"], 3), "frames_taking_the_other_reading": swapped}
+        result = decoded
     if args.smooth and result.clouds is not None:
         clock = time.perf_counter()
         smoothed = tracker.smooth(result, torch.Generator().manual_seed(args.seed))
@@ -804,7 +813,11 @@ def _offline_passes(args, tracker, result, inp: _Input, done: int, stream, passe
                             "width": {name: round(float(v), 4)
                                       for name, v in zip(tracker.model.geometry.segment_names, fit.width)}}
     # each frame's record keeps where the fit put the body (poses.npz: image_scale, image_shift, …)
-    stream.replace_estimates(done, result.base, result.heading, spread, fit)
+    readings = None
+    if result.alt_base is not None:
+        readings = {"alt_base": result.alt_base, "alt_heading": result.alt_heading,
+                    "reading_prob": result.reading_prob, "reading_evidence": result.reading_evidence}
+    stream.replace_estimates(done, result.base, result.heading, spread, fit, readings)
     return result
 
 

@@ -87,7 +87,8 @@ class EvalConfig:
 
 
 #: ``tracker`` is the filter; ``smoothed``, ``refined`` and ``smoothed_refined`` add the offline
-#: passes to the same filter run (same seed): the particle smoother, the gradient refinement, both.
+#: passes to the same filter run (same seed): the readings decided over the clip, then the particle
+#: smoother, the gradient refinement, both.
 METHODS = ("tracker", "no_dynamics", "full_state", "smoothed", "refined", "smoothed_refined")
 
 
@@ -216,6 +217,10 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
         smooth = method in ("smoothed", "smoothed_refined")
         r = tracker.track(masks, g, camera=camera, keep_clouds=smooth)
         seconds = r.seconds
+        if method != "tracker":  # the offline passes start, as track.py's, by deciding the readings
+            t0 = time.perf_counter()
+            r = tracker.decode_readings(r)
+            seconds += time.perf_counter() - t0
         if smooth:
             t0 = time.perf_counter()
             r = tracker.smooth(r, torch.Generator().manual_seed(seed))

@@ -432,7 +432,7 @@ class TrackStream:
         return target
 
     def replace_estimates(self, first: int, base: torch.Tensor, heading: torch.Tensor,
-                          spread: torch.Tensor | None = None, fit=None) -> None:
+                          spread: torch.Tensor | None = None, fit=None, readings: dict | None = None) -> None:
         """Replace the estimates of frames ``first, first + 1, …`` by an offline pass's (smoothed or
         refined base coordinates and headings, and the smoother's spread in mm), keeping every other
         field; ``frames.jsonl`` is rewritten atomically and :meth:`finish` writes ``motion.amc`` and
@@ -440,7 +440,10 @@ class TrackStream:
         :class:`~motionbase.track.refine.RefineResult` of those frames) each record also keeps where
         the fit placed the body (``image``: scale, shift x and y, line of sight, then the body's
         width factors, one per segment (one value in a run written before the widths were fitted per
-        segment); null where it placed none), so a resumed run draws the body there too.
+        segment); null where it placed none), so a resumed run draws the body there too. With
+        ``readings`` (``alt_base`` (n, p), ``alt_heading``, ``reading_prob``, ``reading_evidence`` (n,),
+        after :meth:`~motionbase.track.tracker.Tracker.decode_readings`) each record's other reading
+        is replaced too.
 
         Shapes:
             base: (n, p); heading: (n,); spread: (n,) with ``first + n`` the frames written so far;
@@ -464,10 +467,18 @@ class TrackStream:
                                  f"{tuple(fit.scale.shape)}, shift {tuple(fit.shift.shape)}, sight {tuple(sight.shape)}")
             image = torch.cat([fit.scale[:, None], fit.shift, sight[:, None]], dim=1).detach().cpu().double()
             widths = [float(v) for v in torch.as_tensor(fit.width, dtype=torch.float64).reshape(-1)]
+        if readings is not None and any(tuple(readings[k].shape[:1]) != (n,) for k in
+                                        ("alt_base", "alt_heading", "reading_prob", "reading_evidence")):
+            raise ShapeError(f"replace_estimates from frame {first} needs readings of {n} frames")
         for k in range(n):
             rec = self.records[first + k]
             rec["base"] = [float(v) for v in base[k].detach().cpu().flatten().tolist()]
             rec["heading"] = float(heading[k])
+            if readings is not None and "alt_base" in rec:
+                rec["alt_base"] = [float(v) for v in readings["alt_base"][k].detach().cpu().flatten().tolist()]
+                rec["alt_heading"] = float(readings["alt_heading"][k])
+                for key in ("reading_prob", "reading_evidence"):
+                    rec[key] = _finite_or_none(readings[key][k])
             if spread is not None:
                 rec["spread"] = _finite_or_none(spread[k])
             if image is not None:

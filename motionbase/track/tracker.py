@@ -63,6 +63,7 @@ from motionbase.track.likelihood import (
     segment_sets,
 )
 from motionbase.track.observation import CLIP_SIDES, Observation, observe
+from motionbase.track.readings import DEFAULT_DECODE_WIDTH
 from motionbase.track.particle_filter import (
     FilterSettings,
     FilterState,
@@ -1229,6 +1230,44 @@ class Tracker:
         joints_world, joints_cam = root_relative_joints(model, poses)
         return replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
                        spread=spread, passes=tuple(result.passes) + ("smoother",))
+
+    # ------------------------------------------------------------------------------- readings
+
+    def decode_readings(self, result: TrackResult, width: float = DEFAULT_DECODE_WIDTH) -> TrackResult:
+        """The result with each frame's reading decided over the whole sequence
+        (:func:`~motionbase.track.readings.decode_readings`: the path through the estimates and
+        their other readings that the dynamics and the readings' probabilities make most probable,
+        each segment between (re)initialisations on its own). Where the path takes the other
+        reading, it and the estimate change places (``alt_*``, ``reading_prob`` → 1 − p,
+        ``reading_evidence`` → −e). A result without other readings is returned as it is.
+        """
+        if result.alt_base is None or not bool(torch.isfinite(result.alt_base).any()):
+            return result
+        from motionbase.track.readings import decode_readings
+
+        dyn = self.filter.dynamics
+        present = torch.isfinite(result.base).all(-1).tolist()
+        spans = segments(result.reinit.tolist(), present)
+        take = decode_readings(result.base, result.heading, result.alt_base, result.alt_heading, result.reading_prob,
+                               dyn.M1.detach(), dyn.M2.detach(), dyn.noise_scale_tril.detach(),
+                               self.filter.settings.heading_noise, spans, width)
+        if not bool(take.any()):
+            return replace(result, passes=tuple(result.passes) + ("readings",))
+        t = take.to(result.base.device)
+        base = torch.where(t[:, None], result.alt_base.to(result.base), result.base)
+        heading = torch.where(t, result.alt_heading.to(result.heading), result.heading)
+        alt_base = torch.where(t[:, None], result.base, result.alt_base)
+        alt_heading = torch.where(t, result.heading, result.alt_heading)
+        model = self.model
+        with torch.no_grad():
+            poses = _continuous_poses(model, base, heading, result.root_world)
+        joints_world, joints_cam = root_relative_joints(model, poses)
+        alt_joints = torch.where(t[:, None, None], result.joints.to(result.alt_joints), result.alt_joints)
+        prob = torch.where(take, 1 - result.reading_prob, result.reading_prob)
+        evidence = torch.where(take, -result.reading_evidence, result.reading_evidence)
+        return replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
+                       alt_base=alt_base, alt_heading=alt_heading, alt_joints=alt_joints, reading_prob=prob,
+                       reading_evidence=evidence, passes=tuple(result.passes) + ("readings",))
 
     # ---------------------------------------------------------------------------------- refine
 

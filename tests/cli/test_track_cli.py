@@ -52,7 +52,7 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert "fps end to end" in printed
     # where the time went: every stage, each within the whole, the loop's the tracker's own
     tm = summary["timings"]
-    assert set(tm) == {"start_s", "model_s", "input_s", "warmup_s", "first_frame_s", "loop_s", "refine_s",
+    assert set(tm) == {"start_s", "model_s", "input_s", "warmup_s", "first_frame_s", "loop_s", "readings_s", "refine_s",
                        "files_s", "iou_s", "overlay_s", "viewer_s"}
     assert all(0 <= v <= summary["wall_seconds"] for v in tm.values())
     assert tm["loop_s"] == pytest.approx(summary["seconds"], abs=1e-4)
@@ -246,7 +246,9 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     out = tmp_path / "refined"
     assert track_main([*common, "--out", str(out), "--smooth"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["passes"] == ["filter", "smoother", "refine"]
+    assert summary["passes"] == ["filter", "readings", "smoother", "refine"]
+    assert summary["readings"]["weighed_frames"] == 7 and summary["timings"]["readings_s"] >= 0
+    assert summary["decode"]["frames_taking_the_other_reading"] >= 0
     assert summary["smoother"]["seconds"] > 0 and summary["smoother"]["mean_spread_mm"] > 0
     r = summary["refine"]
     assert r["loss_after"] <= r["loss_before"] and 0 < r["steps"] <= 40 and r["seconds"] > 0
@@ -271,7 +273,7 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
                         ("smooth-only", ["--smooth", "--no-refine"])):
         assert track_main([*common, "--out", str(tmp_path / name), *extra]) == 0
         runs[name] = (json.loads((tmp_path / name / "summary.json").read_text()), np.load(tmp_path / name / "poses.npz"))
-    assert runs["default"][0]["passes"] == ["filter", "refine"] and np.isnan(runs["default"][1]["spread"]).all()
+    assert runs["default"][0]["passes"] == ["filter", "readings", "refine"] and np.isnan(runs["default"][1]["spread"]).all()
     assert "image_scale" in runs["default"][1] and "image_scale" not in runs["online"][1]
     # a finished refined run resumed: nothing to track, the outputs rewritten with the body where the fit put it
     assert track_main([*common, "--out", str(tmp_path / "default"), "--resume"]) == 0
@@ -303,7 +305,7 @@ def test_offline_passes_rewrite_every_output_from_the_refined_trajectory(walk_mo
     assert "Traceback" not in err
     assert runs["online"][0]["passes"] == runs["no-refine"][0]["passes"] == ["filter"]
     assert runs["online"][0]["refine"] is None and runs["online"][0]["smoother"] is None
-    assert runs["smooth-only"][0]["passes"] == ["filter", "smoother"] and runs["smooth-only"][0]["refine"] is None
+    assert runs["smooth-only"][0]["passes"] == ["filter", "readings", "smoother"] and runs["smooth-only"][0]["refine"] is None
     # same seed: the filter's estimates without a pass, other ones after it, the same root path throughout
     np.testing.assert_array_equal(runs["online"][1]["base"], runs["no-refine"][1]["base"])
     assert not np.allclose(runs["online"][1]["base"], runs["default"][1]["base"])
@@ -328,7 +330,8 @@ def test_offline_passes_skip_an_input_without_a_tracked_frame_and_carry_blank_fr
                        "--out", str(out), "--no-progress", "--no-overlay", "--no-viewer", "--smooth"]) == 0
     s = json.loads((out / "summary.json").read_text())
     z = np.load(out / "poses.npz")
-    assert s["passes"] == ["filter", "smoother", "refine"] and s["refine"]["loss_after"] <= s["refine"]["loss_before"]
+    assert s["passes"] == ["filter", "readings", "smoother", "refine"]
+    assert s["refine"]["loss_after"] <= s["refine"]["loss_before"]
     assert np.isnan(z["spread"][:2]).all() and np.isfinite(z["spread"][2:]).all() and np.isfinite(z["joints"]).all()
 
 

@@ -100,3 +100,19 @@ def test_mirror_jumps_map_the_chosen_particles_to_their_mirrors(walk_mirror_mode
     assert torch.equal(jumped, u < 0.3)
     # a model without the exact mirror never jumps
     assert _tracker(walk_mirror_model, readings=False)._mirror is None
+
+
+def test_decoding_the_readings_swaps_them_where_the_path_takes_the_other(walk_model, side):
+    tr = _tracker(walk_model)
+    r = tr.track(side.masks, torch.Generator().manual_seed(2))
+    d = tr.decode_readings(r)
+    assert d.passes == ("filter", "readings")
+    took = (d.base != r.base).any(-1)
+    assert torch.equal(d.base[took], r.alt_base[took]) and torch.equal(d.alt_base[took], r.base[took])
+    assert torch.equal(d.base[~took], r.base[~took])
+    assert torch.allclose(d.reading_prob[took], 1 - r.reading_prob[took])
+    assert torch.equal(d.alt_joints[took], r.joints[took].to(d.alt_joints))
+    assert torch.isfinite(d.joints).all() and d.joints.shape == r.joints.shape
+    # without other readings nothing changes
+    off = _tracker(walk_model, readings=False).track(side.masks, torch.Generator().manual_seed(2))
+    assert _tracker(walk_model, readings=False).decode_readings(off) is off
