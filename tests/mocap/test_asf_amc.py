@@ -441,20 +441,59 @@ def real_amc(cmu_root):
     return asf, lines
 
 
+def _check_refusal(e: MocapFormatError, path: str, text: str) -> None:
+    """A refusal names the file and a line of it (or the whole file)."""
+    assert e.path == path
+    assert e.line is None or 1 <= e.line <= text.count("\n") + 2, e
+    assert str(e).startswith(path)
+
+
 @settings(max_examples=250, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ops=_mutations())
 def test_fuzzed_asf_raises_only_mocap_format_error(real_asf_lines, ops):
+    text = _mutate(real_asf_lines, ops)
     try:
-        parse_asf(_mutate(real_asf_lines, ops), "fuzz.asf")
+        data = parse_asf(text, "fuzz.asf")
     except MocapFormatError as e:
-        assert e.path == "fuzz.asf"
+        _check_refusal(e, "fuzz.asf", text)
+        return
+    # what is accepted is a skeleton that writes and reads back to the same text
+    written = format_asf(data)
+    assert format_asf(parse_asf(written, "again.asf")) == written
 
 
 @settings(max_examples=250, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ops=_mutations())
 def test_fuzzed_amc_raises_only_mocap_format_error(real_amc, ops):
     asf, lines = real_amc
+    text = _mutate(lines, ops)
     try:
-        parse_amc(_mutate(lines, ops), asf, "fuzz.amc")
+        motion = parse_amc(text, asf, "fuzz.amc")
     except MocapFormatError as e:
-        assert e.path == "fuzz.amc"
+        _check_refusal(e, "fuzz.amc", text)
+        return
+    written = format_amc(motion, asf)
+    assert torch.equal(parse_amc(written, asf, "again.amc").poses, motion.poses)
+
+
+def _refused_share(parse, lines: list[str], n: int = 200) -> float:
+    """The share of ``n`` seeded random mutations of ``lines`` that ``parse`` refuses."""
+    rng = random.Random(0)
+    ops_pool = ["truncate", "delete", "insert", "replace"]
+    garbage = ["(", ")", "begin", "end", ":bonedata", "x y z", "dof rx", "nan", "1e999", "lfemur 1 2 3", "id \u00b2"]
+    refused = 0
+    for _ in range(n):
+        ops = [(rng.choice(ops_pool), rng.randrange(10_000), rng.choice(garbage)) for _ in range(rng.randint(1, 4))]
+        try:
+            parse(_mutate(lines, ops))
+        except MocapFormatError:
+            refused += 1
+    return refused / n
+
+
+def test_fuzzed_files_are_mostly_refused(real_asf_lines, real_amc):
+    """The fuzzers above pass for a parser that accepts everything; this one does not: most
+    random corruptions of a real file are malformed, and the readers must say so."""
+    asf, amc_lines = real_amc
+    assert _refused_share(lambda t: parse_asf(t, "fuzz.asf"), real_asf_lines) >= 0.5
+    assert _refused_share(lambda t: parse_amc(t, asf, "fuzz.amc"), amc_lines) >= 0.5

@@ -61,9 +61,12 @@ def test_inertia_not_above_naive_lloyd_from_same_init(seed):
 
 def test_restarts_keep_the_best_run():
     X = _cloud(T=200, seed=3)
-    one = kmeans(X, k=6, n_init=1, generator=torch.Generator().manual_seed(5))
+    # the ten restarts of one call are the ten single runs drawn one after another from the same generator
+    g = torch.Generator().manual_seed(5)
+    singles = [kmeans(X, k=6, n_init=1, generator=g).inertia for _ in range(10)]
     many = kmeans(X, k=6, n_init=10, generator=torch.Generator().manual_seed(5))
-    assert many.inertia <= one.inertia
+    assert min(singles) < singles[0]  # the data make the restarts matter
+    assert many.inertia == min(singles)
 
 
 def test_same_generator_seed_gives_identical_result():
