@@ -495,5 +495,5 @@ def test_fuzzed_files_are_mostly_refused(real_asf_lines, real_amc):
     """The fuzzers above pass for a parser that accepts everything; this one does not: most
     random corruptions of a real file are malformed, and the readers must say so."""
     asf, amc_lines = real_amc
-    assert _refused_share(lambda t: parse_asf(t, "fuzz.asf"), real_asf_lines) >= 0.5
-    assert _refused_share(lambda t: parse_amc(t, asf, "fuzz.amc"), amc_lines) >= 0.5
+    assert _refused_share(lambda t: parse_asf(t, "fuzz.asf"), real_asf_lines) >= 0.9
+    assert _refused_share(lambda t: parse_amc(t, asf, "fuzz.amc"), amc_lines) >= 0.9
