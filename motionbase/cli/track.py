@@ -44,7 +44,8 @@ DESCRIPTION = (
 )
 #: The demo's model, its training config, trial, heading and frame range.
 DEMO_MODEL = Path("runs/walking/model.pt")
-DEMO_CONFIG = Path("configs/walking.yaml")
+#: the walking model's config, shipped inside the package (the repository's ``configs/walking.yaml``)
+DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "walking.yaml"
 DEMO_TRIAL = "16_32"
 DEMO_HEADING_DEG = 90.0
 DEMO_FRAMES = "0:75"

@@ -184,23 +184,46 @@ def test_missing_model_and_bad_video(walk_model_path, tmp_path, capsys):
 
 
 def test_demo_trains_the_model_when_missing(cmu_root, tmp_path, monkeypatch, capsys):
-    """``python track.py`` with no input: trains runs/walking from configs/walking.yaml, then the demo."""
-    from pathlib import Path
-
+    """``python track.py`` with no input, from a folder outside the repository: trains runs/walking
+    from the demo's config shipped in the package, then runs the demo."""
     import motionbase.cli.track as cli
 
-    repo = Path(__file__).resolve().parents[2]
-    (tmp_path / "configs").mkdir()
-    (tmp_path / "configs" / "walking.yaml").write_text((repo / "configs" / "walking.yaml").read_text())
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MOTIONBASE_DATA", str(cmu_root))
     monkeypatch.setattr(cli, "DEMO_FRAMES", "0:5")
     assert cli.main(["--particles", "20", "--no-progress", "--no-overlay"]) == 0
     captured = capsys.readouterr()
-    assert "training it from configs/walking.yaml first" in captured.err
+    assert f"training it from {cli.DEMO_CONFIG} first" in captured.err
+    assert cli.DEMO_CONFIG.parts[-3:] == ("motionbase", "configs", "walking.yaml")
     assert (tmp_path / "runs/walking/model.pt").is_file() and (tmp_path / "runs/walking/report.md").is_file()
     summary = json.loads((tmp_path / "runs/demo/summary.json").read_text())
     assert summary["input"] == "16_32_h90" and summary["frames"] == 5 and "metrics" in summary
+
+
+def test_the_demos_config_is_the_repositorys():
+    """The package's config is the repository's ``configs/walking.yaml`` (one file, linked), so the
+    installed commands train the same demo model as ``python train.py configs/walking.yaml``."""
+    from pathlib import Path
+
+    from motionbase.cli.track import DEMO_CONFIG
+
+    repo = Path(__file__).resolve().parents[2]
+    assert DEMO_CONFIG.read_bytes() == (repo / "configs" / "walking.yaml").read_bytes()
+
+
+@pytest.mark.parametrize("command", ["motionbase-track", "motionbase-train", "motionbase-batch"])
+def test_installed_commands_answer_help_outside_the_repository(command, tmp_path):
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).parent / command
+    exe = str(exe) if exe.is_file() else shutil.which(command)
+    assert exe, f"{command} is not installed beside {sys.executable} (pip install -e .)"
+    done = subprocess.run([exe, "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "usage:" in done.stdout
 
 
 def test_dtype_option_loads_the_model_in_that_precision(walk_model_path):
