@@ -1,8 +1,9 @@
 """motionbase: 3D human motion from monocular silhouettes in a compact PCA base space.
 
-After Zhao & Liu, "Tracking 3D Human Motion in Compact Base Space". See README.md and DESIGN notes.
+After Zhao & Liu, "Tracking 3D Human Motion in Compact Base Space". See README.md and docs/design.md.
 """
 from motionbase.errors import (
+    ActivityError,
     CheckpointError,
     ConfigError,
     DataNotFoundError,
@@ -27,11 +28,18 @@ __all__ = [
     "DataNotFoundError",
     "DownloadError",
     "InputError",
+    "ActivityError",
 ]
 
 
 def load_model(path, device="cpu", dtype=None):
-    """Load a trained :class:`~motionbase.model.MotionModel` checkpoint (see :func:`motionbase.model.load_model`)."""
+    """Load a checkpoint written by ``train.py``: a :class:`~motionbase.model.MotionModel` for a single
+    model, a :class:`~motionbase.bank.MotionBank` for a bank of activities (see
+    :func:`motionbase.model.load_model`), onto ``device`` and in ``dtype`` (default as saved).
+
+    Raises:
+        CheckpointError: missing, corrupted or truncated file, another format or version.
+    """
     from motionbase.model import load_model as _load
 
     return _load(path, device=device, dtype=dtype)

@@ -12,7 +12,7 @@ from motionbase.mocap.asf import (
     read_asf,
     save_asf,
 )
-from motionbase.mocap.bvh import BvhForwardKinematics, BvhMotion, bvh_forward_kinematics, load_bvh, parse_bvh
+from motionbase.mocap.bvh import BvhForwardKinematics, BvhMotion, bvh_forward_kinematics, load_bvh, parse_bvh, save_bvh
 from motionbase.mocap.cmu import data_root, parse_trial_name, subject_asf, trial_paths
 from motionbase.mocap.errors import MocapFormatError
 
@@ -37,6 +37,7 @@ __all__ = [
     "BvhMotion",
     "parse_bvh",
     "load_bvh",
+    "save_bvh",
     "bvh_forward_kinematics",
     "BvhForwardKinematics",
     "data_root",

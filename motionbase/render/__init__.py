@@ -1,6 +1,7 @@
 """Rendering: cameras, the convolution-curve silhouette renderer and model contour points."""
 from motionbase.render.camera import (
     CameraPose,
+    ImageCamera,
     PinholeCamera,
     WeakPerspectiveCamera,
     look_at,
@@ -34,7 +35,7 @@ from motionbase.render.silhouette import (
 )
 
 __all__ = [
-    "CameraPose", "PinholeCamera", "WeakPerspectiveCamera", "look_at", "pinhole_intrinsics", "project_pinhole",
+    "CameraPose", "ImageCamera", "PinholeCamera", "WeakPerspectiveCamera", "look_at", "pinhole_intrinsics", "project_pinhole",
     "project_weak_perspective", "side_camera", "upright_camera", "upright_rotation", "world_to_camera",
     "ContourPoints", "ContourSettings", "ModelContour", "OutlineSamples", "model_contour_points",
     "union_outline_samples", "ConvolutionKernel", "FieldWithGrad", "SilhouetteLoss", "SilhouetteRender",

@@ -21,7 +21,12 @@ from motionbase.track.resampling import (
     systematic,
 )
 from motionbase.track.observation import Observation, observe
-from motionbase.track.tracker import Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult, step_models
+from motionbase.track.modes import CloudModes, ModeSettings, cloud_modes
+from motionbase.track.readings import decode_readings, path_log_probability
+from motionbase.track.smoother import ParticleCloud, SmoothedDraws, SmootherSettings
+from motionbase.track.refine import RefineResult, RefineSettings, refine_trajectory
+from motionbase.track.tracker import (Reading, Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult,
+                                      step_models)
 from motionbase.track.bank import BankResult, BankSettings, BankTracker, activity_posterior
 from motionbase.track.trajectory import (
     BodyExtent,
@@ -44,6 +49,8 @@ __all__ = [
     "ParticleFilter", "FilterSettings", "FilterState", "FilterStep", "FilterRun",
     "RESAMPLERS", "Resampler", "get_resampler", "effective_sample_size", "normalise_log_weights",
     "systematic", "stratified", "multinomial", "residual",
-    "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "step_models",
+    "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Reading", "step_models",
+    "CloudModes", "ModeSettings", "cloud_modes", "decode_readings", "path_log_probability",
+    "ParticleCloud", "SmootherSettings", "SmoothedDraws", "RefineSettings", "RefineResult", "refine_trajectory",
     "BankTracker", "BankSettings", "BankResult", "activity_posterior",
 ]
