@@ -7,7 +7,7 @@ data:
   trials: [16_15, 16_16, 16_21, 16_22, 16_31]
   heldout_fraction: 0.2     # the last 20 % of each trial measures the AR(2) prediction error
 model:
-  state: canonical          # heading-free vector (DESIGN §3); "raw" is the paper's 59-D vector
+  state: canonical          # heading-free vector (docs/design.md §3); "raw" is the paper's 59-D vector
   n_components: 5           # the paper's p = 5
   n_clusters: 4             # the paper's c = 4 motion phases
   fps: 25                   # dynamics are learnt at the video frame rate

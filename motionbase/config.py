@@ -102,7 +102,7 @@ class DataConfig:
 class ModelConfig:
     """Base space, phases and prior.
 
-    ``state`` is ``"canonical"`` (heading-free, used for tracking; DESIGN §3) or ``"raw"`` (the
+    ``state`` is ``"canonical"`` (heading-free, used for tracking; docs/design.md §3) or ``"raw"`` (the
     paper's 59-D vector, as in its Table 1). p is ``n_components``, or, when ``variance`` (a
     fraction of the variance to keep) is given, the smallest p that reaches it. ``mirror``: learn
     from every clip and its left/right mirror as well (:mod:`motionbase.body.mirror`), so that the

@@ -43,7 +43,7 @@ __all__ = ["MotionModel", "RetimeData", "save_model", "load_model", "model_paylo
 #: retime the dynamics with) still loads, any other is an error.
 CHECKPOINT_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
-#: The pose vectors a base space can be fit on (DESIGN §3).
+#: The pose vectors a base space can be fit on (docs/design.md §3).
 STATE_KINDS = ("canonical", "raw")
 _FORMAT = "motionbase.MotionModel"
 #: Format tag of a checkpoint that holds a bank of named models (:mod:`motionbase.bank`).

@@ -143,8 +143,9 @@ class DaskEngine(Engine):
         else:
             import dask.config
 
-            # Dask's workers start with MALLOC_TRIM_THRESHOLD_=65536, which made tracking 40 % slower
-            # (glibc hands every large temporary back to the kernel; measured 2026-12-19): not here
+            # Dask's workers start with MALLOC_TRIM_THRESHOLD_=65536, which slows tracking down (glibc
+            # hands every large temporary back to the kernel; BENCHMARKS.md, "motionbase.batch over 40
+            # Weizmann sequences"): not here
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                        if k != "MALLOC_TRIM_THRESHOLD_"}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):

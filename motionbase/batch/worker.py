@@ -72,10 +72,11 @@ def set_threads(threads: int | None) -> None:
 
     A cluster's worker processes are often told how many threads they may use through
     ``OMP_NUM_THREADS`` (Dask's nanny sets it to 1, Ray to the task's CPUs), which torch follows and
-    numba's compiled kernels do not: two such workers with two-threaded kernels on two cores
-    tracked 7x slower per input than the local pool (measured, 2026-12-19). The count is read from
-    the environment rather than from ``torch.get_num_threads()``: calling that in the worker made two
-    workers running side by side 2-3x slower (measured the same day, same inputs).
+    numba's compiled kernels do not: workers whose kernels keep more threads than their share of
+    the cores oversubscribe them and track far slower per input than the local pool (BENCHMARKS.md,
+    "``motionbase.batch`` over 40 Weizmann sequences"). The count is read from the environment
+    rather than from ``torch.get_num_threads()``: calling that in the worker slowed down workers
+    running side by side.
     """
     if threads is None:
         env = os.environ.get("OMP_NUM_THREADS", "").strip()

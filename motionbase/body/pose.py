@@ -4,7 +4,7 @@
   lengths (what :func:`~motionbase.mocap.load_amc` returns).
 * **Paper state** (…, 59): the 3 root rotations and the 56 joint DOFs in radians (the paper's
   state vector; the base-space PCA of the paper's Table 1 is fit on it).
-* **Heading-canonical state** (DESIGN §3): the root rotation ``G`` is split as
+* **Heading-canonical state** (docs/design.md §3): the root rotation ``G`` is split as
   ``G = Ry(heading) · Rx(a) · Rz(b)`` — a yaw about world Y (the direction the body faces, CMU
   bodies face +Z at rest) and a tilt ``(a, b)`` expressed in the heading frame. The state is the
   58-D vector ``[a, b, 56 DOFs]`` (radians); the heading is tracked on its own. A base space learnt
@@ -220,7 +220,7 @@ class CanonicalPose:
 def amc_to_canonical(poses: torch.Tensor, layout: PoseLayout) -> CanonicalPose:
     """Split AMC channels into heading, tilt + DOFs, and translation.
 
-    ``G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)`` (DESIGN §3).
+    ``G = Ry(heading) · Rx(tilt_x) · Rz(tilt_z)`` (docs/design.md §3).
 
     Shapes:
         poses: (..., C) → heading (...,), state (..., C − 4), translation (..., 3).

@@ -1,6 +1,6 @@
 """The differentiable skeleton: an ASF hierarchy as a pytorch-kinematics chain in an ``nn.Module``.
 
-Forward kinematics follows DESIGN §3 (the ASF/AMC convention verified on the CMU data):
+Forward kinematics follows docs/design.md §3 (the ASF/AMC convention verified on the CMU data):
 
 * local rotation of a bone ``L = C · Rz(rz) · Ry(ry) · Rx(rx) · C⁻¹`` (C from the ASF ``axis``; the
   DOF rotations are composed in reverse of their listed order, so ``dof rx ry rz`` gives Rz·Ry·Rx);
@@ -13,7 +13,7 @@ Forward kinematics follows DESIGN §3 (the ASF/AMC convention verified on the CM
 steps for CMU's 31 joints), every joint's local rotation computed at once beforehand. The same
 skeleton is also a pytorch-kinematics chain, built on its first use (``method="chain"``, the
 reference the tests hold the default to, within 1e-12 m in float64): there each DOF is a frame of its own, so its tree is 35
-frames deep and one FK of 200 poses costs about 3× as long on a CPU.
+frames deep and its FK is slower (BENCHMARKS.md, "Forward kinematics").
 
 Each bone becomes pytorch-kinematics frames ``fixed(C) → revolute z → revolute y → revolute x
 (only the bone's DOFs) → fixed(C⁻¹) → translation length·direction``. The translation is a

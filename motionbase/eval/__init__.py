@@ -1,4 +1,4 @@
-"""Evaluation: metrics, baselines and the accuracy benchmark (DESIGN §6)."""
+"""Evaluation: metrics, baselines and the accuracy benchmark (docs/design.md §6)."""
 from motionbase.eval.metrics import (
     EVAL_JOINTS,
     MIRROR_THRESHOLD,

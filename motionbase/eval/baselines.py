@@ -1,4 +1,4 @@
-"""Baselines tracked on the same frames as the tracker (DESIGN §6).
+"""Baselines tracked on the same frames as the tracker (docs/design.md §6).
 
 * :func:`track_no_dynamics` — (a) no dynamics: the automatic initialisation on every frame.
 * :func:`track_full_state` — (b) a particle filter in the full heading-canonical joint space (no

@@ -1,4 +1,4 @@
-"""The accuracy benchmark (DESIGN §6): synthetic sequences with ground truth, and real silhouettes.
+"""The accuracy benchmark (docs/design.md §6): synthetic sequences with ground truth, and real silhouettes.
 
 ``python -m motionbase.eval configs/eval.yaml [key=value …]`` trains (or loads) the models, renders
 held-out trials of the training subjects and of unseen subjects at several headings with body builds

@@ -1,4 +1,4 @@
-"""Accuracy metrics of DESIGN §6 (batched torch functions; results in metres/radians unless named).
+"""Accuracy metrics of docs/design.md §6 (batched torch functions; results in metres/radians unless named).
 
 * :func:`mpjpe` — mean per-joint position error (root-relative joints).
 * :func:`pa_mpjpe` — the same after a per-frame similarity Procrustes alignment.
@@ -43,7 +43,7 @@ __all__ = [
     "left_right_swap",
 ]
 
-#: The 15 joints reported (ASF bone end points), DESIGN §6.
+#: The 15 joints reported (ASF bone end points), docs/design.md §6.
 EVAL_JOINTS = ("lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot", "lhumerus", "lradius", "rhumerus",
                "rradius", "head", "thorax", "lclavicle", "rclavicle", "lowerback")
 #: A heading error above this (radians, 150°) counts as a front/back mirror.

@@ -8,7 +8,7 @@ import numpy as np
 
 __all__ = ["write_report", "summarise", "TARGETS"]
 
-#: Targets of the accuracy issue (reported against, never used to tune numbers).
+#: The accuracy targets the report compares against (never used to tune numbers).
 TARGETS = {
     "same_subject_oracle_ratio": 1.2,
     "same_subject_angle_deg": 4.0,

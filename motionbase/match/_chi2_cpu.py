@@ -6,7 +6,7 @@ h_k > 0}``
 
     χ²(g, h) = ½ [ Σ_{k∈B} (g_k − h_k)²/(g_k + h_k) + (Σ_k g_k − Σ_{k∈B} g_k) + (Σ_k h_k − Σ_{k∈B} h_k) ].
 
-Shape contexts are sparse (a set of r = 64 points occupies about 16 of the K = 60 bins of each
+Shape contexts are sparse (a set of r = 64 points occupies only a few of the K = 60 bins of each
 histogram), so the kernel keeps each histogram's occupied bins as a bit set (⌈K/64⌉ words) and
 visits only the bins of ``B`` (the set bits of ``bits_g & bits_h``), a handful per pair. The sums
 run over ascending bins in float64; for identical histograms ``B`` is their whole support, both
@@ -19,8 +19,8 @@ Most pairs cannot be the minimum over candidate points: a bin occupied in ``g`` 
 ``|supp h \\ supp g|`` times the smallest value of ``h`` (popcounts of the bit sets). The kernel
 visits the candidate points of each query point starting at the best match of the previous query
 point (contour neighbours match neighbours) and skips a pair whose bound exceeds the best χ² so
-far by more than any rounding, which leaves the minimum — and the cost — unchanged; about a
-quarter of the pairs are evaluated.
+far by more than any rounding, which leaves the minimum — and the cost — unchanged; only a
+fraction of the pairs is evaluated.
 
 Used by :func:`motionbase.match.shape_context.matching_cost` for CPU tensors without autograd; the
 torch path stays the reference (the tests compare them).

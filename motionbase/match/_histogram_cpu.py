@@ -18,7 +18,7 @@ unordered pair is binned once for both of its points.
 Results equal the torch path's except where the two disagree in the last ulp: ``α`` (summation
 order) and libm's vs torch's ``atan2`` in the guard band can move a pair whose ``d/α`` lies within
 an ulp of a radial edge, or whose direction lies within an ulp of an angular edge, to the
-neighbouring bin (about one pair in 10⁷ in float32, never seen in float64).
+neighbouring bin (rare in float32, not seen in float64).
 """
 from __future__ import annotations
 

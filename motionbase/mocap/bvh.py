@@ -735,7 +735,7 @@ def _asf_euler(angles: dict[str, torch.Tensor], order: str) -> torch.Tensor:
 def format_bvh(asf, poses: torch.Tensor, fps: float) -> str:
     """BVH text of an ASF skeleton moving as AMC poses.
 
-    The mapping (DESIGN §3's ASF convention, ``G = G_parent · L``, ``L = C · M · C⁻¹``): every ASF bone
+    The mapping (docs/design.md §3's ASF convention, ``G = G_parent · L``, ``L = C · M · C⁻¹``): every ASF bone
     becomes a BVH joint at the bone's start (its parent's end) whose rotation channels are the
     bone's local rotation ``L`` (:data:`BVH_ROTATION_ORDER`, degrees, ``L = Ry · Rx · Rz``;
     zero for bones without DOFs), whose OFFSET is its parent bone's vector ``length · direction``

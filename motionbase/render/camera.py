@@ -1,6 +1,6 @@
 """Cameras: pinhole and weak-perspective projection of world points to pixels.
 
-Conventions (DESIGN §3):
+Conventions (docs/design.md §3):
 
 - World frame: CMU's, **Y up** (metres).
 - Camera frame: OpenCV's, x right, **y down**, z forward (along the optical axis).
@@ -256,7 +256,7 @@ class ImageCamera:
     """The camera that filmed an input sequence, as the tracker needs it to place the person in 3D.
 
     A pinhole camera with square pixels, no skew, the principal point at the image centre
-    ``((W − 1) / 2, (H − 1) / 2)`` and a horizontal, upright optical axis (DESIGN §3), so that the
+    ``((W − 1) / 2, (H − 1) / 2)`` and a horizontal, upright optical axis (docs/design.md §3), so that the
     ground is the plane ``y = camera height`` of the camera frame (OpenCV axes: x right, y down, z
     forward). ``perspective=False`` is a weak-perspective camera (synthetic renders on the spot):
     every point is seen at depth ``depth`` with ``focal / depth`` pixels per metre, so image size

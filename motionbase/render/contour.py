@@ -1,4 +1,4 @@
-"""Model contour points of the convolution-curve body without a dense image (DESIGN §4).
+"""Model contour points of the convolution-curve body without a dense image (docs/design.md §4).
 
 For every particle the outline of the projected body is found from its segments alone:
 

@@ -34,10 +34,10 @@ With ``interact`` the filters exchange particles after every frame as the chain 
 activity to move (an interacting multiple-model particle filter): activity k's filter takes the
 share ``A_jk μ_j / Σ_i A_ik μ_i`` of its particles from activity j's, their poses carried across base
 spaces through the joint angles (``project_k(reconstruct_j(x))``), so an activity that becomes the
-right one starts from the pose the others tracked. It is off by default: on the benchmark it named
-fewer Weizmann clips right (17 of 20 against 19 side by side) and put 127_04's switch from walking to
-running 1.5 s early (0.6 s side by side): the improbable activities, fed the probable one's poses,
-fit nearly as well, which blurs the evidence (BENCHMARKS.md, "Several activities"). Either way the
+right one starts from the pose the others tracked. It is off by default: it was measured worse
+than side by side at naming the activity, of whole clips and of where a walk turns into a run: the
+improbable activities, fed the probable one's poses, fit nearly as well, which blurs the evidence
+(BENCHMARKS.md, "Several activities"). Either way the
 activities step in lockstep, one tracker each (``N / K`` particles by default), through
 :func:`~motionbase.track.tracker.step_models`: every activity's particles, and then their
 estimates, are outlined and matched in one batch of the contour, histogram and χ² kernels (the
@@ -102,9 +102,9 @@ class BankSettings:
             so far, so each proposes on about ε / K or more of the proposal frames (over a run)
             however improbable it is; read only with ``share_proposals``. At 0 (the default) an
             activity the chain has all but ruled out is not searched again until it becomes
-            probable; at 0.3, searching the improbable activities made them fit better and named
-            the wrong one at the end of a walk-to-run clip (BENCHMARKS.md, "One model's proposals,
-            shared").
+            probable; a positive floor was measured worse: searching the improbable activities
+            made them fit better, and the bank named the wrong one at the end of a walk-to-run
+            clip (BENCHMARKS.md, "One model's proposals, shared").
         interact: after every frame, move particles between the activities' filters as the chain
             expects them to move (the interacting multiple-model step, module docstring), their poses
             carried across base spaces through the joint angles.
@@ -323,10 +323,9 @@ class BankResult:
 
         The per-frame probabilities (``prob``) let the activity change; where two activities fit
         about equally well and the evidence swings between them, the mean of ``prob`` follows
-        whichever wins the longer runs, while the total counts every frame's evidence once. Over 240
-        recognition tracks (BENCHMARKS.md, "The sequence's activity") it named 235 right against
-        the mean's 232, and at least 19 of the 20 Weizmann walks and runs on each of three sets of
-        seeds (the mean: 18 on one). On a sequence without evidence (:attr:`recognised` False) it
+        whichever wins the longer runs, while the total counts every frame's evidence once; it was
+        measured to name the activity right at least as often as the mean (BENCHMARKS.md, "The
+        sequence's activity"). On a sequence without evidence (:attr:`recognised` False) it
         is 0."""
         return int(self.log_evidence.sum(dim=0).argmax())
 

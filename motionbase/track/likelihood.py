@@ -2,7 +2,7 @@
 
 A batch of particle states (base coordinates + heading) is turned into root-relative joints by the
 model, projected by an upright camera, reduced to body segments with pixel radii, and outlined by
-``r`` points on the iso-curve of the convolution field — without rendering an image (DESIGN §4).
+``r`` points on the iso-curve of the convolution field — without rendering an image (docs/design.md §4).
 Their shape contexts are matched against the query silhouette's with the cost of eq. 3,
 ``C = Σ_j min_u χ²(SC_query^j, SC_i^u)``, and ``log p(O | x) = −C / λ``.
 

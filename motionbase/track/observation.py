@@ -33,7 +33,7 @@ CLIPPED_MIN_POINTS = 2
 class Observation:
     """What one frame's mask shows of the person.
 
-    Pixel coordinates are ``(x, y)`` with x right, y down and pixel centres at integers (DESIGN §3).
+    Pixel coordinates are ``(x, y)`` with x right, y down and pixel centres at integers (docs/design.md §3).
     Every field but ``image_size`` and ``pixel_area`` is ``None`` (``clipped_sides`` empty) when the
     frame holds no silhouette of at least ``min_area``.
 

@@ -17,7 +17,7 @@ with ``α_t`` the line of sight's azimuth (the body as the camera sees it), ``M_
 cropped around the person and ``w_g`` the fitted width factors (each segment's radius times its
 group's; :func:`width_groups`). Frames without a usable silhouette enter the dynamics terms only. Adam
 on any device (:class:`Adam`: ``torch.optim.Adam``'s update, operation by operation, without the
-1–1.6 s that ``torch.optim``'s first use in a process spends importing ``torch._dynamo``); it stops
+time that ``torch.optim``'s first use in a process spends importing ``torch._dynamo``); it stops
 after ``steps`` steps or once the loss has improved by less than ``tolerance`` (relative) over
 ``patience`` steps, and returns the best iterate.
 
@@ -26,10 +26,9 @@ depth); the dynamics and prior terms keep the trajectory one the motion model fi
 the benchmark judges the result on 3D error first (BENCHMARKS.md, "Offline passes").
 
 The widths are the body's shape as the silhouettes show it, which the capsule body's fixed radii
-miss: clothes, hair, a mask's blur, a torso wider than it is deep. On the Weizmann walks and runs
-they fit legs up to about 1.8 times the body's radii and arms about 0.6, and raise the refined
-overlap from 0.70 to 0.79 mean IoU while the 3D error of the synthetic walks and runs stays where
-it was (BENCHMARKS.md, "Per-segment widths"). They are 2D only: the joints do not depend on them.
+miss: clothes, hair, a mask's blur, a torso wider than it is deep. Fitting them raises the refined
+overlap with the masks while leaving the 3D error of synthetic walks and runs where it was
+(BENCHMARKS.md, "Per-segment widths"). They are 2D only: the joints do not depend on them.
 """
 from __future__ import annotations
 
@@ -87,8 +86,9 @@ class Adam:
     β = (0.9, 0.999), ε = 1e-8, no weight decay), operation by operation, so its iterates equal
     ``torch.optim.Adam``'s bit for bit there (tested). It is written out because ``torch.optim``'s
     first use in a process imports ``torch._dynamo`` (``Optimizer.add_param_group`` is wrapped by
-    ``torch._disable_dynamo``): 1–1.6 s measured here, more than the whole fit of a short clip, paid
-    by every ``track.py`` run that refines. As in ``torch.optim``, a parameter whose ``grad`` is
+    ``torch._disable_dynamo``), which takes longer than the whole fit of a short clip (BENCHMARKS.md,
+    "Two imports that did nothing for the run") and would be paid by every ``track.py`` run that
+    refines. As in ``torch.optim``, a parameter whose ``grad`` is
     ``None`` is not stepped, and each parameter counts its own steps.
 
     Args:

@@ -144,8 +144,8 @@ def _number(v: object, name: str, lo: float, hi: float = math.inf, lo_open: bool
         raise ConfigError(f"TrackerSettings.{name} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
 
 
-#: :attr:`TrackerSettings.reading_continuity`: 0, the motion so far left out of the choice (on the
-#: demo's seeds a width of 2 noise units chose worse than the weights alone: BENCHMARKS.md, "The
+#: :attr:`TrackerSettings.reading_continuity`: 0, the motion so far left out of the choice (a
+#: continuity term was measured to choose worse than the weights alone: BENCHMARKS.md, "The
 #: silhouette's two readings").
 DEFAULT_READING_CONTINUITY = 0.0
 #: :attr:`TrackerSettings.mirror_jump`: the share of particles that jump to their depth mirror per frame.

@@ -1,6 +1,6 @@
 """Reading videos safely and extracting silhouettes by background subtraction.
 
-Decoding runs in a child process by default (DESIGN §8): some OpenCV builds abort the whole process
+Decoding runs in a child process by default (docs/design.md §8): some OpenCV builds abort the whole process
 (``malloc_consolidate(): invalid chunk size``) on some raw-RGB AVIs, and a decoder crash must not
 take the tracker down. :func:`read_video` starts ``python -c "<bootstrap>" ... --decode FILE --out
 DIR``: the bootstrap gives the child the parent's ``sys.path``, loads this file alone (without

@@ -6,7 +6,7 @@ per-frame matching cost below it with a marker on the current frame. plotly's Ja
 so the file opens in a browser without a network and with no other file beside it. Opening it with
 ``#frame=K`` after the file name shows frame ``K`` first.
 
-World frame as exported (DESIGN §3): X right, Y up, Z towards the camera; plotly's scene is Z-up,
+World frame as exported (docs/design.md §3): X right, Y up, Z towards the camera; plotly's scene is Z-up,
 so the world's (X, Y, Z) is drawn as plotly's (X, −Z, Y).
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""An independent numpy forward kinematics for ASF/AMC, written for the tests (DESIGN §3).
+"""An independent numpy forward kinematics for ASF/AMC, written for the tests (docs/design.md §3).
 
 Per-bone loop with hand-built rotation matrices; shares no code with motionbase.body.skeleton.
 """

@@ -87,7 +87,7 @@ def test_rotations_are_orthonormal_and_consistent(cmu_root):
     R = out.rotations
     eye = torch.eye(3, dtype=R.dtype).expand_as(R)
     torch.testing.assert_close(R @ R.transpose(-1, -2), eye, atol=1e-12, rtol=0)
-    # bone end = parent end + length · G · direction  (DESIGN §3)
+    # bone end = parent end + length · G · direction  (docs/design.md §3)
     for j, p in enumerate(skel.parents):
         if p < 0:
             continue

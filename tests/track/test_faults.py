@@ -2,7 +2,7 @@
 re-entering the frame, a sudden 90° turn, float32 vs float64, and determinism.
 
 Errors are the depth-ambiguous MPJPE: a silhouette cannot tell a pose from its reflection through
-the image plane (DESIGN §6), so a track that settles on the reflected pose has not lost the person.
+the image plane (docs/design.md §6), so a track that settles on the reflected pose has not lost the person.
 """
 from __future__ import annotations
 
