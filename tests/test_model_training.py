@@ -228,3 +228,12 @@ def test_train_cli_bad_configs_exit_nonzero_with_one_line(cmu_root, tmp_path, ca
 def test_train_cli_missing_config(capsys, tmp_path):
     assert train_main([str(tmp_path / "nope.yaml")]) == 2
     assert "config file not found" in capsys.readouterr().err
+
+
+def test_one_config_trains_the_same_model_bit_for_bit(cmu_root):
+    """Training is reproducible: the same config and seed give the same tensors, to the last bit."""
+    cfg = small_cfg(cmu_root)
+    a, b = train(cfg, progress=False).model, train(cfg, progress=False).model
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    assert [k for k in sa if isinstance(sa[k], torch.Tensor) and not torch.equal(sa[k], sb[k])] == []

@@ -297,7 +297,9 @@ class AR2Dynamics(_ResizeOnLoad):
                 f"from sequence lengths {[int(s.shape[0]) for s in seqs]}"
             )
         # [M1 M2]ᵀ = argmin_W ‖Y − Z W‖²,  Z = [x_{t−1}, x_{t−2}],  Y = x_t
-        W = torch.linalg.lstsq(Z, Y).solution  # (2p, p)
+        # (on the CPU by SVD, gelsd: LAPACK's default there, pivoted QR, gives other round-off from one
+        # call to the next, and so a model trained twice from one config would differ)
+        W = torch.linalg.lstsq(Z, Y, driver="gelsd" if Z.device.type == "cpu" else None).solution  # (2p, p)
         floor = _default_floor(torch.cat(seqs, dim=0), reg, min_var)
         Q = self._residual_cov(Z, Y, W, floor, reg)
         self.to(device=Z.device, dtype=Z.dtype)

@@ -84,9 +84,17 @@ def test_single_tensor_equals_one_element_list():
     M1, M2 = _stable_ar2(seed=7)
     s = _simulate(M1, M2, 50, seed=8)
     a, b = AR2Dynamics(P).fit(s), AR2Dynamics(P).fit([s])
-    # (LAPACK's lstsq is reproducible only to round-off)
-    torch.testing.assert_close(a.M1, b.M1, atol=1e-12, rtol=0)
-    torch.testing.assert_close(a.noise_cov, b.noise_cov, atol=1e-12, rtol=0)
+    assert torch.equal(a.M1, b.M1) and torch.equal(a.noise_cov, b.noise_cov)
+
+
+def test_the_fit_is_reproducible_bit_for_bit():
+    """The same sequences fit the same model, call after call (LAPACK's default CPU driver, pivoted
+    QR, does not: a model trained twice from one config differed in its last bits)."""
+    M1, M2 = _stable_ar2(seed=3)
+    seqs = [_simulate(M1, M2, 120, seed=s) for s in (4, 5, 6)]
+    fits = [AR2Dynamics(P).fit([x.clone() for x in seqs]) for _ in range(12)]
+    assert all(torch.equal(f.M1, fits[0].M1) and torch.equal(f.M2, fits[0].M2)
+               and torch.equal(f.noise_cov, fits[0].noise_cov) for f in fits)
 
 
 def test_predict_rollout_and_prediction_error_against_loops(dtype):
