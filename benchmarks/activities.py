@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 
 from motionbase.model import load_model  # noqa: E402
-from motionbase.track.bank import BankSettings, BankTracker  # noqa: E402
+from motionbase.track.bank_tracker import BankSettings, BankTracker  # noqa: E402
 from motionbase.track.particle_filter import FilterSettings  # noqa: E402
 from motionbase.track.tracker import TrackerSettings  # noqa: E402
 

@@ -3,7 +3,7 @@ pytorch-kinematics chain, against the numpy reference loop.
 
     python benchmarks/fk.py [--subject 16] [--repeats 5]
 
-Prints a Markdown table for BENCHMARKS.md.
+Prints a Markdown table for docs/benchmarks/speed.md.
 """
 from __future__ import annotations
 

@@ -4,7 +4,7 @@
 
 The reference is the straightforward implementation: for each particle alone, forward kinematics, a
 dense render of the soft silhouette on the canvas, OpenCV contour points of the thresholded image,
-shape contexts and the eq. 3 cost (torch path). Prints Markdown tables for BENCHMARKS.md, the last
+shape contexts and the eq. 3 cost (torch path). Prints Markdown tables for docs/benchmarks/speed.md, the last
 one a breakdown of a batch of 1024 particles into its stages, with the default backends (compiled
 on the CPU) and the torch backends of each stage.
 """

@@ -5,7 +5,7 @@ between base spaces as future work. A :class:`MotionBank` holds the trained
 :class:`~motionbase.model.MotionModel` of each activity under its name; :func:`save_bank` writes
 them to one file and :func:`motionbase.model.load_model` reads either kind of checkpoint (a single
 model still loads as a :class:`~motionbase.model.MotionModel`). Tracking with a bank is
-:class:`motionbase.track.bank.BankTracker`.
+:class:`motionbase.track.bank_tracker.BankTracker`.
 
 Every component keeps its own skeleton, base space, phases, prior and dynamics; the bank only
 requires that their joint-angle vectors mean the same thing (the same AMC channel names), so that

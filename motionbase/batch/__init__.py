@@ -27,7 +27,7 @@ from typing import Sequence
 from motionbase.batch.engine import ENGINES, available_cores, check_engine, make_engine
 from motionbase.batch.worker import InputOutcome, InputSpec, track_group
 from motionbase.cli._common import error_message
-from motionbase.cli.track import VIDEO_SUFFIXES
+from motionbase.run import VIDEO_SUFFIXES
 from motionbase.errors import ConfigError, InputError
 
 __all__ = ["run_batch", "BatchResult", "read_input_list", "input_kind", "available_cores", "BATCH_FILE",
@@ -149,8 +149,8 @@ def _model_digest(path: Path) -> str:
 
 def _labels(paths: Sequence[Path], old: dict) -> list[str]:
     """Each input's label: the one recorded for its path in an earlier run of this batch, else a new
-    one (:func:`~motionbase.cli.track.input_labels` over the new inputs) that no recorded input has."""
-    from motionbase.cli.track import input_labels
+    one (:func:`~motionbase.run.input_labels` over the new inputs) that no recorded input has."""
+    from motionbase.run import input_labels
 
     resolved = [str(p.resolve()) for p in paths]
     recorded = {e.get("input"): lab for lab, e in old.items() if isinstance(e, dict)}
@@ -176,8 +176,9 @@ def _labels(paths: Sequence[Path], old: dict) -> list[str]:
 def _check_options(model: Path, options: Sequence[str]):
     """``track.py``'s parse of the options (what it would refuse, refused)."""
     from motionbase.cli import track as cli
+    from motionbase.run import check_device
 
-    ns = cli._parser().parse_args(["--model", str(model), *options])
+    ns = cli.parser().parse_args(["--model", str(model), *options])
     given = {"--model": len(ns.model) > 1, **{f"--{d}": getattr(ns, d) not in (None, False)
                                               for d in ("masks", "video", "trial", "out", "resume")}}
     for flag, set_ in given.items():
@@ -185,7 +186,7 @@ def _check_options(model: Path, options: Sequence[str]):
             raise ConfigError(f"{flag} is the batch's to set, not a track option")
     if ns.particles < 1:
         raise ConfigError(f"--particles must be at least 1, got {ns.particles}")
-    cli.check_device(ns.device)
+    check_device(ns.device)
     return ns
 
 
@@ -197,7 +198,7 @@ def run_batch(model: str | Path, inputs: Sequence[str | Path], out: str | Path, 
     Args:
         model: the model (or bank) file.
         inputs: mask folders and video files.
-        out: the output folder: one folder per input (named by :func:`~motionbase.cli.track.input_labels`;
+        out: the output folder: one folder per input (named by :func:`~motionbase.run.input_labels`;
             an input keeps the name an earlier run of the batch gave it) and ``batch.json``.
         options: ``track.py`` options for every input (``["--particles", "500", "--no-overlay"]``).
         engine: ``"local"``, ``"dask"`` or ``"ray"``; address: the cluster's (``None``: one

@@ -144,7 +144,7 @@ class DaskEngine(Engine):
             import dask.config
 
             # Dask's workers start with MALLOC_TRIM_THRESHOLD_=65536, which slows tracking down (glibc
-            # hands every large temporary back to the kernel; BENCHMARKS.md, "motionbase.batch over 40
+            # hands every large temporary back to the kernel; docs/benchmarks/speed.md, "motionbase.batch over 40
             # Weizmann sequences"): not here
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                        if k != "MALLOC_TRIM_THRESHOLD_"}

@@ -73,7 +73,7 @@ def set_threads(threads: int | None) -> None:
     A cluster's worker processes are often told how many threads they may use through
     ``OMP_NUM_THREADS`` (Dask's nanny sets it to 1, Ray to the task's CPUs), which torch follows and
     numba's compiled kernels do not: workers whose kernels keep more threads than their share of
-    the cores oversubscribe them and track far slower per input than the local pool (BENCHMARKS.md,
+    the cores oversubscribe them and track far slower per input than the local pool (docs/benchmarks/speed.md,
     "``motionbase.batch`` over 40 Weizmann sequences"). The count is read from the environment
     rather than from ``torch.get_num_threads()``: calling that in the worker slowed down workers
     running side by side.
@@ -92,13 +92,13 @@ def set_threads(threads: int | None) -> None:
 
 
 def _model(path: str, device: str, dtype: str):
-    from motionbase.cli.track import _load_or_train_model
+    from motionbase.run import load_model_or_bank
 
     key = (str(Path(path).resolve()), os.stat(path).st_mtime_ns, device, dtype)
     with _MODEL_LOCK:
         model = _MODEL_CACHE.get(key)
         if model is None:
-            model = _load_or_train_model(Path(path), device, False, dtype)
+            model = load_model_or_bank(Path(path), device, dtype)
             _MODEL_CACHE.clear()
             _MODEL_CACHE[key] = model
         return model
@@ -128,10 +128,11 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
         threads: torch and numba threads of this worker (``None``: as they are).
     """
     from motionbase.cli import track as cli
+    from motionbase.run import read_input, track_inputs
 
     set_threads(threads)
-    args = cli._parser().parse_args(["--model", model, *options])
-    args.wall_clock = (lambda t0=time.perf_counter(): time.perf_counter() - t0)
+    args = cli.parser().parse_args(["--model", model, *options])
+    run_options = cli.options_from_args(args)  # its clock starts now
     work = Path(tempfile.mkdtemp(prefix=f"{WORK_PREFIX}{os.getpid()}-"))
     outcomes: dict[str, InputOutcome] = {}
     try:
@@ -144,7 +145,7 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
         read = []
         for spec in inputs:
             try:
-                inp = cli._read_input(args, spec.kind, Path(spec.path), False, loaded, work / spec.label)
+                inp = read_input(run_options, spec.kind, Path(spec.path), loaded, work / spec.label)
                 inp.out.mkdir(parents=True)
                 read.append((spec, inp))
             except Exception as e:  # noqa: BLE001 - reported for this input, the others go on
@@ -152,8 +153,7 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
         clock = time.perf_counter()
         try:
             if read:
-                cli._track_inputs(args, loaded, bank, [inp for _, inp in read], {"start_s": 0.0, "model_s": 0.0},
-                                  False)
+                track_inputs(run_options, loaded, [inp for _, inp in read], {"start_s": 0.0, "model_s": 0.0}, bank=bank)
         except Exception as e:  # noqa: BLE001 - one of them broke the batch: each on its own
             print(f"motionbase.batch: a group of {len(read)} failed together ({error_message(e)}); tracking each alone",
                   file=sys.stderr)
@@ -163,7 +163,7 @@ def track_group(model: str, inputs: Sequence[InputSpec], options: Sequence[str],
                 inp.out.mkdir(parents=True)
                 t0 = time.perf_counter()
                 try:
-                    cli._track_inputs(args, loaded, bank, [inp], {"start_s": 0.0, "model_s": 0.0}, False)
+                    track_inputs(run_options, loaded, [inp], {"start_s": 0.0, "model_s": 0.0}, bank=bank)
                     outcomes[spec.label] = _done(spec, inp, time.perf_counter() - t0)
                 except Exception as e:  # noqa: BLE001
                     outcomes[spec.label] = InputOutcome(spec.label, False, error=error_message(e))

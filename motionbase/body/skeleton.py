@@ -13,7 +13,7 @@ Forward kinematics follows docs/design.md §3 (the ASF/AMC convention verified o
 steps for CMU's 31 joints), every joint's local rotation computed at once beforehand. The same
 skeleton is also a pytorch-kinematics chain, built on its first use (``method="chain"``, the
 reference the tests hold the default to, within 1e-12 m in float64): there each DOF is a frame of its own, so its tree is 35
-frames deep and its FK is slower (BENCHMARKS.md, "Forward kinematics").
+frames deep and its FK is slower (docs/benchmarks/speed.md, "Forward kinematics").
 
 Each bone becomes pytorch-kinematics frames ``fixed(C) → revolute z → revolute y → revolute x
 (only the bone's DOFs) → fixed(C⁻¹) → translation length·direction``. The translation is a

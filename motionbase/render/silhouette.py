@@ -521,7 +521,7 @@ def render_silhouette(
     ``backend="compiled"`` (or ``"auto"``, where it applies: numba, CPU float32/float64 tensors and a
     ``cutoff``) sums the bounded field with the kernels of :mod:`motionbase.render._silhouette_cpu`,
     all particles at once, and differentiates it with their analytic backward (once; no double
-    backward): faster under autograd (BENCHMARKS.md, "Offline passes"), and within the cutoff's
+    backward): faster under autograd (docs/benchmarks/speed.md, "The offline passes' cost against the filter"), and within the cutoff's
     error bound of the torch path (it sums in float64, and also leaves out a box's pixels farther
     than ``cutoff · σ`` from the segment itself). The default stays ``"torch"``, so the synthetic sequences rendered with it stay bit for
     bit those the benchmarks measured; the refinement asks for ``"auto"``.

@@ -8,7 +8,7 @@
 These modules work on generic ``(T, D)`` / ``(T, p)`` tensors and import nothing from the mocap or
 body packages.
 """
-from motionbase.space.dynamics import AR2Dynamics, FineTuneReport, resample_sequence
+from motionbase.space.dynamics import AR2Dynamics, FineTuneReport, noise_log_density, resample_sequence, transition_mean
 from motionbase.space.kmeans import KMeans, KMeansResult, kmeans
 from motionbase.space.pca import BaseSpace, NotFittedError
 from motionbase.space.prior import EMResult, MixturePrior, fit_em, regularise_covariance
@@ -26,4 +26,6 @@ __all__ = [
     "AR2Dynamics",
     "FineTuneReport",
     "resample_sequence",
+    "transition_mean",
+    "noise_log_density",
 ]

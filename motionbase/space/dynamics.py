@@ -33,7 +33,7 @@ from motionbase.space.pca import (
 )
 from motionbase.space.prior import _default_floor, regularise_covariance
 
-__all__ = ["AR2Dynamics", "FineTuneReport", "MIN_FRAMES", "resample_sequence"]
+__all__ = ["AR2Dynamics", "FineTuneReport", "MIN_FRAMES", "resample_sequence", "transition_mean", "noise_log_density"]
 
 #: an AR(2) regression pair needs x_{t−2}, x_{t−1} and x_t.
 MIN_FRAMES = 3
@@ -133,6 +133,29 @@ def resample_sequence(x: torch.Tensor, fps: float, new_fps: float) -> torch.Tens
     i0, i1 = i0.to(x.device), i1.to(x.device)
     # x(t) = (1 − w) x_{i0} + w x_{i1}
     return (1 - w) * x[i0] + w * x[i1]
+
+
+def transition_mean(M: torch.Tensor, x_prev: torch.Tensor, x_prev2: torch.Tensor) -> torch.Tensor:
+    """The AR(2) transition mean ``M1 x_{t−1} + M2 x_{t−2}`` with the matrices stacked as
+    ``M = [M1 M2]`` (one pair, or one per sequence, as the particle filter keeps them).
+
+    Shapes:
+        M: (..., p, 2p); x_prev, x_prev2: (..., N, p) -> (..., N, p)
+    """
+    # E[x_t] = [M1 M2] [x_{t−1}; x_{t−2}]                                 (paper eq. 6)
+    return torch.matmul(torch.cat([x_prev, x_prev2], dim=-1), M.transpose(-1, -2))
+
+
+def noise_log_density(v: torch.Tensor, noise_tril: torch.Tensor) -> torch.Tensor:
+    """``log N(v; 0, L Lᵀ)`` up to its constant, over the last dimension: the AR(2) transition
+    density of a residual ``v_t = x_t − M1 x_{t−1} − M2 x_{t−2}`` under the noise factor ``L``.
+
+    Shapes:
+        v: (..., p), noise_tril: (p, p) lower triangular -> (...)
+    """
+    # ‖L⁻¹ v‖² by a triangular solve;  log N(v; 0, L Lᵀ) = −½ ‖L⁻¹ v‖² + const
+    z = torch.linalg.solve_triangular(noise_tril, v.reshape(-1, v.shape[-1]).T, upper=False).T
+    return -0.5 * z.pow(2).sum(-1).reshape(v.shape[:-1])
 
 
 def _check_unit_interval(value: object, name: str) -> float:
@@ -357,6 +380,28 @@ class AR2Dynamics(_ResizeOnLoad):
         eps = torch.randn(mean.shape, generator=generator, device=generator.device, dtype=torch.float64).to(mean.dtype)
         # x_t = M1 x_{t−1} + M2 x_{t−2} + v_t,  v_t = L_Q ε               (paper eq. 6)
         return mean + eps.to(mean.device) @ self.noise_scale_tril.transpose(0, 1)
+
+    def noise_tril(self, scale: float = 1.0) -> torch.Tensor:
+        """The process noise's factor ``s · chol(Q)`` (detached), for a noise scaled by ``s``.
+
+        Shapes:
+            -> (p, p)
+        """
+        # L = s · chol(Q)
+        return scale * self.noise_scale_tril.detach()
+
+    def log_density(self, x_t: torch.Tensor, x_prev: torch.Tensor, x_prev2: torch.Tensor,
+                    scale: float = 1.0) -> torch.Tensor:
+        """``log p(x_t | x_{t−1}, x_{t−2})`` up to its constant (eq. 6 with the noise scaled by ``s``).
+
+        Shapes:
+            x_t, x_prev, x_prev2: (..., p) (broadcastable) -> (...)
+        """
+        self._check_pair(x_prev, "x_prev", x_prev2, "x_prev2")
+        mean = self.predict(x_prev, x_prev2)
+        self._check_pair(x_t, "x_t", mean, "the prediction")
+        # v_t = x_t − M1 x_{t−1} − M2 x_{t−2} ~ N(0, s² Q)
+        return noise_log_density(x_t - mean, self.noise_tril(scale))
 
     def rollout(
         self,

@@ -27,7 +27,7 @@ from motionbase.track.smoother import ParticleCloud, SmoothedDraws, SmootherSett
 from motionbase.track.refine import RefineResult, RefineSettings, refine_trajectory
 from motionbase.track.tracker import (Reading, Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult,
                                       step_models)
-from motionbase.track.bank import BankResult, BankSettings, BankTracker, activity_posterior
+from motionbase.track.bank_tracker import BankResult, BankSettings, BankTracker, activity_posterior
 from motionbase.track.trajectory import (
     BodyExtent,
     LocomotionStats,

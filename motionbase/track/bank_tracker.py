@@ -37,7 +37,7 @@ spaces through the joint angles (``project_k(reconstruct_j(x))``), so an activit
 right one starts from the pose the others tracked. It is off by default: it was measured worse
 than side by side at naming the activity, of whole clips and of where a walk turns into a run: the
 improbable activities, fed the probable one's poses, fit nearly as well, which blurs the evidence
-(BENCHMARKS.md, "Several activities"). Either way the
+(docs/benchmarks/recognition.md, "Side by side or interacting"). Either way the
 activities step in lockstep, one tracker each (``N / K`` particles by default), through
 :func:`~motionbase.track.tracker.step_models`: every activity's particles, and then their
 estimates, are outlined and matched in one batch of the contour, histogram and χ² kernels (the
@@ -104,7 +104,7 @@ class BankSettings:
             activity the chain has all but ruled out is not searched again until it becomes
             probable; a positive floor was measured worse: searching the improbable activities
             made them fit better, and the bank named the wrong one at the end of a walk-to-run
-            clip (BENCHMARKS.md, "One model's proposals, shared").
+            clip (docs/benchmarks/recognition.md, "One model's proposals, shared by the activities").
         interact: after every frame, move particles between the activities' filters as the chain
             expects them to move (the interacting multiple-model step, module docstring), their poses
             carried across base spaces through the joint angles.
@@ -324,8 +324,8 @@ class BankResult:
         The per-frame probabilities (``prob``) let the activity change; where two activities fit
         about equally well and the evidence swings between them, the mean of ``prob`` follows
         whichever wins the longer runs, while the total counts every frame's evidence once; it was
-        measured to name the activity right at least as often as the mean (BENCHMARKS.md, "The
-        sequence's activity"). On a sequence without evidence (:attr:`recognised` False) it
+        measured to name the activity right at least as often as the mean (docs/benchmarks/recognition.md,
+        "The sequence's activity"). On a sequence without evidence (:attr:`recognised` False) it
         is 0."""
         return int(self.log_evidence.sum(dim=0).argmax())
 

@@ -47,7 +47,7 @@ from torch import nn
 
 from motionbase._validation import check_floating, check_tensor
 from motionbase.errors import ConfigError, DeviceError, DTypeError, InputError, ShapeError
-from motionbase.space.dynamics import DEFAULT_RLS_DELTA, AR2Dynamics
+from motionbase.space.dynamics import DEFAULT_RLS_DELTA, AR2Dynamics, transition_mean
 from motionbase.space.pca import _check_like
 from motionbase.track.modes import ModeSettings, cloud_modes
 from motionbase.track.resampling import (
@@ -462,9 +462,14 @@ class ParticleFilter(nn.Module):
             _check_like(getattr(state, f), f"state.{f}", self._ref, "AR(2) model")
         return state
 
-    def _noise_tril(self) -> torch.Tensor:
-        # L = s · chol(Q)
-        return self.settings.process_noise_scale * self.dynamics.noise_scale_tril.detach()
+    def noise_tril(self) -> torch.Tensor:
+        """The process noise's factor ``s · chol(Q)`` the particles are predicted with
+        (:meth:`AR2Dynamics.noise_tril` at :attr:`FilterSettings.process_noise_scale`).
+
+        Shapes:
+            -> (p, p)
+        """
+        return self.dynamics.noise_tril(self.settings.process_noise_scale)
 
     def mode_scale(self) -> torch.Tensor:
         """σ of the mode search: each dimension's standard deviation of the dynamics' noise,
@@ -589,7 +594,7 @@ class ParticleFilter(nn.Module):
         """
         self._check_state(state)
         B = state.n_sequences
-        return self._predict(state, generator, [(B, self._noise_tril(), self.settings.heading_noise)])
+        return self._predict(state, generator, [(B, self.noise_tril(), self.settings.heading_noise)])
 
     @staticmethod
     def _predict(state: FilterState, generator: GeneratorArg,
@@ -608,11 +613,9 @@ class ParticleFilter(nn.Module):
             # one product per block, from tensors of its own: a block's rows then round as they would
             # alone (float32 products of a view that starts off a 16-byte boundary round otherwise)
             x_t = torch.cat([
-                torch.matmul(torch.cat([state.x_prev[a:b], state.x_prev2[a:b]], dim=-1), state.M[a:b].transpose(1, 2))
-                + eps[a:b] @ L.transpose(0, 1)
+                transition_mean(state.M[a:b], state.x_prev[a:b], state.x_prev2[a:b]) + eps[a:b] @ L.transpose(0, 1)
                 for (a, b), (_, L, _) in zip(_bounds([n for n, _, _ in blocks]), blocks)]) if len(blocks) > 1 else \
-                torch.matmul(torch.cat([state.x_prev, state.x_prev2], dim=-1), state.M.transpose(1, 2)) \
-                + eps @ blocks[0][1].transpose(0, 1)
+                transition_mean(state.M, state.x_prev, state.x_prev2) + eps @ blocks[0][1].transpose(0, 1)
             # σ_h per row
             sigma_h = blocks[0][2] if len(blocks) == 1 else torch.cat([eta.new_full((n, 1), float(sh))
                                                                       for n, _, sh in blocks])
@@ -961,7 +964,7 @@ def predict_filters(filters: Sequence[ParticleFilter], states: Sequence[FilterSt
             continue
         for k in group:
             filters[k]._check_state(states[k])
-        blocks = [(states[k].n_sequences, filters[k]._noise_tril(), filters[k].settings.heading_noise) for k in group]
+        blocks = [(states[k].n_sequences, filters[k].noise_tril(), filters[k].settings.heading_noise) for k in group]
         joined = ParticleFilter._predict(FilterState.cat([states[k] for k in group]),
                                          _generators([generators[k] for k in group]), blocks)
         for k, (a, b) in zip(group, _bounds([n for n, _, _ in blocks])):

@@ -25,6 +25,7 @@ import torch
 
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
+from motionbase.space.dynamics import noise_log_density
 
 __all__ = ["decode_readings", "path_log_probability", "DEFAULT_DECODE_WIDTH"]
 
@@ -53,8 +54,7 @@ def _terms(x: torch.Tensor, h: torch.Tensor, prob: torch.Tensor, M1, M2, L, head
         # mean[t, i, j] = M1 x_{t−1, j} + M2 x_{t−2, i}
         mean = (xs[1:-1] @ M1.T)[:, None, :, :] + (xs[:-2] @ M2.T)[:, :, None, :]  # (T−2, i, j, p)
         diff = xs[2:, None, None, :, :] - mean[:, :, :, None, :]  # (T−2, i, j, k, p)
-        z = torch.linalg.solve_triangular(Lw, diff.reshape(-1, x.shape[-1]).T, upper=False).T
-        ar = -0.5 * z.pow(2).sum(-1).reshape(T - 2, 2, 2, 2)
+        ar = noise_log_density(diff, Lw)  # (T−2, i, j, k)
     else:
         ar = x.new_zeros(0, 2, 2, 2)
     return emit, head, ar

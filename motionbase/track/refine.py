@@ -23,12 +23,12 @@ after ``steps`` steps or once the loss has improved by less than ``tolerance`` (
 
 A pixel fit alone can raise the overlap while making the 3D pose worse (a silhouette does not see
 depth); the dynamics and prior terms keep the trajectory one the motion model finds likely, and
-the benchmark judges the result on 3D error first (BENCHMARKS.md, "Offline passes").
+the benchmark judges the result on 3D error first (docs/benchmarks/accuracy.md, "Offline passes").
 
 The widths are the body's shape as the silhouettes show it, which the capsule body's fixed radii
 miss: clothes, hair, a mask's blur, a torso wider than it is deep. Fitting them raises the refined
 overlap with the masks while leaving the 3D error of synthetic walks and runs where it was
-(BENCHMARKS.md, "Per-segment widths"). They are 2D only: the joints do not depend on them.
+(docs/benchmarks/accuracy.md, "Per-segment widths"). They are 2D only: the joints do not depend on them.
 """
 from __future__ import annotations
 
@@ -44,10 +44,11 @@ from torch import nn
 from motionbase.body.pose import unwrap_angles
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.silhouette import render_silhouette
+from motionbase.space.dynamics import noise_log_density
 from motionbase.track.particle_filter import DEFAULT_HEADING_NOISE, wrap_angle
 
-__all__ = ["Adam", "RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit",
-           "Refiner", "mean_pairwise_distance", "width_groups", "WIDTH_MODES"]
+__all__ = ["RefineSettings", "RefineResult", "RefineProblem", "refine_trajectory", "trajectory_loss", "render_fit",
+           "mean_pairwise_distance", "width_groups", "WIDTH_MODES"]
 
 #: What :attr:`RefineSettings.width` may fit: nothing, one factor for the whole body, one per segment group.
 WIDTH_MODES = ("none", "body", "segments")
@@ -86,8 +87,8 @@ class Adam:
     β = (0.9, 0.999), ε = 1e-8, no weight decay), operation by operation, so its iterates equal
     ``torch.optim.Adam``'s bit for bit there (tested). It is written out because ``torch.optim``'s
     first use in a process imports ``torch._dynamo`` (``Optimizer.add_param_group`` is wrapped by
-    ``torch._disable_dynamo``), which takes longer than the whole fit of a short clip (BENCHMARKS.md,
-    "Two imports that did nothing for the run") and would be paid by every ``track.py`` run that
+    ``torch._disable_dynamo``), which takes longer than the whole fit of a short clip (docs/benchmarks/speed.md,
+    "Where the fixed cost goes") and would be paid by every ``track.py`` run that
     refines. As in ``torch.optim``, a parameter whose ``grad`` is
     ``None`` is not stepped, and each parameter counts its own steps.
 
@@ -389,8 +390,7 @@ def trajectory_loss(likelihood, problem: RefineProblem, settings: RefineSettings
     if T >= 3 and s.dynamics_weight > 0:
         # v_t = x_t − M1 x_{t−1} − M2 x_{t−2};  ½ v_tᵀ Q⁻¹ v_t = ½ |L⁻¹ v_t|²
         v = x[2:] - x[1:-1] @ pr.M1.T - x[:-2] @ pr.M2.T
-        z = torch.linalg.solve_triangular(pr.noise_tril, v.T, upper=False)
-        out["dynamics"] = s.dynamics_weight * 0.5 * (z ** 2).sum(0).mean() / p
+        out["dynamics"] = s.dynamics_weight * (-noise_log_density(v, pr.noise_tril)).mean() / p
     if T >= 2 and s.heading_weight > 0:
         # ½ ((h_t − h_{t−1}) / σ_h)²
         out["heading"] = s.heading_weight * 0.5 * ((h.diff() / pr.sigma_h) ** 2).mean()
@@ -524,7 +524,7 @@ def refine_trajectory(
         frames=kidx, crops=M if K else torch.zeros(0, 1, 1, dtype=dtype, device=device),
         area=area if K else torch.zeros(0, dtype=dtype, device=device), alpha=alpha,
         M1=dynamics.M1.detach().to(device, dtype), M2=dynamics.M2.detach().to(device, dtype),
-        noise_tril=dynamics.noise_scale_tril.detach().to(device, dtype),
+        noise_tril=dynamics.noise_tril().to(device, dtype),
         sigma_h=float(s.heading_noise if s.heading_noise is not None else DEFAULT_HEADING_NOISE), unit=unit if K else 1.0,
         query_points=query_points if s.shape_context_weight > 0 else None,
         width_group=group if s.width != "none" else None)
@@ -591,21 +591,3 @@ def refine_trajectory(
                         loss_before=loss_before, loss_after=sum(after.values()), terms_before=before,
                         terms_after=after, iou_before=iou_before, iou_after=iou_after, steps=steps,
                         seconds=time.perf_counter() - t_start, factor=f, sight=alpha.detach().clone())
-
-
-class Refiner(nn.Module):
-    """Module form of :func:`refine_trajectory` for a tracker's likelihood and dynamics.
-
-    Shapes:
-        as :func:`refine_trajectory`.
-    """
-
-    def __init__(self, likelihood, dynamics, settings: RefineSettings = RefineSettings()) -> None:
-        super().__init__()
-        self.likelihood = likelihood
-        self.dynamics = dynamics
-        self.settings = settings
-
-    def forward(self, base, heading, masks, valid, queries, sight=None, progress: bool = False) -> RefineResult:
-        return refine_trajectory(self.likelihood, self.dynamics, base, heading, masks, valid, queries, sight,
-                                 self.settings, progress)

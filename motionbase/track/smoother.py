@@ -29,14 +29,14 @@ per frame) and processed ``draw_chunk`` at a time, so memory is ``O(T · N · p)
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Sequence
 
 import torch
 
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
+from motionbase.space.dynamics import noise_log_density
 from motionbase.track.particle_filter import wrap_angle
 from motionbase.track.resampling import normalise_log_weights
 
@@ -133,14 +133,6 @@ def segments(reinit: Sequence[bool], present: Sequence[bool]) -> list[tuple[int,
     return out
 
 
-def _ar_log_density(target: torch.Tensor, mean: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
-    """``log N(target; mean, L Lᵀ)`` up to its constant, over the last dimension (broadcast)."""
-    diff = target - mean
-    # ‖L⁻¹ (x − μ)‖² by a triangular solve
-    z = torch.linalg.solve_triangular(L, diff.reshape(-1, diff.shape[-1]).T, upper=False).T
-    return -0.5 * z.pow(2).sum(-1).reshape(diff.shape[:-1])
-
-
 def backward_simulate(clouds: Sequence[ParticleCloud], noise_tril: torch.Tensor, heading_noise: float,
                       generator: torch.Generator, settings: SmootherSettings = SmootherSettings()) -> SmoothedDraws:
     """Draw trajectories of one filtered segment from its smoothing distribution (module docstring).
@@ -189,12 +181,12 @@ def backward_simulate(clouds: Sequence[ParticleCloud], noise_tril: torch.Tensor,
                 M1, M2 = c.M[:, :p], c.M[:, p:]
                 # x_{t+1} ~ N(M1 x_t + M2 x_{t−1}, L Lᵀ) for every (draw, particle)
                 mean1 = c.x @ M1.T + c.x_prev @ M2.T  # (N, p)
-                lw = c.log_weights[None, :] + _ar_log_density(nxt[:, None, :], mean1[None, :, :], L)
+                lw = c.log_weights[None, :] + noise_log_density(nxt[:, None, :] - mean1[None, :, :], L)
                 if t + 2 < T:
                     Mn = clouds[t + 1].M
                     # x_{t+2} ~ N(M1' x̃_{t+1} + M2' x_t, L Lᵀ)
                     mean2 = (nxt @ Mn[:, :p].T)[:, None, :] + (c.x @ Mn[:, p:].T)[None, :, :]
-                    lw = lw + _ar_log_density(xs[d0 : d0 + d, t + 2][:, None, :], mean2, L)
+                    lw = lw + noise_log_density(xs[d0 : d0 + d, t + 2][:, None, :] - mean2, L)
                 # h_{t+1} = h_t + σ_h η
                 dh = wrap_angle(hs[d0 : d0 + d, t + 1][:, None] - c.heading[None, :])
                 lw = lw - 0.5 * (dh / heading_noise) ** 2

@@ -54,6 +54,7 @@ from motionbase.body.pose import unwrap_angles
 from motionbase.body.skeleton import joints_of_skeletons
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.render.camera import ImageCamera, upright_rotation
+from motionbase.space.dynamics import noise_log_density
 from motionbase.track.init import InitResult, InitSettings, auto_initialise
 from motionbase.track.likelihood import (
     LikelihoodSettings,
@@ -145,7 +146,7 @@ def _number(v: object, name: str, lo: float, hi: float = math.inf, lo_open: bool
 
 
 #: :attr:`TrackerSettings.reading_continuity`: 0, the motion so far left out of the choice (a
-#: continuity term was measured to choose worse than the weights alone: BENCHMARKS.md, "The
+#: continuity term was measured to choose worse than the weights alone: docs/benchmarks/accuracy.md, "The
 #: silhouette's two readings").
 DEFAULT_READING_CONTINUITY = 0.0
 #: :attr:`TrackerSettings.mirror_jump`: the share of particles that jump to their depth mirror per frame.
@@ -907,9 +908,9 @@ class Tracker:
         """
         bm, lk, dyn = self._mirror, self.likelihood, self.filter.dynamics
         kappa = self.settings.reading_continuity
-        L = self.filter._noise_tril()
+        L = self.filter.noise_tril()
         if not bool((L.diagonal() > 0).all()):
-            L = dyn.noise_scale_tril.detach()
+            L = dyn.noise_tril()
         sigma_h = self.filter.settings.heading_noise
         cands = []
         for i, w in enumerate(work):
@@ -951,9 +952,8 @@ class Tracker:
             if kappa > 0 and x1 is not None:
                 with torch.no_grad():
                     pred = dyn.predict(x1, x2) if x2 is not None else x1
-                    diff = torch.stack(xs) - pred
-                    z = torch.linalg.solve_triangular(L, diff.T, upper=False).T / kappa
-                    cont = -0.5 * z.pow(2).sum(-1)
+                    # −½ ‖L⁻¹ (x_r − x̂) / κ‖²
+                    cont = noise_log_density(torch.stack(xs) - pred, L * kappa)
                     if sigma_h > 0:
                         dh = torch.remainder(torch.stack(hs) - h1 + math.pi, 2 * math.pi) - math.pi
                         cont = cont - 0.5 * (dh / (kappa * sigma_h)) ** 2
@@ -1210,7 +1210,7 @@ class Tracker:
         model = self.model
         base, heading = result.base.clone(), result.heading.clone()
         spread = torch.full((result.n_frames,), float("nan"), dtype=torch.float64)
-        noise = self.filter._noise_tril()
+        noise = self.filter.noise_tril()
         sigma_h = max(self.filter.settings.heading_noise, MIN_SMOOTHER_HEADING_NOISE)
         R = upright_rotation(0.0, dtype=model.dtype, device=model.device)
         for a, b in segments(result.reinit.tolist(), [c is not None for c in result.clouds]):
@@ -1249,7 +1249,7 @@ class Tracker:
         present = torch.isfinite(result.base).all(-1).tolist()
         spans = segments(result.reinit.tolist(), present)
         take = decode_readings(result.base, result.heading, result.alt_base, result.alt_heading, result.reading_prob,
-                               dyn.M1.detach(), dyn.M2.detach(), dyn.noise_scale_tril.detach(),
+                               dyn.M1.detach(), dyn.M2.detach(), dyn.noise_tril(),
                                self.filter.settings.heading_noise, spans, width)
         if not bool(take.any()):
             return replace(result, passes=tuple(result.passes) + ("readings",))

@@ -227,9 +227,9 @@ def test_installed_commands_answer_help_outside_the_repository(command, tmp_path
 
 
 def test_dtype_option_loads_the_model_in_that_precision(walk_model_path):
-    from motionbase.cli.track import _load_or_train_model, _parser
+    from motionbase.cli.track import _load_or_train_model, parser
 
-    assert _parser().parse_args([]).dtype == "float32"
+    assert parser().parse_args([]).dtype == "float32"
     assert _load_or_train_model(walk_model_path, "cpu", False).dtype == torch.float32
     assert _load_or_train_model(walk_model_path, "cpu", False, "float64").dtype == torch.float64
 
@@ -521,11 +521,11 @@ def test_a_bank_of_one_names_its_activity_and_tracks_bit_for_bit_as_its_model(wa
 def test_bank_options_names_an_input_without_a_person_and_unretimed_activities(walk_model_path, walk_run_bank,
                                                                               real_root, cmu_root, tmp_path, capsys):
     from motionbase.bank import save_bank
-    from motionbase.cli.track import BANK_SWITCH_RATE, _parser
-    from motionbase.track.bank import BankSettings
+    from motionbase.cli.track import BANK_SWITCH_RATE, parser
+    from motionbase.track.bank_tracker import BankSettings
     from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
 
-    assert BANK_SWITCH_RATE == BankSettings().switch_rate and _parser().parse_args([]).switch_rate == BANK_SWITCH_RATE
+    assert BANK_SWITCH_RATE == BankSettings().switch_rate and parser().parse_args([]).switch_rate == BANK_SWITCH_RATE
     masks = load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_run")[:12]
     save_mask_folder(masks, tmp_path / "masks")
     common = ["--particles", "40", "--no-progress", "--no-viewer", "--no-overlay", "--online"]
@@ -633,9 +633,9 @@ def test_several_inputs_with_a_bank_each_get_their_own_activity_and_a_model_is_n
 
 
 def test_an_ambiguous_clip_is_said_so(walk_model_path, cmu_root, tmp_path, capsys, monkeypatch):
-    import motionbase.cli.track as cli
+    import motionbase.run as run
 
-    monkeypatch.setattr(cli, "AMBIGUOUS_SHARE", 0.0)  # every clip counts as ambiguous
+    monkeypatch.setattr(run, "AMBIGUOUS_SHARE", 0.0)  # every clip counts as ambiguous
     out = tmp_path / "trial"
     assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:5", "--particles", "20",
                        "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-refine", "--no-overlay",
@@ -646,7 +646,7 @@ def test_an_ambiguous_clip_is_said_so(walk_model_path, cmu_root, tmp_path, capsy
 
 
 def test_readings_summary_by_hand():
-    from motionbase.cli.track import _readings_summary
+    from motionbase.run import _readings_summary
 
     A = {"ambiguous": np.array([False, True, True, False, True]),
          "reading_evidence": np.array([np.nan, 0.1, 0.2, 3.0, 0.5]),

@@ -37,7 +37,7 @@ def test_tracker_matches_no_dynamics_and_stays_near_the_oracle(ci_results):
     # re-initialising every frame (at 2.2× the likelihood evaluations of 100 particles) ties the
     # tracker on this 24-frame side-view clip (no dynamics 50.3, tracker 50.9 mm when measured in
     # session 3, the walker moving through the scene); the tracker must not be worse. Over the full
-    # benchmark it beats (a) on both splits' walks (BENCHMARKS.md → Accuracy).
+    # benchmark it beats (a) on both splits' walks (docs/benchmarks/accuracy.md, "Baselines").
     assert tr["mpjpe_mm"] <= NO_DYNAMICS_FACTOR * nd["mpjpe_mm"]
     assert tr["mpjpe_mm"] <= ORACLE_FACTOR * tr["oracle_mpjpe_mm"]
 

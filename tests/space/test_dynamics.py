@@ -370,3 +370,51 @@ def test_constructor_errors():
         AR2Dynamics(P, eye, eye, eye.float())
     with pytest.raises(ConfigError, match=r"forgetting must be a float in \(0, 1\]"):
         AR2Dynamics(P, forgetting=1.5)
+
+
+# ------------------------------------------------- the transition's mean and density (filter, smoother, refinement)
+
+
+def test_transition_density_against_torch_distributions(dtype):
+    from motionbase.space import noise_log_density, transition_mean
+
+    M1, M2 = _stable_ar2(seed=12)
+    model = AR2Dynamics(P).fit([_simulate(M1, M2, 80, seed=13), _simulate(M1, M2, 60, seed=14)]).to(dtype=dtype)
+    g = torch.Generator().manual_seed(15)
+    x1, x2, xt = (torch.randn(4, 6, P, generator=g, dtype=torch.float64).to(dtype) for _ in range(3))
+    # the stacked mean is the model's mean prediction, for one [M1 M2] or one per sequence
+    M = torch.cat([model.M1, model.M2], dim=1).detach()
+    torch.testing.assert_close(transition_mean(M, x1, x2), model.predict(x1, x2))
+    torch.testing.assert_close(transition_mean(M.expand(4, P, 2 * P), x1, x2), model.predict(x1, x2))
+    # up to the constant, log N(x_t; M1 x1 + M2 x2, s² Q) of torch.distributions
+    for scale in (1.0, 0.5):
+        ref = torch.distributions.MultivariateNormal(model.predict(x1, x2).double(),
+                                                     scale_tril=model.noise_tril(scale).double())
+        const = ref.log_prob(ref.loc)  # log N(μ; μ, Σ): the normaliser
+        torch.testing.assert_close(model.log_density(xt, x1, x2, scale).double(), ref.log_prob(xt.double()) - const,
+                                   rtol=1e-4 if dtype == torch.float32 else 1e-10, atol=1e-3 if dtype == torch.float32 else 1e-9)
+    # the residual's form, batched = per item
+    L = model.noise_tril()
+    v = xt - model.predict(x1, x2)
+    each = torch.stack([torch.stack([noise_log_density(v[i, j], L) for j in range(6)]) for i in range(4)])
+    torch.testing.assert_close(noise_log_density(v, L), each)
+    assert model.noise_tril(0.5).equal(0.5 * model.noise_scale_tril.detach())
+
+
+def test_transition_density_gradcheck():
+    from motionbase.space import noise_log_density
+
+    M1, M2 = _stable_ar2(seed=16)
+    model = AR2Dynamics(P).fit(_simulate(M1, M2, 80, seed=17))
+    v = torch.randn(5, P, dtype=torch.float64, generator=torch.Generator().manual_seed(18), requires_grad=True)
+    assert torch.autograd.gradcheck(lambda v: noise_log_density(v, model.noise_tril()), (v,))
+
+
+def test_log_density_refuses_what_does_not_broadcast():
+    M1, M2 = _stable_ar2(seed=19)
+    model = AR2Dynamics(P).fit(_simulate(M1, M2, 40, seed=20))
+    with pytest.raises(ShapeError, match="x_t"):
+        model.log_density(torch.zeros(3, P, dtype=torch.float64), torch.zeros(2, P, dtype=torch.float64),
+                          torch.zeros(2, P, dtype=torch.float64))
+    with pytest.raises(NotFittedError):
+        AR2Dynamics(P).log_density(torch.zeros(P), torch.zeros(P), torch.zeros(P))

@@ -10,7 +10,7 @@ import torch
 
 from motionbase.bank import as_bank
 from motionbase.errors import ActivityError, ConfigError, ShapeError
-from motionbase.track.bank import (
+from motionbase.track.bank_tracker import (
     MIN_ACTIVITY_SPEED,
     BankResult,
     BankSettings,
@@ -285,7 +285,7 @@ def test_proposal_turns_follow_the_probabilities():
 def test_the_activities_share_one_models_proposals(walk_run_bank, heldout_walk, monkeypatch):
     """share_proposals: every propose_every-th frame one activity proposes, the one the online
     probabilities (by the costs) give the turn to; the others do not. Off, each keeps its own schedule."""
-    import motionbase.track.bank as bank_module
+    import motionbase.track.bank_tracker as bank_module
 
     seq = render_sequence(walk_run_bank.models[0].skeleton, heldout_walk.motion.poses[40:66], math.radians(80), 25,
                           image_size=(160, 160))

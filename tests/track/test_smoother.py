@@ -78,7 +78,7 @@ def test_ffbsi_matches_rts_within_monte_carlo_error(chunk):
     xs = torch.stack(truth[2:])
     y = xs + torch.randn(T, P, generator=g, dtype=F64) @ torch.linalg.cholesky(R).T
     pf, clouds = _filter(dyn, y, R, x0, 3000, 1)
-    draws = backward_simulate(clouds, pf._noise_tril(), pf.settings.heading_noise, torch.Generator().manual_seed(2),
+    draws = backward_simulate(clouds, pf.noise_tril(), pf.settings.heading_noise, torch.Generator().manual_seed(2),
                               SmootherSettings(n_draws=300, draw_chunk=chunk))
     assert draws.x.shape == (300, T, P) and draws.heading.shape == (300, T)
     # the initial particles: x_{-1} = x_{-2} = x0 + d, d ~ N(0, Q)
