@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Callable, Optional, Sequence, Union
 
 import torch
 
@@ -86,6 +86,9 @@ from motionbase.track.trajectory import (
     travel_direction,
     travel_log_prior,
 )
+
+if TYPE_CHECKING:
+    from motionbase.track.refine import RefineResult, RefineSettings
 
 __all__ = ["TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Tracker", "root_relative_joints",
            "step_models", "unwrap_heading"]
@@ -477,20 +480,75 @@ class TrackResult:
 Lookahead = Union[Sequence[Observation], Callable[[], Sequence[Observation]]]
 
 
+#: The fields of :class:`TrackerState` that a frame's work updates (all but ``frame`` and ``inits``).
+_PROGRESS_FIELDS = ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x", "heading", "extent", "path",
+                    "start_travel", "last_travel_try", "x_prev")
+
+
+@dataclass(slots=True)
+class _Progress:
+    """A sequence's :class:`TrackerState` as one frame's work updates it (private, mutable; the
+    state's fields but the frame and the initialisations)."""
+
+    filter: Optional[FilterState]
+    temperature: Optional[float]
+    level: Optional[float]
+    need_init: bool
+    gap: int
+    n_lost: int
+    x: Optional[torch.Tensor]
+    heading: Optional[torch.Tensor]
+    extent: Optional[object]
+    path: tuple
+    start_travel: Optional[tuple]
+    last_travel_try: int
+    x_prev: Optional[torch.Tensor]
+
+    @classmethod
+    def of(cls, state: "TrackerState") -> "_Progress":
+        return cls(*(getattr(state, f) for f in _PROGRESS_FIELDS))
+
+    def update(self, **changes) -> None:
+        for name, value in changes.items():
+            setattr(self, name, value)
+
+
+@dataclass(slots=True)
+class _FrameOut:
+    """What one frame's work found (private, mutable): the estimate's cost, the best particle's,
+    the ESS, whether it (re)initialised, the other reading, and the estimate's render where the
+    readings made it (used once, by the estimates' costs)."""
+
+    cost: float = float("nan")
+    best: float = float("nan")
+    ess: float = float("nan")
+    reinit: bool = False
+    alt_base: Optional[torch.Tensor] = None
+    alt_heading: Optional[torch.Tensor] = None
+    reading_prob: float = float("nan")
+    reading_evidence: float = float("nan")
+    estimate_joints: Optional[torch.Tensor] = None
+    estimate_cost: Optional[float] = None
+
+    def update(self, **changes) -> None:
+        for name, value in changes.items():
+            setattr(self, name, value)
+
+
 @dataclass
 class _FrameWork:
-    """One sequence's frame while :meth:`Tracker.step_batch` works on it (private, mutable).
+    """One sequence's frame while :meth:`Tracker.step_batch` (or :func:`step_models`) works on it
+    (private, mutable).
 
-    ``st``: the state's fields being updated; ``out``: the frame's cost, best cost, ESS and whether
-    it (re)initialised; ``tracking``: the filter predicts and weighs on this frame (neither blank
-    nor a (re)start).
+    ``st``: the state being updated; ``out``: what the frame found; ``tracking``: the filter
+    predicts and weighs on this frame (neither blank nor a (re)start).
     """
 
     t: int
     obs: Observation
     generator: torch.Generator
     camera: ImageCamera
-    st: dict
+    st: _Progress
     inits: list
     usable: bool
     sight: float
@@ -498,8 +556,7 @@ class _FrameWork:
     lost: bool = False
     tracking: bool = False
     propose: Optional[bool] = None
-    out: dict = field(default_factory=lambda: {"cost": float("nan"), "best": float("nan"), "ess": float("nan"),
-                                                "reinit": False})
+    out: _FrameOut = field(default_factory=_FrameOut)
 
 
 class Tracker:
@@ -758,28 +815,26 @@ class Tracker:
         if tuple(camera.image_size) != tuple(obs.image_size):
             raise ShapeError(f"the observation is {obs.image_size} pixels but the camera's images are {camera.image_size}")
         t = state.frame
-        st = {f: getattr(state, f) for f in ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x",
-                                             "heading", "extent", "path", "start_travel", "last_travel_try",
-                                             "x_prev")}
+        st = _Progress.of(state)
         w = _FrameWork(t=t, obs=obs, generator=generator, camera=camera, st=st, inits=list(state.inits),
                        usable=obs.present and not (obs.clipped and s.skip_clipped), sight=self.line_of_sight(obs, camera),
-                       travel=self.travel_of(st["path"], t), propose=propose)
-        if w.travel is None and st["start_travel"] is not None and t < st["start_travel"][1]:
-            w.travel = st["start_travel"][0]
+                       travel=self.travel_of(st.path, t), propose=propose)
+        if w.travel is None and st.start_travel is not None and t < st.start_travel[1]:
+            w.travel = st.start_travel[0]
         if not w.usable:
             # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
             w.lost = True
-            if st["filter"] is not None:
-                step = pf.step(st["filter"], self._blank_loglik, generator)
-                st.update(filter=step.state, x=step.estimate[0], heading=step.estimate_heading[0], x_prev=st["x"])
-                w.out["ess"] = float(step.ess[0])
-            st["gap"] += 1
-        elif st["need_init"] or st["gap"] > s.max_gap:
+            if st.filter is not None:
+                step = pf.step(st.filter, self._blank_loglik, generator)
+                st.update(filter=step.state, x=step.estimate[0], heading=step.estimate_heading[0], x_prev=st.x)
+                w.out.ess = float(step.ess[0])
+            st.gap += 1
+        elif st.need_init or st.gap > s.max_gap:
             travel = w.travel
             if travel is None and s.travel_lookahead and self.uses_travel:
                 ahead = lookahead() if callable(lookahead) else lookahead
                 travel = self.lookahead_travel([obs, *ahead], t, camera)
-                st["start_travel"] = (travel, t + self.travel_frames) if travel is not None else None
+                st.start_travel = (travel, t + self.travel_frames) if travel is not None else None
                 w.travel = travel
             self._adopt(w, self.initialise(obs.query, generator, None, self.travel_window_of(travel), w.sight),
                         "lost" if w.inits else "start")
@@ -804,33 +859,12 @@ class Tracker:
 
     def _weigh(self, work: Sequence["_FrameWork"]) -> None:
         """Predict, weigh and update the filters of sequences that are tracking, in one batch."""
-        desc = torch.stack([w.obs.query.descriptors for w in work])
-        pred, seen = self._predict(work)
-        self._update(work, pred, self.likelihood.cost_batch(pred.x_prev, seen, desc))
-        if all("estimate_joints" in w.out for w in work):  # the readings rendered and scored the estimates
-            joints = torch.stack([w.out.pop("estimate_joints") for w in work])
-            cost = torch.tensor([w.out.pop("estimate_cost") for w in work], dtype=joints.dtype)
-        else:
-            with torch.no_grad():
-                joints = self._estimate_joints(work)
-                cost = self.likelihood.cost_of_joints_batch(joints[:, None], desc)[:, 0]
-        self._set_estimates(work, joints, cost)
-
-    def _predict(self, work: Sequence["_FrameWork"]) -> tuple[FilterState, torch.Tensor]:
-        """The tracking sequences' particles one frame on, and their headings as seen (the line of sight added)."""
-        pred = self.filter.predict(FilterState.cat([w.st["filter"] for w in work]), [w.generator for w in work])
-        return pred, self._seen(work, pred)
+        _weigh_groups([(self, work)], torch.stack([w.obs.query.descriptors for w in work]))
 
     @staticmethod
     def _seen(work: Sequence["_FrameWork"], pred: FilterState) -> torch.Tensor:
         """The predicted particles' headings as seen (B, N): the line of sight added."""
         return torch.stack([_turn(pred.heading[i], w.sight) for i, w in enumerate(work)])
-
-    def _update(self, work: Sequence["_FrameWork"], pred: FilterState, c: torch.Tensor) -> None:
-        """Weigh the predicted particles by their costs ``c`` (B, N) and update the filters (outlier
-        frames predicted through; the direction of travel's heading term added)."""
-        step = self.filter.update(pred, self._log_likelihoods(work, pred, c), [w.generator for w in work])
-        self._updated(work, step)
 
     def _log_likelihoods(self, work: Sequence["_FrameWork"], pred: FilterState, c: torch.Tensor) -> torch.Tensor:
         """The predicted particles' log-likelihoods (B, N) from their costs ``c`` (B, N): an outlier
@@ -840,16 +874,16 @@ class Tracker:
         lls = []
         for i, w in enumerate(work):
             st = w.st
-            w.out["best"] = float(c[i].min())
-            w.lost = bool(w.out["best"] > s.lost_factor * st["level"])
+            w.out.best = float(c[i].min())
+            w.lost = bool(w.out.best > s.lost_factor * st.level)
             if w.lost:
                 # an outlier frame (occlusion, a bad mask, or the track lost): predict
                 # through it instead of weighing; re-initialise after lost_patience in a row
-                st["n_lost"] += 1
-                st["need_init"] = st["n_lost"] >= s.lost_patience
+                st.n_lost += 1
+                st.need_init = st.n_lost >= s.lost_patience
                 lls.append(self._blank_loglik(pred.x_prev[i : i + 1], None))
             else:
-                ll = lk.log_likelihood(c[i], st["temperature"]).unsqueeze(0)
+                ll = lk.log_likelihood(c[i], st.temperature).unsqueeze(0)
                 if w.travel is not None:
                     # log w += κ (cos(h − h_travel − offset) − 1)
                     ll = ll + travel_log_prior(pred.heading[i : i + 1], float(w.travel.heading),
@@ -869,8 +903,8 @@ class Tracker:
                 w.out.update(alt_base=r.alt_x, alt_heading=r.alt_heading, reading_prob=r.prob,
                              reading_evidence=r.evidence, estimate_joints=r.joints, estimate_cost=r.cost)
             w.st.update(filter=self._mirror_jumps(step.state[i], w.generator, w.sight), x=x, heading=h,
-                        x_prev=w.st["x"])
-            w.out["ess"] = float(step.ess[i])
+                        x_prev=w.st.x)
+            w.out.ess = float(step.ess[i])
 
     def _mirror_jumps(self, state: FilterState, generator: torch.Generator, sight: float) -> FilterState:
         """Jump proposals along the depth mirror: each particle becomes its mirror
@@ -943,12 +977,12 @@ class Tracker:
             costs = lk.cost_of_joints_batch(joints.reshape(len(work), K, *joints.shape[1:]), desc)
         out = []
         for i, ((xs, hs, lw, branch, n), w) in enumerate(zip(cands, work)):
-            lam = w.st["temperature"]
+            lam = w.st.temperature
             c = [float(v) for v in costs[i, : len(xs)]]
             # evidence: log w_r − (C_r − C_src(r)) / λ
             ev = [lw[k] - (c[k] - c[k % n]) / lam for k in range(len(xs))]
             total = list(ev)
-            x1, x2, h1 = w.st["x"], w.st["x_prev"], w.st["heading"]
+            x1, x2, h1 = w.st.x, w.st.x_prev, w.st.heading
             if kappa > 0 and x1 is not None:
                 with torch.no_grad():
                     pred = dyn.predict(x1, x2) if x2 is not None else x1
@@ -970,15 +1004,11 @@ class Tracker:
                                    evidence=math.inf, cost=c[best], joints=joints[i * K + best]))
         return out
 
-    def _estimate_joints(self, work: Sequence["_FrameWork"]) -> torch.Tensor:
-        """The estimates' world joints as seen (B, J, 3)."""
-        return self._joints_seen([w.st["x"] for w in work], [w.st["heading"] for w in work], [w.sight for w in work])
-
     def _set_estimates(self, work: Sequence["_FrameWork"], joints: torch.Tensor, costs: torch.Tensor) -> None:
         """Each estimate's cost and the extent of its body as seen (B, J, 3) into its frame."""
         extents = self._extent_of_joints(joints)
         for i, w in enumerate(work):
-            w.out["cost"], w.st["extent"] = float(costs[i]), extents[i]
+            w.out.cost, w.st.extent = float(costs[i]), extents[i]
 
     def _joints_seen(self, xs: Sequence[torch.Tensor], headings: Sequence[torch.Tensor],
                      sights: Sequence[float]) -> torch.Tensor:
@@ -989,44 +1019,44 @@ class Tracker:
         s = self.settings
         st, out, t, q, sight = w.st, w.out, w.t, w.obs.query, w.sight
         if w.tracking and not w.lost:
-            st["n_lost"] = 0
-            st["level"] = (1 - COST_LEVEL_RATE) * st["level"] + COST_LEVEL_RATE * out["best"]
+            st.n_lost = 0
+            st.level = (1 - COST_LEVEL_RATE) * st.level + COST_LEVEL_RATE * out.best
             every = s.propose_every
             window = self.travel_window_of(w.travel)
-            off = window is not None and abs(math.remainder(float(st["heading"]) - window[0], 2 * math.pi)) > window[1]
-            if off and t - st["last_travel_try"] >= TRAVEL_RETRY_FRAMES:
+            off = window is not None and abs(math.remainder(float(st.heading) - window[0], 2 * math.pi)) > window[1]
+            if off and t - st.last_travel_try >= TRAVEL_RETRY_FRAMES:
                 # the track faces another way than the person goes: its depth mirror, or backwards
-                st["last_travel_try"] = t
+                st.last_travel_try = t
                 proposal = self.initialise(q, w.generator, None, window, sight)
-                if float(proposal.cost) <= s.travel_accept * out["cost"]:
+                if float(proposal.cost) <= s.travel_accept * out.cost:
                     self._adopt(w, proposal, "travel")
             elif (every and (t - w.inits[-1]["frame"]) % every == 0) if w.propose is None else w.propose:
                 proposal = self.initialise(q, w.generator, None, window, sight)
-                if float(proposal.cost) < s.propose_ratio * out["cost"]:
+                if float(proposal.cost) < s.propose_ratio * out.cost:
                     self._adopt(w, proposal, "proposal")
         if w.usable:
-            if out["reinit"]:  # the new start's body as seen (its cost is the initialisation's)
-                st["extent"] = self._extent_of_joints(self._joints_seen([st["x"]], [st["heading"]], [sight]))[0]
-            st["gap"] = 0
+            if out.reinit:  # the new start's body as seen (its cost is the initialisation's)
+                st.extent = self._extent_of_joints(self._joints_seen([st.x], [st.heading], [sight]))[0]
+            st.gap = 0
 
         nan3 = torch.full((3,), float("nan"), dtype=torch.float64)
-        root = self.root(w.obs, st["extent"], w.camera) if (w.usable and st["extent"] is not None) else nan3
-        path = st["path"]
+        root = self.root(w.obs, st.extent, w.camera) if (w.usable and st.extent is not None) else nan3
+        path = st.path
         if bool(torch.isfinite(root).all()):
             path = path + ((t, tuple(root.tolist())),)
         path = tuple((k, p) for k, p in path if k > t - self.travel_frames)
-        down = float(st["extent"].down) if st["extent"] is not None else float("nan")
-        new = TrackerState(frame=t + 1, filter=st["filter"], temperature=st["temperature"], level=st["level"],
-                           need_init=st["need_init"], gap=st["gap"], n_lost=st["n_lost"], x=st["x"],
-                           heading=st["heading"], extent=st["extent"], path=path, start_travel=st["start_travel"],
-                           last_travel_try=st["last_travel_try"], inits=tuple(w.inits), x_prev=st["x_prev"])
-        frame = TrackedFrame(frame=t, base=st["x"].detach().clone(), heading=st["heading"].detach().clone(),
-                             cost=out["cost"], best_cost=out["best"], ess=out["ess"], valid=w.usable, lost=w.lost,
-                             reinit=out["reinit"], clipped=w.obs.clipped, root=root, down=down, travel=w.travel,
-                             cloud=ParticleCloud.from_state(st["filter"]) if keep_cloud and st["filter"] is not None
-                             else None, alt_base=out.get("alt_base"), alt_heading=out.get("alt_heading"),
-                             reading_prob=out.get("reading_prob", float("nan")),
-                             reading_evidence=out.get("reading_evidence", float("nan")))
+        down = float(st.extent.down) if st.extent is not None else float("nan")
+        new = TrackerState(frame=t + 1, filter=st.filter, temperature=st.temperature, level=st.level,
+                           need_init=st.need_init, gap=st.gap, n_lost=st.n_lost, x=st.x,
+                           heading=st.heading, extent=st.extent, path=path, start_travel=st.start_travel,
+                           last_travel_try=st.last_travel_try, inits=tuple(w.inits), x_prev=st.x_prev)
+        frame = TrackedFrame(frame=t, base=st.x.detach().clone(), heading=st.heading.detach().clone(),
+                             cost=out.cost, best_cost=out.best, ess=out.ess, valid=w.usable, lost=w.lost,
+                             reinit=out.reinit, clipped=w.obs.clipped, root=root, down=down, travel=w.travel,
+                             cloud=ParticleCloud.from_state(st.filter) if keep_cloud and st.filter is not None
+                             else None, alt_base=out.alt_base, alt_heading=out.alt_heading,
+                             reading_prob=out.reading_prob,
+                             reading_evidence=out.reading_evidence)
         return new, frame
 
     # ------------------------------------------------------------------------------------ track
@@ -1312,6 +1342,63 @@ class Tracker:
                         passes=tuple(result.passes) + ("refine",)), fit)
 
 
+def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], descriptors: torch.Tensor) -> None:
+    """One frame's weigh step of the sequences that are tracking, in one batch: several sequences of
+    one tracker (:meth:`Tracker.step_batch`), or one sequence seen by several trackers
+    (:func:`step_models`: a bank's activities), the ``i``-th sequence of every group matched against
+    ``descriptors[i]``.
+
+    Every group's filter predicts its particles (:func:`~motionbase.track.particle_filter.predict_filters`),
+    the particles of all of them are outlined and matched together
+    (:func:`~motionbase.track.likelihood.segment_sets`,
+    :func:`~motionbase.track.likelihood.cost_of_segment_sets`), weighed (outlier frames predicted
+    through, the direction of travel's heading term) and the filters update
+    (:func:`~motionbase.track.particle_filter.update_filters`); each estimate is chosen among its
+    readings, and its cost and extent are set from the readings' render of it or, where they made
+    none, from one batch of the estimates. Each sequence gets what it gets alone, bit for bit.
+
+    Shapes:
+        descriptors: (B, r, K) with B the sequences of each group.
+    """
+    trackers = [tr for tr, _ in groups]
+    works = [list(ws) for _, ws in groups]
+    filters = [tr.filter for tr in trackers]
+    lks = [tr.likelihood for tr in trackers]
+    generators = [[w.generator for w in ws] for ws in works]
+    preds = predict_filters(filters, [FilterState.cat([w.st.filter for w in ws]) for ws in works], generators)
+    seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
+    costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen), descriptors)
+    lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
+    for tr, ws, step in zip(trackers, works, update_filters(filters, preds, lls, generators)):
+        tr._updated(ws, step)
+    # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
+    with torch.no_grad():
+        todo = [g for g, ws in enumerate(works) if any(w.out.estimate_joints is None for w in ws)]
+        if todo:
+            items = [(g, w) for g in todo for w in works[g]]
+            each = _joints_as_seen([trackers[g].model for g, _ in items], [w.st.x for _, w in items],
+                                   [w.st.heading for _, w in items], [w.sight for _, w in items])
+            joints, at = {}, 0
+            for g in todo:
+                joints[g] = torch.cat(each[at : at + len(works[g])])
+                at += len(works[g])
+            rendered = cost_of_segment_sets([lks[g] for g in todo],
+                                            [lks[g].segments_of_joints_batch(joints[g][:, None]) for g in todo],
+                                            descriptors)
+            found = {g: (joints[g], c[:, 0]) for g, c in zip(todo, rendered)}
+        else:
+            found = {}
+    for g, (tr, ws) in enumerate(zip(trackers, works)):
+        if g in found:
+            j, c = found[g]
+        else:
+            j = torch.stack([w.out.estimate_joints for w in ws])
+            c = torch.tensor([w.out.estimate_cost for w in ws], dtype=j.dtype)
+        for w in ws:  # used once: not kept past the frame
+            w.out.estimate_joints = w.out.estimate_cost = None
+        tr._set_estimates(ws, j, c)
+
+
 def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs: Observation,
                 generators: Sequence[torch.Generator], camera: Optional[ImageCamera] = None,
                 lookahead: Lookahead = (), keep_cloud: bool = False,
@@ -1349,22 +1436,7 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
     work = [tr._begin(st, obs, g, camera, lookahead, p) for tr, st, g, p in zip(trackers, states, generators, proposals)]
     live = [k for k, w in enumerate(work) if w.tracking]
     if live:
-        desc = obs.query.descriptors[None]
-        lks = [trackers[k].likelihood for k in live]
-        filters = [trackers[k].filter for k in live]
-        preds = predict_filters(filters, [work[k].st["filter"] for k in live], [[work[k].generator] for k in live])
-        seen = [Tracker._seen([work[k]], pred) for k, pred in zip(live, preds)]
-        costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen), desc)
-        lls = [trackers[k]._log_likelihoods([work[k]], pred, c) for k, pred, c in zip(live, preds, costs)]
-        for k, step in zip(live, update_filters(filters, preds, lls, [[work[k].generator] for k in live])):
-            trackers[k]._updated([work[k]], step)
-        with torch.no_grad():
-            joints = _joints_as_seen([trackers[k].model for k in live], [work[k].st["x"] for k in live],
-                                     [work[k].st["heading"] for k in live], [work[k].sight for k in live])
-            costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j[:, None]) for lk, j in zip(lks, joints)],
-                                         desc)
-        for k, j, c in zip(live, joints, costs):
-            trackers[k]._set_estimates([work[k]], j, c[:, 0])
+        _weigh_groups([(trackers[k], [work[k]]) for k in live], obs.query.descriptors[None])
     return [tr._finish(w, keep_cloud) for tr, w in zip(trackers, work)]
 
 

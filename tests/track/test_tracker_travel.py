@@ -258,7 +258,7 @@ def test_the_dynamics_run_at_the_inputs_rate(walk_model):
         walk_model.retime = keep
 
 
-def test_line_of_sight(walk_model, walking_at_45):
+def test_line_of_sight(walk_model, walking_at_45, monkeypatch):
     """The azimuth of the line of sight from the silhouette's box: 0 on the axis, atan((u − c_x)/f) off it,
     0 under weak perspective or when switched off; particles are scored at h + α."""
     tr = Tracker(walk_model)
@@ -278,23 +278,22 @@ def test_line_of_sight(walk_model, walking_at_45):
     plain = auto_initialise(walk_model.prior, lambda x_, h_: tr.likelihood.cost(x_, h_ + a, q),
                             torch.Generator().manual_seed(0))
     assert float(seen.heading) == float(plain.heading) and float(seen.cost) == float(plain.cost)
-    # step scores its particles at h + α: record the headings the likelihood is asked about
+    # step scores its particles at h + α: record the headings their bodies are outlined at
+    import motionbase.track.tracker as tracker_module
+
     asked = []
-    real = tr.likelihood.cost_batch
+    real = tracker_module.segment_sets
 
-    def recording(x_, h_, d_):
-        asked.append(h_[0].clone())
-        return real(x_, h_, d_)
+    def recording(lks, xs, hs):
+        asked.append(hs[0][0].clone())
+        return real(lks, xs, hs)
 
-    tr.likelihood.cost_batch = recording
-    try:
-        g = torch.Generator().manual_seed(0)
-        state, _ = tr.step(tr.initial_state(), obs, g, cam)
-        asked.clear()
-        pred = tr.filter.predict(state.filter, torch.Generator().manual_seed(7))
-        tr.step(state, obs, torch.Generator().manual_seed(7), cam)
-    finally:
-        del tr.likelihood.cost_batch
+    monkeypatch.setattr(tracker_module, "segment_sets", recording)
+    g = torch.Generator().manual_seed(0)
+    state, _ = tr.step(tr.initial_state(), obs, g, cam)
+    asked.clear()
+    pred = tr.filter.predict(state.filter, torch.Generator().manual_seed(7))
+    tr.step(state, obs, torch.Generator().manual_seed(7), cam)
     torch.testing.assert_close(asked[0], pred.heading[0] + a, rtol=0, atol=1e-12)
 
 
