@@ -34,7 +34,7 @@ def test_shipped_configs_load():
     assert {"walking.yaml", "running.yaml", "boxing.yaml"} <= set(names)
     from motionbase.eval.bench import EvalConfig, load_eval_config
 
-    for p in root.glob("*.yaml"):
+    for p in sorted(root.rglob("*.yaml")):  # configs/actions/ too
         if p.name.startswith("eval"):  # accuracy-benchmark configs (python -m motionbase.eval)
             assert isinstance(load_eval_config(p), EvalConfig)
             continue
@@ -201,3 +201,32 @@ def test_unreadable_config_is_a_config_error(tmp_path, monkeypatch):
     monkeypatch.setattr(Path, "read_text", denied)
     with pytest.raises(ConfigError, match=r"cannot read config file .*c.yaml: Permission denied"):
         load_config(p)
+
+
+#: the held-out CMU clips the action configs' comments name (benchmarks/actions.py tracks them)
+HELDOUT_ACTION_CLIPS = ["16_32", "07_01", "16_55", "09_01", "13_39", "118_02", "118_03", "49_02[1900:2085]", "16_10", "02_04", "14_20[0:430]",
+                        "02_06[1690:1881]", "14_20[1869:2045]", "14_20[2202:2367]", "14_20[2501:2682]",
+                        "14_25[1807:1957]", "14_25[2037:2199]"]
+
+
+def _rows(spec: str, n: int = 10**9) -> range:
+    _, _, rest = spec.partition("[")
+    if not rest:
+        return range(n)
+    a, b = rest.rstrip("]").split(":")
+    return range(int(a or 0), int(b) if b else n)
+
+
+def test_the_action_bank_names_weizmanns_labels_and_keeps_its_held_out_clips_out():
+    from pathlib import Path
+
+    p = Path(__file__).resolve().parents[1] / "configs" / "actions.yaml"
+    bank = load_bank_config(p)
+    names = [n for n, _ in bank.activities]
+    weizmann = {"bend", "jack", "jump", "pjump", "run", "side", "skip", "walk", "wave1", "wave2"}
+    assert set(names) <= weizmann and len(names) == 8  # side and skip have no motion capture
+    trained = [(t.split("[")[0], _rows(t)) for _, c in bank.activities for t in c.data.trials]
+    for clip in HELDOUT_ACTION_CLIPS:
+        trial, rows = clip.split("[")[0], _rows(clip)
+        overlap = [t for t, r in trained if t == trial and range(max(r.start, rows.start), min(r.stop, rows.stop))]
+        assert not overlap, f"{clip} is held out but trained on"
