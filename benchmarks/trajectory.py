@@ -92,7 +92,7 @@ def path_section(models: dict, particles: int) -> None:
 
 def retime_section(models: dict) -> None:
     from motionbase.space import AR2Dynamics
-    from motionbase.training import _state_of, load_trial
+    from motionbase.training import state_of, load_trial
 
     held = {"walking": ("16_32", "16_47", "16_58"), "running": ("16_55", "16_56")}
     print(f"machine: {machine()}\n")
@@ -102,11 +102,11 @@ def retime_section(models: dict) -> None:
         cfg_trials = model.config["data"]["trials"]
         root = model.config["data"].get("root")
         for fps in (30.0, 50.0):
-            seqs = [model.base.project(_state_of(load_trial(t, None, fps).motion.poses, model.layout, "canonical"))
+            seqs = [model.base.project(state_of(load_trial(t, None, fps).motion.poses, model.layout, "canonical"))
                     for t in held[kind]]
             train = []
             for t in cfg_trials:
-                s = _state_of(load_trial(t, root, fps).motion.poses, model.layout, "canonical")
+                s = state_of(load_trial(t, root, fps).motion.poses, model.layout, "canonical")
                 train.append(model.base.project(s[: s.shape[0] - int(round(0.2 * s.shape[0]))]))
             direct = AR2Dynamics(model.n_components).fit(train)
             for label, dyn in ((f"the {model.fps:g} fps model, unchanged", model.dynamics),

@@ -23,7 +23,7 @@ from torch import nn
 
 from motionbase.config import ACTIVITY_NAME
 from motionbase.errors import ActivityError, CheckpointError, ConfigError
-from motionbase.model import BANK_FORMAT, MotionModel, _write_payload, model_from_payload, model_payload
+from motionbase.model import BANK_FORMAT, MotionModel, write_payload, model_from_payload, model_payload
 
 __all__ = ["MotionBank", "save_bank", "bank_from_payload", "BANK_VERSION", "as_bank"]
 
@@ -133,7 +133,7 @@ def save_bank(bank: MotionBank, path: str | Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     components = [model_payload(m) for _, m in bank]
     names = list(bank.names)
-    _write_payload({"format": BANK_FORMAT, "version": BANK_VERSION, "names": names, "components": components,
+    write_payload({"format": BANK_FORMAT, "version": BANK_VERSION, "names": names, "components": components,
                     "checksum": _bank_checksum(names, components)}, p)
     return p
 

@@ -211,7 +211,7 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{source}: {key} must be a mapping, got {value!r}")
-        return _from_dict(tp, value, source, key + ".")
+        return dataclass_from_dict(tp, value, source, key + ".")
     if tp is bool:
         if isinstance(value, bool):
             return value
@@ -238,7 +238,7 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     raise ConfigError(f"{source}: {key} must be {_type_name(tp)}, got {value!r}")
 
 
-def _from_dict(cls: type, data: dict, source: str, prefix: str = "") -> Any:
+def dataclass_from_dict(cls: type, data: dict, source: str, prefix: str = "") -> Any:
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = [k for k in data if k not in names]
@@ -258,7 +258,7 @@ def config_from_dict(data: dict | None, source: str = "<dict>") -> TrainConfig:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: the config must be a mapping of keys, got {type(data).__name__}")
-    cfg = _from_dict(TrainConfig, data, source)
+    cfg = dataclass_from_dict(TrainConfig, data, source)
     _validate(cfg, source)
     return cfg
 

@@ -23,9 +23,9 @@ from motionbase.body import rotations
 from motionbase.body.geometry import BodyGeometry
 from motionbase.body.pose import (
     PoseLayout,
-    _nearest_branch,
-    _root_angle_branches,
-    _root_angles_from_matrix,
+    nearest_branch,
+    root_angle_branches,
+    root_angles_from_matrix,
     amc_to_canonical,
     amc_to_state,
     root_rotation,
@@ -306,7 +306,7 @@ def _state_to_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, st
     if reference is not None:
         ref = reference[..., list(L.rotation)].to(device=s.device, dtype=s.dtype)  # the stream's is on the CPU
         ref = torch.deg2rad(ref) if L.degrees else ref
-    ang = _root_angles_from_matrix(G, L, ref)
+    ang = root_angles_from_matrix(G, L, ref)
     out = s.new_zeros(*s.shape[:-1], L.n_channels)
     out[..., list(L.rotation)] = L._from_rad(ang)
     out[..., list(L.dofs)] = L._from_rad(dofs)
@@ -325,7 +325,7 @@ def _root_matrix_and_dofs(s: torch.Tensor, heading: torch.Tensor, layout: PoseLa
     return yaw_matrix(heading) @ root_rotation(s[..., :3], layout), s[..., 3:]
 
 
-def _state_to_continuous_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, state: str) -> torch.Tensor:
+def state_to_continuous_amc(s: torch.Tensor, heading: torch.Tensor, layout: PoseLayout, state: str) -> torch.Tensor:
     """AMC channels of a sequence of state vectors, each row's root Euler branch following the row
     before it: :func:`_state_to_amc` of row t with row t − 1's output as its reference (row 0 with
     none), the rotations of all the rows in one batch and only the choice of branch row by row.
@@ -335,13 +335,13 @@ def _state_to_continuous_amc(s: torch.Tensor, heading: torch.Tensor, layout: Pos
     """
     L = layout
     G, dofs = _root_matrix_and_dofs(s, heading, L, state)
-    a, b = _root_angle_branches(G, L)
+    a, b = root_angle_branches(G, L)
     out = s.new_zeros(s.shape[0], L.n_channels)
     out[:, list(L.dofs)] = L._from_rad(dofs)
     rows, previous = [], None
     for t in range(s.shape[0]):
         # the branch nearest the previous row's angles, as that row's channels hold them
-        ang = a[t] if previous is None else _nearest_branch(a[t], b[t], L._to_rad(previous))
+        ang = a[t] if previous is None else nearest_branch(a[t], b[t], L._to_rad(previous))
         previous = L._from_rad(ang)
         rows.append(previous)
     out[:, list(L.rotation)] = torch.stack(rows)
@@ -457,11 +457,11 @@ def save_model(model: MotionModel, path: str | Path) -> Path:
     """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    _write_payload(model_payload(model), p)
+    write_payload(model_payload(model), p)
     return p
 
 
-def _write_payload(payload: dict, p: Path) -> None:
+def write_payload(payload: dict, p: Path) -> None:
     """``torch.save`` to a temporary name, then rename (no half-written file is ever left at ``p``)."""
     tmp = p.with_name(p.name + ".tmp")
     torch.save(payload, tmp)

@@ -108,7 +108,7 @@ def load_trial(spec: TrialSpec | str, root: str | None, fps: float, download: bo
     )
 
 
-def _state_of(poses: torch.Tensor, layout: PoseLayout, kind: str) -> torch.Tensor:
+def state_of(poses: torch.Tensor, layout: PoseLayout, kind: str) -> torch.Tensor:
     """The (T, D) state sequence of a trial, unwrapped over time."""
     if kind == "canonical":
         return continuous_canonical(amc_to_canonical(poses, layout)).state
@@ -176,7 +176,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     originals = trials
     if m.mirror:  # every clip and its left/right mirror (the exchange then maps the space onto itself)
         trials = trials + [mirror_trial(tr) for tr in trials]
-    states = [_state_of(tr.motion.poses, layout, m.state) for tr in trials]
+    states = [state_of(tr.motion.poses, layout, m.state) for tr in trials]
     splits = [_split(s.shape[0], cfg.data.heldout_fraction) for s in states]
     train_states = [s[:k] for s, k in zip(states, splits)]
     held_states = [s[k:] for s, k in zip(states, splits)]
@@ -310,7 +310,7 @@ def _retime_data(trials: list[LoadedTrial], splits: list[int], base: BaseSpace, 
         n_src = tr.motion.n_frames
         keep = src.n_frames if k >= n_src else int(round(k * src.n_frames / max(n_src, 1)))
         if keep >= 3:
-            seqs.append(base.project(_state_of(src.poses[:keep], layout, kind)))
+            seqs.append(base.project(state_of(src.poses[:keep], layout, kind)))
             rates.add(float(src.fps))
     if not seqs or len(rates) != 1:
         return None  # nothing long enough, or trials recorded at different rates

@@ -13,7 +13,7 @@ from motionbase.errors import CheckpointError, ConfigError, ShapeError
 from motionbase.model import RetimeData, _checksum, load_model, save_model
 from motionbase.space import AR2Dynamics, resample_sequence
 from tests._ref.checkpoints import version_1_checkpoint
-from motionbase.training import _state_of, load_trial, train
+from motionbase.training import state_of, load_trial, train
 
 
 def test_resample_sequence_against_numpy_interp():
@@ -41,8 +41,8 @@ def test_resample_sequence_is_motions_own_resampling(cmu_root):
 
     tr = load_trial("16_15", str(cmu_root), 120.0)
     layout = PoseLayout.from_skeleton(Skeleton(tr.asf))
-    src = _state_of(tr.motion.poses, layout, "canonical")
-    at25 = _state_of(tr.motion.resample(25.0).poses, layout, "canonical")
+    src = state_of(tr.motion.poses, layout, "canonical")
+    at25 = state_of(tr.motion.resample(25.0).poses, layout, "canonical")
     torch.testing.assert_close(resample_sequence(src, 120.0, 25.0), at25, atol=2e-3, rtol=0)
 
 
@@ -75,13 +75,13 @@ def test_dynamics_at_another_rate(walk_model, cmu_root):
     seqs = []
     for t in ("16_15", "16_16", "16_21", "16_22", "16_31"):
         tr = load_trial(t, str(cmu_root), 30.0)
-        s = _state_of(tr.motion.poses, walk_model.layout, "canonical")
+        s = state_of(tr.motion.poses, walk_model.layout, "canonical")
         seqs.append(walk_model.base.project(s[: int(round(0.8 * s.shape[0]))]))
     direct = AR2Dynamics(5).fit(seqs)
     # on a held-out walk at 30 and 50 fps the retimed model predicts as well as one fit on trials
     # loaded at that rate, and better than the 25 fps one applied unchanged
     for fps in (30, 50):
-        held = walk_model.base.project(_state_of(load_trial("16_32", str(cmu_root), fps).motion.poses,
+        held = walk_model.base.project(state_of(load_trial("16_32", str(cmu_root), fps).motion.poses,
                                                  walk_model.layout, "canonical"))
         retimed = walk_model.dynamics_at(fps).prediction_error(held, k=10)
         unchanged = walk_model.dynamics.prediction_error(held, k=10)

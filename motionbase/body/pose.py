@@ -165,13 +165,13 @@ def root_rotation(angles: torch.Tensor, layout: PoseLayout) -> torch.Tensor:
     return layout.orientation.to(R) @ R
 
 
-def _root_angles_from_matrix(R: torch.Tensor, layout: PoseLayout, reference: torch.Tensor | None) -> torch.Tensor:
+def root_angles_from_matrix(R: torch.Tensor, layout: PoseLayout, reference: torch.Tensor | None) -> torch.Tensor:
     """(rx, ry, rz) in radians with ``root_rotation(angles) == R``, on the branch nearest ``reference``."""
-    a, b = _root_angle_branches(R, layout)
-    return a if reference is None else _nearest_branch(a, b, reference)
+    a, b = root_angle_branches(R, layout)
+    return a if reference is None else nearest_branch(a, b, reference)
 
 
-def _root_angle_branches(R: torch.Tensor, layout: PoseLayout) -> tuple[torch.Tensor, torch.Tensor]:
+def root_angle_branches(R: torch.Tensor, layout: PoseLayout) -> tuple[torch.Tensor, torch.Tensor]:
     """The two Tait–Bryan solutions (rx, ry, rz) in radians of ``root_rotation(angles) == R``: the
     principal one and the other.
 
@@ -187,7 +187,7 @@ def _root_angle_branches(R: torch.Tensor, layout: PoseLayout) -> tuple[torch.Ten
     return a[..., back], b[..., back]
 
 
-def _nearest_branch(a: torch.Tensor, b: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+def nearest_branch(a: torch.Tensor, b: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
     """Of the branches ``a`` and ``b`` (..., 3), each moved by whole turns next to ``reference``
     (..., 3), the one nearer it (L1)."""
     two_pi = 2 * math.pi
@@ -264,7 +264,7 @@ def canonical_to_amc(
     if reference is not None:
         ref = reference[..., list(layout.rotation)] if reference.shape[-1] == layout.n_channels else reference
         ref = layout._to_rad(ref.to(state.dtype))
-    ang = _root_angles_from_matrix(G, layout, ref)
+    ang = root_angles_from_matrix(G, layout, ref)
     out = state.new_zeros(*state.shape[:-1], layout.n_channels)
     out[..., list(layout.rotation)] = layout._from_rad(ang)
     out[..., list(layout.dofs)] = layout._from_rad(state[..., 2:])

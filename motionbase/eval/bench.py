@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 
-from motionbase.config import _from_dict, apply_overrides, yaml_load
+from motionbase.config import dataclass_from_dict, apply_overrides, yaml_load
 from motionbase.errors import ConfigError
 from motionbase.track.refine import RefineSettings
 
@@ -101,7 +101,7 @@ def load_eval_config(path: str | Path, overrides: Sequence[str] = ()) -> EvalCon
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: the config must be a mapping of keys")
     apply_overrides(data, overrides, f"{p} (override)")
-    cfg = _from_dict(EvalConfig, data, str(p))
+    cfg = dataclass_from_dict(EvalConfig, data, str(p))
     bad = [m for m in cfg.methods if m not in METHODS]
     if bad:
         raise ConfigError(f"{p}: unknown methods {bad}; known: {list(METHODS)}")
@@ -131,9 +131,9 @@ def _model(name: str, config_path: str, out: Path, data_root: Optional[str]):
 
 
 def _train_states(cfg, model):
-    from motionbase.training import _state_of, load_trial
+    from motionbase.training import state_of, load_trial
 
-    return [_state_of(load_trial(t, cfg.data.root, model.fps, cfg.data.download).motion.poses, model.layout, "canonical")
+    return [state_of(load_trial(t, cfg.data.root, model.fps, cfg.data.download).motion.poses, model.layout, "canonical")
             for t in cfg.data.trials]
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from motionbase.errors import ConfigError, DataNotFoundError, InputError, ShapeError
-from motionbase.mocap.asf import AsfData, _ascii_int, amc_channel_layout, amc_channel_names
+from motionbase.mocap.asf import AsfData, ascii_int, amc_channel_layout, amc_channel_names
 from motionbase.mocap.errors import MocapFormatError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -170,7 +170,7 @@ def parse_amc(text: str, skeleton: SkeletonLike, path: str | Path = "<string>", 
             continue
         tok = s.split()
         if len(tok) == 1 and tok[0].isascii() and tok[0].isdigit():
-            n = _ascii_int(tok[0])
+            n = ascii_int(tok[0])
             if n is None:
                 raise MocapFormatError(path, lineno, f"a frame number, got a {len(tok[0])}-digit number")
             close_frame(lineno)

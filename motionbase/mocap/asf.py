@@ -126,7 +126,7 @@ class AsfData:
 # ----------------------------------------------------------------------------------------- parsing
 
 
-def _ascii_int(token: str) -> int | None:
+def ascii_int(token: str) -> int | None:
     """``int(token)`` for an integer written with ASCII digits; ``None`` for anything else.
 
     ``None`` also for integers too long for ``int`` (more than ``sys.get_int_max_str_digits()``
@@ -208,7 +208,7 @@ def _parse_bone(lines: _Lines, begin_line: int, path: str) -> AsfBone:
         if key == "begin":
             raise MocapFormatError(path, n, f"'end' closing the bone block opened at line {begin_line}, got 'begin'")
         if key == "id":
-            bone_id = _ascii_int(tok[1]) if len(tok) == 2 else None
+            bone_id = ascii_int(tok[1]) if len(tok) == 2 else None
             if bone_id is None:
                 raise MocapFormatError(path, n, f"'id <integer>', got {s!r}")
             values["id"] = bone_id

@@ -159,15 +159,15 @@ class ContourSettings:
     margin: float = DEFAULT_KEEP_MARGIN_PX
 
     def __post_init__(self) -> None:
-        _check_int(self.r, "r", 1)
-        _check_int(self.samples_per_segment, "samples_per_segment", 1)
-        _check_int(self.newton_steps, "newton_steps", 0)
+        check_int(self.r, "r", 1)
+        check_int(self.samples_per_segment, "samples_per_segment", 1)
+        check_int(self.newton_steps, "newton_steps", 0)
         _check_threshold(self.threshold)
         _check_number(self.max_step, "max_step", strictly_positive=True)
         _check_number(self.margin, "margin", strictly_positive=False)
 
 
-def _check_int(value: object, name: str, minimum: int) -> int:
+def check_int(value: object, name: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return value
@@ -306,7 +306,7 @@ def union_outline_samples(
     n, s, _ = a.shape
     radius = _check_per_segment(radius, "radius", n, s, a)
     _check_positive(radius, "radius")
-    m = _check_int(samples_per_segment, "samples_per_segment", 1)
+    m = check_int(samples_per_segment, "samples_per_segment", 1)
     margin = _check_number(margin, "margin", strictly_positive=False)
     if _use_compiled(backend, a, b, radius):
         pts, weights, kept, param = _contour_cpu.outline_samples_cpu(a, b, radius, m, margin)

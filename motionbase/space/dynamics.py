@@ -25,13 +25,13 @@ from motionbase._validation import broadcast_shapes, check_floating, check_same_
 from motionbase.errors import ConfigError, DTypeError, InputError, ShapeError
 from motionbase.space.pca import (
     NotFittedError,
-    _as_sequences,
-    _check_generator,
-    _check_int,
-    _check_like,
-    _ResizeOnLoad,
+    as_sequences,
+    check_generator,
+    check_int,
+    check_like,
+    ResizeOnLoad,
 )
-from motionbase.space.prior import _default_floor, regularise_covariance
+from motionbase.space.prior import default_floor, regularise_covariance
 
 __all__ = ["AR2Dynamics", "FineTuneReport", "MIN_FRAMES", "resample_sequence", "transition_mean", "noise_log_density"]
 
@@ -170,7 +170,7 @@ def _check_positive(value: object, name: str) -> float:
     return float(value)
 
 
-class AR2Dynamics(_ResizeOnLoad):
+class AR2Dynamics(ResizeOnLoad):
     """AR(2) model of paper eq. 6, ``x_t = M1 x_{t−1} + M2 x_{t−2} + v_t``, ``v_t ~ N(0, Q)``.
 
     Learnables (``nn.Parameter``): ``M1``, ``M2`` (p, p). Buffers: ``noise_cov`` ``Q`` (p, p);
@@ -210,7 +210,7 @@ class AR2Dynamics(_ResizeOnLoad):
         forgetting: float = 1.0,
     ):
         super().__init__()
-        p = _check_int(dim, "dim", 1)
+        p = check_int(dim, "dim", 1)
         self.forgetting = _check_unit_interval(forgetting, "forgetting")
         given = [a is not None for a in (M1, M2, noise_cov)]
         if any(given) and not all(given):
@@ -273,7 +273,7 @@ class AR2Dynamics(_ResizeOnLoad):
         return torch.linalg.cholesky(self.noise_cov)
 
     def _sequences(self, sequences, name: str) -> list[torch.Tensor]:
-        seqs = _as_sequences(sequences, name, dim=self.dim, min_frames=MIN_FRAMES)
+        seqs = as_sequences(sequences, name, dim=self.dim, min_frames=MIN_FRAMES)
         return seqs
 
     # ---------------------------------------------------------------- fitting
@@ -323,7 +323,7 @@ class AR2Dynamics(_ResizeOnLoad):
         # (on the CPU by SVD, gelsd: LAPACK's default there, pivoted QR, gives other round-off from one
         # call to the next, and so a model trained twice from one config would differ)
         W = torch.linalg.lstsq(Z, Y, driver="gelsd" if Z.device.type == "cpu" else None).solution  # (2p, p)
-        floor = _default_floor(torch.cat(seqs, dim=0), reg, min_var)
+        floor = default_floor(torch.cat(seqs, dim=0), reg, min_var)
         Q = self._residual_cov(Z, Y, W, floor, reg)
         self.to(device=Z.device, dtype=Z.dtype)
         with torch.no_grad():
@@ -340,7 +340,7 @@ class AR2Dynamics(_ResizeOnLoad):
         self._require_fitted()
         for t, n in ((a, an), (b, bn)):
             check_tensor(t, n, trailing=(self.dim,))
-            _check_like(t, n, self.noise_cov, "AR(2) model")
+            check_like(t, n, self.noise_cov, "AR(2) model")
         try:
             broadcast_shapes(a.shape, b.shape)
         except ShapeError:
@@ -376,7 +376,7 @@ class AR2Dynamics(_ResizeOnLoad):
             x_prev: (..., p), x_prev2: (..., p) -> (..., p)
         """
         mean = self.predict(x_prev, x_prev2)
-        _check_generator(generator)
+        check_generator(generator)
         eps = torch.randn(mean.shape, generator=generator, device=generator.device, dtype=torch.float64).to(mean.dtype)
         # x_t = M1 x_{t−1} + M2 x_{t−2} + v_t,  v_t = L_Q ε               (paper eq. 6)
         return mean + eps.to(mean.device) @ self.noise_scale_tril.transpose(0, 1)
@@ -417,7 +417,7 @@ class AR2Dynamics(_ResizeOnLoad):
         Shapes:
             x0: (..., p), x1: (..., p) -> (..., steps, p)
         """
-        _check_int(steps, "steps", 1)
+        check_int(steps, "steps", 1)
         self._check_pair(x1, "x1", x0, "x0")
         out = []
         a, b = x0, x1
@@ -444,7 +444,7 @@ class AR2Dynamics(_ResizeOnLoad):
             sequences: (T, p) or [(T_i, p)] -> float
         """
         self._require_fitted()
-        _check_int(k, "k", 1)
+        check_int(k, "k", 1)
         seqs = self._sequences(sequences, "sequences")
         with torch.no_grad():
             return float(self._window_rmse(_windows(seqs, k)).item())
@@ -474,8 +474,8 @@ class AR2Dynamics(_ResizeOnLoad):
             sequences, val_sequences: (T, p) or [(T_i, p)]
         """
         self._require_fitted()
-        _check_int(k, "k", 1)
-        _check_int(steps, "steps", 1)
+        check_int(k, "k", 1)
+        check_int(steps, "steps", 1)
         lr = _check_positive(lr, "lr")
         if isinstance(reg, bool) or not isinstance(reg, (int, float)) or not reg >= 0:
             raise ConfigError(f"reg must be a float >= 0, got {reg!r}")
@@ -520,7 +520,7 @@ class AR2Dynamics(_ResizeOnLoad):
             if accepted and sum(int(s.shape[0]) - 2 for s in seqs) > 2 * p:
                 Z, Y = _pairs(seqs)
                 W = torch.cat([self.M1, self.M2], dim=1).transpose(0, 1)
-                floor = _default_floor(torch.cat(seqs, dim=0), reg, min_var)
+                floor = default_floor(torch.cat(seqs, dim=0), reg, min_var)
                 self.noise_cov = self._residual_cov(Z, Y, W, floor, reg)
             one1 = float(self._window_rmse(val_1).item())
             k1 = float(self._window_rmse(val_k).item())
@@ -583,7 +583,7 @@ class AR2Dynamics(_ResizeOnLoad):
             check_tensor(t, n, trailing=(p,))
             if t.ndim > 2:
                 raise ShapeError(f"{n} must have shape (p,) or (n, p) with p={p}, got {tuple(t.shape)}")
-            _check_like(t, n, self.noise_cov, "AR(2) model")
+            check_like(t, n, self.noise_cov, "AR(2) model")
         if not (x_t.shape == x_prev.shape == x_prev2.shape):
             raise ShapeError(
                 f"x_t {tuple(x_t.shape)}, x_prev {tuple(x_prev.shape)} and x_prev2 "

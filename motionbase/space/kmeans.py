@@ -17,11 +17,11 @@ from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, InputError
 from motionbase.space.pca import (
     NotFittedError,
-    _as_sequences,
-    _check_generator,
-    _check_int,
-    _check_like,
-    _ResizeOnLoad,
+    as_sequences,
+    check_generator,
+    check_int,
+    check_like,
+    ResizeOnLoad,
 )
 
 __all__ = ["KMeansResult", "kmeans", "KMeans", "DEFAULT_SEED"]
@@ -164,13 +164,13 @@ def kmeans(
     Shapes:
         X: (T, p) -> centers (k, p), labels (T,), key_frame_indices (k,), key_frames (k, p)
     """
-    (X,) = _as_sequences(X, "X", dtypes=None)
+    (X,) = as_sequences(X, "X", dtypes=None)
     T, p = X.shape
-    _check_int(k, "k", 1)
+    check_int(k, "k", 1)
     if k > T:
         raise ConfigError(f"k={k} clusters need at least {k} frames, got X of shape {tuple(X.shape)}")
-    _check_int(n_init, "n_init", 1)
-    _check_int(max_iter, "max_iter", 1)
+    check_int(n_init, "n_init", 1)
+    check_int(max_iter, "max_iter", 1)
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not tol >= 0:
         raise ConfigError(f"tol must be a float >= 0, got {tol!r}")
     # absolute tolerance: tol × mean per-dimension variance of X
@@ -178,7 +178,7 @@ def kmeans(
 
     if init_centers is not None:
         check_tensor(init_centers, "init_centers", shape=(k, p))
-        _check_like(init_centers, "init_centers", X, "data X")
+        check_like(init_centers, "init_centers", X, "data X")
         if not bool(torch.isfinite(init_centers).all()):
             raise InputError("init_centers contains NaN or infinite values")
         starts = [init_centers.clone()]
@@ -187,7 +187,7 @@ def kmeans(
         gen = (
             torch.Generator().manual_seed(DEFAULT_SEED)
             if generator is None
-            else _check_generator(generator)
+            else check_generator(generator)
         )
         starts = None
 
@@ -213,7 +213,7 @@ def kmeans(
     )
 
 
-class KMeans(_ResizeOnLoad):
+class KMeans(ResizeOnLoad):
     """Thin module around :func:`kmeans`: ``fit`` stores the centres, ``predict`` assigns phases.
 
     Fitted buffers (saved in the state dict; a fresh instance's ``load_state_dict`` resizes them):
@@ -239,9 +239,9 @@ class KMeans(_ResizeOnLoad):
 
     def __init__(self, k: int = 4, n_init: int = 10, max_iter: int = 300, tol: float = 1e-6):
         super().__init__()
-        self.k = _check_int(k, "k", 1)
-        self.n_init = _check_int(n_init, "n_init", 1)
-        self.max_iter = _check_int(max_iter, "max_iter", 1)
+        self.k = check_int(k, "k", 1)
+        self.n_init = check_int(n_init, "n_init", 1)
+        self.max_iter = check_int(max_iter, "max_iter", 1)
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not tol >= 0:
             raise ConfigError(f"tol must be a float >= 0, got {tol!r}")
         self.tol = float(tol)
@@ -285,7 +285,7 @@ class KMeans(_ResizeOnLoad):
         if not self.is_fitted:
             raise NotFittedError("this KMeans is not fitted yet; call fit(X) or load_state_dict(...) first")
         check_tensor(X, "X", trailing=(self.centers.shape[1],))
-        _check_like(X, "X", self.centers, "k-means model")
+        check_like(X, "X", self.centers, "k-means model")
         return _sq_dist(X, self.centers).argmin(dim=-1)
 
     def forward(self, X: torch.Tensor) -> torch.Tensor:

@@ -48,7 +48,7 @@ class NotFittedError(MotionbaseError, RuntimeError):
 # --------------------------------------------------------------------------------------------
 
 
-def _as_sequences(
+def as_sequences(
     X: torch.Tensor | Sequence[torch.Tensor],
     name: str,
     dim: int | None = None,
@@ -93,7 +93,7 @@ def _as_sequences(
     return seqs
 
 
-def _check_like(x: torch.Tensor, name: str, ref: torch.Tensor, what: str) -> None:
+def check_like(x: torch.Tensor, name: str, ref: torch.Tensor, what: str) -> None:
     """Raise unless ``x`` has the dtype and device of the model buffer ``ref``."""
     check_floating(x, name)
     if x.dtype != ref.dtype:
@@ -107,7 +107,7 @@ def _check_like(x: torch.Tensor, name: str, ref: torch.Tensor, what: str) -> Non
         )
 
 
-def _check_generator(generator: object, name: str = "generator") -> torch.Generator:
+def check_generator(generator: object, name: str = "generator") -> torch.Generator:
     """Raise :class:`DTypeError` unless ``generator`` is a ``torch.Generator``."""
     if not isinstance(generator, torch.Generator):
         raise DTypeError(
@@ -117,7 +117,7 @@ def _check_generator(generator: object, name: str = "generator") -> torch.Genera
     return generator
 
 
-def _check_int(value: object, name: str, minimum: int) -> int:
+def check_int(value: object, name: str, minimum: int) -> int:
     """Raise :class:`ConfigError` unless ``value`` is an ``int`` (not bool) ``>= minimum``."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(f"{name} must be an int, got {type(value).__name__} {value!r}")
@@ -126,7 +126,7 @@ def _check_int(value: object, name: str, minimum: int) -> int:
     return value
 
 
-class _ResizeOnLoad(nn.Module):
+class ResizeOnLoad(nn.Module):
     """Base class: buffers listed in ``_resizable`` take the size found in a loaded state dict.
 
     A model such as :class:`BaseSpace` only knows its buffer sizes after ``fit``; a freshly built
@@ -173,7 +173,7 @@ def _svd_flip_rows(vh: torch.Tensor) -> torch.Tensor:
     return vh * signs
 
 
-class BaseSpace(_ResizeOnLoad):
+class BaseSpace(ResizeOnLoad):
     """PCA base space of pose vectors (paper eq. 1): ``X = X_m + x Θ_p``, ``x = (X − X_m) Θ_pᵀ``.
 
     Build it with exactly one of ``n_components`` (the base-space dimension ``p``; the paper uses 5)
@@ -221,7 +221,7 @@ class BaseSpace(_ResizeOnLoad):
                 f"in (0, 1]), got n_components={n_components!r}, variance={variance!r}"
             )
         if n_components is not None:
-            _check_int(n_components, "n_components", 1)
+            check_int(n_components, "n_components", 1)
         else:
             if isinstance(variance, bool) or not isinstance(variance, (int, float)):
                 raise ConfigError(f"variance must be a float in (0, 1], got {variance!r}")
@@ -288,7 +288,7 @@ class BaseSpace(_ResizeOnLoad):
         Shapes:
             X: (T, D) or [(T_i, D), ...]
         """
-        seqs = _as_sequences(X, "X")
+        seqs = as_sequences(X, "X")
         data = torch.cat(seqs, dim=0) if len(seqs) > 1 else seqs[0]
         T, D = data.shape
         if T < 2:
@@ -335,7 +335,7 @@ class BaseSpace(_ResizeOnLoad):
         """
         self._require_fitted()
         check_tensor(X, "X", trailing=(self.dim,))
-        _check_like(X, "X", self.basis, "base space")
+        check_like(X, "X", self.basis, "base space")
         # x = (X − X_m) Θ_pᵀ
         return (X - self.mean) @ self.basis.transpose(0, 1)
 
@@ -350,7 +350,7 @@ class BaseSpace(_ResizeOnLoad):
         """
         self._require_fitted()
         check_tensor(x, "x", trailing=(self.n_components,))
-        _check_like(x, "x", self.basis, "base space")
+        check_like(x, "x", self.basis, "base space")
         # X = X_m + x Θ_p                                                   (paper eq. 1)
         return self.mean + x @ self.basis
 

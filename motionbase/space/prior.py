@@ -27,11 +27,11 @@ from motionbase._validation import check_floating, check_same_device, check_tens
 from motionbase.errors import ConfigError, DTypeError, InputError, ShapeError
 from motionbase.space.pca import (
     NotFittedError,
-    _as_sequences,
-    _check_generator,
-    _check_int,
-    _check_like,
-    _ResizeOnLoad,
+    as_sequences,
+    check_generator,
+    check_int,
+    check_like,
+    ResizeOnLoad,
 )
 
 __all__ = ["MixturePrior", "EMResult", "fit_em", "regularise_covariance", "DEFAULT_REG"]
@@ -62,7 +62,7 @@ def regularise_covariance(cov: torch.Tensor, reg: float, floor: float | torch.Te
     return cov + ridge[..., None, None] * eye
 
 
-def _default_floor(X: torch.Tensor, reg: float, min_var: float | None) -> float:
+def default_floor(X: torch.Tensor, reg: float, min_var: float | None) -> float:
     """Absolute diagonal floor: ``min_var`` or ``reg ·`` mean per-dimension variance of X ``+ eps``."""
     if min_var is not None:
         return float(min_var)
@@ -79,7 +79,7 @@ def _check_reg(reg: object, min_var: object) -> None:
         raise ConfigError(f"min_var must be None or a float > 0, got {min_var!r}")
 
 
-class MixturePrior(_ResizeOnLoad):
+class MixturePrior(ResizeOnLoad):
     """Gaussian mixture ``p(x) = Σ ω_i N(x; x_ci, Σ_i)`` (paper eq. 4); ``forward`` is :meth:`log_prob`.
 
     Build it from clusters (:meth:`from_clusters`) or from explicit parameters; a prior built with
@@ -191,7 +191,7 @@ class MixturePrior(_ResizeOnLoad):
         Shapes:
             X: (T, p), labels: (T,) -> prior with c components of dimension p
         """
-        (X,) = _as_sequences(X, "X")
+        (X,) = as_sequences(X, "X")
         T, p = X.shape
         check_tensor(labels, "labels", shape=(T,))
         if labels.is_floating_point() or labels.is_complex() or labels.dtype == torch.bool:
@@ -200,7 +200,7 @@ class MixturePrior(_ResizeOnLoad):
         _check_reg(reg, min_var)
         labels = labels.long()
         lo, hi = int(labels.min().item()), int(labels.max().item())
-        c = hi + 1 if n_components is None else _check_int(n_components, "n_components", 1)
+        c = hi + 1 if n_components is None else check_int(n_components, "n_components", 1)
         if lo < 0 or hi >= c:
             raise InputError(f"labels must lie in [0, {c}), got values in [{lo}, {hi}]")
         counts = torch.bincount(labels, minlength=c)
@@ -217,7 +217,7 @@ class MixturePrior(_ResizeOnLoad):
         scatter = torch.zeros(c, p, p, dtype=X.dtype, device=X.device).index_add_(
             0, labels, diff[:, :, None] * diff[:, None, :]
         )
-        covs = regularise_covariance(scatter / n[:, None, None], reg, _default_floor(X, reg, min_var))
+        covs = regularise_covariance(scatter / n[:, None, None], reg, default_floor(X, reg, min_var))
         return cls(weights, means, covs)
 
     def with_weights(self, new_weights: torch.Tensor) -> "MixturePrior":
@@ -285,7 +285,7 @@ class MixturePrior(_ResizeOnLoad):
         """
         self._require_fitted()
         check_tensor(x, "x", trailing=(self.dim,))
-        _check_like(x, "x", self.means, "mixture prior")
+        check_like(x, "x", self.means, "mixture prior")
         L = self.scale_tril
         diff = (x.unsqueeze(-2) - self.means).unsqueeze(-1)  # (..., c, p, 1)
         z = torch.linalg.solve_triangular(L, diff, upper=False).squeeze(-1)
@@ -330,8 +330,8 @@ class MixturePrior(_ResizeOnLoad):
             -> (n, p)
         """
         self._require_fitted()
-        _check_int(n, "n", 0)
-        _check_generator(generator)
+        check_int(n, "n", 0)
+        check_generator(generator)
         if n == 0:
             return self.means.new_zeros(0, self.dim)
         w = self.weights.to(device=generator.device, dtype=torch.float64)
@@ -347,11 +347,11 @@ class MixturePrior(_ResizeOnLoad):
             -> (n, p)
         """
         self._require_fitted()
-        _check_int(i, "i", 0)
+        check_int(i, "i", 0)
         if i >= self.n_components:
             raise ConfigError(f"component index i={i} out of range for a {self.n_components}-component prior")
-        _check_int(n, "n", 0)
-        _check_generator(generator)
+        check_int(n, "n", 0)
+        check_generator(generator)
         eps = self._normals(n, generator)
         # x = x_ci + L_i ε
         return self.means[i] + eps @ self.scale_tril[i].transpose(0, 1)
@@ -424,14 +424,14 @@ def fit_em(
         X: (T, p) -> EMResult
     """
     prior._require_fitted()
-    (X,) = _as_sequences(X, "X", dim=prior.dim)
-    _check_like(X, "X", prior.means, "mixture prior")
-    _check_int(n_iter, "n_iter", 1)
+    (X,) = as_sequences(X, "X", dim=prior.dim)
+    check_like(X, "X", prior.means, "mixture prior")
+    check_int(n_iter, "n_iter", 1)
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not tol >= 0:
         raise ConfigError(f"tol must be a float >= 0, got {tol!r}")
     _check_reg(reg, min_var)
     T, p = X.shape
-    floor = _default_floor(X, reg, min_var)
+    floor = default_floor(X, reg, min_var)
     tiny = torch.finfo(X.dtype).eps * T
 
     def loglik(pr: MixturePrior) -> float:

@@ -18,7 +18,7 @@ import torch
 
 from motionbase.errors import ConfigError
 from motionbase.track.likelihood import Query
-from motionbase.vision.contour import DEFAULT_MIN_AREA, MaskLike, _binary_uint8, _check_min_area, _largest_contour, _outline_points
+from motionbase.vision.contour import DEFAULT_MIN_AREA, MaskLike, binary_uint8, check_min_area, largest_contour_unchecked, outline_points_unchecked
 
 __all__ = ["Observation", "observe", "CLIP_SIDES", "CLIPPED_MIN_POINTS"]
 
@@ -111,19 +111,19 @@ def observe(mask: MaskLike, likelihood, min_area: float = DEFAULT_MIN_AREA, bord
         ShapeError: not (H, W). DTypeError: neither a tensor nor a numeric or boolean array.
         ConfigError: a bad ``min_area``, ``border`` or side.
     """
-    _check_min_area(min_area)
+    check_min_area(min_area)
     if isinstance(border, bool) or not isinstance(border, (int, float)) or not 0 <= border < np.inf:
         raise ConfigError(f"border must be a finite number >= 0, got {border!r}")
     if isinstance(clip_sides, str) or not set(clip_sides) <= set(CLIP_SIDES):
         raise ConfigError(f"clip_sides must be a tuple of {CLIP_SIDES}, got {clip_sides!r}")
-    binary = _binary_uint8(mask)
+    binary = binary_uint8(mask)
     H, W = binary.shape
     pixel_area = float(binary.sum())
-    curve, area = _largest_contour(binary)
+    curve, area = largest_contour_unchecked(binary)
     if curve is None or area < min_area:
         return Observation((H, W), None, float(area), pixel_area, None, None, (), False)
     model = likelihood.model
-    points = torch.as_tensor(_outline_points(curve, likelihood.settings.n_points), dtype=model.dtype)
+    points = torch.as_tensor(outline_points_unchecked(curve, likelihood.settings.n_points), dtype=model.dtype)
     query = likelihood.encode_points(points.to(model.device), pixel_area)
     x, y = points[:, 0], points[:, 1]
     near = {"left": x <= border, "right": x >= W - 1 - border, "top": y <= border, "bottom": y >= H - 1 - border}

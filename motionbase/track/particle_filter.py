@@ -48,11 +48,11 @@ from torch import nn
 from motionbase._validation import check_floating, check_tensor
 from motionbase.errors import ConfigError, DeviceError, DTypeError, InputError, ShapeError
 from motionbase.space.dynamics import DEFAULT_RLS_DELTA, AR2Dynamics, transition_mean
-from motionbase.space.pca import _check_like
+from motionbase.space.pca import check_like
 from motionbase.track.modes import ModeSettings, cloud_modes
 from motionbase.track.resampling import (
     GeneratorArg,
-    _draw,
+    draw_per_row,
     effective_sample_size,
     get_resampler,
     normalise_log_weights,
@@ -459,7 +459,7 @@ class ParticleFilter(nn.Module):
         for name, shape in want.items():
             check_tensor(getattr(state, name), f"state.{name}", shape=shape)
         for f in _STATE_FIELDS:
-            _check_like(getattr(state, f), f"state.{f}", self._ref, "AR(2) model")
+            check_like(getattr(state, f), f"state.{f}", self._ref, "AR(2) model")
         return state
 
     def noise_tril(self) -> torch.Tensor:
@@ -541,7 +541,7 @@ class ParticleFilter(nn.Module):
             x1 = x0
         check_tensor(x1, "x1", shape=tuple(x0.shape))
         for name, t in (("x0", x0), ("x1", x1), ("heading0", heading0)):
-            _check_like(t, name, self._ref, "AR(2) model")
+            check_like(t, name, self._ref, "AR(2) model")
             if not bool(torch.isfinite(t).all()):
                 raise InputError(f"{name} contains NaN or infinite values")
         with torch.no_grad():
@@ -559,8 +559,8 @@ class ParticleFilter(nn.Module):
                     eps = x0.new_zeros(B, N, p)
                     eta = x0.new_zeros(B, N)
                 else:
-                    eps = _draw(torch.randn, generator, (B,), (N, p), x0)
-                    eta = _draw(torch.randn, generator, (B,), (N,), x0)
+                    eps = draw_per_row(torch.randn, generator, (B,), (N, p), x0)
+                    eta = draw_per_row(torch.randn, generator, (B,), (N,), x0)
                 # d = c · L_Q ε  (shared by x_{t−2} and x_{t−1})
                 d = spread * eps @ self.dynamics.noise_scale_tril.detach().transpose(0, 1)
                 x_prev = x1[:, None, :] + d
@@ -607,8 +607,8 @@ class ParticleFilter(nn.Module):
         """
         B, N, p = state.x_prev.shape
         with torch.no_grad():
-            eps = _draw(torch.randn, generator, (B,), (N, p), state.x_prev)
-            eta = _draw(torch.randn, generator, (B,), (N,), state.x_prev)
+            eps = draw_per_row(torch.randn, generator, (B,), (N, p), state.x_prev)
+            eta = draw_per_row(torch.randn, generator, (B,), (N,), state.x_prev)
             # x_t = M1 x_{t−1} + M2 x_{t−2} + v_t,  v_t = s L_Q ε            (paper eq. 6)
             # one product per block, from tensors of its own: a block's rows then round as they would
             # alone (float32 products of a view that starts off a 16-byte boundary round otherwise)
@@ -740,7 +740,7 @@ class ParticleFilter(nn.Module):
         self._check_state(state)
         B, p = state.est_prev.shape
         check_tensor(estimate, "estimate", shape=(B, p))
-        _check_like(estimate, "estimate", self._ref, "AR(2) model")
+        check_like(estimate, "estimate", self._ref, "AR(2) model")
         check_tensor(lost, "lost", shape=(B,))
         if lost.dtype != torch.bool:
             raise DTypeError(f"lost must be a bool tensor, got {lost.dtype}")

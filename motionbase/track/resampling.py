@@ -132,7 +132,7 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
 # --------------------------------------------------------------------------------------------
 # random numbers
 # --------------------------------------------------------------------------------------------
-def _draw(
+def draw_per_row(
     sampler: Callable[..., torch.Tensor],
     generator: GeneratorArg,
     batch: tuple[int, ...] | torch.Size,
@@ -177,12 +177,12 @@ def _draw(
 
 
 def _uniforms(generator: GeneratorArg, batch: torch.Size, k: int, like: torch.Tensor) -> torch.Tensor:
-    """``U[0, 1)`` draws (see :func:`_draw`).
+    """``U[0, 1)`` draws (see :func:`draw_per_row`).
 
     Shapes:
         -> (*batch, k)
     """
-    u = _draw(torch.rand, generator, batch, (k,), like)
+    u = draw_per_row(torch.rand, generator, batch, (k,), like)
     # a float64 uniform just below 1 may round up to 1 in the weights' dtype: keep u in [0, 1)
     return u.clamp_(max=1.0 - torch.finfo(like.dtype).eps / 2)
 

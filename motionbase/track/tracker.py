@@ -1531,7 +1531,7 @@ def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor,
                       root_world: torch.Tensor | None = None) -> torch.Tensor:
     """AMC poses of the estimates with the root Euler angles continuous over time and, where the
     world path is known, its root translation (ASF units)."""
-    from motionbase.model import _state_to_continuous_amc
+    from motionbase.model import state_to_continuous_amc
 
     if base.shape[0] == 0:
         return torch.zeros(0, model.layout.n_channels, dtype=base.dtype, device=base.device)
@@ -1539,7 +1539,7 @@ def _continuous_poses(model, base: torch.Tensor, heading: torch.Tensor,
     # and a frame's pose must not depend on the sequence's length); the root's rotations in one
     # batch, its Euler branch following the frame before
     s = torch.cat([model.base.reconstruct(base[t : t + 1]) for t in range(base.shape[0])])
-    poses = _state_to_continuous_amc(s, heading, model.layout, model.state)
+    poses = state_to_continuous_amc(s, heading, model.layout, model.state)
     if root_world is not None and bool(torch.isfinite(root_world).all()):
         poses[:, list(model.layout.translation)] = (root_world / model.skeleton.metres_per_unit).to(poses)
     return poses

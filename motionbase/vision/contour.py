@@ -81,7 +81,7 @@ def _check_r(r: int) -> None:
         raise ConfigError(f"r must be an integer >= 2, got {r!r}")
 
 
-def _check_min_area(min_area: float) -> None:
+def check_min_area(min_area: float) -> None:
     if isinstance(min_area, bool) or not isinstance(min_area, (int, float)) or not (0.0 <= min_area < np.inf):
         raise ConfigError(f"min_area must be a non-negative finite number, got {min_area!r}")
 
@@ -91,7 +91,7 @@ def _check_dtype(dtype: torch.dtype) -> None:
         raise DTypeError(f"dtype must be a floating-point torch.dtype, got {dtype!r}")
 
 
-def _binary_uint8(mask: MaskLike, name: str = "mask") -> np.ndarray:
+def binary_uint8(mask: MaskLike, name: str = "mask") -> np.ndarray:
     """``mask != 0`` as a contiguous uint8 (H, W) array (computed before any narrowing cast)."""
     if isinstance(mask, torch.Tensor):
         if mask.ndim != 2:
@@ -136,10 +136,10 @@ def largest_contour(mask: MaskLike) -> tuple[Optional[np.ndarray], float]:
         ShapeError: not (H, W).
         DTypeError: neither a tensor nor a numeric or boolean array.
     """
-    return _largest_contour(_binary_uint8(mask))
+    return largest_contour_unchecked(binary_uint8(mask))
 
 
-def _largest_contour(binary: np.ndarray) -> tuple[Optional[np.ndarray], float]:
+def largest_contour_unchecked(binary: np.ndarray) -> tuple[Optional[np.ndarray], float]:
     """:func:`largest_contour` of a contiguous uint8 (H, W) array, unchecked."""
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -165,10 +165,10 @@ def outline_points(curve: np.ndarray, r: int) -> np.ndarray:
     curve = np.asarray(curve, dtype=np.float64)
     if curve.ndim != 2 or curve.shape[1] != 2 or curve.shape[0] < 1:
         raise ShapeError(f"curve must have shape (n, 2) with n >= 1, got {curve.shape}")
-    return _outline_points(curve, r)
+    return outline_points_unchecked(curve, r)
 
 
-def _outline_points(curve: np.ndarray, r: int) -> np.ndarray:
+def outline_points_unchecked(curve: np.ndarray, r: int) -> np.ndarray:
     """:func:`outline_points`, unchecked."""
     if _shoelace(curve) < 0:  # OpenCV's external contours run counter-clockwise on screen
         curve = curve[::-1]
@@ -177,10 +177,10 @@ def _outline_points(curve: np.ndarray, r: int) -> np.ndarray:
 
 
 def _contour_points_np(binary: np.ndarray, r: int, min_area: float) -> tuple[Optional[np.ndarray], float]:
-    curve, area = _largest_contour(binary)
+    curve, area = largest_contour_unchecked(binary)
     if curve is None or area < min_area:
         return None, area
-    return _outline_points(curve, r), area
+    return outline_points_unchecked(curve, r), area
 
 
 def mask_contour_points(
@@ -215,9 +215,9 @@ def mask_contour_points(
         ConfigError: ``r < 2`` or a negative ``min_area``.
     """
     _check_r(r)
-    _check_min_area(min_area)
+    check_min_area(min_area)
     _check_dtype(dtype)
-    binary = _binary_uint8(mask)
+    binary = binary_uint8(mask)
     points, area = _contour_points_np(binary, r, min_area)
     if points is None:
         if area == 0.0 and not binary.any():
@@ -247,7 +247,7 @@ def mask_contour_points_batch(
         - output: :class:`ContourBatch` with ``points (T, r, 2)``, ``valid (T,)``, ``area (T,)``
     """
     _check_r(r)
-    _check_min_area(min_area)
+    check_min_area(min_area)
     _check_dtype(dtype)
     if isinstance(masks, (np.ndarray, torch.Tensor)):
         if masks.ndim != 3:
@@ -264,7 +264,7 @@ def mask_contour_points_batch(
     valid = np.zeros(len(frames), dtype=bool)
     area = np.zeros(len(frames), dtype=np.float64)
     for i, frame in enumerate(frames):
-        pts, area[i] = _contour_points_np(_binary_uint8(frame, f"masks[{i}]"), r, min_area)
+        pts, area[i] = _contour_points_np(binary_uint8(frame, f"masks[{i}]"), r, min_area)
         if pts is not None:
             points[i], valid[i] = pts, True
     return ContourBatch(
