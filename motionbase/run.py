@@ -713,11 +713,11 @@ def _offline_passes(options: RunOptions, tracker, result, inp: RunInput, done: i
         result, fit = tracker.refine(result, inp.masks[done:], inp.camera, progress=progress)
         timings["refine_s"] = fit.seconds
         passes["passes"].append("refine")
-        finite = lambda v: v if math.isfinite(v) else None  # noqa: E731 - no frame fitted: null, not NaN
+        # (no frame fitted: null, not NaN)
         passes["refine"] = {"steps": fit.steps, "seconds": round(fit.seconds, 3),
-                            "loss_before": finite(fit.loss_before), "loss_after": finite(fit.loss_after),
+                            "loss_before": _json_number(fit.loss_before), "loss_after": _json_number(fit.loss_after),
                             "terms_before": fit.terms_before, "terms_after": fit.terms_after,
-                            "iou_before": finite(fit.iou_before), "iou_after": finite(fit.iou_after),
+                            "iou_before": _json_number(fit.iou_before), "iou_after": _json_number(fit.iou_after),
                             "width": {name: round(float(v), 4)
                                       for name, v in zip(tracker.model.geometry.segment_names, fit.width)}}
     # each frame's record keeps where the fit put the body (poses.npz: image_scale, image_shift, …)

@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
 
 import torch
 
 from motionbase._validation import check_tensor
+from motionbase.body.pose import wrap_angle
 from motionbase.errors import ShapeError
 
 __all__ = ["ChannelMirror", "BaseMirror", "channel_mirror", "base_mirror", "mirror_canonical_sequence",
@@ -177,8 +177,7 @@ def depth_mirror_heading(heading: torch.Tensor, sight: float | torch.Tensor = 0.
         heading: any → same.
     """
     # h' = π − h − 2α
-    h = math.pi - heading - 2 * sight
-    return torch.remainder(h + math.pi, 2 * math.pi) - math.pi
+    return wrap_angle(math.pi - heading - 2 * sight)
 
 
 @dataclass(frozen=True)

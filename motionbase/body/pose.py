@@ -35,6 +35,7 @@ __all__ = [
     "canonical_to_amc",
     "root_rotation",
     "unwrap_angles",
+    "wrap_angle",
     "continuous_canonical",
     "HEADING_CONVENTION",
 ]
@@ -272,6 +273,16 @@ def canonical_to_amc(
         check_tensor(translation, "translation", trailing=(3,))
         out[..., list(layout.translation)] = translation.to(out.dtype).expand(*state.shape[:-1], 3)
     return out
+
+
+def wrap_angle(h: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [−π, π).
+
+    Shapes:
+        (...) -> (...)
+    """
+    # h ← ((h + π) mod 2π) − π
+    return torch.remainder(h + math.pi, 2.0 * math.pi) - math.pi
 
 
 def unwrap_angles(x: torch.Tensor, dim: int = 0, period: float = 2 * math.pi) -> torch.Tensor:

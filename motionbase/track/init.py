@@ -35,6 +35,7 @@ from typing import Callable
 
 import torch
 
+from motionbase.body.pose import wrap_angle
 from motionbase.errors import ConfigError, DTypeError
 from motionbase.track.likelihood import temperature_from_costs
 
@@ -147,7 +148,7 @@ def heading_bin(heading: torch.Tensor | float, n_bins: int) -> torch.Tensor:
     else:
         raise DTypeError(f"heading must be a tensor or a number, got {type(heading).__name__}")
     # wrap to [−π, π)
-    h = torch.remainder(h + math.pi, 2 * math.pi) - math.pi
+    h = wrap_angle(h)
     b = torch.bucketize(h, heading_bins(n_bins, torch.float64), right=True) - 1
     return b.clamp(0, n_bins - 1)
 

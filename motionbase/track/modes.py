@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import torch
 
 from motionbase._validation import check_tensor
+from motionbase.body.pose import wrap_angle
 from motionbase.errors import ConfigError, ShapeError
 
 __all__ = ["ModeSettings", "CloudModes", "cloud_modes", "DEFAULT_MODE_BANDWIDTH", "DEFAULT_HEADING_BANDWIDTH"]
@@ -95,10 +96,6 @@ class CloudModes:
     alt_x: torch.Tensor
     alt_heading: torch.Tensor
     alt_weight: torch.Tensor
-
-
-def _wrap(h: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(h + math.pi, 2 * math.pi) - math.pi
 
 
 def _embed(z: torch.Tensor, h: torch.Tensor, bh: float) -> torch.Tensor:
@@ -197,9 +194,9 @@ def cloud_modes(x: torch.Tensor, heading: torch.Tensor, log_weights: torch.Tenso
         wr = wr / torch.where(has, wr.sum(-1), torch.ones_like(w_in))[:, None]
         dens = _density(e, wr, rest, settings.seeds)
         ea, ha = _mode(e, heading, torch.where(has[:, None], wr, w), dens, settings.steps)
-        x1, h1, w1 = em[:, :p] * sb, _wrap(hm), w_in
+        x1, h1, w1 = em[:, :p] * sb, wrap_angle(hm), w_in
         x2 = torch.where(has[:, None], ea[:, :p] * sb, torch.full_like(x1, math.nan))
-        h2 = torch.where(has, _wrap(ha), torch.full_like(h1, math.nan))
+        h2 = torch.where(has, wrap_angle(ha), torch.full_like(h1, math.nan))
         w2 = torch.where(has, 1 - w_in, torch.zeros_like(w_in))
         # the dominant mode is the heavier of the two
         swap = has & (w2 > w1)

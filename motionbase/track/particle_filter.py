@@ -46,6 +46,7 @@ import torch
 from torch import nn
 
 from motionbase._validation import check_floating, check_tensor
+from motionbase.body.pose import wrap_angle
 from motionbase.errors import ConfigError, DeviceError, DTypeError, InputError, ShapeError
 from motionbase.space.dynamics import DEFAULT_RLS_DELTA, AR2Dynamics, transition_mean
 from motionbase.space.pca import check_like
@@ -95,7 +96,6 @@ ESTIMATES = ("mode", "mean")
 #: which keeps periodic motions such as walking while bounding the mean predictions).
 DEFAULT_MAX_SPECTRAL_RADIUS = 1.0
 
-_TWO_PI = 2.0 * math.pi
 
 LogLikelihoodFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 TimedLogLikelihoodFn = Callable[[int, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -323,14 +323,6 @@ class FilterRun:
 # --------------------------------------------------------------------------------------------
 # functional pieces
 # --------------------------------------------------------------------------------------------
-def wrap_angle(h: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [−π, π).
-
-    Shapes:
-        (...) -> (...)
-    """
-    # h ← ((h + π) mod 2π) − π
-    return torch.remainder(h + math.pi, _TWO_PI) - math.pi
 
 
 def circular_mean(angles: torch.Tensor, log_weights: torch.Tensor) -> torch.Tensor:

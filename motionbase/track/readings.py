@@ -24,6 +24,7 @@ from typing import Sequence
 import torch
 
 from motionbase._validation import check_tensor
+from motionbase.body.pose import wrap_angle
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.space.dynamics import noise_log_density
 
@@ -46,7 +47,7 @@ def _terms(x: torch.Tensor, h: torch.Tensor, prob: torch.Tensor, M1, M2, L, head
     xs = torch.nan_to_num(x)
     Lw = L * width
     if T >= 2:
-        dh = torch.remainder(h[1:, None, :] - h[:-1, :, None] + math.pi, 2 * math.pi) - math.pi  # (T−1, prev, cur)
+        dh = wrap_angle(h[1:, None, :] - h[:-1, :, None])  # (T−1, prev, cur)
         head = -0.5 * (torch.nan_to_num(dh) / (width * heading_noise)) ** 2 if heading_noise > 0 else torch.zeros_like(dh)
     else:
         head = x.new_zeros(0, 2, 2)

@@ -244,7 +244,7 @@ class TrackStream:
         for key in ("reading_prob", "reading_evidence"):
             v = frame.get(key)
             if v is not None:
-                rec[key] = float(v) if math.isfinite(float(v)) else None
+                rec[key] = _finite_or_none(v)
         with open(self.path, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
             f.flush()

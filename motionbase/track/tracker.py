@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Callable, Optional, Sequence, Union
 
 import torch
@@ -480,13 +480,19 @@ class TrackResult:
 Lookahead = Union[Sequence[Observation], Callable[[], Sequence[Observation]]]
 
 
-#: The fields of :class:`TrackerState` that a frame's work updates (all but ``frame`` and ``inits``).
-_PROGRESS_FIELDS = ("filter", "temperature", "level", "need_init", "gap", "n_lost", "x", "heading", "extent", "path",
-                    "start_travel", "last_travel_try", "x_prev")
+class _Record:
+    """A private mutable record whose fields a frame's work sets several at a time (its subclasses'
+    slots refuse a name they do not have)."""
+
+    __slots__ = ()
+
+    def update(self, **changes) -> None:
+        for name, value in changes.items():
+            setattr(self, name, value)
 
 
 @dataclass(slots=True)
-class _Progress:
+class _Progress(_Record):
     """A sequence's :class:`TrackerState` as one frame's work updates it (private, mutable; the
     state's fields but the frame and the initialisations)."""
 
@@ -506,15 +512,11 @@ class _Progress:
 
     @classmethod
     def of(cls, state: "TrackerState") -> "_Progress":
-        return cls(*(getattr(state, f) for f in _PROGRESS_FIELDS))
-
-    def update(self, **changes) -> None:
-        for name, value in changes.items():
-            setattr(self, name, value)
+        return cls(**{f.name: getattr(state, f.name) for f in fields(cls)})
 
 
 @dataclass(slots=True)
-class _FrameOut:
+class _FrameOut(_Record):
     """What one frame's work found (private, mutable): the estimate's cost, the best particle's,
     the ESS, whether it (re)initialised, the other reading, and the estimate's render where the
     readings made it (used once, by the estimates' costs)."""
@@ -529,10 +531,6 @@ class _FrameOut:
     reading_evidence: float = float("nan")
     estimate_joints: Optional[torch.Tensor] = None
     estimate_cost: Optional[float] = None
-
-    def update(self, **changes) -> None:
-        for name, value in changes.items():
-            setattr(self, name, value)
 
 
 @dataclass
@@ -989,7 +987,7 @@ class Tracker:
                     # −½ ‖L⁻¹ (x_r − x̂) / κ‖²
                     cont = noise_log_density(torch.stack(xs) - pred, L * kappa)
                     if sigma_h > 0:
-                        dh = torch.remainder(torch.stack(hs) - h1 + math.pi, 2 * math.pi) - math.pi
+                        dh = wrap_angle(torch.stack(hs) - h1)
                         cont = cont - 0.5 * (dh / (kappa * sigma_h)) ** 2
                 total = [e + float(v) for e, v in zip(ev, cont)]
             best = max(range(len(xs)), key=lambda k: total[k])
