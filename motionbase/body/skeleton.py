@@ -31,10 +31,10 @@ import torch
 from torch import nn
 
 from motionbase._validation import check_floating, check_tensor
-from motionbase.body import rotations
+from motionbase.body import _fk_cpu, rotations
 from motionbase.mocap.asf import AsfData, amc_channel_layout, amc_channel_names
 from motionbase.mocap.errors import MocapFormatError
-from motionbase.errors import DeviceError, ShapeError
+from motionbase.errors import ConfigError, DeviceError, ShapeError
 
 __all__ = ["Skeleton", "FKResult", "euler_matrix", "joints_of_skeletons"]
 
@@ -291,7 +291,8 @@ class Skeleton(nn.Module):
     # ---------------------------------------------------------------------------------------- FK
 
     def forward_kinematics(
-        self, poses: torch.Tensor, units: str = "amc", lengths: torch.Tensor | None = None, method: str = "levels"
+        self, poses: torch.Tensor, units: str = "amc", lengths: torch.Tensor | None = None, method: str = "levels",
+        backend: str = "auto",
     ) -> FKResult:
         """Joint positions and global rotations of a batch of poses.
 
@@ -303,6 +304,10 @@ class Skeleton(nn.Module):
             method: ``"levels"`` (default): one batched step per depth of the bone tree (10 for CMU);
                 ``"chain"``: the pytorch-kinematics chain, one step per depth of its frames (35 for
                 CMU: a frame per DOF), the reference the tests compare with.
+            backend: of ``"levels"``: ``"torch"`` (vectorised, differentiable, any device),
+                ``"compiled"`` (the numba kernel of :mod:`motionbase.body._fk_cpu`: CPU, float32 or
+                float64, no autograd; the same numbers bit for bit) or ``"auto"`` (compiled where it
+                applies, else torch).
 
         Shapes:
             poses: (C,), (B, C) or (B, T, C) — any leading dims.
@@ -310,6 +315,8 @@ class Skeleton(nn.Module):
         """
         if method not in ("levels", "chain"):
             raise ValueError(f"method must be 'levels' or 'chain', got {method!r}")
+        if backend not in ("auto", "torch", "compiled"):
+            raise ValueError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
         lead, x = self._si_rows(poses, units)
         L = self.lengths if lengths is None else check_tensor(lengths, "lengths", trailing=(len(self.asf.bones),))
         L = L.to(self.lengths.dtype).expand(*lead, L.shape[-1]).reshape(-1, L.shape[-1])
@@ -321,7 +328,7 @@ class Skeleton(nn.Module):
             Tj = T[self._joint_frames].transpose(0, 1)  # (B, J, 4, 4)
             joints, rots = Tj[..., :3, 3], Tj[..., :3, :3]
         else:
-            joints, rots = self._levels_fk(x, L)
+            joints, rots = self._levels_fk(x, L, backend=backend)
         return FKResult(joints=joints.reshape(*lead, self.n_joints, 3),
                         rotations=rots.reshape(*lead, self.n_joints, 3, 3))
 
@@ -344,16 +351,25 @@ class Skeleton(nn.Module):
             x = x * self.channel_to_si
         return poses.shape[:-1], x
 
-    def _levels_fk(self, x: torch.Tensor, lengths: torch.Tensor, constants: dict | None = None
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _levels_fk(self, x: torch.Tensor, lengths: torch.Tensor, constants: dict | None = None,
+                   backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
         """Joints (B, J, 3) and global rotations (B, J, 3, 3) of SI channels x (B, C) and lengths (B, S),
         one batched step per depth of the bone tree (the module docstring's equations), the joints in
         breadth-first order inside. ``constants``: this skeleton's, or those of
-        :func:`joints_of_skeletons` (the per-skeleton ones, :data:`PER_SKELETON_CONSTANTS`, one per row)."""
+        :func:`joints_of_skeletons` (the per-skeleton ones, :data:`PER_SKELETON_CONSTANTS`, one per row);
+        ``backend``: that of :meth:`forward_kinematics`."""
         k = self._fk if constants is None else constants
         B, J = x.shape[0], self.n_joints
         x0 = torch.cat([x, x.new_zeros(B, 1)], dim=-1)  # the last column: the zero angle of an unused slot
         theta = x0[:, k["slot_channel"]]  # (B, J, 3)
+        applies = (_fk_cpu.AVAILABLE and x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
+                   and not (torch.is_grad_enabled() and (x.requires_grad or lengths.requires_grad)))
+        if backend == "compiled" and not applies:
+            raise ConfigError("the compiled forward kinematics needs numba, float32/float64 CPU tensors and no autograd")
+        if applies and backend != "torch":
+            # the same arithmetic compiled, bit for bit (motionbase.body._fk_cpu)
+            T = _fk_cpu.levels_fk_cpu(x0, theta, lengths, k)
+            return T[..., 3], T[..., :3]
         c, s = torch.cos(theta)[..., None, None], torch.sin(theta)[..., None, None]
         # R(θ) = P0 + cos θ · Pc + sin θ · Ps, per slot
         R = k["p0"] + c * k["pc"] + s * k["ps"]  # (B, J, 3, 3, 3)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from motionbase.errors import DeviceError, DTypeError, ShapeError
+from motionbase.errors import ConfigError, DeviceError, DTypeError, ShapeError
 from motionbase.mocap import load_amc, load_asf, read_asf
 from tests._ref.numpy_fk import fk_frame, read_amc_frames
 
@@ -218,6 +218,51 @@ def test_skeletons_in_one_batch_equal_their_own_kinematics(cmu_root, dtype, n):
         joints_of_skeletons(skels[:2], [poses[0], poses[1][..., :61]])
     with pytest.raises(DTypeError, match="floating-point"):
         joints_of_skeletons(skels[:2], [poses[0], poses[1].long()])
+
+
+def _bits(t: torch.Tensor) -> torch.Tensor:
+    return t.contiguous().view(torch.int32 if t.dtype == torch.float32 else torch.int64)
+
+
+def test_compiled_kinematics_equal_the_torch_path_bit_for_bit(cmu_root, dtype):
+    """The numba kernel against the torch path of the bone levels on every subject's skeleton:
+    joints and rotations equal to the bit (signs of zero included), on random poses with exact
+    zeros and right angles among them, and on per-body constants (skeletons in one batch)."""
+    from motionbase.body.skeleton import _topology, joints_of_skeletons
+
+    g = torch.Generator().manual_seed(11)
+    skels = []
+    for subject in subjects(cmu_root):
+        skel = load_asf(subject / f"{subject.name}.asf").to(dtype)
+        skels.append(skel)
+        poses = (60 * torch.randn(300, skel.n_channels, generator=g, dtype=torch.float64)).to(dtype)
+        poses[:5] = 0
+        poses[5:40, ::3] = 90.0
+        with torch.no_grad():
+            fast = skel.forward_kinematics(poses, backend="compiled")
+            ref = skel.forward_kinematics(poses, backend="torch")
+        assert torch.equal(_bits(fast.joints), _bits(ref.joints)), subject.name
+        assert torch.equal(_bits(fast.rotations), _bits(ref.rotations)), subject.name
+    # per-body constants: the batch of joints_of_skeletons on the kernel against each skeleton's torch path
+    same = [s for s in skels if _topology(s) == _topology(skels[0])][:4]
+    poses = [(40 * torch.randn(7, s.n_channels, generator=g, dtype=torch.float64)).to(dtype) for s in same]
+    with torch.no_grad():
+        got = joints_of_skeletons(same, poses)
+        for s, q, j in zip(same, poses, got):
+            assert torch.equal(_bits(j), _bits(s.forward_kinematics(q, backend="torch").joints))
+
+
+def test_compiled_kinematics_only_where_it_applies(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf")
+    x = torch.zeros(2, 62, dtype=torch.float64, requires_grad=True)
+    # autograd: "auto" takes the torch path, whose gradient flows
+    (skel.forward_kinematics(x).joints.sum()).backward()
+    assert x.grad is not None and torch.isfinite(x.grad).all()
+    with pytest.raises(ConfigError, match="compiled forward kinematics needs numba, float32/float64 CPU tensors "
+                                          "and no autograd"):
+        skel.forward_kinematics(x, backend="compiled")
+    with pytest.raises(ValueError, match="backend must be 'auto', 'torch' or 'compiled', got 'numba'"):
+        skel.forward_kinematics(x.detach(), backend="numba")
 
 
 def test_joint_names_and_channels(cmu_root):
