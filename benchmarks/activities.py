@@ -17,12 +17,13 @@ Every recognition row is read twice from the same tracking run: by the matching 
 with the person's speed of travel weighed too (``BankSettings.speed_evidence``, the default); the
 confusion tables are the default's. ``--walk-through`` renders the held-out CMU clips walking
 through the scene under the pinhole camera (the eval's protocol) instead of on the spot.
-``cost``: the bank's tracking loop against one model's (the walking model, all the particles) and
+``cost``: the bank's tracking loop against one model's (the bank's first model, at the particles the
+bank has in all: ``N``, or ``K × min_particles`` where ``N / K`` is below that) and
 against the activities' trackers stepped one after another (the bank before its kernels were
 batched over the models), same sequences and seeds, ``--repeats`` repeats (6 by default) that run
 the three in each of their six orders in turn (the machine's speed drifts within minutes, and
 whichever runs first in a repeat must not always be the same); the bank's estimates are checked
-equal to the loop's. The bank tracks with 200 particles in all (``N / K`` each).
+equal to the loop's. The bank tracks with ``--particles`` (200) in all (``N / K`` each).
 """
 from __future__ import annotations
 
@@ -213,12 +214,15 @@ def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 6) -> None:
         raise SystemExit("--section cost compares the bank with its activities stepped apart, which do not "
                          "interact: run it without --interact")
 
-    one = Tracker(bt.bank.models[0], TrackerSettings(filter=FilterSettings(n_particles=particles)), bt.fps)
+    # one model at the particles the bank tracks with in all (N, or K × min_particles where N / K is below it)
+    total = sum(t.filter.settings.n_particles for t in bt.trackers)
+    one = Tracker(bt.bank.models[0], TrackerSettings(filter=FilterSettings(n_particles=total)), bt.fps)
     names = ["daria_walk", "denis_run"]
     clips = {n: load_weizmann_masks(root / "weizmann/original_masks.mat", n) for n in names}
     one.track(clips[names[0]][:4])  # compile and warm every kernel once
     bt.track(clips[names[0]][:4])
-    print(f"| sequence | frames | order | one model, {particles} particles, s | bank, kernels batched over the models, s | "
+    print(f"{len(bt.trackers)} activities, {total} particles in all ({particles} asked for); one model at {total}\n")
+    print(f"| sequence | frames | order | one model, {total} particles, s | bank, kernels batched over the models, s | "
           "activities one after another, s | bank / one | bank / one after another |")
     print("|---|---:|---|---:|---:|---:|---:|---:|")
     # the three in every order in turn (six repeats: each order once): the machine's speed drifts within minutes

@@ -889,9 +889,10 @@ class Tracker:
                 lls.append(ll)
         return torch.cat(lls)
 
-    def _updated(self, work: Sequence["_FrameWork"], step: FilterStep) -> None:
-        """The filters' step into their sequences' states, each estimate chosen among the readings."""
-        readings = self.readings_of(work, step) if self.settings.readings else None
+    def _updated(self, work: Sequence["_FrameWork"], step: FilterStep,
+                 readings: Optional[list["Reading"]] = None) -> None:
+        """The filters' step into their sequences' states, each estimate chosen among the readings
+        (``readings``: those of :func:`_readings_of_groups`, or None where the readings are off)."""
         for i, w in enumerate(work):
             if readings is None:
                 x, h = step.estimate[i], step.estimate_heading[i]
@@ -938,12 +939,13 @@ class Tracker:
         the best is the estimate. The other reading is the best candidate of the other branch (the
         mirrors against the modes), or the other mode for a model without the mirror.
         """
-        bm, lk, dyn = self._mirror, self.likelihood, self.filter.dynamics
-        kappa = self.settings.reading_continuity
-        L = self.filter.noise_tril()
-        if not bool((L.diagonal() > 0).all()):
-            L = dyn.noise_tril()
-        sigma_h = self.filter.settings.heading_noise
+        desc = torch.stack([w.obs.query.descriptors for w in work])
+        return _readings_of_groups([self], [work], [step], desc)[0]
+
+    def _reading_candidates(self, work: Sequence["_FrameWork"], step: FilterStep) -> list[tuple]:
+        """Each sequence's candidate readings (:meth:`readings_of`): ``(xs, hs, log weights, branch, n)``,
+        the ``n`` modes first, then their depth mirrors where the model has the mirror."""
+        bm = self._mirror
         cands = []
         for i, w in enumerate(work):
             xs = [step.estimate[i]]
@@ -962,17 +964,24 @@ class Tracker:
                     lw.append(lw[k])
                 branch += [1] * n
             cands.append((xs, hs, lw, branch, n))
-        K = 4 if bm is not None else 2  # a fixed width: a sequence's numbers must not depend on its batch
-        flat_x, flat_h, flat_a = [], [], []
-        for (xs, hs, _, _, _), w in zip(cands, work):
-            pad = K - len(xs)
-            flat_x += xs + [xs[0]] * pad
-            flat_h += hs + [hs[0]] * pad
-            flat_a += [w.sight] * K
-        with torch.no_grad():
-            joints = self._joints_seen(flat_x, flat_h, flat_a)
-            desc = torch.stack([w.obs.query.descriptors for w in work])
-            costs = lk.cost_of_joints_batch(joints.reshape(len(work), K, *joints.shape[1:]), desc)
+        return cands
+
+    @property
+    def _reading_width(self) -> int:
+        """Candidates rendered per sequence: a fixed width, so a sequence's numbers do not depend on its batch."""
+        return 4 if self._mirror is not None else 2
+
+    def _choose_readings(self, work: Sequence["_FrameWork"], cands: list[tuple], joints: torch.Tensor,
+                         costs: torch.Tensor) -> list["Reading"]:
+        """Each sequence's reading from its candidates' rendered ``costs`` (B, K) and ``joints``
+        (B · K, J, 3) (:meth:`readings_of`)."""
+        bm, dyn = self._mirror, self.filter.dynamics
+        kappa = self.settings.reading_continuity
+        L = self.filter.noise_tril()
+        if not bool((L.diagonal() > 0).all()):
+            L = dyn.noise_tril()
+        sigma_h = self.filter.settings.heading_noise
+        K = self._reading_width
         out = []
         for i, ((xs, hs, lw, branch, n), w) in enumerate(zip(cands, work)):
             lam = w.st.temperature
@@ -1340,6 +1349,41 @@ class Tracker:
                         passes=tuple(result.passes) + ("refine",)), fit)
 
 
+def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence["_FrameWork"]],
+                        steps: Sequence[FilterStep], descriptors: torch.Tensor) -> list[list["Reading"]]:
+    """:meth:`Tracker.readings_of` of several groups (one tracker's sequences each: a bank's
+    activities on one frame, or one tracker's batch), every candidate of all of them through one
+    batch of the kinematics and one of the contour, histogram and χ² kernels
+    (:func:`_joints_as_seen`, :func:`~motionbase.track.likelihood.cost_of_segment_sets`); each
+    sequence's readings are those of its tracker alone, bit for bit (the kinematics and the costs
+    work row by row).
+
+    Shapes:
+        descriptors: (B, r, K) with B the sequences of each group.
+    """
+    cands = [tr._reading_candidates(ws, step) for tr, ws, step in zip(trackers, works, steps)]
+    models, flat_x, flat_h, flat_a = [], [], [], []
+    for tr, ws, cs in zip(trackers, works, cands):
+        K = tr._reading_width
+        for (xs, hs, _, _, _), w in zip(cs, ws):
+            pad = K - len(xs)
+            flat_x += xs + [xs[0]] * pad
+            flat_h += hs + [hs[0]] * pad
+            flat_a += [w.sight] * K
+            models += [tr.model] * K
+    with torch.no_grad():
+        each = _joints_as_seen(models, flat_x, flat_h, flat_a)
+        joints, at = [], 0
+        for tr, ws in zip(trackers, works):
+            n = tr._reading_width * len(ws)
+            joints.append(torch.cat(each[at : at + n]))
+            at += n
+        lks = [tr.likelihood for tr in trackers]
+        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(len(ws), tr._reading_width, *j.shape[1:]))
+                                           for lk, j, tr, ws in zip(lks, joints, trackers, works)], descriptors)
+    return [tr._choose_readings(ws, cs, j, c) for tr, ws, cs, j, c in zip(trackers, works, cands, joints, costs)]
+
+
 def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], descriptors: torch.Tensor) -> None:
     """One frame's weigh step of the sequences that are tracking, in one batch: several sequences of
     one tracker (:meth:`Tracker.step_batch`), or one sequence seen by several trackers
@@ -1367,8 +1411,13 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
     seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
     costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen), descriptors)
     lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
-    for tr, ws, step in zip(trackers, works, update_filters(filters, preds, lls, generators)):
-        tr._updated(ws, step)
+    steps = update_filters(filters, preds, lls, generators)
+    # the readings of the groups whose tracker keeps them, all in one batch
+    keep = [g for g, tr in enumerate(trackers) if tr.settings.readings]
+    readings = dict(zip(keep, _readings_of_groups([trackers[g] for g in keep], [works[g] for g in keep],
+                                                  [steps[g] for g in keep], descriptors))) if keep else {}
+    for g, (tr, ws, step) in enumerate(zip(trackers, works, steps)):
+        tr._updated(ws, step, readings.get(g))
     # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
     with torch.no_grad():
         todo = [g for g, ws in enumerate(works) if any(w.out.estimate_joints is None for w in ws)]
