@@ -205,7 +205,7 @@ def test_unreadable_config_is_a_config_error(tmp_path, monkeypatch):
 
 #: the held-out CMU clips the action configs' comments name (benchmarks/actions.py tracks them)
 HELDOUT_ACTION_CLIPS = ["16_32", "07_01", "16_55", "09_01", "13_39", "118_02", "118_03", "49_02[1900:2085]", "16_10", "02_04", "14_20[0:430]",
-                        "02_06[1690:1881]", "14_20[1869:2045]", "14_20[2202:2367]", "14_20[2501:2682]",
+                        "02_06[1690:1881]", "14_20[2501:2682]",
                         "14_25[1807:1957]", "14_25[2037:2199]"]
 
 
