@@ -845,7 +845,7 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, camera_height),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
-        "readings": _readings_summary(A),
+        "readings": _readings_summary(A, inp.camera.perspective),
         **passes,
     }
     if activity is not None:
@@ -928,10 +928,16 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
 AMBIGUOUS_SHARE = 0.5
 
 
-def _readings_summary(A: dict) -> dict | None:
+def _readings_summary(A: dict, perspective: bool = True) -> dict | None:
     """Where the silhouette had two readings the run could not tell apart (``poses.npz``'s
     ``ambiguous``): the frames, their share of the frames that weighed readings, and whether the
-    clip as a whole is ambiguous; None when no frame weighed readings."""
+    clip as a whole is ambiguous; None when no frame weighed readings.
+
+    ``depth_mirror_cue``: what can tell the whole clip from its depth mirror (the body reflected
+    front to back: in a side view the legs exchanged throughout, from the front facing away). A
+    weak-perspective camera (``perspective`` False) casts the same silhouette for both on every
+    frame, up to the body's own left/right asymmetry, so nothing in the silhouettes does (None);
+    under a pinhole camera the near limbs' larger, lower image does, weakly (``"perspective"``)."""
     if "ambiguous" not in A:
         return None
     weighed = np.isfinite(A["reading_evidence"]) | np.isfinite(A["reading_prob"])
@@ -941,7 +947,8 @@ def _readings_summary(A: dict) -> dict | None:
     prob = A["reading_prob"][weighed]
     return {"weighed_frames": n, "ambiguous_frames": [int(t) for t in np.flatnonzero(amb)],
             "ambiguous_share": share, "ambiguous": bool(share is not None and share >= AMBIGUOUS_SHARE),
-            "mean_prob": float(np.nanmean(prob)) if n and np.isfinite(prob).any() else None}
+            "mean_prob": float(np.nanmean(prob)) if n and np.isfinite(prob).any() else None,
+            "depth_mirror_cue": "perspective" if perspective else None}
 
 
 def _path_summary(A: dict, fps: float, camera_height) -> dict:

@@ -283,6 +283,10 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"track.py: the silhouette has two readings on {100 * rd['ambiguous_share']:.0f} % of the frames "
                   "and nothing told them apart there (which leg is in front, or the depth mirror); the other is in "
                   "poses.npz (alt_joints, reading_prob)")
+        if rd and rd["depth_mirror_cue"] is None:
+            print("track.py: under this weak-perspective camera the body and its depth mirror (from the side, the "
+                  "legs exchanged throughout) cast the same silhouettes: the clip shows one of the two, and "
+                  "nothing in the silhouettes says which")
     return 0
 
 

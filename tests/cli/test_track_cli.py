@@ -41,6 +41,8 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert rd["weighed_frames"] == int(np.isfinite(z["reading_prob"]).sum()) == 7  # all but the start
     assert rd["ambiguous_frames"] == [int(t) for t in np.flatnonzero(z["ambiguous"])]
     assert rd["ambiguous_share"] == pytest.approx(len(rd["ambiguous_frames"]) / 7)
+    # on the spot under weak perspective: nothing in the silhouettes tells the clip from its depth mirror
+    assert rd["depth_mirror_cue"] is None and "nothing in the silhouettes says which" in printed
     viewer = (out / summary["viewer"]).read_text()
     assert "other reading" in viewer and '"truth"' in viewer
     assert 0 < summary["mean_iou"] <= 1
@@ -89,6 +91,7 @@ def test_trial_walking_through_the_scene(walk_model_path, cmu_root, tmp_path):
     m = summary["metrics"]
     assert m["root_error_m"] < 0.5 and m["path_direction_error_deg"] < 10 and m["moved_m"] > 0.5
     assert summary["camera"]["model"] == "pinhole" and summary["camera"]["source"] == "synthetic"
+    assert summary["readings"]["depth_mirror_cue"] == "perspective"  # a pinhole camera's near limbs tell, weakly
     p = summary["path"]
     assert p["measured_frames"] == 24 and p["distance_m"] == pytest.approx(m["moved_m"], rel=0.3)
     assert 0.7 < p["camera_height_m"] < 1.2 and p["speed_mps"] > 0.5
@@ -653,5 +656,6 @@ def test_readings_summary_by_hand():
          "reading_prob": np.array([np.nan, 0.9, 0.6, 1.0, 0.7])}
     rd = _readings_summary(A)
     assert rd == {"weighed_frames": 4, "ambiguous_frames": [1, 2, 4], "ambiguous_share": 0.75, "ambiguous": True,
-                  "mean_prob": pytest.approx(0.8)}
+                  "mean_prob": pytest.approx(0.8), "depth_mirror_cue": "perspective"}
+    assert _readings_summary(A, perspective=False)["depth_mirror_cue"] is None
     assert _readings_summary({}) is None
