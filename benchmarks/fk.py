@@ -1,4 +1,5 @@
-"""Forward-kinematics throughput (poses/s) at several batch sizes: the bone-level FK (default) and the
+"""Forward-kinematics throughput (poses/s) at several batch sizes: the bone-level FK (default; its
+compiled kernel, which the CPU takes without autograd, and its torch path) and the
 pytorch-kinematics chain, against the numpy reference loop.
 
     python benchmarks/fk.py [--subject 16] [--repeats 5]
@@ -42,22 +43,26 @@ def main() -> None:
 
     print(f"machine: {machine()}")
     print(f"numpy per-pose reference loop: {1 / t_ref:,.0f} poses/s\n")
-    print("| B | levels float32 poses/s | levels float64 poses/s | chain float32 poses/s | chain float64 poses/s "
-          "| levels / chain (float32) | levels float32 / numpy loop |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("| B | levels compiled float32 | levels compiled float64 | levels torch float32 | levels torch float64 "
+          "| chain float32 | chain float64 | compiled / torch (float32) | compiled / chain (float32) "
+          "| compiled float32 / numpy loop |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for B in (1, 100, 1000, 10000):
         idx = torch.arange(B) % poses.shape[0]
         row = {}
-        for method in ("levels", "chain"):
+        for method, backend in (("levels", "compiled"), ("levels", "torch"), ("chain", "auto")):
             for dt in (torch.float32, torch.float64):
                 s = skel.to(dt)
                 x = poses[idx].to(dt)
                 with torch.no_grad():
-                    t = best_of(lambda: s.forward_kinematics(x, method=method), args.repeats)
-                row[method, dt] = B / t
-        lv32, lv64 = row["levels", torch.float32], row["levels", torch.float64]
-        ch32, ch64 = row["chain", torch.float32], row["chain", torch.float64]
-        print(f"| {B} | {lv32:,.0f} | {lv64:,.0f} | {ch32:,.0f} | {ch64:,.0f} | {lv32 / ch32:.2f}× | {lv32 * t_ref:,.1f}× |")
+                    t = best_of(lambda: s.forward_kinematics(x, method=method, backend=backend), args.repeats)
+                row[backend, dt] = B / t
+        c32, c64 = row["compiled", torch.float32], row["compiled", torch.float64]
+        t32, t64 = row["torch", torch.float32], row["torch", torch.float64]
+        ch32, ch64 = row["auto", torch.float32], row["auto", torch.float64]
+        print(f"| {B} | {c32:,.0f} | {c64:,.0f} | {t32:,.0f} | {t64:,.0f} | {ch32:,.0f} | {ch64:,.0f} | "
+              f"{c32 / t32:.2f}× | {c32 / ch32:.2f}× | {c32 * t_ref:,.1f}× |")
+
 
 if __name__ == "__main__":
     main()
