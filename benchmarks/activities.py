@@ -18,7 +18,7 @@ with the person's speed of travel weighed too (``BankSettings.speed_evidence``, 
 confusion tables are the default's. ``--walk-through`` renders the held-out CMU clips walking
 through the scene under the pinhole camera (the eval's protocol) instead of on the spot.
 ``cost``: the bank's tracking loop against one model's (the bank's first model, at the particles the
-bank has in all: ``N``, or ``K × min_particles`` where ``N / K`` is below that) and
+bank has in all: ``K · max(min_particles, ⌊N / K⌋)``, 198 for three activities at N = 200) and
 against the activities' trackers stepped one after another (the bank before its kernels were
 batched over the models), same sequences and seeds, ``--repeats`` repeats (6 by default) that run
 the three in each of their six orders in turn (the machine's speed drifts within minutes, and
@@ -214,7 +214,7 @@ def cost(bt: BankTracker, root: Path, particles: int, repeats: int = 6) -> None:
         raise SystemExit("--section cost compares the bank with its activities stepped apart, which do not "
                          "interact: run it without --interact")
 
-    # one model at the particles the bank tracks with in all (N, or K × min_particles where N / K is below it)
+    # one model at the particles the bank tracks with in all: K · max(min_particles, ⌊N / K⌋)
     total = sum(t.filter.settings.n_particles for t in bt.trackers)
     one = Tracker(bt.bank.models[0], TrackerSettings(filter=FilterSettings(n_particles=total)), bt.fps)
     names = ["daria_walk", "denis_run"]

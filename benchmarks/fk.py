@@ -43,23 +43,23 @@ def main() -> None:
 
     print(f"machine: {machine()}")
     print(f"numpy per-pose reference loop: {1 / t_ref:,.0f} poses/s\n")
-    print("| B | levels compiled float32 | levels compiled float64 | levels torch float32 | levels torch float64 "
+    print("| B | levels compiled float32 poses/s | compiled float64 | levels torch float32 | torch float64 "
           "| chain float32 | chain float64 | compiled / torch (float32) | compiled / chain (float32) "
           "| compiled float32 / numpy loop |")
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for B in (1, 100, 1000, 10000):
         idx = torch.arange(B) % poses.shape[0]
         row = {}
-        for method, backend in (("levels", "compiled"), ("levels", "torch"), ("chain", "auto")):
+        for name, method, backend in (("compiled", "levels", "compiled"), ("torch", "levels", "torch"), ("chain", "chain", "auto")):
             for dt in (torch.float32, torch.float64):
                 s = skel.to(dt)
                 x = poses[idx].to(dt)
                 with torch.no_grad():
                     t = best_of(lambda: s.forward_kinematics(x, method=method, backend=backend), args.repeats)
-                row[backend, dt] = B / t
+                row[name, dt] = B / t
         c32, c64 = row["compiled", torch.float32], row["compiled", torch.float64]
         t32, t64 = row["torch", torch.float32], row["torch", torch.float64]
-        ch32, ch64 = row["auto", torch.float32], row["auto", torch.float64]
+        ch32, ch64 = row["chain", torch.float32], row["chain", torch.float64]
         print(f"| {B} | {c32:,.0f} | {c64:,.0f} | {t32:,.0f} | {t64:,.0f} | {ch32:,.0f} | {ch64:,.0f} | "
               f"{c32 / t32:.2f}× | {c32 / ch32:.2f}× | {c32 * t_ref:,.1f}× |")
 

@@ -845,7 +845,7 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, camera_height),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
-        "readings": _readings_summary(A, inp.camera.perspective),
+        "readings": _readings_summary(A, perspective=inp.camera.perspective),
         **passes,
     }
     if activity is not None:
@@ -928,7 +928,7 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
 AMBIGUOUS_SHARE = 0.5
 
 
-def _readings_summary(A: dict, perspective: bool = True) -> dict | None:
+def _readings_summary(A: dict, *, perspective: bool) -> dict | None:
     """Where the silhouette had two readings the run could not tell apart (``poses.npz``'s
     ``ambiguous``): the frames, their share of the frames that weighed readings, and whether the
     clip as a whole is ambiguous; None when no frame weighed readings.

@@ -19,8 +19,12 @@ autograd; the torch path stays the reference and the differentiable path.
 """
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 import torch
+
+from motionbase.errors import ConfigError, DeviceError, DTypeError, ShapeError
 
 try:  # numba is a declared dependency; the torch path remains if it cannot be imported
     import numba
@@ -30,7 +34,34 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None
     AVAILABLE = False
 
-__all__ = ["AVAILABLE", "levels_fk_cpu"]
+__all__ = ["AVAILABLE", "levels_fk_cpu", "why_not"]
+
+
+def _tracked(t: torch.Tensor) -> bool:
+    """Whether autograd of either mode, or a torch.func transform, tracks ``t``."""
+    if torch.is_grad_enabled() and t.requires_grad:
+        return True
+    if torch._C._functorch.is_functorch_wrapped_tensor(t):
+        return True
+    return torch.autograd.forward_ad.unpack_dual(t).tangent is not None
+
+
+def why_not(x: torch.Tensor, lengths: torch.Tensor) -> Optional[Exception]:
+    """None where the kernel applies to SI channels ``x`` and ``lengths``, else the error that says why.
+
+    Shapes:
+        x: (B, C), lengths: (B, S).
+    """
+    if not AVAILABLE:
+        return ConfigError("the compiled forward kinematics needs numba, which cannot be imported")
+    if x.device.type != "cpu":
+        return DeviceError(f"the compiled forward kinematics runs on the CPU; the poses are on {x.device}")
+    if x.dtype not in (torch.float32, torch.float64):
+        return DTypeError(f"the compiled forward kinematics takes float32 or float64, got {x.dtype}")
+    if _tracked(x) or _tracked(lengths):
+        return ConfigError("the compiled forward kinematics has no gradient: autograd tracks the poses or the "
+                           "lengths (use backend='torch')")
+    return None
 
 if AVAILABLE:
     _njit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -132,6 +163,9 @@ def levels_fk_cpu(x0: torch.Tensor, theta: torch.Tensor, lengths: torch.Tensor, 
     post = post if post.ndim == 4 else post[None]
     dirs = dirs if dirs.ndim == 3 else dirs[None]
     pos = pos if pos.ndim == 2 else pos[None]
+    for name, c in (("pre", pre), ("post", post), ("directions", dirs), ("position", pos)):
+        if c.shape[0] not in (1, B):  # the kernel reads row b, or row 0 of a shared constant
+            raise ShapeError(f"constant {name} has {c.shape[0]} rows; one shared, or one per body ({B})")
     out = np.empty((B, J, 3, 4), dtype=arr(x0).dtype)
     _kernel(arr(torch.cos(theta)), arr(torch.sin(theta)), arr(x0), arr(lengths), arr(pre), arr(post), arr(k["p0"]),
             arr(k["pc"]), arr(k["ps"]), arr(dirs), arr(k["length_index"]), arr(k["translation"]), arr(pos),

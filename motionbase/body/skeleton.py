@@ -34,7 +34,7 @@ from motionbase._validation import check_floating, check_tensor
 from motionbase.body import _fk_cpu, rotations
 from motionbase.mocap.asf import AsfData, amc_channel_layout, amc_channel_names
 from motionbase.mocap.errors import MocapFormatError
-from motionbase.errors import ConfigError, DeviceError, ShapeError
+from motionbase.errors import DeviceError, ShapeError
 
 __all__ = ["Skeleton", "FKResult", "euler_matrix", "joints_of_skeletons"]
 
@@ -306,17 +306,25 @@ class Skeleton(nn.Module):
                 CMU: a frame per DOF), the reference the tests compare with.
             backend: of ``"levels"``: ``"torch"`` (vectorised, differentiable, any device),
                 ``"compiled"`` (the numba kernel of :mod:`motionbase.body._fk_cpu`: CPU, float32 or
-                float64, no autograd; the same numbers bit for bit) or ``"auto"`` (compiled where it
-                applies, else torch).
+                float64, no autograd of either mode; the same numbers bit for bit) or ``"auto"``
+                (compiled where it applies, else torch; the only one ``"chain"`` takes).
 
         Shapes:
             poses: (C,), (B, C) or (B, T, C) — any leading dims.
             returns FKResult with joints (..., J, 3) and rotations (..., J, 3, 3).
+
+        Raises:
+            ShapeError, DTypeError, DeviceError: poses (or lengths) of the wrong shape, dtype or device.
+            ValueError: an unknown ``units``, ``method`` or ``backend``, or a backend given to ``"chain"``.
+            DeviceError, DTypeError, ConfigError: ``backend="compiled"`` on a tensor off the CPU, of
+                another dtype than float32/float64, that autograd tracks, or without numba.
         """
         if method not in ("levels", "chain"):
             raise ValueError(f"method must be 'levels' or 'chain', got {method!r}")
         if backend not in ("auto", "torch", "compiled"):
             raise ValueError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
+        if method == "chain" and backend != "auto":
+            raise ValueError(f"backend {backend!r} is of method='levels'; the chain has one path")
         lead, x = self._si_rows(poses, units)
         L = self.lengths if lengths is None else check_tensor(lengths, "lengths", trailing=(len(self.asf.bones),))
         L = L.to(self.lengths.dtype).expand(*lead, L.shape[-1]).reshape(-1, L.shape[-1])
@@ -362,11 +370,10 @@ class Skeleton(nn.Module):
         B, J = x.shape[0], self.n_joints
         x0 = torch.cat([x, x.new_zeros(B, 1)], dim=-1)  # the last column: the zero angle of an unused slot
         theta = x0[:, k["slot_channel"]]  # (B, J, 3)
-        applies = (_fk_cpu.AVAILABLE and x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
-                   and not (torch.is_grad_enabled() and (x.requires_grad or lengths.requires_grad)))
-        if backend == "compiled" and not applies:
-            raise ConfigError("the compiled forward kinematics needs numba, float32/float64 CPU tensors and no autograd")
-        if applies and backend != "torch":
+        why = _fk_cpu.why_not(x, lengths)
+        if backend == "compiled" and why is not None:
+            raise why
+        if why is None and backend != "torch":
             # the same arithmetic compiled, bit for bit (motionbase.body._fk_cpu)
             T = _fk_cpu.levels_fk_cpu(x0, theta, lengths, k)
             return T[..., 3], T[..., :3]

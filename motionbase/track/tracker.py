@@ -889,8 +889,7 @@ class Tracker:
                 lls.append(ll)
         return torch.cat(lls)
 
-    def _updated(self, work: Sequence["_FrameWork"], step: FilterStep,
-                 readings: Optional[list["Reading"]] = None) -> None:
+    def _updated(self, work: Sequence["_FrameWork"], step: FilterStep, readings: Optional[list["Reading"]]) -> None:
         """The filters' step into their sequences' states, each estimate chosen among the readings
         (``readings``: those of :func:`_readings_of_groups`, or None where the readings are off)."""
         for i, w in enumerate(work):
@@ -1359,7 +1358,7 @@ def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence[
     work row by row).
 
     Shapes:
-        descriptors: (B, r, K) with B the sequences of each group.
+        descriptors: (B, r, bins) with B the sequences of each group.
     """
     cands = [tr._reading_candidates(ws, step) for tr, ws, step in zip(trackers, works, steps)]
     models, flat_x, flat_h, flat_a = [], [], [], []

@@ -252,17 +252,53 @@ def test_compiled_kinematics_equal_the_torch_path_bit_for_bit(cmu_root, dtype):
             assert torch.equal(_bits(j), _bits(s.forward_kinematics(q, backend="torch").joints))
 
 
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")  # torch.func's own import
 def test_compiled_kinematics_only_where_it_applies(cmu_root):
+    """"auto" takes the torch path wherever autograd of either mode or torch.func tracks the poses,
+    so their derivatives flow; "compiled" says why it cannot run; the chain takes no backend."""
+    import torch.autograd.forward_ad as fwAD
+
+    from motionbase.body import _fk_cpu
+
     skel = load_asf(cmu_root / "subjects/07/07.asf")
-    x = torch.zeros(2, 62, dtype=torch.float64, requires_grad=True)
-    # autograd: "auto" takes the torch path, whose gradient flows
+    g = torch.Generator().manual_seed(2)
+    p = torch.randn(2, 62, generator=g, dtype=torch.float64)
+    x = p.clone().requires_grad_(True)
     (skel.forward_kinematics(x).joints.sum()).backward()
-    assert x.grad is not None and torch.isfinite(x.grad).all()
-    with pytest.raises(ConfigError, match="compiled forward kinematics needs numba, float32/float64 CPU tensors "
-                                          "and no autograd"):
+    ref = x.grad.clone()
+    assert torch.isfinite(ref).all() and ref.abs().sum() > 0
+    # forward mode: the tangent of "auto" is the torch path's
+    tangent = torch.randn(2, 62, generator=g, dtype=torch.float64)
+    with fwAD.dual_level():
+        auto = fwAD.unpack_dual(skel(fwAD.make_dual(p, tangent))).tangent
+        torch_path = fwAD.unpack_dual(skel.forward_kinematics(fwAD.make_dual(p, tangent), backend="torch").joints).tangent
+    assert auto is not None and torch.equal(auto, torch_path)
+    # torch.func: forward and reverse Jacobians agree
+    jf = torch.func.jacfwd(lambda q: skel(q))(p[0])
+    jr = torch.func.jacrev(lambda q: skel(q))(p[0])
+    torch.testing.assert_close(jf, jr, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ConfigError, match=r"compiled forward kinematics has no gradient: autograd tracks the poses "
+                                          r"or the lengths \(use backend='torch'\)"):
         skel.forward_kinematics(x, backend="compiled")
+    with pytest.raises(DTypeError, match="compiled forward kinematics takes float32 or float64, got torch.float16"):
+        raise _fk_cpu.why_not(p.half(), skel.lengths[None])
     with pytest.raises(ValueError, match="backend must be 'auto', 'torch' or 'compiled', got 'numba'"):
-        skel.forward_kinematics(x.detach(), backend="numba")
+        skel.forward_kinematics(p, backend="numba")
+    with pytest.raises(ValueError, match="backend 'compiled' is of method='levels'; the chain has one path"):
+        skel.forward_kinematics(p, method="chain", backend="compiled")
+    # per-body constants must be one shared row or one per body
+    k = dict(skel._fk)
+    k["pre"] = k["pre"].expand(3, *k["pre"].shape)
+    x0 = torch.cat([p * skel.channel_to_si, p.new_zeros(2, 1)], dim=-1)
+    with pytest.raises(ShapeError, match=r"constant pre has 3 rows; one shared, or one per body \(2\)"):
+        _fk_cpu.levels_fk_cpu(x0, x0[:, k["slot_channel"]], skel.lengths.expand(2, -1), k)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_compiled_kinematics_refuse_another_device(cmu_root):
+    skel = load_asf(cmu_root / "subjects/07/07.asf").cuda()
+    with pytest.raises(DeviceError, match="compiled forward kinematics runs on the CPU; the poses are on cuda"):
+        skel.forward_kinematics(torch.zeros(1, 62, dtype=torch.float64, device="cuda"), backend="compiled")
 
 
 def test_joint_names_and_channels(cmu_root):

@@ -654,8 +654,8 @@ def test_readings_summary_by_hand():
     A = {"ambiguous": np.array([False, True, True, False, True]),
          "reading_evidence": np.array([np.nan, 0.1, 0.2, 3.0, 0.5]),
          "reading_prob": np.array([np.nan, 0.9, 0.6, 1.0, 0.7])}
-    rd = _readings_summary(A)
+    rd = _readings_summary(A, perspective=True)
     assert rd == {"weighed_frames": 4, "ambiguous_frames": [1, 2, 4], "ambiguous_share": 0.75, "ambiguous": True,
                   "mean_prob": pytest.approx(0.8), "depth_mirror_cue": "perspective"}
     assert _readings_summary(A, perspective=False)["depth_mirror_cue"] is None
-    assert _readings_summary({}) is None
+    assert _readings_summary({}, perspective=True) is None
