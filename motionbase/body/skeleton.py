@@ -370,10 +370,10 @@ class Skeleton(nn.Module):
         B, J = x.shape[0], self.n_joints
         x0 = torch.cat([x, x.new_zeros(B, 1)], dim=-1)  # the last column: the zero angle of an unused slot
         theta = x0[:, k["slot_channel"]]  # (B, J, 3)
-        why = _fk_cpu.why_not(x, lengths)
+        why = _fk_cpu.why_not(x, lengths) if backend != "torch" else None
         if backend == "compiled" and why is not None:
             raise why
-        if why is None and backend != "torch":
+        if backend != "torch" and why is None:
             # the same arithmetic compiled, bit for bit (motionbase.body._fk_cpu)
             T = _fk_cpu.levels_fk_cpu(x0, theta, lengths, k)
             return T[..., 3], T[..., :3]

@@ -1348,6 +1348,31 @@ class Tracker:
                         passes=tuple(result.passes) + ("refine",)), fit)
 
 
+def _render_groups(trackers: Sequence["Tracker"], widths: Sequence[int], counts: Sequence[int], bodies: tuple,
+                   descriptors: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Bodies of several groups (group g: ``counts[g]`` sequences of tracker g, ``widths[g]`` bodies
+    each) turned by their lines of sight, through one batch of the kinematics (:func:`_joints_as_seen`)
+    and one of the contour, histogram and χ² kernels
+    (:func:`~motionbase.track.likelihood.cost_of_segment_sets`), each body against its sequence's query.
+
+    ``bodies``: ``(models, xs, headings, sights)``, flat, group by group and sequence by sequence.
+
+    Shapes:
+        xs: Σ counts · widths of (p_g,); headings: of (); descriptors: (B, r, bins) with B = each
+        group's count → joints: G of (counts · widths, J, 3); costs: G of (counts, widths).
+    """
+    with torch.no_grad():
+        each = _joints_as_seen(*bodies)
+        joints, at = [], 0
+        for n, k in zip(counts, widths):
+            joints.append(torch.cat(each[at : at + n * k]))
+            at += n * k
+        lks = [tr.likelihood for tr in trackers]
+        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(n, k, *j.shape[1:]))
+                                           for lk, j, n, k in zip(lks, joints, counts, widths)], descriptors)
+    return joints, costs
+
+
 def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence["_FrameWork"]],
                         steps: Sequence[FilterStep], descriptors: torch.Tensor) -> list[list["Reading"]]:
     """:meth:`Tracker.readings_of` of several groups (one tracker's sequences each: a bank's
@@ -1370,16 +1395,8 @@ def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence[
             flat_h += hs + [hs[0]] * pad
             flat_a += [w.sight] * K
             models += [tr.model] * K
-    with torch.no_grad():
-        each = _joints_as_seen(models, flat_x, flat_h, flat_a)
-        joints, at = [], 0
-        for tr, ws in zip(trackers, works):
-            n = tr._reading_width * len(ws)
-            joints.append(torch.cat(each[at : at + n]))
-            at += n
-        lks = [tr.likelihood for tr in trackers]
-        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(len(ws), tr._reading_width, *j.shape[1:]))
-                                           for lk, j, tr, ws in zip(lks, joints, trackers, works)], descriptors)
+    joints, costs = _render_groups(trackers, [tr._reading_width for tr in trackers], [len(ws) for ws in works],
+                                   (models, flat_x, flat_h, flat_a), descriptors)
     return [tr._choose_readings(ws, cs, j, c) for tr, ws, cs, j, c in zip(trackers, works, cands, joints, costs)]
 
 
@@ -1420,20 +1437,14 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
     # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
     with torch.no_grad():
         todo = [g for g, ws in enumerate(works) if any(w.out.estimate_joints is None for w in ws)]
+        found = {}
         if todo:
             items = [(g, w) for g in todo for w in works[g]]
-            each = _joints_as_seen([trackers[g].model for g, _ in items], [w.st.x for _, w in items],
-                                   [w.st.heading for _, w in items], [w.sight for _, w in items])
-            joints, at = {}, 0
-            for g in todo:
-                joints[g] = torch.cat(each[at : at + len(works[g])])
-                at += len(works[g])
-            rendered = cost_of_segment_sets([lks[g] for g in todo],
-                                            [lks[g].segments_of_joints_batch(joints[g][:, None]) for g in todo],
-                                            descriptors)
-            found = {g: (joints[g], c[:, 0]) for g, c in zip(todo, rendered)}
-        else:
-            found = {}
+            joints, rendered = _render_groups(
+                [trackers[g] for g in todo], [1] * len(todo), [len(works[g]) for g in todo],
+                ([trackers[g].model for g, _ in items], [w.st.x for _, w in items], [w.st.heading for _, w in items],
+                 [w.sight for _, w in items]), descriptors)
+            found = {g: (j, c[:, 0]) for g, j, c in zip(todo, joints, rendered)}
     for g, (tr, ws) in enumerate(zip(trackers, works)):
         if g in found:
             j, c = found[g]
