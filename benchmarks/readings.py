@@ -1,7 +1,7 @@
 """The README's demo across seeds, by how each frame's estimate is read from the particle cloud.
 
     python benchmarks/readings.py [--model runs/walking/model.pt] [--mirror-model PATH] [--seeds 0-9]
-                                  [--variants mean,mode,readings] [--refine]
+                                  [--variants mean,mode,readings] [--refine] [--walk-through]
 
 The demo's clip (CMU 16_32 from the side, on the spot, weak perspective, frames 0–74, 200
 particles), tracked with every seed in one batch per variant (a sequence's numbers do not depend on
@@ -11,12 +11,17 @@ PCA-oracle floor (the truth's own base-space projection):
 - ``mean``: the weighted mean of the cloud (the paper's estimate), readings off;
 - ``mode``: the cloud's dominant mode (:mod:`motionbase.track.modes`), readings off;
 - ``readings``: the mode chosen among the silhouette's readings (:meth:`Tracker.readings_of`);
+- ``flat``: the same with the bodies drawn under the canvas's weak perspective whatever the camera
+  (``TrackerSettings(perspective=False)``; the same as ``readings`` under a weak-perspective camera);
 - ``mirror-*``: the same with ``--mirror-model`` (a model trained with ``model.mirror: true``,
   whose readings include the depth mirror and whose particles jump to it).
 
 The loop's seconds are the batch's (every seed), measured in the same process, so the variants'
 times compare. ``--refine`` adds ``track.py``'s offline passes per seed: the readings decided
 over the clip (:meth:`Tracker.decode_readings`), then the gradient refinement.
+
+``--walk-through``: the clip as ``track.py --walk-through`` renders it (the person moving through the
+scene as recorded, a pinhole camera at 5 m), where perspective can tell the readings apart.
 
 ``--speed R``: instead, the tracking loop's frame rate of one sequence (seed 0, float32 as
 ``track.py`` loads it, 200 particles) per variant, the variants run in turn R times and the best
@@ -54,6 +59,7 @@ def main() -> None:
     ap.add_argument("--seeds", default="0-9")
     ap.add_argument("--variants", default="mean,mode,readings")
     ap.add_argument("--refine", action="store_true")
+    ap.add_argument("--walk-through", action="store_true", help="root motion and a pinhole camera (track.py --walk-through)")
     ap.add_argument("--data", default=str(HERE.parent / "shared/data/cmu"))
     ap.add_argument("--speed", type=int, default=0, help="rounds of the frame-rate comparison (0: accuracy)")
     args = ap.parse_args()
@@ -64,16 +70,18 @@ def main() -> None:
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import Tracker, TrackerSettings
     from motionbase.training import load_trial
-    from motionbase.vision.synthetic import render_sequence
+    from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
 
     torch.set_num_threads(2)
     seeds = _seeds(args.seeds)
     settings = {"mean": TrackerSettings(filter=FilterSettings(estimate="mean"), readings=False),
-                "mode": TrackerSettings(readings=False), "readings": TrackerSettings()}
+                "mode": TrackerSettings(readings=False), "readings": TrackerSettings(),
+                "flat": TrackerSettings(perspective=False)}
     if args.speed:
         _speed(args, settings)
         return
-    print(f"machine: {machine()}; seeds {args.seeds}; refine {'on' if args.refine else 'off'}")
+    print(f"machine: {machine()}; seeds {args.seeds}; refine {'on' if args.refine else 'off'}; "
+          f"{'walking through, pinhole camera' if args.walk_through else 'on the spot, weak perspective'}")
     print()
     print("| model | variant | within 1.15× oracle | worst mm | median mm | per seed mm | loop s |")
     print("|---|---|---:|---:|---:|---|---:|")
@@ -84,8 +92,8 @@ def main() -> None:
             raise SystemExit(f"readings.py: variant {name} needs --mirror-model")
         model = load_model(path)
         tr = load_trial("16_32", args.data, model.fps)
-        truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[0:75], math.radians(90), model.fps, focal=None,
-                                root_motion=False)
+        truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[0:75], math.radians(90), model.fps,
+                                focal=DEFAULT_FOCAL if args.walk_through else None, root_motion=args.walk_through)
         tracker = Tracker(model, settings[name.removeprefix("mirror-")], fps=model.fps)
         idx = model.skeleton.joint_index(EVAL_JOINTS)
         gt = truth.root_relative_camera
@@ -116,7 +124,7 @@ def _speed(args, settings: dict) -> None:
     from motionbase.model import load_model
     from motionbase.track.tracker import Tracker
     from motionbase.training import load_trial
-    from motionbase.vision.synthetic import render_sequence
+    from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
 
     names = args.variants.split(",")
     trackers, clips = {}, {}
@@ -125,7 +133,7 @@ def _speed(args, settings: dict) -> None:
         model = load_model(args.mirror_model if mirrored else args.model, dtype=torch.float32)
         tr = load_trial("16_32", args.data, model.fps)
         clips[name] = render_sequence(Skeleton(tr.asf), tr.motion.poses[0:75], math.radians(90), model.fps,
-                                      focal=None, root_motion=False)
+                                      focal=DEFAULT_FOCAL if args.walk_through else None, root_motion=args.walk_through)
         trackers[name] = Tracker(model, settings[name.removeprefix("mirror-")], fps=model.fps)
         trackers[name].track(clips[name].masks[:1], torch.Generator().manual_seed(0), camera=clips[name].camera)
     best = {n: 0.0 for n in names}
@@ -133,7 +141,8 @@ def _speed(args, settings: dict) -> None:
         for n in names:
             r = trackers[n].track(clips[n].masks, torch.Generator().manual_seed(0), camera=clips[n].camera)
             best[n] = max(best[n], r.fps)
-    print(f"machine: {machine()}; 75 frames, 200 particles, float32, best of {args.speed} alternating rounds")
+    print(f"machine: {machine()}; 75 frames, 200 particles, float32, best of {args.speed} alternating rounds; "
+          f"{'walking through, pinhole camera' if args.walk_through else 'on the spot, weak perspective'}")
     print()
     print("| variant | loop frames/s | against the first |")
     print("|---|---:|---:|")

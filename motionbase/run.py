@@ -845,7 +845,7 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, camera_height),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
-        "readings": _readings_summary(A, perspective=inp.camera.perspective),
+        "readings": _readings_summary(A, perspective=inp.camera.perspective and tracker.settings.perspective),
         **passes,
     }
     if activity is not None:
@@ -937,7 +937,9 @@ def _readings_summary(A: dict, *, perspective: bool) -> dict | None:
     front to back: in a side view the legs exchanged throughout, from the front facing away). A
     weak-perspective camera (``perspective`` False) casts the same silhouette for both on every
     frame, up to the body's own left/right asymmetry, so nothing in the silhouettes does (None);
-    under a pinhole camera the near limbs' larger, lower image does, weakly (``"perspective"``)."""
+    under a pinhole camera, with the bodies drawn in its perspective
+    (:attr:`~motionbase.track.tracker.TrackerSettings.perspective`, ``perspective`` True), the near
+    limbs' larger, lower image does, weakly (``"perspective"``)."""
     if "ambiguous" not in A:
         return None
     weighed = np.isfinite(A["reading_evidence"]) | np.isfinite(A["reading_prob"])

@@ -82,6 +82,9 @@ class EvalConfig:
     #: and whether the tracker chooses among the readings (:attr:`~motionbase.track.tracker.TrackerSettings.readings`)
     estimate: str = "mode"
     readings: bool = True
+    #: whether the tracker draws its bodies with a pinhole camera's perspective at the person's place
+    #: (:attr:`~motionbase.track.tracker.TrackerSettings.perspective`; off: the canvas's weak perspective)
+    drawn_in_perspective: bool = True
     #: the refinement's settings for the ``refined`` methods and the real sequences' refined overlap
     refine: RefineSettings = field(default_factory=RefineSettings)
 
@@ -205,6 +208,7 @@ def _tracker(model, cfg: EvalConfig, particles: int):
 
     return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles, estimate=cfg.estimate),
                                           travel=cfg.travel, readings=cfg.readings,
+                                          perspective=cfg.drawn_in_perspective,
                                           likelihood=LikelihoodSettings(n_points=cfg.contour_points)))
 
 

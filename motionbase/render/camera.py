@@ -56,6 +56,7 @@ __all__ = [
     "upright_camera",
     "side_camera",
     "project_segments",
+    "perspective_segments",
 ]
 
 #: Vertical field of view (radians) of the pinhole camera that a weak-perspective
@@ -725,3 +726,66 @@ def project_segments(
         # ρ_px = ρ · f / z
         r_px = rho * camera.K[1, 1].to(joints.dtype) / z.clamp_min(MIN_DEPTH)
     return a, b, r_px.expand(a.shape[:-1]).contiguous()
+
+
+def perspective_segments(
+    joints: torch.Tensor,
+    start: torch.Tensor,
+    end: torch.Tensor,
+    radius: torch.Tensor,
+    camera: WeakPerspectiveCamera,
+    at: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Body segments in pixels as a pinhole camera sees each body at its place, drawn at a
+    weak-perspective camera's scale about the root.
+
+    With ``(x, y, z) = R X`` a body's root-relative joints in the weak camera's axes, a pinhole
+    camera that sees its root at distance ``D`` along the line of sight and ``Y`` below the
+    optical axis images them at ``f (x, y + Y) / (D + z)``; at the weak camera's scale at the root
+    (``f = s D``) and about the root's image:
+
+        k = D / (D + z),   u = s k x + t_x,   v = s (k (y + Y) − Y) + t_y,   ρ_px = ρ s D / (D + z_mid)
+
+    (``z_mid`` the depth of the segment's midpoint), so the near limbs are larger and, below the
+    optical axis, lower. ``D = inf`` is the weak camera's own projection, ``u = s (x, y) + t``,
+    ``ρ_px = ρ s``, bit for bit (``Y`` unused).
+
+    Shapes:
+        joints: (N, J, 3) metres (root-relative world); start, end: (S,) joint indices; radius: (S,)
+        metres; at: (N, 2) or (2,) ``(D, Y)`` metres → a, b: (N, S, 2), radius_px: (N, S).
+
+    Raises:
+        ShapeError: ``at`` of another shape, or a camera batch. ConfigError: a distance that is
+            not positive, or a height that is not finite where the distance is.
+    """
+    check_tensor(joints, "joints", trailing=(None, 3))
+    if joints.ndim != 3:
+        raise ShapeError(f"joints must have shape (N, J, 3), got {tuple(joints.shape)}")
+    if camera.batch_shape != torch.Size([]):
+        raise ShapeError(f"perspective_segments needs one camera, got a batch of shape {tuple(camera.batch_shape)}")
+    N = joints.shape[0]
+    check_tensor(at, "at", trailing=(2,))
+    if at.shape not in ((2,), (N, 2)):
+        raise ShapeError(f"at must have shape (2,) or ({N}, 2), got {tuple(at.shape)}")
+    dt = joints.dtype
+    at = at.to(dt).expand(N, 2)
+    D, Y = at[:, 0], at[:, 1]
+    weak = torch.isinf(D) & (D > 0)
+    if not bool(((D > 0) & ~torch.isnan(D)).all()):
+        raise ConfigError("at: a body's distance D must be positive (inf: weak perspective)")
+    if not bool((torch.isfinite(Y) | weak).all()):
+        raise ConfigError("at: a body's height Y below the optical axis must be finite")
+    one = torch.ones((), dtype=dt, device=joints.device)
+    Dj = torch.where(weak, one, D)[:, None]  # (N, 1), finite where used
+    Yj = torch.where(weak, torch.zeros_like(Y), Y)[:, None]
+    rotated = joints @ camera.R.to(dt).transpose(-1, -2)
+    # k = D / (D + z)
+    k = torch.where(weak[:, None], one, Dj / (Dj + rotated[..., 2]).clamp_min(MIN_DEPTH))
+    s, t = camera.scale.to(dt), camera.translation.to(dt)
+    # u = s k x + t_x,  v = s (k (y + Y) − Y) + t_y
+    uv = torch.stack([s * (k * rotated[..., 0]) + t[0], s * (k * (rotated[..., 1] + Yj) - Yj) + t[1]], -1)
+    z_mid = 0.5 * (rotated[..., start, 2] + rotated[..., end, 2])
+    k_mid = torch.where(weak[:, None], one, Dj / (Dj + z_mid).clamp_min(MIN_DEPTH))
+    # ρ_px = ρ s D / (D + z_mid)
+    r_px = radius.to(dt) * s * k_mid
+    return uv[..., start, :], uv[..., end, :], r_px.expand(N, start.shape[0]).contiguous()

@@ -22,7 +22,7 @@ from torch import nn
 from motionbase._validation import check_tensor
 from motionbase.errors import ConfigError, ShapeError
 from motionbase.match.shape_context import matching_cost, shape_context
-from motionbase.render.camera import project_segments, upright_camera
+from motionbase.render.camera import WeakPerspectiveCamera, perspective_segments, project_segments, upright_camera
 from motionbase.render.contour import model_contour_points
 from motionbase.vision.contour import mask_contour_points
 
@@ -169,11 +169,32 @@ class ShapeContextLikelihood(nn.Module):
         """Projected segments of particle poses: a, b (N, S, 2) and radii (N, S) in canvas pixels."""
         return self.segments_of_joints(self.model.joints(x, heading))
 
-    def segments_of_joints(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Projected segments of world joints (N, J, 3) (root-relative, the body's yaw included)."""
+    def segments_of_joints(self, joints: torch.Tensor, at: Optional[torch.Tensor] = None
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Projected segments of world joints (N, J, 3) (root-relative, the body's yaw included).
+
+        ``at``: where a pinhole camera sees each body, ``(D, Y)`` in metres: its root's distance
+        ``D`` along the line of sight and its height ``Y`` below the optical axis (the camera's
+        ``y``, down). The body is then drawn with that camera's perspective at that place, at the
+        canvas's scale ``s`` at the root, so its near limbs are larger and, below the axis, lower
+        (:func:`perspective_segments`); ``D = inf`` (or ``at`` None) is weak perspective, the limit.
+        Only for the weak-perspective canvas (``settings.focal`` None).
+
+        Shapes:
+            joints: (N, J, 3), at: (N, 2) or (2,) → a, b: (N, S, 2), radius: (N, S).
+
+        Raises:
+            ShapeError: ``at`` of another shape. ConfigError: ``at`` with a pinhole canvas, or a
+                distance that is not positive or a height that is not finite.
+        """
         g = self.model.geometry
         joints = joints - joints[:, :1]
-        return project_segments(joints, g.start, g.end, g.radius.to(joints.dtype), self.camera)
+        if at is None:
+            return project_segments(joints, g.start, g.end, g.radius.to(joints.dtype), self.camera)
+        if not isinstance(self.camera, WeakPerspectiveCamera):
+            raise ConfigError("a body's place (at) is drawn on the weak-perspective canvas; this likelihood "
+                              f"renders with a pinhole camera of focal {self.settings.focal}")
+        return perspective_segments(joints, g.start, g.end, g.radius.to(joints.dtype), self.camera, at)
 
     def contour(self, x: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Model contour points of particle poses (differentiable in x and heading).
@@ -214,11 +235,13 @@ class ShapeContextLikelihood(nn.Module):
 
     # ------------------------------------------------------------------------------------- cost
 
-    def cost(self, x: torch.Tensor, heading: torch.Tensor, query: Query) -> torch.Tensor:
-        """Matching cost of eq. 3 of every particle against the query, in chunks.
+    def cost(self, x: torch.Tensor, heading: torch.Tensor, query: Query, at: Optional[torch.Tensor] = None
+             ) -> torch.Tensor:
+        """Matching cost of eq. 3 of every particle against the query, in chunks (``at``: the
+        bodies' place under a pinhole camera, :meth:`segments_of_joints`).
 
         Shapes:
-            x: (N, p), heading: (N,), query.descriptors: (r, K) → (N,).
+            x: (N, p), heading: (N,), query.descriptors: (r, K), at: (2,) → (N,).
         """
         check_tensor(x, "x", trailing=(self.model.n_components,))
         if x.ndim != 2:
@@ -227,9 +250,10 @@ class ShapeContextLikelihood(nn.Module):
             raise ShapeError(f"heading must have shape ({x.shape[0]},), got {tuple(heading.shape)}")
         if query.descriptors.ndim != 2:
             raise ShapeError(f"query.descriptors must have shape (r, K), got {tuple(query.descriptors.shape)}")
-        return self.cost_batch(x[None], heading[None], query.descriptors[None])[0]
+        return self.cost_batch(x[None], heading[None], query.descriptors[None], None if at is None else at[None])[0]
 
-    def cost_batch(self, x: torch.Tensor, heading: torch.Tensor, descriptors: torch.Tensor) -> torch.Tensor:
+    def cost_batch(self, x: torch.Tensor, heading: torch.Tensor, descriptors: torch.Tensor,
+                   at: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Matching cost of eq. 3 of the particles of ``B`` sequences, each against its own query.
 
         Each sequence's particles are rendered and matched in chunks of ``chunk_size`` as
@@ -237,9 +261,10 @@ class ShapeContextLikelihood(nn.Module):
         construction (a chunk never mixes sequences, whose matrix products could round otherwise).
 
         Shapes:
-            x: (B, N, p), heading: (B, N), descriptors: (B, r, K) (the queries') → (B, N).
+            x: (B, N, p), heading: (B, N), descriptors: (B, r, K) (the queries'), at: (B, 2) each
+            sequence's place (:meth:`segments_of_joints`; None: weak perspective) → (B, N).
         """
-        return self.cost_of_segments_batch(*self.segments_batch(x, heading), descriptors)
+        return self.cost_of_segments_batch(*self.segments_batch(x, heading, at), descriptors)
 
     def cost_of_joints(self, joints: torch.Tensor, query: Query) -> torch.Tensor:
         """Matching cost of eq. 3 of arbitrary world joints (N, J, 3) against the query → (N,)."""
@@ -262,24 +287,31 @@ class ShapeContextLikelihood(nn.Module):
             raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
         return self.cost_of_segments_batch(*self.segments_of_joints_batch(joints), descriptors)
 
-    def segments_of_joints_batch(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Projected segments (:meth:`segments_of_joints`) of the bodies of ``B`` sequences.
+    def segments_of_joints_batch(self, joints: torch.Tensor, at: Optional[torch.Tensor] = None
+                                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Projected segments (:meth:`segments_of_joints`) of the bodies of ``B`` sequences (``at``:
+        each sequence's place under a pinhole camera, None: weak perspective).
 
         Shapes:
-            joints: (B, N, J, 3) → a, b: (B, N, S, 2), radius: (B, N, S).
+            joints: (B, N, J, 3), at: (B, 2) → a, b: (B, N, S, 2), radius: (B, N, S).
         """
         B, N, J = joints.shape[:3]
-        a, b, r = self.segments_of_joints(joints.reshape(B * N, J, 3).to(self.model.dtype))
+        if at is not None:
+            check_tensor(at, "at", shape=(B, 2))
+            at = at[:, None].expand(B, N, 2).reshape(B * N, 2)
+        a, b, r = self.segments_of_joints(joints.reshape(B * N, J, 3).to(self.model.dtype), at)
         return a.reshape(B, N, *a.shape[1:]), b.reshape(B, N, *b.shape[1:]), r.reshape(B, N, -1)
 
-    def segments_batch(self, x: torch.Tensor, heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def segments_batch(self, x: torch.Tensor, heading: torch.Tensor, at: Optional[torch.Tensor] = None
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Projected segments (:meth:`segments`) of the particles of ``B`` sequences, each sequence's
         bodies put through the kinematics in chunks of ``chunk_size`` as :meth:`cost_batch` does.
 
         Shapes:
-            x: (B, N, p), heading: (B, N) → a, b: (B, N, S, 2), radius: (B, N, S).
+            x: (B, N, p), heading: (B, N), at: (B, 2) (:meth:`segments_of_joints_batch`) → a, b:
+            (B, N, S, 2), radius: (B, N, S).
         """
-        return segment_sets([self], [x], [heading])[0]
+        return segment_sets([self], [x], [heading], None if at is None else [at])[0]
 
     def _particles(self, x: torch.Tensor, heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Checked particles (B, N, p) and headings (B, N) in the model's dtype."""
@@ -367,7 +399,7 @@ def cost_of_models(likelihoods, xs, headings, descriptors: torch.Tensor) -> list
     return cost_of_segment_sets(likelihoods, segment_sets(likelihoods, xs, headings), descriptors)
 
 
-def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """:meth:`ShapeContextLikelihood.segments_batch` of several likelihoods (a bank's activities), each
     on its own particles, their bodies through one batch of the forward kinematics.
 
@@ -376,7 +408,9 @@ def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Te
     for the models of one pose layout (:func:`~motionbase.model.poses_of_models`); the bodies of all
     the models whose skeletons share a topology then go through one batch of the bone-level kinematics
     (:func:`~motionbase.body.skeleton.joints_of_skeletons`, each row with its own skeleton), and each
-    chunk is projected with its own model's body geometry; consecutive chunks share a pass while
+    chunk is projected with its own model's body geometry (and its sequence's place under a pinhole
+    camera, ``ats``: K of (B_k, 2) or None, :meth:`~ShapeContextLikelihood.segments_of_joints`; None
+    or a None entry: weak perspective); consecutive chunks share a pass while
     their rows fit in the largest ``chunk_size``, so memory stays bounded. Each model's segments
     equal its own ``segments_batch``'s bit for bit (their gradients, to rounding).
 
@@ -392,17 +426,21 @@ def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Te
     from motionbase.model import poses_of_models
 
     likelihoods, xs, headings = list(likelihoods), list(xs), list(headings)
-    if not (len(likelihoods) == len(xs) == len(headings)) or not likelihoods:
-        raise ShapeError(f"segment_sets: {len(likelihoods)} likelihoods, {len(xs)} particle sets and "
-                         f"{len(headings)} heading sets; one of each per model, at least one")
-    chunks: list[tuple[int, torch.Tensor, torch.Tensor]] = []  # (model, the chunk's particles, headings)
+    ats = [None] * len(likelihoods) if ats is None else list(ats)
+    if not (len(likelihoods) == len(xs) == len(headings) == len(ats)) or not likelihoods:
+        raise ShapeError(f"segment_sets: {len(likelihoods)} likelihoods, {len(xs)} particle sets, "
+                         f"{len(headings)} heading sets and {len(ats)} places; one of each per model, at least one")
+    chunks: list[tuple] = []  # (model, the chunk's particles, headings, place)
     checked = []
-    for k, (lk, x, h) in enumerate(zip(likelihoods, xs, headings)):
+    for k, (lk, x, h, at) in enumerate(zip(likelihoods, xs, headings, ats)):
         x, h = lk._particles(x, h)
         checked.append(x)
         B, N = x.shape[:2]
+        if at is not None:
+            check_tensor(at, f"model {k}'s places", shape=(B, 2))
         cs = lk.settings.chunk_size
-        chunks.extend((k, x[b, i : i + cs], h[b, i : i + cs]) for b in range(B) for i in range(0, N, cs))
+        chunks.extend((k, x[b, i : i + cs], h[b, i : i + cs], None if at is None else at[b])
+                      for b in range(B) for i in range(0, N, cs))
     parts: list[list] = [[] for _ in likelihoods]
     # consecutive chunks share a pass while their rows fit in the largest chunk_size (memory stays bounded)
     bound = max(lk.settings.chunk_size for lk in likelihoods)
@@ -413,10 +451,10 @@ def segment_sets(likelihoods, xs, headings) -> list[tuple[torch.Tensor, torch.Te
         else:
             passes.append([c])
     for batch in passes:
-        models = [likelihoods[k].model for k, _, _ in batch]
-        poses = poses_of_models(models, [x for _, x, _ in batch], [h for _, _, h in batch])
-        for (k, _, _), j in zip(batch, joints_of_skeletons([m.skeleton for m in models], poses)):
-            parts[k].append(likelihoods[k].segments_of_joints(j))
+        models = [likelihoods[k].model for k, _, _, _ in batch]
+        poses = poses_of_models(models, [x for _, x, _, _ in batch], [h for _, _, h, _ in batch])
+        for (k, _, _, at), j in zip(batch, joints_of_skeletons([m.skeleton for m in models], poses)):
+            parts[k].append(likelihoods[k].segments_of_joints(j, at))
     out = []
     for lk, x, part in zip(likelihoods, checked, parts):
         B, N = x.shape[:2]

@@ -203,6 +203,12 @@ class TrackerSettings:
             axis, the tracked state) shows the silhouette of heading ``h + α`` on the likelihood's
             centred canvas; particles, initialisations and estimates are scored there. ``α = 0``
             under weak perspective. Across a 60° field of view it reaches ±30°.
+        perspective: under a pinhole camera, draw the bodies with its perspective at the person's
+            place (:meth:`Tracker.place`: the root's distance along the line of sight and height
+            below the optical axis, from the silhouette's box): the near limbs larger and, below
+            the axis, lower, which is what tells a body from its depth mirror (in a side view the
+            legs exchanged, from the front the body facing away) and, from the front, which leg is
+            in front. Off (and under weak perspective): the canvas's weak perspective, the paper's.
         readings: choose each frame's estimate among the silhouette's readings
             (:meth:`Tracker.readings_of`): the cloud's dominant mode and its strongest other mode
             and, for a model whose base space has the left/right mirror
@@ -237,6 +243,7 @@ class TrackerSettings:
     travel_accept: float = 1.5
     travel_lookahead: bool = True
     line_of_sight: bool = True
+    perspective: bool = True
     readings: bool = True
     reading_continuity: float = DEFAULT_READING_CONTINUITY
     mirror_jump: float = DEFAULT_MIRROR_JUMP
@@ -260,7 +267,7 @@ class TrackerSettings:
         sides = self.clip_sides
         if isinstance(sides, str) or not isinstance(sides, (tuple, list)) or not set(sides) <= set(CLIP_SIDES):
             raise ConfigError(f"TrackerSettings.clip_sides must be a tuple of {CLIP_SIDES}, got {sides!r}")
-        for name in ("skip_clipped", "travel", "travel_lookahead", "line_of_sight", "readings"):
+        for name in ("skip_clipped", "travel", "travel_lookahead", "line_of_sight", "perspective", "readings"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"TrackerSettings.{name} must be a bool, got {getattr(self, name)!r}")
         _number(self.travel_window, "travel_window", 0.0, 60.0)
@@ -539,7 +546,8 @@ class _FrameWork:
     (private, mutable).
 
     ``st``: the state being updated; ``out``: what the frame found; ``tracking``: the filter
-    predicts and weighs on this frame (neither blank nor a (re)start).
+    predicts and weighs on this frame (neither blank nor a (re)start); ``at``: the person's place
+    the bodies are drawn at (:meth:`Tracker.place`; None: weak perspective).
     """
 
     t: int
@@ -551,6 +559,7 @@ class _FrameWork:
     usable: bool
     sight: float
     travel: Optional[TravelEstimate]
+    at: Optional[torch.Tensor] = None
     lost: bool = False
     tracking: bool = False
     propose: Optional[bool] = None
@@ -629,22 +638,24 @@ class Tracker:
         return self.observe(mask).query
 
     def initialise(self, query: Query, generator: torch.Generator, hemisphere: int | None = None,
-                   window: tuple[float, float] | None = None, sight: float = 0.0) -> InitResult:
+                   window: tuple[float, float] | None = None, sight: float = 0.0,
+                   at: Optional[torch.Tensor] = None) -> InitResult:
         """Paper Sec. 5.1 on one frame.
 
         ``hemisphere``: search only the headings facing (``+1``) or turned from (``−1``) the camera;
         ``window``: only those within ``(centre, half_width)`` radians; ``sight``: the line of
         sight's azimuth α (:meth:`line_of_sight`): headings are scored as ``h + α``, the result's
-        heading is relative to the optical axis.
+        heading is relative to the optical axis; ``at``: the person's place the candidates are
+        drawn at (:meth:`place`; None: weak perspective).
 
         Shapes:
-            query: one frame's query → InitResult with x (p,), heading ().
+            query: one frame's query, at: (2,) → InitResult with x (p,), heading ().
 
         Raises:
             ConfigError: a bad ``hemisphere`` or ``window``, or both.
         """
         lk = self.likelihood
-        return auto_initialise(self.model.prior, lambda x, h: lk.cost(x, _turn(h, sight), query), generator,
+        return auto_initialise(self.model.prior, lambda x, h: lk.cost(x, _turn(h, sight), query, at), generator,
                                self.settings.init, hemisphere, window)
 
     def line_of_sight(self, obs: Observation, camera: ImageCamera) -> float:
@@ -658,6 +669,29 @@ class Tracker:
         x0, _, x1, _ = obs.bbox
         # α = atan((u − c_x) / f)
         return math.atan((0.5 * (x0 + x1) - camera.principal_point[0]) / camera.focal)
+
+    def place(self, obs: Observation, camera: ImageCamera) -> Optional[torch.Tensor]:
+        """Where a pinhole camera sees the person on one frame, as the bodies are drawn there
+        (:attr:`TrackerSettings.perspective`, :meth:`ShapeContextLikelihood.segments_of_joints`):
+        ``(D, Y)``, the root's distance along the line of sight ``√(X² + Z²)`` and its height
+        below the optical axis ``Y`` (metres, camera frame), the root placed from the silhouette's
+        box with the body's nominal size (:meth:`root`). The frame's silhouette alone decides it,
+        not the estimate, so that the place does not feed back into the poses that are weighed
+        there (a pose's own extent moves ``D`` by a few per cent, which barely changes
+        ``k = D / (D + z)``). None under weak perspective, with ``perspective`` off, or where the
+        box cannot place the root.
+
+        Shapes:
+            → (2,) in the model's dtype.
+        """
+        if not self.settings.perspective or not camera.perspective or obs.bbox is None:
+            return None
+        root = self.root(obs, self._nominal, camera)
+        if not bool(torch.isfinite(root).all()) or not float(root[2]) > 0:
+            return None
+        X, Y, Z = (float(v) for v in root)
+        # D = √(X² + Z²)
+        return torch.tensor([math.hypot(X, Z), Y], dtype=self.model.dtype, device=self.model.device)
 
     def extent(self, x: torch.Tensor, heading: torch.Tensor) -> BodyExtent:
         """Body extents of estimates in the tracking camera's axes.
@@ -817,6 +851,8 @@ class Tracker:
         w = _FrameWork(t=t, obs=obs, generator=generator, camera=camera, st=st, inits=list(state.inits),
                        usable=obs.present and not (obs.clipped and s.skip_clipped), sight=self.line_of_sight(obs, camera),
                        travel=self.travel_of(st.path, t), propose=propose)
+        if w.usable:
+            w.at = self.place(obs, camera)
         if w.travel is None and st.start_travel is not None and t < st.start_travel[1]:
             w.travel = st.start_travel[0]
         if not w.usable:
@@ -834,7 +870,7 @@ class Tracker:
                 travel = self.lookahead_travel([obs, *ahead], t, camera)
                 st.start_travel = (travel, t + self.travel_frames) if travel is not None else None
                 w.travel = travel
-            self._adopt(w, self.initialise(obs.query, generator, None, self.travel_window_of(travel), w.sight),
+            self._adopt(w, self.initialise(obs.query, generator, None, self.travel_window_of(travel), w.sight, w.at),
                         "lost" if w.inits else "start")
             w.lost = False
         else:
@@ -1033,11 +1069,11 @@ class Tracker:
             if off and t - st.last_travel_try >= TRAVEL_RETRY_FRAMES:
                 # the track faces another way than the person goes: its depth mirror, or backwards
                 st.last_travel_try = t
-                proposal = self.initialise(q, w.generator, None, window, sight)
+                proposal = self.initialise(q, w.generator, None, window, sight, w.at)
                 if float(proposal.cost) <= s.travel_accept * out.cost:
                     self._adopt(w, proposal, "travel")
             elif (every and (t - w.inits[-1]["frame"]) % every == 0) if w.propose is None else w.propose:
-                proposal = self.initialise(q, w.generator, None, window, sight)
+                proposal = self.initialise(q, w.generator, None, window, sight, w.at)
                 if float(proposal.cost) < s.propose_ratio * out.cost:
                     self._adopt(w, proposal, "proposal")
         if w.usable:
@@ -1348,12 +1384,24 @@ class Tracker:
                         passes=tuple(result.passes) + ("refine",)), fit)
 
 
+def _places(work: Sequence["_FrameWork"]) -> Optional[torch.Tensor]:
+    """The sequences' places (B, 2) the bodies are drawn at (:meth:`Tracker.place`; a sequence
+    without one at ``(inf, 0)``, weak perspective), or None when none has one."""
+    have = [w.at for w in work if w.at is not None]
+    if not have:
+        return None
+    weak = torch.tensor([math.inf, 0.0], dtype=have[0].dtype, device=have[0].device)
+    return torch.stack([w.at if w.at is not None else weak for w in work])
+
+
 def _render_groups(trackers: Sequence["Tracker"], widths: Sequence[int], counts: Sequence[int], bodies: tuple,
-                   descriptors: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+                   descriptors: torch.Tensor, places: Sequence[Optional[torch.Tensor]]
+                   ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
     """Bodies of several groups (group g: ``counts[g]`` sequences of tracker g, ``widths[g]`` bodies
     each) turned by their lines of sight, through one batch of the kinematics (:func:`_joints_as_seen`)
     and one of the contour, histogram and χ² kernels
-    (:func:`~motionbase.track.likelihood.cost_of_segment_sets`), each body against its sequence's query.
+    (:func:`~motionbase.track.likelihood.cost_of_segment_sets`), each body against its sequence's query
+    and drawn at its place (``places``: G of (counts, 2) or None, :func:`_places`).
 
     ``bodies``: ``(models, xs, headings, sights)``, flat, group by group and sequence by sequence.
 
@@ -1368,8 +1416,9 @@ def _render_groups(trackers: Sequence["Tracker"], widths: Sequence[int], counts:
             joints.append(torch.cat(each[at : at + n * k]))
             at += n * k
         lks = [tr.likelihood for tr in trackers]
-        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(n, k, *j.shape[1:]))
-                                           for lk, j, n, k in zip(lks, joints, counts, widths)], descriptors)
+        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(n, k, *j.shape[1:]), at)
+                                           for lk, j, n, k, at in zip(lks, joints, counts, widths, places)],
+                                     descriptors)
     return joints, costs
 
 
@@ -1396,7 +1445,7 @@ def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence[
             flat_a += [w.sight] * K
             models += [tr.model] * K
     joints, costs = _render_groups(trackers, [tr._reading_width for tr in trackers], [len(ws) for ws in works],
-                                   (models, flat_x, flat_h, flat_a), descriptors)
+                                   (models, flat_x, flat_h, flat_a), descriptors, [_places(ws) for ws in works])
     return [tr._choose_readings(ws, cs, j, c) for tr, ws, cs, j, c in zip(trackers, works, cands, joints, costs)]
 
 
@@ -1425,7 +1474,8 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
     generators = [[w.generator for w in ws] for ws in works]
     preds = predict_filters(filters, [FilterState.cat([w.st.filter for w in ws]) for ws in works], generators)
     seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
-    costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen), descriptors)
+    costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen,
+                                                   [_places(ws) for ws in works]), descriptors)
     lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
     steps = update_filters(filters, preds, lls, generators)
     # the readings of the groups whose tracker keeps them, all in one batch
@@ -1443,7 +1493,7 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
             joints, rendered = _render_groups(
                 [trackers[g] for g in todo], [1] * len(todo), [len(works[g]) for g in todo],
                 ([trackers[g].model for g, _ in items], [w.st.x for _, w in items], [w.st.heading for _, w in items],
-                 [w.sight for _, w in items]), descriptors)
+                 [w.sight for _, w in items]), descriptors, [_places(works[g]) for g in todo])
             found = {g: (j, c[:, 0]) for g, j, c in zip(todo, joints, rendered)}
     for g, (tr, ws) in enumerate(zip(trackers, works)):
         if g in found:

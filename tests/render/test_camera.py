@@ -353,3 +353,101 @@ def test_default_focal_is_the_default_field_of_view():
     for bad in (0, -5, True, "240"):
         with pytest.raises(ConfigError, match="image_height"):
             default_focal(bad)
+
+
+def _body(seed: int, n: int = 3, dtype=F64) -> torch.Tensor:
+    """n root-relative bodies of 5 joints within half a metre of the root, the root at the origin."""
+    j = (torch.rand(n, 5, 3, generator=_gen(seed), dtype=F64) - 0.5).to(dtype)
+    return j - j[:, :1]
+
+
+def test_perspective_segments_are_a_pinhole_camera_at_the_place(dtype):
+    """Against a PinholeCamera (kornia's projection) that sees the root at distance D and Y below
+    its axis with focal s·D, moved so that the root's image sits where the weak camera puts it."""
+    from motionbase.render.camera import perspective_segments, project_segments
+
+    joints = _body(0, dtype=dtype)
+    start, end = torch.tensor([0, 1, 1, 3]), torch.tensor([1, 2, 3, 4])
+    radius = torch.tensor([0.1, 0.05, 0.07, 0.04], dtype=dtype)
+    weak = upright_camera(0.0, 5.0, 0.0, (256, 256), dtype=dtype)
+    at = torch.tensor([[4.0, 0.9], [6.5, -0.2], [3.0, 0.0]], dtype=dtype)
+    a, b, r = perspective_segments(joints, start, end, radius, weak, at)
+    s, (cx, cy) = float(weak.scale), weak.translation.tolist()
+    tol = dict(rtol=1e-5, atol=1e-4) if dtype == torch.float32 else dict(rtol=1e-12, atol=1e-10)
+    for i, (D, Y) in enumerate(at.tolist()):
+        K = pinhole_intrinsics(s * D, (256, 256), (cx, cy), dtype=F64)
+        cam = PinholeCamera(K, weak.R.to(F64), torch.tensor([0.0, Y, D], dtype=F64))
+        uv = cam.project(joints[i].to(F64)) - torch.tensor([0.0, s * Y], dtype=F64)
+        torch.testing.assert_close(a[i].to(F64), uv[start], **tol)
+        torch.testing.assert_close(b[i].to(F64), uv[end], **tol)
+        z = cam.to_camera(joints[i].to(F64))[:, 2]
+        torch.testing.assert_close(r[i].to(F64), radius.to(F64) * s * D / (0.5 * (z[start] + z[end])), **tol)
+    # one place for every body = that place in every row
+    one = perspective_segments(joints, start, end, radius, weak, at[1])
+    rows = perspective_segments(joints, start, end, radius, weak, at[1].expand(3, 2))
+    for x, y in zip(one, rows):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)
+    # D = inf is the weak camera, bit for bit, wherever it is in the batch
+    inf = at.clone()
+    inf[1] = torch.tensor([math.inf, 3.0])
+    mixed = perspective_segments(joints, start, end, radius, weak, inf)
+    plain = project_segments(joints, start, end, radius, weak)
+    for x, y in zip(mixed, plain):
+        torch.testing.assert_close(x[1], y[1], rtol=0, atol=0)
+    for x, y in zip(mixed, (a, b, r)):
+        torch.testing.assert_close(x[[0, 2]], y[[0, 2]], rtol=0, atol=0)
+
+
+def test_perspective_segments_near_limbs_larger_and_lower():
+    from motionbase.render.camera import perspective_segments
+
+    # two feet a metre below the root, one 0.4 m nearer the camera (camera z), one 0.4 m farther
+    weak = upright_camera(0.0, 5.0, 0.0, (256, 256), dtype=F64)
+    cam_to_world = weak.R.T
+    feet = torch.stack([torch.zeros(3, dtype=F64), cam_to_world @ torch.tensor([0.0, 1.0, -0.4], dtype=F64),
+                        cam_to_world @ torch.tensor([0.0, 1.0, 0.4], dtype=F64)])[None]
+    start, end = torch.tensor([0, 0]), torch.tensor([1, 2])
+    radius = torch.tensor([0.05, 0.05], dtype=F64)
+    _, b, r = perspective_segments(feet, start, end, radius, weak, torch.tensor([5.0, 0.9], dtype=F64))
+    assert float(b[0, 0, 1]) > float(b[0, 1, 1]) + 1.0  # the near foot lower in the image (v down)
+    assert float(r[0, 0]) > float(r[0, 1])
+    _, b, r = perspective_segments(feet, start, end, radius, weak, torch.tensor([math.inf, 0.9], dtype=F64))
+    assert float(b[0, 0, 1]) == float(b[0, 1, 1]) and float(r[0, 0]) == float(r[0, 1])
+
+
+def test_perspective_segments_gradcheck():
+    from motionbase.render.camera import perspective_segments
+
+    weak = upright_camera(0.0, 5.0, 0.0, (256, 256), dtype=F64)
+    start, end = torch.tensor([0, 1, 1]), torch.tensor([1, 2, 3])
+    radius = torch.tensor([0.1, 0.05, 0.07], dtype=F64)
+    joints = _body(1, 2)[:, :4].clone().requires_grad_()
+    at = torch.tensor([[4.0, 0.9], [6.0, 0.3]], dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda j, p: perspective_segments(j, start, end, radius, weak, p), (joints, at))
+    # rows at D = inf have finite gradients (weak perspective; the unused branch does not leak NaN)
+    at_inf = torch.tensor([[math.inf, 0.0], [6.0, 0.3]], dtype=F64)
+    a, b, r = perspective_segments(joints, start, end, radius, weak, at_inf)
+    (a.sum() + b.sum() + r.sum()).backward()
+    assert bool(torch.isfinite(joints.grad).all())
+
+
+def test_perspective_segments_errors():
+    from motionbase.render.camera import perspective_segments
+
+    weak = upright_camera(0.0, 5.0, 0.0, (256, 256), dtype=F64)
+    joints, start, end = _body(2), torch.tensor([0]), torch.tensor([1])
+    radius = torch.tensor([0.1], dtype=F64)
+    with pytest.raises(ShapeError, match=r"at must have shape \(2,\) or \(3, 2\), got \(2, 2\)"):
+        perspective_segments(joints, start, end, radius, weak, torch.ones(2, 2, dtype=F64))
+    with pytest.raises(ShapeError, match=r"at must have shape \(\.\.\., 2\)"):
+        perspective_segments(joints, start, end, radius, weak, torch.ones(3, dtype=F64))
+    for bad in (0.0, -1.0, math.nan, -math.inf):
+        with pytest.raises(ConfigError, match="distance D must be positive"):
+            perspective_segments(joints, start, end, radius, weak, torch.tensor([bad, 0.0], dtype=F64))
+    with pytest.raises(ConfigError, match="height Y below the optical axis must be finite"):
+        perspective_segments(joints, start, end, radius, weak, torch.tensor([5.0, math.nan], dtype=F64))
+    with pytest.raises(ShapeError, match="joints must have shape"):
+        perspective_segments(joints[0], start, end, radius, weak, torch.tensor([5.0, 0.0], dtype=F64))
+    batch = upright_camera(torch.zeros(2, dtype=F64), 5.0, 0.0, (100, 100))
+    with pytest.raises(ShapeError, match="needs one camera"):
+        perspective_segments(joints, start, end, radius, batch, torch.tensor([5.0, 0.0], dtype=F64))

@@ -152,15 +152,20 @@ def test_a_sudden_90_degree_turn_is_followed(walk_model, front, side, first, the
 
 
 def test_float32_and_float64_trackers_agree(walk_model, walk_model_path, side):
-    """Random draws are made in float64 whatever the dtype, so both dtypes follow the same path."""
+    """Random draws are made in float64 whatever the dtype, so both dtypes follow the same path: to
+    rounding, except where rounding flips a near-tie (a resampling index, the heavier of two modes)
+    and sends one run on another path, which a seed in six may do (on 16_32's side view, seed 7 of
+    5–10 drifts to 7 mm by frame 25)."""
     T = 25
-    a = _tracker(walk_model, 30).track(side.masks[:T], torch.Generator().manual_seed(5))
     m32 = load_model(walk_model_path, dtype=torch.float32)
-    b = _tracker(m32, 30).track(side.masks[:T], torch.Generator().manual_seed(5))
-    diff = 1000 * (a.joints - b.joints.to(a.joints)).norm(dim=-1).mean(-1)
-    print(f"float32 vs float64: mean {float(diff.mean()):.3f} mm, max {float(diff.max()):.3f} mm")
-    assert float(diff.max()) < 1.0
-    assert float((a.heading - b.heading.to(a.heading)).abs().max()) < 1e-3
+    agree = []
+    for seed in range(5, 11):
+        a = _tracker(walk_model, 30).track(side.masks[:T], torch.Generator().manual_seed(seed))
+        b = _tracker(m32, 30).track(side.masks[:T], torch.Generator().manual_seed(seed))
+        diff = 1000 * (a.joints - b.joints.to(a.joints)).norm(dim=-1).mean(-1)
+        print(f"seed {seed}: float32 vs float64 mean {float(diff.mean()):.3f} mm, max {float(diff.max()):.3f} mm")
+        agree.append(float(diff.max()) < 1.0 and float((a.heading - b.heading.to(a.heading)).abs().max()) < 1e-3)
+    assert sum(agree) >= 5, agree
 
 
 def test_same_seed_bit_identical_over_a_fault(walk_model, side):

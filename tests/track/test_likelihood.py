@@ -126,3 +126,97 @@ def test_float32_agrees_with_float64(walk_model, side_walk):
     c64 = lk64.cost(x, h, lk64.encode_mask(side_walk.masks[0]))
     c32 = lk32.cost(x.float(), h.float(), lk32.encode_mask(side_walk.masks[0]))
     assert (c32.double() - c64).abs().max() < 0.05 * c64.abs().max()
+
+
+@pytest.fixture(scope="module")
+def pinhole_walks(walk_model, heldout_walk):
+    """The held-out walk on the spot from the front and at 45°, seen by a pinhole camera at 5 m."""
+    from motionbase.vision.synthetic import DEFAULT_FOCAL
+
+    return {h: render_sequence(walk_model.skeleton, heldout_walk.motion.poses[:40], math.radians(h), 25,
+                               image_size=(200, 200), focal=DEFAULT_FOCAL) for h in (0, 45)}
+
+
+def _place(seq, t):
+    root = seq.joints_camera[t, 0]
+    return torch.tensor([math.hypot(float(root[0]), float(root[2])), float(root[1])], dtype=torch.float64)
+
+
+@pytest.mark.parametrize("heading_deg", [0, 45])
+def test_drawn_at_their_place_the_truth_beats_its_depth_mirror(walk_model, pinhole_walks, heading_deg):
+    """The depth mirror (the body reflected through the image plane) casts the same weak-perspective
+    silhouette, so the canvas's costs of the truth and its mirror are equal; drawn where the
+    pinhole camera saw the body, the truth costs less over the clip (the near limbs larger, lower)."""
+    seq = pinhole_walks[heading_deg]
+    lk = ShapeContextLikelihood(walk_model)
+    cam = seq.joints_camera - seq.joints_camera[:, :1]
+    mirror = cam * torch.tensor([1.0, 1.0, -1.0], dtype=cam.dtype)
+    R = upright_rotation(0.0, dtype=cam.dtype)
+    flat, drawn = [], []
+    for t in range(seq.masks.shape[0]):
+        q = lk.encode_mask(seq.masks[t])
+        bodies = torch.stack([cam[t] @ R, mirror[t] @ R])
+        flat.append(lk.cost_of_segments_batch(*(v[None] for v in lk.segments_of_joints(bodies)), q.descriptors[None])[0])
+        drawn.append(lk.cost_of_segments_batch(*(v[None] for v in lk.segments_of_joints(bodies, _place(seq, t))),
+                                               q.descriptors[None])[0])
+    flat, drawn = torch.stack(flat), torch.stack(drawn)
+    torch.testing.assert_close(flat[:, 0], flat[:, 1], rtol=0, atol=1e-9)
+    gap = drawn[:, 1] - drawn[:, 0]
+    # the cue is weak frame by frame (the truth is cheaper on about half to 60 % of the frames) and
+    # tells in the sum: a mean gap of 0.12 (0°) and 0.09 (45°) a frame, 1.3–1.7 standard errors over 40 frames
+    assert float(gap.mean()) > 0.05, f"mirror minus truth {gap.tolist()}"
+
+
+def test_places_through_cost_batch_and_segment_sets(walk_model, pinhole_walks):
+    from motionbase.render.camera import perspective_segments
+    from motionbase.track.likelihood import segment_sets
+
+    seq = pinhole_walks[45]
+    lk = ShapeContextLikelihood(walk_model)
+    x, _ = walk_model.amc_to_base(seq.poses[:6])
+    h = seq.heading[:6]
+    qs = [lk.encode_mask(seq.masks[t]) for t in (2, 9)]
+    at = torch.stack([_place(seq, 2), torch.tensor([7.0, -0.4], dtype=torch.float64)])
+    # the composition: the kinematics, perspective_segments, the contour, shape contexts, χ²
+    j = walk_model.joints(x, h)
+    g = walk_model.geometry
+    a, b, r = perspective_segments(j - j[:, :1], g.start, g.end, g.radius, lk.camera, at[0])
+    want = matching_cost(qs[0].descriptors, shape_context(lk.contour_of_segments(a, b, r)))
+    torch.testing.assert_close(lk.cost(x, h, qs[0], at[0]), want, rtol=0, atol=1e-12)
+    # a batch of sequences = each alone; chunking does not change it
+    batch = lk.cost_batch(torch.stack([x, x]), torch.stack([h, h]), torch.stack([q.descriptors for q in qs]), at)
+    for k in range(2):
+        torch.testing.assert_close(batch[k], lk.cost(x, h, qs[k], at[k]), rtol=0, atol=0)
+        torch.testing.assert_close(lk.with_settings(chunk_size=4).cost(x, h, qs[k], at[k]), batch[k], rtol=0, atol=1e-12)
+    # a place at infinity is the canvas's weak perspective, bit for bit
+    inf = torch.tensor([math.inf, 0.0], dtype=torch.float64)
+    torch.testing.assert_close(lk.cost(x, h, qs[0], inf), lk.cost(x, h, qs[0]), rtol=0, atol=0)
+    # two likelihoods' segment sets, one placed and one not
+    other = lk.with_settings(chunk_size=5)
+    sets = segment_sets([lk, other], [x[None], x[None, :3]], [h[None], h[None, :3]], [at[:1], None])
+    for got, want in zip(sets[0], lk.segments_batch(x[None], h[None], at[:1])):
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
+    for got, want in zip(sets[1], other.segments_batch(x[None, :3], h[None, :3])):
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
+
+
+def test_place_errors(walk_model, pinhole_walks):
+    from motionbase.track.likelihood import segment_sets
+
+    seq = pinhole_walks[0]
+    lk = ShapeContextLikelihood(walk_model)
+    x, _ = walk_model.amc_to_base(seq.poses[:3])
+    h = seq.heading[:3]
+    q = lk.encode_mask(seq.masks[0])
+    with pytest.raises(ShapeError, match=r"model 0's places must have shape \(2, 2\), got \(1, 2\)"):
+        lk.cost_batch(torch.stack([x, x]), torch.stack([h, h]), torch.stack([q.descriptors] * 2),
+                      torch.ones(1, 2, dtype=torch.float64))
+    with pytest.raises(ShapeError, match=r"model 0's places must have shape \(1, 2\)"):
+        segment_sets([lk], [x[None]], [h[None]], [torch.ones(2, dtype=torch.float64)])
+    with pytest.raises(ShapeError, match="1 places"):
+        segment_sets([lk, lk], [x[None]] * 2, [h[None]] * 2, [None])
+    with pytest.raises(ConfigError, match="distance D must be positive"):
+        lk.cost(x, h, q, torch.tensor([0.0, 0.0], dtype=torch.float64))
+    pin = lk.with_settings(focal=300.0)
+    with pytest.raises(ConfigError, match="renders with a pinhole camera of focal 300.0"):
+        pin.cost(x, h, q, _place(seq, 0))

@@ -217,7 +217,7 @@ def test_segment_sets_equal_each_models_own_segments(walk_model, run_model, dtyp
     # no particles at all
     for seg in segment_sets(lks[:2], [xs[3], xs[3]], [hs[3], hs[3]]):
         assert seg[0].shape == (2, 0, walk.geometry.start.shape[0], 2) and seg[2].shape == (2, 0, seg[0].shape[2])
-    with pytest.raises(ShapeError, match="segment_sets: 2 likelihoods, 1 particle sets and 2 heading sets"):
+    with pytest.raises(ShapeError, match="segment_sets: 2 likelihoods, 1 particle sets, 2 heading sets and 2 places"):
         segment_sets(lks[:2], xs[:1], hs[:2])
     with pytest.raises(ShapeError, match=r"x must have shape \(B, N, 5\)"):
         segment_sets(lks[:2], [xs[0], xs[1][0]], hs[:2])

@@ -103,8 +103,9 @@ def test_proposals_run_every_so_many_frames_after_each_initialisation(walk_model
     proposal forced on frame 5 (off the schedule's grid) is made to look better than the track, so
     it is adopted and the schedule starts again from it."""
     masks = side_walk.masks[:24]
+    # the canvas's weak perspective (the default camera is a pinhole one), on whose costs the boost is set
     tr = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20), propose_every=every,
-                                             propose_ratio=1.0))
+                                             propose_ratio=1.0, perspective=False))
     frame = [0]
     ran = _counting_initialisations(tr, frame, boost_frame=5)
     state, g = tr.initial_state(), torch.Generator().manual_seed(2)

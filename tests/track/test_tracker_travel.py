@@ -41,7 +41,7 @@ def _faulty(masks: torch.Tensor) -> torch.Tensor:
 
 @pytest.mark.parametrize("kind", ["on the spot", "walking through", "with faults", "float32"])
 def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, walking_at_45, kind):
-    """With the new terms off (the direction of travel, the line of sight), the step function equals the
+    """With the new terms off (the direction of travel, the line of sight, the perspective), the step function equals the
     loop it replaced (commit c50be6b, its depth-motion cue off) bit for bit: estimates, costs, flags and
     every initialisation."""
     # a copy: casting the shared model there and back would round its float64 buffers for later tests
@@ -55,7 +55,7 @@ def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, w
         masks = walking_at_45.masks
     # the old loop's estimate was the weighted mean, read as it is (no choice among the readings)
     tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40, estimate="mean"), travel=False,
-                                        line_of_sight=False, propose_every=7, readings=False))
+                                        line_of_sight=False, propose_every=7, readings=False, perspective=False))
     new = tr.track(masks, torch.Generator().manual_seed(5))
     old, inits = legacy_track(tr, masks, torch.Generator().manual_seed(5))
     assert torch.equal(new.base, torch.stack(old["base"]))
@@ -106,11 +106,11 @@ def test_a_silent_direction_changes_nothing(walk_model, heldout_walk):
 class _MirroredStart(Tracker):
     """A tracker whose first initialisation is forced onto the depth mirror (facing away)."""
 
-    def initialise(self, query, generator, hemisphere=None, window=None, sight=0.0):
+    def initialise(self, query, generator, hemisphere=None, window=None, sight=0.0, at=None):
         if not hasattr(self, "_forced"):
             self._forced = True
-            return super().initialise(query, generator, -1, None, sight)
-        return super().initialise(query, generator, hemisphere, window, sight)
+            return super().initialise(query, generator, -1, None, sight, at)
+        return super().initialise(query, generator, hemisphere, window, sight, at)
 
 
 def test_the_tracker_leaves_the_depth_mirror(walk_model, walking_at_45):
@@ -284,9 +284,9 @@ def test_line_of_sight(walk_model, walking_at_45, monkeypatch):
     asked = []
     real = tracker_module.segment_sets
 
-    def recording(lks, xs, hs):
+    def recording(lks, xs, hs, *rest):
         asked.append(hs[0][0].clone())
-        return real(lks, xs, hs)
+        return real(lks, xs, hs, *rest)
 
     monkeypatch.setattr(tracker_module, "segment_sets", recording)
     g = torch.Generator().manual_seed(0)
@@ -297,9 +297,65 @@ def test_line_of_sight(walk_model, walking_at_45, monkeypatch):
     torch.testing.assert_close(asked[0], pred.heading[0] + a, rtol=0, atol=1e-12)
 
 
+def test_place_is_the_root_along_the_line_of_sight(walk_model, walking_at_45):
+    """(D, Y): the root's distance √(X² + Z²) and height below the axis, placed from the box with the
+    body's nominal size; None under weak perspective, with perspective off, or without a silhouette."""
+    tr = Tracker(walk_model)
+    cam = walking_at_45.camera
+    obs = tr.observe(walking_at_45.masks[10])
+    at = tr.place(obs, cam)
+    X, Y, Z = tr.root(obs, tr._nominal, cam).tolist()  # the nominal extent: the key frames' mean
+    assert at.dtype == walk_model.dtype and at.tolist() == pytest.approx([math.hypot(X, Z), Y], rel=1e-6)
+    true = walking_at_45.joints_camera[10, 0].tolist()
+    assert float(at[0]) == pytest.approx(math.hypot(true[0], true[2]), rel=0.1)
+    assert float(at[1]) == pytest.approx(true[1], abs=0.15)
+    assert tr.place(obs, ImageCamera(SIZE, FOCAL, perspective=False, depth=5.0)) is None
+    assert Tracker(walk_model, TrackerSettings(perspective=False)).place(obs, cam) is None
+    assert tr.place(tr.observe(torch.zeros(SIZE, dtype=torch.bool)), cam) is None
+
+
+def test_bodies_are_drawn_at_the_place(walk_model, heldout_walk, walking_at_45, monkeypatch):
+    """Under a pinhole camera the particles, the readings' candidates and the initialisation are drawn
+    at the frame's place; under weak perspective nothing changes with the setting, bit for bit."""
+    import motionbase.track.likelihood as likelihood_module
+
+    tr = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=30)))
+    flat = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=30), perspective=False))
+    cam = walking_at_45.camera
+    obs = [tr.observe(m) for m in walking_at_45.masks[:6]]
+    asked = []
+    real = likelihood_module.ShapeContextLikelihood.segments_of_joints
+
+    def recording(self, joints, at=None):
+        asked.append(None if at is None else at.clone())
+        return real(self, joints, at)
+
+    monkeypatch.setattr(likelihood_module.ShapeContextLikelihood, "segments_of_joints", recording)
+    state, _ = tr.step(tr.initial_state(), obs[0], torch.Generator().manual_seed(1), cam, obs[1:])
+    want = tr.place(obs[0], cam)
+    assert asked and all(a is not None and torch.equal(a, want) for a in asked)  # the initialisation's candidates
+    asked.clear()
+    want = tr.place(obs[1], cam)
+    tr.step(state, obs[1], torch.Generator().manual_seed(1), cam, obs[2:])
+    # the particles (one place per chunk), then the readings' candidates (one per body)
+    assert len(asked) >= 2 and all(a is not None and torch.equal(a.reshape(-1, 2), want.expand(a.numel() // 2, 2))
+                                   for a in asked)
+    asked.clear()
+    flat.step(flat.initial_state(), obs[0], torch.Generator().manual_seed(1), cam, obs[1:])
+    assert asked and all(a is None for a in asked)
+    monkeypatch.undo()
+    # drawn in perspective, the pinhole clip tracks otherwise; under weak perspective, identically
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    assert not torch.equal(tr.track(walking_at_45.masks[:12], g(), camera=cam).cost,
+                           flat.track(walking_at_45.masks[:12], g(), camera=cam).cost)
+    spot = render_sequence(walk_model.skeleton, heldout_walk.motion.poses[40:52], math.radians(90), 25, image_size=SIZE)
+    a, b = tr.track(spot.masks, g(), camera=spot.camera), flat.track(spot.masks, g(), camera=spot.camera)
+    assert torch.equal(a.base, b.base) and torch.equal(a.heading, b.heading) and torch.equal(a.cost, b.cost)
+
+
 @pytest.mark.parametrize(
     "field, value, match",
-    [("travel", 1, "travel must be a bool"), ("line_of_sight", "yes", "line_of_sight must be a bool"), ("travel_lookahead", None, "travel_lookahead must be a bool"),
+    [("travel", 1, "travel must be a bool"), ("perspective", 1, "perspective must be a bool"), ("line_of_sight", "yes", "line_of_sight must be a bool"), ("travel_lookahead", None, "travel_lookahead must be a bool"),
      ("travel_window", 0, "travel_window"), ("travel_window", math.inf, "travel_window"),
      ("travel_min_speed", -0.1, "travel_min_speed"), ("travel_max_sigma", 0, "travel_max_sigma"),
      ("travel_max_sigma", 4.0, "travel_max_sigma"), ("travel_accept", "big", "travel_accept"),
