@@ -68,7 +68,8 @@ def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator, camer
     """Baseline (a): re-initialise (paper Sec. 5.1) on every frame; blank frames repeat the last pose.
 
     Every initialisation searches the direction of travel's heading window the tracker would have
-    (unless its settings turn it off), so that (a) differs from the tracker by the dynamics alone.
+    (unless its settings turn it off) and draws its candidates at the tracker's place
+    (:meth:`Tracker.place`), so that (a) differs from the tracker by the dynamics alone.
     """
     model = tracker.model
     xs, hs, cs = [], [], []
@@ -80,7 +81,8 @@ def track_no_dynamics(tracker: Tracker, masks, generator: torch.Generator, camer
         c = float("nan")
         if obs.present:
             window = tracker.travel_window_of(_travel(tracker, observations, t, camera))
-            res = tracker.initialise(obs.query, generator, None, window, tracker.line_of_sight(obs, camera))
+            res = tracker.initialise(obs.query, generator, None, window, tracker.line_of_sight(obs, camera),
+                                     tracker.place(obs, camera))
             x, h, c = res.x, res.heading, float(res.cost)
         xs.append(x)
         hs.append(h)
@@ -113,8 +115,8 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
 
     Starts from the same automatic initialisation as the tracker (lifted out of the base space, in
     the same heading window of the direction of travel), scores particles with the same likelihood
-    and temperature and, where the direction of travel speaks, the same heading term; no base space
-    constrains the pose.
+    and temperature, drawn at the tracker's place (:meth:`Tracker.place`), and, where the direction
+    of travel speaks, the same heading term; no base space constrains the pose.
     """
     model, lk = tracker.model, tracker.likelihood
     dyn = dynamics.to(model.device, model.dtype)
@@ -137,8 +139,9 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
         c = float("nan")
         travel = _travel(tracker, observations, t, camera)
         sight = tracker.line_of_sight(obs, camera)
+        at = tracker.place(obs, camera) if q is not None else None
         if q is not None and state is None:
-            init = tracker.initialise(q, generator, None, tracker.travel_window_of(travel), sight)
+            init = tracker.initialise(q, generator, None, tracker.travel_window_of(travel), sight, at)
             lam = init.temperature
             s0 = model.base.reconstruct(init.x.to(model.device, model.dtype))
             state = pf.init(s0.unsqueeze(0), init.heading.to(model.device, model.dtype).reshape(1), generator=generator)
@@ -148,8 +151,8 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
                 def loglik(s, h):
                     return torch.full(s.shape[:2], -math.inf, dtype=s.dtype, device=s.device)
             else:
-                def loglik(s, h, _q=q, _tr=travel, _a=sight):
-                    ll = lk.log_likelihood(lk.cost_of_joints(joints_of(s[0], h[0] + _a), _q), lam).unsqueeze(0)
+                def loglik(s, h, _q=q, _tr=travel, _a=sight, _at=at):
+                    ll = lk.log_likelihood(lk.cost_of_joints(joints_of(s[0], h[0] + _a), _q, _at), lam).unsqueeze(0)
                     if _tr is not None:
                         ll = ll + travel_log_prior(h, float(_tr.heading), float(_tr.sigma), model.locomotion).to(ll)
                     return ll
@@ -157,7 +160,7 @@ def track_full_state(tracker: Tracker, masks, generator: torch.Generator, dynami
             state = step.state
             s_est, h_est = step.mean[0], step.heading_mean[0]
             if q is not None:
-                c = float(lk.cost_of_joints(joints_of(s_est[None], (h_est + sight).reshape(1)), q)[0])
+                c = float(lk.cost_of_joints(joints_of(s_est[None], (h_est + sight).reshape(1)), q, at)[0])
         hs.append(h_est)
         ss.append(s_est)
         cs.append(c)

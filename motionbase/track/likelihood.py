@@ -266,18 +266,21 @@ class ShapeContextLikelihood(nn.Module):
         """
         return self.cost_of_segments_batch(*self.segments_batch(x, heading, at), descriptors)
 
-    def cost_of_joints(self, joints: torch.Tensor, query: Query) -> torch.Tensor:
-        """Matching cost of eq. 3 of arbitrary world joints (N, J, 3) against the query → (N,)."""
+    def cost_of_joints(self, joints: torch.Tensor, query: Query, at: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Matching cost of eq. 3 of arbitrary world joints (N, J, 3) against the query → (N,),
+        drawn at ``at`` (2,) (:meth:`segments_of_joints`; None: weak perspective)."""
         check_tensor(joints, "joints", trailing=(self.model.skeleton.n_joints, 3))
         if joints.ndim != 3:
             raise ShapeError(f"joints must have shape (N, J, 3), got {tuple(joints.shape)}")
-        return self.cost_of_joints_batch(joints[None], query.descriptors[None])[0]
+        return self.cost_of_joints_batch(joints[None], query.descriptors[None], None if at is None else at[None])[0]
 
-    def cost_of_joints_batch(self, joints: torch.Tensor, descriptors: torch.Tensor) -> torch.Tensor:
-        """:meth:`cost_of_joints` of the bodies of ``B`` sequences, each against its own query.
+    def cost_of_joints_batch(self, joints: torch.Tensor, descriptors: torch.Tensor,
+                             at: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """:meth:`cost_of_joints` of the bodies of ``B`` sequences, each against its own query
+        (``at``: each sequence's place, :meth:`segments_of_joints_batch`).
 
         Shapes:
-            joints: (B, N, J, 3), descriptors: (B, r, K) → (B, N).
+            joints: (B, N, J, 3), descriptors: (B, r, K), at: (B, 2) → (B, N).
         """
         check_tensor(joints, "joints", trailing=(self.model.skeleton.n_joints, 3))
         if joints.ndim != 4:
@@ -285,7 +288,7 @@ class ShapeContextLikelihood(nn.Module):
         B = joints.shape[0]
         if descriptors.ndim != 3 or descriptors.shape[0] != B:
             raise ShapeError(f"descriptors must have shape ({B}, r, K), got {tuple(descriptors.shape)}")
-        return self.cost_of_segments_batch(*self.segments_of_joints_batch(joints), descriptors)
+        return self.cost_of_segments_batch(*self.segments_of_joints_batch(joints, at), descriptors)
 
     def segments_of_joints_batch(self, joints: torch.Tensor, at: Optional[torch.Tensor] = None
                                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -229,6 +229,34 @@ def test_baseline_a_searches_the_direction_of_travel_too(walk_model, walking_at_
     assert math.cos(float(est.heading[0])) < 0  # the forced start itself: facing away
 
 
+def test_baselines_draw_at_the_trackers_place(walk_model, walking_at_45, monkeypatch):
+    """Baselines (a) and (b) draw their bodies where the tracker would (Tracker.place), so that they
+    differ from it by what they are meant to."""
+    import motionbase.track.likelihood as likelihood_module
+    from motionbase.eval.baselines import random_walk_dynamics, track_full_state, track_no_dynamics
+
+    tr = Tracker(walk_model, TrackerSettings(filter=FilterSettings(n_particles=20)))
+    cam = walking_at_45.camera
+    masks = walking_at_45.masks[:4]
+    places = [tr.place(tr.observe(m), cam) for m in masks]
+    asked = []
+    real = likelihood_module.ShapeContextLikelihood.segments_of_joints
+
+    def recording(self, joints, at=None):
+        asked.append(None if at is None else at.reshape(-1, 2)[0].clone())
+        return real(self, joints, at)
+
+    monkeypatch.setattr(likelihood_module.ShapeContextLikelihood, "segments_of_joints", recording)
+    want = {tuple(p.tolist()) for p in places}
+    assert len(want) == 4  # the person moves: each frame has its own place
+    track_no_dynamics(tr, masks, torch.Generator().manual_seed(0), cam)
+    assert asked and all(a is not None for a in asked) and {tuple(a.tolist()) for a in asked} == want
+    asked.clear()
+    states = [walk_model.base.reconstruct(walk_model.key_frames)]
+    track_full_state(tr, masks, torch.Generator().manual_seed(0), random_walk_dynamics(states), 10, cam)
+    assert asked and all(a is not None for a in asked) and {tuple(a.tolist()) for a in asked} == want
+
+
 # ----------------------------------------------------------------------------- frame rates
 
 
