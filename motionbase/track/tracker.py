@@ -975,7 +975,7 @@ class Tracker:
         mirrors against the modes), or the other mode for a model without the mirror.
         """
         desc = torch.stack([w.obs.query.descriptors for w in work])
-        return _readings_of_groups([self], [work], [step], desc)[0]
+        return _readings_of_groups([self], [work], [step], desc, [_places(work)])[0]
 
     def _reading_candidates(self, work: Sequence["_FrameWork"], step: FilterStep) -> list[tuple]:
         """Each sequence's candidate readings (:meth:`readings_of`): ``(xs, hs, log weights, branch, n)``,
@@ -1411,25 +1411,26 @@ def _render_groups(trackers: Sequence["Tracker"], widths: Sequence[int], counts:
     """
     with torch.no_grad():
         each = _joints_as_seen(*bodies)
-        joints, at = [], 0
+        joints, start = [], 0
         for n, k in zip(counts, widths):
-            joints.append(torch.cat(each[at : at + n * k]))
-            at += n * k
+            joints.append(torch.cat(each[start : start + n * k]))
+            start += n * k
         lks = [tr.likelihood for tr in trackers]
-        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(n, k, *j.shape[1:]), at)
-                                           for lk, j, n, k, at in zip(lks, joints, counts, widths, places)],
+        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(n, k, *j.shape[1:]), place)
+                                           for lk, j, n, k, place in zip(lks, joints, counts, widths, places)],
                                      descriptors)
     return joints, costs
 
 
 def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence["_FrameWork"]],
-                        steps: Sequence[FilterStep], descriptors: torch.Tensor) -> list[list["Reading"]]:
+                        steps: Sequence[FilterStep], descriptors: torch.Tensor,
+                        places: Sequence[Optional[torch.Tensor]]) -> list[list["Reading"]]:
     """:meth:`Tracker.readings_of` of several groups (one tracker's sequences each: a bank's
     activities on one frame, or one tracker's batch), every candidate of all of them through one
     batch of the kinematics and one of the contour, histogram and χ² kernels
     (:func:`_joints_as_seen`, :func:`~motionbase.track.likelihood.cost_of_segment_sets`); each
     sequence's readings are those of its tracker alone, bit for bit (the kinematics and the costs
-    work row by row).
+    work row by row). ``places``: each group's :func:`_places`.
 
     Shapes:
         descriptors: (B, r, bins) with B the sequences of each group.
@@ -1445,7 +1446,7 @@ def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence[
             flat_a += [w.sight] * K
             models += [tr.model] * K
     joints, costs = _render_groups(trackers, [tr._reading_width for tr in trackers], [len(ws) for ws in works],
-                                   (models, flat_x, flat_h, flat_a), descriptors, [_places(ws) for ws in works])
+                                   (models, flat_x, flat_h, flat_a), descriptors, places)
     return [tr._choose_readings(ws, cs, j, c) for tr, ws, cs, j, c in zip(trackers, works, cands, joints, costs)]
 
 
@@ -1474,14 +1475,15 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
     generators = [[w.generator for w in ws] for ws in works]
     preds = predict_filters(filters, [FilterState.cat([w.st.filter for w in ws]) for ws in works], generators)
     seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
-    costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen,
-                                                   [_places(ws) for ws in works]), descriptors)
+    places = [_places(ws) for ws in works]  # the particles', the readings' and the estimates' place
+    costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen, places), descriptors)
     lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
     steps = update_filters(filters, preds, lls, generators)
     # the readings of the groups whose tracker keeps them, all in one batch
     keep = [g for g, tr in enumerate(trackers) if tr.settings.readings]
     readings = dict(zip(keep, _readings_of_groups([trackers[g] for g in keep], [works[g] for g in keep],
-                                                  [steps[g] for g in keep], descriptors))) if keep else {}
+                                                  [steps[g] for g in keep], descriptors,
+                                                  [places[g] for g in keep]))) if keep else {}
     for g, (tr, ws, step) in enumerate(zip(trackers, works, steps)):
         tr._updated(ws, step, readings.get(g))
     # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
@@ -1493,7 +1495,7 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
             joints, rendered = _render_groups(
                 [trackers[g] for g in todo], [1] * len(todo), [len(works[g]) for g in todo],
                 ([trackers[g].model for g, _ in items], [w.st.x for _, w in items], [w.st.heading for _, w in items],
-                 [w.sight for _, w in items]), descriptors, [_places(works[g]) for g in todo])
+                 [w.sight for _, w in items]), descriptors, [places[g] for g in todo])
             found = {g: (j, c[:, 0]) for g, j, c in zip(todo, joints, rendered)}
     for g, (tr, ws) in enumerate(zip(trackers, works)):
         if g in found:
