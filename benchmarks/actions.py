@@ -12,7 +12,10 @@ anything. Skipping has no motion capture: it counts as a miss. A bank whose acti
 ``walking`` and ``running`` (the three-activity bank) is read as walk and run. For each sequence: the
 bank's activity, the mean probability of the truth, each activity's mean matching cost, the overlap
 (mean IoU) of the chosen activity's filter track with the masks, and the seconds it took; then the
-confusion matrix and the share right, with and without skip.
+confusion matrix and the share right, with and without skip. A bank with usual levels
+(``python train.py configs/actions.yaml --levels``) also gives each sequence's relative lead and its
+verdict (``unknown`` where the lead is below the named activity's level: none of these), and the
+confusion matrix of the verdicts beside that of the closest activity.
 
 ``cmu``: held-out CMU clips of the same actions (other takes and subjects than the configs train on),
 rendered on the spot under weak perspective with the subject's own skeleton in a slimmer, shorter
@@ -94,9 +97,10 @@ def weizmann(bt: BankTracker, root: Path, names: list[str]) -> list[tuple[str, s
     from motionbase.vision.masks import load_weizmann_masks
 
     columns = [read(n) for n in bt.names]
-    print("| sequence | truth | bank | mean probability of the truth | mean cost per activity | IoU (filter) | frames | s |")
-    print("|---|---|---|---:|---|---:|---:|---:|")
-    rows, t_all = [], time.perf_counter()
+    print("| sequence | truth | bank | lead | verdict | mean probability of the truth | mean cost per activity | "
+          "IoU (filter) | frames | s |")
+    print("|---|---|---|---:|---|---:|---|---:|---:|---:|")
+    rows, verdicts, t_all = [], [], time.perf_counter()
     for i, name in enumerate(names):
         masks = load_weizmann_masks(root / "weizmann/original_masks.mat", name)
         truth = label_of(name)
@@ -106,16 +110,36 @@ def weizmann(bt: BankTracker, root: Path, names: list[str]) -> list[tuple[str, s
         said = read(r.main_name) if r.recognised else "none"
         p = f"{float(r.prob[:, columns.index(truth)].mean()):.3f}" if truth in columns else "–"
         costs = ", ".join(f"{read(k)} {v:.2f}" for k, v in r.mean_costs().items())
+        verdict = read(r.verdict) if r.recognised else "none"
         rows.append((truth, said))
-        print(f"| {name} | {truth} | {said} | {p} | {costs} | {_iou(bt, r, masks):.3f} | {len(masks)} | {seconds:.1f} |",
-              flush=True)
+        verdicts.append((truth, verdict))
+        print(f"| {name} | {truth} | {said} | {r.lead:.3f} | {verdict} | {p} | {costs} | {_iou(bt, r, masks):.3f} | "
+              f"{len(masks)} | {seconds:.1f} |", flush=True)
     right = sum(1 for t, b in rows if t == b)
     no_skip = [(t, b) for t, b in rows if t != "skip"]
     print(f"\nWeizmann, {len(rows)} sequences: {right} right ({100 * right / len(rows):.1f} %, skip counted); "
           f"{sum(1 for t, b in no_skip if t == b)} of {len(no_skip)} without skip; "
           f"{time.perf_counter() - t_all:.0f} s\n")
     print(confusion(rows, columns + (["none"] if any(b == "none" for _, b in rows) else [])) + "\n")
+    if bt.bank.levels is not None:
+        _verdicts(verdicts, rows, columns, bt)
     return rows
+
+
+def _verdicts(verdicts: list[tuple[str, str]], rows: list[tuple[str, str]], columns: list[str], bt: BankTracker) -> None:
+    """The verdicts (unknown below the named activity's usual level) against the closest activity."""
+    held = set(columns)
+    unknown = [(t, b) for (t, b), (_, v) in zip(rows, verdicts) if v == "unknown"]
+    print("usual levels: " + ", ".join(f"{read(n)} {v:.3f}" for n, v in zip(bt.names, bt.bank.levels)))
+    missing = sorted({t for t, _ in rows if t not in held})
+    of_missing = (f"{sum(1 for t, _ in unknown if t not in held)} of the {sum(1 for t, _ in rows if t not in held)} "
+                  f"sequences of actions the bank has no model of ({', '.join(missing)}), " if missing else "")
+    print(f"verdict unknown on {len(unknown)} of {len(rows)} sequences: {of_missing}"
+          f"{sum(1 for t, b in unknown if t in held and t == b)} named right by the closest activity, "
+          f"{sum(1 for t, b in unknown if t in held and t != b)} named wrong by it")
+    right = sum(1 for t, v in verdicts if t == v)
+    print(f"verdicts right: {right} of {len(verdicts)} (an unknown is never right: the bank has no unknown action)\n")
+    print(confusion(verdicts, columns + ["unknown"]) + "\n")
 
 
 def cmu(bt: BankTracker, frames: int, figure: Path | None) -> list[tuple[str, str]]:
@@ -124,9 +148,9 @@ def cmu(bt: BankTracker, frames: int, figure: Path | None) -> list[tuple[str, st
 
     columns = [read(n) for n in bt.names]
     build = BuildSpec("slim-short", 0.94, 0.85)
-    print("| clip | truth | heading ° | bank | mean probability of the truth |")
-    print("|---|---|---:|---|---:|")
-    rows = []
+    print("| clip | truth | heading ° | bank | lead | verdict | mean probability of the truth |")
+    print("|---|---|---:|---|---:|---|---:|")
+    rows, verdicts = [], []
     for i, (clip, truth) in enumerate(CMU_HELDOUT):
         tr = load_trial(clip, None, bt.fps)
         for j, h in enumerate(HEADINGS):
@@ -134,11 +158,14 @@ def cmu(bt: BankTracker, frames: int, figure: Path | None) -> list[tuple[str, st
             r = bt.track(seq.masks, torch.Generator().manual_seed(100 * i + j), camera=seq.camera)
             said = read(r.main_name)
             rows.append((truth, said))
+            verdicts.append((truth, read(r.verdict)))
             p = f"{float(r.prob[:, columns.index(truth)].mean()):.3f}" if truth in columns else "–"
-            print(f"| {clip} | {truth} | {h:g} | {said} | {p} |", flush=True)
+            print(f"| {clip} | {truth} | {h:g} | {said} | {r.lead:.3f} | {read(r.verdict)} | {p} |", flush=True)
     right = sum(1 for t, b in rows if t == b)
     print(f"\nheld-out CMU clips: {right} of {len(rows)} right ({100 * right / len(rows):.1f} %)\n")
     print(confusion(rows, columns) + "\n")
+    if bt.bank.levels is not None:
+        _verdicts(verdicts, rows, columns, bt)
     if figure is not None:
         import matplotlib
 

@@ -378,6 +378,7 @@ def track_inputs(options: RunOptions, model, inputs: Sequence[RunInput], timings
         InputError: a resumed folder that holds more frames than its input.
     """
     from motionbase.bank import MotionBank
+    from motionbase.track.bank_tracker import UNKNOWN
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.stream import check_resume
     from motionbase.track.tracker import Tracker, TrackerSettings
@@ -399,7 +400,13 @@ def track_inputs(options: RunOptions, model, inputs: Sequence[RunInput], timings
             which = f"{inp.label}: " if len(inputs) > 1 else ""
             how = f", read back from {ACTIVITY_FILE}" if activity["read_back"] else ""
             speed = f"; moving at {activity['speed_mps']:.2f} m/s" if activity["speed_mps"] is not None else ""
-            if activity["recognised"]:
+            if activity["recognised"] and activity["verdict"] == UNKNOWN:
+                lead = "an unmeasured share" if activity["lead"] is None else f"{activity['lead']:.3f}"
+                print(f"track.py: {which}activity unknown: none of the bank's fits (the closest, "
+                      f"{activity['main']}, leads {activity['runner_up']} by {lead} of its evidence, "
+                      f"below its usual {activity['level']:.3f}); tracking with {activity['main']}'s model"
+                      f"{speed}{how}", file=sys.stderr)
+            elif activity["recognised"]:
                 segs = activity["segments"]
                 runs = (": " + ", ".join(f"{sg['activity']} {sg['start']}–{sg['end']}" for sg in segs)
                         if 1 < len(segs) <= MAX_SEGMENTS_SAID else "")
@@ -498,11 +505,19 @@ def _activity(options: RunOptions, bank, settings, inp: "RunInput", progress: bo
                   # its own; a record from before this key reads back None too)
                   "proposals": [[f, bres.names[k]] for f, k in bres.proposers] if bt.shares_proposals else None,
                   "switch_rate": bt.bank_settings.switch_rate, "interact": bt.bank_settings.interact,
-                  "moved": bres.moved}
+                  "moved": bres.moved,
+                  # none of these: the main activity's relative lead over the runner-up against its usual
+                  # level (None without levels); "verdict" is the main activity or "unknown"
+                  "verdict": bres.verdict if ok else None, "lead": _finite_or_none(bres.lead) if ok else None,
+                  "runner_up": bres.runner_up, "level": bres.level}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
     return _activity_of_record(record, seconds, read_back=False)
+
+
+def _finite_or_none(v: float) -> float | None:
+    return round(float(v), 4) if math.isfinite(v) else None
 
 
 def _bank_settings(options: RunOptions):
@@ -526,6 +541,9 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
             # tracked side by side (the chain's switch rate not kept)
             "recognised": rec.get("recognised", True), "switch_rate": rec.get("switch_rate"),
             "interact": rec.get("interact", False), "moved": rec.get("moved", 0),
+            # records from before the usual levels: no verdict but the main activity
+            "verdict": rec.get("verdict", rec["main"] if rec.get("recognised", True) else None),
+            "lead": rec.get("lead"), "runner_up": rec.get("runner_up"), "level": rec.get("level"),
             "activity_prob_online": (None if rec.get("activity_prob_online") is None
                                      else np.asarray(rec["activity_prob_online"], dtype=np.float64))}
 
@@ -567,6 +585,8 @@ def _input_fingerprint(masks) -> str:
 
 def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: str) -> dict:
     """The activity record a run wrote (:func:`_activity`), checked against this bank and input."""
+    from motionbase.track.bank_tracker import UNKNOWN
+
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
         a = _activity_of_record(rec, 0.0, read_back=True)
@@ -594,6 +614,12 @@ def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: s
                 isinstance(p, list) and len(p) == 2 and isinstance(p[0], int) and not isinstance(p[0], bool)
                 and 0 <= p[0] < len(a["activity"]) and p[1] in a["mean_prob"] for p in turns))):
             raise ValueError("its proposals are not [frame, activity] pairs of its frames and activities")
+        lead, level, verdict = a["lead"], a["level"], a["verdict"]
+        if not (all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
+                    for v in (lead, level))
+                and (verdict is None or verdict == UNKNOWN or verdict == a["main"])
+                and (a["runner_up"] is None or a["runner_up"] in a["mean_prob"])):
+            raise ValueError("its verdict, lead, runner-up or level are not those of a record")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"{path}: not an activity record this program wrote ({type(e).__name__}: {e}); "
                          "track again without --resume") from None
@@ -858,7 +884,9 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
                        activity_read_back=activity["read_back"], activity_speed_evidence=activity["speed_evidence"],
                        activity_speed_mps=activity["speed_mps"], activity_speed_frames=activity["speed_frames"],
                        activity_proposals=activity["proposals"], activity_switch_rate=activity["switch_rate"],
-                       activity_interact=activity["interact"], activity_moved=activity["moved"])
+                       activity_interact=activity["interact"], activity_moved=activity["moved"],
+                       activity_verdict=activity["verdict"], activity_lead=activity["lead"],
+                       activity_runner_up=activity["runner_up"], activity_level=activity["level"])
     if truth is not None:
         tracked = SimpleNamespace(joints=torch.as_tensor(A["joints"], dtype=model.dtype),
                                   poses=torch.as_tensor(A["poses"], dtype=model.dtype), heading=heading)

@@ -76,7 +76,7 @@ def test_library_page_examples_run(walk_model_path, walk_run_bank, cmu_root, wei
     from motionbase.bank import save_bank
 
     _, masks = weizmann_pngs
-    mocap, track, bank, run, train = _python_blocks(REPO / "docs/library.md")
+    mocap, track, bank, levels, run, train = _python_blocks(REPO / "docs/library.md")
     monkeypatch.chdir(tmp_path)
     ns: dict = {}
     exec(compile(mocap.replace('"subjects/', f'"{cmu_root}/subjects/'), "library.md", "exec"), ns)
@@ -90,6 +90,11 @@ def test_library_page_examples_run(walk_model_path, walk_run_bank, cmu_root, wei
     save_bank(walk_run_bank, tmp_path / "bank.pt")
     exec(compile(bank.replace('"runs/activities/model.pt"', repr(str(tmp_path / "bank.pt"))), "library.md", "exec"), ns)
     assert ns["res"].main_name in ("walking", "running") and ns["walking_track"].n_frames == len(masks)
+    small = levels.replace("LevelSettings(trials=4, frames=40)", "LevelSettings(trials=1, frames=12, particles=48)")
+    assert small != levels
+    exec(compile(small, "library.md", "exec"), ns)
+    assert ns["bank"].levels == ns["found"].levels and ns["res"].levels == ns["found"].levels
+    assert ns["res"].verdict in ("walking", "running", "unknown")
 
 
 def test_library_page_run_example_writes_what_track_py_writes(walk_model_path, real_root, tmp_path, monkeypatch):
@@ -98,7 +103,7 @@ def test_library_page_run_example_writes_what_track_py_writes(walk_model_path, r
     for name in ("a", "b"):
         save_mask_folder(load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_walk")[:5],
                          tmp_path / "in" / name)
-    run = _python_blocks(REPO / "docs/library.md")[3]
+    run = _python_blocks(REPO / "docs/library.md")[4]
     monkeypatch.chdir(tmp_path)
     run = run.replace('"runs/walking/model.pt"', repr(str(walk_model_path))).replace('"path/to/a"', '"in/a"')
     exec(compile(run.replace('"path/to/b"', '"in/b"').replace("particles=300", "particles=20"), "library.md", "exec"), {})

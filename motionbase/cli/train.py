@@ -2,6 +2,9 @@
 
 A config with an ``activities`` section (``configs/activities.yaml``) trains a bank: every activity
 into ``output.dir/<activity>/`` as below, and the bank of all of them into ``output.dir/model.pt``.
+``--levels`` then measures each activity's usual level on its own held-out motion
+(:mod:`motionbase.track.open_set`; ``output.dir/levels.md``), so that tracking with the bank
+reports a sequence of none of its activities as unknown.
 
 Writes to ``output.dir`` (default ``runs/<name>/``): ``model.pt``, ``config.yaml`` (resolved),
 ``report.md`` + ``report.json`` and the figures ``manifold.png`` (paper Fig. 2), ``clusters.png``
@@ -19,6 +22,7 @@ import yaml
 
 from motionbase.cli._common import OneLineParser, run_cli
 from motionbase.config import BankConfig, TrainConfig, config_to_dict, is_bank_config, load_bank_config, load_config
+from motionbase.errors import ConfigError
 
 __all__ = ["main", "run_training", "run_bank_training", "report_markdown"]
 
@@ -110,9 +114,12 @@ def run_training(cfg: TrainConfig, progress: bool = True, out: Path | None = Non
     return out
 
 
-def run_bank_training(cfg: BankConfig, progress: bool = True, out: Path | None = None) -> Path:
+def run_bank_training(cfg: BankConfig, progress: bool = True, out: Path | None = None, levels: bool = False) -> Path:
     """Train every activity of a bank (each into ``out/<activity>/`` as :func:`run_training` writes it),
-    then write the bank to ``out/model.pt``; returns ``out``."""
+    then write the bank to ``out/model.pt``; returns ``out``. With ``levels``, each activity's usual
+    level is measured on the held-out tails of its training trials
+    (:func:`~motionbase.track.open_set.calibrate_levels`, default settings), stored in the bank, and
+    its tracks written to ``out/levels.md``."""
     from motionbase.bank import MotionBank, save_bank
     from motionbase.model import load_model
 
@@ -123,7 +130,16 @@ def run_bank_training(cfg: BankConfig, progress: bool = True, out: Path | None =
             print(f"train.py: activity {i + 1} of {len(cfg.activities)}: {name}", file=sys.stderr)
         folder = run_training(sub, progress=progress, out=out / name)
         models[name] = load_model(folder / "model.pt")
-    save_bank(MotionBank(models), out / "model.pt")
+    bank = MotionBank(models)
+    if levels:
+        from motionbase.track.open_set import calibrate_levels
+
+        if progress:
+            print("train.py: the usual levels (each activity's held-out motion, tracked by the bank)", file=sys.stderr)
+        found = calibrate_levels(bank, progress=progress)
+        bank = MotionBank(models, found.as_dict())
+        (out / "levels.md").write_text(f"# {cfg.name}: usual levels\n\n{found.table()}\n", encoding="utf-8")
+    save_bank(bank, out / "model.pt")
     return out
 
 
@@ -133,15 +149,24 @@ def _main(argv: Sequence[str] | None) -> int:
     parser.add_argument("overrides", nargs="*", metavar="key=value",
                         help="overrides such as data.trials=[07_01,16_15] output.dir=runs/x model.n_components=4")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--levels", action="store_true",
+                        help="with a bank: measure each activity's usual level (its lowest lead over the others on "
+                             "its own held-out motion), so that tracking reports a sequence of none of its "
+                             "activities as unknown (a few minutes for eight activities)")
     args = parser.parse_intermixed_args(argv)
     progress = not args.no_progress and sys.stderr.isatty()
     if is_bank_config(args.config):
         bank = load_bank_config(args.config, args.overrides)
-        out = run_bank_training(bank, progress=progress)
+        if args.levels and len(bank.activities) < 2:
+            raise ConfigError(f"--levels needs a bank of at least two activities; {args.config} has one")
+        out = run_bank_training(bank, progress=progress, levels=args.levels)
         names = ", ".join(n for n, _ in bank.activities)
+        extra = f"; usual levels: {out / 'levels.md'}" if args.levels else ""
         print(f"train.py: bank of {len(bank.activities)} activities ({names}) written to {out / 'model.pt'} "
-              f"(reports: {out}/<activity>/report.md)")
+              f"(reports: {out}/<activity>/report.md{extra})")
         return 0
+    if args.levels:
+        raise ConfigError(f"--levels is for a bank config (one with activities:), and {args.config} trains one model")
     cfg = load_config(args.config, args.overrides)
     out = run_training(cfg, progress=progress)
     print(f"train.py: model written to {out / 'model.pt'} (report: {out / 'report.md'})")

@@ -27,7 +27,9 @@ from motionbase.track.smoother import ParticleCloud, SmoothedDraws, SmootherSett
 from motionbase.track.refine import RefineResult, RefineSettings, refine_trajectory
 from motionbase.track.tracker import (Reading, Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult,
                                       step_models)
-from motionbase.track.bank_tracker import BankResult, BankSettings, BankTracker, activity_posterior
+from motionbase.track.bank_tracker import (UNKNOWN, BankResult, BankSettings, BankTracker, activity_posterior,
+                                          relative_lead)
+from motionbase.track.open_set import LevelSettings, LevelTrack, UsualLevels, calibrate_levels, calibration_clips
 from motionbase.track.trajectory import (
     BodyExtent,
     LocomotionStats,
@@ -52,5 +54,6 @@ __all__ = [
     "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Reading", "step_models",
     "CloudModes", "ModeSettings", "cloud_modes", "decode_readings", "path_log_probability",
     "ParticleCloud", "SmootherSettings", "SmoothedDraws", "RefineSettings", "RefineResult", "refine_trajectory",
-    "BankTracker", "BankSettings", "BankResult", "activity_posterior",
+    "BankTracker", "BankSettings", "BankResult", "activity_posterior", "relative_lead", "UNKNOWN",
+    "LevelSettings", "LevelTrack", "UsualLevels", "calibrate_levels", "calibration_clips",
 ]

@@ -78,8 +78,8 @@ from motionbase.track.trajectory import (
     travel_speed,
 )
 
-__all__ = ["BankSettings", "BankResult", "BankTracker", "activity_posterior", "activity_segments",
-           "proposal_turn", "speed_log_evidence"]
+__all__ = ["BankSettings", "BankResult", "BankTracker", "UNKNOWN", "activity_posterior", "activity_segments",
+           "proposal_turn", "relative_lead", "speed_log_evidence"]
 
 
 @dataclass(frozen=True)
@@ -261,6 +261,44 @@ def proposal_turn(credit: torch.Tensor, prob: torch.Tensor) -> tuple[int, torch.
     return k, c
 
 
+#: :attr:`BankResult.verdict` of a sequence that shows none of the bank's activities.
+UNKNOWN = "unknown"
+
+
+def relative_lead(log_evidence: torch.Tensor) -> tuple[int, int, float]:
+    """The activity of highest total log-evidence, the runner-up, and the first's relative lead.
+
+    With ``E_k = Σ_t log p(O_t | k)``: ``main = argmax_k E_k`` (the first of a tie, as
+    :attr:`BankResult.main`), ``second = argmax_{k ≠ main} E_k`` and
+    ``lead = (E_main − E_second) / |E_main|``, the share of the named activity's own evidence by
+    which it beats the best other. Relative, not absolute: every activity's cost rises together on
+    a noisier silhouette (a real mask against a rendered one), their ratio much less. A bank of one
+    has no runner-up (``second = −1``, ``lead = inf``); ``E_main = 0`` gives ``inf`` when the
+    runner-up is below it and NaN when both are 0 (no evidence).
+
+    Shapes:
+        log_evidence: (T, K) → (int, int, float).
+
+    Raises:
+        ShapeError: not a (T, K) tensor with K ≥ 1.
+    """
+    if not isinstance(log_evidence, torch.Tensor) or log_evidence.ndim != 2 or log_evidence.shape[1] < 1:
+        shape = tuple(log_evidence.shape) if isinstance(log_evidence, torch.Tensor) else type(log_evidence).__name__
+        raise ShapeError(f"log_evidence must have shape (T, K) with K >= 1, got {shape}")
+    total = log_evidence.to(torch.float64).sum(dim=0)
+    main = int(total.argmax())
+    if total.numel() == 1:
+        return main, -1, math.inf
+    others = total.clone()
+    others[main] = -math.inf
+    second = int(others.argmax())
+    # lead = (E_main − E_second) / |E_main|
+    diff, scale = float(total[main] - total[second]), abs(float(total[main]))
+    if scale == 0:
+        return main, second, math.inf if diff > 0 else math.nan
+    return main, second, diff / scale
+
+
 def activity_segments(activity: Sequence[int], names: Sequence[str], fps: float) -> list[dict]:
     """Runs of one activity: ``[{"start": frame, "end": frame (exclusive), "activity": name,
     "seconds": …}]`` in order."""
@@ -296,6 +334,8 @@ class BankResult:
             and not sent back to the direction of travel's headings instead).
         speed: (T,) the person's ground speed, m/s (NaN where not measured), when the speed was weighed.
         speed_log_evidence: (T, K) its ``log p(v_t | k)`` (:func:`speed_log_evidence`), then.
+        levels: each activity's usual level (:attr:`~motionbase.bank.MotionBank.levels`), K, or
+            None where the bank has none (then :attr:`verdict` always names an activity).
     """
 
     names: tuple[str, ...]
@@ -310,6 +350,7 @@ class BankResult:
     proposers: tuple = ()
     speed: Optional[torch.Tensor] = None
     speed_log_evidence: Optional[torch.Tensor] = None
+    levels: Optional[tuple[float, ...]] = None
 
     @property
     def n_frames(self) -> int:
@@ -331,7 +372,42 @@ class BankResult:
 
     @property
     def main_name(self) -> str:
+        """The name of :attr:`main`: the closest activity, also where :attr:`verdict` says none fits."""
         return self.names[self.main]
+
+    @property
+    def lead(self) -> float:
+        """The main activity's relative lead over the runner-up (:func:`relative_lead`)."""
+        return relative_lead(self.log_evidence)[2]
+
+    @property
+    def runner_up(self) -> Optional[str]:
+        """The activity of the second highest total log-evidence (None in a bank of one)."""
+        k = relative_lead(self.log_evidence)[1]
+        return None if k < 0 else self.names[k]
+
+    @property
+    def level(self) -> Optional[float]:
+        """The main activity's usual level (None without levels)."""
+        return None if self.levels is None else self.levels[self.main]
+
+    @property
+    def unknown(self) -> bool:
+        """Whether the sequence shows none of the bank's activities: it was weighed
+        (:attr:`recognised`), the bank has levels, and the main activity leads the runner-up by
+        less than its usual level (``lead < level``). The levels are the lowest leads at which each
+        activity was named right on its own unseen motion (:func:`motionbase.track.open_set.calibrate_levels`),
+        so an activity named with a smaller lead than it ever needed is read as a motion the bank
+        does not hold; :attr:`main_name` stays the closest."""
+        if self.levels is None or not self.recognised:
+            return False
+        lead = self.lead
+        return not (lead >= self.levels[self.main])  # a NaN lead (no evidence) counts as unknown
+
+    @property
+    def verdict(self) -> str:
+        """:data:`UNKNOWN` where :attr:`unknown`, else :attr:`main_name`."""
+        return UNKNOWN if self.unknown else self.main_name
 
     def activity_names(self) -> list[str]:
         """(T,) the most probable activity's name per frame."""
@@ -637,7 +713,7 @@ class BankTracker:
         filtered, prob = activity_posterior(log_e, self.switch_probability)
         return BankResult(names=self.names, results=tuple(results), log_evidence=log_e, filtered=filtered,
                           prob=prob, activity=prob.argmax(dim=1), seconds=float(sum(r.seconds for r in results)),
-                          fps=self.fps, speed=speed, speed_log_evidence=speed_e)
+                          fps=self.fps, speed=speed, speed_log_evidence=speed_e, levels=self.bank.levels)
 
     def person_speed(self, results: Sequence[TrackResult]) -> torch.Tensor:
         """The person's ground speed per frame (m/s): the median over the activities' tracks (the

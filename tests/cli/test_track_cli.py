@@ -396,6 +396,9 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     out2 = tmp_path / "out2"
     first = json.loads((out2 / "summary.json").read_text())
     assert rc == 0 and first["activities"] == ["walking", "running"] and first["activity_read_back"] is False
+    # a bank without usual levels: the verdict is the activity, its lead over the other is reported
+    assert first["activity_verdict"] == first["activity"] and first["activity_level"] is None
+    assert first["activity_lead"] > 0 and {first["activity_runner_up"], first["activity"]} == {"walking", "running"}
     # daria runs through the view: the speed of travel was weighed, at about a runner's
     assert first["activity_speed_evidence"] is True and 1.5 < first["activity_speed_mps"] < 4.0
     assert f"moving at {first['activity_speed_mps']:.2f} m/s" in capsys.readouterr().err
@@ -435,6 +438,10 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
                                ({"proposals": "all"}, [], "its proposals are not [frame, activity] pairs"),
                                ({"proposals": [[True, "walking"]]}, [], "its proposals are not [frame, activity] pairs"),
                                ({"proposals": [[10]]}, [], "its proposals are not [frame, activity] pairs"),
+                               ({"verdict": "boxing"}, [], "its verdict, lead, runner-up or level are not those"),
+                               ({"lead": "far"}, [], "its verdict, lead, runner-up or level are not those"),
+                               ({"level": float("nan")}, [], "its verdict, lead, runner-up or level are not those"),
+                               ({"runner_up": "boxing"}, [], "its verdict, lead, runner-up or level are not those"),
                                (None, [], "not an activity record this program wrote")):
         (out2 / "activity.json").write_text("{" if edit is None else json.dumps({**record, **edit}))
         rc = track_main([*bank_args, "--resume", *extra])
@@ -444,12 +451,14 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     # (or the proposals were shared)
     (out2 / "activity.json").write_text(json.dumps({k: v for k, v in record.items()
                                                     if k not in ("speed_evidence", "speed_mps", "speed_frames",
-                                                                 "proposals")}))
+                                                                 "proposals", "verdict", "lead", "runner_up",
+                                                                 "level")}))
     assert track_main([*bank_args, "--resume"]) == 0
     old = json.loads((out2 / "summary.json").read_text())
     assert old["activity_speed_evidence"] is False and old["activity_speed_mps"] is None
     assert old["activity_speed_frames"] == 0 and old["activity_proposals"] is None
-    assert old["activity"] == first["activity"]
+    assert old["activity"] == first["activity"] and old["activity_verdict"] == first["activity"]
+    assert old["activity_lead"] is None and old["activity_level"] is None
     # one model cannot resume a bank's run; frames without a record are not a bank's to resume
     (out2 / "activity.json").write_text(json.dumps(record))
     one_args = ["--model", str(paths[1]), "--masks", str(tmp_path / "masks"), "--particles", "40", "--no-progress",
@@ -468,6 +477,33 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
         rc = track_main([*args, "--masks", str(tmp_path / "masks"), "--out", str(tmp_path / "o3"), "--no-progress"])
         err = capsys.readouterr().err
         assert rc == 2 and match in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_bank_with_usual_levels_says_when_none_of_its_activities_fits(walk_run_bank, real_root, tmp_path, capsys):
+    """Levels no lead reaches (5: the named activity's evidence would have to beat the other's by five
+    times its own): the verdict is unknown, the closest activity still named and tracked; levels of 0
+    name it as before."""
+    from motionbase.bank import save_bank, with_levels
+    from motionbase.vision.masks import load_weizmann_masks, save_mask_folder
+
+    save_mask_folder(load_weizmann_masks(real_root / "weizmann/original_masks.mat", "daria_run")[:12], tmp_path / "m")
+    runs = {}
+    for name, level in (("high", 5.0), ("zero", 0.0)):
+        bank = save_bank(with_levels(walk_run_bank, {"walking": level, "running": level}), tmp_path / f"{name}.pt")
+        rc = track_main(["--model", str(bank), "--masks", str(tmp_path / "m"), "--particles", "40", "--out",
+                         str(tmp_path / name), "--no-progress", "--no-viewer", "--no-overlay", "--no-refine", "--online"])
+        assert rc == 0
+        runs[name] = (json.loads((tmp_path / name / "summary.json").read_text()), capsys.readouterr().err)
+    (high, err), (zero, err0) = runs["high"], runs["zero"]
+    assert high["activity_verdict"] == "unknown" and high["activity_level"] == 5.0
+    assert high["activity"] == zero["activity"] == zero["activity_verdict"]  # the closest, named either way
+    assert 0 <= high["activity_lead"] < 5 and high["activity_lead"] == zero["activity_lead"]
+    assert (f"track.py: activity unknown: none of the bank's fits (the closest, {high['activity']}, leads "
+            f"{high['activity_runner_up']} by {high['activity_lead']:.3f} of its evidence, below its usual 5.000); "
+            f"tracking with {high['activity']}'s model") in err
+    assert "activity unknown" not in err0 and f"track.py: activity {zero['activity']} (mean probability" in err0
+    np.testing.assert_array_equal(np.load(tmp_path / "high" / "poses.npz")["base"],
+                                  np.load(tmp_path / "zero" / "poses.npz")["base"])  # the levels change no pose
 
 
 def test_a_bank_of_one_names_its_activity_and_tracks_bit_for_bit_as_its_model(walk_model, walk_model_path, real_root,
