@@ -136,11 +136,17 @@ def test_bank_config_files_inline_and_overrides(tmp_path, cmu_root):
             load_bank_config(tmp_path / "bank.yaml", [override])
 
 
-def test_train_cli_writes_a_bank(cmu_root, tmp_path, capsys):
+def _two_activities(tmp_path, cmu_root):
+    """A bank config of two small activities (a walk's first 400 rows, one run)."""
     (tmp_path / "bank.yaml").write_text(
         "name: two\nactivities:\n"
         f"  walking: {{data: {{trials: ['16_15[0:400]'], root: {cmu_root}}}, model: {{n_components: 3, n_clusters: 2}}}}\n"
         f"  running: {{data: {{trials: ['16_35'], root: {cmu_root}}}, model: {{n_components: 3, n_clusters: 2}}}}\n")
+    return tmp_path / "bank.yaml"
+
+
+def test_train_cli_writes_a_bank(cmu_root, tmp_path, capsys):
+    _two_activities(tmp_path, cmu_root)
     out = tmp_path / "run"
     rc = train_main([str(tmp_path / "bank.yaml"), f"output.dir={out}", "output.figures=false", "--no-progress"])
     assert rc == 0
@@ -153,3 +159,24 @@ def test_train_cli_writes_a_bank(cmu_root, tmp_path, capsys):
         _same_model(load_model(out / name / "model.pt"), bank[name])
     rc = train_main([str(tmp_path / "bank.yaml"), "activities.walking.model.n_components=0", "--no-progress"])
     assert rc == 2 and capsys.readouterr().err.startswith("train.py: error: ")
+
+
+def test_train_cli_levels(cmu_root, tmp_path, capsys):
+    """train.py --levels: the bank's usual levels measured, kept in it and listed in levels.md."""
+    _two_activities(tmp_path, cmu_root)
+    out = tmp_path / "run"
+    rc = train_main([str(tmp_path / "bank.yaml"), f"output.dir={out}", "output.figures=false", "--no-progress",
+                     "--levels"])
+    assert rc == 0
+    said = capsys.readouterr().out
+    assert f"usual levels: {out / 'levels.md'}" in said
+    bank = load_model(out / "model.pt")
+    assert bank.levels is not None and len(bank.levels) == 2 and all(v >= 0 for v in bank.levels)
+    text = (out / "levels.md").read_text()
+    assert text.startswith("# two: usual levels") and "| activity | right | level |" in text
+    for name, v in zip(bank.names, bank.levels):
+        assert f"| {name} | " in text and f"| {v:.3f} |" in text
+    (tmp_path / "one.yaml").write_text(f"name: one\ndata: {{trials: ['16_15[0:400]'], root: {cmu_root}}}\n")
+    rc = train_main([str(tmp_path / "one.yaml"), "--levels", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("train.py: error: --levels is for a bank config") and err.count("\n") == 1

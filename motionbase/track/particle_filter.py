@@ -411,6 +411,20 @@ class ParticleFilter(nn.Module):
         self.dynamics = dynamics
         self.settings = settings
         self._resample = get_resampler(settings.resampler)
+        self._derived: dict = {}
+
+    def _cached(self, name: str, sources: tuple, make) -> torch.Tensor:
+        """``make()`` computed once while ``sources`` (the dynamics' tensors it reads) are the same
+        objects at the same version: the noise's factor, the mode search's σ and the RLS bound are
+        constants of a fitted model, recomputed only if the dynamics are refit or changed in place.
+        The value is the one ``make()`` gives, bit for bit (it is that value, kept)."""
+        key = (self.settings, tuple((id(t), t._version) for t in sources))
+        hit = self._derived.get(name)
+        if hit is not None and hit[0] == key and all(a is b for a, b in zip(hit[1], sources)):
+            return hit[2]
+        value = make()
+        self._derived[name] = (key, sources, value)  # the sources kept: their ids cannot be reused
+        return value
 
     # ---------------------------------------------------------------- helpers
     @property
@@ -461,7 +475,8 @@ class ParticleFilter(nn.Module):
         Shapes:
             -> (p, p)
         """
-        return self.dynamics.noise_tril(self.settings.process_noise_scale)
+        d = self.dynamics
+        return self._cached("noise_tril", (d.noise_cov,), lambda: d.noise_tril(self.settings.process_noise_scale))
 
     def mode_scale(self) -> torch.Tensor:
         """σ of the mode search: each dimension's standard deviation of the dynamics' noise,
@@ -470,8 +485,11 @@ class ParticleFilter(nn.Module):
         Shapes:
             -> (p,)
         """
-        sigma = self.dynamics.noise_scale_tril.detach().norm(dim=1)
-        return torch.where(sigma > 0, sigma, torch.ones_like(sigma))
+        def make() -> torch.Tensor:
+            sigma = self.dynamics.noise_scale_tril.detach().norm(dim=1)
+            return torch.where(sigma > 0, sigma, torch.ones_like(sigma))
+
+        return self._cached("mode_scale", (self.dynamics.noise_cov,), make)
 
     # ---------------------------------------------------------------- init
     def init(
@@ -740,7 +758,7 @@ class ParticleFilter(nn.Module):
 
     def _rls_cap(self) -> torch.Tensor:
         """``tr P_0``, the anti-windup's bound on ``tr P`` (a () tensor)."""
-        return self.rls_initial_P().diagonal().sum()
+        return self._cached("rls_cap", (self.dynamics.normal_matrix,), lambda: self.rls_initial_P().diagonal().sum())
 
     def _correct_dynamics(self, state: FilterState, estimate: torch.Tensor, lost: torch.Tensor,
                           cap: torch.Tensor | None) -> FilterState:

@@ -1,7 +1,6 @@
 """None of these: the relative lead, each activity's usual level, the verdict, and where they are kept."""
 from __future__ import annotations
 
-import json
 import math
 from types import SimpleNamespace
 
@@ -176,27 +175,3 @@ def test_the_usual_levels_are_the_lowest_leads_of_the_tracks_named_right(walk_ru
     only = calibrate_levels(walk_run_bank, s, activities=["running"])
     assert only.levels[0] == 0.0 and {t.activity for t in only.tracks} == {"running"}
 
-
-def test_train_cli_levels(cmu_root, tmp_path, capsys):
-    from motionbase.cli.train import main as train_main
-
-    (tmp_path / "bank.yaml").write_text(
-        "name: two\nactivities:\n"
-        f"  walking: {{data: {{trials: ['16_15[0:400]'], root: {cmu_root}}}, model: {{n_components: 3, n_clusters: 2}}}}\n"
-        f"  running: {{data: {{trials: ['16_35'], root: {cmu_root}}}, model: {{n_components: 3, n_clusters: 2}}}}\n")
-    out = tmp_path / "run"
-    rc = train_main([str(tmp_path / "bank.yaml"), f"output.dir={out}", "output.figures=false", "--no-progress",
-                     "--levels"])
-    assert rc == 0
-    said = capsys.readouterr().out
-    assert f"usual levels: {out / 'levels.md'}" in said
-    bank = load_model(out / "model.pt")
-    assert bank.levels is not None and len(bank.levels) == 2 and all(v >= 0 for v in bank.levels)
-    text = (out / "levels.md").read_text()
-    assert text.startswith("# two: usual levels") and "| activity | right | level |" in text
-    for name, v in zip(bank.names, bank.levels):
-        assert f"| {name} | " in text and f"| {v:.3f} |" in text
-    (tmp_path / "one.yaml").write_text(f"name: one\ndata: {{trials: ['16_15[0:400]'], root: {cmu_root}}}\n")
-    rc = train_main([str(tmp_path / "one.yaml"), "--levels", "--no-progress"])
-    err = capsys.readouterr().err
-    assert rc == 2 and err.startswith("train.py: error: --levels is for a bank config") and err.count("\n") == 1

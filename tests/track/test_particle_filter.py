@@ -741,3 +741,37 @@ def test_run_errors():
     assert seen == [0, 1, 2] and out.mean.shape == (1, 3, 2)
     assert torch.equal(pf(state, lambda x, h: torch.zeros(1, 10, dtype=F64), _gen(5)).mean,
                        pf.step(state, lambda x, h: torch.zeros(1, 10, dtype=F64), _gen(5)).mean)
+
+
+def test_the_dynamics_constants_are_kept_until_the_dynamics_change():
+    """The noise's factor, the mode search's σ and the RLS bound are computed once per dynamics and
+    recomputed when the dynamics are refit, changed in place or replaced: always equal (bit for bit)
+    to a fresh computation."""
+    train = torch.tensor(_ar2_sequence(M1, M2, 60, 0.2, seed=0))
+    dyn = AR2Dynamics(2).fit(train)
+    pf = ParticleFilter(dyn, FilterSettings(n_particles=4, process_noise_scale=0.5))
+
+    def fresh():
+        fresh_pf = ParticleFilter(pf.dynamics, pf.settings)
+        return fresh_pf.noise_tril(), fresh_pf.mode_scale(), fresh_pf.rls_initial_P().diagonal().sum()
+
+    def kept():
+        return pf.noise_tril(), pf.mode_scale(), pf._rls_cap()
+
+    first = kept()
+    assert all(a is b for a, b in zip(first, kept()))  # kept, not recomputed
+    for a, b in zip(first, fresh()):
+        assert torch.equal(a, b)
+    torch.testing.assert_close(first[0], 0.5 * torch.linalg.cholesky(dyn.noise_cov), rtol=0, atol=0)
+    with torch.no_grad():
+        dyn.noise_cov.mul_(4.0)  # changed in place
+    now = kept()
+    torch.testing.assert_close(now[0], 2 * first[0])
+    torch.testing.assert_close(now[1], 2 * first[1])
+    dyn.fit(torch.tensor(_ar2_sequence(M1, M2, 80, 0.5, seed=3)))  # refit: a new normal matrix and noise
+    for a, b in zip(kept(), fresh()):
+        assert torch.equal(a, b)
+    assert not torch.equal(kept()[2], first[2]) and not torch.equal(kept()[0], now[0])
+    pf.dynamics = _dynamics()  # replaced
+    for a, b in zip(kept(), fresh()):
+        assert torch.equal(a, b)
