@@ -210,8 +210,8 @@ def calibrate_levels(bank, settings: LevelSettings = LevelSettings(), tracker_se
         activities: the activities whose motion is tracked (default all); the others get level 0.
 
     Raises:
-        ConfigError: a bank of one activity (nothing to lead), a name not in the bank, or a model
-            without training trials.
+        ConfigError: a bank of one activity (nothing to lead), or a model without training trials.
+        ActivityError: a name in ``activities`` that the bank does not hold.
     """
     from tqdm.auto import tqdm
 
