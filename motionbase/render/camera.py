@@ -751,7 +751,7 @@ def perspective_segments(
     ``ρ_px = ρ s``, bit for bit (``Y`` unused).
 
     Shapes:
-        joints: (N, J, 3) metres (root-relative world); start, end: (S,) joint indices; radius: (S,)
+        joints: (N, J, 3) metres (root-relative world); start, end: (S,) joint indices; radius: (S,) or (N, S)
         metres; at: (N, 2) or (2,) ``(D, Y)`` metres → a, b: (N, S, 2), radius_px: (N, S).
 
     Raises:

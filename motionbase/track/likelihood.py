@@ -12,6 +12,7 @@ a fixed canvas and only the articulation and the heading matter.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 from typing import Optional
 
@@ -225,6 +226,14 @@ class ShapeContextLikelihood(nn.Module):
         return cp.points
 
     @property
+    def projection_key(self) -> tuple:
+        """What drawing world joints at a place depends on besides the joints, the place and the
+        radii: likelihoods with equal keys draw their bodies in one call (:func:`segment_sets`)."""
+        s, g = self.settings, self.model.geometry
+        return (tuple(s.canvas), s.camera_distance, s.focal, tuple(g.start.tolist()), tuple(g.end.tolist()),
+                self.model.dtype, self.model.device)
+
+    @property
     def contour_key(self) -> tuple:
         """What the contour and the match of projected segments depend on besides the segments:
         likelihoods with equal keys and segment counts can outline and match their bodies in one
@@ -414,8 +423,11 @@ def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor
     chunk is projected with its own model's body geometry (and its sequence's place under a pinhole
     camera, ``ats``: K of (B_k, 2) or None, :meth:`~ShapeContextLikelihood.segments_of_joints`; None
     or a None entry: weak perspective); consecutive chunks share a pass while
-    their rows fit in the largest ``chunk_size``, so memory stays bounded. Each model's segments
-    equal its own ``segments_batch``'s bit for bit (their gradients, to rounding).
+    their rows fit in the largest ``chunk_size``, so memory stays bounded, and the consecutive
+    chunks of a pass that are drawn at places by likelihoods of one
+    :attr:`~ShapeContextLikelihood.projection_key` are drawn in one call (each row with its own
+    radii and place). Each model's segments equal its own ``segments_batch``'s bit for bit (their
+    gradients, to rounding).
 
     Raises:
         ShapeError: lists of different lengths, or empty; particles that are not (B, N, p) of their
@@ -456,8 +468,23 @@ def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor
     for batch in passes:
         models = [likelihoods[k].model for k, _, _, _ in batch]
         poses = poses_of_models(models, [x for _, x, _, _ in batch], [h for _, _, h, _ in batch])
-        for (k, _, _, at), j in zip(batch, joints_of_skeletons([m.skeleton for m in models], poses)):
-            parts[k].append(likelihoods[k].segments_of_joints(j, at))
+        items = list(zip(batch, joints_of_skeletons([m.skeleton for m in models], poses)))
+        i = 0
+        while i < len(items):  # consecutive chunks drawn at places with one projection: one call
+            (k, _, _, at), j = items[i]
+            group = [items[i]]
+            i += 1
+            if at is not None:
+                key = likelihoods[k].projection_key
+                while i < len(items) and items[i][0][3] is not None and likelihoods[items[i][0][0]].projection_key == key:
+                    group.append(items[i])
+                    i += 1
+            if len(group) == 1:
+                parts[k].append(likelihoods[k].segments_of_joints(j, at))
+                continue
+            for ((c, _, _, _), _), seg in zip(group, _segments_at_places([likelihoods[q[0][0]] for q in group],
+                                                                     [jj for _, jj in group], [q[0][3] for q in group])):
+                parts[c].append(seg)
     out = []
     for lk, x, part in zip(likelihoods, checked, parts):
         B, N = x.shape[:2]
@@ -469,6 +496,27 @@ def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor
         a, e, r = (torch.cat([q[i] for q in part]) for i in range(3))
         out.append((a.reshape(B, N, *a.shape[1:]), e.reshape(B, N, *e.shape[1:]), r.reshape(B, N, -1)))
     return out
+
+
+def _segments_at_places(likelihoods, joints, ats) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """:meth:`ShapeContextLikelihood.segments_of_joints` of several chunks of bodies, each drawn at
+    its place with its own model's radii, through one :func:`perspective_segments` call (the
+    likelihoods share :attr:`~ShapeContextLikelihood.projection_key`: one canvas, one segment list).
+    Every row's arithmetic is its own, so each chunk's segments are those of its own call, bit for
+    bit; the call's fixed cost is paid once instead of once a chunk (a bank's activities).
+
+    Shapes:
+        joints: C of (n_c, J, 3); ats: C of (2,) → C of (a (n_c, S, 2), b (n_c, S, 2), radius (n_c, S)).
+    """
+    first = likelihoods[0]
+    g = first.model.geometry
+    dt = joints[0].dtype
+    sizes = [int(j.shape[0]) for j in joints]
+    rel = torch.cat([j - j[:, :1] for j in joints])
+    at = torch.cat([a.to(dt).expand(n, 2) for a, n in zip(ats, sizes)])
+    radius = torch.cat([lk.model.geometry.radius.to(dt).expand(n, -1) for lk, n in zip(likelihoods, sizes)])
+    a, b, r = perspective_segments(rel, g.start, g.end, radius, first.camera, at)
+    return [(a[i:e], b[i:e], r[i:e]) for i, e in zip(itertools.accumulate([0, *sizes[:-1]]), itertools.accumulate(sizes))]
 
 
 def cost_of_segment_sets(likelihoods, segments, descriptors: torch.Tensor) -> list[torch.Tensor]:

@@ -192,6 +192,41 @@ def _model_trackers(walk, run):
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_bodies_drawn_at_places_in_one_call_equal_each_chunk_drawn_alone(walk_model, run_model, dtype, monkeypatch):
+    """segment_sets draws the chunks of likelihoods that project alike (one canvas, one segment list)
+    at their places through one perspective_segments call, each chunk with its own model's radii;
+    every chunk's segments equal those of its own call, bit for bit."""
+    import motionbase.track.likelihood as L
+    from motionbase.track.likelihood import LikelihoodSettings, ShapeContextLikelihood, segment_sets
+
+    walk, run = (walk_model, run_model) if dtype == "float64" else \
+        (copy.deepcopy(walk_model).to(torch.float32), copy.deepcopy(run_model).to(torch.float32))
+    slim = copy.deepcopy(run)
+    slim.geometry = slim.geometry.with_build(0.8)  # other radii, the same projection
+    lks = [ShapeContextLikelihood(walk, LikelihoodSettings(chunk_size=4)), ShapeContextLikelihood(slim),
+           ShapeContextLikelihood(walk, LikelihoodSettings(chunk_size=3))]
+    assert len({lk.projection_key for lk in lks}) == 1 and not torch.equal(lks[0].model.geometry.radius,
+                                                                           lks[1].model.geometry.radius)
+    g = torch.Generator().manual_seed(5)
+    xs = [(0.7 * torch.randn(2, n, 5, generator=g, dtype=torch.float64)).to(walk.dtype) for n in (10, 7, 5)]
+    hs = [(torch.rand(2, x.shape[1], generator=g, dtype=torch.float64) * 6 - 3).to(walk.dtype) for x in xs]
+    ats = [torch.stack([3 + 4 * torch.rand(2, generator=g, dtype=torch.float64),
+                        torch.rand(2, generator=g, dtype=torch.float64) - 0.5], -1).to(walk.dtype) for _ in xs]
+    calls = []
+    real = L.perspective_segments
+    monkeypatch.setattr(L, "perspective_segments", lambda *a: calls.append(a[0].shape[0]) or real(*a))
+    got = segment_sets(lks, xs, hs, ats)
+    chunks = sum(2 * math.ceil(x.shape[1] / lk.settings.chunk_size) for lk, x in zip(lks, xs))
+    assert len(calls) < chunks  # drawn together, not chunk by chunk
+    for lk, x, h, at, seg in zip(lks, xs, hs, ats, got):
+        cs = lk.settings.chunk_size
+        for b in range(2):
+            for i in range(0, x.shape[1], cs):
+                alone = segment_sets([lk], [x[b : b + 1, i : i + cs]], [h[b : b + 1, i : i + cs]], [at[b : b + 1]])[0]
+                for part, want in zip(seg, alone):
+                    assert torch.equal(part[b, i : i + cs], want[0])
+
+
 def test_segment_sets_equal_each_models_own_segments(walk_model, run_model, dtype):
     """segment_sets (every model's particle chunks through one batch of the kinematics) equals each
     likelihood's own segments_batch bit for bit, in chunks of other sizes and with a model without
