@@ -170,8 +170,8 @@ class ShapeContextLikelihood(nn.Module):
         """Projected segments of particle poses: a, b (N, S, 2) and radii (N, S) in canvas pixels."""
         return self.segments_of_joints(self.model.joints(x, heading))
 
-    def segments_of_joints(self, joints: torch.Tensor, at: Optional[torch.Tensor] = None
-                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def segments_of_joints(self, joints: torch.Tensor, at: Optional[torch.Tensor] = None,
+                           radius: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Projected segments of world joints (N, J, 3) (root-relative, the body's yaw included).
 
         ``at``: where a pinhole camera sees each body, ``(D, Y)`` in metres: its root's distance
@@ -179,10 +179,12 @@ class ShapeContextLikelihood(nn.Module):
         ``y``, down). The body is then drawn with that camera's perspective at that place, at the
         canvas's scale ``s`` at the root, so its near limbs are larger and, below the axis, lower
         (:func:`perspective_segments`); ``D = inf`` (or ``at`` None) is weak perspective, the limit.
-        Only for the weak-perspective canvas (``settings.focal`` None).
+        Only for the weak-perspective canvas (``settings.focal`` None). ``radius``: each body's
+        own segment radii in metres, with ``at`` (default this model's; bodies of other models that
+        share :attr:`projection_key` are drawn in one call so, :func:`segment_sets`).
 
         Shapes:
-            joints: (N, J, 3), at: (N, 2) or (2,) → a, b: (N, S, 2), radius: (N, S).
+            joints: (N, J, 3), at: (N, 2) or (2,), radius: (N, S) → a, b: (N, S, 2), radius: (N, S).
 
         Raises:
             ShapeError: ``at`` of another shape. ConfigError: ``at`` with a pinhole canvas, or a
@@ -195,7 +197,8 @@ class ShapeContextLikelihood(nn.Module):
         if not isinstance(self.camera, WeakPerspectiveCamera):
             raise ConfigError("a body's place (at) is drawn on the weak-perspective canvas; this likelihood "
                               f"renders with a pinhole camera of focal {self.settings.focal}")
-        return perspective_segments(joints, g.start, g.end, g.radius.to(joints.dtype), self.camera, at)
+        rho = g.radius if radius is None else radius
+        return perspective_segments(joints, g.start, g.end, rho.to(joints.dtype), self.camera, at)
 
     def contour(self, x: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
         """Model contour points of particle poses (differentiable in x and heading).
@@ -457,6 +460,7 @@ def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor
         chunks.extend((k, x[b, i : i + cs], h[b, i : i + cs], None if at is None else at[b])
                       for b in range(B) for i in range(0, N, cs))
     parts: list[list] = [[] for _ in likelihoods]
+    keys = [lk.projection_key for lk in likelihoods]
     # consecutive chunks share a pass while their rows fit in the largest chunk_size (memory stays bounded)
     bound = max(lk.settings.chunk_size for lk in likelihoods)
     passes: list[list] = []
@@ -468,23 +472,16 @@ def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor
     for batch in passes:
         models = [likelihoods[k].model for k, _, _, _ in batch]
         poses = poses_of_models(models, [x for _, x, _, _ in batch], [h for _, _, h, _ in batch])
-        items = list(zip(batch, joints_of_skeletons([m.skeleton for m in models], poses)))
-        i = 0
-        while i < len(items):  # consecutive chunks drawn at places with one projection: one call
-            (k, _, _, at), j = items[i]
-            group = [items[i]]
-            i += 1
-            if at is not None:
-                key = likelihoods[k].projection_key
-                while i < len(items) and items[i][0][3] is not None and likelihoods[items[i][0][0]].projection_key == key:
-                    group.append(items[i])
-                    i += 1
-            if len(group) == 1:
-                parts[k].append(likelihoods[k].segments_of_joints(j, at))
-                continue
-            for ((c, _, _, _), _), seg in zip(group, _segments_at_places([likelihoods[q[0][0]] for q in group],
-                                                                     [jj for _, jj in group], [q[0][3] for q in group])):
-                parts[c].append(seg)
+        drawn = [(k, at, j) for (k, _, _, at), j in zip(batch, joints_of_skeletons([m.skeleton for m in models], poses))]
+        # consecutive chunks drawn at places with one projection go through one call; the others alone
+        for key, run in itertools.groupby(drawn, lambda c: None if c[1] is None else keys[c[0]]):
+            run = list(run)
+            if key is None:
+                for k, _, j in run:
+                    parts[k].append(likelihoods[k].segments_of_joints(j))
+            else:
+                for (k, _, _), seg in zip(run, _segments_at_places(likelihoods, run)):
+                    parts[k].append(seg)
     out = []
     for lk, x, part in zip(likelihoods, checked, parts):
         B, N = x.shape[:2]
@@ -498,25 +495,26 @@ def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor
     return out
 
 
-def _segments_at_places(likelihoods, joints, ats) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-    """:meth:`ShapeContextLikelihood.segments_of_joints` of several chunks of bodies, each drawn at
-    its place with its own model's radii, through one :func:`perspective_segments` call (the
-    likelihoods share :attr:`~ShapeContextLikelihood.projection_key`: one canvas, one segment list).
-    Every row's arithmetic is its own, so each chunk's segments are those of its own call, bit for
-    bit; the call's fixed cost is paid once instead of once a chunk (a bank's activities).
+def _segments_at_places(likelihoods, chunks) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """:meth:`ShapeContextLikelihood.segments_of_joints` of consecutive chunks ``(k, place, joints)``
+    of likelihoods that share :attr:`~ShapeContextLikelihood.projection_key`, in one call: each row
+    drawn at its chunk's place with its own model's radii. Every row's arithmetic is its own, so each
+    chunk's segments are those of its own call, bit for bit; the call's fixed cost is paid once
+    instead of once a chunk (a bank's activities).
 
     Shapes:
-        joints: C of (n_c, J, 3); ats: C of (2,) → C of (a (n_c, S, 2), b (n_c, S, 2), radius (n_c, S)).
+        chunks: C of (int, (2,), (n_c, J, 3)) → C of (a (n_c, S, 2), b (n_c, S, 2), radius (n_c, S)).
     """
-    first = likelihoods[0]
-    g = first.model.geometry
-    dt = joints[0].dtype
-    sizes = [int(j.shape[0]) for j in joints]
-    rel = torch.cat([j - j[:, :1] for j in joints])
-    at = torch.cat([a.to(dt).expand(n, 2) for a, n in zip(ats, sizes)])
-    radius = torch.cat([lk.model.geometry.radius.to(dt).expand(n, -1) for lk, n in zip(likelihoods, sizes)])
-    a, b, r = perspective_segments(rel, g.start, g.end, radius, first.camera, at)
-    return [(a[i:e], b[i:e], r[i:e]) for i, e in zip(itertools.accumulate([0, *sizes[:-1]]), itertools.accumulate(sizes))]
+    if len(chunks) == 1:  # one chunk: its own call, nothing to gather
+        k, at, joints = chunks[0]
+        return [likelihoods[k].segments_of_joints(joints, at)]
+    sizes = [int(j.shape[0]) for _, _, j in chunks]
+    joints = torch.cat([j for _, _, j in chunks])
+    at = torch.cat([a.to(joints.dtype).expand(n, 2) for (_, a, _), n in zip(chunks, sizes)])
+    radius = torch.cat([likelihoods[k].model.geometry.radius.to(joints.dtype).expand(n, -1)
+                        for (k, _, _), n in zip(chunks, sizes)])
+    segs = likelihoods[chunks[0][0]].segments_of_joints(joints, at, radius)
+    return list(zip(*(s.split(sizes) for s in segs)))
 
 
 def cost_of_segment_sets(likelihoods, segments, descriptors: torch.Tensor) -> list[torch.Tensor]:
