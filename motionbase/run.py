@@ -508,16 +508,12 @@ def _activity(options: RunOptions, bank, settings, inp: "RunInput", progress: bo
                   "moved": bres.moved,
                   # none of these: the main activity's relative lead over the runner-up against its usual
                   # level (None without levels); "verdict" is the main activity or "unknown"
-                  "verdict": bres.verdict if ok else None, "lead": _finite_or_none(bres.lead) if ok else None,
+                  "verdict": bres.verdict if ok else None, "lead": _json_number(round(bres.lead, 4)) if ok else None,
                   "runner_up": bres.runner_up, "level": bres.level}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record), encoding="utf-8")
     tmp.replace(path)
     return _activity_of_record(record, seconds, read_back=False)
-
-
-def _finite_or_none(v: float) -> float | None:
-    return round(float(v), 4) if math.isfinite(v) else None
 
 
 def _bank_settings(options: RunOptions):

@@ -120,7 +120,7 @@ def run_bank_training(cfg: BankConfig, progress: bool = True, out: Path | None =
     level is measured on the held-out tails of its training trials
     (:func:`~motionbase.track.open_set.calibrate_levels`, default settings), stored in the bank, and
     its tracks written to ``out/levels.md``."""
-    from motionbase.bank import MotionBank, save_bank
+    from motionbase.bank import MotionBank, save_bank, with_levels
     from motionbase.model import load_model
 
     out = out or (Path(cfg.output_dir) if cfg.output_dir else Path("runs") / cfg.name)
@@ -137,7 +137,7 @@ def run_bank_training(cfg: BankConfig, progress: bool = True, out: Path | None =
         if progress:
             print("train.py: the usual levels (each activity's held-out motion, tracked by the bank)", file=sys.stderr)
         found = calibrate_levels(bank, progress=progress)
-        bank = MotionBank(models, found.as_dict())
+        bank = with_levels(bank, found.as_dict())
         (out / "levels.md").write_text(f"# {cfg.name}: usual levels\n\n{found.table()}\n", encoding="utf-8")
     save_bank(bank, out / "model.pt")
     return out

@@ -187,17 +187,10 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
 
 def _render(trial, heading_deg: float, build, frames: int, fps: float, root_motion: bool = False,
             perspective: bool = False):
-    from motionbase.body.geometry import BodyGeometry
-    from motionbase.config import BodyConfig
-    from motionbase.body.skeleton import Skeleton
-    from motionbase.vision.synthetic import DEFAULT_FOCAL, render_sequence
+    from motionbase.vision.synthetic import DEFAULT_FOCAL, render_in_build
 
-    skel = Skeleton(trial.asf)
-    if build.height != 1.0:
-        skel = skel.scaled(build.height)
-    geom = BodyGeometry.from_skeleton(skel, build=build.build, exclude=BodyConfig().exclude)
-    return render_sequence(skel, trial.motion.poses[:frames], math.radians(heading_deg), fps, geometry=geom,
-                           focal=DEFAULT_FOCAL if perspective else None, root_motion=root_motion)
+    return render_in_build(trial.asf, trial.motion.poses[:frames], math.radians(heading_deg), fps, build.height,
+                           build.build, DEFAULT_FOCAL if perspective else None, root_motion)
 
 
 def _tracker(model, cfg: EvalConfig, particles: int):

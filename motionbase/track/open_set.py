@@ -183,19 +183,6 @@ def calibration_clips(model, settings: LevelSettings = LevelSettings(),
     return out
 
 
-def _render(trial, poses: torch.Tensor, heading_deg: float, settings: LevelSettings, fps: float):
-    from motionbase.body.geometry import BodyGeometry
-    from motionbase.body.skeleton import Skeleton
-    from motionbase.config import BodyConfig
-    from motionbase.vision.synthetic import render_sequence
-
-    skel = Skeleton(trial.asf)
-    if settings.height != 1.0:
-        skel = skel.scaled(settings.height)
-    geom = BodyGeometry.from_skeleton(skel, build=settings.build, exclude=BodyConfig().exclude)
-    return render_sequence(skel, poses, math.radians(heading_deg), fps, geometry=geom)
-
-
 def calibrate_levels(bank, settings: LevelSettings = LevelSettings(), tracker_settings=None,
                      progress: bool = False, activities: Optional[Sequence[str]] = None) -> UsualLevels:
     """Measure each activity's usual level (module docstring): every calibration clip
@@ -219,6 +206,7 @@ def calibrate_levels(bank, settings: LevelSettings = LevelSettings(), tracker_se
     from motionbase.track.bank_tracker import BankTracker, relative_lead
     from motionbase.track.particle_filter import FilterSettings
     from motionbase.track.tracker import TrackerSettings
+    from motionbase.vision.synthetic import render_in_build
 
     bank = as_bank(bank)
     if len(bank) < 2:
@@ -232,7 +220,7 @@ def calibrate_levels(bank, settings: LevelSettings = LevelSettings(), tracker_se
             for label, tr, poses in calibration_clips(bank[n], settings, bt.fps) for h in settings.headings]
     tracks = []
     for i, (n, label, tr, poses, h) in enumerate(tqdm(jobs, desc="usual levels", unit="track", disable=not progress)):
-        seq = _render(tr, poses.to(bank.dtype), h, settings, bt.fps)
+        seq = render_in_build(tr.asf, poses.to(bank.dtype), math.radians(h), bt.fps, settings.height, settings.build)
         res = bt.track(seq.masks, torch.Generator().manual_seed(settings.seed + i), camera=seq.camera)
         main, _, lead = relative_lead(res.log_evidence)
         k = bank.index(n)

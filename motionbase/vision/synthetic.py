@@ -27,7 +27,7 @@ from motionbase.errors import ConfigError, InputError
 from motionbase.render.camera import ImageCamera, default_focal, project_segments, upright_camera
 from motionbase.render.silhouette import render_silhouette
 
-__all__ = ["SyntheticSequence", "render_sequence", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_FOCAL", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
+__all__ = ["SyntheticSequence", "render_sequence", "render_in_build", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_FOCAL", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
 
 #: (H, W) of synthetic frames.
 DEFAULT_IMAGE_SIZE = (240, 240)
@@ -138,6 +138,24 @@ def render_sequence(
                 ImageCamera(tuple(image_size), default_focal(image_size[0]), "synthetic", perspective=False,
                             depth=float(distance))),
     )
+
+
+def render_in_build(asf, poses: torch.Tensor, heading: float, fps: float, height: float = 1.0, build: float = 1.0,
+                    focal: float | None = None, root_motion: bool = False) -> SyntheticSequence:
+    """:func:`render_sequence` of another body than a model's: the ASF skeleton's bones scaled by
+    ``height`` and its segments' widths by ``build`` (the body geometry's default parts), as the
+    eval and the usual levels render held-out motion.
+
+    Shapes:
+        poses: (T, C) AMC channels of ``asf`` → SyntheticSequence with masks (T, H, W).
+    """
+    from motionbase.config import BodyConfig
+
+    skel = Skeleton(asf)
+    if height != 1.0:
+        skel = skel.scaled(height)
+    geom = BodyGeometry.from_skeleton(skel, build=build, exclude=BodyConfig().exclude)
+    return render_sequence(skel, poses, heading, fps, geometry=geom, focal=focal, root_motion=root_motion)
 
 
 def shift_mask(mask: torch.Tensor, dx: int) -> torch.Tensor:
