@@ -31,11 +31,10 @@ from dataclasses import dataclass
 from typing import Optional, Sequence, Union
 
 import torch
-from kornia.geometry.camera.perspective import project_points
-from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch import nn
 
 from motionbase._validation import broadcast_shapes, check_floating, check_same_device, check_tensor
+from motionbase.body.rotations import axis_and_angle_to_matrix_33
 from motionbase.errors import ConfigError, ShapeError
 
 __all__ = [
@@ -407,6 +406,8 @@ def project_pinhole(
     X_c = X_c.expand(*lead, J, 3)
     # fully broadcast K, with a singleton joint dim, so kornia pairs camera b with points[b]
     K_b = K.to(X_c.dtype).expand(*lead, 3, 3).unsqueeze(-3)
+    from kornia.geometry.camera.perspective import project_points  # kornia's package takes 0.2 s to import
+
     # u = fx x / z + cx,  v = fy y / z + cy
     return project_points(X_c, K_b)
 
@@ -601,7 +602,7 @@ def upright_rotation(
         theta = torch.as_tensor(float(heading), dtype=dtype or torch.get_default_dtype(), device=device)
     axis = torch.zeros(theta.shape + (3,), dtype=theta.dtype, device=theta.device)
     axis[..., 1] = 1.0
-    ry = axis_angle_to_rotation_matrix(axis * theta.unsqueeze(-1))  # Ry(theta)
+    ry = axis_and_angle_to_matrix_33(axis, theta)  # Ry(theta), pytorch-kinematics' Rodrigues formula
     r0 = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=theta.dtype, device=theta.device))
     # R(theta) = R_0 Ry(theta)^T
     return r0 @ ry.transpose(-1, -2)

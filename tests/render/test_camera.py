@@ -251,6 +251,37 @@ def test_upright_rotation_matches_look_at():
     assert cam.R.dtype == F64  # dtype follows the heading tensor
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_upright_rotation_equals_kornias_axis_angle_rotation(dtype):
+    """Ry comes from pytorch-kinematics' Rodrigues formula (motionbase.body.rotations), so the cameras
+    need no kornia; away from kornia's small-angle branch (|θ| below about 1e-3) the two agree to the
+    last bit, which keeps every camera at the headings the library uses as it was."""
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    thetas = torch.cat([torch.zeros(1), torch.linspace(-7.0, -0.002, 3001), torch.linspace(0.002, 7.0, 3001),
+                        torch.deg2rad(torch.arange(-360.0, 361.0, 15.0))]).to(dtype)
+    axis = torch.zeros(thetas.shape + (3,), dtype=dtype)
+    axis[:, 1] = 1.0
+    r0 = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=dtype))
+    want = r0 @ axis_angle_to_rotation_matrix(axis * thetas[:, None]).transpose(-1, -2)
+    assert torch.equal(upright_rotation(thetas), want)
+
+
+def test_the_tracking_path_does_not_import_kornia():
+    """kornia's package takes about 0.2 s to import; track.py's modules and the cameras they build do
+    not need it (PinholeCamera.project imports it on first use)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import motionbase.cli.track, motionbase.track.tracker\n"
+            "from motionbase.render.camera import upright_camera\n"
+            "upright_camera(0.5, 5.0, 1.0, (120, 160))\n"
+            "print('kornia' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_look_at_general():
     g = _gen(9)
     eye = torch.randn(5, 3, generator=g, dtype=F64) * 4
