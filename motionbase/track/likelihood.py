@@ -495,6 +495,52 @@ def segment_sets(likelihoods, xs, headings, ats=None) -> list[tuple[torch.Tensor
     return out
 
 
+def segments_of_joint_sets(likelihoods, joints, ats=None) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """:meth:`ShapeContextLikelihood.segments_of_joints_batch` of several likelihoods (a bank's
+    activities), each on its own bodies: consecutive likelihoods that draw at places and share a
+    :attr:`~ShapeContextLikelihood.projection_key` are drawn in one call, each row with its own
+    model's radii and its sequence's place, so each set's segments are those of its own call bit
+    for bit and the call's fixed cost is paid once a run, not once a likelihood (the readings' and
+    estimates' bodies of a bank's activities on one frame). A likelihood without places (``ats``
+    None or its entry None: weak perspective) is drawn by its own call.
+
+    Shapes:
+        joints: K of (B_k, N_k, J_k, 3), ats: K of (B_k, 2) or None → K of (a (B_k, N_k, S_k, 2),
+        b (B_k, N_k, S_k, 2), radius (B_k, N_k, S_k)).
+
+    Raises:
+        ShapeError: lists of different lengths, or empty; bodies that are not (B, N, J, 3) of their
+            model's skeleton, or places that are not (B, 2).
+    """
+    likelihoods, joints = list(likelihoods), list(joints)
+    ats = [None] * len(likelihoods) if ats is None else list(ats)
+    if not (len(likelihoods) == len(joints) == len(ats)) or not likelihoods:
+        raise ShapeError(f"segments_of_joint_sets: {len(likelihoods)} likelihoods, {len(joints)} body sets and "
+                         f"{len(ats)} places; one of each per model, at least one")
+    for k, (lk, j, at) in enumerate(zip(likelihoods, joints, ats)):
+        check_tensor(j, f"model {k}'s joints", trailing=(lk.model.skeleton.n_joints, 3))
+        if j.ndim != 4:
+            raise ShapeError(f"model {k}'s joints must have shape (B, N, J, 3), got {tuple(j.shape)}")
+        if at is not None:
+            check_tensor(at, f"model {k}'s places", shape=(j.shape[0], 2))
+    out: list = [None] * len(likelihoods)
+    keys = [None if at is None else lk.projection_key for lk, at in zip(likelihoods, ats)]
+    for key, run in itertools.groupby(range(len(likelihoods)), lambda k: keys[k]):
+        run = list(run)
+        if key is None or len(run) == 1:
+            for k in run:
+                out[k] = likelihoods[k].segments_of_joints_batch(joints[k], ats[k])
+            continue
+        # one chunk a sequence: (model, its place (2,), its bodies (N, J, 3))
+        chunks = [(k, ats[k][b], joints[k][b].to(likelihoods[k].model.dtype))
+                  for k in run for b in range(joints[k].shape[0])]
+        segs = iter(_segments_at_places(likelihoods, chunks))
+        for k in run:
+            part = [next(segs) for _ in range(joints[k].shape[0])]
+            out[k] = tuple(torch.stack([q[i] for q in part]) for i in range(3))
+    return out
+
+
 def _segments_at_places(likelihoods, chunks) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """:meth:`ShapeContextLikelihood.segments_of_joints` of consecutive chunks ``(k, place, joints)``
     of likelihoods that share :attr:`~ShapeContextLikelihood.projection_key`, in one call: each row

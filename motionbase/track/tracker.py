@@ -62,6 +62,7 @@ from motionbase.track.likelihood import (
     ShapeContextLikelihood,
     cost_of_segment_sets,
     segment_sets,
+    segments_of_joint_sets,
 )
 from motionbase.track.observation import CLIP_SIDES, Observation, observe
 from motionbase.track.readings import DEFAULT_DECODE_WIDTH
@@ -1401,7 +1402,8 @@ def _render_groups(trackers: Sequence["Tracker"], widths: Sequence[int], counts:
     each) turned by their lines of sight, through one batch of the kinematics (:func:`_joints_as_seen`)
     and one of the contour, histogram and χ² kernels
     (:func:`~motionbase.track.likelihood.cost_of_segment_sets`), each body against its sequence's query
-    and drawn at its place (``places``: G of (counts, 2) or None, :func:`_places`).
+    and drawn at its place (``places``: G of (counts, 2) or None, :func:`_places`; the groups that
+    draw alike in one call, :func:`~motionbase.track.likelihood.segments_of_joint_sets`).
 
     ``bodies``: ``(models, xs, headings, sights)``, flat, group by group and sequence by sequence.
 
@@ -1416,9 +1418,8 @@ def _render_groups(trackers: Sequence["Tracker"], widths: Sequence[int], counts:
             joints.append(torch.cat(each[start : start + n * k]))
             start += n * k
         lks = [tr.likelihood for tr in trackers]
-        costs = cost_of_segment_sets(lks, [lk.segments_of_joints_batch(j.reshape(n, k, *j.shape[1:]), place)
-                                           for lk, j, n, k, place in zip(lks, joints, counts, widths, places)],
-                                     descriptors)
+        bodies_of = [j.reshape(n, k, *j.shape[1:]) for j, n, k in zip(joints, counts, widths)]
+        costs = cost_of_segment_sets(lks, segments_of_joint_sets(lks, bodies_of, places), descriptors)
     return joints, costs
 
 

@@ -227,6 +227,47 @@ def test_bodies_drawn_at_places_in_one_call_equal_each_chunk_drawn_alone(walk_mo
                     assert torch.equal(part[b, i : i + cs], want[0])
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_segments_of_joint_sets_equal_each_sets_own_call(walk_model, run_model, dtype, monkeypatch):
+    """segments_of_joint_sets (the readings' and estimates' bodies of a bank's activities) draws the
+    consecutive sets that project alike at their places in one perspective_segments call, each with
+    its own model's radii; every set's segments equal its own segments_of_joints_batch bit for bit,
+    a set without places (weak perspective) included."""
+    import motionbase.track.likelihood as L
+    from motionbase.track.likelihood import LikelihoodSettings, ShapeContextLikelihood, segments_of_joint_sets
+
+    walk, run = (walk_model, run_model) if dtype == "float64" else \
+        (copy.deepcopy(walk_model).to(torch.float32), copy.deepcopy(run_model).to(torch.float32))
+    slim = copy.deepcopy(run)
+    slim.geometry = slim.geometry.with_build(0.8)  # other radii, the same projection
+    lks = [ShapeContextLikelihood(walk), ShapeContextLikelihood(slim),
+           ShapeContextLikelihood(walk, LikelihoodSettings(chunk_size=3)), ShapeContextLikelihood(run)]
+    g = torch.Generator().manual_seed(7)
+    bodies, ats = [], []
+    for lk, (B, N) in zip(lks, ((2, 3), (1, 4), (2, 2), (2, 3))):
+        x = (0.7 * torch.randn(B * N, 5, generator=g, dtype=torch.float64)).to(walk.dtype)
+        h = (torch.rand(B * N, generator=g, dtype=torch.float64) * 6 - 3).to(walk.dtype)
+        bodies.append(lk.model.joints(x, h).reshape(B, N, -1, 3))
+        ats.append(torch.stack([3 + 4 * torch.rand(B, generator=g, dtype=torch.float64),
+                                torch.rand(B, generator=g, dtype=torch.float64) - 0.5], -1).to(walk.dtype))
+    ats[3] = None  # weak perspective: its own call
+    calls = []
+    real = L.perspective_segments
+    monkeypatch.setattr(L, "perspective_segments", lambda *a: calls.append(a[0].shape[0]) or real(*a))
+    got = segments_of_joint_sets(lks, bodies, ats)
+    assert calls == [6 + 4 + 4]  # the three sets drawn at places, in one call
+    monkeypatch.setattr(L, "perspective_segments", real)
+    for lk, j, at, seg in zip(lks, bodies, ats, got):
+        for part, want in zip(seg, lk.segments_of_joints_batch(j, at)):
+            assert part.shape == want.shape and torch.equal(part, want)
+    with pytest.raises(ShapeError, match="segments_of_joint_sets: 2 likelihoods, 1 body sets and 2 places"):
+        segments_of_joint_sets(lks[:2], bodies[:1], ats[:2])
+    with pytest.raises(ShapeError, match=r"model 1's joints must have shape \(B, N, J, 3\)"):
+        segments_of_joint_sets(lks[:2], [bodies[0], bodies[1][0]], ats[:2])
+    with pytest.raises(ShapeError, match="model 0's places must have shape"):
+        segments_of_joint_sets(lks[:2], bodies[:2], [ats[0][:1], ats[1]])
+
+
 def test_segment_sets_equal_each_models_own_segments(walk_model, run_model, dtype):
     """segment_sets (every model's particle chunks through one batch of the kinematics) equals each
     likelihood's own segments_batch bit for bit, in chunks of other sizes and with a model without
