@@ -37,6 +37,7 @@ from motionbase.track.trajectory import (
     body_extent,
     locomotion_stats,
     root_from_box,
+    root_of_box,
     theil_sen_slope,
     travel_direction,
 )
@@ -46,7 +47,7 @@ __all__ = [
     "cost_of_segment_sets",
     "InitSettings", "InitResult", "auto_initialise",
     "Observation", "observe",
-    "BodyExtent", "body_extent", "root_from_box", "TravelEstimate", "travel_direction", "theil_sen_slope",
+    "BodyExtent", "body_extent", "root_from_box", "root_of_box", "TravelEstimate", "travel_direction", "theil_sen_slope",
     "LocomotionStats", "locomotion_stats",
     "ParticleFilter", "FilterSettings", "FilterState", "FilterStep", "FilterRun",
     "RESAMPLERS", "Resampler", "get_resampler", "effective_sample_size", "normalise_log_weights",

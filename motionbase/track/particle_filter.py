@@ -456,16 +456,18 @@ class ParticleFilter(nn.Module):
         if not isinstance(state, FilterState):
             raise DTypeError(f"state must be a FilterState, got {type(state).__name__}")
         B, N, p = state.x_prev.shape if state.x_prev.ndim == 3 else (None, None, None)
-        if B is None or p != self.dim:
-            raise ShapeError(f"state.x_prev must have shape (B, N, {self.dim}), got {tuple(state.x_prev.shape)}")
+        dim = self.dim
+        if B is None or p != dim:
+            raise ShapeError(f"state.x_prev must have shape (B, N, {dim}), got {tuple(state.x_prev.shape)}")
         want = {
             "x_prev2": (B, N, p), "heading": (B, N), "log_weights": (B, N), "M": (B, p, 2 * p),
             "P": (B, 2 * p, 2 * p), "est_prev": (B, p), "est_prev2": (B, p),
         }
         for name, shape in want.items():
             check_tensor(getattr(state, name), f"state.{name}", shape=shape)
+        ref = self._ref
         for f in _STATE_FIELDS:
-            check_like(getattr(state, f), f"state.{f}", self._ref, "AR(2) model")
+            check_like(getattr(state, f), f"state.{f}", ref, "AR(2) model")
         return state
 
     def noise_tril(self) -> torch.Tensor:

@@ -42,6 +42,7 @@ A silhouette whose outline runs along the image border (the person partly out of
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -84,6 +85,7 @@ from motionbase.track.trajectory import (
     camera_to_world,
     fill_path,
     root_from_box,
+    root_of_box,
     travel_direction,
     travel_log_prior,
 )
@@ -656,8 +658,13 @@ class Tracker:
             ConfigError: a bad ``hemisphere`` or ``window``, or both.
         """
         lk = self.likelihood
-        return auto_initialise(self.model.prior, lambda x, h: lk.cost(x, _turn(h, sight), query, at), generator,
-                               self.settings.init, hemisphere, window)
+
+        def cost(x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+            with torch.inference_mode():  # as the loop's weighing (_weigh_groups); the costs handed on are normal
+                c = lk.cost(x, _turn(h, sight), query, at)
+            return _copy(c)
+
+        return auto_initialise(self.model.prior, cost, generator, self.settings.init, hemisphere, window)
 
     def line_of_sight(self, obs: Observation, camera: ImageCamera) -> float:
         """Azimuth α (radians) of the line of sight to the person from the optical axis, ``atan((u − c_x) / f)``.
@@ -687,10 +694,9 @@ class Tracker:
         """
         if not self.settings.perspective or not camera.perspective or obs.bbox is None:
             return None
-        root = self.root(obs, self._nominal, camera)
-        if not bool(torch.isfinite(root).all()) or not float(root[2]) > 0:
+        X, Y, Z = self._root_floats(obs, self._nominal, camera)
+        if not (math.isfinite(X) and math.isfinite(Y) and math.isfinite(Z)) or not Z > 0:
             return None
-        X, Y, Z = (float(v) for v in root)
         # D = √(X² + Z²)
         return torch.tensor([math.hypot(X, Z), Y], dtype=self.model.dtype, device=self.model.device)
 
@@ -722,12 +728,20 @@ class Tracker:
         Shapes:
             → (3,) metres.
         """
+        return torch.tensor(self._root_floats(obs, extent, camera), dtype=torch.float64)
+
+    def _root_floats(self, obs: Observation, extent: BodyExtent, camera: ImageCamera) -> tuple[float, float, float]:
+        """:meth:`root` as three floats (NaN when the silhouette cannot place it): :func:`root_of_box`,
+        bit for bit :func:`root_from_box`, which runs where a zero extent or scale would divide by zero."""
         if not obs.present or obs.touches_border or (obs.clipped and self.settings.skip_clipped):
-            return torch.full((3,), float("nan"), dtype=torch.float64)
-        box = torch.tensor(obs.bbox, dtype=torch.float64)
-        e = BodyExtent(*(v.detach().to("cpu", torch.float64).reshape(()) for v in (extent.up, extent.down,
-                                                                                    extent.left, extent.right)))
-        return root_from_box(box, e, camera)
+            return (math.nan,) * 3
+        e = tuple(float(v) for v in (extent.up, extent.down, extent.left, extent.right))
+        try:
+            return root_of_box(obs.bbox, *e, camera)
+        except ZeroDivisionError:
+            box = torch.tensor(obs.bbox, dtype=torch.float64)
+            return tuple(root_from_box(box, BodyExtent(*(torch.tensor(v, dtype=torch.float64) for v in e)),
+                                       camera).tolist())
 
     def travel_of(self, path: Sequence[tuple[int, Sequence[float]]], frame: int) -> Optional[TravelEstimate]:
         """The direction of travel from path points of the ``travel_window`` before ``frame`` (``None``: silent).
@@ -816,6 +830,12 @@ class Tracker:
         update, the estimates' costs) is done row by row. Initialisations and blank frames run per
         sequence.
 
+        The frame's work runs under :func:`torch.inference_mode`: the same kernels and numbers as
+        under ``no_grad``, without autograd's records and version counters on its thousands of
+        small operations. The :class:`TrackedFrame` holds normal tensors (copied out of it); the
+        tensors of the :class:`TrackerState` (the particles, the estimates) are inference tensors,
+        which the next step reads (clone one to change it in place or to use it with autograd).
+
         Raises:
             ShapeError: lists of different lengths, or an observation of another image size than
                 its camera's.
@@ -830,11 +850,13 @@ class Tracker:
                              f"{len(cameras)} cameras, {len(lookaheads)} look-aheads and {len(proposals)} proposal "
                              "flags; one of each per sequence")
         _check_proposals(proposals)
-        work = [self._begin(*args) for args in zip(states, observations, generators, cameras, lookaheads, proposals)]
-        tracking = [w for w in work if w.tracking]
-        if tracking:
-            self._weigh(tracking)
-        return [self._finish(w, keep_cloud) for w in work]
+        with torch.inference_mode():  # the frame's work without autograd's records (see _weigh_groups)
+            work = [self._begin(*args) for args in zip(states, observations, generators, cameras, lookaheads, proposals)]
+            tracking = [w for w in work if w.tracking]
+            if tracking:
+                self._weigh(tracking)
+            done = [self._finish(w, keep_cloud) for w in work]
+        return [(state, _copy_frame(frame)) for state, frame in done]
 
     # one sequence's frame in three parts: _begin (what the frame is; blank frames and (re)starts
     # done here), _weigh (predict, weigh and update the tracking sequences together), _finish
@@ -1466,47 +1488,51 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
     readings, and its cost and extent are set from the readings' render of it or, where they made
     none, from one batch of the estimates. Each sequence gets what it gets alone, bit for bit.
 
+    It runs inside the frame's :func:`torch.inference_mode` (:meth:`Tracker.step_batch`,
+    :func:`step_models`), and runs it itself when called otherwise.
+
     Shapes:
         descriptors: (B, r, K) with B the sequences of each group.
     """
-    trackers = [tr for tr, _ in groups]
-    works = [list(ws) for _, ws in groups]
-    filters = [tr.filter for tr in trackers]
-    lks = [tr.likelihood for tr in trackers]
-    generators = [[w.generator for w in ws] for ws in works]
-    preds = predict_filters(filters, [FilterState.cat([w.st.filter for w in ws]) for ws in works], generators)
-    seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
-    places = [_places(ws) for ws in works]  # the particles', the readings' and the estimates' place
-    costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen, places), descriptors)
-    lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
-    steps = update_filters(filters, preds, lls, generators)
-    # the readings of the groups whose tracker keeps them, all in one batch
-    keep = [g for g, tr in enumerate(trackers) if tr.settings.readings]
-    readings = dict(zip(keep, _readings_of_groups([trackers[g] for g in keep], [works[g] for g in keep],
-                                                  [steps[g] for g in keep], descriptors,
-                                                  [places[g] for g in keep]))) if keep else {}
-    for g, (tr, ws, step) in enumerate(zip(trackers, works, steps)):
-        tr._updated(ws, step, readings.get(g))
-    # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
-    with torch.no_grad():
-        todo = [g for g, ws in enumerate(works) if any(w.out.estimate_joints is None for w in ws)]
-        found = {}
-        if todo:
-            items = [(g, w) for g in todo for w in works[g]]
-            joints, rendered = _render_groups(
-                [trackers[g] for g in todo], [1] * len(todo), [len(works[g]) for g in todo],
-                ([trackers[g].model for g, _ in items], [w.st.x for _, w in items], [w.st.heading for _, w in items],
-                 [w.sight for _, w in items]), descriptors, [places[g] for g in todo])
-            found = {g: (j, c[:, 0]) for g, j, c in zip(todo, joints, rendered)}
-    for g, (tr, ws) in enumerate(zip(trackers, works)):
-        if g in found:
-            j, c = found[g]
-        else:
-            j = torch.stack([w.out.estimate_joints for w in ws])
-            c = torch.tensor([w.out.estimate_cost for w in ws], dtype=j.dtype)
-        for w in ws:  # used once: not kept past the frame
-            w.out.estimate_joints = w.out.estimate_cost = None
-        tr._set_estimates(ws, j, c)
+    with torch.inference_mode():
+        trackers = [tr for tr, _ in groups]
+        works = [list(ws) for _, ws in groups]
+        filters = [tr.filter for tr in trackers]
+        lks = [tr.likelihood for tr in trackers]
+        generators = [[w.generator for w in ws] for ws in works]
+        preds = predict_filters(filters, [FilterState.cat([w.st.filter for w in ws]) for ws in works], generators)
+        seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
+        places = [_places(ws) for ws in works]  # the particles', the readings' and the estimates' place
+        costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen, places), descriptors)
+        lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
+        steps = update_filters(filters, preds, lls, generators)
+        # the readings of the groups whose tracker keeps them, all in one batch
+        keep = [g for g, tr in enumerate(trackers) if tr.settings.readings]
+        readings = dict(zip(keep, _readings_of_groups([trackers[g] for g in keep], [works[g] for g in keep],
+                                                      [steps[g] for g in keep], descriptors,
+                                                      [places[g] for g in keep]))) if keep else {}
+        for g, (tr, ws, step) in enumerate(zip(trackers, works, steps)):
+            tr._updated(ws, step, readings.get(g))
+        # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
+        with torch.no_grad():
+            todo = [g for g, ws in enumerate(works) if any(w.out.estimate_joints is None for w in ws)]
+            found = {}
+            if todo:
+                items = [(g, w) for g in todo for w in works[g]]
+                joints, rendered = _render_groups(
+                    [trackers[g] for g in todo], [1] * len(todo), [len(works[g]) for g in todo],
+                    ([trackers[g].model for g, _ in items], [w.st.x for _, w in items], [w.st.heading for _, w in items],
+                     [w.sight for _, w in items]), descriptors, [places[g] for g in todo])
+                found = {g: (j, c[:, 0]) for g, j, c in zip(todo, joints, rendered)}
+        for g, (tr, ws) in enumerate(zip(trackers, works)):
+            if g in found:
+                j, c = found[g]
+            else:
+                j = torch.stack([w.out.estimate_joints for w in ws])
+                c = torch.tensor([w.out.estimate_cost for w in ws], dtype=j.dtype)
+            for w in ws:  # used once: not kept past the frame
+                w.out.estimate_joints = w.out.estimate_cost = None
+            tr._set_estimates(ws, j, c)
 
 
 def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs: Observation,
@@ -1543,11 +1569,13 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
         raise ShapeError(f"step_models: {len(trackers)} trackers, {len(states)} states, {len(generators)} "
                          f"generators and {len(proposals)} proposal flags; one of each per tracker, at least one")
     _check_proposals(proposals)
-    work = [tr._begin(st, obs, g, camera, lookahead, p) for tr, st, g, p in zip(trackers, states, generators, proposals)]
-    live = [k for k, w in enumerate(work) if w.tracking]
-    if live:
-        _weigh_groups([(trackers[k], [work[k]]) for k in live], obs.query.descriptors[None])
-    return [tr._finish(w, keep_cloud) for tr, w in zip(trackers, work)]
+    with torch.inference_mode():  # as Tracker.step_batch
+        work = [tr._begin(st, obs, g, camera, lookahead, p) for tr, st, g, p in zip(trackers, states, generators, proposals)]
+        live = [k for k, w in enumerate(work) if w.tracking]
+        if live:
+            _weigh_groups([(trackers[k], [work[k]]) for k in live], obs.query.descriptors[None])
+        done = [tr._finish(w, keep_cloud) for tr, w in zip(trackers, work)]
+    return [(state, _copy_frame(frame)) for state, frame in done]
 
 
 @dataclass(frozen=True)
@@ -1630,6 +1658,27 @@ def _joints_as_seen(models: Sequence, xs: Sequence[torch.Tensor], headings: Sequ
         poses = poses_of_models(models, [x.unsqueeze(0) for x in xs],
                                 [_turn(h, a).reshape(1) for h, a in zip(headings, sights)])
         return joints_of_skeletons([m.skeleton for m in models], poses)
+
+
+def _copy(t: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+    """A tensor made under :func:`torch.inference_mode` copied into a normal one (what a
+    :class:`TrackedFrame` hands on may be changed in place or used with autograd); others as they are."""
+    return t.clone() if isinstance(t, torch.Tensor) and t.is_inference() else t
+
+
+def _copy_frame(obj):
+    """:func:`_copy` of every tensor of a dataclass (a :class:`TrackedFrame`), nested ones (its
+    direction of travel, its particle cloud) included; run outside :func:`torch.inference_mode`."""
+    changes = {}
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, torch.Tensor) and v.is_inference():
+            changes[f.name] = v.clone()
+        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+            w = _copy_frame(v)
+            if w is not v:
+                changes[f.name] = w
+    return replace(obj, **changes) if changes else obj
 
 
 def _turn(heading: torch.Tensor, sight: float) -> torch.Tensor:

@@ -42,6 +42,7 @@ __all__ = [
     "BodyExtent",
     "body_extent",
     "root_from_box",
+    "root_of_box",
     "TravelEstimate",
     "travel_direction",
     "LocomotionStats",
@@ -192,6 +193,29 @@ def root_from_box(box: torch.Tensor, extent: BodyExtent, camera) -> torch.Tensor
     # Z = f / k under a pinhole camera; a weak-perspective camera sees everything at its depth
     Z = f / k if camera.perspective else torch.full_like(k, float(camera.depth))
     return torch.stack([(u - cx) * Z / f, (v - cy) * Z / f, Z], dim=-1)
+
+
+def root_of_box(box: Sequence[float], up: float, down: float, left: float, right: float,
+                camera) -> tuple[float, float, float]:
+    """:func:`root_from_box` of one box and one extent in Python floats, bit for bit: the same
+    IEEE double operations in the same order (``f / k`` as torch evaluates a scalar over a tensor,
+    the reciprocal times ``f``), without a tensor per operation (the tracker places one box a
+    frame, twice). Raises ``ZeroDivisionError`` where the tensor path would give ±inf or NaN
+    (a zero extent or scale); the caller falls back to :func:`root_from_box` there.
+
+    Shapes:
+        box: ``(x_min, y_min, x_max, y_max)``; the extent's four floats, metres → ``(X, Y, Z)`` metres.
+    """
+    x0, y0, x1, y1 = (float(v) for v in box)
+    f = camera.focal
+    cx, cy = camera.principal_point
+    # k = (y_max − y_min + 1) / (up + down)
+    k = (y1 - y0 + 1) / (up + down)
+    v = y0 - 0.5 + k * up
+    u = 0.5 * (x0 + x1) + 0.5 * k * (left - right)
+    # Z = f / k under a pinhole camera; a weak-perspective camera sees everything at its depth
+    Z = (1.0 / k) * f if camera.perspective else float(camera.depth)
+    return (u - cx) * Z / f, (v - cy) * Z / f, Z
 
 
 # ------------------------------------------------------------------------------------- travel

@@ -135,3 +135,46 @@ def test_a_frame_proposes_when_told(walk_model, side_walk):
     assert ran == [0, 3, 7, 8, 10, 15] and len(state.inits) == 1
     with pytest.raises(ConfigError, match="propose must be None, True or False, got 'yes'"):
         tr.step(state, tr.observe(masks[0]), g, propose="yes")
+
+
+def _tensors(obj, prefix=""):
+    """(name, tensor) of every tensor field of a dataclass, nested dataclasses included."""
+    import dataclasses
+
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, torch.Tensor):
+            yield prefix + f.name, v
+        elif dataclasses.is_dataclass(v):
+            yield from _tensors(v, prefix + f.name + ".")
+
+
+def test_what_the_tracker_hands_on_is_not_an_inference_tensor(walk_model, side_walk):
+    """The weighing runs under torch.inference_mode; the frames, the initialisation and the result
+    it hands on hold normal tensors (they may be changed in place and used with autograd)."""
+    tr = _tracker(walk_model, 30)
+    g = torch.Generator().manual_seed(1)
+    state, frames = tr.initial_state(), []
+    for m in side_walk.masks[:4]:
+        state, fr = tr.step(state, tr.observe(m), g, keep_cloud=True)
+        frames.append(fr)
+    named = [(f"frame {fr.frame} {n}", t) for fr in frames for n, t in _tensors(fr)]
+    assert any(n.endswith("alt_base") for n, _ in named) and any(".log_weights" in n for n, _ in named)
+    assert [n for n, t in named if t.is_inference()] == []
+    frames[-1].base.add_(0.0)  # an in-place change is allowed
+    init = tr.initialise(tr.observe(side_walk.masks[0]).query, torch.Generator().manual_seed(0))
+    assert [n for n, t in _tensors(init) if t.is_inference()] == []
+    res = tr.result(frames, state, 1.0, None)
+    assert [n for n, t in _tensors(res) if t.is_inference()] == []
+    w = torch.ones_like(res.base, requires_grad=True)
+    (res.base * w).sum().backward()  # an inference tensor cannot be saved for backward
+    assert torch.equal(w.grad, res.base)
+    next(fr for fr in frames if fr.alt_base is not None).alt_base.mul_(1.0)
+
+
+def test_a_caller_in_inference_mode_gets_the_same_track(walk_model, side_walk):
+    a = _tracker(walk_model, 30).track(side_walk.masks[:6], torch.Generator().manual_seed(3))
+    with torch.inference_mode():
+        b = _tracker(walk_model, 30).track(side_walk.masks[:6], torch.Generator().manual_seed(3))
+    assert torch.equal(a.base, b.base) and torch.equal(a.heading, b.heading) and torch.equal(a.joints, b.joints)
+    assert torch.equal(a.cost, b.cost)

@@ -19,6 +19,7 @@ from motionbase.track.trajectory import (
     locomotion_stats,
     path_length,
     root_from_box,
+    root_of_box,
     speed_window_frames,
     theil_sen_slope,
     travel_direction,
@@ -123,6 +124,46 @@ def test_root_from_box_inverts_the_projection_and_batches(perspective):
         torch.testing.assert_close(root_from_box(boxes[i], ext[i], camera), got[i], atol=0, rtol=0)
     with pytest.raises(ShapeError, match="box"):
         root_from_box(torch.zeros(3), ext[0], camera)
+
+
+@pytest.mark.parametrize("perspective", [True, False])
+def test_root_of_box_is_root_from_box_bit_for_bit(perspective):
+    """The float path the tracker places its one box a frame with equals the tensor path exactly,
+    on integer boxes of three image sizes and float32 extents (as the tracker's bodies give them)."""
+    g = torch.Generator().manual_seed(4)
+    for H, W in ((144, 180), (480, 640), (1080, 1920)):
+        camera = (ImageCamera((H, W), default_focal(H)) if perspective
+                  else ImageCamera((H, W), 900.0, perspective=False, depth=5.0))
+        n = 4000
+        x0 = torch.randint(0, W - 1, (n,), generator=g)
+        y0 = torch.randint(0, H - 1, (n,), generator=g)
+        x1 = x0 + (torch.rand(n, generator=g) * (W - 1 - x0)).long()
+        y1 = y0 + (torch.rand(n, generator=g) * (H - 1 - y0)).long()
+        boxes = torch.stack([x0, y0, x1, y1], -1).double()
+        ext = (0.05 + 1.2 * torch.rand(4, n, generator=g)).float().double()  # float32 values
+        want = root_from_box(boxes, BodyExtent(*ext), camera)
+        got = torch.tensor([root_of_box(boxes[i].tolist(), *ext[:, i].tolist(), camera) for i in range(n)],
+                           dtype=torch.float64)
+        assert torch.equal(got, want)
+
+
+def test_the_tracker_places_a_zero_extent_as_the_tensor_path_does(walk_model):
+    """A zero extent divides by zero: the float path raises, and the tracker's root is the tensor
+    path's (inf or NaN), not an error."""
+    from motionbase.track.tracker import Tracker
+
+    tr = Tracker(walk_model)
+    mask = torch.zeros(SIZE, dtype=torch.bool)
+    mask[40:160, 80:120] = True
+    obs = tr.observe(mask)
+    camera = ImageCamera(SIZE, 300.0)
+    zero = BodyExtent(*(torch.zeros((), dtype=torch.float64) for _ in range(4)))
+    with pytest.raises(ZeroDivisionError):
+        root_of_box(obs.bbox, 0.0, 0.0, 0.0, 0.0, camera)
+    want = root_from_box(torch.tensor(obs.bbox, dtype=torch.float64), zero, camera)
+    got = tr.root(obs, zero, camera)
+    assert torch.equal(torch.isnan(got), torch.isnan(want)) and torch.equal(got[~torch.isnan(got)], want[~torch.isnan(want)])
+    assert tr.place(obs, camera) is not None  # its own nominal extent places it
 
 
 def test_the_rendered_walk_is_placed_where_it_walks(walk_model, heldout_walk):
