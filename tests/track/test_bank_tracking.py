@@ -115,6 +115,11 @@ def test_the_bank_tells_a_walk_from_a_run(walk_run_bank, heldout_walk, cmu_root)
         assert float(res.prob[:, res.names.index(truth)].mean()) > 0.8
         T = seq.masks.shape[0]
         assert res.prob.shape == (T, 2) and torch.allclose(res.prob.sum(dim=1), torch.ones(T, dtype=torch.float64))
+        # each frame runs under torch.inference_mode; what the bank hands on holds normal tensors
+        inference = [f"{k}.{f}" for k, r in enumerate(res.results) for f, v in vars(r).items()
+                     if isinstance(v, torch.Tensor) and v.is_inference()]
+        inference += [f for f, v in vars(res).items() if isinstance(v, torch.Tensor) and v.is_inference()]
+        assert inference == []
 
 
 def test_bank_settings_and_weigh_errors(walk_run_bank):

@@ -150,8 +150,8 @@ def _tensors(obj, prefix=""):
 
 
 def test_what_the_tracker_hands_on_is_not_an_inference_tensor(walk_model, side_walk):
-    """The weighing runs under torch.inference_mode; the frames, the initialisation and the result
-    it hands on hold normal tensors (they may be changed in place and used with autograd)."""
+    """Each frame's work runs under torch.inference_mode; the frames, the initialisation and the
+    result it hands on hold normal tensors (they may be changed in place and used with autograd)."""
     tr = _tracker(walk_model, 30)
     g = torch.Generator().manual_seed(1)
     state, frames = tr.initial_state(), []
