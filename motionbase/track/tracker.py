@@ -550,7 +550,8 @@ class _FrameWork:
 
     ``st``: the state being updated; ``out``: what the frame found; ``tracking``: the filter
     predicts and weighs on this frame (neither blank nor a (re)start); ``at``: the person's place
-    the bodies are drawn at (:meth:`Tracker.place`; None: weak perspective).
+    the bodies are drawn at (:meth:`Tracker.place`; None: weak perspective); ``through``: a blank
+    frame whose filter is predicted through it together with the others' (:func:`_predict_through`).
     """
 
     t: int
@@ -566,6 +567,7 @@ class _FrameWork:
     lost: bool = False
     tracking: bool = False
     propose: Optional[bool] = None
+    through: bool = False
     out: _FrameOut = field(default_factory=_FrameOut)
 
 
@@ -851,7 +853,10 @@ class Tracker:
                              "flags; one of each per sequence")
         _check_proposals(proposals)
         with torch.inference_mode():  # the frame's work without autograd's records (see _weigh_groups)
-            work = [self._begin(*args) for args in zip(states, observations, generators, cameras, lookaheads, proposals)]
+            together = _own_generators(generators)
+            work = [self._begin(*args, together=together)
+                    for args in zip(states, observations, generators, cameras, lookaheads, proposals)]
+            _predict_through([(self, w) for w in work if w.through])
             tracking = [w for w in work if w.tracking]
             if tracking:
                 self._weigh(tracking)
@@ -863,7 +868,11 @@ class Tracker:
     # (proposals, the root's place on the path, the new state)
 
     def _begin(self, state: TrackerState, obs: Observation, generator: torch.Generator,
-               camera: Optional[ImageCamera], lookahead: Lookahead, propose: Optional[bool] = None) -> "_FrameWork":
+               camera: Optional[ImageCamera], lookahead: Lookahead, propose: Optional[bool] = None,
+               together: bool = False) -> "_FrameWork":
+        """What the frame is; blank frames and (re)starts done here. ``together``: a blank frame's
+        filter is left to :func:`_predict_through` (with the other sequences' of the frame, when every
+        sequence draws from a generator of its own), else predicted through here."""
         s = self.settings
         pf = self.filter
         camera = camera or ImageCamera.for_input(obs.image_size)
@@ -882,9 +891,10 @@ class Tracker:
             # blank or clipped: predict only (an all −inf likelihood keeps the prior weights), flag it
             w.lost = True
             if st.filter is not None:
-                step = pf.step(st.filter, self._blank_loglik, generator)
-                st.update(filter=step.state, x=step.estimate[0], heading=step.estimate_heading[0], x_prev=st.x)
-                w.out.ess = float(step.ess[0])
+                if together:
+                    w.through = True
+                else:
+                    _predict_through([(self, w)])
             st.gap += 1
         elif st.need_init or st.gap > s.max_gap:
             travel = w.travel
@@ -1473,6 +1483,30 @@ def _readings_of_groups(trackers: Sequence["Tracker"], works: Sequence[Sequence[
     return [tr._choose_readings(ws, cs, j, c) for tr, ws, cs, j, c in zip(trackers, works, cands, joints, costs)]
 
 
+def _own_generators(generators: Sequence) -> bool:
+    """Whether every sequence of a frame draws from a generator of its own (then the blank frames'
+    filters can be predicted through together without changing any sequence's draws)."""
+    ids = [id(g) for g in generators]
+    return len(set(ids)) == len(ids)
+
+
+def _predict_through(pairs: Sequence[tuple["Tracker", "_FrameWork"]]) -> None:
+    """Blank or clipped frames: each filter predicts through the frame (an all −inf likelihood keeps
+    its prior weights), the filters of all of them in one batch
+    (:func:`~motionbase.track.particle_filter.predict_filters`,
+    :func:`~motionbase.track.particle_filter.update_filters`: each filter's step equal to its own
+    ``step``'s bit for bit, its generator drawn from in the same order)."""
+    if not pairs:
+        return
+    filters = [tr.filter for tr, _ in pairs]
+    generators = [w.generator for _, w in pairs]
+    preds = predict_filters(filters, [w.st.filter for _, w in pairs], generators)
+    lls = [tr._blank_loglik(pred.x_prev, pred.heading) for (tr, _), pred in zip(pairs, preds)]
+    for (_, w), step in zip(pairs, update_filters(filters, preds, lls, generators)):
+        w.st.update(filter=step.state, x=step.estimate[0], heading=step.estimate_heading[0], x_prev=w.st.x)
+        w.out.ess = float(step.ess[0])
+
+
 def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], descriptors: torch.Tensor) -> None:
     """One frame's weigh step of the sequences that are tracking, in one batch: several sequences of
     one tracker (:meth:`Tracker.step_batch`), or one sequence seen by several trackers
@@ -1570,7 +1604,10 @@ def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs
                          f"generators and {len(proposals)} proposal flags; one of each per tracker, at least one")
     _check_proposals(proposals)
     with torch.inference_mode():  # as Tracker.step_batch
-        work = [tr._begin(st, obs, g, camera, lookahead, p) for tr, st, g, p in zip(trackers, states, generators, proposals)]
+        together = _own_generators(generators)
+        work = [tr._begin(st, obs, g, camera, lookahead, p, together)
+                for tr, st, g, p in zip(trackers, states, generators, proposals)]
+        _predict_through([(tr, w) for tr, w in zip(trackers, work) if w.through])
         live = [k for k, w in enumerate(work) if w.tracking]
         if live:
             _weigh_groups([(trackers[k], [work[k]]) for k in live], obs.query.descriptors[None])

@@ -79,6 +79,30 @@ def test_a_batch_equals_separate_runs_bit_for_bit(model, inputs):
     assert shares == pytest.approx([n / sum(lengths) for n in lengths])
 
 
+def test_blank_frames_of_several_sequences_are_predicted_through_together(model64, inputs, monkeypatch):
+    """Sequences blank on the same frames have their filters predicted through in one batch, each as
+    its own run bit for bit; with a generator shared between sequences each goes on its own, in the
+    order of its step (a batch would draw in another order)."""
+    import motionbase.track.tracker as tracker_module
+
+    sizes = []
+    real = tracker_module._predict_through
+    monkeypatch.setattr(tracker_module, "_predict_through", lambda pairs: (sizes.append(len(pairs)), real(pairs))[1])
+    tr = _tracker(model64)
+    (gap, camera), seeds = inputs[0], [21, 22, 23]
+    alone = [tr.track(gap, torch.Generator().manual_seed(s), camera=camera) for s in seeds]
+    assert set(sizes) == {0, 1}
+    sizes.clear()
+    together = tr.track_batch([gap] * 3, [torch.Generator().manual_seed(s) for s in seeds], [camera] * 3)
+    assert 3 in sizes and not bool(alone[0].valid[5:7].any())
+    for a, b in zip(alone, together):
+        assert _equal(a, b)
+    sizes.clear()
+    shared = torch.Generator().manual_seed(5)
+    tr.track_batch([gap] * 2, [shared, shared], [camera] * 2)
+    assert max(sizes) == 1
+
+
 def test_the_clouds_kept_in_a_batch_are_each_runs(model64, inputs):
     tr = _tracker(model64)
     (m0, c0), (m1, c1) = inputs[0], inputs[2]
