@@ -1523,50 +1523,49 @@ def _weigh_groups(groups: Sequence[tuple["Tracker", Sequence["_FrameWork"]]], de
     none, from one batch of the estimates. Each sequence gets what it gets alone, bit for bit.
 
     It runs inside the frame's :func:`torch.inference_mode` (:meth:`Tracker.step_batch`,
-    :func:`step_models`), and runs it itself when called otherwise.
+    :func:`step_models`, its only callers).
 
     Shapes:
         descriptors: (B, r, K) with B the sequences of each group.
     """
-    with torch.inference_mode():
-        trackers = [tr for tr, _ in groups]
-        works = [list(ws) for _, ws in groups]
-        filters = [tr.filter for tr in trackers]
-        lks = [tr.likelihood for tr in trackers]
-        generators = [[w.generator for w in ws] for ws in works]
-        preds = predict_filters(filters, [FilterState.cat([w.st.filter for w in ws]) for ws in works], generators)
-        seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
-        places = [_places(ws) for ws in works]  # the particles', the readings' and the estimates' place
-        costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen, places), descriptors)
-        lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
-        steps = update_filters(filters, preds, lls, generators)
-        # the readings of the groups whose tracker keeps them, all in one batch
-        keep = [g for g, tr in enumerate(trackers) if tr.settings.readings]
-        readings = dict(zip(keep, _readings_of_groups([trackers[g] for g in keep], [works[g] for g in keep],
-                                                      [steps[g] for g in keep], descriptors,
-                                                      [places[g] for g in keep]))) if keep else {}
-        for g, (tr, ws, step) in enumerate(zip(trackers, works, steps)):
-            tr._updated(ws, step, readings.get(g))
-        # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
-        with torch.no_grad():
-            todo = [g for g, ws in enumerate(works) if any(w.out.estimate_joints is None for w in ws)]
-            found = {}
-            if todo:
-                items = [(g, w) for g in todo for w in works[g]]
-                joints, rendered = _render_groups(
-                    [trackers[g] for g in todo], [1] * len(todo), [len(works[g]) for g in todo],
-                    ([trackers[g].model for g, _ in items], [w.st.x for _, w in items], [w.st.heading for _, w in items],
-                     [w.sight for _, w in items]), descriptors, [places[g] for g in todo])
-                found = {g: (j, c[:, 0]) for g, j, c in zip(todo, joints, rendered)}
-        for g, (tr, ws) in enumerate(zip(trackers, works)):
-            if g in found:
-                j, c = found[g]
-            else:
-                j = torch.stack([w.out.estimate_joints for w in ws])
-                c = torch.tensor([w.out.estimate_cost for w in ws], dtype=j.dtype)
-            for w in ws:  # used once: not kept past the frame
-                w.out.estimate_joints = w.out.estimate_cost = None
-            tr._set_estimates(ws, j, c)
+    trackers = [tr for tr, _ in groups]
+    works = [list(ws) for _, ws in groups]
+    filters = [tr.filter for tr in trackers]
+    lks = [tr.likelihood for tr in trackers]
+    generators = [[w.generator for w in ws] for ws in works]
+    preds = predict_filters(filters, [FilterState.cat([w.st.filter for w in ws]) for ws in works], generators)
+    seen = [Tracker._seen(ws, pred) for ws, pred in zip(works, preds)]
+    places = [_places(ws) for ws in works]  # the particles', the readings' and the estimates' place
+    costs = cost_of_segment_sets(lks, segment_sets(lks, [pred.x_prev for pred in preds], seen, places), descriptors)
+    lls = [tr._log_likelihoods(ws, pred, c) for tr, ws, pred, c in zip(trackers, works, preds, costs)]
+    steps = update_filters(filters, preds, lls, generators)
+    # the readings of the groups whose tracker keeps them, all in one batch
+    keep = [g for g, tr in enumerate(trackers) if tr.settings.readings]
+    readings = dict(zip(keep, _readings_of_groups([trackers[g] for g in keep], [works[g] for g in keep],
+                                                  [steps[g] for g in keep], descriptors,
+                                                  [places[g] for g in keep]))) if keep else {}
+    for g, (tr, ws, step) in enumerate(zip(trackers, works, steps)):
+        tr._updated(ws, step, readings.get(g))
+    # the estimates: rendered and scored by the readings where they ran, else here, all in one batch
+    with torch.no_grad():
+        todo = [g for g, ws in enumerate(works) if any(w.out.estimate_joints is None for w in ws)]
+        found = {}
+        if todo:
+            items = [(g, w) for g in todo for w in works[g]]
+            joints, rendered = _render_groups(
+                [trackers[g] for g in todo], [1] * len(todo), [len(works[g]) for g in todo],
+                ([trackers[g].model for g, _ in items], [w.st.x for _, w in items], [w.st.heading for _, w in items],
+                 [w.sight for _, w in items]), descriptors, [places[g] for g in todo])
+            found = {g: (j, c[:, 0]) for g, j, c in zip(todo, joints, rendered)}
+    for g, (tr, ws) in enumerate(zip(trackers, works)):
+        if g in found:
+            j, c = found[g]
+        else:
+            j = torch.stack([w.out.estimate_joints for w in ws])
+            c = torch.tensor([w.out.estimate_cost for w in ws], dtype=j.dtype)
+        for w in ws:  # used once: not kept past the frame
+            w.out.estimate_joints = w.out.estimate_cost = None
+        tr._set_estimates(ws, j, c)
 
 
 def step_models(trackers: Sequence[Tracker], states: Sequence[TrackerState], obs: Observation,
@@ -1709,12 +1708,9 @@ def _copy_frame(obj):
     changes = {}
     for f in fields(obj):
         v = getattr(obj, f.name)
-        if isinstance(v, torch.Tensor) and v.is_inference():
-            changes[f.name] = v.clone()
-        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
-            w = _copy_frame(v)
-            if w is not v:
-                changes[f.name] = w
+        w = _copy_frame(v) if dataclasses.is_dataclass(v) and not isinstance(v, type) else _copy(v)
+        if w is not v:
+            changes[f.name] = w
     return replace(obj, **changes) if changes else obj
 
 
