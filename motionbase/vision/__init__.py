@@ -14,6 +14,17 @@ from motionbase.vision.masks import (
     natural_sort_key,
     save_mask_folder,
 )
+from motionbase.vision.edges import (
+    BodyRaster,
+    EdgeMap,
+    chamfer,
+    chamfer_of_samples,
+    edge_map,
+    occluding_edges,
+    occluding_samples,
+    raster_bodies,
+    shaded_frames,
+)
 from motionbase.vision.video import (
     BACKGROUND_METHODS,
     DECODE_TIMEOUT_S,
@@ -25,6 +36,15 @@ from motionbase.vision.video import (
 )
 
 __all__ = [
+    "BodyRaster",
+    "EdgeMap",
+    "chamfer",
+    "chamfer_of_samples",
+    "edge_map",
+    "occluding_edges",
+    "occluding_samples",
+    "raster_bodies",
+    "shaded_frames",
     "GIF_THRESHOLD",
     "IMAGE_EXTENSIONS",
     "JPEG_THRESHOLD",

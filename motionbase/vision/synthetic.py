@@ -27,7 +27,7 @@ from motionbase.errors import ConfigError, InputError
 from motionbase.render.camera import ImageCamera, default_focal, project_segments, upright_camera
 from motionbase.render.silhouette import render_silhouette
 
-__all__ = ["SyntheticSequence", "render_sequence", "render_in_build", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_FOCAL", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
+__all__ = ["SyntheticSequence", "render_sequence", "part_albedo", "PART_ALBEDO", "render_in_build", "shift_mask", "cut_by_border", "DEFAULT_IMAGE_SIZE", "DEFAULT_FOCAL", "DEFAULT_DISTANCE", "DEFAULT_CAMERA_HEIGHT"]
 
 #: (H, W) of synthetic frames.
 DEFAULT_IMAGE_SIZE = (240, 240)
@@ -54,6 +54,8 @@ class SyntheticSequence:
         fps: frame rate of the sequence.
         camera: the camera that saw it (its focal length; weak perspective at ``distance`` when
             rendered without one).
+        frames: (T, H, W) uint8 grey frames of the shaded body (``render_sequence(shaded=True)``),
+            else None.
     """
 
     masks: torch.Tensor
@@ -64,6 +66,23 @@ class SyntheticSequence:
     root_relative_camera: torch.Tensor
     fps: float
     camera: ImageCamera | None = None
+    frames: torch.Tensor | None = None
+
+
+#: The grey albedo of a rendered body's parts (:func:`part_albedo`): dark trousers, a lighter top,
+#: skin; a segment is the first part whose name fragment its name holds.
+PART_ALBEDO = (("hipjoint", 0.30), ("femur", 0.30), ("tibia", 0.30), ("foot", 0.25), ("toes", 0.25),
+               ("head", 0.85), ("neck", 0.80), ("hand", 0.85), ("wrist", 0.85), ("", 0.65))
+
+
+def part_albedo(segment_names) -> torch.Tensor:
+    """Each segment's grey albedo in [0, 1] from :data:`PART_ALBEDO`.
+
+    Shapes:
+        segment_names: S names → (S,) float64.
+    """
+    return torch.tensor([next(v for frag, v in PART_ALBEDO if frag in name) for name in segment_names],
+                        dtype=torch.float64)
 
 
 def _circular_mean(h: torch.Tensor) -> torch.Tensor:
@@ -83,12 +102,16 @@ def render_sequence(
     threshold: float = 0.5,
     chunk_size: int = 8,
     root_motion: bool = False,
+    shaded: bool = False,
 ) -> SyntheticSequence:
     """Render AMC poses of ``skeleton`` as silhouettes seen at body yaw ``heading`` (radians).
 
     ``root_motion`` keeps the horizontal root translation (turned with the trial, the middle frame's
     root on the camera axis) instead of removing it; ``focal`` (pixels) gives a pinhole camera, else
-    weak perspective.
+    weak perspective. ``shaded`` also draws grey frames of the body (``frames``): its capsules in
+    depth order (:func:`~motionbase.vision.edges.raster_bodies`), each part's albedo
+    (:func:`part_albedo`) darker towards its rim, on a mid-grey background, so that a near limb's
+    outline shows where it crosses a far one, as in a video.
 
     Shapes:
         poses: (T, C) AMC channels → SyntheticSequence with masks (T, H, W).
@@ -124,6 +147,19 @@ def render_sequence(
             soft = render_silhouette(a[i : i + chunk_size], b[i : i + chunk_size], rad[i : i + chunk_size],
                                      image_size, threshold=threshold)
             masks.append(soft > 0.5)
+    frames = None
+    if shaded:
+        from motionbase.vision.edges import raster_bodies, shaded_frames
+
+        # the weak-perspective camera's axes carry no translation: the body at (0, height, distance)
+        cam_frame = cam_pts if focal is not None else cam_pts + torch.tensor([0.0, camera_height, distance]).to(cam_pts)
+        albedo = part_albedo(g.segment_names)
+        image_camera = ImageCamera(tuple(image_size), float(focal) if focal is not None else default_focal(image_size[0]),
+                                   "synthetic", perspective=focal is not None,
+                                   depth=None if focal is not None else float(distance))
+        frames = torch.cat([shaded_frames(raster_bodies(cam_frame[i : i + chunk_size], g.start, g.end, g.radius,
+                                                        image_camera), albedo)
+                            for i in range(0, cam_frame.shape[0], chunk_size)])
     heading_true = unwrap_angles(h_rel + float(heading), 0)
     heading_true = heading_true - 2 * math.pi * torch.round(heading_true.mean() / (2 * math.pi))
     return SyntheticSequence(
@@ -137,11 +173,12 @@ def render_sequence(
         camera=(ImageCamera(tuple(image_size), float(focal), "synthetic") if focal is not None else
                 ImageCamera(tuple(image_size), default_focal(image_size[0]), "synthetic", perspective=False,
                             depth=float(distance))),
+        frames=frames,
     )
 
 
 def render_in_build(asf, poses: torch.Tensor, heading: float, fps: float, height: float = 1.0, build: float = 1.0,
-                    focal: float | None = None, root_motion: bool = False) -> SyntheticSequence:
+                    focal: float | None = None, root_motion: bool = False, shaded: bool = False) -> SyntheticSequence:
     """:func:`render_sequence` of another body than a model's: the ASF skeleton's bones scaled by
     ``height`` and its segments' widths by ``build`` (the body geometry's default parts), as the
     eval and the usual levels render held-out motion.
@@ -155,7 +192,7 @@ def render_in_build(asf, poses: torch.Tensor, heading: float, fps: float, height
     if height != 1.0:
         skel = skel.scaled(height)
     geom = BodyGeometry.from_skeleton(skel, build=build, exclude=BodyConfig().exclude)
-    return render_sequence(skel, poses, heading, fps, geometry=geom, focal=focal, root_motion=root_motion)
+    return render_sequence(skel, poses, heading, fps, geometry=geom, focal=focal, root_motion=root_motion, shaded=shaded)
 
 
 def shift_mask(mask: torch.Tensor, dx: int) -> torch.Tensor:
