@@ -48,6 +48,9 @@ class Observation:
         clipped_sides: the borders (of :data:`CLIP_SIDES`) along which at least
             :data:`CLIPPED_MIN_POINTS` contour points lie within ``border`` pixels.
         clipped: whether one of them is among the sides that clip (``clip_sides`` of :func:`observe`).
+        edges: the frame's own edges inside the silhouette (:func:`~motionbase.vision.edges.edge_map`)
+            where the frame itself was given (:meth:`~motionbase.track.tracker.Tracker.observe_frame`),
+            else None.
     """
 
     image_size: tuple[int, int]
@@ -58,6 +61,7 @@ class Observation:
     centroid: Optional[tuple[float, float]]
     clipped_sides: tuple[str, ...]
     clipped: bool
+    edges: Optional[object] = None
 
     @property
     def present(self) -> bool:

@@ -224,9 +224,49 @@ class TrackStream:
         direction of travel used, radians, or None), as :meth:`~motionbase.track.tracker.TrackedFrame.record`
         gives them.
         """
+        rec = self._record(frame, len(self.records))
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        pose = self._pose(rec, self._poses[-1] if self._poses else None)
+        self.records.append(rec)
+        self._poses.append(pose)
+        self._note_root(rec)
+        self._append_amc(len(self.records), self._with_translation(pose, self._running_translation()))
+        if self.npz_every > 0 and len(self.records) >= self._next_npz:
+            self.write_npz()
+            self._next_npz = self._npz_due(len(self.records))
+
+    def replace_frames(self, first: int, frames: list[dict]) -> None:
+        """Replace frames ``first, first + 1, …`` by another track's (every field, as :meth:`write`
+        takes them), for the frames written so far: ``frames.jsonl`` and ``motion.amc`` are
+        rewritten atomically.
+
+        Raises:
+            ShapeError: another number of frames than those written from ``first``.
+        """
+        n = len(self.records) - first
+        if first < 0 or n < 0 or len(frames) != n:
+            raise ShapeError(f"replace_frames from frame {first} of {len(self.records)} needs {max(n, 0)} frames, "
+                             f"got {len(frames)}")
+        self.records, self._poses = self.records[:first], self._poses[:first]
+        self._ground, self._last_root = [], None
+        for rec in self.records:
+            self._note_root(rec)
+        for frame in frames:
+            rec = self._record(frame, len(self.records))
+            self._poses.append(self._pose(rec, self._poses[-1] if self._poses else None))
+            self.records.append(rec)
+            self._note_root(rec)
+        self._rewrite_records()
+        self._rewrite_amc()
+
+    def _record(self, frame: dict, number: int) -> dict:
+        """The JSON record of one frame (:meth:`write`'s keys) as frame ``number``."""
         root = frame.get("root")
         rec = {
-            "frame": len(self.records),
+            "frame": number,
             "base": [float(v) for v in torch.as_tensor(frame["base"]).flatten().tolist()],
             "heading": float(frame["heading"]),
             "cost": None if frame["cost"] is None or not math.isfinite(frame["cost"]) else float(frame["cost"]),
@@ -245,18 +285,7 @@ class TrackStream:
             v = frame.get(key)
             if v is not None:
                 rec[key] = _finite_or_none(v)
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(json.dumps(rec) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        pose = self._pose(rec, self._poses[-1] if self._poses else None)
-        self.records.append(rec)
-        self._poses.append(pose)
-        self._note_root(rec)
-        self._append_amc(len(self.records), self._with_translation(pose, self._running_translation()))
-        if self.npz_every > 0 and len(self.records) >= self._next_npz:
-            self.write_npz()
-            self._next_npz = self._npz_due(len(self.records))
+        return rec
 
     def _npz_due(self, n: int) -> int:
         """The frame count at which ``poses.npz`` is next rewritten, after a rewrite at ``n`` frames."""

@@ -157,6 +157,9 @@ def _number(v: object, name: str, lo: float, hi: float = math.inf, lo_open: bool
 DEFAULT_READING_CONTINUITY = 0.0
 #: :attr:`TrackerSettings.mirror_jump`: the share of particles that jump to their depth mirror per frame.
 DEFAULT_MIRROR_JUMP = 0.1
+#: ``β`` of :attr:`TrackerSettings.edge_weight`, per pixel of the occluding outlines' mean distance to
+#: the frame's edges.
+DEFAULT_EDGE_WEIGHT = 1.0
 #: A reading's evidence (log-odds of the silhouette and the cloud, motion left out) below this
 #: does not tell it from the other: the frame is ambiguous (log 3: odds of three to one).
 AMBIGUOUS_LOG_ODDS = math.log(3.0)
@@ -225,6 +228,13 @@ class TrackerSettings:
             estimate is then the heavier reading).
         mirror_jump: the probability per frame that a particle jumps to its depth mirror
             (:meth:`Tracker._mirror_jumps`; in [0, 1]; only for a model with the exact mirror).
+        edge_weight: ``β`` (per pixel), where the frames themselves are known (``track(frames=…)``:
+            a video, a rendered trial with ``shaded``): each particle's log-likelihood gains
+            ``−β (D_i − median D)``, ``D_i`` the mean distance (pixels, truncated) from its
+            occluding outlines inside the silhouette (a near limb crossing a far one,
+            :func:`~motionbase.vision.edges.occluding_samples`) to the frame's edges there
+            (:func:`~motionbase.vision.edges.edge_map`): what tells a body from its depth mirror
+            and which leg is in front, where the silhouette cannot. 0: the silhouettes alone.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -250,6 +260,7 @@ class TrackerSettings:
     readings: bool = True
     reading_continuity: float = DEFAULT_READING_CONTINUITY
     mirror_jump: float = DEFAULT_MIRROR_JUMP
+    edge_weight: float = DEFAULT_EDGE_WEIGHT
 
     def __post_init__(self) -> None:
         for name in ("lost_factor", "min_area", "border"):
@@ -279,6 +290,7 @@ class TrackerSettings:
         _number(self.travel_accept, "travel_accept", 0.0)
         _number(self.reading_continuity, "reading_continuity", 0.0, lo_open=False)
         _number(self.mirror_jump, "mirror_jump", 0.0, 1.0, lo_open=False)
+        _number(self.edge_weight, "edge_weight", 0.0, 1e3, lo_open=False)
 
 
 @dataclass(frozen=True)
@@ -305,6 +317,8 @@ class TrackerState:
             "evaluations"}``.
         x_prev: the estimate before the last (``None`` right after an initialisation): with ``x``
             it predicts the next, which the choice among the readings is continuous with.
+        start_mirrored: the first initialisation is taken as its depth mirror
+            (:meth:`Tracker.mirrored_start`): the track starts on the silhouette's other reading.
 
     Shapes:
         x, x_prev: (p,); heading: ().
@@ -325,6 +339,7 @@ class TrackerState:
     last_travel_try: float = -math.inf
     inits: tuple = ()
     x_prev: Optional[torch.Tensor] = None
+    start_mirrored: bool = False
 
 
 @dataclass(frozen=True)
@@ -519,6 +534,7 @@ class _Progress(_Record):
     start_travel: Optional[tuple]
     last_travel_try: int
     x_prev: Optional[torch.Tensor]
+    start_mirrored: bool
 
     @classmethod
     def of(cls, state: "TrackerState") -> "_Progress":
@@ -625,6 +641,17 @@ class Tracker:
         """The frame's :class:`~motionbase.track.observation.Observation` under these settings."""
         s = self.settings
         return observe(mask, self.likelihood, s.min_area, s.border, s.clip_sides)
+
+    def observe_frame(self, mask, frame=None) -> Observation:
+        """:meth:`observe`, with the frame's edges inside the silhouette
+        (:func:`~motionbase.vision.edges.edge_map`) when the ``frame`` itself is given (8-bit grey
+        (H, W) or RGB (H, W, 3)) and :attr:`TrackerSettings.edge_weight` is on."""
+        obs = self.observe(mask)
+        if frame is None or not self.settings.edge_weight > 0 or not obs.present:
+            return obs
+        from motionbase.vision.edges import edge_map
+
+        return replace(obs, edges=edge_map(frame, torch.as_tensor(mask) != 0))
 
     def observations_of(self, result: Optional["TrackResult"], masks) -> list[Observation]:
         """Each frame's observation of ``masks``: those ``result`` kept
@@ -786,12 +813,14 @@ class Tracker:
 
     # ------------------------------------------------------------------------------------ step
 
-    def initial_state(self) -> TrackerState:
-        """The state before the first frame."""
+    def initial_state(self, start_mirrored: bool = False) -> TrackerState:
+        """The state before the first frame; ``start_mirrored``: the first initialisation is taken
+        as its depth mirror (:meth:`mirrored_start`)."""
         m = self.model
         return TrackerState(frame=0, filter=None, temperature=None, level=None, need_init=True, gap=0, n_lost=0,
                             x=torch.zeros(m.n_components, dtype=m.dtype, device=m.device),
-                            heading=torch.zeros((), dtype=m.dtype, device=m.device))
+                            heading=torch.zeros((), dtype=m.dtype, device=m.device),
+                            start_mirrored=bool(start_mirrored))
 
     def step(self, state: TrackerState, obs: Observation, generator: torch.Generator,
              camera: Optional[ImageCamera] = None, lookahead: Lookahead = (),
@@ -903,8 +932,11 @@ class Tracker:
                 travel = self.lookahead_travel([obs, *ahead], t, camera)
                 st.start_travel = (travel, t + self.travel_frames) if travel is not None else None
                 w.travel = travel
-            self._adopt(w, self.initialise(obs.query, generator, None, self.travel_window_of(travel), w.sight, w.at),
-                        "lost" if w.inits else "start")
+            init = self.initialise(obs.query, generator, None, self.travel_window_of(travel), w.sight, w.at)
+            mirrored = st.start_mirrored and not w.inits
+            if mirrored:
+                init = self.mirrored_start(init, obs.query, w.sight, w.at)
+            self._adopt(w, init, "lost" if w.inits else "start", mirrored)
             w.lost = False
         else:
             w.tracking = True
@@ -913,11 +945,28 @@ class Tracker:
     def _blank_loglik(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         return torch.full(x.shape[:2], -math.inf, dtype=self.model.dtype, device=self.model.device)
 
-    def _adopt(self, w: "_FrameWork", init: InitResult, reason: str) -> None:
-        """Start the filter (again) from an initialisation."""
+    def mirrored_start(self, init: InitResult, query: Query, sight: float = 0.0,
+                       at: Optional[torch.Tensor] = None) -> InitResult:
+        """An initialisation's depth mirror: its pose's left/right exchange
+        (:meth:`~motionbase.model.MotionModel.base_mirror`, projected onto the base space where the
+        model was not trained with its mirror) at the mirrored heading ``π − h − 2α``
+        (:func:`~motionbase.body.mirror.depth_mirror_heading`), with its own cost on the frame; the
+        search's shortlist and candidates are the initialisation's.
+
+        Shapes:
+            init.x: (p,), init.heading: () → the same.
+        """
+        x = self.model.base_mirror()(init.x)
+        h = depth_mirror_heading(init.heading, sight)
+        c = self.likelihood.cost(x[None].to(self.model.dtype), _turn(h[None].to(self.model.dtype), sight), query, at)[0]
+        return replace(init, x=x, heading=h, cost=c)
+
+    def _adopt(self, w: "_FrameWork", init: InitResult, reason: str, mirrored: bool = False) -> None:
+        """Start the filter (again) from an initialisation (``mirrored``: its depth mirror, said in the record)."""
         model, pf = self.model, self.filter
         w.inits.append({"frame": w.t, "reason": reason, "bin": init.bin, "cost": float(init.cost),
-                        "temperature": init.temperature, "evaluations": init.n_evaluations})
+                        "temperature": init.temperature, "evaluations": init.n_evaluations,
+                        **({"mirrored": True} if mirrored else {})})
         x0, h0 = init.x.to(model.device, model.dtype), init.heading.to(model.device, model.dtype)
         w.st.update(temperature=init.temperature, filter=pf.init(x0.unsqueeze(0), h0.reshape(1), generator=w.generator),
                     level=float(init.cost), need_init=False, n_lost=0, x=x0, heading=h0, x_prev=None)
@@ -955,8 +1004,37 @@ class Tracker:
                     # log w += κ (cos(h − h_travel − offset) − 1)
                     ll = ll + travel_log_prior(pred.heading[i : i + 1], float(w.travel.heading),
                                                float(w.travel.sigma), model.locomotion).to(ll)
+                if w.obs.edges is not None and s.edge_weight > 0:
+                    ll = ll + self._edge_log_likelihood(w, pred.x_prev[i], pred.heading[i]).to(ll)[None]
                 lls.append(ll)
         return torch.cat(lls)
+
+    def _edge_log_likelihood(self, w: "_FrameWork", x: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        """``−β (D_i − median D)`` of the particles (:attr:`TrackerSettings.edge_weight`): each drawn
+        in the frame's camera at the root its silhouette's box places with the body's nominal size,
+        its occluding outlines' mean distance to the frame's edges ``D_i`` (0 where the particle or
+        the frame has too few).
+
+        Shapes:
+            x: (N, p), heading: (N,) → (N,) float64.
+        """
+        from motionbase.vision.edges import chamfer_of_samples, occluding_samples
+
+        N = x.shape[0]
+        zero = torch.zeros(N, dtype=torch.float64)
+        root = self._root_floats(w.obs, self._nominal, w.camera)
+        if not all(math.isfinite(v) for v in root):
+            return zero
+        R = self.likelihood.camera.R.to(x)
+        joints = self.model.joints(x, heading) @ R.transpose(0, 1) + torch.tensor(root, dtype=x.dtype)
+        start, end, radius = self._segments
+        pts, edge = occluding_samples(joints, start, end, radius.to(x.dtype), w.camera)
+        d = chamfer_of_samples(pts, edge, w.obs.edges)
+        ok = torch.isfinite(d)
+        if not bool(ok.any()):
+            return zero
+        # log w += −β (D_i − median D)
+        return torch.where(ok, -self.settings.edge_weight * (d - d[ok].median()), zero)
 
     def _updated(self, work: Sequence["_FrameWork"], step: FilterStep, readings: Optional[list["Reading"]]) -> None:
         """The filters' step into their sequences' states, each estimate chosen among the readings
@@ -1124,7 +1202,8 @@ class Tracker:
         new = TrackerState(frame=t + 1, filter=st.filter, temperature=st.temperature, level=st.level,
                            need_init=st.need_init, gap=st.gap, n_lost=st.n_lost, x=st.x,
                            heading=st.heading, extent=st.extent, path=path, start_travel=st.start_travel,
-                           last_travel_try=st.last_travel_try, inits=tuple(w.inits), x_prev=st.x_prev)
+                           last_travel_try=st.last_travel_try, inits=tuple(w.inits), x_prev=st.x_prev,
+                           start_mirrored=st.start_mirrored)
         frame = TrackedFrame(frame=t, base=st.x.detach().clone(), heading=st.heading.detach().clone(),
                              cost=out.cost, best_cost=out.best, ess=out.ess, valid=w.usable, lost=w.lost,
                              reinit=out.reinit, clipped=w.obs.clipped, root=root, down=down, travel=w.travel,
@@ -1145,6 +1224,8 @@ class Tracker:
         camera: ImageCamera | None = None,
         keep_clouds: bool = False,
         keep_observations: bool = False,
+        start_mirrored: bool = False,
+        frames=None,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -1160,10 +1241,15 @@ class Tracker:
                 (``T · N · (2p + 1)`` numbers).
             keep_observations: keep every frame's observation in the result (``observations``;
                 ``r · (K + 2)`` numbers a frame), for :meth:`refine`.
+            start_mirrored: take the first initialisation as its depth mirror (:meth:`mirrored_start`):
+                the track of the silhouette's other reading (:func:`~motionbase.track.depth_order.choose_depth_order`).
+            frames: the frames themselves, (T, H, W) 8-bit grey or (T, H, W, 3) RGB (a video's, a
+                shaded render's): their edges inside the silhouette weigh the particles too
+                (:attr:`TrackerSettings.edge_weight`).
         """
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
-                                keep_clouds, keep_observations)[0]
+                                keep_clouds, keep_observations, [start_mirrored], [frames])[0]
 
     def track_batch(
         self,
@@ -1174,6 +1260,8 @@ class Tracker:
         on_frame: Callable[[int, int, dict], None] | None = None,
         keep_clouds: bool = False,
         keep_observations: bool = False,
+        start_mirrored: Sequence[bool] | None = None,
+        frames: Sequence | None = None,
     ) -> list[TrackResult]:
         """Track several sequences together, one frame of each a step (:meth:`step_batch`).
 
@@ -1190,21 +1278,32 @@ class Tracker:
             on_frame: called after every frame with the sequence's index, the frame's index and
                 :meth:`TrackedFrame.record`.
             keep_clouds, keep_observations: as in :meth:`track`.
+            start_mirrored, frames: per sequence, as in :meth:`track` (default none).
 
         Raises:
-            ShapeError: lists of generators or cameras of another length than the sequences'.
+            ShapeError: lists of generators, cameras or ``start_mirrored`` flags of another length
+                than the sequences'.
         """
         from tqdm.auto import tqdm
 
         n = len(sequences)
         gens = [torch.Generator().manual_seed(0) for _ in range(n)] if generators is None else list(generators)
         cams = [None] * n if cameras is None else list(cameras)
-        if len(gens) != n or len(cams) != n:
-            raise ShapeError(f"track_batch: {n} sequences, {len(gens)} generators and {len(cams)} cameras; "
-                             "one of each per sequence")
+        mirrored = [False] * n if start_mirrored is None else [bool(v) for v in start_mirrored]
+        images = [None] * n if frames is None else list(frames)
+        if len(gens) != n or len(cams) != n or len(mirrored) != n or len(images) != n:
+            raise ShapeError(f"track_batch: {n} sequences, {len(gens)} generators, {len(cams)} cameras, "
+                             f"{len(mirrored)} start_mirrored flags and {len(images)} frame sequences; one of each "
+                             "per sequence")
+        for k, (m, f) in enumerate(zip(sequences, images)):
+            if f is not None and (len(f) != len(m) or tuple(f[0].shape[:2]) != tuple(m[0].shape[-2:])):
+                raise ShapeError(f"track_batch: sequence {k} has {len(m)} masks of {tuple(m[0].shape[-2:])} but "
+                                 f"{len(f)} frames of {tuple(f[0].shape[:2])}")
         lengths = [len(m) for m in sequences]
-        windows = [ObservationWindow(self.observe, m, self.travel_frames) for m in sequences]
-        states = [self.initial_state() for _ in range(n)]
+        windows = [ObservationWindow(self.observe, m, self.travel_frames) if f is None else
+                   ObservationWindow(lambda pair: self.observe_frame(*pair), _Pairs(m, f), self.travel_frames)
+                   for m, f in zip(sequences, images)]
+        states = [self.initial_state(mirrored[i]) for i in range(n)]
         frames: list[list[TrackedFrame]] = [[] for _ in range(n)]
         seen: list[list] = [[] for _ in range(n)]
         t0 = time.perf_counter()
@@ -1650,6 +1749,19 @@ def _check_proposals(proposals: Sequence) -> None:
     for p in proposals:
         if p is not None and not isinstance(p, bool):
             raise ConfigError(f"propose must be None, True or False, got {p!r}")
+
+
+class _Pairs:
+    """A sequence's masks and frames, frame by frame: ``(mask, frame)`` (:meth:`Tracker.observe_frame`)."""
+
+    def __init__(self, masks, frames):
+        self._masks, self._frames = masks, frames
+
+    def __len__(self) -> int:
+        return len(self._masks)
+
+    def __getitem__(self, t: int):
+        return self._masks[t], self._frames[t]
 
 
 class ObservationWindow:

@@ -228,3 +228,33 @@ def test_the_root_path_streams_and_is_rewritten_at_the_end(walk_model, tmp_path)
     np.testing.assert_allclose(again.arrays()["root_world"], a["root_world"])
     np.testing.assert_allclose(load_amc(tmp_path / "motion.amc", walk_model.skeleton).poses[:, :3].numpy() * unit,
                                a["root_world"], atol=1e-6)
+
+
+def test_replace_frames_equals_a_stream_written_with_those_frames(walk_model, tmp_path):
+    """Another track's frames in place of the ones written (the depth-order pass keeps a track started
+    from the depth mirror): records, motion.amc and poses.npz as if they had been written so."""
+    def other(k):
+        f = _frame(walk_model, k + 1)
+        f.update(heading=-0.2 * k, root=[0.1 * k, 0.2, 5.0], down=0.9, cost=7.0 - k)
+        return f
+
+    a = TrackStream(tmp_path / "a", walk_model, npz_every=0)
+    for k in range(4):
+        a.write({**_frame(walk_model, k), "root": [0.0, 0.1, 4.0], "down": 1.0})
+    a.replace_frames(1, [other(k) for k in range(1, 4)])
+    a.finish()
+    b = TrackStream(tmp_path / "b", walk_model, npz_every=0)
+    b.write({**_frame(walk_model, 0), "root": [0.0, 0.1, 4.0], "down": 1.0})
+    for k in range(1, 4):
+        b.write(other(k))
+    b.finish()
+    assert (tmp_path / "a" / STREAM_FILE).read_text() == (tmp_path / "b" / STREAM_FILE).read_text()
+    assert (tmp_path / "a" / "motion.amc").read_text() == (tmp_path / "b" / "motion.amc").read_text()
+    za, zb = np.load(tmp_path / "a" / "poses.npz"), np.load(tmp_path / "b" / "poses.npz")
+    assert set(za.files) == set(zb.files)
+    for key in za.files:
+        np.testing.assert_array_equal(za[key], zb[key])
+    from motionbase.errors import ShapeError
+
+    with pytest.raises(ShapeError, match="replace_frames from frame 1 of 4 needs 3 frames, got 2"):
+        a.replace_frames(1, [other(1), other(2)])

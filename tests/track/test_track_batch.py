@@ -127,7 +127,7 @@ def test_an_empty_sequence_in_a_batch(model64, inputs):
 def test_bad_batches_are_refused(model64, inputs):
     tr = _tracker(model64)
     m, c = inputs[2]
-    with pytest.raises(ShapeError, match="2 sequences, 1 generators and 2 cameras"):
+    with pytest.raises(ShapeError, match="2 sequences, 1 generators, 2 cameras"):
         tr.track_batch([m, m], [torch.Generator()])
     with pytest.raises(ShapeError, match="one of each per sequence"):
         tr.track_batch([m], cameras=[c, c])
