@@ -88,6 +88,12 @@ class RunOptions:
         background: background subtraction of a video (``"median"``, ``"mog2"``, ``"knn"``).
         heading_deg, walk_through: a rendered trial's body yaw to the camera, and whether the person
             walks through the scene under a pinhole camera (else on the spot, weak perspective).
+        shaded: a rendered trial also as grey frames of the shaded body, as a video shows it
+            (:func:`~motionbase.vision.synthetic.render_sequence`); the overlay is drawn on them.
+        edges: where the input has frames (a video, a ``shaded`` trial), their edges inside the
+            silhouette weigh the particles (:attr:`~motionbase.track.tracker.TrackerSettings.edge_weight`)
+            and decide the depth mirror over the clip, the first offline pass
+            (:func:`~motionbase.track.depth_order.choose_depth_order`).
         data_root: the CMU data root of a trial (``None``: ``MOTIONBASE_DATA`` or the cache).
         overlay, viewer: write ``overlay.mp4`` and ``viewer.html``.
         online: the filter alone (no offline pass after it).
@@ -111,6 +117,8 @@ class RunOptions:
     background: str = "median"
     heading_deg: float = 90.0
     walk_through: bool = False
+    shaded: bool = False
+    edges: bool = True
     data_root: Union[str, None] = None
     overlay: bool = True
     viewer: bool = True
@@ -335,8 +343,9 @@ def read_input(options: RunOptions, kind: str, source, model, out: Path | None =
         rng = _frames(options.frames, tr.motion.n_frames)
         truth = render_sequence(Skeleton(tr.asf), tr.motion.poses[rng.start : rng.stop], math.radians(options.heading_deg),
                                 fps, focal=DEFAULT_FOCAL if options.walk_through else None,
-                                root_motion=options.walk_through)
+                                root_motion=options.walk_through, shaded=options.shaded)
         masks, label, camera = truth.masks, f"{source}_h{options.heading_deg:g}", truth.camera
+        backgrounds = truth.frames
     elif kind == "masks":
         from motionbase.vision.masks import load_mask_folder
 
@@ -680,6 +689,10 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
             from motionbase.render import _silhouette_cpu
 
             _silhouette_cpu.warm_up()
+        if any(_frames_of(options, inputs[i], dones[i]) is not None for i in todo):  # the frames' edge kernel
+            from motionbase.vision import _edges_cpu
+
+            _edges_cpu.warm_up(model.dtype)
         warmup = time.perf_counter() - clock
         for i in todo:
             timings[i]["warmup_s"] = warmup
@@ -693,14 +706,16 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
         out = tracker.track_batch([inputs[i].masks[dones[i] :] for i in todo],
                                   [torch.Generator().manual_seed(options.seed + dones[i]) for i in todo],
                                   [inputs[i].camera for i in todo], progress=progress, on_frame=on_frame,
-                                  keep_clouds=options.smooth and any(offline[i] for i in todo), keep_observations=True)
+                                  keep_clouds=options.smooth and any(offline[i] for i in todo), keep_observations=True,
+                                  frames=[_frames_of(options, inputs[i], dones[i]) for i in todo])
         for i, res in zip(todo, out):
             results[i] = res if (options.smooth and offline[i]) else replace(res, clouds=None)
             timings[i]["loop_s"] = res.seconds
             if len(todo) > 1:
                 timings[i]["batch"] = len(todo)
     for i, inp in enumerate(inputs):
-        result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None, "decode": None}
+        result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None, "decode": None,
+                                                       "depth_order": None}
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
         if result is not None and offline[i] and result.n_frames and bool(result.valid.any()) and (
                 options.smooth or options.refine):
@@ -710,9 +725,12 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
 
 def _offline_passes(options: RunOptions, tracker, result, inp: RunInput, done: int, stream, passes: dict, timings: dict,
                     progress: bool):
-    """The readings decided over the whole clip, the smoother (with ``--smooth``) and the refinement
+    """The depth mirror decided by the frames' edges (where the input has frames and ``edges``), the
+    readings decided over the whole clip, the smoother (with ``--smooth``) and the refinement
     (unless ``--no-refine``) over a tracked input."""
     spread, fit = None, None
+    if options.edges and inp.backgrounds is not None:
+        result = _depth_order_pass(options, tracker, result, inp, done, stream, passes, timings, progress)
     clock = time.perf_counter()
     decoded = tracker.decode_readings(result)
     if decoded is not result:
@@ -748,6 +766,41 @@ def _offline_passes(options: RunOptions, tracker, result, inp: RunInput, done: i
         readings = {"alt_base": result.alt_base, "alt_heading": result.alt_heading,
                     "reading_prob": result.reading_prob, "reading_evidence": result.reading_evidence}
     stream.replace_estimates(done, result.base, result.heading, spread, fit, readings)
+    return result
+
+
+def _frames_of(options: RunOptions, inp: RunInput, done: int):
+    """The input's frames from ``done`` on, where their edges weigh the particles (``options.edges``;
+    a video, a shaded trial), else None."""
+    return inp.backgrounds[done:] if options.edges and inp.backgrounds is not None else None
+
+
+def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done: int, stream, passes: dict,
+                      timings: dict, progress: bool):
+    """The depth mirror decided by the frames' edges (:func:`~motionbase.track.depth_order.choose_depth_order`):
+    where the mirrors of the track's estimates fit the edges better, the input is tracked again from
+    the depth mirror of its first initialisation (the same seed), and the better of the two kept."""
+    from motionbase.track.depth_order import choose_depth_order
+
+    def track_again(mirrored: bool):
+        records: list = []
+        again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
+                              on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
+                              keep_clouds=options.smooth, keep_observations=True, start_mirrored=mirrored,
+                              frames=_frames_of(options, inp, done))
+        return again, records
+
+    choice = choose_depth_order(tracker, result, inp.masks[done:], inp.backgrounds[done:], track_again)
+    if choice.kept == "mirrored":
+        stream.replace_frames(done, choice.records)
+        result = choice.result if options.smooth else replace(choice.result, clouds=None)
+    timings["depth_order_s"] = choice.seconds
+    passes["passes"].append("depth_order")
+    passes["depth_order"] = {
+        "seconds": round(choice.seconds, 3), "frames_with_evidence": choice.first.n_frames,
+        "mean_margin_px": _json_number(choice.first.mean_margin), "tracked_again": choice.mirrored is not None,
+        "mirrored_mean_margin_px": _json_number(choice.mirrored.mean_margin) if choice.mirrored is not None else None,
+        "kept": choice.kept}
     return result
 
 
@@ -867,7 +920,8 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "resumed_after": resumed_after,
         "path": _path_summary(A, fps, camera_height),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
-        "readings": _readings_summary(A, perspective=inp.camera.perspective and tracker.settings.perspective),
+        "readings": _readings_summary(A, perspective=inp.camera.perspective and tracker.settings.perspective,
+                                      edges=bool(passes.get("depth_order") and passes["depth_order"]["frames_with_evidence"])),
         **passes,
     }
     if activity is not None:
@@ -952,7 +1006,7 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
 AMBIGUOUS_SHARE = 0.5
 
 
-def _readings_summary(A: dict, *, perspective: bool) -> dict | None:
+def _readings_summary(A: dict, *, perspective: bool, edges: bool = False) -> dict | None:
     """Where the silhouette had two readings the run could not tell apart (``poses.npz``'s
     ``ambiguous``): the frames, their share of the frames that weighed readings, and whether the
     clip as a whole is ambiguous; None when no frame weighed readings.
@@ -963,7 +1017,8 @@ def _readings_summary(A: dict, *, perspective: bool) -> dict | None:
     frame, up to the body's own left/right asymmetry, so nothing in the silhouettes does (None);
     under a pinhole camera, with the bodies drawn in its perspective
     (:attr:`~motionbase.track.tracker.TrackerSettings.perspective`, ``perspective`` True), the near
-    limbs' larger, lower image does, weakly (``"perspective"``)."""
+    limbs' larger, lower image does, weakly (``"perspective"``). Where the frames' edges decided it
+    (``edges``: the depth-order pass ran, :func:`_depth_order_pass`), ``"edges"``."""
     if "ambiguous" not in A:
         return None
     weighed = np.isfinite(A["reading_evidence"]) | np.isfinite(A["reading_prob"])
@@ -974,7 +1029,7 @@ def _readings_summary(A: dict, *, perspective: bool) -> dict | None:
     return {"weighed_frames": n, "ambiguous_frames": [int(t) for t in np.flatnonzero(amb)],
             "ambiguous_share": share, "ambiguous": bool(share is not None and share >= AMBIGUOUS_SHARE),
             "mean_prob": float(np.nanmean(prob)) if n and np.isfinite(prob).any() else None,
-            "depth_mirror_cue": "perspective" if perspective else None}
+            "depth_mirror_cue": "edges" if edges else "perspective" if perspective else None}
 
 
 def _path_summary(A: dict, fps: float, camera_height) -> dict:

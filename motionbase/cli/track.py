@@ -181,6 +181,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--walk-through", action="store_true",
                    help="with --trial: the person walks through the scene as recorded and a pinhole camera sees "
                         "it (default: on the spot, weak perspective)")
+    p.add_argument("--shaded", action="store_true",
+                   help="with --trial: render grey frames of the shaded body too, as a video shows it; their edges "
+                        "inside the silhouette then tell the body from its depth mirror (the overlay is drawn on them)")
+    p.add_argument("--no-edges", action="store_true",
+                   help="do not decide the depth mirror by the frames' edges (a video, --shaded)")
     p.add_argument("--out", type=Path, help="output folder (default runs/track/<input name>); with several inputs, "
                                             "one folder per input under it")
     p.add_argument("--data", help="CMU data root (default: MOTIONBASE_DATA or the cache)")
@@ -200,7 +205,8 @@ def options_from_args(args: argparse.Namespace, progress: bool = False, demo: bo
         particles=args.particles, seed=args.seed, device=args.device, dtype=args.dtype,
         frames=args.frames if args.frames else (DEMO_FRAMES if demo else None), fps=args.fps, focal=args.focal,
         fov=args.fov, background=args.background, heading_deg=getattr(args, "heading", DEMO_HEADING_DEG),
-        walk_through=getattr(args, "walk_through", False), data_root=getattr(args, "data", None),
+        walk_through=getattr(args, "walk_through", False), shaded=getattr(args, "shaded", False),
+        edges=not getattr(args, "no_edges", False), data_root=getattr(args, "data", None),
         overlay=not args.no_overlay, viewer=not args.no_viewer, online=args.online, refine=not args.no_refine,
         smooth=args.smooth, speed=not args.no_speed, switch_rate=args.switch_rate, interact=args.interact,
         resume=getattr(args, "resume", False), progress=progress, before=before, **clock)
@@ -237,6 +243,8 @@ def _main(argv: Sequence[str] | None) -> int:
     demo = args.masks is None and args.video is None and args.trial is None
     if args.walk_through and not (demo or args.trial):
         raise ConfigError("--walk-through renders a CMU trial: use it with --trial (or the demo)")
+    if args.shaded and not (demo or args.trial):
+        raise ConfigError("--shaded renders a CMU trial: use it with --trial (or the demo)")
     if (args.focal is not None or args.fov is not None) and (demo or args.trial):
         raise ConfigError("--focal and --fov describe the camera of real footage; a rendered trial carries its own")
     check_device(args.device)
@@ -283,7 +291,14 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"track.py: the silhouette has two readings on {100 * rd['ambiguous_share']:.0f} % of the frames "
                   "and nothing told them apart there (which leg is in front, or the depth mirror); the other is in "
                   "poses.npz (alt_joints, reading_prob)")
-        if rd and rd["depth_mirror_cue"] is None:
+        do = summary.get("depth_order")
+        if do and do["frames_with_evidence"]:
+            took = ("the track started from the depth mirror (its edges fit better)" if do["kept"] == "mirrored" else
+                    "the first track" + (" (the one started from the depth mirror fit no better)"
+                                         if do["tracked_again"] else ""))
+            print(f"track.py: the frames' edges inside the silhouette told the body from its depth mirror on "
+                  f"{do['frames_with_evidence']} frames (mean margin {do['mean_margin_px']:+.2f} px); kept {took}")
+        elif rd and rd["depth_mirror_cue"] is None:
             print("track.py: under this weak-perspective camera the body and its depth mirror (from the side, the "
                   "legs exchanged throughout) cast the same silhouettes: the clip shows one of the two, and "
                   "nothing in the silhouettes says which")

@@ -85,6 +85,10 @@ class EvalConfig:
     #: whether the tracker draws its bodies with a pinhole camera's perspective at the person's place
     #: (:attr:`~motionbase.track.tracker.TrackerSettings.perspective`; off: the canvas's weak perspective)
     drawn_in_perspective: bool = True
+    #: render each clip's frames too (the shaded body, :func:`~motionbase.vision.synthetic.render_sequence`):
+    #: their edges weigh the particles (:attr:`~motionbase.track.tracker.TrackerSettings.edge_weight`) and
+    #: the offline methods start with the depth-order pass (:func:`~motionbase.track.depth_order.choose_depth_order`)
+    shaded: bool = False
     #: the refinement's settings for the ``refined`` methods and the real sequences' refined overlap
     refine: RefineSettings = field(default_factory=RefineSettings)
 
@@ -186,11 +190,11 @@ def _metrics(model, est, truth, frames: slice | None = None) -> dict:
 
 
 def _render(trial, heading_deg: float, build, frames: int, fps: float, root_motion: bool = False,
-            perspective: bool = False):
+            perspective: bool = False, shaded: bool = False):
     from motionbase.vision.synthetic import DEFAULT_FOCAL, render_in_build
 
     return render_in_build(trial.asf, trial.motion.poses[:frames], math.radians(heading_deg), fps, build.height,
-                           build.build, DEFAULT_FOCAL if perspective else None, root_motion)
+                           build.build, DEFAULT_FOCAL if perspective else None, root_motion, shaded)
 
 
 def _tracker(model, cfg: EvalConfig, particles: int):
@@ -205,15 +209,23 @@ def _tracker(model, cfg: EvalConfig, particles: int):
                                           likelihood=LikelihoodSettings(n_points=cfg.contour_points)))
 
 
-def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalConfig, camera=None):
+def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalConfig, camera=None, frames=None):
     from motionbase.eval.baselines import Estimate, track_full_state, track_no_dynamics
 
     tracker = _tracker(model, cfg, particles)
     g = torch.Generator().manual_seed(seed)
     if method in ("tracker", "smoothed", "refined", "smoothed_refined"):
         smooth = method in ("smoothed", "smoothed_refined")
-        r = tracker.track(masks, g, camera=camera, keep_clouds=smooth)
+        r = tracker.track(masks, g, camera=camera, keep_clouds=smooth, frames=frames)
         seconds = r.seconds
+        if method != "tracker" and frames is not None:  # as track.py's: the depth order by the frames' edges
+            from motionbase.track.depth_order import choose_depth_order
+
+            again = lambda mirrored: (tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera,  # noqa: E731
+                                                    keep_clouds=smooth, frames=frames, start_mirrored=mirrored), None)
+            choice = choose_depth_order(tracker, r, masks, frames, again)
+            r = choice.result
+            seconds += choice.seconds
         if method != "tracker":  # the offline passes start, as track.py's, by deciding the readings
             t0 = time.perf_counter()
             r = tracker.decode_readings(r)
@@ -254,10 +266,11 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
     for k, (spec, heading, build) in enumerate(jobs):
         model = models[spec.model]
         trial = load_trial(spec.trial, cfg.data_root, model.fps)
-        truth = _render(trial, heading, build, cfg.frames, model.fps, cfg.root_motion, cfg.perspective)
+        truth = _render(trial, heading, build, cfg.frames, model.fps, cfg.root_motion, cfg.perspective, cfg.shaded)
         oracle = _metrics(model, oracle_joints(model, truth.poses, truth.heading), truth)
         for method in cfg.methods:
-            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg, truth.camera)
+            est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg, truth.camera,
+                         truth.frames if method in ("tracker", "smoothed", "refined", "smoothed_refined") else None)
             m = _metrics(model, est, truth)
             rows.append({"trial": spec.trial, "model": spec.model, "split": spec.split, "heading_deg": heading,
                          "build": build.name, "method": method, "particles": cfg.particles,

@@ -62,6 +62,33 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert sum(v for k, v in tm.items() if k != "first_frame_s") <= summary["wall_seconds"] + 1e-3
 
 
+def test_a_shaded_trial_decides_the_depth_mirror_by_its_frames(walk_model_path, cmu_root, tmp_path, capsys):
+    """--shaded renders the trial's frames too: their edges weigh the particles, the depth-order pass
+    scores the track against its mirror, and summary.json and the last lines say so."""
+    out = tmp_path / "shaded"
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
+                     "--shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    do = summary["depth_order"]
+    assert "depth_order" in summary["passes"] and do["frames_with_evidence"] == 12
+    assert do["kept"] in ("first", "mirrored") and do["tracked_again"] == (do["mean_margin_px"] < 0)
+    assert summary["readings"]["depth_mirror_cue"] == "edges" and "told the body from its depth mirror" in printed
+    assert "nothing in the silhouettes says which" not in printed
+    assert (out / summary["overlay"]).exists()
+    z = np.load(out / "poses.npz")
+    motion = load_amc(out / "motion.amc", load_asf(out / "skeleton.asf"))
+    np.testing.assert_allclose(motion.poses.numpy(), z["poses"], atol=1e-9)  # the outputs are of the track kept
+    # --no-edges: the frames are only drawn on
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
+                     "--shaded", "--no-edges", "--data", str(cmu_root), "--out", str(tmp_path / "plain"),
+                     "--no-progress", "--no-viewer", "--no-overlay"])
+    assert rc == 0
+    plain = json.loads((tmp_path / "plain" / "summary.json").read_text())
+    assert plain["depth_order"] is None and plain["readings"]["depth_mirror_cue"] is None
+
+
 def test_process_seconds_counts_from_the_process_start():
     import subprocess
     import sys
@@ -152,6 +179,7 @@ def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
         (["--trial", "16_32", "--particles", "0"], "--particles must be at least 1"),
         (["--trial", "1632"], "1632"),
         (["--masks", "/tmp", "--walk-through"], "--walk-through renders a CMU trial"),
+        (["--masks", "/tmp", "--shaded"], "--shaded renders a CMU trial"),
         (["--trial", "16_32", "--device", "nodevice"], "--device 'nodevice' is not available"),
         (["--masks", "/tmp", "--fps", "-3"], "argument --fps: must be a finite number > 0, got '-3'"),
         (["--masks", "/tmp", "--fps", "nan"], "argument --fps: must be a finite number > 0"),

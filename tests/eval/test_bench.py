@@ -136,3 +136,32 @@ def test_the_refined_method_takes_the_configs_refinement_and_reports_both_overla
     assert res["config"]["refine"]["steps"] == 30
     report = (tmp_path / "report.md").read_text()
     assert "refined IoU, placed by the fit | refined IoU, aligned |" in report
+
+
+def test_a_shaded_eval_tracks_with_the_frames_edges(cmu_root, real_root, tmp_path, monkeypatch):
+    """``shaded: true`` renders each clip's frames: the filter gets them, the offline methods start
+    with the depth-order pass (and the frames go to no baseline)."""
+    import motionbase.track.depth_order as depth_order_module
+    from motionbase.track.tracker import Tracker
+
+    frames_seen, choices = [], []
+    track = Tracker.track
+    choose = depth_order_module.choose_depth_order
+
+    def spy_track(self, masks, *args, frames=None, **kw):
+        frames_seen.append(frames is not None and len(frames) == len(masks))
+        return track(self, masks, *args, frames=frames, **kw)
+
+    def spy_choose(*args, **kw):
+        choices.append(choose(*args, **kw))
+        return choices[-1]
+
+    monkeypatch.setattr(Tracker, "track", spy_track)
+    monkeypatch.setattr(depth_order_module, "choose_depth_order", spy_choose)
+    cfg = load_eval_config("configs/eval_ci.yaml", [f"data_root={cmu_root}", f"real_root={real_root}", f"output={tmp_path}",
+                                                    "methods=[tracker,refined]", "frames=10", "shaded=true",
+                                                    "real.weizmann=[]", "real.casia=[]"])
+    res = run_benchmark(cfg, progress=False)
+    n_clips = len(res["synthetic"]) // 2
+    assert len(choices) == n_clips and all(c.first.n_frames > 0 for c in choices)
+    assert sum(frames_seen) >= 2 * n_clips
