@@ -717,20 +717,19 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
         result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None, "decode": None,
                                                        "depth_order": None}
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
-        if result is not None and offline[i] and result.n_frames and bool(result.valid.any()) and (
-                options.smooth or options.refine):
+        tracked = result is not None and offline[i] and result.n_frames and bool(result.valid.any())
+        if tracked and options.edges and inp.backgrounds is not None:  # the frames' depth order, first
+            result = _depth_order_pass(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
+        if tracked and (options.smooth or options.refine):
             result = _offline_passes(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
         write_outputs(options, tracker, streams[i], result, inp, timings[i], passes, activities[i])
 
 
 def _offline_passes(options: RunOptions, tracker, result, inp: RunInput, done: int, stream, passes: dict, timings: dict,
                     progress: bool):
-    """The depth mirror decided by the frames' edges (where the input has frames and ``edges``), the
-    readings decided over the whole clip, the smoother (with ``--smooth``) and the refinement
-    (unless ``--no-refine``) over a tracked input."""
+    """The readings decided over the whole clip, the smoother (with ``--smooth``) and the refinement
+    (unless ``--no-refine``) over a tracked input (after :func:`_depth_order_pass` where it has frames)."""
     spread, fit = None, None
-    if options.edges and inp.backgrounds is not None:
-        result = _depth_order_pass(options, tracker, result, inp, done, stream, passes, timings, progress)
     clock = time.perf_counter()
     decoded = tracker.decode_readings(result)
     if decoded is not result:

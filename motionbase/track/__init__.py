@@ -55,7 +55,7 @@ __all__ = [
     "systematic", "stratified", "multinomial", "residual",
     "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Reading", "step_models",
     "CloudModes", "ModeSettings", "cloud_modes", "decode_readings", "path_log_probability",
-    "DepthOrder", "DepthOrderChoice", "choose_depth_order", "depth_order",
+    "DepthOrder", "DepthOrderChoice", "choose_depth_order", "depth_order_of",
     "ParticleCloud", "SmootherSettings", "SmoothedDraws", "RefineSettings", "RefineResult", "refine_trajectory",
     "BankTracker", "BankSettings", "BankResult", "activity_posterior", "relative_lead", "UNKNOWN",
     "LevelSettings", "LevelTrack", "UsualLevels", "calibrate_levels", "calibration_clips",

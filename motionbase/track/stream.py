@@ -241,7 +241,8 @@ class TrackStream:
     def replace_frames(self, first: int, frames: list[dict]) -> None:
         """Replace frames ``first, first + 1, …`` by another track's (every field, as :meth:`write`
         takes them), for the frames written so far: ``frames.jsonl`` and ``motion.amc`` are
-        rewritten atomically.
+        rewritten atomically, one after the other, and ``poses.npz`` with them unless the stream
+        writes it only at :meth:`finish` (``npz_every`` 0).
 
         Raises:
             ShapeError: another number of frames than those written from ``first``.
@@ -261,6 +262,8 @@ class TrackStream:
             self._note_root(rec)
         self._rewrite_records()
         self._rewrite_amc()
+        if self.npz_every > 0:
+            self.write_npz()
 
     def _record(self, frame: dict, number: int) -> dict:
         """The JSON record of one frame (:meth:`write`'s keys) as frame ``number``."""

@@ -1026,7 +1026,7 @@ class Tracker:
         if not all(math.isfinite(v) for v in root):
             return zero
         R = self.likelihood.camera.R.to(x)
-        joints = self.model.joints(x, heading) @ R.transpose(0, 1) + torch.tensor(root, dtype=x.dtype)
+        joints = self.model.joints(x, heading) @ R.transpose(0, 1) + torch.tensor(root, dtype=x.dtype, device=x.device)
         start, end, radius = self._segments
         pts, edge = occluding_samples(joints, start, end, radius.to(x.dtype), w.camera)
         d = chamfer_of_samples(pts, edge, w.obs.edges)
@@ -1296,7 +1296,7 @@ class Tracker:
                              f"{len(mirrored)} start_mirrored flags and {len(images)} frame sequences; one of each "
                              "per sequence")
         for k, (m, f) in enumerate(zip(sequences, images)):
-            if f is not None and (len(f) != len(m) or tuple(f[0].shape[:2]) != tuple(m[0].shape[-2:])):
+            if f is not None and (len(f) != len(m) or (len(m) and tuple(f[0].shape[:2]) != tuple(m[0].shape[-2:]))):
                 raise ShapeError(f"track_batch: sequence {k} has {len(m)} masks of {tuple(m[0].shape[-2:])} but "
                                  f"{len(f)} frames of {tuple(f[0].shape[:2])}")
         lengths = [len(m) for m in sequences]
@@ -1311,9 +1311,9 @@ class Tracker:
             for t in range(max(lengths, default=0)):
                 active = [i for i in range(n) if t < lengths[i]]
                 obs = [windows[i].at(t) for i in active]
-                if keep_observations:
+                if keep_observations:  # (a frame's edges are read once, by the filter: not kept)
                     for i, o in zip(active, obs):
-                        seen[i].append(o)
+                        seen[i].append(o if o.edges is None else replace(o, edges=None))
                 for i, o in zip(active, obs):
                     if cams[i] is None:
                         cams[i] = ImageCamera.for_input(o.image_size)

@@ -2,9 +2,11 @@
 
 For every body, every side point against every other capsule: inside its image, and if so, is the
 point's rim nearer than that capsule's front surface by ``min_gap``. The torch path forms the
-(N, P, S) distances at once; the kernel loops with an early exit, in parallel over bodies, in the
-same arithmetic (float64 for the squared distances' comparison is not needed: the dtype's own).
-The tests compare the two.
+(N, P, S) distances at once; the kernel loops with an early exit, in parallel over bodies. Its
+constants are Python floats, so for float32 input numba forms the projection parameter and the
+depths in float64 where the torch path stays in float32: a point within rounding of a capsule's
+rim or of the depth gap could come out otherwise (none did on the tests' bodies, which compare
+the two).
 """
 from __future__ import annotations
 

@@ -140,9 +140,7 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
     check_tensor(joints, "joints", trailing=(None, 3))
     if joints.ndim != 3:
         raise ShapeError(f"joints must have shape (B, J, 3), got {tuple(joints.shape)}")
-    if start.shape != end.shape or start.ndim != 1 or radius.shape[-1] != start.shape[0]:
-        raise ShapeError(f"start, end must be (S,) and radius (S,) or (B, S), got {tuple(start.shape)}, "
-                         f"{tuple(end.shape)} and {tuple(radius.shape)}")
+    _check_segments(start, end, radius, joints.shape[0])
     B = joints.shape[0]
     H, W = camera.image_size
     dt = joints.dtype
@@ -152,11 +150,12 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
     mid_z = 0.5 * (pa[..., 2] + pb[..., 2]) if camera.perspective else torch.full_like(rho, float(camera.depth))
     px_per_m = camera.focal / mid_z                                 # (B, S)
     r_px = rho * px_per_m
-    ys = torch.arange(H, dtype=dt)
-    xs = torch.arange(W, dtype=dt)
-    label = torch.full((B, H, W), -1, dtype=torch.long)
-    depth = torch.full((B, H, W), math.inf, dtype=dt)
-    facing = torch.zeros((B, H, W), dtype=dt)
+    dev = joints.device
+    ys = torch.arange(H, dtype=dt, device=dev)
+    xs = torch.arange(W, dtype=dt, device=dev)
+    label = torch.full((B, H, W), -1, dtype=torch.long, device=dev)
+    depth = torch.full((B, H, W), math.inf, dtype=dt, device=dev)
+    facing = torch.zeros((B, H, W), dtype=dt, device=dev)
     for i in range(B):
         # only the pixels of the bodies' box
         lo = (torch.minimum(a[i], b[i]) - r_px[i, :, None]).min(0).values.floor()
@@ -187,6 +186,13 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
         c = torch.gather(front / rho[i], -1, arg[..., None])[..., 0]
         facing[i, y0 : y1 + 1, x0 : x1 + 1] = torch.where(hit, c, torch.zeros_like(c))
     return BodyRaster(label, depth, facing)
+
+
+def _check_segments(start: torch.Tensor, end: torch.Tensor, radius: torch.Tensor, n: int) -> None:
+    if (start.shape != end.shape or start.ndim != 1 or radius.ndim not in (1, 2)
+            or radius.shape[-1] != start.shape[0] or (radius.ndim == 2 and radius.shape[0] not in (1, n))):
+        raise ShapeError(f"start, end must be (S,) and radius (S,) or (N, S) for N = {n} bodies, got "
+                         f"{tuple(start.shape)}, {tuple(end.shape)} and {tuple(radius.shape)}")
 
 
 def occluding_edges(raster: BodyRaster, min_gap: float = DEFAULT_MIN_GAP) -> torch.Tensor:
@@ -240,17 +246,20 @@ def edge_map(frame, mask, erode: int = DEFAULT_ERODE, low: float = 40.0, high: f
     eroded by ``erode`` pixels, so that the silhouette's outline is not read as a limb's.
 
     Shapes:
-        frame: (H, W) grey or (H, W, 3) BGR uint8 (numpy or tensor), mask: (H, W) → EdgeMap of (H, W).
+        frame: (H, W) grey or (H, W, 3) RGB, 8-bit (numpy or tensor), mask: (H, W) → EdgeMap of (H, W).
 
     Raises:
-        ShapeError: a frame of another size than the mask. ConfigError: a negative erosion.
+        ShapeError: a frame of another size than the mask, or neither grey nor RGB.
+        ConfigError: a negative erosion.
     """
     import cv2
 
     img = frame.numpy() if isinstance(frame, torch.Tensor) else np.asarray(frame)
     m = mask.numpy() if isinstance(mask, torch.Tensor) else np.asarray(mask)
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
+        raise ShapeError(f"a frame must be (H, W) grey or (H, W, 3) RGB, got {img.shape}")
     if img.ndim == 3:
-        img = cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_BGR2GRAY)
+        img = cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_RGB2GRAY)
     if img.shape[:2] != m.shape[:2] or m.ndim != 2:
         raise ShapeError(f"the frame is {img.shape[:2]} pixels but its mask {m.shape}: one (H, W) for both")
     if erode < 0:
@@ -288,21 +297,34 @@ def chamfer(edges: torch.Tensor, image: EdgeMap, within: Optional[torch.Tensor] 
     return float(image.distance[sel].clamp(max=truncation).mean())
 
 
-def depth_mirror_joints(joints: torch.Tensor) -> torch.Tensor:
-    """Camera-frame joints reflected through the plane of the root's depth: ``z ↦ 2 z_root − z``.
+def depth_mirror_joints(joints: torch.Tensor, along_sight: bool = True) -> torch.Tensor:
+    """Camera-frame joints reflected through the vertical plane through the root across the line of
+    sight: ``p ↦ p − 2 ((p − r)·n) n`` with ``n`` the horizontal direction from the camera to the
+    root ``r``, ``(X, 0, Z) / ‖(X, 0, Z)‖`` (the silhouette's other reading under a pinhole camera,
+    :func:`~motionbase.body.mirror.depth_mirror_heading`'s ``π − h − 2α``); ``along_sight`` False
+    (weak perspective, where every line of sight is the optical axis): ``n = (0, 0, 1)``,
+    ``z ↦ 2 z_root − z``.
 
     Shapes:
         joints: (..., J, 3) → (..., J, 3).
     """
-    z = joints[..., 2]
-    return torch.cat([joints[..., :2], (2.0 * z[..., :1] - z)[..., None]], -1)
+    root = joints[..., :1, :]
+    if along_sight:
+        n = root * torch.tensor([1.0, 0.0, 1.0], dtype=joints.dtype, device=joints.device)
+        n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    else:
+        n = torch.zeros_like(root)
+        n[..., 2] = 1.0
+    # p' = p − 2 ((p − r)·n) n
+    return joints - 2.0 * ((joints - root) * n).sum(-1, keepdim=True) * n
 
 
 def depth_order_evidence(joints: torch.Tensor, segments: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
                          camera: ImageCamera, image: EdgeMap, within: Optional[torch.Tensor] = None,
                          min_gap: float = DEFAULT_MIN_GAP, truncation: float = DEFAULT_TRUNCATION,
                          scale: float = 1.0) -> DepthOrderEvidence:
-    """One body against its depth mirror (:func:`depth_mirror_joints`) by a frame's edges.
+    """One body against its depth mirror (:func:`depth_mirror_joints`, across the line of sight
+    under a pinhole camera) by a frame's edges.
 
     Shapes:
         joints: (J, 3) camera frame, metres; segments: start, end (S,), radius (S,) → evidence.
@@ -310,8 +332,10 @@ def depth_order_evidence(joints: torch.Tensor, segments: tuple[torch.Tensor, tor
     check_tensor(joints, "joints", trailing=(None, 3))
     if joints.ndim != 2:
         raise ShapeError(f"joints must have shape (J, 3), got {tuple(joints.shape)}")
+    if not scale > 0:
+        raise ConfigError(f"scale must be positive, got {scale!r}")
     start, end, radius = segments
-    both = torch.stack([joints, depth_mirror_joints(joints)])
+    both = torch.stack([joints, depth_mirror_joints(joints, camera.perspective)])
     occ = occluding_edges(raster_bodies(both, start, end, radius, camera), min_gap)
     body, mirror = (chamfer(occ[k], image, within, truncation) for k in range(2))
     lo = (mirror - body) / scale if math.isfinite(body) and math.isfinite(mirror) else 0.0
@@ -349,7 +373,8 @@ def occluding_samples(joints: torch.Tensor, start: torch.Tensor, end: torch.Tens
                                          and not (torch.is_grad_enabled() and joints.requires_grad))
     if compiled and not _edges_cpu.AVAILABLE:
         raise ConfigError("the compiled backend needs numba, which cannot be imported here")
-    N, S, dt = joints.shape[0], start.shape[0], joints.dtype
+    _check_segments(start, end, radius, joints.shape[0])
+    N, S, dt, dev = joints.shape[0], start.shape[0], joints.dtype, joints.device
     rho = radius.to(dt).expand(N, S)
     pa, pb = joints[:, start], joints[:, end]                                   # (N, S, 3)
     a, b = _project(pa, camera), _project(pb, camera)                           # (N, S, 2)
@@ -359,13 +384,13 @@ def occluding_samples(joints: torch.Tensor, start: torch.Tensor, end: torch.Tens
     d = b - a
     length = d.norm(dim=-1).clamp_min(1e-9)
     nrm = torch.stack([-d[..., 1], d[..., 0]], -1) / length[..., None]          # unit normal
-    u = (torch.arange(samples, dtype=dt) + 0.5) / samples                       # (k,)
+    u = (torch.arange(samples, dtype=dt, device=dev) + 0.5) / samples           # (k,)
     axis = a[:, :, None] + u[None, None, :, None] * d[:, :, None]               # (N, S, k, 2)
     z_axis = pa[..., 2][:, :, None] + u * (pb[..., 2] - pa[..., 2])[:, :, None]  # (N, S, k)
     side = torch.stack([axis + r_px[..., None, None] * nrm[:, :, None], axis - r_px[..., None, None] * nrm[:, :, None]], 2)
     pts = side.reshape(N, S * 2 * samples, 2)                                   # (N, P, 2)
     z_pt = torch.stack([z_axis, z_axis], 2).reshape(N, S * 2 * samples)
-    own = torch.arange(S).repeat_interleave(2 * samples)                        # (P,)
+    own = torch.arange(S, device=dev).repeat_interleave(2 * samples)            # (P,)
     if compiled:
         edge = _edges_cpu.occluding_edge_cpu(pts, z_pt, own, a, d, (length * length).to(dt), pa[..., 2],
                                              pb[..., 2] - pa[..., 2], r_px, rho, px_per_m, min_gap)
@@ -374,7 +399,7 @@ def occluding_samples(joints: torch.Tensor, start: torch.Tensor, end: torch.Tens
     rel = pts[:, :, None, :] - a[:, None]                                       # (N, P, S, 2)
     t = ((rel * d[:, None]).sum(-1) / (length * length)[:, None]).clamp(0.0, 1.0)
     dist = (rel - t[..., None] * d[:, None]).norm(dim=-1)                       # (N, P, S)
-    inside = (dist < r_px[:, None]) & (own[:, None] != torch.arange(S)[None, :])[None]
+    inside = (dist < r_px[:, None]) & (own[:, None] != torch.arange(S, device=dev)[None, :])[None]
     dm = dist / px_per_m[:, None]
     z_front = pa[..., 2][:, None] + t * (pb[..., 2] - pa[..., 2])[:, None] - (rho[:, None] ** 2 - dm * dm).clamp_min(0).sqrt()
     behind = inside & ~(z_pt[..., None] + min_gap <= z_front)                   # a cover not far enough behind
@@ -396,10 +421,11 @@ def chamfer_of_samples(points: torch.Tensor, edge: torch.Tensor, image: EdgeMap,
     if image.n_edges < MIN_EDGE_PIXELS:
         return out
     H, W = image.distance.shape
-    ij = points.round().long()
+    ij = points.to(image.distance.device).round().long()
+    edge = edge.to(image.distance.device)
     x = ij[..., 0].clamp(0, W - 1)
     y = ij[..., 1].clamp(0, H - 1)
     dist = image.distance.to(torch.float64)[y, x].clamp(max=truncation)
     n = edge.sum(-1)
     mean = (dist * edge).sum(-1) / n.clamp_min(1)
-    return torch.where(n >= min_points, mean, out)
+    return torch.where(n >= min_points, mean, out.to(mean.device))

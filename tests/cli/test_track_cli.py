@@ -87,6 +87,13 @@ def test_a_shaded_trial_decides_the_depth_mirror_by_its_frames(walk_model_path, 
     assert rc == 0
     plain = json.loads((tmp_path / "plain" / "summary.json").read_text())
     assert plain["depth_order"] is None and plain["readings"]["depth_mirror_cue"] is None
+    # without the refinement the frames' depth order still runs (it is no refinement)
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
+                     "--shaded", "--no-refine", "--data", str(cmu_root), "--out", str(tmp_path / "norefine"),
+                     "--no-progress", "--no-viewer", "--no-overlay"])
+    assert rc == 0
+    nr = json.loads((tmp_path / "norefine" / "summary.json").read_text())
+    assert nr["depth_order"]["frames_with_evidence"] == 12 and nr["passes"] == ["filter", "depth_order"]
 
 
 def test_process_seconds_counts_from_the_process_start():

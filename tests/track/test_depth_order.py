@@ -36,12 +36,14 @@ def test_frames_with_no_edge_weight_track_as_the_masks_alone(walk_model, shaded)
                   keep_observations=True)
     for f in FIELDS:
         assert torch.equal(torch.nan_to_num(getattr(a, f)), torch.nan_to_num(getattr(b, f))), f
-    assert all(o.edges is None for o in b.observations)
+    assert off.observe_frame(shaded.masks[0], shaded.frames[0]).edges is None  # no weight, no edges read
     on = _tracker(walk_model)
+    assert on.observe_frame(shaded.masks[0], shaded.frames[0]).edges.n_edges > 0
     c = on.track(shaded.masks, torch.Generator().manual_seed(3), camera=shaded.camera, frames=shaded.frames,
                  keep_observations=True)
-    assert all(o.edges is not None for o in c.observations)
+    assert all(o.edges is None for o in c.observations)  # read by the filter, not kept (H·W a frame)
     assert not torch.equal(a.base, c.base)  # the edges weighed the particles
+    assert torch.equal(c.observations[4].query.descriptors, b.observations[4].query.descriptors)
 
 
 def test_the_edge_term_is_minus_beta_times_the_chamfer_above_its_median(walk_model, shaded):
@@ -84,6 +86,13 @@ def test_a_mirrored_start_takes_the_initialisations_depth_mirror(walk_model, sha
     m = tr.mirrored_start(init, tr.observe(shaded.masks[0]).query)
     want = tr.likelihood.cost(m.x[None], m.heading[None], tr.observe(shaded.masks[0]).query)[0]
     assert float(m.cost) == pytest.approx(float(want)) and torch.equal(m.shortlist_x, init.shortlist_x)
+    # off the optical axis: the mirror across the line of sight, π − h − 2α, scored as seen (h + α)
+    q = tr.observe(shaded.masks[0]).query
+    m = tr.mirrored_start(init, q, sight=0.3)
+    want_h = math.remainder(math.pi - float(init.heading) - 0.6, 2 * math.pi)
+    assert math.remainder(float(m.heading) - want_h, 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+    want = tr.likelihood.cost(m.x[None], m.heading[None] + 0.3, q)[0]
+    assert float(m.cost) == pytest.approx(float(want))
 
 
 def test_frames_of_another_length_or_size_are_refused(walk_model, shaded):
@@ -94,6 +103,8 @@ def test_frames_of_another_length_or_size_are_refused(walk_model, shaded):
         tr.track(shaded.masks, frames=shaded.frames[:, :100])
     with pytest.raises(ShapeError, match="1 start_mirrored flags and 2 frame sequences"):
         tr.track_batch([shaded.masks], frames=[shaded.frames, shaded.frames])
+    empty = tr.track(shaded.masks[:0], frames=shaded.frames[:0])  # an empty sequence with its (no) frames
+    assert empty.n_frames == 0
     with pytest.raises(ConfigError, match="edge_weight"):
         TrackerSettings(edge_weight=-1.0)
 

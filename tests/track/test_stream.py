@@ -258,3 +258,9 @@ def test_replace_frames_equals_a_stream_written_with_those_frames(walk_model, tm
 
     with pytest.raises(ShapeError, match="replace_frames from frame 1 of 4 needs 3 frames, got 2"):
         a.replace_frames(1, [other(1), other(2)])
+    # a stream that rewrites poses.npz as it goes rewrites it with the replaced frames at once
+    c = TrackStream(tmp_path / "c", walk_model, npz_every=1)
+    for k in range(4):
+        c.write({**_frame(walk_model, k), "root": [0.0, 0.1, 4.0], "down": 1.0})
+    c.replace_frames(1, [other(k) for k in range(1, 4)])
+    np.testing.assert_array_equal(np.load(tmp_path / "c" / "poses.npz")["heading"], zb["heading"])

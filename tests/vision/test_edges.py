@@ -84,12 +84,24 @@ def test_occluding_edges_are_the_near_limbs_outline_where_it_crosses():
         E.occluding_edges(r, 0.0)
 
 
-def test_depth_mirror_joints_reflects_through_the_roots_depth():
+def test_depth_mirror_joints_reflects_across_the_line_of_sight():
     j = torch.tensor([[[0.1, 0.2, 5.0], [0.3, -0.1, 5.2], [-0.2, 0.4, 4.7]]], dtype=torch.float64)
-    m = E.depth_mirror_joints(j)
+    # weak perspective: through the plane of the root's depth
+    m = E.depth_mirror_joints(j, along_sight=False)
     np.testing.assert_allclose(m[..., :2].numpy(), j[..., :2].numpy())
     np.testing.assert_allclose(m[..., 2].numpy(), [[5.0, 4.8, 5.3]])
-    np.testing.assert_allclose(E.depth_mirror_joints(m).numpy(), j.numpy())
+    np.testing.assert_allclose(E.depth_mirror_joints(m, along_sight=False).numpy(), j.numpy())
+    # pinhole: across the line of sight to the root, n = (X, 0, Z)/|.|
+    m = E.depth_mirror_joints(j)
+    n = np.array([0.1, 0.0, 5.0]) / np.hypot(0.1, 5.0)
+    for k in range(3):
+        p, r = j[0, k].numpy(), j[0, 0].numpy()
+        np.testing.assert_allclose(m[0, k].numpy(), p - 2 * np.dot(p - r, n) * n, atol=1e-12)
+    np.testing.assert_allclose(E.depth_mirror_joints(m).numpy(), j.numpy(), atol=1e-12)  # an involution
+    # a point beside the root square to the line of sight stays: the silhouette's other reading
+    side = j.clone()
+    side[0, 1] = j[0, 0] + torch.tensor([5.0, 0.3, -0.1], dtype=torch.float64) * 0.02
+    np.testing.assert_allclose(E.depth_mirror_joints(side)[0, 1].numpy(), side[0, 1].numpy(), atol=1e-12)
 
 
 def test_edge_map_reads_canny_inside_the_eroded_mask_and_its_distance():
@@ -116,6 +128,13 @@ def test_edge_map_reads_canny_inside_the_eroded_mask_and_its_distance():
     assert E.edge_map(plain, mask).n_edges == 0 and torch.isinf(E.edge_map(plain, mask).distance).all()
     rgb = np.repeat(img[..., None], 3, -1)
     assert torch.equal(E.edge_map(rgb, mask).edges, em.edges)
+    # colour frames are RGB (read_video's): red reads darker than blue would as BGR
+    col = np.zeros((60, 80, 3), np.uint8)
+    col[10:50, 20:60] = (200, 30, 30)
+    want = cv2.Canny(cv2.cvtColor(col, cv2.COLOR_RGB2GRAY), 40, 100) > 0
+    np.testing.assert_array_equal(E.edge_map(col, mask, erode=0).edges.numpy(), want & mask)
+    with pytest.raises(ShapeError, match=r"\(H, W\) grey or \(H, W, 3\) RGB"):
+        E.edge_map(np.zeros((60, 80, 4), np.uint8), mask)
     with pytest.raises(ShapeError, match="the frame is"):
         E.edge_map(img[:50], mask)
     with pytest.raises(ConfigError, match="erode"):
@@ -187,6 +206,11 @@ def test_occluding_samples_bad_input():
         E.raster_bodies(_crossing()[0], START, END, RADIUS, cam)
     with pytest.raises(ShapeError, match="start, end must be"):
         E.raster_bodies(_crossing(), START, END[:2], RADIUS, cam)
+    with pytest.raises(ShapeError, match="radius"):
+        E.occluding_samples(_crossing(), START, END, RADIUS[:2], cam)
+    with pytest.raises(ConfigError, match="scale must be positive"):
+        E.depth_order_evidence(_crossing()[0], (START, END, RADIUS), cam, E.edge_map(np.zeros((120, 140), np.uint8),
+                                                                                  np.ones((120, 140), bool)), scale=0)
 
 
 def test_shaded_render_tells_the_truth_from_its_depth_mirror(heldout_walk, walk_model):
