@@ -718,7 +718,7 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
                                                        "depth_order": None}
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
         tracked = result is not None and offline[i] and result.n_frames and bool(result.valid.any())
-        if tracked and options.edges and inp.backgrounds is not None:  # the frames' depth order, first
+        if tracked and _frames_of(options, inp, done) is not None:  # the frames' depth order, first
             result = _depth_order_pass(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
         if tracked and (options.smooth or options.refine):
             result = _offline_passes(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
@@ -781,15 +781,17 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     the depth mirror of its first initialisation (the same seed), and the better of the two kept."""
     from motionbase.track.depth_order import choose_depth_order
 
+    frames = _frames_of(options, inp, done)
+
     def track_again(mirrored: bool):
         records: list = []
         again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
                               on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
                               keep_clouds=options.smooth, keep_observations=True, start_mirrored=mirrored,
-                              frames=_frames_of(options, inp, done))
+                              frames=frames)
         return again, records
 
-    choice = choose_depth_order(tracker, result, inp.masks[done:], inp.backgrounds[done:], track_again)
+    choice = choose_depth_order(tracker, result, inp.masks[done:], frames, track_again)
     if choice.kept == "mirrored":
         stream.replace_frames(done, choice.records)
         result = choice.result if options.smooth else replace(choice.result, clouds=None)

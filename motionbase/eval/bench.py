@@ -210,6 +210,8 @@ def _tracker(model, cfg: EvalConfig, particles: int):
 
 
 def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalConfig, camera=None, frames=None):
+    """One method's estimate of a clip; ``frames`` (a shaded render's) go to the tracker's methods,
+    not to the baselines."""
     from motionbase.eval.baselines import Estimate, track_full_state, track_no_dynamics
 
     tracker = _tracker(model, cfg, particles)
@@ -270,7 +272,7 @@ def run_benchmark(cfg: EvalConfig, progress: bool = True, log=print) -> dict:
         oracle = _metrics(model, oracle_joints(model, truth.poses, truth.heading), truth)
         for method in cfg.methods:
             est = _track(method, model, truth.masks, cfg.seed + k, cfg.particles, rws[spec.model], cfg, truth.camera,
-                         truth.frames if method in ("tracker", "smoothed", "refined", "smoothed_refined") else None)
+                         truth.frames)
             m = _metrics(model, est, truth)
             rows.append({"trial": spec.trial, "model": spec.model, "split": spec.split, "heading_deg": heading,
                          "build": build.name, "method": method, "particles": cfg.particles,

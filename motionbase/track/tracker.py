@@ -1281,8 +1281,9 @@ class Tracker:
             start_mirrored, frames: per sequence, as in :meth:`track` (default none).
 
         Raises:
-            ShapeError: lists of generators, cameras or ``start_mirrored`` flags of another length
-                than the sequences'.
+            ShapeError: lists of generators, cameras, ``start_mirrored`` flags or frame sequences of
+                another length than the sequences', or a sequence's frames of another count or size
+                than its masks.
         """
         from tqdm.auto import tqdm
 
