@@ -33,7 +33,7 @@ DESCRIPTION = (
     "with a trained motion model and a particle filter."
 )
 
-#: The demo's model, its training config, trial, heading and frame range.
+#: The demo's model, its training config, trial, heading and frame range (rendered shaded, see ``_shaded``).
 DEMO_MODEL = Path("runs/walking/model.pt")
 
 #: the walking model's config, shipped inside the package (the repository's ``configs/walking.yaml``)
@@ -181,9 +181,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--walk-through", action="store_true",
                    help="with --trial: the person walks through the scene as recorded and a pinhole camera sees "
                         "it (default: on the spot, weak perspective)")
-    p.add_argument("--shaded", action="store_true",
-                   help="with --trial: render grey frames of the shaded body too, as a video shows it; their edges "
-                        "inside the silhouette then tell the body from its depth mirror (the overlay is drawn on them)")
+    p.add_argument("--shaded", action=argparse.BooleanOptionalAction, default=None,
+                   help="with --trial or the demo: render grey frames of the shaded body too, as a video shows it; "
+                        "their edges inside the silhouette then tell the body from its depth mirror (the overlay is "
+                        "drawn on them). Default: on for the demo, off for --trial; --no-shaded tracks the demo's "
+                        "silhouettes alone")
     p.add_argument("--no-edges", action="store_true",
                    help="do not decide the depth mirror by the frames' edges (a video, --shaded)")
     p.add_argument("--out", type=Path, help="output folder (default runs/track/<input name>); with several inputs, "
@@ -205,11 +207,20 @@ def options_from_args(args: argparse.Namespace, progress: bool = False, demo: bo
         particles=args.particles, seed=args.seed, device=args.device, dtype=args.dtype,
         frames=args.frames if args.frames else (DEMO_FRAMES if demo else None), fps=args.fps, focal=args.focal,
         fov=args.fov, background=args.background, heading_deg=getattr(args, "heading", DEMO_HEADING_DEG),
-        walk_through=getattr(args, "walk_through", False), shaded=getattr(args, "shaded", False),
+        walk_through=getattr(args, "walk_through", False), shaded=_shaded(args, demo),
         edges=not getattr(args, "no_edges", False), data_root=getattr(args, "data", None),
         overlay=not args.no_overlay, viewer=not args.no_viewer, online=args.online, refine=not args.no_refine,
         smooth=args.smooth, speed=not args.no_speed, switch_rate=args.switch_rate, interact=args.interact,
         resume=getattr(args, "resume", False), progress=progress, before=before, **clock)
+
+
+def _shaded(args: argparse.Namespace, demo: bool) -> bool:
+    """Whether a rendered trial gets the shaded body's frames: ``--shaded``/``--no-shaded`` where
+    given, else on for the demo (its input is then a video's, frames and silhouettes, so the depth
+    mirror that a weak-perspective side view's silhouettes cannot tell is told by the frames) and
+    off for ``--trial``."""
+    given = getattr(args, "shaded", None)
+    return demo if given is None else bool(given)
 
 
 def _load_or_train_model(path, device: str, progress: bool, dtype: str = "float32"):
@@ -243,8 +254,9 @@ def _main(argv: Sequence[str] | None) -> int:
     demo = args.masks is None and args.video is None and args.trial is None
     if args.walk_through and not (demo or args.trial):
         raise ConfigError("--walk-through renders a CMU trial: use it with --trial (or the demo)")
-    if args.shaded and not (demo or args.trial):
-        raise ConfigError("--shaded renders a CMU trial: use it with --trial (or the demo)")
+    if args.shaded is not None and not (demo or args.trial):
+        flag = "--shaded" if args.shaded else "--no-shaded"
+        raise ConfigError(f"{flag} is about a rendered CMU trial: use it with --trial (or the demo)")
     if (args.focal is not None or args.fov is not None) and (demo or args.trial):
         raise ConfigError("--focal and --fov describe the camera of real footage; a rendered trial carries its own")
     check_device(args.device)

@@ -186,7 +186,8 @@ def test_weizmann_masks_end_to_end(walk_model_path, real_root, tmp_path):
         (["--trial", "16_32", "--particles", "0"], "--particles must be at least 1"),
         (["--trial", "1632"], "1632"),
         (["--masks", "/tmp", "--walk-through"], "--walk-through renders a CMU trial"),
-        (["--masks", "/tmp", "--shaded"], "--shaded renders a CMU trial"),
+        (["--masks", "/tmp", "--shaded"], "--shaded is about a rendered CMU trial"),
+        (["--masks", "/tmp", "--no-shaded"], "--no-shaded is about a rendered CMU trial"),
         (["--trial", "16_32", "--device", "nodevice"], "--device 'nodevice' is not available"),
         (["--masks", "/tmp", "--fps", "-3"], "argument --fps: must be a finite number > 0, got '-3'"),
         (["--masks", "/tmp", "--fps", "nan"], "argument --fps: must be a finite number > 0"),
@@ -236,6 +237,25 @@ def test_demo_trains_the_model_when_missing(cmu_root, tmp_path, monkeypatch, cap
     assert (tmp_path / "runs/walking/model.pt").is_file() and (tmp_path / "runs/walking/report.md").is_file()
     summary = json.loads((tmp_path / "runs/demo/summary.json").read_text())
     assert summary["input"] == "16_32_h90" and summary["frames"] == 5 and "metrics" in summary
+    # the demo's input is a video's: the shaded body's frames with its silhouettes, whose edges
+    # decide the depth mirror
+    assert summary["readings"]["depth_mirror_cue"] == "edges" and "depth_order" in summary["passes"]
+
+
+def test_the_demo_is_shaded_unless_told_otherwise():
+    """``--shaded`` defaults to on for the demo and off for ``--trial``; ``--no-shaded`` and
+    ``--shaded`` override it either way."""
+    import motionbase.cli.track as cli
+
+    def shaded(argv):
+        args = cli.parser().parse_args(argv)
+        demo = args.masks is None and args.video is None and args.trial is None
+        return cli.options_from_args(args, demo=demo).shaded
+
+    assert shaded([]) is True and shaded(["--no-shaded"]) is False
+    assert shaded(["--trial", "16_32"]) is False and shaded(["--trial", "16_32", "--shaded"]) is True
+    assert shaded(["--trial", "16_32", "--no-shaded"]) is False
+    assert shaded(["--masks", "/tmp"]) is False
 
 
 def test_the_demos_config_is_the_repositorys():
