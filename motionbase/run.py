@@ -794,14 +794,21 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     choice = choose_depth_order(tracker, result, inp.masks[done:], frames, track_again)
     if choice.kept == "mirrored":
         stream.replace_frames(done, choice.records)
+    if choice.kept == "mirrored" or choice.segments:
         result = choice.result if options.smooth else replace(choice.result, clouds=None)
+    if choice.segments:  # the runs of frames that took their depth mirrors
+        stream.replace_estimates(done, result.base, result.heading,
+                                 readings={"alt_base": result.alt_base, "alt_heading": result.alt_heading,
+                                           "reading_prob": result.reading_prob,
+                                           "reading_evidence": result.reading_evidence})
     timings["depth_order_s"] = choice.seconds
     passes["passes"].append("depth_order")
     passes["depth_order"] = {
         "seconds": round(choice.seconds, 3), "frames_with_evidence": choice.first.n_frames,
         "mean_margin_px": _json_number(choice.first.mean_margin), "tracked_again": choice.mirrored is not None,
         "mirrored_mean_margin_px": _json_number(choice.mirrored.mean_margin) if choice.mirrored is not None else None,
-        "kept": choice.kept}
+        "kept": choice.kept, "mirrored_segments": [[done + a, done + b] for a, b in choice.segments],
+        "frames_mirrored": choice.frames_mirrored}
     return result
 
 

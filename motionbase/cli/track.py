@@ -308,8 +308,11 @@ def _main(argv: Sequence[str] | None) -> int:
             took = ("the track started from the depth mirror (its edges fit better)" if do["kept"] == "mirrored" else
                     "the first track" + (" (the one started from the depth mirror fit no better)"
                                          if do["tracked_again"] else ""))
+            seg = do.get("frames_mirrored") or 0
             print(f"track.py: the frames' edges inside the silhouette told the body from its depth mirror on "
-                  f"{do['frames_with_evidence']} frames (mean margin {do['mean_margin_px']:+.2f} px); kept {took}")
+                  f"{do['frames_with_evidence']} frames (mean margin {do['mean_margin_px']:+.2f} px); kept {took}"
+                  + (f", with {seg} frames in {len(do['mirrored_segments'])} run(s) taking their depth mirrors "
+                     "(the track had changed branch there)" if seg else ""))
         elif rd and rd["depth_mirror_cue"] is None:
             print("track.py: under this weak-perspective camera the body and its depth mirror (from the side, the "
                   "legs exchanged throughout) cast the same silhouettes: the clip shows one of the two, and "

@@ -15,6 +15,19 @@ are); the mean over the clip is not. :func:`choose_depth_order` tracks the clip 
 depth mirror of its first initialisation where the mean margin is negative (the mirror fits
 better), and keeps that track only where its own mean margin is clearly positive (at least
 :data:`KEEP_MARGIN`): a track is given up only for one whose depth order the frames favour.
+
+A track can also change branch mid-clip: at a leg crossing the cloud follows the other reading and
+keeps it to the end, with a run of negative margins from there on. :func:`mirror_segments` finds
+the run of frames whose mirrors fit the edges best; where they earn it (better by more than
+:data:`SEGMENT_MARGIN` pixels a frame and by :data:`SEGMENT_GAIN` in all beyond that, over at
+least :data:`MIN_EVIDENCE_FRAMES` frames with evidence) those frames take their depth mirrors
+(:meth:`~motionbase.track.tracker.Tracker.mirror_frames`), and the next run is sought, until none
+earns it, and where they fit the silhouettes no worse than the estimates (their summed cost,
+eq. 3, no higher: under weak perspective an exact mirror casts the same silhouette, and the real
+videos' edges, which clothing and shadows cross, favour mirrors that fit worse). A correct track's runs of noise do not (on the reduced eval's shaded clips and the demo's seeds, −2.0 px over
+8 frames, −3.8 px over 18), a flip's mirrors do (−4.5 px over 10, −0.45 px a frame). Only frames
+seen within 30° of side-on take part (:data:`MAX_SEGMENT_TURN`), where the mirror is the legs'
+exchange.
 """
 from __future__ import annotations
 
@@ -29,8 +42,9 @@ from motionbase.errors import ShapeError
 from motionbase.vision.edges import (DEFAULT_ERODE, DEFAULT_MIN_GAP, DEFAULT_TRUNCATION, depth_order_evidence,
                                      edge_map)
 
-__all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_order", "MIN_EVIDENCE_FRAMES",
-           "KEEP_MARGIN"]
+__all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_order", "mirror_segments",
+           "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
+           "MAX_SEGMENT_TURN"]
 
 #: Fewer frames with evidence than this: the clip's depth order is not decided (the track is kept).
 MIN_EVIDENCE_FRAMES = 5
@@ -38,6 +52,20 @@ MIN_EVIDENCE_FRAMES = 5
 #: clearly favoured by the frames (on the shaded demo such tracks reach 0.20–0.33 px; on real
 #: Weizmann videos, whose edges say little, tracks stay within ±0.12 px).
 KEEP_MARGIN = 0.1
+#: How much better (pixels, each frame of a run on average) the depth mirrors of a run of frames
+#: must fit the edges than the track's estimates there before they replace them
+#: (:func:`mirror_segments`) ...
+SEGMENT_MARGIN = 0.25
+#: ... and by how much beyond that over the run (pixels): the run's summed ``margin + SEGMENT_MARGIN``
+#: at most ``−SEGMENT_GAIN``.
+SEGMENT_GAIN = 1.0
+#: Runs of frames take their depth mirrors only where the mirror turns the body by at most this
+#: (radians; the view within 30° of side-on): there the mirror is the legs' exchange, which a leg
+#: crossing can hand the cloud, and the limbs' crossings show in the frames. Seen from the front
+#: or behind the mirror faces the other way (a half turn no walk makes between two frames), and
+#: the edges say little (on the reduced eval's shaded frontal and back views, runs of −3 px over
+#: tracks within 1.2–1.8× the oracle, whose mirrors reach 3.5–4×).
+MAX_SEGMENT_TURN = math.radians(60.0)
 
 
 @dataclass(frozen=True)
@@ -84,8 +112,12 @@ class DepthOrderChoice:
             when it was not tracked).
         kept: ``"first"`` or ``"mirrored"``.
         records: the kept mirror-started track's per-frame records
-            (:meth:`~motionbase.track.tracker.TrackedFrame.record`; None when the first is kept).
+            (:meth:`~motionbase.track.tracker.TrackedFrame.record`; None when the first is kept),
+            before any segment was mirrored.
         seconds: the whole pass's time (scoring and tracking again).
+        segments: the runs of frames ``(a, b)`` (frames a … b − 1) of the kept track that took
+            their depth mirrors (:func:`mirror_segments`), in the order found.
+        frames_mirrored: the frames of the kept track replaced by their depth mirrors.
     """
 
     result: object
@@ -94,6 +126,8 @@ class DepthOrderChoice:
     kept: str
     records: Optional[list]
     seconds: float
+    segments: tuple = ()
+    frames_mirrored: int = 0
 
 
 def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GAP,
@@ -131,6 +165,69 @@ def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GA
     return DepthOrder(body, mirror, mirror - body, time.perf_counter() - clock)
 
 
+def mirror_segments(margin: torch.Tensor, gain: float = SEGMENT_GAIN, min_frames: int = MIN_EVIDENCE_FRAMES,
+                    allowed: Optional[torch.Tensor] = None, per_frame: float = SEGMENT_MARGIN,
+                    accept: Optional[Callable[[int, int], bool]] = None) -> list[tuple[int, int]]:
+    """The runs of frames whose depth mirrors earn their place, by the track's margins.
+
+    The run ``[a, b)`` with the most negative sum of ``margin + per_frame`` (frames without
+    evidence count 0; no run holds a frame not ``allowed``) is taken when that sum is at most
+    ``−gain`` over at least ``min_frames`` frames with evidence: the mirrors fit the edges better
+    by more than ``per_frame`` pixels a frame on average, and by ``gain`` beyond that. The run is
+    extended over the allowed neighbouring frames whose margins are negative too; its margins
+    then change sign (its frames are the mirrors now) and the next run is sought, until none
+    qualifies. A run that ``accept(a, b)`` refuses is not taken, and no later run holds its frames. Each taken run raises the clip's summed margin by more than ``gain``, so it ends. A
+    frame in two runs is mirrored twice, that is back (its margin's sign says which it is).
+
+    Shapes:
+        margin: (T,) pixels, NaN where no evidence; allowed: (T,) bool or None (all) → runs
+        ``(a, b)`` in the order found.
+
+    Raises:
+        ConfigError: ``gain`` not positive or ``min_frames`` below 1.
+    """
+    from motionbase.errors import ConfigError
+
+    if not (isinstance(gain, (int, float)) and math.isfinite(gain) and gain > 0):
+        raise ConfigError(f"mirror_segments: gain must be a positive number of pixels, got {gain!r}")
+    if not (isinstance(per_frame, (int, float)) and math.isfinite(per_frame) and per_frame >= 0):
+        raise ConfigError(f"mirror_segments: per_frame must be a non-negative number of pixels, got {per_frame!r}")
+    if not isinstance(min_frames, int) or min_frames < 1:
+        raise ConfigError(f"mirror_segments: min_frames must be an int of at least 1, got {min_frames!r}")
+    m = [float(v) if math.isfinite(float(v)) else 0.0 for v in margin.tolist()]
+    evidence = [math.isfinite(float(v)) for v in margin.tolist()]
+    ok = [True] * len(m) if allowed is None else [bool(v) for v in allowed.tolist()]
+    if len(ok) != len(m):
+        raise ShapeError(f"mirror_segments: {len(m)} margins and {len(ok)} allowed flags")
+    runs: list[tuple[int, int]] = []
+    while True:
+        # the most negative contiguous sum (Kadane's scan), ties to the earliest and shortest run
+        best, best_a, best_b = 0.0, 0, 0
+        run, a = 0.0, 0
+        for t, v in enumerate(m):
+            if not ok[t]:  # no run crosses a frame not allowed
+                run, a = 0.0, t + 1
+                continue
+            if run > 0.0:
+                run, a = 0.0, t
+            run += v + per_frame if evidence[t] else 0.0
+            if run < best:
+                best, best_a, best_b = run, a, t + 1
+        if not best <= -gain or sum(evidence[best_a:best_b]) < min_frames:
+            return runs
+        # extended over the neighbouring frames whose mirrors fit better too (negative margins)
+        while best_a > 0 and ok[best_a - 1] and evidence[best_a - 1] and m[best_a - 1] < 0:
+            best_a -= 1
+        while best_b < len(m) and ok[best_b] and evidence[best_b] and m[best_b] < 0:
+            best_b += 1
+        if accept is not None and not accept(best_a, best_b):
+            ok[best_a:best_b] = [False] * (best_b - best_a)
+            continue
+        runs.append((best_a, best_b))
+        for t in range(best_a, best_b):
+            m[t] = -m[t]
+
+
 def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple]) -> DepthOrderChoice:
     """The track, or the one started from its depth mirror, whichever the frames' edges favour.
 
@@ -138,7 +235,10 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     mirrors of its estimates fit the edges better) on at least :data:`MIN_EVIDENCE_FRAMES` frames,
     ``track_again(True)`` tracks the clip from the depth mirror of the first initialisation
     (:meth:`~motionbase.track.tracker.Tracker.mirrored_start`), and that track is kept if its own
-    mean margin is at least :data:`KEEP_MARGIN`. Else the first is kept.
+    mean margin is at least :data:`KEEP_MARGIN`. Else the first is kept. Then the runs of the
+    kept track's frames whose depth mirrors fit the edges clearly better (:func:`mirror_segments`)
+    take them (:meth:`~motionbase.track.tracker.Tracker.mirror_frames`) where those mirrors fit
+    the silhouettes no worse (:meth:`~motionbase.track.tracker.Tracker.mirror_costs`).
 
     Args:
         tracker: the :class:`~motionbase.track.tracker.Tracker`.
@@ -148,10 +248,30 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     """
     clock = time.perf_counter()
     first = depth_order_of(tracker.model, result, masks, frames)
-    if not first.decided or not first.mean_margin < 0:
-        return DepthOrderChoice(result, first, None, "first", None, time.perf_counter() - clock)
-    again, records = track_again(True)
-    mirrored = depth_order_of(tracker.model, again, masks, frames)
-    if mirrored.decided and mirrored.mean_margin >= KEEP_MARGIN:
-        return DepthOrderChoice(again, first, mirrored, "mirrored", records, time.perf_counter() - clock)
-    return DepthOrderChoice(result, first, mirrored, "first", None, time.perf_counter() - clock)
+    mirrored, kept, records, order = None, "first", None, first
+    if first.decided and first.mean_margin < 0:
+        again, again_records = track_again(True)
+        mirrored = depth_order_of(tracker.model, again, masks, frames)
+        if mirrored.decided and mirrored.mean_margin >= KEEP_MARGIN:
+            result, kept, records, order = again, "mirrored", again_records, mirrored
+    costs: list = []
+
+    def fits_the_silhouettes(a: int, b: int) -> bool:
+        # Σ cost(mirror) ≤ Σ cost(estimate) over the run, eq. 3 on each frame's mask
+        if not costs:
+            costs.extend(tracker.mirror_costs(result, masks))
+        est, mir = costs[0][a:b], costs[1][a:b]
+        ok = torch.isfinite(est) & torch.isfinite(mir)
+        return bool(ok.any()) and float(mir[ok].sum()) <= float(est[ok].sum())
+
+    segments = tuple(mirror_segments(order.margin, allowed=tracker.mirror_turn(result) <= MAX_SEGMENT_TURN,
+                                     accept=fits_the_silhouettes))
+    n_mirrored = 0
+    if segments:
+        take = torch.zeros(len(order.margin), dtype=torch.bool)
+        for a, b in segments:  # (a frame in two runs is mirrored twice: back)
+            take[a:b] = ~take[a:b]
+        result = tracker.mirror_frames(result, take)
+        n_mirrored = int(take.sum())
+    return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
+                            n_mirrored)

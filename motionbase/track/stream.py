@@ -475,7 +475,8 @@ class TrackStream:
         segment); null where it placed none), so a resumed run draws the body there too. With
         ``readings`` (``alt_base`` (n, p), ``alt_heading``, ``reading_prob``, ``reading_evidence`` (n,),
         after :meth:`~motionbase.track.tracker.Tracker.decode_readings`) each record's other reading
-        is replaced too.
+        is replaced too (and dropped where ``alt_base`` is NaN: a frame that took its depth mirror,
+        :meth:`~motionbase.track.tracker.Tracker.mirror_frames`).
 
         Shapes:
             base: (n, p); heading: (n,); spread: (n,) with ``first + n`` the frames written so far;
@@ -507,8 +508,13 @@ class TrackStream:
             rec["base"] = [float(v) for v in base[k].detach().cpu().flatten().tolist()]
             rec["heading"] = float(heading[k])
             if readings is not None and "alt_base" in rec:
-                rec["alt_base"] = [float(v) for v in readings["alt_base"][k].detach().cpu().flatten().tolist()]
-                rec["alt_heading"] = float(readings["alt_heading"][k])
+                alt = readings["alt_base"][k].detach().cpu().flatten()
+                if bool(torch.isfinite(alt).all()):
+                    rec["alt_base"] = [float(v) for v in alt.tolist()]
+                    rec["alt_heading"] = float(readings["alt_heading"][k])
+                else:  # the frame keeps no other reading (Tracker.mirror_frames)
+                    rec.pop("alt_base")
+                    rec.pop("alt_heading", None)
                 for key in ("reading_prob", "reading_evidence"):
                     rec[key] = _finite_or_none(readings[key][k])
             if spread is not None:

@@ -1474,6 +1474,109 @@ class Tracker:
                        alt_base=alt_base, alt_heading=alt_heading, alt_joints=alt_joints, reading_prob=prob,
                        reading_evidence=evidence, passes=tuple(result.passes) + ("readings",))
 
+    @staticmethod
+    def _sights(result: TrackResult) -> torch.Tensor:
+        """(T,) float64 the line of sight's azimuth ``α = atan(X / Z)`` to each frame's root under a
+        pinhole camera (0 where unplaced, and under weak perspective)."""
+        T = result.n_frames
+        if result.camera is not None and result.camera.perspective and result.root is not None:
+            # α = atan(X / Z) of the root in the camera frame
+            return torch.atan2(result.root[:, 0].double(), result.root[:, 2].double()).nan_to_num(0.0)
+        return torch.zeros(T, dtype=torch.float64)
+
+    def mirror_turn(self, result: TrackResult) -> torch.Tensor:
+        """How far each frame's depth mirror turns the body, ``|π − 2 (h + α)|`` wrapped to
+        [0, π] (radians): 0 seen from the side (the mirror is the legs' exchange), π from the front
+        or behind (the mirror faces the other way).
+
+        Shapes:
+            → (T,) float64.
+        """
+        h = result.heading.double().cpu() + self._sights(result).cpu()
+        # |wrap(π − 2 (h + α))|
+        return torch.remainder(math.pi - 2 * h + math.pi, 2 * math.pi).sub(math.pi).abs()
+
+    def mirror_costs(self, result: TrackResult, masks) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each frame's silhouette cost (eq. 3) of the result's estimate and of its depth mirror
+        (:meth:`mirror_frames`), weighed as the filter weighs a particle on that frame's mask (the
+        body turned by the frame's line of sight, drawn at its place).
+
+        Shapes:
+            masks: (T, H, W) the silhouettes tracked → two (T,) float64, NaN where the frame was not
+            tracked or its silhouette is blank.
+
+        Raises:
+            ShapeError: another number of masks than frames.
+        """
+        T = result.n_frames
+        if len(masks) != T:
+            raise ShapeError(f"mirror_costs: a track of {T} frames against {len(masks)} masks")
+        est = torch.full((T,), float("nan"), dtype=torch.float64)
+        mir = est.clone()
+        if T == 0:
+            return est, mir
+        mirrored = self.mirror_frames(result, torch.ones(T, dtype=torch.bool))
+        dt, dev = self.model.dtype, self.model.device
+        for t in range(T):
+            if not bool(result.valid[t]):
+                continue
+            obs = self.observe(masks[t])
+            if obs.query is None:
+                continue
+            camera = result.camera or ImageCamera.for_input(obs.image_size)
+            sight = self.line_of_sight(obs, camera)
+            x = torch.stack([result.base[t], mirrored.base[t]]).to(dev, dt)
+            h = torch.stack([result.heading[t], mirrored.heading[t]]).to(dev, dt)
+            with torch.inference_mode():
+                c = self.likelihood.cost(x, _turn(h, sight), obs.query, self.place(obs, camera))
+            est[t], mir[t] = float(c[0]), float(c[1])
+        return est, mir
+
+    def mirror_frames(self, result: TrackResult, take: torch.Tensor) -> TrackResult:
+        """The result with the frames ``take`` replaced by their depth mirrors: each pose's
+        left/right exchange (:meth:`~motionbase.model.MotionModel.base_mirror`) at the mirrored
+        heading ``π − h − 2α`` (:func:`~motionbase.body.mirror.depth_mirror_heading`; ``α`` the
+        line of sight to the frame's root under a pinhole camera, 0 under weak perspective), on the
+        branch of 2π nearest the estimate's. Those frames keep no other reading (NaN ``alt_*``,
+        ``reading_prob`` and ``reading_evidence``): what chose the mirror is the caller's evidence
+        (:func:`~motionbase.track.depth_order.choose_depth_order`'s), which
+        :meth:`decode_readings` does not weigh, so it leaves them as they are.
+
+        Shapes:
+            take: (T,) bool → the result with the same shapes.
+
+        Raises:
+            ShapeError: ``take`` not a (T,) bool tensor.
+        """
+        T = result.n_frames
+        if not isinstance(take, torch.Tensor) or take.dtype != torch.bool or tuple(take.shape) != (T,):
+            raise ShapeError(f"mirror_frames: take must be a ({T},) bool tensor, got "
+                             f"{tuple(take.shape) if isinstance(take, torch.Tensor) else type(take).__name__}"
+                             f"{' ' + str(take.dtype) if isinstance(take, torch.Tensor) else ''}")
+        if not bool(take.any()):
+            return result
+        model = self.model
+        t = take.to(result.base.device)
+        base_m = model.base_mirror()(result.base)
+        sight = self._sights(result)
+        h = result.heading
+        hm = depth_mirror_heading(h, sight.to(h))
+        # on the branch of 2π nearest the estimate's unwrapped heading
+        hm = h + torch.remainder(hm - h + math.pi, 2 * math.pi) - math.pi
+        base = torch.where(t[:, None], base_m.to(result.base), result.base)
+        heading = torch.where(t, hm, h)
+        with torch.no_grad():
+            poses = _continuous_poses(model, base, heading, result.root_world)
+        joints_world, joints_cam = root_relative_joints(model, poses)
+        readings = {}
+        for name in ("alt_base", "alt_heading", "alt_joints", "reading_prob", "reading_evidence"):
+            v = getattr(result, name)
+            if v is not None:
+                mask = t.reshape(T, *([1] * (v.dim() - 1))).to(v.device)
+                readings[name] = torch.where(mask, torch.full_like(v, float("nan")), v)
+        return replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
+                       **readings)
+
     # ---------------------------------------------------------------------------------- refine
 
     def refine(self, result: TrackResult, masks, camera: ImageCamera | None = None,

@@ -74,6 +74,8 @@ def test_a_shaded_trial_decides_the_depth_mirror_by_its_frames(walk_model_path, 
     do = summary["depth_order"]
     assert "depth_order" in summary["passes"] and do["frames_with_evidence"] == 12
     assert do["kept"] in ("first", "mirrored") and do["tracked_again"] == (do["mean_margin_px"] < 0)
+    assert 0 <= do["frames_mirrored"] <= sum(b - a for a, b in do["mirrored_segments"])
+    assert all(0 <= a < b <= 12 for a, b in do["mirrored_segments"])
     assert summary["readings"]["depth_mirror_cue"] == "edges" and "told the body from its depth mirror" in printed
     assert "nothing in the silhouettes says which" not in printed
     assert (out / summary["overlay"]).exists()

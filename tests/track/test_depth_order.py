@@ -147,7 +147,185 @@ def test_choose_depth_order(monkeypatch, walk_model, first, again, kept, tracked
         return "again", ["records"]
 
     tr = _tracker(walk_model)
+    monkeypatch.setattr(tr, "mirror_turn", lambda result: torch.zeros(len(first), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, masks: pytest.fail("no run to weigh"))
     choice = D.choose_depth_order(tr, "first track", None, None, track_again)
     assert choice.kept == kept and (choice.mirrored is not None) == tracked and calls == ([True] if tracked else [])
     assert choice.result == ("again" if kept == "mirrored" else "first track")
     assert choice.records == (["records"] if kept == "mirrored" else None)
+
+
+def _segments_brute_force(margin, gain, min_frames, allowed=None, per_frame=0.0):
+    """mirror_segments by exhaustive search: every run [a, b) of allowed frames tried, the most
+    negative sum of margin + per_frame over its frames with evidence kept (ties: the earliest
+    start, then the shortest run) and extended over the neighbouring frames of negative margin,
+    its margins negated, again."""
+    m = [0.0 if math.isnan(v) else v for v in margin]
+    ev = [not math.isnan(v) for v in margin]
+    ok = allowed or [True] * len(m)
+    runs = []
+    while True:
+        best = (0.0, 0, 0)
+        for a in range(len(m)):
+            for b in range(a + 1, len(m) + 1):
+                if not all(ok[a:b]):
+                    continue
+                s = sum(m[k] + per_frame for k in range(a, b) if ev[k])
+                if s < best[0] - 1e-12:
+                    best = (s, a, b)
+        s, a, b = best
+        if not s <= -gain or sum(ev[a:b]) < min_frames:
+            return runs
+        while a > 0 and ok[a - 1] and ev[a - 1] and m[a - 1] < 0:
+            a -= 1
+        while b < len(m) and ok[b] and ev[b] and m[b] < 0:
+            b += 1
+        runs.append((a, b))
+        m[a:b] = [-v for v in m[a:b]]
+
+
+def test_mirror_segments_equals_an_exhaustive_search():
+    g = torch.Generator().manual_seed(0)
+    for trial in range(60):
+        T = int(torch.randint(1, 40, (1,), generator=g))
+        m = (torch.randn(T, generator=g, dtype=torch.float64) * 0.4 - 0.1 * (trial % 3)).tolist()
+        for t in torch.randint(0, T, (T // 5,), generator=g).tolist():
+            m[t] = math.nan
+        m = [round(v, 3) if not math.isnan(v) else v for v in m]
+        mt = torch.tensor(m, dtype=torch.float64)
+        assert D.mirror_segments(mt, 1.0, 3, per_frame=0.0) == _segments_brute_force(m, 1.0, 3), m
+        allowed = (torch.rand(T, generator=g) > 0.15).tolist()
+        got = D.mirror_segments(mt, 1.0, 3, torch.tensor(allowed), per_frame=0.2)
+        assert got == _segments_brute_force(m, 1.0, 3, allowed, 0.2), (m, allowed)
+    # the reduced eval's and the demo's cases: a flip's run taken (16_32 at 90° walking through),
+    # a correct track's runs of noise not (−2.0 px over 8 frames, −3.8 px over 18: demo seed 5)
+    flip = [0.1] * 29 + [0.1, -0.4, -0.8, -0.6, -0.6, -0.6, -0.5, -0.4, -0.2, -0.04, -0.4]
+    assert D.mirror_segments(torch.tensor(flip)) == [(30, 40)]
+    noise = [0.3] * 18 + [-0.3, -0.2, -0.2, -0.0, -0.3, -0.5, -0.4, -0.1] + [0.3] * 14
+    assert D.mirror_segments(torch.tensor(noise)) == []
+    long_noise = [0.3] * 27 + [-0.41, -0.45, 0.08, -0.0, -0.13, -0.14, 0.09, -0.22, 0.11, -0.26, -0.06, -0.28, -0.25,
+                               -0.2, -0.47, -0.25, -0.28] + [0.3] * 10
+    assert D.mirror_segments(torch.tensor(long_noise)) == []
+    assert D.mirror_segments(torch.tensor(long_noise), per_frame=0.0, gain=3.0) != []  # (the sum alone would)
+    # too few frames with evidence in the run
+    assert D.mirror_segments(torch.tensor([-2.0, math.nan, math.nan, -2.0, 0.5])) == []
+    with pytest.raises(ConfigError, match="gain must be a positive"):
+        D.mirror_segments(torch.tensor([0.0]), 0.0)
+    with pytest.raises(ConfigError, match="min_frames must be an int"):
+        D.mirror_segments(torch.tensor([0.0]), 1.0, 0)
+    # a refused run is not taken and no later run holds its frames; the next one is
+    two = [0.2] * 5 + [-1.0] * 6 + [0.6] * 5 + [-0.8] * 6
+    assert D.mirror_segments(torch.tensor(two)) == [(5, 11), (16, 22)]
+    asked = []
+    got = D.mirror_segments(torch.tensor(two), accept=lambda a, b: asked.append((a, b)) or a != 5)
+    assert got == [(16, 22)] and asked == [(5, 11), (16, 22)]
+    with pytest.raises(ConfigError, match="per_frame must be a non-negative"):
+        D.mirror_segments(torch.tensor([0.0]), per_frame=-0.1)
+    with pytest.raises(ShapeError, match="2 margins and 3 allowed flags"):
+        D.mirror_segments(torch.tensor([0.0, 0.0]), allowed=torch.ones(3, dtype=torch.bool))
+
+
+def test_mirror_costs_are_the_silhouette_costs_of_the_estimates_and_their_mirrors(walk_model, shaded):
+    tr = _tracker(walk_model)
+    res = tr.track(shaded.masks[:5], torch.Generator().manual_seed(0), camera=shaded.camera)
+    est, mir = tr.mirror_costs(res, shaded.masks[:5])
+    mirrored = tr.mirror_frames(res, torch.ones(5, dtype=torch.bool))
+    for t in range(5):
+        q = tr.observe(shaded.masks[t]).query  # weak perspective: no place, the line of sight 0
+        want = tr.likelihood.cost(torch.stack([res.base[t], mirrored.base[t]]),
+                                  torch.stack([res.heading[t], mirrored.heading[t]]), q)
+        assert float(est[t]) == pytest.approx(float(want[0])) and float(mir[t]) == pytest.approx(float(want[1]))
+    # the tracked estimate's own cost is the one the filter gave it
+    torch.testing.assert_close(est, res.cost.double(), atol=1e-4, rtol=1e-4)
+    with pytest.raises(ShapeError, match="a track of 5 frames against 4 masks"):
+        tr.mirror_costs(res, shaded.masks[:4])
+
+
+def test_mirror_turn_is_how_far_the_depth_mirror_turns_the_body(walk_model, shaded):
+    """|π − 2 (h + α)| wrapped: 0 from the side, π from the front, what mirror_frames' heading turns."""
+    tr = _tracker(walk_model)
+    res = tr.track(shaded.masks[:4], torch.Generator().manual_seed(0), camera=shaded.camera)
+    turn = tr.mirror_turn(res)
+    out = tr.mirror_frames(res, torch.ones(4, dtype=torch.bool))
+    d = torch.remainder(out.heading.double() - res.heading.double() + math.pi, 2 * math.pi) - math.pi
+    torch.testing.assert_close(turn, d.abs(), atol=1e-5, rtol=0)
+    assert bool((turn < math.radians(30)).all())  # the demo's side view
+    from dataclasses import replace as dc_replace
+
+    front = dc_replace(res, heading=torch.zeros(4, dtype=res.heading.dtype))
+    torch.testing.assert_close(tr.mirror_turn(front), torch.full((4,), math.pi, dtype=torch.float64))
+
+
+def test_choose_depth_order_mirrors_a_run_the_edges_say_flipped(monkeypatch, walk_model):
+    """A track that changed branch mid-clip: its run of negative margins takes the depth mirrors
+    (Tracker.mirror_frames), without tracking again where the clip's mean margin is positive."""
+    first = [0.4] * 20 + [-0.5] * 10
+    monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: _order(first))
+    tr = _tracker(walk_model)
+    taken = []
+    monkeypatch.setattr(tr, "mirror_frames", lambda result, take: taken.append(take) or "mirrored frames")
+    turn = torch.zeros(30, dtype=torch.float64)  # seen from the side: the mirror turns the body by 0
+    monkeypatch.setattr(tr, "mirror_turn", lambda result: turn)
+    est, mir = torch.full((30,), 8.0, dtype=torch.float64), torch.full((30,), 7.5, dtype=torch.float64)
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, masks: (est, mir))
+    choice = D.choose_depth_order(tr, "first track", None, None, lambda m: pytest.fail("tracked again"))
+    assert choice.kept == "first" and choice.segments == ((20, 30),) and choice.frames_mirrored == 10
+    assert choice.result == "mirrored frames"
+    torch.testing.assert_close(taken[0], torch.arange(30) >= 20)
+    # mirrors that fit the silhouettes worse over the run are not taken
+    mir[20:30] = 8.5
+    choice = D.choose_depth_order(tr, "first track", None, None, lambda m: pytest.fail("tracked again"))
+    assert choice.segments == () and choice.result == "first track"
+    mir[20:30] = 7.5
+    # seen from the front on frames 24-26 the run stops before them (what is left does not earn it)
+    turn[24:27] = math.pi
+    choice = D.choose_depth_order(tr, "first track", None, None, lambda m: pytest.fail("tracked again"))
+    assert choice.segments == () and choice.result == "first track" and choice.frames_mirrored == 0
+
+
+def test_mirror_frames_takes_each_frames_depth_mirror(walk_model, shaded):
+    from motionbase.eval.metrics import EVAL_JOINTS, depth_mirror, left_right_swap
+
+    tr = _tracker(walk_model)
+    res = tr.track(shaded.masks, torch.Generator().manual_seed(0), camera=shaded.camera, frames=shaded.frames)
+    take = torch.zeros(16, dtype=torch.bool)
+    take[4:9] = True
+    out = tr.mirror_frames(res, take)
+    keep = ~take
+    for name in ("base", "heading", "joints", "root"):
+        torch.testing.assert_close(getattr(out, name)[keep], getattr(res, name)[keep])
+    torch.testing.assert_close(out.base[take], walk_model.base_mirror()(res.base[take]))
+    # weak perspective: α = 0, h' = π − h, on the branch nearest the estimate's
+    d = out.heading[take] - res.heading[take]
+    assert bool((d.abs() <= math.pi + 1e-6).all())
+    torch.testing.assert_close(torch.remainder(out.heading[take] + res.heading[take] - math.pi + 1, 2 * math.pi) - 1,
+                               torch.zeros(5, dtype=out.heading.dtype), atol=1e-5, rtol=0)
+    # the mirrored body is the estimate's reflection with left and right exchanged, to within the
+    # projection of the exchange onto a base space trained without mirrors (residual 0.5 here)
+    idx = walk_model.skeleton.joint_index(EVAL_JOINTS)
+    want = depth_mirror(res.joints[take][:, idx], left_right_swap(EVAL_JOINTS))
+    err = float((out.joints[take][:, idx] - want).norm(dim=-1).mean())
+    assert err < 0.06 and err < 0.85 * float((res.joints[take][:, idx] - want).norm(dim=-1).mean())
+    # the mirrored frames keep no other reading (the readings' decoding leaves them); the others theirs
+    for name in ("alt_base", "alt_heading", "alt_joints", "reading_prob", "reading_evidence"):
+        assert bool(getattr(out, name)[take].isnan().all()), name
+        torch.testing.assert_close(getattr(out, name)[keep], getattr(res, name)[keep], equal_nan=True)
+    assert bool(torch.isfinite(res.alt_base[take]).any())  # (there was one to drop)
+    assert torch.equal(tr.decode_readings(out).base[take], out.base[take])
+    assert tr.mirror_frames(res, torch.zeros(16, dtype=torch.bool)) is res
+    # a pinhole camera: across the line of sight to each frame's root, π − h − 2α
+    from dataclasses import replace as dc_replace
+
+    from motionbase.render.camera import ImageCamera
+
+    pin = dc_replace(res, camera=ImageCamera.for_input(shaded.camera.image_size))
+    assert pin.camera.perspective
+    outp = tr.mirror_frames(pin, take)
+    alpha = torch.atan2(pin.root[take, 0].double(), pin.root[take, 2].double())
+    want_h = math.pi - res.heading[take].double() - 2 * alpha
+    torch.testing.assert_close(torch.remainder(outp.heading[take].double() - want_h + 1, 2 * math.pi) - 1,
+                               torch.zeros(5, dtype=torch.float64), atol=1e-5, rtol=0)
+    with pytest.raises(ShapeError, match=r"take must be a \(16,\) bool tensor, got \(15,\)"):
+        tr.mirror_frames(res, torch.zeros(15, dtype=torch.bool))
+    with pytest.raises(ShapeError, match="got list"):
+        tr.mirror_frames(res, [True] * 16)

@@ -264,3 +264,28 @@ def test_replace_frames_equals_a_stream_written_with_those_frames(walk_model, tm
         c.write({**_frame(walk_model, k), "root": [0.0, 0.1, 4.0], "down": 1.0})
     c.replace_frames(1, [other(k) for k in range(1, 4)])
     np.testing.assert_array_equal(np.load(tmp_path / "c" / "poses.npz")["heading"], zb["heading"])
+
+
+def test_replace_estimates_drops_a_reading_no_longer_there(walk_model, tmp_path):
+    """A frame that took its depth mirror keeps no other reading (Tracker.mirror_frames: NaN): its
+    record loses alt_base and alt_heading, valid JSON, and poses.npz gives NaN there; the other
+    frames' readings are replaced."""
+    s = TrackStream(tmp_path, walk_model, npz_every=0)
+    for k in range(3):
+        s.write({**_frame(walk_model, k), "alt_base": walk_model.key_frames[(k + 2) % 4], "alt_heading": 1.0 + k,
+                 "reading_prob": 0.7, "reading_evidence": 0.8})
+    p = walk_model.n_components
+    alt = torch.stack([walk_model.key_frames[3], torch.full((p,), float("nan")), walk_model.key_frames[1]]).double()
+    nan = float("nan")
+    readings = {"alt_base": alt, "alt_heading": torch.tensor([2.0, nan, 3.0]),
+                "reading_prob": torch.tensor([0.6, nan, 0.9]), "reading_evidence": torch.tensor([0.4, nan, 2.2])}
+    base = torch.stack([walk_model.key_frames[k] for k in (1, 2, 3)])
+    s.replace_estimates(0, base, torch.tensor([0.5, 0.6, 0.7]), readings=readings)
+    s.finish()
+    lines = [json.loads(ln) for ln in (tmp_path / STREAM_FILE).read_text().splitlines()]  # strict JSON
+    assert "alt_base" not in lines[1] and "alt_heading" not in lines[1] and lines[1]["reading_prob"] is None
+    assert lines[0]["alt_heading"] == 2.0 and lines[2]["reading_prob"] == pytest.approx(0.9)
+    assert "NaN" not in (tmp_path / STREAM_FILE).read_text()
+    a = s.arrays()
+    assert np.isnan(a["alt_base"][1]).all() and np.isfinite(a["alt_base"][[0, 2]]).all()
+    np.testing.assert_allclose(a["alt_base"][2], walk_model.key_frames[1].numpy(), atol=1e-6)
