@@ -797,10 +797,11 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     if choice.kept == "mirrored" or choice.segments:
         result = choice.result if options.smooth else replace(choice.result, clouds=None)
     if choice.segments:  # the runs of frames that took their depth mirrors
-        stream.replace_estimates(done, result.base, result.heading,
-                                 readings={"alt_base": result.alt_base, "alt_heading": result.alt_heading,
-                                           "reading_prob": result.reading_prob,
-                                           "reading_evidence": result.reading_evidence})
+        readings = None
+        if result.alt_base is not None:
+            readings = {"alt_base": result.alt_base, "alt_heading": result.alt_heading,
+                        "reading_prob": result.reading_prob, "reading_evidence": result.reading_evidence}
+        stream.replace_estimates(done, result.base, result.heading, readings=readings)
     timings["depth_order_s"] = choice.seconds
     passes["passes"].append("depth_order")
     passes["depth_order"] = {

@@ -116,7 +116,7 @@ class DepthOrderChoice:
             before any segment was mirrored.
         seconds: the whole pass's time (scoring and tracking again).
         segments: the runs of frames ``(a, b)`` (frames a … b − 1) of the kept track that took
-            their depth mirrors (:func:`mirror_segments`), in the order found.
+            their depth mirrors (:func:`mirror_segments`), in order.
         frames_mirrored: the frames of the kept track replaced by their depth mirrors.
     """
 
@@ -184,7 +184,8 @@ def mirror_segments(margin: torch.Tensor, gain: float = SEGMENT_GAIN, min_frames
         ``(a, b)`` in the order found.
 
     Raises:
-        ConfigError: ``gain`` not positive or ``min_frames`` below 1.
+        ConfigError: ``gain`` not positive, ``per_frame`` negative or ``min_frames`` below 1.
+        ShapeError: ``margin`` not (T,), or ``allowed`` of another length.
     """
     from motionbase.errors import ConfigError
 
@@ -194,6 +195,9 @@ def mirror_segments(margin: torch.Tensor, gain: float = SEGMENT_GAIN, min_frames
         raise ConfigError(f"mirror_segments: per_frame must be a non-negative number of pixels, got {per_frame!r}")
     if not isinstance(min_frames, int) or min_frames < 1:
         raise ConfigError(f"mirror_segments: min_frames must be an int of at least 1, got {min_frames!r}")
+    if not isinstance(margin, torch.Tensor) or margin.dim() != 1:
+        raise ShapeError(f"mirror_segments: margin must be a (T,) tensor, got "
+                         f"{tuple(margin.shape) if isinstance(margin, torch.Tensor) else type(margin).__name__}")
     m = [float(v) if math.isfinite(float(v)) else 0.0 for v in margin.tolist()]
     evidence = [math.isfinite(float(v)) for v in margin.tolist()]
     ok = [True] * len(m) if allowed is None else [bool(v) for v in allowed.tolist()]
@@ -254,24 +258,40 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         mirrored = depth_order_of(tracker.model, again, masks, frames)
         if mirrored.decided and mirrored.mean_margin >= KEEP_MARGIN:
             result, kept, records, order = again, "mirrored", again_records, mirrored
+    T = len(order.margin)
+    observations = tracker.observations_of(result, masks)
+    sights = tracker.sights_of(observations, result.camera)
+    take = torch.zeros(T, dtype=torch.bool)
     costs: list = []
 
     def fits_the_silhouettes(a: int, b: int) -> bool:
-        # Σ cost(mirror) ≤ Σ cost(estimate) over the run, eq. 3 on each frame's mask
+        # the run's frames turned over: Σ cost after ≤ Σ cost now, eq. 3 on each frame
         if not costs:
-            costs.extend(tracker.mirror_costs(result, masks))
-        est, mir = costs[0][a:b], costs[1][a:b]
+            costs.extend(tracker.mirror_costs(result, observations))
+        est, mir, now = costs[0][a:b], costs[1][a:b], take[a:b]
         ok = torch.isfinite(est) & torch.isfinite(mir)
-        return bool(ok.any()) and float(mir[ok].sum()) <= float(est[ok].sum())
+        after, before = torch.where(now, est, mir)[ok], torch.where(now, mir, est)[ok]
+        if not bool(ok.any()) or float(after.sum()) > float(before.sum()):
+            return False
+        take[a:b] = ~now  # (a frame in two runs is mirrored twice: back)
+        return True
 
-    segments = tuple(mirror_segments(order.margin, allowed=tracker.mirror_turn(result) <= MAX_SEGMENT_TURN,
-                                     accept=fits_the_silhouettes))
-    n_mirrored = 0
+    mirror_segments(order.margin, allowed=tracker.mirror_turn(result, sights) <= MAX_SEGMENT_TURN,
+                    accept=fits_the_silhouettes)
+    segments = _runs(take)
     if segments:
-        take = torch.zeros(len(order.margin), dtype=torch.bool)
-        for a, b in segments:  # (a frame in two runs is mirrored twice: back)
-            take[a:b] = ~take[a:b]
-        result = tracker.mirror_frames(result, take)
-        n_mirrored = int(take.sum())
+        result = tracker.mirror_frames(result, take, sights)
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
-                            n_mirrored)
+                            int(take.sum()))
+
+
+def _runs(take: torch.Tensor) -> tuple[tuple[int, int], ...]:
+    """The maximal runs ``(a, b)`` of True in a (T,) bool tensor."""
+    runs, start = [], None
+    for t, v in enumerate(take.tolist() + [False]):
+        if v and start is None:
+            start = t
+        elif not v and start is not None:
+            runs.append((start, t))
+            start = None
+    return tuple(runs)

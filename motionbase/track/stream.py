@@ -507,16 +507,17 @@ class TrackStream:
             rec = self.records[first + k]
             rec["base"] = [float(v) for v in base[k].detach().cpu().flatten().tolist()]
             rec["heading"] = float(heading[k])
-            if readings is not None and "alt_base" in rec:
+            if readings is not None:
                 alt = readings["alt_base"][k].detach().cpu().flatten()
-                if bool(torch.isfinite(alt).all()):
+                if "alt_base" in rec and bool(torch.isfinite(alt).all()):
                     rec["alt_base"] = [float(v) for v in alt.tolist()]
                     rec["alt_heading"] = float(readings["alt_heading"][k])
-                else:  # the frame keeps no other reading (Tracker.mirror_frames)
+                elif "alt_base" in rec:  # the frame keeps no other reading (Tracker.mirror_frames)
                     rec.pop("alt_base")
                     rec.pop("alt_heading", None)
                 for key in ("reading_prob", "reading_evidence"):
-                    rec[key] = _finite_or_none(readings[key][k])
+                    if key in rec or math.isfinite(float(readings[key][k])):
+                        rec[key] = _finite_or_none(readings[key][k])
             if spread is not None:
                 rec["spread"] = _finite_or_none(spread[k])
             if image is not None:

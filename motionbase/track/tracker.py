@@ -444,6 +444,9 @@ class TrackResult:
         observations: per frame the :class:`~motionbase.track.observation.Observation` the filter
             read (``track(keep_observations=True)``), which :meth:`Tracker.refine` and the outputs
             then read instead of measuring every mask again.
+        mirrored: (T,) bool, the frames :meth:`Tracker.mirror_frames` replaced by their depth
+            mirrors (None: none was), with ``mirrored_sights`` (T,) the lines of sight it mirrored
+            them across.
         alt_base, alt_heading: (T, p), (T,) the other reading of each frame's silhouette
             (:meth:`Tracker.readings_of`; NaN where none was weighed).
         alt_joints: (T, J, 3) its root-relative joints in the camera frame (NaN likewise).
@@ -478,6 +481,8 @@ class TrackResult:
     spread: Optional[torch.Tensor] = None
     passes: tuple = ("filter",)
     observations: Optional[list] = field(default=None, repr=False)
+    mirrored: Optional[torch.Tensor] = None
+    mirrored_sights: Optional[torch.Tensor] = None
     alt_base: Optional[torch.Tensor] = None
     alt_heading: Optional[torch.Tensor] = None
     alt_joints: Optional[torch.Tensor] = None
@@ -1404,7 +1409,8 @@ class Tracker:
         from the smoothing distribution, the estimates become their mean (base coordinates) and
         circular mean (heading), and ``spread`` the joints' standard deviation over the draws (mm).
         Frames before the first initialisation keep the filter's estimates. The root's path is the
-        filter's (it was placed with the filtered bodies).
+        filter's (it was placed with the filtered bodies). Frames that took their depth mirrors
+        (``result.mirrored``, :meth:`mirror_frames`) take the mirrors of their smoothed estimates.
 
         Raises:
             ConfigError: a result without particle clouds.
@@ -1433,8 +1439,12 @@ class Tracker:
         with torch.no_grad():
             poses = _continuous_poses(model, base, heading, result.root_world)
         joints_world, joints_cam = root_relative_joints(model, poses)
-        return replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
-                       spread=spread, passes=tuple(result.passes) + ("smoother",))
+        out = replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
+                      spread=spread, passes=tuple(result.passes) + ("smoother",))
+        if result.mirrored is not None and bool(result.mirrored.any()):
+            # the particles are the filter's: the frames that took their depth mirrors take them again
+            out = self.mirror_frames(replace(out, mirrored=None), result.mirrored, result.mirrored_sights)
+        return out
 
     # ------------------------------------------------------------------------------- readings
 
@@ -1474,91 +1484,109 @@ class Tracker:
                        alt_base=alt_base, alt_heading=alt_heading, alt_joints=alt_joints, reading_prob=prob,
                        reading_evidence=evidence, passes=tuple(result.passes) + ("readings",))
 
-    @staticmethod
-    def _sights(result: TrackResult) -> torch.Tensor:
-        """(T,) float64 the line of sight's azimuth ``α = atan(X / Z)`` to each frame's root under a
-        pinhole camera (0 where unplaced, and under weak perspective)."""
-        T = result.n_frames
-        if result.camera is not None and result.camera.perspective and result.root is not None:
-            # α = atan(X / Z) of the root in the camera frame
-            return torch.atan2(result.root[:, 0].double(), result.root[:, 2].double()).nan_to_num(0.0)
-        return torch.zeros(T, dtype=torch.float64)
+    def sights_of(self, observations: Sequence[Observation], camera: ImageCamera | None) -> torch.Tensor:
+        """Each frame's line of sight ``α`` (:meth:`line_of_sight`, as the filter turns the bodies it
+        weighs there; 0 under weak perspective and where nothing was seen).
 
-    def mirror_turn(self, result: TrackResult) -> torch.Tensor:
+        Shapes:
+            observations: T of them → (T,) float64 radians.
+        """
+        sights = []
+        for obs in observations:
+            cam = camera or ImageCamera.for_input(obs.image_size)
+            sights.append(self.line_of_sight(obs, cam) if obs.present else 0.0)
+        return torch.tensor(sights, dtype=torch.float64)
+
+    @staticmethod
+    def _check_sights(result: TrackResult, sights: Optional[torch.Tensor], name: str) -> torch.Tensor:
+        T = result.n_frames
+        if sights is None:
+            return torch.zeros(T, dtype=torch.float64)
+        if not isinstance(sights, torch.Tensor) or tuple(sights.shape) != (T,):
+            raise ShapeError(f"{name}: sights must be a ({T},) tensor, got "
+                             f"{tuple(sights.shape) if isinstance(sights, torch.Tensor) else type(sights).__name__}")
+        return sights.detach().double().cpu()
+
+    def mirror_turn(self, result: TrackResult, sights: Optional[torch.Tensor] = None) -> torch.Tensor:
         """How far each frame's depth mirror turns the body, ``|π − 2 (h + α)|`` wrapped to
         [0, π] (radians): 0 seen from the side (the mirror is the legs' exchange), π from the front
         or behind (the mirror faces the other way).
 
         Shapes:
-            → (T,) float64.
+            sights: (T,) each frame's line of sight α (:meth:`sights_of`; None: 0) → (T,) float64.
+
+        Raises:
+            ShapeError: ``sights`` not (T,).
         """
-        h = result.heading.double().cpu() + self._sights(result).cpu()
+        h = result.heading.detach().double().cpu() + self._check_sights(result, sights, "mirror_turn")
         # |wrap(π − 2 (h + α))|
         return torch.remainder(math.pi - 2 * h + math.pi, 2 * math.pi).sub(math.pi).abs()
 
-    def mirror_costs(self, result: TrackResult, masks) -> tuple[torch.Tensor, torch.Tensor]:
+    def mirror_costs(self, result: TrackResult, observations: Sequence[Observation]
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Each frame's silhouette cost (eq. 3) of the result's estimate and of its depth mirror
-        (:meth:`mirror_frames`), weighed as the filter weighs a particle on that frame's mask (the
-        body turned by the frame's line of sight, drawn at its place).
+        (:meth:`mirror_frames`), weighed as the filter weighs a particle on that frame (the body
+        turned by the frame's line of sight, drawn at its place).
 
         Shapes:
-            masks: (T, H, W) the silhouettes tracked → two (T,) float64, NaN where the frame was not
-            tracked or its silhouette is blank.
+            observations: T of them (:meth:`observations_of`) → two (T,) float64, NaN where the
+            frame was not tracked or nothing was seen.
 
         Raises:
-            ShapeError: another number of masks than frames.
+            ShapeError: another number of observations than frames.
         """
         T = result.n_frames
-        if len(masks) != T:
-            raise ShapeError(f"mirror_costs: a track of {T} frames against {len(masks)} masks")
+        if len(observations) != T:
+            raise ShapeError(f"mirror_costs: a track of {T} frames against {len(observations)} observations")
         est = torch.full((T,), float("nan"), dtype=torch.float64)
         mir = est.clone()
         if T == 0:
             return est, mir
-        mirrored = self.mirror_frames(result, torch.ones(T, dtype=torch.bool))
+        sights = self.sights_of(observations, result.camera)
+        mirrored = self.mirror_frames(result, torch.ones(T, dtype=torch.bool), sights)
         dt, dev = self.model.dtype, self.model.device
-        for t in range(T):
-            if not bool(result.valid[t]):
-                continue
-            obs = self.observe(masks[t])
-            if obs.query is None:
+        for t, obs in enumerate(observations):
+            if not bool(result.valid[t]) or obs.query is None:
                 continue
             camera = result.camera or ImageCamera.for_input(obs.image_size)
-            sight = self.line_of_sight(obs, camera)
             x = torch.stack([result.base[t], mirrored.base[t]]).to(dev, dt)
             h = torch.stack([result.heading[t], mirrored.heading[t]]).to(dev, dt)
             with torch.inference_mode():
-                c = self.likelihood.cost(x, _turn(h, sight), obs.query, self.place(obs, camera))
+                c = self.likelihood.cost(x, _turn(h, float(sights[t])), obs.query, self.place(obs, camera))
             est[t], mir[t] = float(c[0]), float(c[1])
         return est, mir
 
-    def mirror_frames(self, result: TrackResult, take: torch.Tensor) -> TrackResult:
+    def mirror_frames(self, result: TrackResult, take: torch.Tensor,
+                      sights: Optional[torch.Tensor] = None) -> TrackResult:
         """The result with the frames ``take`` replaced by their depth mirrors: each pose's
         left/right exchange (:meth:`~motionbase.model.MotionModel.base_mirror`) at the mirrored
         heading ``π − h − 2α`` (:func:`~motionbase.body.mirror.depth_mirror_heading`; ``α`` the
-        line of sight to the frame's root under a pinhole camera, 0 under weak perspective), on the
-        branch of 2π nearest the estimate's. Those frames keep no other reading (NaN ``alt_*``,
-        ``reading_prob`` and ``reading_evidence``): what chose the mirror is the caller's evidence
-        (:func:`~motionbase.track.depth_order.choose_depth_order`'s), which
-        :meth:`decode_readings` does not weigh, so it leaves them as they are.
+        frame's line of sight, :meth:`sights_of`), on the branch of 2π nearest the estimate's.
+        Those frames keep no other reading (NaN ``alt_*``, ``reading_prob`` and
+        ``reading_evidence``): what chose the mirror is the caller's evidence
+        (:func:`~motionbase.track.depth_order.choose_depth_order`'s), which :meth:`decode_readings`
+        does not weigh, so it leaves them as they are. ``mirrored`` records them (toggled: a frame
+        mirrored twice is back), so that :meth:`smooth`, which rebuilds the estimates from the
+        filter's particles, mirrors them again.
 
         Shapes:
-            take: (T,) bool → the result with the same shapes.
+            take: (T,) bool; sights: (T,) α (None: 0, weak perspective) → the result with the same
+            shapes.
 
         Raises:
-            ShapeError: ``take`` not a (T,) bool tensor.
+            ShapeError: ``take`` not a (T,) bool tensor, ``sights`` not (T,).
         """
         T = result.n_frames
         if not isinstance(take, torch.Tensor) or take.dtype != torch.bool or tuple(take.shape) != (T,):
             raise ShapeError(f"mirror_frames: take must be a ({T},) bool tensor, got "
                              f"{tuple(take.shape) if isinstance(take, torch.Tensor) else type(take).__name__}"
                              f"{' ' + str(take.dtype) if isinstance(take, torch.Tensor) else ''}")
+        sight = self._check_sights(result, sights, "mirror_frames")
         if not bool(take.any()):
             return result
         model = self.model
         t = take.to(result.base.device)
         base_m = model.base_mirror()(result.base)
-        sight = self._sights(result)
         h = result.heading
         hm = depth_mirror_heading(h, sight.to(h))
         # on the branch of 2π nearest the estimate's unwrapped heading
@@ -1574,8 +1602,9 @@ class Tracker:
             if v is not None:
                 mask = t.reshape(T, *([1] * (v.dim() - 1))).to(v.device)
                 readings[name] = torch.where(mask, torch.full_like(v, float("nan")), v)
+        before = result.mirrored if result.mirrored is not None else torch.zeros(T, dtype=torch.bool)
         return replace(result, base=base, heading=heading, poses=poses, joints=joints_cam, joints_world=joints_world,
-                       **readings)
+                       mirrored=before.cpu() ^ take.cpu(), mirrored_sights=sight, **readings)
 
     # ---------------------------------------------------------------------------------- refine
 

@@ -752,3 +752,44 @@ def test_readings_summary_by_hand():
                   "mean_prob": pytest.approx(0.8), "depth_mirror_cue": "perspective"}
     assert _readings_summary(A, perspective=False)["depth_mirror_cue"] is None
     assert _readings_summary({}, perspective=True) is None
+
+
+def test_a_run_of_mirrored_frames_reaches_the_outputs(walk_model_path, walk_model, cmu_root, tmp_path, monkeypatch):
+    """Where the depth-order pass mirrors a run of frames, poses.npz, frames.jsonl and summary.json
+    carry it, with --no-refine and with --smooth (whose particles are the filter's: the run is
+    mirrored again after smoothing). The pass is made to take frames 3-7 of the same track."""
+    from dataclasses import replace as dc_replace
+
+    from motionbase.track import depth_order as D
+
+    real = D.choose_depth_order
+
+    def forced(tracker, result, masks, frames, again):
+        choice = real(tracker, result, masks, frames, again)
+        take = torch.zeros(result.n_frames, dtype=torch.bool)
+        take[3:8] = True
+        sights = tracker.sights_of(tracker.observations_of(choice.result, masks), choice.result.camera)
+        return dc_replace(choice, result=tracker.mirror_frames(choice.result, take, sights), segments=((3, 8),),
+                          frames_mirrored=5)
+
+    def run(out, *extra):
+        assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
+                           "--shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer",
+                           "--no-overlay", "--no-refine", *extra]) == 0
+        return np.load(out / "poses.npz"), json.loads((out / "summary.json").read_text())
+
+    for extra in ((), ("--smooth",)):
+        plain, _ = run(tmp_path / ("plain" + "".join(extra)), *extra)
+        with monkeypatch.context() as mp:
+            mp.setattr(D, "choose_depth_order", forced)
+            z, summary = run(tmp_path / ("forced" + "".join(extra)), *extra)
+        assert summary["depth_order"]["mirrored_segments"] == [[3, 8]]
+        assert summary["depth_order"]["frames_mirrored"] == 5
+        keep = np.r_[0:3, 8:12]
+        np.testing.assert_array_equal(z["base"][keep], plain["base"][keep])
+        want = walk_model.base_mirror()(torch.as_tensor(plain["base"][3:8]).to(walk_model.dtype)).double().numpy()
+        np.testing.assert_allclose(z["base"][3:8], want, atol=1e-5)
+        assert np.isnan(z["alt_base"][3:8]).all() and np.isnan(z["reading_prob"][3:8]).all()
+        records = [json.loads(ln) for ln in (tmp_path / ("forced" + "".join(extra)) / "frames.jsonl").read_text()
+                   .splitlines()]
+        assert all("alt_base" not in records[t] for t in range(3, 8))

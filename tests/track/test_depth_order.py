@@ -3,6 +3,7 @@ mirror, the clip-level choice between the two (motionbase.track.depth_order)."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -126,6 +127,11 @@ def test_depth_order_scores_each_frame_against_its_mirror(walk_model, shaded):
         D.depth_order_of(walk_model, res, shaded.masks[:15], shaded.frames)
 
 
+#: stand-ins for the first track and the one tracked again (their cameras are all
+#: choose_depth_order reads of them here)
+FIRST, AGAIN = SimpleNamespace(camera=None), SimpleNamespace(camera=None)
+
+
 def _order(margin):
     m = torch.tensor(margin, dtype=torch.float64)
     return D.DepthOrder(torch.zeros_like(m), m, m, 0.0)
@@ -144,25 +150,27 @@ def test_choose_depth_order(monkeypatch, walk_model, first, again, kept, tracked
 
     def track_again(mirrored):
         calls.append(mirrored)
-        return "again", ["records"]
+        return AGAIN, ["records"]
 
     tr = _tracker(walk_model)
-    monkeypatch.setattr(tr, "mirror_turn", lambda result: torch.zeros(len(first), dtype=torch.float64))
-    monkeypatch.setattr(tr, "mirror_costs", lambda result, masks: pytest.fail("no run to weigh"))
-    choice = D.choose_depth_order(tr, "first track", None, None, track_again)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * len(first))
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(len(first), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
+    choice = D.choose_depth_order(tr, FIRST, None, None, track_again)
     assert choice.kept == kept and (choice.mirrored is not None) == tracked and calls == ([True] if tracked else [])
-    assert choice.result == ("again" if kept == "mirrored" else "first track")
+    assert choice.result is (AGAIN if kept == "mirrored" else FIRST)
     assert choice.records == (["records"] if kept == "mirrored" else None)
 
 
-def _segments_brute_force(margin, gain, min_frames, allowed=None, per_frame=0.0):
+def _segments_brute_force(margin, gain, min_frames, allowed=None, per_frame=0.0, accept=None):
     """mirror_segments by exhaustive search: every run [a, b) of allowed frames tried, the most
     negative sum of margin + per_frame over its frames with evidence kept (ties: the earliest
     start, then the shortest run) and extended over the neighbouring frames of negative margin,
     its margins negated, again."""
     m = [0.0 if math.isnan(v) else v for v in margin]
     ev = [not math.isnan(v) for v in margin]
-    ok = allowed or [True] * len(m)
+    ok = list(allowed or [True] * len(m))
     runs = []
     while True:
         best = (0.0, 0, 0)
@@ -180,6 +188,9 @@ def _segments_brute_force(margin, gain, min_frames, allowed=None, per_frame=0.0)
             a -= 1
         while b < len(m) and ok[b] and ev[b] and m[b] < 0:
             b += 1
+        if accept is not None and not accept(a, b):
+            ok[a:b] = [False] * (b - a)
+            continue
         runs.append((a, b))
         m[a:b] = [-v for v in m[a:b]]
 
@@ -197,6 +208,9 @@ def test_mirror_segments_equals_an_exhaustive_search():
         allowed = (torch.rand(T, generator=g) > 0.15).tolist()
         got = D.mirror_segments(mt, 1.0, 3, torch.tensor(allowed), per_frame=0.2)
         assert got == _segments_brute_force(m, 1.0, 3, allowed, 0.2), (m, allowed)
+        refuse = lambda a, b: (a + b) % 3 != 0  # noqa: E731
+        got = D.mirror_segments(mt, 1.0, 3, torch.tensor(allowed), per_frame=0.2, accept=refuse)
+        assert got == _segments_brute_force(m, 1.0, 3, allowed, 0.2, refuse), (m, allowed)
     # the reduced eval's and the demo's cases: a flip's run taken (16_32 at 90° walking through),
     # a correct track's runs of noise not (−2.0 px over 8 frames, −3.8 px over 18: demo seed 5)
     flip = [0.1] * 29 + [0.1, -0.4, -0.8, -0.6, -0.6, -0.6, -0.5, -0.4, -0.2, -0.04, -0.4]
@@ -221,6 +235,8 @@ def test_mirror_segments_equals_an_exhaustive_search():
     assert got == [(16, 22)] and asked == [(5, 11), (16, 22)]
     with pytest.raises(ConfigError, match="per_frame must be a non-negative"):
         D.mirror_segments(torch.tensor([0.0]), per_frame=-0.1)
+    with pytest.raises(ShapeError, match=r"margin must be a \(T,\) tensor, got \(2, 2\)"):
+        D.mirror_segments(torch.zeros(2, 2))
     with pytest.raises(ShapeError, match="2 margins and 3 allowed flags"):
         D.mirror_segments(torch.tensor([0.0, 0.0]), allowed=torch.ones(3, dtype=torch.bool))
 
@@ -228,7 +244,8 @@ def test_mirror_segments_equals_an_exhaustive_search():
 def test_mirror_costs_are_the_silhouette_costs_of_the_estimates_and_their_mirrors(walk_model, shaded):
     tr = _tracker(walk_model)
     res = tr.track(shaded.masks[:5], torch.Generator().manual_seed(0), camera=shaded.camera)
-    est, mir = tr.mirror_costs(res, shaded.masks[:5])
+    obs = [tr.observe(m) for m in shaded.masks[:5]]
+    est, mir = tr.mirror_costs(res, obs)
     mirrored = tr.mirror_frames(res, torch.ones(5, dtype=torch.bool))
     for t in range(5):
         q = tr.observe(shaded.masks[t]).query  # weak perspective: no place, the line of sight 0
@@ -237,8 +254,8 @@ def test_mirror_costs_are_the_silhouette_costs_of_the_estimates_and_their_mirror
         assert float(est[t]) == pytest.approx(float(want[0])) and float(mir[t]) == pytest.approx(float(want[1]))
     # the tracked estimate's own cost is the one the filter gave it
     torch.testing.assert_close(est, res.cost.double(), atol=1e-4, rtol=1e-4)
-    with pytest.raises(ShapeError, match="a track of 5 frames against 4 masks"):
-        tr.mirror_costs(res, shaded.masks[:4])
+    with pytest.raises(ShapeError, match="a track of 5 frames against 4 observations"):
+        tr.mirror_costs(res, obs[:4])
 
 
 def test_mirror_turn_is_how_far_the_depth_mirror_turns_the_body(walk_model, shaded):
@@ -263,24 +280,46 @@ def test_choose_depth_order_mirrors_a_run_the_edges_say_flipped(monkeypatch, wal
     monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: _order(first))
     tr = _tracker(walk_model)
     taken = []
-    monkeypatch.setattr(tr, "mirror_frames", lambda result, take: taken.append(take) or "mirrored frames")
+    monkeypatch.setattr(tr, "mirror_frames", lambda result, take, sights: taken.append(take) or "mirrored frames")
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 30)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
     turn = torch.zeros(30, dtype=torch.float64)  # seen from the side: the mirror turns the body by 0
-    monkeypatch.setattr(tr, "mirror_turn", lambda result: turn)
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: turn)
     est, mir = torch.full((30,), 8.0, dtype=torch.float64), torch.full((30,), 7.5, dtype=torch.float64)
-    monkeypatch.setattr(tr, "mirror_costs", lambda result, masks: (est, mir))
-    choice = D.choose_depth_order(tr, "first track", None, None, lambda m: pytest.fail("tracked again"))
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (est, mir))
+    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
     assert choice.kept == "first" and choice.segments == ((20, 30),) and choice.frames_mirrored == 10
     assert choice.result == "mirrored frames"
     torch.testing.assert_close(taken[0], torch.arange(30) >= 20)
+    # runs that overlap: the second would turn the first's frames 8-13 back; weighed against what
+    # they are now (mirrors), not against the estimates
+    over = [1.5] * 10 + [-3.0] * 5 + [1.0] * 6 + [-3.0] * 5 + [1.5] * 10  # (the clip's mean margin positive)
+    monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: _order(over))
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 36)
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(36, dtype=torch.float64))
+    e36, m36 = torch.full((36,), 8.0, dtype=torch.float64), torch.full((36,), 7.5, dtype=torch.float64)
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (e36, m36))
+    assert D.mirror_segments(torch.tensor(over)) == [(10, 26), (15, 21)]
+    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    assert choice.segments == ((10, 26),) and choice.frames_mirrored == 16  # turning 15-20 back fits worse
+    m36[15:21] = 8.5  # the mirrors of 15-20 fit the silhouettes worse: turned back
+    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    assert choice.segments == ((10, 15), (21, 26)) and choice.frames_mirrored == 10
+    k = torch.arange(36)
+    torch.testing.assert_close(taken[-1], ((k >= 10) & (k < 15)) | ((k >= 21) & (k < 26)))
+    monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: _order(first))
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 30)
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: turn)
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (est, mir))
     # mirrors that fit the silhouettes worse over the run are not taken
     mir[20:30] = 8.5
-    choice = D.choose_depth_order(tr, "first track", None, None, lambda m: pytest.fail("tracked again"))
-    assert choice.segments == () and choice.result == "first track"
+    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    assert choice.segments == () and choice.result is FIRST
     mir[20:30] = 7.5
     # seen from the front on frames 24-26 the run stops before them (what is left does not earn it)
     turn[24:27] = math.pi
-    choice = D.choose_depth_order(tr, "first track", None, None, lambda m: pytest.fail("tracked again"))
-    assert choice.segments == () and choice.result == "first track" and choice.frames_mirrored == 0
+    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    assert choice.segments == () and choice.result is FIRST and choice.frames_mirrored == 0
 
 
 def test_mirror_frames_takes_each_frames_depth_mirror(walk_model, shaded):
@@ -318,13 +357,24 @@ def test_mirror_frames_takes_each_frames_depth_mirror(walk_model, shaded):
 
     from motionbase.render.camera import ImageCamera
 
-    pin = dc_replace(res, camera=ImageCamera.for_input(shaded.camera.image_size))
+    cam = ImageCamera.for_input(shaded.camera.image_size)
+    pin = dc_replace(res, camera=cam)
     assert pin.camera.perspective
-    outp = tr.mirror_frames(pin, take)
-    alpha = torch.atan2(pin.root[take, 0].double(), pin.root[take, 2].double())
-    want_h = math.pi - res.heading[take].double() - 2 * alpha
+    off = torch.roll(torch.as_tensor(shaded.masks), 70, dims=-1)  # the person off the optical axis
+    sights = tr.sights_of([tr.observe(m) for m in off], cam)
+    # α = atan((u − c_x) / f) of each silhouette's box centre, by hand
+    for t in (0, 9):
+        ys, xs = torch.nonzero(off[t] != 0, as_tuple=True)
+        u = 0.5 * (float(xs.min()) + float(xs.max()))
+        assert float(sights[t]) == pytest.approx(math.atan((u - cam.principal_point[0]) / cam.focal), abs=1e-9)
+    assert float(sights.abs().min()) > 0.2
+    outp = tr.mirror_frames(pin, take, sights)
+    want_h = math.pi - res.heading[take].double() - 2 * sights[take]
     torch.testing.assert_close(torch.remainder(outp.heading[take].double() - want_h + 1, 2 * math.pi) - 1,
                                torch.zeros(5, dtype=torch.float64), atol=1e-5, rtol=0)
+    torch.testing.assert_close(outp.mirrored, take) and torch.testing.assert_close(outp.mirrored_sights, sights)
+    with pytest.raises(ShapeError, match=r"sights must be a \(16,\) tensor, got \(3,\)"):
+        tr.mirror_frames(pin, take, sights[:3])
     with pytest.raises(ShapeError, match=r"take must be a \(16,\) bool tensor, got \(15,\)"):
         tr.mirror_frames(res, torch.zeros(15, dtype=torch.bool))
     with pytest.raises(ShapeError, match="got list"):
