@@ -760,12 +760,17 @@ def _offline_passes(options: RunOptions, tracker, result, inp: RunInput, done: i
                             "width": {name: round(float(v), 4)
                                       for name, v in zip(tracker.model.geometry.segment_names, fit.width)}}
     # each frame's record keeps where the fit put the body (poses.npz: image_scale, image_shift, …)
-    readings = None
-    if result.alt_base is not None:
-        readings = {"alt_base": result.alt_base, "alt_heading": result.alt_heading,
-                    "reading_prob": result.reading_prob, "reading_evidence": result.reading_evidence}
-    stream.replace_estimates(done, result.base, result.heading, spread, fit, readings)
+    stream.replace_estimates(done, result.base, result.heading, spread, fit, _readings_of(result))
     return result
+
+
+def _readings_of(result) -> dict | None:
+    """A result's other readings as :meth:`~motionbase.track.stream.TrackStream.replace_estimates`
+    takes them (None where it has none)."""
+    if result.alt_base is None:
+        return None
+    return {"alt_base": result.alt_base, "alt_heading": result.alt_heading, "reading_prob": result.reading_prob,
+            "reading_evidence": result.reading_evidence}
 
 
 def _frames_of(options: RunOptions, inp: RunInput, done: int):
@@ -797,11 +802,7 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     if choice.kept == "mirrored" or choice.segments:
         result = choice.result if options.smooth else replace(choice.result, clouds=None)
     if choice.segments:  # the runs of frames that took their depth mirrors
-        readings = None
-        if result.alt_base is not None:
-            readings = {"alt_base": result.alt_base, "alt_heading": result.alt_heading,
-                        "reading_prob": result.reading_prob, "reading_evidence": result.reading_evidence}
-        stream.replace_estimates(done, result.base, result.heading, readings=readings)
+        stream.replace_estimates(done, result.base, result.heading, readings=_readings_of(result))
     timings["depth_order_s"] = choice.seconds
     passes["passes"].append("depth_order")
     passes["depth_order"] = {

@@ -176,7 +176,8 @@ def mirror_segments(margin: torch.Tensor, gain: float = SEGMENT_GAIN, min_frames
     by more than ``per_frame`` pixels a frame on average, and by ``gain`` beyond that. The run is
     extended over the allowed neighbouring frames whose margins are negative too; its margins
     then change sign (its frames are the mirrors now) and the next run is sought, until none
-    qualifies. A run that ``accept(a, b)`` refuses is not taken, and no later run holds its frames. Each taken run raises the clip's summed margin by more than ``gain``, so it ends. A
+    qualifies. A run that ``accept(a, b)`` refuses is not taken, and no later run holds its
+    frames. Each taken run raises the clip's summed margin by more than ``gain``, so it ends. A
     frame in two runs is mirrored twice, that is back (its margin's sign says which it is).
 
     Shapes:

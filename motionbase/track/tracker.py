@@ -1520,7 +1520,7 @@ class Tracker:
         """
         h = result.heading.detach().double().cpu() + self._check_sights(result, sights, "mirror_turn")
         # |wrap(π − 2 (h + α))|
-        return torch.remainder(math.pi - 2 * h + math.pi, 2 * math.pi).sub(math.pi).abs()
+        return wrap_angle(math.pi - 2 * h).abs()
 
     def mirror_costs(self, result: TrackResult, observations: Sequence[Observation]
                      ) -> tuple[torch.Tensor, torch.Tensor]:
