@@ -24,15 +24,8 @@ from typing import Optional
 import numpy as np
 import torch
 
+from motionbase._numba import AVAILABLE, numba  # the torch path remains where numba cannot be imported
 from motionbase.errors import ConfigError, DeviceError, DTypeError, ShapeError
-
-try:  # numba is a declared dependency; the torch path remains if it cannot be imported
-    import numba
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = None
-    AVAILABLE = False
 
 __all__ = ["AVAILABLE", "levels_fk_cpu", "why_not"]
 

@@ -30,13 +30,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-try:  # numba is a declared dependency; the torch path remains if it cannot be imported
-    import numba
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = None
-    AVAILABLE = False
+from motionbase._numba import AVAILABLE, numba  # the torch path remains where numba cannot be imported
 
 __all__ = ["AVAILABLE", "matching_cost_cpu"]
 

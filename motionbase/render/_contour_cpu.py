@@ -34,13 +34,7 @@ import math
 import numpy as np
 import torch
 
-try:  # numba is a declared dependency; the torch path remains if it cannot be imported
-    import numba
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = None
-    AVAILABLE = False
+from motionbase._numba import AVAILABLE, numba  # the torch path remains where numba cannot be imported
 
 __all__ = ["AVAILABLE", "FIELD_CUTOFF", "FIELD_CUTOFF_F32", "TAIL_CUTOFF", "TAIL_CUTOFF_F32",
            "outline_samples_cpu", "contour_points_cpu"]
