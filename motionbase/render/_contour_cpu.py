@@ -23,6 +23,13 @@ the rounded result unchanged:
   larger term anyway (``erfc(x) e^{x²}`` decreases for ``x ≥ 0``, so the ratio is at most
   ``exp(−4|m|β/2)``, or ``exp(−(|m| + β/2)²)`` when ``|m| < β/2``).
 
+In float32 the field's ``erfc`` comes from the exponentials the gradient needs anyway:
+``erfc(a) = exp(−a²) · erfcx(a)`` for ``a ≥ 0`` (``2 − erfc(−a)`` below), ``exp(−a²)`` the float32
+exponential of ``∂F/∂s`` (corrected in float64 for the rounding of ``a²``) and ``erfcx`` a
+piecewise Taylor polynomial in float64 (:data:`ERFCX_TABLE`, relative error below
+:data:`ERFCX_MAX_ERROR`); rounded to float32 it is within an ulp of libm's ``erfcf``, at a fraction
+of its cost. float64 keeps libm's ``erfc``.
+
 Used by :func:`motionbase.render.contour.model_contour_points` and
 :func:`~motionbase.render.contour.union_outline_samples` for CPU tensors without autograd; the torch
 path stays the reference and the differentiable path (the tests compare them).
@@ -36,8 +43,9 @@ import torch
 
 from motionbase._numba import AVAILABLE, numba  # the torch path remains where numba cannot be imported
 
-__all__ = ["AVAILABLE", "FIELD_CUTOFF", "FIELD_CUTOFF_F32", "TAIL_CUTOFF", "TAIL_CUTOFF_F32",
-           "outline_samples_cpu", "contour_points_cpu"]
+__all__ = ["AVAILABLE", "ERFCX_MAX_ERROR", "ERFCX_STEP", "ERFCX_TABLE", "ERFCX_TOP", "FIELD_CUTOFF",
+           "FIELD_CUTOFF_F32", "TAIL_CUTOFF", "TAIL_CUTOFF_F32", "erfc_from_exp", "outline_samples_cpu",
+           "contour_points_cpu"]
 
 #: Segments whose squared normalised distance ``ĥ² + max(|m| − β/2, 0)²`` (long) or
 #: ``|u − c|²/2σ²`` (short) from a point exceeds this are left out of the field at that point:
@@ -51,6 +59,41 @@ FIELD_CUTOFF_F32 = 24.0
 TAIL_CUTOFF = 38.5
 #: The same for float32: ``exp(−18.5) < 2⁻²⁶``.
 TAIL_CUTOFF_F32 = 18.5
+
+#: Width of the intervals of :data:`ERFCX_TABLE` on ``[0, ERFCX_TOP)``.
+ERFCX_STEP = 0.125
+#: Arguments at and above this have ``erfc`` below float32's smallest number (``erfcf`` is 0 from
+#: 10.06 on): the float32 field takes 0 there.
+ERFCX_TOP = 10.5
+#: Degree of the Taylor polynomial of each interval (the kernel's Horner scheme is unrolled for it).
+_ERFCX_DEGREE = 6
+#: Largest relative error of the polynomials against ``erfcx`` (measured in the tests: 2.8e-10).
+ERFCX_MAX_ERROR = 1e-9
+
+
+def _erfcx_table(step: float = ERFCX_STEP, top: float = ERFCX_TOP, degree: int = _ERFCX_DEGREE) -> np.ndarray:
+    """Taylor coefficients of ``erfcx(x) = exp(x²) erfc(x)`` about each interval's midpoint ``x₀``,
+    highest power first: ``erfcx' = 2x erfcx − 2/√π`` gives ``a₁ = 2x₀a₀ − 2/√π`` and
+    ``a_{n+1} = (2x₀aₙ + 2a_{n−1}) / (n + 1)``; ``a₀`` from libm in float64.
+
+    Shapes:
+        → (⌈top/step⌉, degree + 1) float64.
+    """
+    two_over_sqrt_pi = 2.0 / math.sqrt(math.pi)
+    rows = []
+    for k in range(int(math.ceil(top / step))):
+        x0 = (k + 0.5) * step
+        a = [math.exp(x0 * x0) * math.erfc(x0)]
+        a.append(2.0 * x0 * a[0] - two_over_sqrt_pi)
+        for n in range(1, degree):
+            # a_{n+1} = (2 x₀ a_n + 2 a_{n−1}) / (n + 1)
+            a.append((2.0 * x0 * a[n] + 2.0 * a[n - 1]) / (n + 1))
+        rows.append(a[::-1])
+    return np.array(rows, dtype=np.float64)
+
+
+#: (84, 7) Taylor coefficients of ``erfcx`` on intervals of :data:`ERFCX_STEP` (:func:`_erfcx_table`).
+ERFCX_TABLE = _erfcx_table()
 
 # Indices into the constant vector: every Python scalar of the torch path, cast to the dtype as torch
 # casts a scalar operand (a float literal inside a numba kernel would promote float32 to float64).
@@ -174,9 +217,44 @@ if AVAILABLE:
             kept[p, kk] = not inside[kk]
 
     @_njit
+    def erfc_from_exp(x, e, table, cast):  # pragma: no cover - compiled
+        """``erfc(x)`` in the dtype of ``x`` from ``e = exp(−(x·x))`` as the dtype computes it.
+
+        ``erfc(|x|) = exp(−x²) · erfcx(|x|)`` in float64: ``exp(−x²) = e · exp(−δ)`` with ``δ`` the
+        rounding error of ``x·x`` (exact in float64 for a float32 ``x``), ``erfcx`` the Taylor
+        polynomial of ``|x|``'s interval (``table``, :data:`ERFCX_TABLE`); ``2 − erfc(|x|)`` for
+        ``x < 0``; 0 from :data:`ERFCX_TOP` on; NaN stays NaN. ``cast``: one element of the dtype
+        (the rounding).
+        """
+        a = abs(x)
+        a64 = np.float64(a)
+        if a64 < ERFCX_TOP:
+            sq = a * a
+            # δ = x² − fl(x²)
+            delta = a64 * a64 - np.float64(sq)
+            k = int(a64 * (1.0 / ERFCX_STEP))
+            d = a64 - (k + 0.5) * ERFCX_STEP
+            # erfcx(a) ≈ Σ_n a_n (a − x₀)ⁿ, Horner's scheme unrolled (degree 6)
+            p = ((((((table[k, 0] * d + table[k, 1]) * d + table[k, 2]) * d + table[k, 3]) * d + table[k, 4]) * d
+                  + table[k, 5]) * d + table[k, 6])
+            # erfc(a) = e · (1 − δ) · erfcx(a)   (exp(−δ) = 1 − δ to |δ|² < 1e-10)
+            r = np.float64(e) * (1.0 - delta) * p
+        elif a64 >= ERFCX_TOP:
+            r = 0.0
+        else:
+            r = a64  # NaN
+        if x < 0:
+            r = 2.0 - r
+        cast[0] = r
+        return cast[0]
+
+    @_njit
     def _field_at(ux, uy, t_cx, t_cy, t_dx, t_dy, t_ex, t_ey, t_kx, t_ky, t_inv_s2s, t_inv_2s2, t_hb,
-                  t_coef, t_w, t_len, t_b2, t_short, c):  # pragma: no cover - compiled
-        """F, ∂F/∂x, ∂F/∂y at one point (float64 sums of the per-segment terms in the dtype)."""
+                  t_coef, t_w, t_len, t_b2, t_short, c, fast_erfc, table, cast):  # pragma: no cover - compiled
+        """F, ∂F/∂x, ∂F/∂y at one point (float64 sums of the per-segment terms in the dtype).
+
+        fast_erfc: ``erfc`` from the exponentials (:func:`erfc_from_exp`, float32) instead of libm's.
+        """
         f_tot, gx_tot, gy_tot = 0.0, 0.0, 0.0
         cut, tail = c[_CUTOFF], c[_TAIL]
         for s in range(t_cx.shape[0]):
@@ -215,19 +293,26 @@ if AVAILABLE:
                 # log of erfc(|m| + β/2) / erfc(|m| − β/2) is at most −4|m|β/2 (|m| ≥ β/2) or
                 # −(|m| + β/2)² (|m| < β/2): past TAIL the far terms vanish in the rounding
                 ratio = (am + am) * (hb + hb) if lo >= 0 else hi * hi
+                far = (am + am) * (hb + hb) > tail  # exp(−(|m| + β/2)²) vanishes next to the other
+                # exp(−(|m| ∓ β/2)²): m ∓ β/2 is ±(|m| ∓ β/2) exactly, so these are ∂F/∂s's exponentials
+                e_lo = math.exp(-(lo * lo))
+                e_hi = math.exp(-(hi * hi)) if not far or ratio <= tail else e_lo - e_lo
                 # D = erfc(|m| − β/2) − erfc(|m| + β/2)
-                if ratio > tail:
+                if fast_erfc:
+                    dd = erfc_from_exp(lo, e_lo, table, cast)
+                    if not ratio > tail:
+                        dd = dd - erfc_from_exp(hi, e_hi, table, cast)
+                elif ratio > tail:
                     dd = math.erfc(lo)
                 else:
                     dd = math.erfc(lo) - math.erfc(hi)
                 # F_s = w √π/(2β) · g · D
                 f = t_coef[s] * g * dd
                 # ∂F_s/∂s = w g (exp(−(m + β/2)²) − exp(−(m − β/2)²)) / L
-                mp, mn = mm + hb, mm - hb
-                if (am + am) * (hb + hb) > tail:  # exp(−(|m| + β/2)²) vanishes next to the other
-                    de = -math.exp(-(mn * mn)) if mm >= 0 else math.exp(-(mp * mp))
+                if far:
+                    de = -e_lo if mm >= 0 else e_lo
                 else:
-                    de = math.exp(-(mp * mp)) - math.exp(-(mn * mn))
+                    de = e_hi - e_lo if mm >= 0 else e_lo - e_hi
                 ds = t_w[s] * g * de / t_len[s]
                 # ∂F_s/∂h = −2 ĥ F_s / (√2 σ)
                 dh = -c[_TWO] * hh * t_inv_s2s[s] * f
@@ -252,7 +337,7 @@ if AVAILABLE:
             _samples_only(p, a, b, rad, m, frac, c, pts, wts, kept)
 
     @_njit
-    def _contour_one(p, a, b, rad, m, frac, tfrac, idx_f, newton_steps, c,
+    def _contour_one(p, a, b, rad, m, frac, tfrac, idx_f, newton_steps, c, fast_erfc, table,
                      pts, wts, kept, cum, out_pts, out_init, out_seg, out_ok, out_len, out_nkept):  # pragma: no cover
         """All four steps for particle p (outputs written at index p)."""
         s_count = a.shape[1]
@@ -338,11 +423,13 @@ if AVAILABLE:
             t_short[s] = short
         thr = c[_T]
         rnd = np.empty(3, dtype=a.dtype)
+        cast = np.empty(1, dtype=a.dtype)
         for j in range(r):
             ux, uy = out_pts[p, j, 0], out_pts[p, j, 1]
             for _ in range(newton_steps):
                 f64, gx64, gy64 = _field_at(ux, uy, t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8],
-                                            t[9], t[10], t[11], t[12], t[13], t[14], t_short, c)
+                                            t[9], t[10], t[11], t[12], t[13], t[14], t_short, c, fast_erfc,
+                                            table, cast)
                 rnd[0], rnd[1], rnd[2] = f64, gx64, gy64  # the sums, rounded to the dtype
                 f, gx, gy = rnd[0], rnd[1], rnd[2]
                 g2 = gx * gx + gy * gy
@@ -357,11 +444,11 @@ if AVAILABLE:
 
 
     @_pjit
-    def _contour_kernel(a, b, rad, m, frac, tfrac, idx_f, newton_steps, c,
+    def _contour_kernel(a, b, rad, m, frac, tfrac, idx_f, newton_steps, c, fast_erfc, table,
                         pts, wts, kept, cum, out_pts, out_init, out_seg, out_ok, out_len,
                         out_nkept):  # pragma: no cover - compiled
         for p in numba.prange(a.shape[0]):
-            _contour_one(p, a, b, rad, m, frac, tfrac, idx_f, newton_steps, c,
+            _contour_one(p, a, b, rad, m, frac, tfrac, idx_f, newton_steps, c, fast_erfc, table,
                          pts, wts, kept, cum, out_pts, out_init, out_seg, out_ok, out_len, out_nkept)
 
 def _arrays(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -415,6 +502,7 @@ def contour_points_cpu(a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, r
     out_len = np.empty(n, dtype=dt)
     out_nkept = np.empty(n, dtype=np.int64)
     _contour_kernel(an, bn, rn, m, _fractions(m, a), _fractions(r, a), np.arange(m, dtype=dt), newton_steps, c,
+                    bool(dt == np.float32), ERFCX_TABLE,
                     pts, wts, kept, cum, out_pts, out_init, out_seg, out_ok, out_len, out_nkept)
     return {
         "points": torch.from_numpy(out_pts), "initial": torch.from_numpy(out_init),

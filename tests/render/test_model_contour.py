@@ -435,8 +435,8 @@ def stick_figures(n: int, dtype: torch.dtype, seed: int = 0) -> tuple[torch.Tens
 
 def _assert_same_contour(fast: ContourPoints, ref: ContourPoints, dtype: torch.dtype, inputs=None, kw=None) -> None:
     """The compiled result equals the torch one: the same discrete selection, and points equal to
-    1e-9 px in float64; in float32 (libm vs torch cos/sin/erf/erfc/exp, the field summed in float64)
-    nearly all points agree to two ulps of ~100 px coordinates, and the rest are no farther from the
+    1e-9 px in float64; in float32 (libm vs torch cos/sin/erf/exp, erfc from the exponentials, the
+    field summed in float64) nearly all points agree to two ulps of ~100 px coordinates, and the rest are no farther from the
     float64 result than the torch path's own float32 points (ill-conditioned points near junctions).
     How many agree that closely depends on the CPU's float32 transcendentals (98 % and more on the
     machines of sessions 1–4, 92–97 % on an AMD EPYC in session 5): the bound against the float64
@@ -495,6 +495,49 @@ def test_compiled_contour_no_kept_samples_and_shared_radius():
     ref = model_contour_points(a, b, rad, r=6, samples_per_segment=1, backend="torch")
     _assert_same_contour(fast, ref, F64)
     assert not fast.valid.any() and (fast.outline_length == 0).all()
+
+
+def test_erfcx_table_against_libm():
+    # the float32 field's erfcx polynomials against exp(x²)·erfc(x) in float64 (libm), a dense grid
+    from motionbase.render import _contour_cpu as cc
+
+    x = np.linspace(0.0, cc.ERFCX_TOP, 200_001)[:-1]
+    k = (x / cc.ERFCX_STEP).astype(np.int64)
+    d = x - (k + 0.5) * cc.ERFCX_STEP
+    p = np.zeros_like(x)
+    for i in range(cc.ERFCX_TABLE.shape[1]):
+        p = p * d + cc.ERFCX_TABLE[k, i]
+    ref = np.array([math.exp(v * v) * math.erfc(v) for v in x])
+    assert cc.ERFCX_TABLE.shape == (84, 7)
+    assert np.abs(p / ref - 1).max() < cc.ERFCX_MAX_ERROR
+
+
+def test_erfc_from_exp_within_an_ulp_of_the_rounded_erfc():
+    # float32 erfc from exp(−x·x) against erfc in float64 (libm), rounded to float32: within one ulp
+    # everywhere (libm's own erfcf is within three here), and 0 / 2 / NaN at the ends
+    from motionbase.render import _contour_cpu as cc
+
+    if not cc.AVAILABLE:
+        pytest.skip("numba is not installed")
+    numba = cc.numba
+
+    @numba.njit
+    def ours(xs, table):
+        out = np.empty_like(xs)
+        cast = np.empty(1, dtype=xs.dtype)
+        for i in range(xs.shape[0]):
+            x = xs[i]
+            out[i] = cc.erfc_from_exp(x, math.exp(-(x * x)), table, cast)
+        return out
+
+    xs = np.linspace(-6.0, 11.0, 100_001).astype(np.float32)
+    got = ours(xs, cc.ERFCX_TABLE)
+    ref = np.array([math.erfc(float(v)) for v in xs]).astype(np.float32)
+    ulps = np.abs(got.view(np.int32).astype(np.int64) - ref.view(np.int32).astype(np.int64))
+    assert ulps.max() <= 1
+    assert (ulps == 0).mean() > 0.8
+    ends = ours(np.array([np.nan, np.inf, -np.inf, 0.0, cc.ERFCX_TOP, 20.0], dtype=np.float32), cc.ERFCX_TABLE)
+    assert np.isnan(ends[0]) and ends[1] == 0 and ends[2] == 2 and ends[3] == 1 and ends[4] == 0 and ends[5] == 0
 
 
 def test_compiled_outline_samples_equal_torch(dtype):
