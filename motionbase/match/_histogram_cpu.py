@@ -147,7 +147,7 @@ if AVAILABLE:
                 continue
             xi, yi = px[i], py[i]
             for j in range(i + 1, r):  # vectorised: approximate angular coordinates
-                ybuf[j] = _angle_coord(float(px[j] - xi), float(py[j] - yi), n_ang)
+                ybuf[j] = _angle_coord(np.float64(px[j] - xi), np.float64(py[j] - yi), n_ang)
             row = dist[i]
             for j in range(i + 1, r):
                 if not mask[b, j]:
