@@ -27,8 +27,8 @@ In float32 the field's ``erfc`` comes from the exponentials the gradient needs a
 ``erfc(a) = exp(−a²) · erfcx(a)`` for ``a ≥ 0`` (``2 − erfc(−a)`` below), ``exp(−a²)`` the float32
 exponential of ``∂F/∂s`` (corrected in float64 for the rounding of ``a²``) and ``erfcx`` a
 piecewise Taylor polynomial in float64 (:data:`ERFCX_TABLE`, relative error below
-:data:`ERFCX_MAX_ERROR`); rounded to float32 it is within an ulp of libm's ``erfcf``, at a fraction
-of its cost. float64 keeps libm's ``erfc``.
+:data:`ERFCX_MAX_ERROR`); rounded to float32 it is within an ulp of the correctly rounded ``erfc``
+(libm's ``erfcf``: three), at a fraction of its cost. float64 keeps libm's ``erfc``.
 
 Used by :func:`motionbase.render.contour.model_contour_points` and
 :func:`~motionbase.render.contour.union_outline_samples` for CPU tensors without autograd; the torch
