@@ -296,7 +296,8 @@ if AVAILABLE:
                 far = (am + am) * (hb + hb) > tail  # exp(−(|m| + β/2)²) vanishes next to the other
                 # exp(−(|m| ∓ β/2)²): m ∓ β/2 is ±(|m| ∓ β/2) exactly, so these are ∂F/∂s's exponentials
                 e_lo = math.exp(-(lo * lo))
-                e_hi = math.exp(-(hi * hi)) if not far or ratio <= tail else e_lo - e_lo
+                # (exp(−(|m| + β/2)²) only where D or ∂F/∂s reads it)
+                e_hi = math.exp(-(hi * hi)) if not far or not ratio > tail else e_lo - e_lo
                 # D = erfc(|m| − β/2) − erfc(|m| + β/2)
                 if fast_erfc:
                     dd = erfc_from_exp(lo, e_lo, table, cast)
