@@ -784,7 +784,7 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     """The depth mirror decided by the frames' edges (:func:`~motionbase.track.depth_order.choose_depth_order`):
     where the mirrors of the track's estimates fit the edges better, the input is tracked again from
     the depth mirror of its first initialisation (the same seed), and the better of the two kept."""
-    from motionbase.track.depth_order import choose_depth_order
+    from motionbase.track.depth_order import choose_depth_order, edge_distances
 
     frames = _frames_of(options, inp, done)
 
@@ -805,10 +805,15 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
         stream.replace_estimates(done, result.base, result.heading, readings=_readings_of(result))
     timings["depth_order_s"] = choice.seconds
     passes["passes"].append("depth_order")
+    distances = None  # each track's own estimates against the edges, over the frames where both give evidence
+    if choice.mirrored is not None:
+        again_px, first_px = edge_distances(choice.mirrored, choice.first)
+        distances = {"first": _json_number(first_px), "mirrored": _json_number(again_px)}
     passes["depth_order"] = {
         "seconds": round(choice.seconds, 3), "frames_with_evidence": choice.first.n_frames,
         "mean_margin_px": _json_number(choice.first.mean_margin), "tracked_again": choice.mirrored is not None,
         "mirrored_mean_margin_px": _json_number(choice.mirrored.mean_margin) if choice.mirrored is not None else None,
+        "edge_distance_px": distances,
         "kept": choice.kept, "mirrored_segments": [[done + a, done + b] for a, b in choice.segments],
         "frames_mirrored": choice.frames_mirrored}
     return result

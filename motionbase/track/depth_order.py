@@ -14,7 +14,9 @@ One frame's margin is weak evidence (the estimate's limbs are not exactly where 
 are); the mean over the clip is not. :func:`choose_depth_order` tracks the clip again from the
 depth mirror of its first initialisation where the mean margin is negative (the mirror fits
 better), and keeps that track only where its own mean margin is clearly positive (at least
-:data:`KEEP_MARGIN`): a track is given up only for one whose depth order the frames favour.
+:data:`KEEP_MARGIN`) and its estimates lie nearer the frames' edges than the first track's
+(:func:`fits_the_edges_better`): a track is given up only for one whose depth order the frames
+favour and that fits them better.
 
 A track can also change branch mid-clip: at a leg crossing the cloud follows the other reading and
 keeps it to the end, with a run of negative margins from there on. :func:`mirror_segments` finds
@@ -43,6 +45,7 @@ from motionbase.vision.edges import (DEFAULT_ERODE, DEFAULT_MIN_GAP, DEFAULT_TRU
                                      edge_map)
 
 __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_order", "mirror_segments",
+           "edge_distances", "fits_the_edges_better",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
            "MAX_SEGMENT_TURN"]
 
@@ -240,7 +243,8 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     mirrors of its estimates fit the edges better) on at least :data:`MIN_EVIDENCE_FRAMES` frames,
     ``track_again(True)`` tracks the clip from the depth mirror of the first initialisation
     (:meth:`~motionbase.track.tracker.Tracker.mirrored_start`), and that track is kept if its own
-    mean margin is at least :data:`KEEP_MARGIN`. Else the first is kept. Then the runs of the
+    mean margin is at least :data:`KEEP_MARGIN` and it fits the edges better than the first
+    (:func:`fits_the_edges_better`). Else the first is kept. Then the runs of the
     kept track's frames whose depth mirrors fit the edges clearly better (:func:`mirror_segments`)
     take them (:meth:`~motionbase.track.tracker.Tracker.mirror_frames`) where those mirrors fit
     the silhouettes no worse (:meth:`~motionbase.track.tracker.Tracker.mirror_costs`).
@@ -257,7 +261,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     if first.decided and first.mean_margin < 0:
         again, again_records = track_again(True)
         mirrored = depth_order_of(tracker.model, again, masks, frames)
-        if mirrored.decided and mirrored.mean_margin >= KEEP_MARGIN:
+        if mirrored.decided and mirrored.mean_margin >= KEEP_MARGIN and fits_the_edges_better(mirrored, first):
             result, kept, records, order = again, "mirrored", again_records, mirrored
     T = len(order.margin)
     observations = tracker.observations_of(result, masks)
@@ -284,6 +288,46 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         result = tracker.mirror_frames(result, take, sights)
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
                             int(take.sum()))
+
+
+def edge_distances(track: DepthOrder, other: DepthOrder) -> tuple[float, float]:
+    """Two tracks' mean :func:`~motionbase.vision.edges.chamfer` (pixels, each track's own
+    estimates against the frames' edges) over the frames where both give evidence; NaN, NaN where
+    none does.
+
+    Shapes:
+        two :class:`DepthOrder` of the same T frames → (float, float).
+
+    Raises:
+        ShapeError: the two of different lengths.
+    """
+    if track.body.shape != other.body.shape:
+        raise ShapeError(f"edge_distances: tracks of {tuple(track.body.shape)} and {tuple(other.body.shape)} frames")
+    both = torch.isfinite(track.body) & torch.isfinite(other.body)
+    if not bool(both.any()):
+        return math.nan, math.nan
+    return float(track.body[both].mean()), float(other.body[both].mean())
+
+
+def fits_the_edges_better(track: DepthOrder, other: DepthOrder) -> bool:
+    """Whether ``track``'s own estimates lie nearer the frames' edges than ``other``'s: its mean
+    :func:`~motionbase.vision.edges.chamfer` lower over the frames where both give evidence
+    (:func:`edge_distances`; False where no frame has both).
+
+    A mirror-started track is compared with its own mirrors by its margins, and with the first
+    track by this: the two tracks need not be each other's mirrors (seen from behind the first can
+    be turned 30–40° off the line of sight and the second come round to face the camera), and
+    then a track whose own mirrors fit worse than it can still fit worse than the first.
+
+    Shapes:
+        two :class:`DepthOrder` of the same T frames → bool.
+
+    Raises:
+        ShapeError: the two of different lengths.
+    """
+    mine, theirs = edge_distances(track, other)
+    # mean_t D_t(track) < mean_t D_t(other), over the frames t where both are defined
+    return mine < theirs
 
 
 def _runs(take: torch.Tensor) -> tuple[tuple[int, int], ...]:

@@ -76,6 +76,12 @@ def test_a_shaded_trial_decides_the_depth_mirror_by_its_frames(walk_model_path, 
     assert do["kept"] in ("first", "mirrored") and do["tracked_again"] == (do["mean_margin_px"] < 0)
     assert 0 <= do["frames_mirrored"] <= sum(b - a for a, b in do["mirrored_segments"])
     assert all(0 <= a < b <= 12 for a, b in do["mirrored_segments"])
+    if do["tracked_again"]:  # the second track replaces the first only where it lies nearer the edges
+        d = do["edge_distance_px"]
+        assert set(d) == {"first", "mirrored"} and all(0 <= v <= 6.0 for v in d.values())
+        assert do["kept"] == ("mirrored" if do["mirrored_mean_margin_px"] >= 0.1 and d["mirrored"] < d["first"] else "first")
+    else:
+        assert do["edge_distance_px"] is None and do["kept"] == "first"
     assert summary["readings"]["depth_mirror_cue"] == "edges" and "told the body from its depth mirror" in printed
     assert "nothing in the silhouettes says which" not in printed
     assert (out / summary["overlay"]).exists()

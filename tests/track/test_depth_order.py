@@ -132,19 +132,23 @@ def test_depth_order_scores_each_frame_against_its_mirror(walk_model, shaded):
 FIRST, AGAIN = SimpleNamespace(camera=None), SimpleNamespace(camera=None)
 
 
-def _order(margin):
+def _order(margin, body=2.0):
     m = torch.tensor(margin, dtype=torch.float64)
-    return D.DepthOrder(torch.zeros_like(m), m, m, 0.0)
+    b = torch.full_like(m, body)
+    return D.DepthOrder(b, b + m, m, 0.0)
 
 
-@pytest.mark.parametrize("first, again, kept, tracked", [
-    ([0.3] * 6, None, "first", False),            # the frames favour the track: kept, nothing tracked again
-    ([-0.2] * 6, [0.25] * 6, "mirrored", True),   # the mirror favoured, the mirror-started track clearly so
-    ([-0.2] * 6, [0.05] * 6, "first", True),      # the mirror-started track not clearly favoured: the first kept
-    ([-0.2] * 3, None, "first", False),           # too few frames to decide
+@pytest.mark.parametrize("first, again, again_body, kept, tracked", [
+    ([0.3] * 6, None, None, "first", False),            # the frames favour the track: kept, nothing tracked again
+    ([-0.2] * 6, [0.25] * 6, 1.8, "mirrored", True),    # the mirror favoured, the mirror-started track clearly so,
+                                                        # and nearer the edges than the first
+    ([-0.2] * 6, [0.05] * 6, 1.8, "first", True),       # the mirror-started track not clearly favoured: the first kept
+    ([-0.2] * 6, [0.25] * 6, 2.1, "first", True),       # clearly favoured over its own mirrors, but farther from
+                                                        # the edges than the first track: the first kept
+    ([-0.2] * 3, None, None, "first", False),           # too few frames to decide
 ])
-def test_choose_depth_order(monkeypatch, walk_model, first, again, kept, tracked):
-    orders = iter([_order(first)] + ([_order(again)] if again is not None else []))
+def test_choose_depth_order(monkeypatch, walk_model, first, again, again_body, kept, tracked):
+    orders = iter([_order(first)] + ([_order(again, again_body)] if again is not None else []))
     monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: next(orders))
     calls = []
 
@@ -161,6 +165,25 @@ def test_choose_depth_order(monkeypatch, walk_model, first, again, kept, tracked
     assert choice.kept == kept and (choice.mirrored is not None) == tracked and calls == ([True] if tracked else [])
     assert choice.result is (AGAIN if kept == "mirrored" else FIRST)
     assert choice.records == (["records"] if kept == "mirrored" else None)
+
+
+def test_fits_the_edges_better_sums_the_frames_where_both_give_evidence():
+    nan = math.nan
+    a = D.DepthOrder(torch.tensor([1.0, nan, 2.0, 9.0], dtype=torch.float64), torch.zeros(4), torch.zeros(4), 0.0)
+    b = D.DepthOrder(torch.tensor([1.5, 0.1, 1.6, nan], dtype=torch.float64), torch.zeros(4), torch.zeros(4), 0.0)
+    # frames 0 and 2 only: a 3.0, b 3.1 (a loop over the frames, for reference)
+    sa = sum(x for x, y in zip(a.body.tolist(), b.body.tolist()) if not math.isnan(x) and not math.isnan(y))
+    sb = sum(y for x, y in zip(a.body.tolist(), b.body.tolist()) if not math.isnan(x) and not math.isnan(y))
+    assert (sa, sb) == pytest.approx((3.0, 3.1))
+    assert D.fits_the_edges_better(a, b) and not D.fits_the_edges_better(b, a)
+    assert not D.fits_the_edges_better(a, a)  # equal is not better
+    none = D.DepthOrder(torch.full((4,), nan, dtype=torch.float64), torch.zeros(4), torch.zeros(4), 0.0)
+    assert not D.fits_the_edges_better(a, none) and not D.fits_the_edges_better(none, a)
+    short = D.DepthOrder(torch.zeros(3, dtype=torch.float64), torch.zeros(3), torch.zeros(3), 0.0)
+    assert D.edge_distances(a, b) == pytest.approx((1.5, 1.55))
+    assert all(math.isnan(v) for v in D.edge_distances(a, none))
+    with pytest.raises(ShapeError, match=r"edge_distances: tracks of \(3,\) and \(4,\) frames"):
+        D.fits_the_edges_better(short, a)
 
 
 def _segments_brute_force(margin, gain, min_frames, allowed=None, per_frame=0.0, accept=None):
