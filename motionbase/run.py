@@ -718,7 +718,7 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
                                                        "depth_order": None}
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
         tracked = result is not None and offline[i] and result.n_frames and bool(result.valid.any())
-        if tracked and _frames_of(options, inp, done) is not None:  # the frames' depth order, first
+        if tracked:  # the clip's depth order by its travel and its frames' edges, first
             result = _depth_order_pass(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
         if tracked and (options.smooth or options.refine):
             result = _offline_passes(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
@@ -781,12 +781,17 @@ def _frames_of(options: RunOptions, inp: RunInput, done: int):
 
 def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done: int, stream, passes: dict,
                       timings: dict, progress: bool):
-    """The depth mirror decided by the frames' edges (:func:`~motionbase.track.depth_order.choose_depth_order`):
-    where the mirrors of the track's estimates fit the edges better, the input is tracked again from
-    the depth mirror of its first initialisation (the same seed), and the better of the two kept."""
-    from motionbase.track.depth_order import choose_depth_order, edge_distances
+    """The depth mirror decided by the clip's direction of travel and the frames' edges
+    (:func:`~motionbase.track.depth_order.choose_depth_order`): where the track faces away from
+    where the clip goes, or the mirrors of its estimates fit the edges better, the input is tracked
+    again from the depth mirror of its first initialisation (the same seed), and the better of the
+    two kept. Without frames and without a direction of travel the pass has nothing to weigh: the
+    result is returned as it is and no pass is recorded."""
+    from motionbase.track.depth_order import choose_depth_order, clip_travel, edge_distances
 
     frames = _frames_of(options, inp, done)
+    if frames is None and clip_travel(tracker, result) is None:
+        return result
 
     def track_again(mirrored: bool):
         records: list = []
@@ -806,13 +811,23 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     timings["depth_order_s"] = choice.seconds
     passes["passes"].append("depth_order")
     distances = None  # each track's own estimates against the edges, over the frames where both give evidence
-    if choice.mirrored is not None:
+    if choice.mirrored is not None and choice.first is not None:
         again_px, first_px = edge_distances(choice.mirrored, choice.first)
         distances = {"first": _json_number(first_px), "mirrored": _json_number(again_px)}
+    travel = None
+    if choice.travel is not None:
+        travel = {"heading_deg": round(math.degrees(float(choice.travel.heading)), 2),
+                  "sigma_deg": round(math.degrees(float(choice.travel.sigma)), 2),
+                  "speed_mps": round(float(choice.travel.speed), 3),
+                  "first_facing_off_deg": _json_number(math.degrees(choice.facing_off_travel[0])),
+                  "mirrored_facing_off_deg": _json_number(math.degrees(choice.facing_off_travel[1]))}
+    first = choice.first
     passes["depth_order"] = {
-        "seconds": round(choice.seconds, 3), "frames_with_evidence": choice.first.n_frames,
-        "mean_margin_px": _json_number(choice.first.mean_margin), "tracked_again": choice.mirrored is not None,
+        "seconds": round(choice.seconds, 3), "frames_with_evidence": first.n_frames if first is not None else 0,
+        "mean_margin_px": _json_number(first.mean_margin) if first is not None else None,
+        "tracked_again": choice.tracked_again,
         "mirrored_mean_margin_px": _json_number(choice.mirrored.mean_margin) if choice.mirrored is not None else None,
+        "travel": travel, "decided_by": choice.decided_by,
         "edge_distance_px": distances,
         "kept": choice.kept, "mirrored_segments": [[done + a, done + b] for a, b in choice.segments],
         "frames_mirrored": choice.frames_mirrored}

@@ -304,10 +304,17 @@ def _main(argv: Sequence[str] | None) -> int:
                   "and nothing told them apart there (which leg is in front, or the depth mirror); the other is in "
                   "poses.npz (alt_joints, reading_prob)")
         do = summary.get("depth_order")
+        tv = do.get("travel") if do else None
+        if tv and do["decided_by"] == "travel":
+            took = "the track started from the depth mirror" if do["kept"] == "mirrored" else "the first track"
+            print(f"track.py: the clip goes towards {tv['heading_deg']:.0f}° (±{tv['sigma_deg']:.0f}°, "
+                  f"{tv['speed_mps']:.2f} m/s); kept {took}, the one that faces where it goes")
         if do and do["frames_with_evidence"]:
             took = ("the track started from the depth mirror (its edges fit better)" if do["kept"] == "mirrored" else
                     "the first track" + (" (the one started from the depth mirror fit no better)"
                                          if do["tracked_again"] else ""))
+            if do["decided_by"] == "travel":
+                took = "the one the direction of travel chose"
             seg = do.get("frames_mirrored") or 0
             print(f"track.py: the frames' edges inside the silhouette told the body from its depth mirror on "
                   f"{do['frames_with_evidence']} frames (mean margin {do['mean_margin_px']:+.2f} px); kept {took}"

@@ -87,7 +87,8 @@ class EvalConfig:
     drawn_in_perspective: bool = True
     #: render each clip's frames too (the shaded body, :func:`~motionbase.vision.synthetic.render_sequence`):
     #: their edges weigh the particles (:attr:`~motionbase.track.tracker.TrackerSettings.edge_weight`) and
-    #: the offline methods start with the depth-order pass (:func:`~motionbase.track.depth_order.choose_depth_order`)
+    #: the depth-order pass, which the offline methods start with
+    #: (:func:`~motionbase.track.depth_order.choose_depth_order`; on masks alone by the clip's travel), weighs them
     shaded: bool = False
     #: the refinement's settings for the ``refined`` methods and the real sequences' refined overlap
     refine: RefineSettings = field(default_factory=RefineSettings)
@@ -220,14 +221,15 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
         smooth = method in ("smoothed", "smoothed_refined")
         r = tracker.track(masks, g, camera=camera, keep_clouds=smooth, frames=frames)
         seconds = r.seconds
-        if method != "tracker" and frames is not None:  # as track.py's: the depth order by the frames' edges
-            from motionbase.track.depth_order import choose_depth_order
+        if method != "tracker":  # as track.py's: the depth order by the clip's travel and the frames' edges
+            from motionbase.track.depth_order import choose_depth_order, clip_travel
 
-            again = lambda mirrored: (tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera,  # noqa: E731
-                                                    keep_clouds=smooth, frames=frames, start_mirrored=mirrored), None)
-            choice = choose_depth_order(tracker, r, masks, frames, again)
-            r = choice.result
-            seconds += choice.seconds
+            if frames is not None or clip_travel(tracker, r) is not None:
+                again = lambda mirrored: (tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera,  # noqa: E731
+                                                        keep_clouds=smooth, frames=frames, start_mirrored=mirrored), None)
+                choice = choose_depth_order(tracker, r, masks, frames, again)
+                r = choice.result
+                seconds += choice.seconds
         if method != "tracker":  # the offline passes start, as track.py's, by deciding the readings
             t0 = time.perf_counter()
             r = tracker.decode_readings(r)

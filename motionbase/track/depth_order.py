@@ -1,4 +1,4 @@
-"""The depth mirror decided by the image inside the silhouette: a track against its mirror, over the clip.
+"""The depth mirror decided over the clip: by the direction of travel, and by the image inside the silhouette.
 
 A body and its depth mirror (its reflection through the image plane; from the side the legs
 exchanged) cast the same silhouette under weak perspective, so a filter weighing silhouettes
@@ -17,6 +17,12 @@ better), and keeps that track only where its own mean margin is clearly positive
 :data:`KEEP_MARGIN`) and its estimates lie nearer the frames' edges than the first track's
 (:func:`fits_the_edges_better`): a track is given up only for one whose depth order the frames
 favour and that fits them better.
+
+Seen from the front or behind, the depth mirror of a walk is a walk facing the other way, going
+backwards, which the silhouettes cannot tell from it either. The clip's direction of travel
+can: :func:`choose_depth_order` tracks the clip again from the mirror where the first track faces
+away from where the clip goes (:func:`clip_travel`, :func:`facing_off_travel`), with masks alone
+too, and where exactly one of the two tracks faces the travel, it decides.
 
 A track can also change branch mid-clip: at a leg crossing the cloud follows the other reading and
 keeps it to the end, with a run of negative margins from there on. :func:`mirror_segments` finds
@@ -45,7 +51,8 @@ from motionbase.vision.edges import (DEFAULT_ERODE, DEFAULT_MIN_GAP, DEFAULT_TRU
                                      edge_map)
 
 __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_order", "mirror_segments",
-           "edge_distances", "fits_the_edges_better",
+           "edge_distances", "fits_the_edges_better", "clip_travel", "facing_off_travel", "AGAINST_TRAVEL",
+           "TRAVEL_SIGNIFICANCE",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
            "MAX_SEGMENT_TURN"]
 
@@ -69,6 +76,13 @@ SEGMENT_GAIN = 1.0
 #: the edges say little (on the reduced eval's shaded frontal and back views, runs of −3 px over
 #: tracks within 1.2–1.8× the oracle, whose mirrors reach 3.5–4×).
 MAX_SEGMENT_TURN = math.radians(60.0)
+#: A track faces away from the clip's direction of travel when its median facing is more than this
+#: off it (radians): a walker going backwards, which the depth mirror of a walk seen from the
+#: front or behind is (:func:`choose_depth_order`).
+AGAINST_TRAVEL = math.pi / 2
+#: The clip's ground speed counts as travel only at this many standard errors or more (a z-score):
+#: below, the body stays where it is within the noise of its measured roots (:func:`clip_travel`).
+TRAVEL_SIGNIFICANCE = 3.0
 
 
 @dataclass(frozen=True)
@@ -111,8 +125,8 @@ class DepthOrderChoice:
 
     Attributes:
         result: the track kept.
-        first: the first track's :class:`DepthOrder`; mirrored: the mirror-started track's (None
-            when it was not tracked).
+        first: the first track's :class:`DepthOrder` (None without frames); mirrored: the
+            mirror-started track's (None when it was not tracked or without frames).
         kept: ``"first"`` or ``"mirrored"``.
         records: the kept mirror-started track's per-frame records
             (:meth:`~motionbase.track.tracker.TrackedFrame.record`; None when the first is kept),
@@ -121,16 +135,26 @@ class DepthOrderChoice:
         segments: the runs of frames ``(a, b)`` (frames a … b − 1) of the kept track that took
             their depth mirrors (:func:`mirror_segments`), in order.
         frames_mirrored: the frames of the kept track replaced by their depth mirrors.
+        travel: the clip's direction of travel (:func:`clip_travel`; None where it says nothing).
+        facing_off_travel: the first track's and the mirror-started track's
+            :func:`facing_off_travel`, radians (NaN where there is no travel or no second track).
+        decided_by: what gave the mirror-started track its verdict, ``"travel"`` or ``"edges"``
+            (None where it was not tracked, or nothing decided and the first was kept).
+        tracked_again: whether the clip was tracked again from the depth mirror.
     """
 
     result: object
-    first: DepthOrder
+    first: Optional[DepthOrder]
     mirrored: Optional[DepthOrder]
     kept: str
     records: Optional[list]
     seconds: float
     segments: tuple = ()
     frames_mirrored: int = 0
+    travel: object = None
+    facing_off_travel: tuple = (math.nan, math.nan)
+    decided_by: Optional[str] = None
+    tracked_again: bool = False
 
 
 def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GAP,
@@ -236,58 +260,144 @@ def mirror_segments(margin: torch.Tensor, gain: float = SEGMENT_GAIN, min_frames
             m[t] = -m[t]
 
 
-def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple]) -> DepthOrderChoice:
-    """The track, or the one started from its depth mirror, whichever the frames' edges favour.
+def clip_travel(tracker, result):
+    """The direction of travel over the whole clip, as a body heading: the Theil–Sen fit of
+    :func:`~motionbase.track.trajectory.travel_direction` to every frame's measured root.
 
-    The first track is scored (:func:`depth_order_of`). Where its mean margin is negative (the
-    mirrors of its estimates fit the edges better) on at least :data:`MIN_EVIDENCE_FRAMES` frames,
-    ``track_again(True)`` tracks the clip from the depth mirror of the first initialisation
-    (:meth:`~motionbase.track.tracker.Tracker.mirrored_start`), and that track is kept if its own
-    mean margin is at least :data:`KEEP_MARGIN` and it fits the edges better than the first
-    (:func:`fits_the_edges_better`). Else the first is kept. Then the runs of the
+    None where it says nothing: the tracker does not use the direction of travel (its model's
+    facing does not follow its travel, or :attr:`~motionbase.track.tracker.TrackerSettings.travel`
+    is off), the camera is not a pinhole camera (a weak-perspective one measures no depth, and
+    there the depth mirror of a body seen across the image keeps its heading), fewer roots were
+    measured than the filter's travel window holds (one second: a gait cycle, over which the
+    silhouette's own sway evens out), the ground speed is not significant (below
+    :data:`TRAVEL_SIGNIFICANCE` times its standard error, ``SE(|v|)² = (v_X² σ_X² + v_Z² σ_Z²) / |v|²``:
+    a body on the spot, whose direction is noise; under a weak-perspective camera the depth is
+    fixed, ``σ_Z = 0``, and the direction's own standard error says nothing there), or the
+    direction's standard error is above
+    :attr:`~motionbase.track.tracker.TrackerSettings.travel_max_sigma`. No speed is asked of it
+    beyond that: the filter reads one-second windows and needs 0.4 m/s there, where over the
+    clip's seconds a slow walk's direction is known (the start of CMU 16_32, 0.08–0.28 m/s, to
+    within 1–6°).
+
+    Shapes:
+        result: a :class:`~motionbase.track.tracker.TrackResult` of T frames →
+        :class:`~motionbase.track.trajectory.TravelEstimate` of () or None.
+    """
+    from motionbase.track.tracker import TRAVEL_MIN_POINTS
+    from motionbase.track.trajectory import _slope_and_se, travel_direction
+
+    if not tracker.uses_travel or result.root is None or not getattr(result.camera, "perspective", False):
+        return None
+    root = result.root.to(torch.float64)
+    ok = torch.isfinite(root).all(-1) & result.valid.to(torch.bool)
+    if result.root_measured is not None:
+        ok &= result.root_measured.to(torch.bool)
+    if int(ok.sum()) < max(TRAVEL_MIN_POINTS, tracker.travel_frames):
+        return None
+    t = torch.arange(root.shape[0], dtype=torch.float64)[ok] / tracker.fps
+    est = travel_direction(t, root[ok], TRAVEL_MIN_POINTS, 0.0, tracker.settings.travel_max_sigma)
+    (vx, sx), (vz, sz) = _slope_and_se(t, root[ok][:, 0]), _slope_and_se(t, root[ok][:, 2])
+    # SE(|v|)² = (v_X² σ_X² + v_Z² σ_Z²) / |v|²
+    se = torch.sqrt((vx * sx).pow(2) + (vz * sz).pow(2)) / est.speed.clamp_min(1e-300)
+    moving = bool(est.speed > TRAVEL_SIGNIFICANCE * se)
+    return est if bool(est.active) and moving else None
+
+
+def facing_off_travel(tracker, result, travel) -> float:
+    """How far a track faces from the clip's direction of travel: the median over its tracked
+    frames of ``|h_t − h_travel − offset|`` wrapped to [0, π] (``offset``: the model's learnt facing
+    minus travel, :class:`~motionbase.track.trajectory.LocomotionStats`), radians; NaN without a
+    direction of travel or a tracked frame.
+
+    Shapes:
+        result: T frames, travel: a :class:`~motionbase.track.trajectory.TravelEstimate` of () → float.
+    """
+    if travel is None:
+        return math.nan
+    h = result.heading.to(torch.float64)
+    ok = result.valid.to(torch.bool) & torch.isfinite(h)
+    if not bool(ok.any()):
+        return math.nan
+    # |h_t − h_travel − offset|, wrapped to [0, π]
+    d = torch.remainder(h[ok] - float(travel.heading) - tracker.model.locomotion.offset + math.pi, 2 * math.pi) - math.pi
+    return float(d.abs().median())
+
+
+def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple]) -> DepthOrderChoice:
+    """The track, or the one started from its depth mirror, whichever the clip's direction of
+    travel or, where that does not tell them apart, the frames' edges favour.
+
+    **Travel.** Where the clip's direction of travel is known (:func:`clip_travel`) and the first
+    track faces away from it (:func:`facing_off_travel` above :data:`AGAINST_TRAVEL`: a walker
+    going backwards), ``track_again(True)`` tracks the clip from the depth mirror of the first
+    initialisation (:meth:`~motionbase.track.tracker.Tracker.mirrored_start`), and that track is
+    kept if it faces the travel. Where exactly one of the two tracks faces the travel, the travel
+    decides; the edges are not asked to overrule it.
+
+    **Edges** (with ``frames``). The first track is scored (:func:`depth_order_of`). Where its
+    mean margin is negative (the mirrors of its estimates fit the edges better) on at least
+    :data:`MIN_EVIDENCE_FRAMES` frames, the clip is tracked again as above (once), and that track
+    is kept if its own mean margin is at least :data:`KEEP_MARGIN` and it fits the edges better
+    than the first (:func:`fits_the_edges_better`). Else the first is kept. Then the runs of the
     kept track's frames whose depth mirrors fit the edges clearly better (:func:`mirror_segments`)
     take them (:meth:`~motionbase.track.tracker.Tracker.mirror_frames`) where those mirrors fit
     the silhouettes no worse (:meth:`~motionbase.track.tracker.Tracker.mirror_costs`).
 
     Args:
         tracker: the :class:`~motionbase.track.tracker.Tracker`.
-        result: its first track; masks, frames: as :func:`depth_order_of` takes them.
+        result: its first track; masks: as :func:`depth_order_of` takes them; frames: likewise,
+            or None (masks alone: the travel only, no runs of frames).
         track_again: ``start_mirrored → (TrackResult, records)``: the clip tracked again (the
             same generator seed), with its per-frame records.
     """
     clock = time.perf_counter()
-    first = depth_order_of(tracker.model, result, masks, frames)
-    mirrored, kept, records, order = None, "first", None, first
-    if first.decided and first.mean_margin < 0:
+    travel = clip_travel(tracker, result)
+    facing = [facing_off_travel(tracker, result, travel), math.nan]
+    first = depth_order_of(tracker.model, result, masks, frames) if frames is not None else None
+    mirrored, kept, records, order, decided_by, tracked = None, "first", None, first, None, False
+    against = facing[0] > AGAINST_TRAVEL
+    if against or (first is not None and first.decided and first.mean_margin < 0):
         again, again_records = track_again(True)
-        mirrored = depth_order_of(tracker.model, again, masks, frames)
-        if mirrored.decided and mirrored.mean_margin >= KEEP_MARGIN and fits_the_edges_better(mirrored, first):
+        tracked = True
+        facing[1] = facing_off_travel(tracker, again, travel)
+        mirrored = depth_order_of(tracker.model, again, masks, frames) if frames is not None else None
+        faces = [f <= AGAINST_TRAVEL for f in facing]  # (NaN: neither)
+        if travel is not None and faces[0] != faces[1]:  # exactly one faces where the clip goes
+            decided_by = "travel"
+            if faces[1]:
+                result, kept, records, order = again, "mirrored", again_records, mirrored
+        elif (mirrored is not None and mirrored.decided and mirrored.mean_margin >= KEEP_MARGIN
+              and fits_the_edges_better(mirrored, first)):
+            decided_by = "edges"
             result, kept, records, order = again, "mirrored", again_records, mirrored
-    T = len(order.margin)
-    observations = tracker.observations_of(result, masks)
-    sights = tracker.sights_of(observations, result.camera)
-    take = torch.zeros(T, dtype=torch.bool)
-    costs: list = []
+    segments, n_mirrored = (), 0
+    if order is not None:
+        T = len(order.margin)
+        observations = tracker.observations_of(result, masks)
+        sights = tracker.sights_of(observations, result.camera)
+        take = torch.zeros(T, dtype=torch.bool)
+        costs: list = []
 
-    def fits_the_silhouettes(a: int, b: int) -> bool:
-        # the run's frames turned over: Σ cost after ≤ Σ cost now, eq. 3 on each frame
-        if not costs:
-            costs.extend(tracker.mirror_costs(result, observations))
-        est, mir, now = costs[0][a:b], costs[1][a:b], take[a:b]
-        ok = torch.isfinite(est) & torch.isfinite(mir)
-        after, before = torch.where(now, est, mir)[ok], torch.where(now, mir, est)[ok]
-        if not bool(ok.any()) or float(after.sum()) > float(before.sum()):
-            return False
-        take[a:b] = ~now  # (a frame in two runs is mirrored twice: back)
-        return True
+        def fits_the_silhouettes(a: int, b: int) -> bool:
+            # the run's frames turned over: Σ cost after ≤ Σ cost now, eq. 3 on each frame
+            if not costs:
+                costs.extend(tracker.mirror_costs(result, observations))
+            est, mir, now = costs[0][a:b], costs[1][a:b], take[a:b]
+            ok = torch.isfinite(est) & torch.isfinite(mir)
+            after, before = torch.where(now, est, mir)[ok], torch.where(now, mir, est)[ok]
+            if not bool(ok.any()) or float(after.sum()) > float(before.sum()):
+                return False
+            take[a:b] = ~now  # (a frame in two runs is mirrored twice: back)
+            return True
 
-    mirror_segments(order.margin, allowed=tracker.mirror_turn(result, sights) <= MAX_SEGMENT_TURN,
-                    accept=fits_the_silhouettes)
-    segments = _runs(take)
-    if segments:
-        result = tracker.mirror_frames(result, take, sights)
+        mirror_segments(order.margin, allowed=tracker.mirror_turn(result, sights) <= MAX_SEGMENT_TURN,
+                        accept=fits_the_silhouettes)
+        segments = _runs(take)
+        n_mirrored = int(take.sum())
+        if segments:
+            result = tracker.mirror_frames(result, take, sights)
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
-                            int(take.sum()))
+                            n_mirrored, travel, tuple(facing), decided_by, tracked)
 
 
 def edge_distances(track: DepthOrder, other: DepthOrder) -> tuple[float, float]:

@@ -129,7 +129,9 @@ def test_depth_order_scores_each_frame_against_its_mirror(walk_model, shaded):
 
 #: stand-ins for the first track and the one tracked again (their cameras are all
 #: choose_depth_order reads of them here)
-FIRST, AGAIN = SimpleNamespace(camera=None), SimpleNamespace(camera=None)
+FIRST, AGAIN = SimpleNamespace(camera=None, root=None), SimpleNamespace(camera=None, root=None)
+#: a stand-in for the frames (depth_order_of, which reads them, is replaced in these tests)
+FRAMES = "frames"
 
 
 def _order(margin, body=2.0):
@@ -161,10 +163,121 @@ def test_choose_depth_order(monkeypatch, walk_model, first, again, again_body, k
     monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
     monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(len(first), dtype=torch.float64))
     monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
-    choice = D.choose_depth_order(tr, FIRST, None, None, track_again)
+    choice = D.choose_depth_order(tr, FIRST, None, FRAMES, track_again)
     assert choice.kept == kept and (choice.mirrored is not None) == tracked and calls == ([True] if tracked else [])
     assert choice.result is (AGAIN if kept == "mirrored" else FIRST)
     assert choice.records == (["records"] if kept == "mirrored" else None)
+
+
+@pytest.mark.parametrize("facing, frames, again, tracked, kept, decided_by", [
+    ((2.8, 0.3), None, None, True, "mirrored", "travel"),      # faces away from its travel; the mirror-started faces it
+    ((2.8, 2.9), None, None, True, "first", None),             # both face away: nothing decides
+    ((0.2, None), None, None, False, "first", None),           # faces its travel: nothing tracked again
+    ((0.2, 2.8), FRAMES, [0.25] * 6, True, "first", "travel"),  # the edges want the mirror-started track, which
+                                                               # faces away from the travel: the travel decides
+    ((0.2, 0.3), FRAMES, [0.25] * 6, True, "mirrored", "edges"),  # both face the travel: the edges decide
+])
+def test_choose_depth_order_by_the_clips_travel(monkeypatch, walk_model, facing, frames, again, tracked, kept,
+                                                decided_by):
+    orders = iter([_order([-0.2] * 6)] + [_order(again, 1.8)] if frames is not None else [])
+    monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: next(orders))
+    travel = SimpleNamespace(heading=torch.tensor(0.5), sigma=torch.tensor(0.05), speed=torch.tensor(0.3))
+    monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel)
+    monkeypatch.setattr(D, "facing_off_travel",
+                        lambda tracker, result, tv: (facing[0] if result is FIRST else facing[1]) if tv is travel else
+                        pytest.fail("another travel"))
+    calls = []
+
+    def track_again(mirrored):
+        calls.append(mirrored)
+        return AGAIN, ["records"]
+
+    tr = _tracker(walk_model)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(6, dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
+    choice = D.choose_depth_order(tr, FIRST, None, frames, track_again)
+    assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
+    assert choice.kept == kept and choice.decided_by == decided_by and choice.travel is travel
+    assert choice.result is (AGAIN if kept == "mirrored" else FIRST)
+    assert (choice.first is None) == (frames is None)
+    assert choice.facing_off_travel[0] == facing[0]
+    assert (choice.facing_off_travel[1] == facing[1]) if tracked else math.isnan(choice.facing_off_travel[1])
+
+
+def _path(T=40, speed=0.25, direction=0.7, noise=0.01, seed=0):
+    """A root walking at ``speed`` m/s towards ``direction`` (as a body heading: atan2(v_X, −v_Z))
+    at 25 fps, with noise; facing its travel."""
+    g = torch.Generator().manual_seed(seed)
+    t = torch.arange(T, dtype=torch.float64) / 25.0
+    v = torch.tensor([math.sin(direction), 0.0, -math.cos(direction)], dtype=torch.float64) * speed
+    root = torch.tensor([0.0, 0.9, 5.0], dtype=torch.float64) + t[:, None] * v
+    root = root + noise * torch.randn(T, 3, generator=g, dtype=torch.float64)
+    return SimpleNamespace(root=root, valid=torch.ones(T, dtype=torch.bool), root_measured=torch.ones(T, dtype=torch.bool),
+                           heading=torch.full((T,), direction, dtype=torch.float64),
+                           camera=SimpleNamespace(perspective=True))
+
+
+def test_clip_travel_fits_every_measured_root_of_the_clip(walk_model):
+    from motionbase.track.trajectory import travel_direction
+
+    tr = _tracker(walk_model)
+    assert tr.uses_travel and walk_model.locomotion.travels
+    r = _path()
+    r.root_measured[10:15] = False
+    r.valid[30] = False
+    r.root[10:15] = 99.0  # not measured: not read
+    r.root[30] = -99.0    # not tracked: not read
+    tv = D.clip_travel(tr, r)
+    keep = torch.ones(40, dtype=torch.bool)
+    keep[10:15] = False
+    keep[30] = False
+    ref = travel_direction(torch.arange(40, dtype=torch.float64)[keep] / 25.0, r.root[keep], 5, 0.0, math.radians(15.0))
+    assert float(tv.heading) == pytest.approx(float(ref.heading)) and float(tv.sigma) == pytest.approx(float(ref.sigma))
+    assert float(tv.heading) == pytest.approx(0.7, abs=0.05) and float(tv.speed) == pytest.approx(0.25, abs=0.02)
+    # slower than the filter's 0.4 m/s: the clip's direction is still read
+    assert float(tv.speed) < tr.settings.travel_min_speed
+    # silent: too uncertain, too few roots, no root, or a tracker that does not use the travel
+    assert D.clip_travel(tr, _path(speed=0.0, noise=0.05)) is None
+    # on the spot under weak perspective: the depth fixed, the image's X noise alone; the direction's
+    # standard error is 0 there (v_Z = σ_Z = 0), the speed is not significant
+    spot = _path(speed=0.0, noise=0.01)
+    spot.root[:, 2] = 5.0
+    assert D.clip_travel(tr, spot) is None
+    across = _path(speed=0.3, direction=math.pi / 2, noise=0.01)  # walking across it: read
+    across.root[:, 2] = 5.0
+    assert float(D.clip_travel(tr, across).heading) == pytest.approx(math.pi / 2, abs=1e-9)
+    few = _path()
+    few.root_measured[tr.travel_frames - 1:] = False  # less than the filter's travel window (1 s)
+    assert tr.travel_frames == 25 and D.clip_travel(tr, few) is None
+    few.root_measured[tr.travel_frames - 1] = True
+    assert D.clip_travel(tr, few) is not None
+    weak = _path()
+    weak.camera = SimpleNamespace(perspective=False)  # a weak-perspective camera measures no depth
+    assert D.clip_travel(tr, weak) is None
+    assert D.clip_travel(tr, SimpleNamespace(root=None, camera=None)) is None
+    assert D.clip_travel(_tracker(walk_model, travel=False), _path()) is None
+
+
+def test_facing_off_travel_is_the_median_wrapped_difference(walk_model):
+    import numpy as np
+
+    tr = _tracker(walk_model)
+    r = _path()
+    g = torch.Generator().manual_seed(1)
+    r.heading = (torch.rand(40, generator=g, dtype=torch.float64) * 4 - 2) * math.pi  # any headings, unwrapped
+    r.valid[5] = False
+    r.heading[6] = math.nan
+    travel = SimpleNamespace(heading=torch.tensor(2.9, dtype=torch.float64))
+    off = walk_model.locomotion.offset
+    h = r.heading.numpy()[[k for k in range(40) if k not in (5, 6)]]
+    d = np.angle(np.exp(1j * (h - 2.9 - off)))  # numpy's wrap, for reference
+    # (torch's median of an even count is the lower of the two middle values)
+    assert D.facing_off_travel(tr, r, travel) == pytest.approx(float(np.sort(np.abs(d))[(len(d) - 1) // 2]), abs=1e-9)
+    assert math.isnan(D.facing_off_travel(tr, r, None))
+    r.valid[:] = False
+    assert math.isnan(D.facing_off_travel(tr, r, travel))
 
 
 def test_fits_the_edges_better_sums_the_frames_where_both_give_evidence():
@@ -310,7 +423,7 @@ def test_choose_depth_order_mirrors_a_run_the_edges_say_flipped(monkeypatch, wal
     monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: turn)
     est, mir = torch.full((30,), 8.0, dtype=torch.float64), torch.full((30,), 7.5, dtype=torch.float64)
     monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (est, mir))
-    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    choice = D.choose_depth_order(tr, FIRST, None, FRAMES, lambda m: pytest.fail("tracked again"))
     assert choice.kept == "first" and choice.segments == ((20, 30),) and choice.frames_mirrored == 10
     assert choice.result == "mirrored frames"
     torch.testing.assert_close(taken[0], torch.arange(30) >= 20)
@@ -323,10 +436,10 @@ def test_choose_depth_order_mirrors_a_run_the_edges_say_flipped(monkeypatch, wal
     e36, m36 = torch.full((36,), 8.0, dtype=torch.float64), torch.full((36,), 7.5, dtype=torch.float64)
     monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (e36, m36))
     assert D.mirror_segments(torch.tensor(over)) == [(10, 26), (15, 21)]
-    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    choice = D.choose_depth_order(tr, FIRST, None, FRAMES, lambda m: pytest.fail("tracked again"))
     assert choice.segments == ((10, 26),) and choice.frames_mirrored == 16  # turning 15-20 back fits worse
     m36[15:21] = 8.5  # the mirrors of 15-20 fit the silhouettes worse: turned back
-    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    choice = D.choose_depth_order(tr, FIRST, None, FRAMES, lambda m: pytest.fail("tracked again"))
     assert choice.segments == ((10, 15), (21, 26)) and choice.frames_mirrored == 10
     k = torch.arange(36)
     torch.testing.assert_close(taken[-1], ((k >= 10) & (k < 15)) | ((k >= 21) & (k < 26)))
@@ -336,12 +449,12 @@ def test_choose_depth_order_mirrors_a_run_the_edges_say_flipped(monkeypatch, wal
     monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (est, mir))
     # mirrors that fit the silhouettes worse over the run are not taken
     mir[20:30] = 8.5
-    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    choice = D.choose_depth_order(tr, FIRST, None, FRAMES, lambda m: pytest.fail("tracked again"))
     assert choice.segments == () and choice.result is FIRST
     mir[20:30] = 7.5
     # seen from the front on frames 24-26 the run stops before them (what is left does not earn it)
     turn[24:27] = math.pi
-    choice = D.choose_depth_order(tr, FIRST, None, None, lambda m: pytest.fail("tracked again"))
+    choice = D.choose_depth_order(tr, FIRST, None, FRAMES, lambda m: pytest.fail("tracked again"))
     assert choice.segments == () and choice.result is FIRST and choice.frames_mirrored == 0
 
 
