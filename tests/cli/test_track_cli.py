@@ -62,6 +62,40 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert sum(v for k, v in tm.items() if k != "first_frame_s") <= summary["wall_seconds"] + 1e-3
 
 
+def test_a_track_facing_away_from_its_travel_is_tracked_again_from_its_mirror(walk_model_path, cmu_root, tmp_path,
+                                                                             capsys, monkeypatch):
+    """The depth-order pass on masks alone: where the clip's direction of travel is read and the
+    first track faces away from it, the clip is tracked again from the mirror and the track that
+    faces the travel kept; summary.json and the last lines say so, and the outputs are its."""
+    from types import SimpleNamespace
+
+    from motionbase.track import depth_order as D
+
+    travel = SimpleNamespace(heading=torch.tensor(0.3, dtype=torch.float64), sigma=torch.tensor(0.02, dtype=torch.float64),
+                             speed=torch.tensor(0.2, dtype=torch.float64))
+    monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel)
+    seen = []
+    monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: seen.append(result) or (2.5 if len(seen) == 1 else 0.1))
+    out = tmp_path / "travel"
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
+                     "--no-shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer",
+                     "--no-overlay"])
+    assert rc == 0 and len(seen) == 2 and seen[0] is not seen[1]
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    do = summary["depth_order"]
+    assert "depth_order" in summary["passes"] and do["tracked_again"] and do["kept"] == "mirrored"
+    assert do["decided_by"] == "travel" and do["frames_with_evidence"] == 0 and do["edge_distance_px"] is None
+    tv = do["travel"]
+    assert tv["heading_deg"] == pytest.approx(math.degrees(0.3), abs=0.01) and tv["speed_mps"] == pytest.approx(0.2)
+    assert tv["first_facing_off_deg"] == pytest.approx(math.degrees(2.5))
+    assert tv["mirrored_facing_off_deg"] == pytest.approx(math.degrees(0.1))
+    assert "kept the track started from the depth mirror, the one that faces where it goes" in printed
+    z = np.load(out / "poses.npz")
+    motion = load_amc(out / "motion.amc", load_asf(out / "skeleton.asf"))
+    np.testing.assert_allclose(motion.poses.numpy(), z["poses"], atol=1e-9)  # the outputs are of the track kept
+
+
 def test_a_shaded_trial_decides_the_depth_mirror_by_its_frames(walk_model_path, cmu_root, tmp_path, capsys):
     """--shaded renders the trial's frames too: their edges weigh the particles, the depth-order pass
     scores the track against its mirror, and summary.json and the last lines say so."""
