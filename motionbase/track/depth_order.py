@@ -77,9 +77,12 @@ SEGMENT_GAIN = 1.0
 #: tracks within 1.2–1.8× the oracle, whose mirrors reach 3.5–4×).
 MAX_SEGMENT_TURN = math.radians(60.0)
 #: A track faces away from the clip's direction of travel when its median facing is more than this
-#: off it (radians): a walker going backwards, which the depth mirror of a walk seen from the
-#: front or behind is (:func:`choose_depth_order`).
-AGAINST_TRAVEL = math.pi / 2
+#: off it (radians; a walk's facing keeps within a few degrees of its travel, the walking model's
+#: spread 4.6°). The depth mirror turns the body by ``|π − 2(h + α)|``, so a track on the wrong
+#: reading faces that far off: more than this where the view is more than 30° from side-on, the
+#: views :data:`MAX_SEGMENT_TURN` leaves to the travel (:func:`choose_depth_order`). At a quarter
+#: turn, a walk seen at 45° (its mirror 90° off) went undecided.
+AGAINST_TRAVEL = math.radians(60.0)
 #: The clip's ground speed counts as travel only at this many standard errors or more (a z-score):
 #: below, the body stays where it is within the noise of its measured roots (:func:`clip_travel`).
 TRAVEL_SIGNIFICANCE = 3.0

@@ -173,6 +173,10 @@ def test_choose_depth_order(monkeypatch, walk_model, first, again, again_body, k
     ((2.8, 0.3), None, None, True, "mirrored", "travel"),      # faces away from its travel; the mirror-started faces it
     ((2.8, 2.9), None, None, True, "first", None),             # both face away: nothing decides
     ((0.2, None), None, None, False, "first", None),           # faces its travel: nothing tracked again
+    ((1.5, 0.1), None, None, True, "mirrored", "travel"),      # 86° off: a walk seen at 45° on its mirror,
+                                                               # which turns it by a quarter turn
+    ((0.9, None), None, None, False, "first", None),           # 52° off: within AGAINST_TRAVEL
+    ((1.5, 1.2), None, None, True, "first", None),             # both beyond it: nothing decides
     ((0.2, 2.8), FRAMES, [0.25] * 6, True, "first", "travel"),  # the edges want the mirror-started track, which
                                                                # faces away from the travel: the travel decides
     ((0.2, 0.3), FRAMES, [0.25] * 6, True, "mirrored", "edges"),  # both face the travel: the edges decide
