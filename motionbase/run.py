@@ -829,6 +829,11 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
         "mirrored_mean_margin_px": _json_number(choice.mirrored.mean_margin) if choice.mirrored is not None else None,
         "travel": travel, "decided_by": choice.decided_by,
         "edge_distance_px": distances,
+        "costs": ({"first": _json_number(choice.costs[0]), "mirrored": _json_number(choice.costs[1])}
+                  if choice.tracked_again else None),
+        "mirror_distance_mm": ({"to_its_mirror": _json_number(1000 * choice.mirror_distances[0]),
+                                "to_itself": _json_number(1000 * choice.mirror_distances[1])}
+                               if math.isfinite(choice.mirror_distances[0]) else None),
         "kept": choice.kept, "mirrored_segments": [[done + a, done + b] for a, b in choice.segments],
         "frames_mirrored": choice.frames_mirrored}
     return result

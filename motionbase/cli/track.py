@@ -309,6 +309,14 @@ def _main(argv: Sequence[str] | None) -> int:
             took = "the track started from the depth mirror" if do["kept"] == "mirrored" else "the first track"
             print(f"track.py: the clip goes towards {tv['heading_deg']:.0f}° (±{tv['sigma_deg']:.0f}°, "
                   f"{tv['speed_mps']:.2f} m/s); kept {took}, the one that faces where it goes")
+        if tv and do["decided_by"] == "costs":
+            print(f"track.py: seen from the side, the clip was tracked again from its depth mirror (the legs "
+                  f"exchanged); kept the track started from the depth mirror, whose silhouettes cost less in all under "
+                  f"the camera's perspective ({do['costs']['mirrored']:.1f} against {do['costs']['first']:.1f})")
+        elif tv and do["tracked_again"] and do["decided_by"] is None and not do["frames_with_evidence"]:
+            print(f"track.py: seen from the side, the clip was tracked again from its depth mirror (the legs "
+                  f"exchanged); kept the first track, whose silhouettes cost less in all under the camera's perspective "
+                  f"({do['costs']['first']:.1f} against {do['costs']['mirrored']:.1f})")
         if do and do["frames_with_evidence"]:
             took = ("the track started from the depth mirror (its edges fit better)" if do["kept"] == "mirrored" else
                     "the first track" + (" (the one started from the depth mirror fit no better)"

@@ -52,6 +52,7 @@ from motionbase.vision.edges import (DEFAULT_ERODE, DEFAULT_MIN_GAP, DEFAULT_TRU
 
 __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_order", "mirror_segments",
            "edge_distances", "fits_the_edges_better", "clip_travel", "facing_off_travel", "AGAINST_TRAVEL",
+           "seen_from_the_side", "summed_costs", "mirror_distances",
            "TRAVEL_SIGNIFICANCE",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
            "MAX_SEGMENT_TURN"]
@@ -141,9 +142,15 @@ class DepthOrderChoice:
         travel: the clip's direction of travel (:func:`clip_travel`; None where it says nothing).
         facing_off_travel: the first track's and the mirror-started track's
             :func:`facing_off_travel`, radians (NaN where there is no travel or no second track).
-        decided_by: what gave the mirror-started track its verdict, ``"travel"`` or ``"edges"``
-            (None where it was not tracked, or nothing decided and the first was kept).
+        decided_by: what gave the mirror-started track its verdict, ``"travel"``, ``"edges"`` or
+            ``"costs"`` (None where it was not tracked, or nothing decided and the first was kept).
         tracked_again: whether the clip was tracked again from the depth mirror.
+        costs: the first and the mirror-started track's estimates' silhouette costs (eq. 3)
+            summed over the frames where both have one (:func:`summed_costs`; NaN where the clip was
+            not tracked again).
+        mirror_distances: seen from the side on masks, the mirror-started track's estimates'
+            mean joint distance from the first's depth mirrors and from the first's own, metres
+            (:func:`mirror_distances`; NaN else).
     """
 
     result: object
@@ -158,6 +165,8 @@ class DepthOrderChoice:
     facing_off_travel: tuple = (math.nan, math.nan)
     decided_by: Optional[str] = None
     tracked_again: bool = False
+    costs: tuple = (math.nan, math.nan)
+    mirror_distances: tuple = (math.nan, math.nan)
 
 
 def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GAP,
@@ -326,6 +335,62 @@ def facing_off_travel(tracker, result, travel) -> float:
     return float(d.abs().median())
 
 
+def seen_from_the_side(tracker, result, masks) -> bool:
+    """Whether the track is seen within 30° of side-on: the median over its tracked frames of how
+    far the depth mirror turns the body (:meth:`~motionbase.track.tracker.Tracker.mirror_turn`) at
+    most :data:`MAX_SEGMENT_TURN`. There the mirror is the legs' exchange, and the body keeps its
+    facing: the direction of travel cannot tell the two apart.
+
+    Shapes:
+        result: a :class:`~motionbase.track.tracker.TrackResult` of T frames; masks: its T masks → bool.
+    """
+    ok = result.valid.to(torch.bool) & torch.isfinite(result.heading)
+    if not bool(ok.any()):
+        return False
+    sights = tracker.sights_of(tracker.observations_of(result, masks), result.camera)
+    return float(tracker.mirror_turn(result, sights)[ok].median()) <= MAX_SEGMENT_TURN
+
+
+def summed_costs(a, b) -> tuple[float, float]:
+    """Two tracks' estimates' silhouette costs (eq. 3, ``TrackResult.cost``) summed over the frames
+    where both have a finite one; NaN where there is none.
+
+    Shapes:
+        a, b: :class:`~motionbase.track.tracker.TrackResult` of the same T frames → two floats.
+    """
+    ca, cb = a.cost.to(torch.float64), b.cost.to(torch.float64)
+    if ca.shape != cb.shape:
+        raise ShapeError(f"summed_costs: tracks of {ca.shape[0]} and {cb.shape[0]} frames")
+    ok = torch.isfinite(ca) & torch.isfinite(cb)
+    if not bool(ok.any()):
+        return math.nan, math.nan
+    return float(ca[ok].sum()), float(cb[ok].sum())
+
+
+def mirror_distances(tracker, first, again, masks) -> tuple[float, float]:
+    """How far the mirror-started track's estimates lie from the first track's depth mirrors
+    (:meth:`~motionbase.track.tracker.Tracker.mirror_frames` of every frame) and from the first's
+    own estimates: the mean joint distance over the frames both tracked, metres (NaN where none).
+    The nearer tells whether the second track is the first's other reading, or went back to the
+    same one (or to neither).
+
+    Shapes:
+        first, again: :class:`~motionbase.track.tracker.TrackResult` of the same T frames;
+        masks: their T masks → two floats.
+    """
+    if first.n_frames != again.n_frames:
+        raise ShapeError(f"mirror_distances: tracks of {first.n_frames} and {again.n_frames} frames")
+    sights = tracker.sights_of(tracker.observations_of(first, masks), first.camera)
+    mirrored = tracker.mirror_frames(first, torch.ones(first.n_frames, dtype=torch.bool), sights)
+    b = again.joints.to(torch.float64)
+    to_mirror = (b - mirrored.joints.to(b)).norm(dim=-1).mean(-1)
+    to_itself = (b - first.joints.to(b)).norm(dim=-1).mean(-1)
+    ok = first.valid.to(torch.bool) & again.valid.to(torch.bool) & torch.isfinite(to_mirror) & torch.isfinite(to_itself)
+    if not bool(ok.any()):
+        return math.nan, math.nan
+    return float(to_mirror[ok].mean()), float(to_itself[ok].mean())
+
+
 def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple]) -> DepthOrderChoice:
     """The track, or the one started from its depth mirror, whichever the clip's direction of
     travel or, where that does not tell them apart, the frames' edges favour.
@@ -336,6 +401,16 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     initialisation (:meth:`~motionbase.track.tracker.Tracker.mirrored_start`), and that track is
     kept if it faces the travel. Where exactly one of the two tracks faces the travel, the travel
     decides; the edges are not asked to overrule it.
+
+    **Costs** (masks alone, a direction of travel known, the track seen from the side:
+    :func:`seen_from_the_side`). There the depth mirror is the legs' exchange, and the body and its
+    mirror face the same way, so the travel cannot decide; under the pinhole camera the near leg is
+    drawn larger and lower, which the silhouette cost weighs a little on each frame. The clip is
+    tracked again from the mirror and the track whose estimates cost less in all
+    (:func:`summed_costs`) is kept, where the second is the first's other reading: its estimates
+    nearer the first's depth mirrors than the first's own (:func:`mirror_distances`). A second
+    track that went back to the first's reading, or to neither (a run the model follows poorly),
+    is no evidence about the mirror, and the first is kept.
 
     **Edges** (with ``frames``). The first track is scored (:func:`depth_order_of`). Where its
     mean margin is negative (the mirrors of its estimates fit the edges better) on at least
@@ -359,9 +434,14 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     first = depth_order_of(tracker.model, result, masks, frames) if frames is not None else None
     mirrored, kept, records, order, decided_by, tracked = None, "first", None, first, None, False
     against = facing[0] > AGAINST_TRAVEL
-    if against or (first is not None and first.decided and first.mean_margin < 0):
+    side = frames is None and travel is not None and not against and seen_from_the_side(tracker, result, masks)
+    sums = dists = (math.nan, math.nan)
+    if against or side or (first is not None and first.decided and first.mean_margin < 0):
         again, again_records = track_again(True)
         tracked = True
+        sums = summed_costs(result, again)
+        if side:
+            dists = mirror_distances(tracker, result, again, masks)
         facing[1] = facing_off_travel(tracker, again, travel)
         mirrored = depth_order_of(tracker.model, again, masks, frames) if frames is not None else None
         faces = [f <= AGAINST_TRAVEL for f in facing]  # (NaN: neither)
@@ -373,6 +453,9 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
               and fits_the_edges_better(mirrored, first)):
             decided_by = "edges"
             result, kept, records, order = again, "mirrored", again_records, mirrored
+        elif side and sums[1] < sums[0] and _is_its_mirror(*dists):
+            decided_by = "costs"
+            result, kept, records = again, "mirrored", again_records
     segments, n_mirrored = (), 0
     if order is not None:
         T = len(order.margin)
@@ -400,7 +483,11 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         if segments:
             result = tracker.mirror_frames(result, take, sights)
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
-                            n_mirrored, travel, tuple(facing), decided_by, tracked)
+                            n_mirrored, travel, tuple(facing), decided_by, tracked, sums, dists)
+
+
+def _is_its_mirror(to_mirror: float, to_itself: float) -> bool:
+    return to_mirror < to_itself  # (NaN: no)
 
 
 def edge_distances(track: DepthOrder, other: DepthOrder) -> tuple[float, float]:

@@ -96,6 +96,43 @@ def test_a_track_facing_away_from_its_travel_is_tracked_again_from_its_mirror(wa
     np.testing.assert_allclose(motion.poses.numpy(), z["poses"], atol=1e-9)  # the outputs are of the track kept
 
 
+@pytest.mark.parametrize("sums, kept", [((10.0, 8.0), "mirrored"), ((8.0, 10.0), "first")])
+def test_masks_seen_from_the_side_keep_the_track_whose_silhouettes_cost_less(walk_model_path, cmu_root, tmp_path, capsys,
+                                                                             monkeypatch, sums, kept):
+    """The depth-order pass on masks seen from the side, with a direction of travel: the clip is
+    tracked again from the mirror and the track whose estimates cost less in all kept;
+    summary.json and the last lines say so, and the outputs are the kept track's."""
+    from types import SimpleNamespace
+
+    from motionbase.track import depth_order as D
+
+    travel = SimpleNamespace(heading=torch.tensor(1.6, dtype=torch.float64), sigma=torch.tensor(0.02, dtype=torch.float64),
+                             speed=torch.tensor(0.9, dtype=torch.float64))
+    monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel)
+    monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.05)
+    monkeypatch.setattr(D, "seen_from_the_side", lambda tracker, result, masks: True)
+    tracks = []
+    monkeypatch.setattr(D, "summed_costs", lambda a, b: tracks.extend([a, b]) or sums)
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, masks: (0.03, 0.15))
+    out = tmp_path / kept
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
+                     "--no-shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer",
+                     "--no-overlay", "--no-refine"])
+    assert rc == 0 and len(tracks) == 2 and tracks[0] is not tracks[1]
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    do = summary["depth_order"]
+    assert do["tracked_again"] and do["kept"] == kept and do["decided_by"] == ("costs" if kept == "mirrored" else None)
+    # the outputs are of the track kept: its start is the mirrored one where the mirror-started track is kept
+    assert any(i.get("mirrored") for i in summary["initialisations"]) == (kept == "mirrored")
+    assert do["costs"] == {"first": sums[0], "mirrored": sums[1]}
+    assert do["mirror_distance_mm"] == {"to_its_mirror": pytest.approx(30.0), "to_itself": pytest.approx(150.0)}
+    if kept == "mirrored":
+        assert "kept the track started from the depth mirror, whose silhouettes cost less in all" in printed
+    else:
+        assert "kept the first track, whose silhouettes cost less in all" in printed
+
+
 def test_a_shaded_trial_decides_the_depth_mirror_by_its_frames(walk_model_path, cmu_root, tmp_path, capsys):
     """--shaded renders the trial's frames too: their edges weigh the particles, the depth-order pass
     scores the track against its mirror, and summary.json and the last lines say so."""

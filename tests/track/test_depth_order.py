@@ -129,7 +129,12 @@ def test_depth_order_scores_each_frame_against_its_mirror(walk_model, shaded):
 
 #: stand-ins for the first track and the one tracked again (their cameras are all
 #: choose_depth_order reads of them here)
-FIRST, AGAIN = SimpleNamespace(camera=None, root=None), SimpleNamespace(camera=None, root=None)
+def _stand_in(cost):
+    return SimpleNamespace(camera=None, root=None, valid=torch.ones(6, dtype=torch.bool),
+                           heading=torch.zeros(6, dtype=torch.float64), cost=torch.tensor(cost, dtype=torch.float64))
+
+
+FIRST, AGAIN = _stand_in([5.0] * 6), _stand_in([6.0] * 6)
 #: a stand-in for the frames (depth_order_of, which reads them, is replaced in these tests)
 FRAMES = "frames"
 
@@ -199,7 +204,8 @@ def test_choose_depth_order_by_the_clips_travel(monkeypatch, walk_model, facing,
     tr = _tracker(walk_model)
     monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
     monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
-    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(6, dtype=torch.float64))
+    # seen from the front: the mirror turns the body by a half turn (the costs' verdict is not asked)
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.full((6,), math.pi, dtype=torch.float64))
     monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
     choice = D.choose_depth_order(tr, FIRST, None, frames, track_again)
     assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
@@ -208,6 +214,97 @@ def test_choose_depth_order_by_the_clips_travel(monkeypatch, walk_model, facing,
     assert (choice.first is None) == (frames is None)
     assert choice.facing_off_travel[0] == facing[0]
     assert (choice.facing_off_travel[1] == facing[1]) if tracked else math.isnan(choice.facing_off_travel[1])
+
+
+@pytest.mark.parametrize("turn, frames, again_cost, travel_known, dists, tracked, kept, decided_by", [
+    (0.2, None, [4.0] * 6, True, (0.04, 0.2), True, "mirrored", "costs"),  # from the side, the mirror-started track
+                                                                           # (the first's other reading) costs less
+    (0.2, None, [6.0] * 6, True, (0.04, 0.2), True, "first", None),   # ... costs more: the first kept
+    (0.2, None, [4.0] * 6, True, (0.2, 0.04), True, "first", None),   # costs less, but went back to the first's reading
+    (0.2, None, [4.0] * 6, True, (0.2, math.nan), True, "first", None),  # nothing to compare: the first kept
+    (0.2, None, [4.0] * 6, False, None, False, "first", None),        # no travel (on the spot, weak perspective): nothing
+    (1.5, None, [4.0] * 6, True, None, False, "first", None),         # seen 45° from side-on: the travel's views
+    (0.2, FRAMES, [4.0] * 6, True, None, True, "first", None),        # frames: the edges decide, not the costs
+])
+def test_choose_depth_order_from_the_side_by_the_costs(monkeypatch, walk_model, turn, frames, again_cost, travel_known,
+                                                       dists, tracked, kept, decided_by):
+    again = _stand_in(again_cost)
+    again.cost[2] = math.nan  # a frame without a cost on one track is left out of both sums
+    first = _stand_in([5.0, 5.0, 100.0, 5.0, 5.0, 5.0])
+    orders = iter([_order([-0.2] * 6), _order([0.05] * 6, 1.8)])  # with frames: the mirror-started not clearly favoured
+    monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: next(orders))
+    travel = SimpleNamespace(heading=torch.tensor(0.5), sigma=torch.tensor(0.05), speed=torch.tensor(0.3))
+    monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel if travel_known else None)
+    monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.1 if tv is not None else math.nan)
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, masks: dists if dists is not None else
+                        pytest.fail("not asked where the costs do not decide"))
+    calls = []
+
+    def track_again(mirrored):
+        calls.append(mirrored)
+        return again, ["records"]
+
+    tr = _tracker(walk_model)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.tensor([turn] * 5 + [3.0], dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
+    choice = D.choose_depth_order(tr, first, None, frames, track_again)
+    assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
+    assert choice.kept == kept and choice.decided_by == decided_by
+    assert choice.result is (again if kept == "mirrored" else first)
+    if tracked:
+        assert choice.costs == pytest.approx((25.0, 5 * again_cost[0]))
+    else:
+        assert all(math.isnan(c) for c in choice.costs)
+    if dists is not None:
+        assert choice.mirror_distances == dists or math.isnan(dists[1])
+    else:
+        assert all(math.isnan(c) for c in choice.mirror_distances)
+
+
+def test_mirror_distances_of_a_track_and_its_own_mirror(walk_model, shaded):
+    """A track against its own depth mirror (mirror_frames of every frame): 0 from its mirror, and
+    from itself the mean joint distance between the two, as a loop over frames and joints gives it."""
+    tr = _tracker(walk_model)
+    res = tr.track(shaded.masks[:4], torch.Generator().manual_seed(2), camera=shaded.camera, keep_observations=True)
+    sights = tr.sights_of(res.observations, res.camera)
+    mirror = tr.mirror_frames(res, torch.ones(4, dtype=torch.bool), sights)
+    to_mirror, to_itself = D.mirror_distances(tr, res, mirror, shaded.masks[:4])
+    assert to_mirror == pytest.approx(0.0, abs=1e-9)
+    a, b = res.joints.double(), mirror.joints.double()
+    want = sum(float((b[t, j] - a[t, j]).norm()) for t in range(4) for j in range(a.shape[1])) / (4 * a.shape[1])
+    assert to_itself == pytest.approx(want, rel=1e-9) and to_itself > 0.02
+    with pytest.raises(ShapeError, match="tracks of 4 and 3 frames"):
+        D.mirror_distances(tr, res, SimpleNamespace(n_frames=3), shaded.masks[:4])
+
+
+def test_seen_from_the_side_is_the_median_mirror_turn_over_tracked_frames(monkeypatch, walk_model):
+    tr = _tracker(walk_model)
+    turns = torch.tensor([0.1, 3.0, 3.0, 3.0, 3.0, 0.3], dtype=torch.float64)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: turns)
+    track = _stand_in([1.0] * 6)
+    assert not D.seen_from_the_side(tr, track, None)  # median of all six: 3.0 (torch's lower median)
+    track.valid[2:4] = False                          # 0.1, 3.0, 3.0, 0.3: (lower) median 0.3
+    assert D.seen_from_the_side(tr, track, None)
+    track.heading[:] = math.nan
+    assert not D.seen_from_the_side(tr, track, None)  # nothing tracked
+
+
+def test_summed_costs_over_the_frames_where_both_have_one():
+    import numpy as np
+
+    a = _stand_in([1.0, 2.0, math.nan, 4.0, math.inf, 6.0])
+    b = _stand_in([0.5, math.nan, 3.0, 4.5, 1.0, 2.0])
+    ca, cb = np.array(a.cost), np.array(b.cost)
+    both = np.isfinite(ca) & np.isfinite(cb)
+    assert D.summed_costs(a, b) == pytest.approx((ca[both].sum(), cb[both].sum()))
+    nothing = _stand_in([math.nan] * 6)
+    assert all(math.isnan(v) for v in D.summed_costs(a, nothing))
+    with pytest.raises(ShapeError, match="tracks of 6 and 3 frames"):
+        D.summed_costs(a, SimpleNamespace(cost=torch.ones(3)))
 
 
 def _path(T=40, speed=0.25, direction=0.7, noise=0.01, seed=0):
