@@ -298,7 +298,7 @@ def test_summed_costs_over_the_frames_where_both_have_one():
 
     a = _stand_in([1.0, 2.0, math.nan, 4.0, math.inf, 6.0])
     b = _stand_in([0.5, math.nan, 3.0, 4.5, 1.0, 2.0])
-    ca, cb = np.array(a.cost), np.array(b.cost)
+    ca, cb = a.cost.numpy(), b.cost.numpy()
     both = np.isfinite(ca) & np.isfinite(cb)
     assert D.summed_costs(a, b) == pytest.approx((ca[both].sum(), cb[both].sum()))
     nothing = _stand_in([math.nan] * 6)
