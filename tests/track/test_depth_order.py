@@ -139,6 +139,25 @@ FIRST, AGAIN = _stand_in([5.0] * 6), _stand_in([6.0] * 6)
 FRAMES = "frames"
 
 
+def _stand_in_tracker(monkeypatch, model, turns):
+    """A tracker whose six frames' observations, lines of sight (0) and mirror turns (``turns``)
+    are stand-ins, and which has no run of frames to weigh."""
+    tr = _tracker(model)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: turns)
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
+    return tr
+
+
+def _tracking_again(calls, track):
+    """A ``track_again`` that records its calls in ``calls`` and returns ``track``."""
+    def track_again(mirrored):
+        calls.append(mirrored)
+        return track, ["records"]
+    return track_again
+
+
 def _order(margin, body=2.0):
     m = torch.tensor(margin, dtype=torch.float64)
     b = torch.full_like(m, body)
@@ -196,18 +215,9 @@ def test_choose_depth_order_by_the_clips_travel(monkeypatch, walk_model, facing,
                         lambda tracker, result, tv: (facing[0] if result is FIRST else facing[1]) if tv is travel else
                         pytest.fail("another travel"))
     calls = []
-
-    def track_again(mirrored):
-        calls.append(mirrored)
-        return AGAIN, ["records"]
-
-    tr = _tracker(walk_model)
-    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
-    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
     # seen from the front: the mirror turns the body by a half turn (the costs' verdict is not asked)
-    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.full((6,), math.pi, dtype=torch.float64))
-    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
-    choice = D.choose_depth_order(tr, FIRST, None, frames, track_again)
+    tr = _stand_in_tracker(monkeypatch, walk_model, torch.full((6,), math.pi, dtype=torch.float64))
+    choice = D.choose_depth_order(tr, FIRST, None, frames, _tracking_again(calls, AGAIN))
     assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
     assert choice.kept == kept and choice.decided_by == decided_by and choice.travel is travel
     assert choice.result is (AGAIN if kept == "mirrored" else FIRST)
@@ -239,17 +249,8 @@ def test_choose_depth_order_from_the_side_by_the_costs(monkeypatch, walk_model, 
     monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, masks: dists if dists is not None else
                         pytest.fail("not asked where the costs do not decide"))
     calls = []
-
-    def track_again(mirrored):
-        calls.append(mirrored)
-        return again, ["records"]
-
-    tr = _tracker(walk_model)
-    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
-    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
-    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.tensor([turn] * 5 + [3.0], dtype=torch.float64))
-    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: pytest.fail("no run to weigh"))
-    choice = D.choose_depth_order(tr, first, None, frames, track_again)
+    tr = _stand_in_tracker(monkeypatch, walk_model, torch.tensor([turn] * 5 + [3.0], dtype=torch.float64))
+    choice = D.choose_depth_order(tr, first, None, frames, _tracking_again(calls, again))
     assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
     assert choice.kept == kept and choice.decided_by == decided_by
     assert choice.result is (again if kept == "mirrored" else first)
