@@ -46,6 +46,7 @@ from typing import Callable, Optional
 
 import torch
 
+from motionbase.body.pose import wrap_angle
 from motionbase.errors import ShapeError
 from motionbase.vision.edges import (DEFAULT_ERODE, DEFAULT_MIN_GAP, DEFAULT_TRUNCATION, depth_order_evidence,
                                      edge_map)
@@ -331,23 +332,22 @@ def facing_off_travel(tracker, result, travel) -> float:
     if not bool(ok.any()):
         return math.nan
     # |h_t − h_travel − offset|, wrapped to [0, π]
-    d = torch.remainder(h[ok] - float(travel.heading) - tracker.model.locomotion.offset + math.pi, 2 * math.pi) - math.pi
-    return float(d.abs().median())
+    return float(wrap_angle(h[ok] - float(travel.heading) - tracker.model.locomotion.offset).abs().median())
 
 
-def seen_from_the_side(tracker, result, masks) -> bool:
+def seen_from_the_side(tracker, result, sights: torch.Tensor) -> bool:
     """Whether the track is seen within 30° of side-on: the median over its tracked frames of how
     far the depth mirror turns the body (:meth:`~motionbase.track.tracker.Tracker.mirror_turn`) at
     most :data:`MAX_SEGMENT_TURN`. There the mirror is the legs' exchange, and the body keeps its
     facing: the direction of travel cannot tell the two apart.
 
     Shapes:
-        result: a :class:`~motionbase.track.tracker.TrackResult` of T frames; masks: its T masks → bool.
+        result: a :class:`~motionbase.track.tracker.TrackResult` of T frames; sights: (T,) its
+        frames' lines of sight (:meth:`~motionbase.track.tracker.Tracker.sights_of`) → bool.
     """
     ok = result.valid.to(torch.bool) & torch.isfinite(result.heading)
     if not bool(ok.any()):
         return False
-    sights = tracker.sights_of(tracker.observations_of(result, masks), result.camera)
     return float(tracker.mirror_turn(result, sights)[ok].median()) <= MAX_SEGMENT_TURN
 
 
@@ -367,7 +367,7 @@ def summed_costs(a, b) -> tuple[float, float]:
     return float(ca[ok].sum()), float(cb[ok].sum())
 
 
-def mirror_distances(tracker, first, again, masks) -> tuple[float, float]:
+def mirror_distances(tracker, first, again, sights: torch.Tensor) -> tuple[float, float]:
     """How far the mirror-started track's estimates lie from the first track's depth mirrors
     (:meth:`~motionbase.track.tracker.Tracker.mirror_frames` of every frame) and from the first's
     own estimates: the mean joint distance over the frames both tracked, metres (NaN where none).
@@ -376,11 +376,11 @@ def mirror_distances(tracker, first, again, masks) -> tuple[float, float]:
 
     Shapes:
         first, again: :class:`~motionbase.track.tracker.TrackResult` of the same T frames;
-        masks: their T masks → two floats.
+        sights: (T,) the frames' lines of sight (:meth:`~motionbase.track.tracker.Tracker.sights_of`)
+        → two floats.
     """
     if first.n_frames != again.n_frames:
         raise ShapeError(f"mirror_distances: tracks of {first.n_frames} and {again.n_frames} frames")
-    sights = tracker.sights_of(tracker.observations_of(first, masks), first.camera)
     mirrored = tracker.mirror_frames(first, torch.ones(first.n_frames, dtype=torch.bool), sights)
     b = again.joints.to(torch.float64)
     to_mirror = (b - mirrored.joints.to(b)).norm(dim=-1).mean(-1)
@@ -434,14 +434,17 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     first = depth_order_of(tracker.model, result, masks, frames) if frames is not None else None
     mirrored, kept, records, order, decided_by, tracked = None, "first", None, first, None, False
     against = facing[0] > AGAINST_TRAVEL
-    side = frames is None and travel is not None and not against and seen_from_the_side(tracker, result, masks)
+    side = False
+    if frames is None and travel is not None and not against:  # (the lines of sight, once, for both of its tests)
+        side_sights = tracker.sights_of(tracker.observations_of(result, masks), result.camera)
+        side = seen_from_the_side(tracker, result, side_sights)
     sums = dists = (math.nan, math.nan)
     if against or side or (first is not None and first.decided and first.mean_margin < 0):
         again, again_records = track_again(True)
         tracked = True
         sums = summed_costs(result, again)
         if side:
-            dists = mirror_distances(tracker, result, again, masks)
+            dists = mirror_distances(tracker, result, again, side_sights)
         facing[1] = facing_off_travel(tracker, again, travel)
         mirrored = depth_order_of(tracker.model, again, masks, frames) if frames is not None else None
         faces = [f <= AGAINST_TRAVEL for f in facing]  # (NaN: neither)
@@ -453,7 +456,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
               and fits_the_edges_better(mirrored, first)):
             decided_by = "edges"
             result, kept, records, order = again, "mirrored", again_records, mirrored
-        elif side and sums[1] < sums[0] and _is_its_mirror(*dists):
+        elif side and sums[1] < sums[0] and dists[0] < dists[1]:  # the first's other reading (NaN: not)
             decided_by = "costs"
             result, kept, records = again, "mirrored", again_records
     segments, n_mirrored = (), 0
@@ -484,10 +487,6 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
             result = tracker.mirror_frames(result, take, sights)
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
                             n_mirrored, travel, tuple(facing), decided_by, tracked, sums, dists)
-
-
-def _is_its_mirror(to_mirror: float, to_itself: float) -> bool:
-    return to_mirror < to_itself  # (NaN: no)
 
 
 def edge_distances(track: DepthOrder, other: DepthOrder) -> tuple[float, float]:

@@ -110,10 +110,10 @@ def test_masks_seen_from_the_side_keep_the_track_whose_silhouettes_cost_less(wal
                              speed=torch.tensor(0.9, dtype=torch.float64))
     monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel)
     monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.05)
-    monkeypatch.setattr(D, "seen_from_the_side", lambda tracker, result, masks: True)
+    monkeypatch.setattr(D, "seen_from_the_side", lambda tracker, result, sights: True)
     tracks = []
     monkeypatch.setattr(D, "summed_costs", lambda a, b: tracks.extend([a, b]) or sums)
-    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, masks: (0.03, 0.15))
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights: (0.03, 0.15))
     out = tmp_path / kept
     rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
                      "--no-shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer",

@@ -246,7 +246,7 @@ def test_choose_depth_order_from_the_side_by_the_costs(monkeypatch, walk_model, 
     travel = SimpleNamespace(heading=torch.tensor(0.5), sigma=torch.tensor(0.05), speed=torch.tensor(0.3))
     monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel if travel_known else None)
     monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.1 if tv is not None else math.nan)
-    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, masks: dists if dists is not None else
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights: dists if dists is not None else
                         pytest.fail("not asked where the costs do not decide"))
     calls = []
     tr = _stand_in_tracker(monkeypatch, walk_model, torch.tensor([turn] * 5 + [3.0], dtype=torch.float64))
@@ -271,27 +271,26 @@ def test_mirror_distances_of_a_track_and_its_own_mirror(walk_model, shaded):
     res = tr.track(shaded.masks[:4], torch.Generator().manual_seed(2), camera=shaded.camera, keep_observations=True)
     sights = tr.sights_of(res.observations, res.camera)
     mirror = tr.mirror_frames(res, torch.ones(4, dtype=torch.bool), sights)
-    to_mirror, to_itself = D.mirror_distances(tr, res, mirror, shaded.masks[:4])
+    to_mirror, to_itself = D.mirror_distances(tr, res, mirror, sights)
     assert to_mirror == pytest.approx(0.0, abs=1e-9)
     a, b = res.joints.double(), mirror.joints.double()
     want = sum(float((b[t, j] - a[t, j]).norm()) for t in range(4) for j in range(a.shape[1])) / (4 * a.shape[1])
     assert to_itself == pytest.approx(want, rel=1e-9) and to_itself > 0.02
     with pytest.raises(ShapeError, match="tracks of 4 and 3 frames"):
-        D.mirror_distances(tr, res, SimpleNamespace(n_frames=3), shaded.masks[:4])
+        D.mirror_distances(tr, res, SimpleNamespace(n_frames=3), sights)
 
 
 def test_seen_from_the_side_is_the_median_mirror_turn_over_tracked_frames(monkeypatch, walk_model):
     tr = _tracker(walk_model)
     turns = torch.tensor([0.1, 3.0, 3.0, 3.0, 3.0, 0.3], dtype=torch.float64)
-    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 6)
-    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
-    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: turns)
+    sights = torch.full((6,), 0.05, dtype=torch.float64)
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, s: turns if s is sights else pytest.fail("other sights"))
     track = _stand_in([1.0] * 6)
-    assert not D.seen_from_the_side(tr, track, None)  # median of all six: 3.0 (torch's lower median)
-    track.valid[2:4] = False                          # 0.1, 3.0, 3.0, 0.3: (lower) median 0.3
-    assert D.seen_from_the_side(tr, track, None)
+    assert not D.seen_from_the_side(tr, track, sights)  # median of all six: 3.0 (torch's lower median)
+    track.valid[2:4] = False                            # 0.1, 3.0, 3.0, 0.3: (lower) median 0.3
+    assert D.seen_from_the_side(tr, track, sights)
     track.heading[:] = math.nan
-    assert not D.seen_from_the_side(tr, track, None)  # nothing tracked
+    assert not D.seen_from_the_side(tr, track, sights)  # nothing tracked
 
 
 def test_summed_costs_over_the_frames_where_both_have_one():
