@@ -309,14 +309,21 @@ def _main(argv: Sequence[str] | None) -> int:
             took = "the track started from the depth mirror" if do["kept"] == "mirrored" else "the first track"
             print(f"track.py: the clip goes towards {tv['heading_deg']:.0f}° (±{tv['sigma_deg']:.0f}°, "
                   f"{tv['speed_mps']:.2f} m/s); kept {took}, the one that faces where it goes")
-        if tv and do["decided_by"] == "costs":
+        md = do.get("mirror_distance_mm") if do else None
+        if md is not None and do["decided_by"] in ("costs", None):  # seen from the side on masks: the costs' verdict
+            c = do["costs"]
+            if do["decided_by"] == "costs":
+                took = ("the track started from the depth mirror, whose silhouettes cost less in all under the "
+                        f"camera's perspective ({c['mirrored']:.1f} against {c['first']:.1f})")
+            elif c["first"] <= c["mirrored"]:
+                took = ("the first track, whose silhouettes cost less in all under the camera's perspective "
+                        f"({c['first']:.1f} against {c['mirrored']:.1f})")
+            else:
+                took = (f"the first track: the one started from the depth mirror cost less ({c['mirrored']:.1f} against "
+                        f"{c['first']:.1f}) but went back to the first's reading (its estimates {md['to_itself']:.0f} mm "
+                        f"from the first's, {md['to_its_mirror']:.0f} mm from their mirrors)")
             print(f"track.py: seen from the side, the clip was tracked again from its depth mirror (the legs "
-                  f"exchanged); kept the track started from the depth mirror, whose silhouettes cost less in all under "
-                  f"the camera's perspective ({do['costs']['mirrored']:.1f} against {do['costs']['first']:.1f})")
-        elif tv and do["tracked_again"] and do["decided_by"] is None and not do["frames_with_evidence"]:
-            print(f"track.py: seen from the side, the clip was tracked again from its depth mirror (the legs "
-                  f"exchanged); kept the first track, whose silhouettes cost less in all under the camera's perspective "
-                  f"({do['costs']['first']:.1f} against {do['costs']['mirrored']:.1f})")
+                  f"exchanged); kept {took}")
         if do and do["frames_with_evidence"]:
             took = ("the track started from the depth mirror (its edges fit better)" if do["kept"] == "mirrored" else
                     "the first track" + (" (the one started from the depth mirror fit no better)"

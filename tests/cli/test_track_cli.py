@@ -96,9 +96,13 @@ def test_a_track_facing_away_from_its_travel_is_tracked_again_from_its_mirror(wa
     np.testing.assert_allclose(motion.poses.numpy(), z["poses"], atol=1e-9)  # the outputs are of the track kept
 
 
-@pytest.mark.parametrize("sums, kept", [((10.0, 8.0), "mirrored"), ((8.0, 10.0), "first")])
+@pytest.mark.parametrize("sums, dists, kept", [
+    ((10.0, 8.0), (0.03, 0.15), "mirrored"),
+    ((8.0, 10.0), (0.03, 0.15), "first"),
+    ((10.0, 8.0), (0.15, 0.03), "first"),  # cost less, but went back to the first's reading
+])
 def test_masks_seen_from_the_side_keep_the_track_whose_silhouettes_cost_less(walk_model_path, cmu_root, tmp_path, capsys,
-                                                                             monkeypatch, sums, kept):
+                                                                             monkeypatch, sums, dists, kept):
     """The depth-order pass on masks seen from the side, with a direction of travel: the clip is
     tracked again from the mirror and the track whose estimates cost less in all kept;
     summary.json and the last lines say so, and the outputs are the kept track's."""
@@ -113,8 +117,8 @@ def test_masks_seen_from_the_side_keep_the_track_whose_silhouettes_cost_less(wal
     monkeypatch.setattr(D, "seen_from_the_side", lambda tracker, result, sights: True)
     tracks = []
     monkeypatch.setattr(D, "summed_costs", lambda a, b: tracks.extend([a, b]) or sums)
-    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights: (0.03, 0.15))
-    out = tmp_path / kept
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights: dists)
+    out = tmp_path / "side"
     rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
                      "--no-shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer",
                      "--no-overlay", "--no-refine"])
@@ -126,11 +130,15 @@ def test_masks_seen_from_the_side_keep_the_track_whose_silhouettes_cost_less(wal
     # the outputs are of the track kept: its start is the mirrored one where the mirror-started track is kept
     assert any(i.get("mirrored") for i in summary["initialisations"]) == (kept == "mirrored")
     assert do["costs"] == {"first": sums[0], "mirrored": sums[1]}
-    assert do["mirror_distance_mm"] == {"to_its_mirror": pytest.approx(30.0), "to_itself": pytest.approx(150.0)}
+    assert do["mirror_distance_mm"] == {"to_its_mirror": pytest.approx(1000 * dists[0]),
+                                        "to_itself": pytest.approx(1000 * dists[1])}
     if kept == "mirrored":
         assert "kept the track started from the depth mirror, whose silhouettes cost less in all" in printed
-    else:
+    elif sums[0] < sums[1]:
         assert "kept the first track, whose silhouettes cost less in all" in printed
+    else:
+        assert ("kept the first track: the one started from the depth mirror cost less (8.0 against 10.0) but went "
+                "back to the first's reading (its estimates 30 mm from the first's, 150 mm from their mirrors)") in printed
 
 
 def test_a_shaded_trial_decides_the_depth_mirror_by_its_frames(walk_model_path, cmu_root, tmp_path, capsys):
