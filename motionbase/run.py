@@ -793,18 +793,20 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     if frames is None and clip_travel(tracker, result) is None:
         return result
 
-    def track_again(mirrored: bool):
+    def track_again(mirrored: bool, turn_at: tuple = ()):
         records: list = []
         again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
                               on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
                               keep_clouds=options.smooth, keep_observations=True, start_mirrored=mirrored,
-                              frames=frames)
+                              frames=frames, mirror_at=turn_at)
         return again, records
 
-    choice = choose_depth_order(tracker, result, inp.masks[done:], frames, track_again)
-    if choice.kept == "mirrored":
+    # (the runs of frames that changed branch tracked again from their mirrors: with the frames' edges)
+    choice = choose_depth_order(tracker, result, inp.masks[done:], frames, track_again,
+                                track_again if frames is not None else None)
+    if choice.kept == "mirrored" or choice.turned_at:
         stream.replace_frames(done, choice.records)
-    if choice.kept == "mirrored" or choice.segments:
+    if choice.kept == "mirrored" or choice.segments or choice.turned_at:
         result = choice.result if options.smooth else replace(choice.result, clouds=None)
     if choice.segments:  # the runs of frames that took their depth mirrors
         stream.replace_estimates(done, result.base, result.heading, readings=_readings_of(result))
@@ -835,7 +837,9 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
                                 "to_itself": _json_number(1000 * choice.mirror_distances[1])}
                                if math.isfinite(choice.mirror_distances[0]) else None),
         "kept": choice.kept, "mirrored_segments": [[done + a, done + b] for a, b in choice.segments],
-        "frames_mirrored": choice.frames_mirrored}
+        "frames_mirrored": choice.frames_mirrored,
+        "branch_tracks": choice.branch_tracks, "turned_at": [done + a for a in choice.turned_at],
+        "branch_runs": [[done + a, done + b] for a, b in choice.branch_runs]}
     return result
 
 

@@ -331,10 +331,16 @@ def _main(argv: Sequence[str] | None) -> int:
             if do["decided_by"] == "travel":
                 took = "the one the direction of travel chose"
             seg = do.get("frames_mirrored") or 0
+            turned = do.get("turned_at") or []
+            if turned:
+                took += (f", tracked again from the depth mirror at frame{'s' if len(turned) > 1 else ''} "
+                         f"{', '.join(str(a) for a in turned)}, where it had changed branch (from there its edges "
+                         "and silhouettes fit better)")
+            if seg:
+                took += (f", with {seg} frames in {len(do['mirrored_segments'])} run(s) taking their depth mirrors "
+                         "(the track had changed branch there)")
             print(f"track.py: the frames' edges inside the silhouette told the body from its depth mirror on "
-                  f"{do['frames_with_evidence']} frames (mean margin {do['mean_margin_px']:+.2f} px); kept {took}"
-                  + (f", with {seg} frames in {len(do['mirrored_segments'])} run(s) taking their depth mirrors "
-                     "(the track had changed branch there)" if seg else ""))
+                  f"{do['frames_with_evidence']} frames (mean margin {do['mean_margin_px']:+.2f} px); kept {took}")
         elif rd and rd["depth_mirror_cue"] is None:
             print("track.py: under this weak-perspective camera the body and its depth mirror (from the side, the "
                   "legs exchanged throughout) cast the same silhouettes: the clip shows one of the two, and "

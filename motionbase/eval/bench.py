@@ -225,9 +225,10 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
             from motionbase.track.depth_order import choose_depth_order, clip_travel
 
             if frames is not None or clip_travel(tracker, r) is not None:
-                again = lambda mirrored: (tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera,  # noqa: E731
-                                                        keep_clouds=smooth, frames=frames, start_mirrored=mirrored), None)
-                choice = choose_depth_order(tracker, r, masks, frames, again)
+                again = lambda mirrored, turn_at=(): (  # noqa: E731
+                    tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera, keep_clouds=smooth,
+                                  frames=frames, start_mirrored=mirrored, mirror_at=turn_at), None)
+                choice = choose_depth_order(tracker, r, masks, frames, again, again if frames is not None else None)
                 r = choice.result
                 seconds += choice.seconds
         if method != "tracker":  # the offline passes start, as track.py's, by deciding the readings

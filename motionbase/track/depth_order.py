@@ -36,6 +36,19 @@ videos' edges, which clothing and shadows cross, favour mirrors that fit worse).
 8 frames, −3.8 px over 18), a flip's mirrors do (−4.5 px over 10, −0.45 px a frame). Only frames
 seen within 30° of side-on take part (:data:`MAX_SEGMENT_TURN`), where the mirror is the legs'
 exchange.
+
+Replacing a run's frames by their mirrors compares an unfitted pose with a fitted one: the
+mirror of an estimate the filter fitted to its silhouette costs more than the estimate even where
+it is the right reading, so the silhouettes' guard refuses right runs too (the demo's seed 1 in
+some installs: frames 29–73 on the exchanged legs, their mirrors nearer the edges by 0.34 px a
+frame and 0.6 dearer on the silhouettes). Given ``track_branch``, :func:`choose_depth_order`
+instead tracks the clip again with the filter's state turned to its depth mirror at the run's
+first frame (:meth:`~motionbase.track.tracker.Tracker.mirrored_state`, ``track(mirror_at=…)``:
+the same draws up to there), so that the other reading is fitted by the filter too, and keeps
+that continuation where it fits both the edges and the silhouettes better from there to the end
+(:func:`branch_tracks`, :func:`continues_better`). Where the filter does not hold the other
+reading (at a leg crossing both readings are near, and the cloud can go back within a frame) or
+its continuation fits no better, the run is weighed as before, by its frames' mirrors.
 """
 from __future__ import annotations
 
@@ -56,7 +69,7 @@ __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_ord
            "seen_from_the_side", "summed_costs", "mirror_distances",
            "TRAVEL_SIGNIFICANCE",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
-           "MAX_SEGMENT_TURN"]
+           "MAX_SEGMENT_TURN", "MAX_BRANCH_TRACKS", "branch_tracks", "continues_better"]
 
 #: Fewer frames with evidence than this: the clip's depth order is not decided (the track is kept).
 MIN_EVIDENCE_FRAMES = 5
@@ -78,6 +91,10 @@ SEGMENT_GAIN = 1.0
 #: the edges say little (on the reduced eval's shaded frontal and back views, runs of −3 px over
 #: tracks within 1.2–1.8× the oracle, whose mirrors reach 3.5–4×).
 MAX_SEGMENT_TURN = math.radians(60.0)
+#: At most this many tracks of the clip again, each from a run's first frame turned to its depth
+#: mirror (:func:`branch_tracks`): a flip at a leg crossing and one back, and a third try where
+#: one was refused.
+MAX_BRANCH_TRACKS = 3
 #: A track faces away from the clip's direction of travel when its median facing is more than this
 #: off it (radians; a walk's facing keeps within a few degrees of its travel, the walking model's
 #: spread 4.6°). The depth mirror turns the body by ``|π − 2(h + α)|``, so a track on the wrong
@@ -133,9 +150,10 @@ class DepthOrderChoice:
         first: the first track's :class:`DepthOrder` (None without frames); mirrored: the
             mirror-started track's (None when it was not tracked or without frames).
         kept: ``"first"`` or ``"mirrored"``.
-        records: the kept mirror-started track's per-frame records
-            (:meth:`~motionbase.track.tracker.TrackedFrame.record`; None when the first is kept),
-            before any segment was mirrored.
+        records: the kept track's per-frame records
+            (:meth:`~motionbase.track.tracker.TrackedFrame.record`) where it is not the first
+            (mirror-started or branch re-tracked; None when the first is kept), before any
+            segment was mirrored.
         seconds: the whole pass's time (scoring and tracking again).
         segments: the runs of frames ``(a, b)`` (frames a … b − 1) of the kept track that took
             their depth mirrors (:func:`mirror_segments`), in order.
@@ -152,6 +170,10 @@ class DepthOrderChoice:
         mirror_distances: seen from the side on masks, the mirror-started track's estimates'
             mean joint distance from the first's depth mirrors and from the first's own, metres
             (:func:`mirror_distances`; NaN else).
+        branch_runs: with ``track_branch``, the runs ``(a, b)`` taken by tracking the clip again
+            from their first frame's depth mirror (:func:`branch_tracks`); turned_at: the frames
+            before which the kept track's state was turned to its mirror; branch_tracks: how many
+            such tracks were run. ``segments`` are the runs taken after them by replacing frames.
     """
 
     result: object
@@ -168,6 +190,9 @@ class DepthOrderChoice:
     tracked_again: bool = False
     costs: tuple = (math.nan, math.nan)
     mirror_distances: tuple = (math.nan, math.nan)
+    branch_runs: tuple = ()
+    turned_at: tuple = ()
+    branch_tracks: int = 0
 
 
 def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GAP,
@@ -367,12 +392,13 @@ def summed_costs(a, b) -> tuple[float, float]:
     return float(ca[ok].sum()), float(cb[ok].sum())
 
 
-def mirror_distances(tracker, first, again, sights: torch.Tensor) -> tuple[float, float]:
+def mirror_distances(tracker, first, again, sights: torch.Tensor, start: int = 0,
+                     stop: Optional[int] = None) -> tuple[float, float]:
     """How far the mirror-started track's estimates lie from the first track's depth mirrors
     (:meth:`~motionbase.track.tracker.Tracker.mirror_frames` of every frame) and from the first's
-    own estimates: the mean joint distance over the frames both tracked, metres (NaN where none).
-    The nearer tells whether the second track is the first's other reading, or went back to the
-    same one (or to neither).
+    own estimates: the mean joint distance over the frames both tracked (of ``start … stop − 1``,
+    default all), metres (NaN where none). The nearer tells whether the second track is the
+    first's other reading, or went back to the same one (or to neither).
 
     Shapes:
         first, again: :class:`~motionbase.track.tracker.TrackResult` of the same T frames;
@@ -386,12 +412,16 @@ def mirror_distances(tracker, first, again, sights: torch.Tensor) -> tuple[float
     to_mirror = (b - mirrored.joints.to(b)).norm(dim=-1).mean(-1)
     to_itself = (b - first.joints.to(b)).norm(dim=-1).mean(-1)
     ok = first.valid.to(torch.bool) & again.valid.to(torch.bool) & torch.isfinite(to_mirror) & torch.isfinite(to_itself)
+    span = torch.zeros_like(ok)
+    span[start:stop] = True
+    ok = ok & span
     if not bool(ok.any()):
         return math.nan, math.nan
     return float(to_mirror[ok].mean()), float(to_itself[ok].mean())
 
 
-def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple]) -> DepthOrderChoice:
+def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple],
+                       track_branch: Optional[Callable[[bool, tuple], tuple]] = None) -> DepthOrderChoice:
     """The track, or the one started from its depth mirror, whichever the clip's direction of
     travel or, where that does not tell them apart, the frames' edges favour.
 
@@ -427,6 +457,13 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
             or None (masks alone: the travel only, no runs of frames).
         track_again: ``start_mirrored → (TrackResult, records)``: the clip tracked again (the
             same generator seed), with its per-frame records.
+        track_branch: ``(start_mirrored, frames) → (TrackResult, records)``: the clip tracked
+            again (the same seed) with the state turned to its depth mirror before each of
+            ``frames`` (``Tracker.track(mirror_at=…)``). Given, a run of frames whose mirrors fit
+            the edges clearly better is first tried by tracking the clip again from its first
+            frame's mirror (:func:`branch_tracks`: the filter's own fit of the other reading); the
+            runs that refuses (the filter went back to the first reading, or its continuation
+            fit no better) are then weighed as without it, by replacing their frames.
     """
     clock = time.perf_counter()
     travel = clip_travel(tracker, result)
@@ -459,7 +496,13 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         elif side and sums[1] < sums[0] and dists[0] < dists[1]:  # the first's other reading (NaN: not)
             decided_by = "costs"
             result, kept, records = again, "mirrored", again_records
-    segments, n_mirrored = (), 0
+    segments, n_mirrored, branch_runs, turned, branch_tries = (), 0, (), (), 0
+    if order is not None and track_branch is not None:  # the runs the filter holds on the other reading, first
+        again_from = (lambda at: track_branch(kept == "mirrored", at))
+        result, order, branch_records, branch_runs, turned, branch_tries = branch_tracks(
+            tracker, result, order, masks, frames, again_from)
+        if branch_records is not None:
+            records = branch_records
     if order is not None:
         T = len(order.margin)
         observations = tracker.observations_of(result, masks)
@@ -486,7 +529,104 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         if segments:
             result = tracker.mirror_frames(result, take, sights)
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
-                            n_mirrored, travel, tuple(facing), decided_by, tracked, sums, dists)
+                            n_mirrored, travel, tuple(facing), decided_by, tracked, sums, dists, branch_runs,
+                            turned, branch_tries)
+
+
+def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from: Callable[[tuple], tuple],
+                  max_tracks: int = MAX_BRANCH_TRACKS):
+    """The runs of a track's frames whose depth mirrors fit the edges clearly better, each taken
+    by tracking the clip again with the filter's state turned to its mirror at the run's first
+    frame, where that continuation fits both the edges and the silhouettes better.
+
+    A track that changed branch at a leg crossing keeps the other reading from there on. The
+    mirror of each estimate is not fitted to its frame (its silhouette costs more than the
+    estimate's, which the filter fitted, even where it is the right reading); the filter started
+    again on the other reading fits it, so the two continuations compare like with like. The run
+    with the most negative margins (:func:`mirror_segments`, frames seen within 30° of side-on)
+    ``[a, b)`` is tried by ``track_from(flips)``, ``flips`` the kept track's own earlier turns
+    before ``a`` and then ``a`` (the same draws up to ``a``), and its continuation is kept where
+    it holds the other reading over the run (its estimates nearer the kept track's depth mirrors
+    than the kept track's own, :func:`mirror_distances`: a continuation can also settle between
+    the two readings, fitting the frames better and the body worse) and, over frames ``a …`` to
+    the end, its own estimates lie nearer the frames' edges (:func:`edge_distances`) and their
+    silhouette costs sum no higher (:func:`continues_better`) than the kept track's. Then the
+    kept track's runs are sought again, a refused run's frames left out, up to ``max_tracks``
+    tracks in all.
+
+    Args:
+        tracker: the :class:`~motionbase.track.tracker.Tracker`; result: the kept track, with
+            ``order`` its :func:`depth_order_of`; masks, frames: as :func:`depth_order_of` takes them.
+        track_from: ``frames → (TrackResult, records)``: the clip tracked again with the state
+            turned to its depth mirror before each of ``frames``.
+        max_tracks: how many tracks it may run (at least 0).
+
+    Returns:
+        ``(result, order, records, runs, turned, tries)``: the track kept and its
+        :class:`DepthOrder`, its per-frame records (None where the given track is kept), the runs
+        ``(a, b)`` that were taken, the frames where the kept track's state was turned, and the
+        number of tracks run.
+
+    Raises:
+        ConfigError: ``max_tracks`` not a non-negative int.
+    """
+    from motionbase.errors import ConfigError
+
+    if isinstance(max_tracks, bool) or not isinstance(max_tracks, int) or max_tracks < 0:
+        raise ConfigError(f"branch_tracks: max_tracks must be an int of at least 0, got {max_tracks!r}")
+    T = len(order.margin)
+    observations = tracker.observations_of(result, masks)
+    sights = tracker.sights_of(observations, result.camera)
+    refused = torch.zeros(T, dtype=torch.bool)
+    records, runs, turned, tries = None, [], (), 0
+    while tries < max_tracks:
+        side = tracker.mirror_turn(result, sights) <= MAX_SEGMENT_TURN
+        found = mirror_segments(order.margin, allowed=side & ~refused)
+        if not found:
+            break
+        a, b = found[0]
+        at = max(a, 1)  # (before frame 0 no filter runs: the first initialisation is the clip's choice)
+        flips = tuple(f for f in turned if f < at) + (at,)
+        tries += 1
+        again, again_records = track_from(flips)
+        other = depth_order_of(tracker.model, again, masks, frames)
+        # over the run, the continuation the kept track's other reading: nearer its mirrors than itself
+        to_mirror, to_itself = mirror_distances(tracker, result, again, sights, at, b)
+        if to_mirror < to_itself and continues_better(result, order, again, other, at):
+            result, order, records, turned = again, other, again_records, flips
+            runs.append((a, b))
+        else:
+            refused[a:b] = True
+    return result, order, records, tuple(runs), turned, tries
+
+
+def continues_better(track, track_order: DepthOrder, again, again_order: DepthOrder, start: int) -> bool:
+    """Whether ``again`` fits frames ``start …`` to the end better than ``track``: its own
+    estimates nearer the frames' edges (the mean :func:`~motionbase.vision.edges.chamfer` over the
+    frames where both give evidence) and its estimates' silhouette costs (eq. 3) summed no higher
+    over the frames where both have one. False where either has no such frame.
+
+    Shapes:
+        two :class:`~motionbase.track.tracker.TrackResult` of the same T frames with their
+        :class:`DepthOrder`; start in [0, T) → bool.
+
+    Raises:
+        ShapeError: tracks of different lengths.
+    """
+    if track.n_frames != again.n_frames or track_order.body.shape != again_order.body.shape:
+        raise ShapeError(f"continues_better: tracks of {track.n_frames} and {again.n_frames} frames")
+    mine, theirs = edge_distances(_from(track_order, start), _from(again_order, start))
+    ca, cb = track.cost[start:].to(torch.float64), again.cost[start:].to(torch.float64)
+    ok = torch.isfinite(ca) & torch.isfinite(cb)
+    if not (math.isfinite(mine) and math.isfinite(theirs)) or not bool(ok.any()):
+        return False
+    # mean D(again) < mean D(track) and Σ C(again) ≤ Σ C(track), over frames t ≥ start
+    return theirs < mine and float(cb[ok].sum()) <= float(ca[ok].sum())
+
+
+def _from(order: DepthOrder, start: int) -> DepthOrder:
+    """A :class:`DepthOrder`'s frames from ``start`` on."""
+    return DepthOrder(order.body[start:], order.mirror[start:], order.margin[start:], order.seconds)
 
 
 def edge_distances(track: DepthOrder, other: DepthOrder) -> tuple[float, float]:

@@ -592,6 +592,25 @@ class _FrameWork:
     out: _FrameOut = field(default_factory=_FrameOut)
 
 
+def _frame_set(at, length: int, k: int) -> frozenset:
+    """A sequence's ``mirror_at`` (None, a frame index or several) as a set of frame indices.
+
+    Raises:
+        ConfigError: anything else, or an index outside ``[0, length)``.
+    """
+    if at is None:
+        items: tuple = ()
+    elif isinstance(at, (list, tuple, set, frozenset, range)):
+        items = tuple(at)
+    else:
+        items = (at,)
+    for a in items:
+        if isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < length:
+            raise ConfigError(f"track_batch: sequence {k}'s mirror_at must be None, a frame index in [0, {length}) "
+                              f"or a sequence of them, got {at!r}")
+    return frozenset(items)
+
+
 class Tracker:
     """Track a silhouette sequence with a trained :class:`~motionbase.model.MotionModel`.
 
@@ -1074,6 +1093,27 @@ class Tracker:
                        x_prev2=torch.where(jump[..., None], bm(state.x_prev2), state.x_prev2),
                        heading=torch.where(jump, depth_mirror_heading(state.heading, sight), state.heading))
 
+    def mirrored_state(self, state: TrackerState, sight: float = 0.0) -> TrackerState:
+        """The state turned to its depth mirror: every particle's last two states and the filter's
+        last two estimates through the left/right exchange ``x M + c``
+        (:meth:`~motionbase.model.MotionModel.base_mirror`, projected onto the base space where the
+        model was not trained with its mirror, as :meth:`mirrored_start` takes it), every heading to
+        ``π − h − 2α`` (:func:`~motionbase.body.mirror.depth_mirror_heading`), the weights, the
+        learnt dynamics and the rest as they were; the tracker's last two estimates likewise.
+        ``sight``: ``α``, the line of sight the mirror is taken about (:meth:`line_of_sight`; 0
+        under weak perspective). A state without a filter (before the first initialisation) is
+        returned as it is.
+        """
+        bm = self.model.base_mirror()
+        f = state.filter
+        if f is None:
+            return state
+        with torch.inference_mode():  # (the state's tensors are the frame's inference tensors)
+            filt = replace(f, x_prev=bm(f.x_prev), x_prev2=bm(f.x_prev2), heading=depth_mirror_heading(f.heading, sight),
+                           est_prev=bm(f.est_prev), est_prev2=bm(f.est_prev2))
+            return replace(state, filter=filt, x=bm(state.x), heading=depth_mirror_heading(state.heading, sight),
+                           x_prev=bm(state.x_prev) if state.x_prev is not None else None)
+
     def readings_of(self, work: Sequence["_FrameWork"], step: FilterStep) -> list["Reading"]:
         """Each tracking sequence's reading of its silhouette: the frame's estimate and the other.
 
@@ -1231,6 +1271,7 @@ class Tracker:
         keep_observations: bool = False,
         start_mirrored: bool = False,
         frames=None,
+        mirror_at: int | Sequence[int] | None = None,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -1251,10 +1292,14 @@ class Tracker:
             frames: the frames themselves, (T, H, W) 8-bit grey or (T, H, W, 3) RGB (a video's, a
                 shaded render's): their edges inside the silhouette weigh the particles too
                 (:attr:`TrackerSettings.edge_weight`).
+            mirror_at: a frame, or several: before each the tracked state is turned to its depth
+                mirror (:meth:`mirrored_state`): the same track up to it (the same draws), then the
+                silhouette's other reading (:func:`~motionbase.track.depth_order.choose_depth_order`'s
+                branch re-tracks); a frame where no filter runs yet (the first) is left as it is.
         """
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
-                                keep_clouds, keep_observations, [start_mirrored], [frames])[0]
+                                keep_clouds, keep_observations, [start_mirrored], [frames], [mirror_at])[0]
 
     def track_batch(
         self,
@@ -1267,6 +1312,7 @@ class Tracker:
         keep_observations: bool = False,
         start_mirrored: Sequence[bool] | None = None,
         frames: Sequence | None = None,
+        mirror_at: Sequence[int | Sequence[int] | None] | None = None,
     ) -> list[TrackResult]:
         """Track several sequences together, one frame of each a step (:meth:`step_batch`).
 
@@ -1283,12 +1329,13 @@ class Tracker:
             on_frame: called after every frame with the sequence's index, the frame's index and
                 :meth:`TrackedFrame.record`.
             keep_clouds, keep_observations: as in :meth:`track`.
-            start_mirrored, frames: per sequence, as in :meth:`track` (default none).
+            start_mirrored, frames, mirror_at: per sequence, as in :meth:`track` (default none).
 
         Raises:
-            ShapeError: lists of generators, cameras, ``start_mirrored`` flags or frame sequences of
-                another length than the sequences', or a sequence's frames of another count or size
-                than its masks.
+            ShapeError: lists of generators, cameras, ``start_mirrored`` flags, frame sequences or
+                ``mirror_at`` frames of another length than the sequences', or a sequence's frames
+                of another count or size than its masks.
+            ConfigError: a ``mirror_at`` not None, a frame index of its sequence or a sequence of them.
         """
         from tqdm.auto import tqdm
 
@@ -1297,10 +1344,12 @@ class Tracker:
         cams = [None] * n if cameras is None else list(cameras)
         mirrored = [False] * n if start_mirrored is None else [bool(v) for v in start_mirrored]
         images = [None] * n if frames is None else list(frames)
-        if len(gens) != n or len(cams) != n or len(mirrored) != n or len(images) != n:
+        turn_at = [()] * n if mirror_at is None else list(mirror_at)
+        if len(gens) != n or len(cams) != n or len(mirrored) != n or len(images) != n or len(turn_at) != n:
             raise ShapeError(f"track_batch: {n} sequences, {len(gens)} generators, {len(cams)} cameras, "
-                             f"{len(mirrored)} start_mirrored flags and {len(images)} frame sequences; one of each "
-                             "per sequence")
+                             f"{len(mirrored)} start_mirrored flags, {len(images)} frame sequences and {len(turn_at)} "
+                             "mirror_at frames; one of each per sequence")
+        turn_at = [_frame_set(a, len(m), k) for k, (m, a) in enumerate(zip(sequences, turn_at))]
         for k, (m, f) in enumerate(zip(sequences, images)):
             if f is not None and (len(f) != len(m) or (len(m) and tuple(f[0].shape[:2]) != tuple(m[0].shape[-2:]))):
                 raise ShapeError(f"track_batch: sequence {k} has {len(m)} masks of {tuple(m[0].shape[-2:])} but "
@@ -1323,6 +1372,8 @@ class Tracker:
                 for i, o in zip(active, obs):
                     if cams[i] is None:
                         cams[i] = ImageCamera.for_input(o.image_size)
+                    if t in turn_at[i] and states[i].filter is not None:  # the other reading from here on
+                        states[i] = self.mirrored_state(states[i], self.line_of_sight(o, cams[i]) if o.present else 0.0)
                 done = self.step_batch([states[i] for i in active], obs, [gens[i] for i in active],
                                        [cams[i] for i in active], [windows[i].ahead(t) for i in active], keep_clouds)
                 for i, (state, fr) in zip(active, done):

@@ -849,7 +849,7 @@ def test_a_run_of_mirrored_frames_reaches_the_outputs(walk_model_path, walk_mode
 
     real = D.choose_depth_order
 
-    def forced(tracker, result, masks, frames, again):
+    def forced(tracker, result, masks, frames, again, branch=None):  # (the frames replaced, not tracked again)
         choice = real(tracker, result, masks, frames, again)
         take = torch.zeros(result.n_frames, dtype=torch.bool)
         take[3:8] = True
@@ -878,3 +878,44 @@ def test_a_run_of_mirrored_frames_reaches_the_outputs(walk_model_path, walk_mode
         records = [json.loads(ln) for ln in (tmp_path / ("forced" + "".join(extra)) / "frames.jsonl").read_text()
                    .splitlines()]
         assert all("alt_base" not in records[t] for t in range(3, 8))
+
+
+def test_a_branch_re_track_reaches_the_outputs(walk_model_path, cmu_root, tmp_path, monkeypatch, capsys):
+    """Where the depth-order pass keeps a track turned to its depth mirror at a frame, poses.npz,
+    frames.jsonl and summary.json are that track's, and the last line says where it was turned. The
+    pass is made to keep the track turned at frame 5 (the branch re-track the pass itself runs)."""
+    from dataclasses import replace as dc_replace
+
+    from motionbase.track import depth_order as D
+
+    real = D.choose_depth_order
+    seen = {}
+
+    def forced(tracker, result, masks, frames, again, branch=None):
+        choice = real(tracker, result, masks, frames, again)
+        turned, records = branch(False, (5,))
+        seen["turned"] = turned
+        return dc_replace(choice, result=turned, records=records, segments=(), frames_mirrored=0,
+                          branch_runs=((5, 12),), turned_at=(5,), branch_tracks=1)
+
+    def run(out):
+        assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
+                           "--shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer",
+                           "--no-overlay", "--no-refine"]) == 0
+        return np.load(out / "poses.npz"), json.loads((out / "summary.json").read_text())
+
+    plain, _ = run(tmp_path / "plain")
+    capsys.readouterr()
+    with monkeypatch.context() as mp:
+        mp.setattr(D, "choose_depth_order", forced)
+        z, summary = run(tmp_path / "turned")
+    printed = capsys.readouterr().out
+    do = summary["depth_order"]
+    assert do["turned_at"] == [5] and do["branch_runs"] == [[5, 12]] and do["branch_tracks"] == 1
+    assert do["mirrored_segments"] == [] and do["frames_mirrored"] == 0
+    np.testing.assert_array_equal(z["base"][:5], plain["base"][:5])  # the same draws up to the turn
+    assert not np.allclose(z["base"][5:], plain["base"][5:])
+    records = [json.loads(ln) for ln in (tmp_path / "turned" / "frames.jsonl").read_text().splitlines()]
+    assert len(records) == 12
+    np.testing.assert_allclose(np.array([r["base"] for r in records]), seen["turned"].base.double().numpy(), atol=1e-6)
+    assert "tracked again from the depth mirror at frame 5, where it had changed branch" in printed

@@ -102,7 +102,7 @@ def test_frames_of_another_length_or_size_are_refused(walk_model, shaded):
         tr.track(shaded.masks, frames=shaded.frames[:5])
     with pytest.raises(ShapeError, match="frames of"):
         tr.track(shaded.masks, frames=shaded.frames[:, :100])
-    with pytest.raises(ShapeError, match="1 start_mirrored flags and 2 frame sequences"):
+    with pytest.raises(ShapeError, match="1 start_mirrored flags, 2 frame sequences and 1 mirror_at frames"):
         tr.track_batch([shaded.masks], frames=[shaded.frames, shaded.frames])
     empty = tr.track(shaded.masks[:0], frames=shaded.frames[:0])  # an empty sequence with its (no) frames
     assert empty.n_frames == 0
@@ -276,6 +276,11 @@ def test_mirror_distances_of_a_track_and_its_own_mirror(walk_model, shaded):
     a, b = res.joints.double(), mirror.joints.double()
     want = sum(float((b[t, j] - a[t, j]).norm()) for t in range(4) for j in range(a.shape[1])) / (4 * a.shape[1])
     assert to_itself == pytest.approx(want, rel=1e-9) and to_itself > 0.02
+    # over frames 1-2 only
+    _, part = D.mirror_distances(tr, res, mirror, sights, 1, 3)
+    want = sum(float((b[t, j] - a[t, j]).norm()) for t in (1, 2) for j in range(a.shape[1])) / (2 * a.shape[1])
+    assert part == pytest.approx(want, rel=1e-9)
+    assert all(math.isnan(v) for v in D.mirror_distances(tr, res, mirror, sights, 4))  # no frame in the span
     with pytest.raises(ShapeError, match="tracks of 4 and 3 frames"):
         D.mirror_distances(tr, res, SimpleNamespace(n_frames=3), sights)
 
@@ -616,3 +621,189 @@ def test_mirror_frames_takes_each_frames_depth_mirror(walk_model, shaded):
         tr.mirror_frames(res, torch.zeros(15, dtype=torch.bool))
     with pytest.raises(ShapeError, match="got list"):
         tr.mirror_frames(res, [True] * 16)
+
+
+# ------------------------------------------------------------------ branch re-tracks (mirror_at)
+
+
+def test_mirrored_state_turns_every_particle_and_estimate(walk_model, shaded):
+    tr = _tracker(walk_model)
+    state = tr.initial_state()
+    assert tr.mirrored_state(state) is state  # no filter yet: as it is
+    g = torch.Generator().manual_seed(2)
+    for t in range(4):
+        state, _ = tr.step(state, tr.observe(shaded.masks[t]), g, shaded.camera)
+    out = tr.mirrored_state(state, sight=0.2)
+    bm = walk_model.base_mirror()
+    f, m = state.filter, out.filter
+    for name in ("x_prev", "x_prev2", "est_prev", "est_prev2"):
+        torch.testing.assert_close(getattr(m, name), bm(getattr(f, name)))
+    # h' = π − h − 2α, wrapped
+    want = torch.remainder(math.pi - f.heading.double() - 0.4 + math.pi, 2 * math.pi) - math.pi
+    torch.testing.assert_close(m.heading.double(), want, atol=1e-5, rtol=0)
+    for name in ("log_weights", "M", "P"):  # the weights and the learnt dynamics as they were
+        assert torch.equal(getattr(m, name), getattr(f, name))
+    torch.testing.assert_close(out.x, bm(state.x))
+    torch.testing.assert_close(out.x_prev, bm(state.x_prev))
+    assert math.remainder(float(out.heading) - (math.pi - float(state.heading) - 0.4), 2 * math.pi) == pytest.approx(0, abs=1e-5)
+    assert (out.frame, out.level, out.temperature, out.inits) == (state.frame, state.level, state.temperature, state.inits)
+
+
+def test_mirror_at_tracks_the_same_up_to_the_frame_then_from_its_mirror(walk_model, shaded):
+    """track(mirror_at=a) against a loop of step(): frames before a the same bit for bit, and at a
+    the step from the mirrored state."""
+    tr = _tracker(walk_model)
+    a = 6
+    got = tr.track(shaded.masks[:10], torch.Generator().manual_seed(4), camera=shaded.camera, mirror_at=a)
+    plain = tr.track(shaded.masks[:10], torch.Generator().manual_seed(4), camera=shaded.camera)
+    assert torch.equal(got.base[:a], plain.base[:a]) and torch.equal(got.heading[:a], plain.heading[:a])
+    assert not torch.equal(got.base[a:], plain.base[a:])
+    g = torch.Generator().manual_seed(4)
+    state, bases = tr.initial_state(), []
+    for t in range(10):
+        obs = tr.observe(shaded.masks[t])
+        if t == a:
+            state = tr.mirrored_state(state, tr.line_of_sight(obs, shaded.camera))
+        state, fr = tr.step(state, obs, g, shaded.camera)
+        bases.append(fr.base)
+    torch.testing.assert_close(got.base, torch.stack(bases), atol=0, rtol=0)
+    # two turns; a turn before the first frame (no filter yet) leaves the track as it is
+    two = tr.track(shaded.masks[:10], torch.Generator().manual_seed(4), camera=shaded.camera, mirror_at=(a, 8))
+    assert torch.equal(two.base[:8], got.base[:8]) and not torch.equal(two.base[8:], got.base[8:])
+    zero = tr.track(shaded.masks[:10], torch.Generator().manual_seed(4), camera=shaded.camera, mirror_at=0)
+    assert torch.equal(zero.base, plain.base)
+
+
+@pytest.mark.parametrize("bad", [-1, 10, 2.5, True, (3, 11), "3"])
+def test_mirror_at_outside_the_sequence_is_refused(walk_model, shaded, bad):
+    tr = _tracker(walk_model)
+    with pytest.raises(ConfigError, match=r"sequence 0's mirror_at must be None, a frame index in \[0, 10\)"):
+        tr.track(shaded.masks[:10], mirror_at=bad)
+    with pytest.raises(ShapeError, match="2 mirror_at frames"):
+        tr.track_batch([shaded.masks[:10]], mirror_at=[None, None])
+
+
+def _track_stand_in(cost, other_reading=True):
+    """A track of len(cost) frames; as a continuation, ``other_reading``: its estimates nearer the
+    kept track's mirrors than the kept track's own (what the mirror_distances stand-in returns)."""
+    T = len(cost)
+    return SimpleNamespace(camera=None, root=None, valid=torch.ones(T, dtype=torch.bool), n_frames=T,
+                           heading=torch.zeros(T, dtype=torch.float64), cost=torch.tensor(cost, dtype=torch.float64),
+                           distances=(0.03, 0.15) if other_reading else (0.18, 0.03))
+
+
+def _distances_of_the_stand_ins(monkeypatch, spans):
+    def distances(tracker, first, again, sights, start=0, stop=None):
+        spans.append((start, stop))
+        return again.distances
+    monkeypatch.setattr(D, "mirror_distances", distances)
+
+
+def test_continues_better_needs_the_edges_and_the_silhouettes_from_the_frame_on():
+    track, again = _track_stand_in([5.0] * 10), _track_stand_in([9.0] * 4 + [4.9] * 6)
+    near, far = _order([0.0] * 10, body=2.0), _order([0.0] * 10, body=1.5)
+    assert D.continues_better(track, near, again, far, 4)  # from frame 4: nearer the edges, cheaper
+    assert not D.continues_better(track, near, again, far, 0)  # over the whole clip it costs more
+    assert not D.continues_better(track, far, again, near, 4)  # farther from the edges
+    body = torch.full((10,), 1.5, dtype=torch.float64)
+    body[4:] = float("nan")
+    assert not D.continues_better(track, near, again, D.DepthOrder(body, body, body * 0, 0.0), 4)  # no evidence
+    # by a numpy-free hand count: edges mean over the frames where both have evidence, costs summed
+    body = torch.tensor([1.0] * 5 + [float("nan")] + [3.0] * 4, dtype=torch.float64)
+    odd = D.DepthOrder(body, body, body * 0, 0.0)
+    other = _order([0.0] * 10, body=2.6)  # frames 4, 6-9: 1.0, 3.0 × 4 → 2.6 mean for the one, 2.6 for the other
+    assert not D.continues_better(track, odd, again, other, 4)  # equal: not better
+    assert D.continues_better(track, odd, again, _order([0.0] * 10, body=2.59), 4)
+    with pytest.raises(ShapeError, match="tracks of 10 and 9 frames"):
+        D.continues_better(track, near, _track_stand_in([1.0] * 9), _order([0.0] * 9), 0)
+
+
+def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch, walk_model):
+    """The run of negative margins is tried by tracking again turned at its first frame; the
+    continuation is kept where it fits better, and its own runs sought again."""
+    tr = _tracker(walk_model)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 30)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(30, dtype=torch.float64))
+    first = _track_stand_in([5.0] * 30)
+    flipped = _order([0.4] * 20 + [-0.5] * 10)
+    good, good_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([0.4] * 30, body=1.0)
+    orders = {id(good): good_order}
+    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames: orders[id(result)])
+    spans = []
+    _distances_of_the_stand_ins(monkeypatch, spans)
+    calls = []
+
+    def track_from(flips):
+        calls.append(flips)
+        return good, ["records"]
+
+    result, order, records, runs, turned, tries = D.branch_tracks(tr, first, flipped, None, FRAMES, track_from)
+    assert calls == [(20,)] and result is good and order is good_order and records == ["records"]
+    assert runs == ((20, 30),) and turned == (20,) and tries == 1 and spans == [(20, 30)]
+    # a continuation that costs more on the silhouettes is refused; the run is not tried again
+    dear = _track_stand_in([5.0] * 20 + [6.0] * 10)
+    orders[id(dear)] = good_order
+    calls.clear()
+    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips: calls.append(flips) or (dear, None))
+    assert out[0] is first and out[1] is flipped and out[2] is None and out[3] == () and out[4] == () and out[5] == 1
+    # one that fits better but stays nearer the kept track than its mirrors (not the other reading): refused
+    between = _track_stand_in([5.0] * 20 + [4.0] * 10, other_reading=False)
+    orders[id(between)] = good_order
+    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips: (between, None))
+    assert out[0] is first and out[3] == () and out[5] == 1
+    # two runs: the second tried with the first's turn before it kept; max_tracks bounds the tries
+    two = _order([-0.5] * 8 + [0.4] * 12 + [-0.5] * 10)
+    half, half_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([-0.5] * 8 + [0.4] * 22, body=1.0)
+    both, both_order = _track_stand_in([4.0] * 30), _order([0.4] * 30, body=0.5)
+    orders.update({id(half): half_order, id(both): both_order})
+    calls.clear()
+
+    def turned_at(flips):
+        calls.append(flips)
+        return (half if flips == (20,) else both), None
+
+    out = D.branch_tracks(tr, first, two, None, FRAMES, turned_at)
+    assert calls == [(20,), (1,)]  # (before frame 0 no filter runs: the run's turn is at frame 1)
+    assert out[0] is both and out[3] == ((20, 30), (0, 8)) and out[4] == (1,) and out[5] == 2
+    calls.clear()
+    out = D.branch_tracks(tr, first, two, None, FRAMES, turned_at, max_tracks=1)
+    assert calls == [(20,)] and out[0] is half and out[5] == 1
+    assert D.branch_tracks(tr, first, two, None, FRAMES, turned_at, max_tracks=0)[0] is first
+    with pytest.raises(ConfigError, match="max_tracks must be an int of at least 0"):
+        D.branch_tracks(tr, first, two, None, FRAMES, turned_at, max_tracks=-1)
+
+
+def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeypatch, walk_model):
+    """Given track_branch, the run is taken by tracking again (no frame replaced by its mirror),
+    from the kept track's own start."""
+    first = [0.4] * 20 + [-0.5] * 10
+    fitted, fitted_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([0.4] * 30, body=1.0)
+    monkeypatch.setattr(D, "depth_order_of",
+                        lambda model, result, masks, frames: fitted_order if result is fitted else _order(first))
+    tr = _tracker(walk_model)
+    monkeypatch.setattr(tr, "mirror_frames", lambda *a: pytest.fail("frames mirrored"))
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 30)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(30, dtype=torch.float64))
+    calls = []
+    _distances_of_the_stand_ins(monkeypatch, [])
+    start = _track_stand_in([5.0] * 30)
+    choice = D.choose_depth_order(tr, start, None, FRAMES, lambda m: pytest.fail("tracked again"),
+                                  lambda mirrored, flips: calls.append((mirrored, flips)) or (fitted, ["r"]))
+    assert calls == [(False, (20,))] and choice.result is fitted and choice.kept == "first"
+    assert choice.branch_runs == ((20, 30),) and choice.turned_at == (20,) and choice.branch_tracks == 1
+    assert choice.segments == () and choice.frames_mirrored == 0 and choice.records == ["r"]
+    # a continuation that fits no better: the run weighed as without track_branch, by its frames' mirrors
+    dear = _track_stand_in([5.0] * 20 + [6.0] * 10)
+    monkeypatch.setattr(D, "depth_order_of",
+                        lambda model, result, masks, frames: fitted_order if result is dear else _order(first))
+    taken = []
+    monkeypatch.setattr(tr, "mirror_frames", lambda result, take, sights: taken.append(take) or "mirrored frames")
+    est, mir = torch.full((30,), 8.0, dtype=torch.float64), torch.full((30,), 7.5, dtype=torch.float64)
+    monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (est, mir))
+    choice = D.choose_depth_order(tr, start, None, FRAMES, lambda m: pytest.fail("tracked again"),
+                                  lambda mirrored, flips: (dear, ["r"]))
+    assert choice.branch_runs == () and choice.turned_at == () and choice.branch_tracks == 1
+    assert choice.segments == ((20, 30),) and choice.frames_mirrored == 10 and choice.result == "mirrored frames"
+    assert choice.records is None
