@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import time
 from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Callable, Optional, Sequence, Union
@@ -605,10 +606,10 @@ def _frame_set(at, length: int, k: int) -> frozenset:
     else:
         items = (at,)
     for a in items:
-        if isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < length:
+        if isinstance(a, bool) or not isinstance(a, numbers.Integral) or not 0 <= a < length:
             raise ConfigError(f"track_batch: sequence {k}'s mirror_at must be None, a frame index in [0, {length}) "
                               f"or a sequence of them, got {at!r}")
-    return frozenset(items)
+    return frozenset(int(a) for a in items)
 
 
 class Tracker:

@@ -672,6 +672,10 @@ def test_mirror_at_tracks_the_same_up_to_the_frame_then_from_its_mirror(walk_mod
     assert torch.equal(two.base[:8], got.base[:8]) and not torch.equal(two.base[8:], got.base[8:])
     zero = tr.track(shaded.masks[:10], torch.Generator().manual_seed(4), camera=shaded.camera, mirror_at=0)
     assert torch.equal(zero.base, plain.base)
+    import numpy as np  # (a numpy index is a frame index too)
+
+    again = tr.track(shaded.masks[:10], torch.Generator().manual_seed(4), camera=shaded.camera, mirror_at=[np.int64(a)])
+    assert torch.equal(again.base, got.base)
 
 
 @pytest.mark.parametrize("bad", [-1, 10, 2.5, True, (3, 11), "3"])
