@@ -69,7 +69,7 @@ __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_ord
            "seen_from_the_side", "summed_costs", "mirror_distances",
            "TRAVEL_SIGNIFICANCE",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
-           "MAX_SEGMENT_TURN", "MAX_BRANCH_TRACKS", "branch_tracks", "continues_better"]
+           "MAX_SEGMENT_TURN", "MAX_BRANCH_TRACKS", "BRANCH_TRY_MARGIN", "branch_tracks", "continues_better"]
 
 #: Fewer frames with evidence than this: the clip's depth order is not decided (the track is kept).
 MIN_EVIDENCE_FRAMES = 5
@@ -95,6 +95,11 @@ MAX_SEGMENT_TURN = math.radians(60.0)
 #: mirror (:func:`branch_tracks`): a flip at a leg crossing and one back, and a third try where
 #: one was refused.
 MAX_BRANCH_TRACKS = 3
+#: Where no run earns :data:`SEGMENT_MARGIN`, :func:`branch_tracks` tries the runs whose mirrors fit
+#: the edges better by more than this (pixels a frame, and by :data:`SEGMENT_GAIN` beyond): the
+#: continuation's own fit, not the run's margins, decides them (the demo walking through, seeds 1
+#: and 6: no run at 0.25, runs at 0.1 whose continuations are kept).
+BRANCH_TRY_MARGIN = 0.1
 #: A track faces away from the clip's direction of travel when its median facing is more than this
 #: off it (radians; a walk's facing keeps within a few degrees of its travel, the walking model's
 #: spread 4.6°). The depth mirror turns the body by ``|π − 2(h + α)|``, so a track on the wrong
@@ -552,7 +557,8 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
     the end, its own estimates lie nearer the frames' edges (:func:`edge_distances`) and their
     silhouette costs sum no higher (:func:`continues_better`) than the kept track's. Then the
     kept track's runs are sought again, a refused run's frames left out, up to ``max_tracks``
-    tracks in all.
+    tracks in all: the runs that earn :data:`SEGMENT_MARGIN` first, then those that earn
+    :data:`BRANCH_TRY_MARGIN`.
 
     Args:
         tracker: the :class:`~motionbase.track.tracker.Tracker`; result: the kept track, with
@@ -579,24 +585,25 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
     sights = tracker.sights_of(observations, result.camera)
     refused = torch.zeros(T, dtype=torch.bool)
     records, runs, turned, tries = None, [], (), 0
-    while tries < max_tracks:
-        side = tracker.mirror_turn(result, sights) <= MAX_SEGMENT_TURN
-        found = mirror_segments(order.margin, allowed=side & ~refused)
-        if not found:
-            break
-        a, b = found[0]
-        at = max(a, 1)  # (before frame 0 no filter runs: the first initialisation is the clip's choice)
-        flips = tuple(f for f in turned if f < at) + (at,)
-        tries += 1
-        again, again_records = track_from(flips)
-        other = depth_order_of(tracker.model, again, masks, frames)
-        # over the run, the continuation the kept track's other reading: nearer its mirrors than itself
-        to_mirror, to_itself = mirror_distances(tracker, result, again, sights, at, b)
-        if to_mirror < to_itself and continues_better(result, order, again, other, at):
-            result, order, records, turned = again, other, again_records, flips
-            runs.append((a, b))
-        else:
-            refused[a:b] = True
+    for per_frame in (SEGMENT_MARGIN, BRANCH_TRY_MARGIN):  # the clear runs first, then the fainter
+        while tries < max_tracks:
+            side = tracker.mirror_turn(result, sights) <= MAX_SEGMENT_TURN
+            found = mirror_segments(order.margin, allowed=side & ~refused, per_frame=per_frame)
+            if not found:
+                break
+            a, b = found[0]
+            at = max(a, 1)  # (before frame 0 no filter runs: the first initialisation is the clip's choice)
+            flips = tuple(f for f in turned if f < at) + (at,)
+            tries += 1
+            again, again_records = track_from(flips)
+            other = depth_order_of(tracker.model, again, masks, frames)
+            # over the run, the continuation the kept track's other reading: nearer its mirrors than itself
+            to_mirror, to_itself = mirror_distances(tracker, result, again, sights, at, b)
+            if to_mirror < to_itself and continues_better(result, order, again, other, at):
+                result, order, records, turned = again, other, again_records, flips
+                runs.append((a, b))
+            else:
+                refused[a:b] = True
     return result, order, records, tuple(runs), turned, tries
 
 

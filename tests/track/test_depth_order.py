@@ -774,6 +774,13 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     out = D.branch_tracks(tr, first, two, None, FRAMES, turned_at, max_tracks=1)
     assert calls == [(20,)] and out[0] is half and out[5] == 1
     assert D.branch_tracks(tr, first, two, None, FRAMES, turned_at, max_tracks=0)[0] is first
+    # a fainter run (the mirrors better by 0.2 px a frame: below SEGMENT_MARGIN, above BRANCH_TRY_MARGIN)
+    # is tried once no clear run is left
+    faint = _order([0.4] * 15 + [-0.2] * 15)
+    assert D.mirror_segments(faint.margin) == [] and D.mirror_segments(faint.margin, per_frame=D.BRANCH_TRY_MARGIN)
+    calls.clear()
+    out = D.branch_tracks(tr, first, faint, None, FRAMES, track_from)
+    assert calls == [(15,)] and out[0] is good and out[3] == ((15, 30),)
     with pytest.raises(ConfigError, match="max_tracks must be an int of at least 0"):
         D.branch_tracks(tr, first, two, None, FRAMES, turned_at, max_tracks=-1)
 
