@@ -40,11 +40,12 @@ exchange.
 Replacing a run's frames by their mirrors compares an unfitted pose with a fitted one: the
 mirror of an estimate the filter fitted to its silhouette costs more than the estimate even where
 it is the right reading, so the silhouettes' guard refuses right runs too (the demo's seed 1 in
-some installs: frames 29–73 on the exchanged legs, their mirrors nearer the edges by 0.34 px a
-frame and 0.6 dearer on the silhouettes). Given ``track_branch``, :func:`choose_depth_order`
+some installs: frames 29–72 on the exchanged legs, their mirrors nearer the edges by 0.34 px a
+frame and dearer on the silhouettes by 0.6 a frame). Given ``track_branch``, :func:`choose_depth_order`
 instead tracks the clip again with the filter's state turned to its depth mirror at the run's
 first frame (:meth:`~motionbase.track.tracker.Tracker.mirrored_state`, ``track(mirror_at=…)``:
-the same draws up to there), so that the other reading is fitted by the filter too, and keeps
+the same draws up to there; the clear runs first, then fainter ones, :data:`BRANCH_TRY_MARGIN`),
+so that the other reading is fitted by the filter too, and keeps
 that continuation where it fits both the edges and the silhouettes better from there to the end
 (:func:`branch_tracks`, :func:`continues_better`). Where the filter does not hold the other
 reading (at a leg crossing both readings are near, and the cloud can go back within a frame) or
