@@ -801,9 +801,8 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
                               frames=frames, mirror_at=turn_at)
         return again, records
 
-    # (the runs of frames that changed branch tracked again from their mirrors: with the frames' edges)
-    choice = choose_depth_order(tracker, result, inp.masks[done:], frames, track_again,
-                                track_again if frames is not None else None)
+    # (with the frames' edges, the runs of frames that changed branch are tracked again from their mirrors)
+    choice = choose_depth_order(tracker, result, inp.masks[done:], frames, track_again, track_again)
     if choice.kept == "mirrored" or choice.turned_at:
         stream.replace_frames(done, choice.records)
     if choice.kept == "mirrored" or choice.segments or choice.turned_at:

@@ -228,7 +228,7 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
                 again = lambda mirrored, turn_at=(): (  # noqa: E731
                     tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera, keep_clouds=smooth,
                                   frames=frames, start_mirrored=mirrored, mirror_at=turn_at), None)
-                choice = choose_depth_order(tracker, r, masks, frames, again, again if frames is not None else None)
+                choice = choose_depth_order(tracker, r, masks, frames, again, again)
                 r = choice.result
                 seconds += choice.seconds
         if method != "tracker":  # the offline passes start, as track.py's, by deciding the readings

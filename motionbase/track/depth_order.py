@@ -382,9 +382,9 @@ def seen_from_the_side(tracker, result, sights: torch.Tensor) -> bool:
     return float(tracker.mirror_turn(result, sights)[ok].median()) <= MAX_SEGMENT_TURN
 
 
-def summed_costs(a, b) -> tuple[float, float]:
+def summed_costs(a, b, start: int = 0) -> tuple[float, float]:
     """Two tracks' estimates' silhouette costs (eq. 3, ``TrackResult.cost``) summed over the frames
-    where both have a finite one; NaN where there is none.
+    (from ``start`` on) where both have a finite one; NaN where there is none.
 
     Shapes:
         a, b: :class:`~motionbase.track.tracker.TrackResult` of the same T frames → two floats.
@@ -392,6 +392,7 @@ def summed_costs(a, b) -> tuple[float, float]:
     ca, cb = a.cost.to(torch.float64), b.cost.to(torch.float64)
     if ca.shape != cb.shape:
         raise ShapeError(f"summed_costs: tracks of {ca.shape[0]} and {cb.shape[0]} frames")
+    ca, cb = ca[start:], cb[start:]
     ok = torch.isfinite(ca) & torch.isfinite(cb)
     if not bool(ok.any()):
         return math.nan, math.nan
@@ -465,11 +466,12 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
             same generator seed), with its per-frame records.
         track_branch: ``(start_mirrored, frames) → (TrackResult, records)``: the clip tracked
             again (the same seed) with the state turned to its depth mirror before each of
-            ``frames`` (``Tracker.track(mirror_at=…)``). Given, a run of frames whose mirrors fit
-            the edges clearly better is first tried by tracking the clip again from its first
-            frame's mirror (:func:`branch_tracks`: the filter's own fit of the other reading); the
-            runs that refuses (the filter went back to the first reading, or its continuation
-            fit no better) are then weighed as without it, by replacing their frames.
+            ``frames`` (``Tracker.track(mirror_at=…)``). Given, and with ``frames``, a run of
+            frames whose mirrors fit the edges clearly better is first tried by tracking the clip
+            again from its first frame's mirror (:func:`branch_tracks`: the filter's own fit of
+            the other reading); the runs that refuses (the filter went back to the first reading,
+            or its continuation fit no better) are then weighed as without it, by replacing their
+            frames. Without frames it is not called.
     """
     clock = time.perf_counter()
     travel = clip_travel(tracker, result)
@@ -503,16 +505,17 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
             decided_by = "costs"
             result, kept, records = again, "mirrored", again_records
     segments, n_mirrored, branch_runs, turned, branch_tries = (), 0, (), (), 0
+    if order is not None:  # (the masks' observations and lines of sight, the same for every track: once)
+        observations = tracker.observations_of(result, masks)
+        sights = tracker.sights_of(observations, result.camera)
     if order is not None and track_branch is not None:  # the runs the filter holds on the other reading, first
         again_from = (lambda at: track_branch(kept == "mirrored", at))
         result, order, branch_records, branch_runs, turned, branch_tries = branch_tracks(
-            tracker, result, order, masks, frames, again_from)
+            tracker, result, order, masks, frames, again_from, sights=sights)
         if branch_records is not None:
             records = branch_records
     if order is not None:
         T = len(order.margin)
-        observations = tracker.observations_of(result, masks)
-        sights = tracker.sights_of(observations, result.camera)
         take = torch.zeros(T, dtype=torch.bool)
         costs: list = []
 
@@ -540,7 +543,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
 
 
 def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from: Callable[[tuple], tuple],
-                  max_tracks: int = MAX_BRANCH_TRACKS):
+                  max_tracks: int = MAX_BRANCH_TRACKS, sights: Optional[torch.Tensor] = None):
     """The runs of a track's frames whose depth mirrors fit the edges clearly better, each taken
     by tracking the clip again with the filter's state turned to its mirror at the run's first
     frame, where that continuation fits both the edges and the silhouettes better.
@@ -567,6 +570,9 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
         track_from: ``frames → (TrackResult, records)``: the clip tracked again with the state
             turned to its depth mirror before each of ``frames``.
         max_tracks: how many tracks it may run (at least 0).
+        sights: (T,) the frames' lines of sight
+            (:meth:`~motionbase.track.tracker.Tracker.sights_of`; None: read from the masks'
+            observations).
 
     Returns:
         ``(result, order, records, runs, turned, tries)``: the track kept and its
@@ -582,8 +588,8 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
     if isinstance(max_tracks, bool) or not isinstance(max_tracks, int) or max_tracks < 0:
         raise ConfigError(f"branch_tracks: max_tracks must be an int of at least 0, got {max_tracks!r}")
     T = len(order.margin)
-    observations = tracker.observations_of(result, masks)
-    sights = tracker.sights_of(observations, result.camera)
+    if sights is None:
+        sights = tracker.sights_of(tracker.observations_of(result, masks), result.camera)
     refused = torch.zeros(T, dtype=torch.bool)
     records, runs, turned, tries = None, [], (), 0
     for per_frame in (SEGMENT_MARGIN, BRANCH_TRY_MARGIN):  # the clear runs first, then the fainter
@@ -624,12 +630,11 @@ def continues_better(track, track_order: DepthOrder, again, again_order: DepthOr
     if track.n_frames != again.n_frames or track_order.body.shape != again_order.body.shape:
         raise ShapeError(f"continues_better: tracks of {track.n_frames} and {again.n_frames} frames")
     mine, theirs = edge_distances(_from(track_order, start), _from(again_order, start))
-    ca, cb = track.cost[start:].to(torch.float64), again.cost[start:].to(torch.float64)
-    ok = torch.isfinite(ca) & torch.isfinite(cb)
-    if not (math.isfinite(mine) and math.isfinite(theirs)) or not bool(ok.any()):
+    cost_mine, cost_theirs = summed_costs(track, again, start)
+    if not all(math.isfinite(v) for v in (mine, theirs, cost_mine, cost_theirs)):
         return False
     # mean D(again) < mean D(track) and Σ C(again) ≤ Σ C(track), over frames t ≥ start
-    return theirs < mine and float(cb[ok].sum()) <= float(ca[ok].sum())
+    return theirs < mine and cost_theirs <= cost_mine
 
 
 def _from(order: DepthOrder, start: int) -> DepthOrder:

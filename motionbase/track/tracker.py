@@ -1105,10 +1105,10 @@ class Tracker:
         under weak perspective). A state without a filter (before the first initialisation) is
         returned as it is.
         """
-        bm = self.model.base_mirror()
         f = state.filter
         if f is None:
             return state
+        bm = self.model.base_mirror()
         with torch.inference_mode():  # (the state's tensors are the frame's inference tensors)
             filt = replace(f, x_prev=bm(f.x_prev), x_prev2=bm(f.x_prev2), heading=depth_mirror_heading(f.heading, sight),
                            est_prev=bm(f.est_prev), est_prev2=bm(f.est_prev2))

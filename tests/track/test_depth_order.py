@@ -306,6 +306,8 @@ def test_summed_costs_over_the_frames_where_both_have_one():
     ca, cb = a.cost.numpy(), b.cost.numpy()
     both = np.isfinite(ca) & np.isfinite(cb)
     assert D.summed_costs(a, b) == pytest.approx((ca[both].sum(), cb[both].sum()))
+    later = both & (np.arange(6) >= 3)  # from frame 3 on
+    assert D.summed_costs(a, b, 3) == pytest.approx((ca[later].sum(), cb[later].sum()))
     nothing = _stand_in([math.nan] * 6)
     assert all(math.isnan(v) for v in D.summed_costs(a, nothing))
     with pytest.raises(ShapeError, match="tracks of 6 and 3 frames"):
