@@ -707,7 +707,10 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
                                   [torch.Generator().manual_seed(options.seed + dones[i]) for i in todo],
                                   [inputs[i].camera for i in todo], progress=progress, on_frame=on_frame,
                                   keep_clouds=options.smooth and any(offline[i] for i in todo), keep_observations=True,
-                                  frames=[_frames_of(options, inputs[i], dones[i]) for i in todo])
+                                  frames=[_frames_of(options, inputs[i], dones[i]) for i in todo],
+                                  # (where the depth order's branch re-tracks may start from the track's frames)
+                                  keep_checkpoints=any(offline[i] and _frames_of(options, inputs[i], dones[i]) is not None
+                                                       for i in todo))
         for i, res in zip(todo, out):
             results[i] = res if (options.smooth and offline[i]) else replace(res, clouds=None)
             timings[i]["loop_s"] = res.seconds
@@ -793,12 +796,13 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     if frames is None and clip_travel(tracker, result) is None:
         return result
 
-    def track_again(mirrored: bool, turn_at: tuple = ()):
-        records: list = []
+    def track_again(mirrored: bool, turn_at: tuple = (), resume=None):
+        # (from a checkpoint: the kept track's records up to it, then the new frames')
+        records: list = [] if resume is None else [fr.record() for fr in resume.source.frames[: resume.frame]]
         again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
                               on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
                               keep_clouds=options.smooth, keep_observations=True, start_mirrored=mirrored,
-                              frames=frames, mirror_at=turn_at)
+                              frames=frames, mirror_at=turn_at, keep_checkpoints=frames is not None, resume=resume)
         return again, records
 
     # (with the frames' edges, the runs of frames that changed branch are tracked again from their mirrors)
@@ -807,6 +811,7 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
         stream.replace_frames(done, choice.records)
     if choice.kept == "mirrored" or choice.segments or choice.turned_at:
         result = choice.result if options.smooth else replace(choice.result, clouds=None)
+    result = replace(result, checkpoints=None)  # (the branch re-tracks' starts: not needed after the pass)
     if choice.segments:  # the runs of frames that took their depth mirrors
         stream.replace_estimates(done, result.base, result.heading, readings=_readings_of(result))
     timings["depth_order_s"] = choice.seconds

@@ -219,17 +219,20 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
     g = torch.Generator().manual_seed(seed)
     if method in ("tracker", "smoothed", "refined", "smoothed_refined"):
         smooth = method in ("smoothed", "smoothed_refined")
-        r = tracker.track(masks, g, camera=camera, keep_clouds=smooth, frames=frames)
+        # (with frames, the depth order's branch re-tracks start from the track's checkpoints)
+        branches = method != "tracker" and frames is not None
+        r = tracker.track(masks, g, camera=camera, keep_clouds=smooth, frames=frames, keep_checkpoints=branches)
         seconds = r.seconds
         if method != "tracker":  # as track.py's: the depth order by the clip's travel and the frames' edges
             from motionbase.track.depth_order import choose_depth_order, clip_travel
 
             if frames is not None or clip_travel(tracker, r) is not None:
-                again = lambda mirrored, turn_at=(): (  # noqa: E731
+                again = lambda mirrored, turn_at=(), resume=None: (  # noqa: E731
                     tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera, keep_clouds=smooth,
-                                  frames=frames, start_mirrored=mirrored, mirror_at=turn_at), None)
+                                  frames=frames, start_mirrored=mirrored, mirror_at=turn_at, keep_checkpoints=branches,
+                                  resume=resume), None)
                 choice = choose_depth_order(tracker, r, masks, frames, again, again)
-                r = choice.result
+                r = dataclasses.replace(choice.result, checkpoints=None)
                 seconds += choice.seconds
         if method != "tracker":  # the offline passes start, as track.py's, by deciding the readings
             t0 = time.perf_counter()

@@ -428,7 +428,7 @@ def mirror_distances(tracker, first, again, sights: torch.Tensor, start: int = 0
 
 
 def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple],
-                       track_branch: Optional[Callable[[bool, tuple], tuple]] = None) -> DepthOrderChoice:
+                       track_branch: Optional[Callable[..., tuple]] = None) -> DepthOrderChoice:
     """The track, or the one started from its depth mirror, whichever the clip's direction of
     travel or, where that does not tell them apart, the frames' edges favour.
 
@@ -464,9 +464,13 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
             or None (masks alone: the travel only, no runs of frames).
         track_again: ``start_mirrored → (TrackResult, records)``: the clip tracked again (the
             same generator seed), with its per-frame records.
-        track_branch: ``(start_mirrored, frames) → (TrackResult, records)``: the clip tracked
-            again (the same seed) with the state turned to its depth mirror before each of
-            ``frames`` (``Tracker.track(mirror_at=…)``). Given, and with ``frames``, a run of
+        track_branch: ``(start_mirrored, frames, resume) → (TrackResult, records)``: the clip
+            tracked again (the same seed) with the state turned to its depth mirror before each of
+            ``frames`` (``Tracker.track(mirror_at=…)``), from ``resume`` on where that is not None
+            (a :class:`~motionbase.track.tracker.TrackCheckpoint` of the kept track, taken where the
+            kept track was tracked with ``keep_checkpoints``: ``Tracker.track(resume=…)``, the same
+            numbers without tracking the frames before it again; its records then the kept track's
+            up to there and the new ones after). Given, and with ``frames``, a run of
             frames whose mirrors fit the edges clearly better is first tried by tracking the clip
             again from its first frame's mirror (:func:`branch_tracks`: the filter's own fit of
             the other reading); the runs that refuses (the filter went back to the first reading,
@@ -509,7 +513,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         observations = tracker.observations_of(result, masks)
         sights = tracker.sights_of(observations, result.camera)
     if order is not None and track_branch is not None:  # the runs the filter holds on the other reading, first
-        again_from = (lambda at: track_branch(kept == "mirrored", at))
+        again_from = (lambda at, start: track_branch(kept == "mirrored", at, start))
         result, order, branch_records, branch_runs, turned, branch_tries = branch_tracks(
             tracker, result, order, masks, frames, again_from, sights=sights)
         if branch_records is not None:
@@ -553,8 +557,10 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
     estimate's, which the filter fitted, even where it is the right reading); the filter started
     again on the other reading fits it, so the two continuations compare like with like. The run
     with the most negative margins (:func:`mirror_segments`, frames seen within 30° of side-on)
-    ``[a, b)`` is tried by ``track_from(flips)``, ``flips`` the kept track's own earlier turns
-    before ``a`` and then ``a`` (the same draws up to ``a``), and its continuation is kept where
+    ``[a, b)`` is tried by ``track_from(flips, resume)``, ``flips`` the kept track's own earlier
+    turns before ``a`` and then ``a`` (the same draws up to ``a``), ``resume`` the kept track's
+    checkpoint at ``a`` where it kept them (:meth:`~motionbase.track.tracker.TrackResult.checkpoint`:
+    the same track without its frames before ``a`` tracked again; None otherwise), and its continuation is kept where
     it holds the other reading over the run (its estimates nearer the kept track's depth mirrors
     than the kept track's own, :func:`mirror_distances`: a continuation can also settle between
     the two readings, fitting the frames better and the body worse) and, over frames ``a …`` to
@@ -567,8 +573,9 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
     Args:
         tracker: the :class:`~motionbase.track.tracker.Tracker`; result: the kept track, with
             ``order`` its :func:`depth_order_of`; masks, frames: as :func:`depth_order_of` takes them.
-        track_from: ``frames → (TrackResult, records)``: the clip tracked again with the state
-            turned to its depth mirror before each of ``frames``.
+        track_from: ``(frames, resume) → (TrackResult, records)``: the clip tracked again with the
+            state turned to its depth mirror before each of ``frames``, from the checkpoint
+            ``resume`` on where it is not None.
         max_tracks: how many tracks it may run (at least 0).
         sights: (T,) the frames' lines of sight
             (:meth:`~motionbase.track.tracker.Tracker.sights_of`; None: read from the masks'
@@ -602,7 +609,7 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
             at = max(a, 1)  # (before frame 0 no filter runs: the first initialisation is the clip's choice)
             flips = tuple(f for f in turned if f < at) + (at,)
             tries += 1
-            again, again_records = track_from(flips)
+            again, again_records = track_from(flips, result.checkpoint(at) if result.checkpoints is not None else None)
             other = depth_order_of(tracker.model, again, masks, frames)
             # over the run, the continuation the kept track's other reading: nearer its mirrors than itself
             to_mirror, to_itself = mirror_distances(tracker, result, again, sights, at, b)

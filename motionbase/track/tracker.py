@@ -94,8 +94,8 @@ from motionbase.track.trajectory import (
 if TYPE_CHECKING:
     from motionbase.track.refine import RefineResult, RefineSettings
 
-__all__ = ["TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Tracker", "root_relative_joints",
-           "step_models", "unwrap_heading"]
+__all__ = ["TrackerSettings", "TrackerState", "TrackedFrame", "TrackCheckpoint", "TrackCheckpoints", "TrackResult",
+           "Tracker", "root_relative_joints", "step_models", "unwrap_heading"]
 
 #: Smoothing of the running cost level (exponential moving average weight of a new frame).
 COST_LEVEL_RATE = 0.1
@@ -409,6 +409,40 @@ class TrackedFrame:
 
 
 @dataclass(frozen=True)
+class TrackCheckpoints:
+    """Where a track stood before each of its frames (``track(keep_checkpoints=True)``): enough to
+    track on from any of them (:meth:`TrackResult.checkpoint`, ``track(resume=...)``) with the same
+    numbers as the track had, without tracking the frames before it again.
+
+    Attributes:
+        frames: the :class:`TrackedFrame` of every frame.
+        states: the :class:`TrackerState` before each frame (before any ``mirror_at`` turn there),
+            and after the last: T + 1 of them.
+        generator_states: the generator's state at the same T + 1 points (``torch.Generator.get_state``).
+        observations: the observations the filter read (with ``keep_observations``; else None).
+        camera: the camera the track ran under.
+    """
+
+    frames: tuple = field(repr=False)
+    states: tuple = field(repr=False)
+    generator_states: tuple = field(repr=False)
+    observations: Optional[tuple] = field(default=None, repr=False)
+    camera: Optional[ImageCamera] = None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+@dataclass(frozen=True)
+class TrackCheckpoint:
+    """A track before its frame ``frame`` (:meth:`TrackResult.checkpoint`): what ``track(resume=...)``
+    starts from. ``source`` holds the frames before it and where the track stood on each."""
+
+    frame: int
+    source: TrackCheckpoints = field(repr=False)
+
+
+@dataclass(frozen=True)
 class TrackResult:
     """Per-frame output of :meth:`Tracker.track`.
 
@@ -454,6 +488,10 @@ class TrackResult:
         reading_prob: (T,) the estimate's probability against the other reading (NaN likewise).
         reading_evidence: (T,) the log-odds of the estimate against the other from the silhouette
             and the cloud alone (NaN likewise; +inf where the cloud had one mode and the model no mirror).
+        checkpoints: where the filter stood before each frame (``track(keep_checkpoints=True)``;
+            None otherwise): the track as the filter ran it, which the passes that replace
+            estimates afterwards (:meth:`Tracker.mirror_frames`, :meth:`Tracker.decode_readings`)
+            leave as it was.
     """
 
     base: torch.Tensor
@@ -489,6 +527,7 @@ class TrackResult:
     alt_joints: Optional[torch.Tensor] = None
     reading_prob: Optional[torch.Tensor] = None
     reading_evidence: Optional[torch.Tensor] = None
+    checkpoints: Optional[TrackCheckpoints] = field(default=None, repr=False)
 
     @property
     def ambiguous(self) -> torch.Tensor:
@@ -501,6 +540,21 @@ class TrackResult:
     @property
     def n_frames(self) -> int:
         return int(self.base.shape[0])
+
+    def checkpoint(self, frame: int) -> TrackCheckpoint:
+        """The track before frame ``frame`` (``0 ≤ frame ≤ T``), to track on from with
+        ``track(resume=...)``.
+
+        Raises:
+            ConfigError: the track kept no checkpoints (``keep_checkpoints``), or ``frame`` is not
+                an index in ``[0, T]``.
+        """
+        if self.checkpoints is None:
+            raise ConfigError("this track kept no checkpoints: track it with keep_checkpoints=True")
+        n = len(self.checkpoints)
+        if isinstance(frame, bool) or not isinstance(frame, numbers.Integral) or not 0 <= frame <= n:
+            raise ConfigError(f"checkpoint: frame must be an index in [0, {n}], got {frame!r}")
+        return TrackCheckpoint(int(frame), self.checkpoints)
 
     @property
     def fps(self) -> float:
@@ -591,6 +645,27 @@ class _FrameWork:
     propose: Optional[bool] = None
     through: bool = False
     out: _FrameOut = field(default_factory=_FrameOut)
+
+
+def _check_checkpoint(cp, length: int, k: int) -> None:
+    """A sequence's ``resume``: None or a :class:`TrackCheckpoint` of a track of its length.
+
+    Raises:
+        ConfigError: anything else. ShapeError: a checkpoint of a track of another length.
+    """
+    if cp is None:
+        return
+    if not isinstance(cp, TrackCheckpoint):
+        raise ConfigError(f"track_batch: sequence {k}'s resume must be None or a TrackCheckpoint "
+                          f"(TrackResult.checkpoint), got {type(cp).__name__}")
+    if len(cp.source) != length:
+        raise ShapeError(f"track_batch: sequence {k} has {length} frames but its checkpoint is of a track of "
+                         f"{len(cp.source)}")
+
+
+def _without_edges(obs: Observation) -> Observation:
+    """An observation as a result keeps it: a frame's edges are read once, by the filter."""
+    return obs if obs.edges is None else replace(obs, edges=None)
 
 
 def _frame_set(at, length: int, k: int) -> frozenset:
@@ -1273,6 +1348,8 @@ class Tracker:
         start_mirrored: bool = False,
         frames=None,
         mirror_at: int | Sequence[int] | None = None,
+        keep_checkpoints: bool = False,
+        resume: TrackCheckpoint | None = None,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -1297,10 +1374,22 @@ class Tracker:
                 mirror (:meth:`mirrored_state`): the same track up to it (the same draws), then the
                 silhouette's other reading (:func:`~motionbase.track.depth_order.choose_depth_order`'s
                 branch re-tracks); a frame where no filter runs yet (the first) is left as it is.
+            keep_checkpoints: keep where the track stood before every frame in the result
+                (:attr:`TrackResult.checkpoints`; a :class:`TrackerState` and the generator's state
+                a frame), so that it can be tracked on from any frame (``resume``).
+            resume: a checkpoint of an earlier track of the same masks, frames and camera by this
+                tracker (:meth:`TrackResult.checkpoint`): the track goes on from its frame with its
+                state and its generator's state (which ``generator``, or the default one, is set
+                to), and equals, bit for bit, the track from frame 0 that runs as the earlier one up
+                to the checkpoint and as this call asks from there on. Its frames before the
+                checkpoint are the earlier track's (``on_frame`` is called for the frames tracked
+                here only; ``start_mirrored`` and the ``mirror_at`` frames before it belong to that
+                history and are not applied again).
         """
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
-                                keep_clouds, keep_observations, [start_mirrored], [frames], [mirror_at])[0]
+                                keep_clouds, keep_observations, [start_mirrored], [frames], [mirror_at],
+                                keep_checkpoints, [resume])[0]
 
     def track_batch(
         self,
@@ -1314,6 +1403,8 @@ class Tracker:
         start_mirrored: Sequence[bool] | None = None,
         frames: Sequence | None = None,
         mirror_at: Sequence[int | Sequence[int] | None] | None = None,
+        keep_checkpoints: bool = False,
+        resume: Sequence[TrackCheckpoint | None] | None = None,
     ) -> list[TrackResult]:
         """Track several sequences together, one frame of each a step (:meth:`step_batch`).
 
@@ -1330,13 +1421,16 @@ class Tracker:
             on_frame: called after every frame with the sequence's index, the frame's index and
                 :meth:`TrackedFrame.record`.
             keep_clouds, keep_observations: as in :meth:`track`.
-            start_mirrored, frames, mirror_at: per sequence, as in :meth:`track` (default none).
+            start_mirrored, frames, mirror_at, resume: per sequence, as in :meth:`track` (default none).
+            keep_checkpoints: as in :meth:`track`, for every sequence.
 
         Raises:
-            ShapeError: lists of generators, cameras, ``start_mirrored`` flags, frame sequences or
-                ``mirror_at`` frames of another length than the sequences', or a sequence's frames
-                of another count or size than its masks.
-            ConfigError: a ``mirror_at`` not None, a frame index of its sequence or a sequence of them.
+            ShapeError: lists of generators, cameras, ``start_mirrored`` flags, frame sequences,
+                ``mirror_at`` frames or checkpoints of another length than the sequences', a
+                sequence's frames of another count or size than its masks, or a checkpoint of a
+                track of another length.
+            ConfigError: a ``mirror_at`` not None, a frame index of its sequence or a sequence of
+                them; a ``resume`` not None or a :class:`TrackCheckpoint`.
         """
         from tqdm.auto import tqdm
 
@@ -1346,11 +1440,15 @@ class Tracker:
         mirrored = [False] * n if start_mirrored is None else [bool(v) for v in start_mirrored]
         images = [None] * n if frames is None else list(frames)
         turn_at = [()] * n if mirror_at is None else list(mirror_at)
-        if len(gens) != n or len(cams) != n or len(mirrored) != n or len(images) != n or len(turn_at) != n:
+        starts_from = [None] * n if resume is None else list(resume)
+        if (len(gens) != n or len(cams) != n or len(mirrored) != n or len(images) != n or len(turn_at) != n
+                or len(starts_from) != n):
             raise ShapeError(f"track_batch: {n} sequences, {len(gens)} generators, {len(cams)} cameras, "
-                             f"{len(mirrored)} start_mirrored flags, {len(images)} frame sequences and {len(turn_at)} "
-                             "mirror_at frames; one of each per sequence")
+                             f"{len(mirrored)} start_mirrored flags, {len(images)} frame sequences, {len(turn_at)} "
+                             f"mirror_at frames and {len(starts_from)} checkpoints; one of each per sequence")
         turn_at = [_frame_set(a, len(m), k) for k, (m, a) in enumerate(zip(sequences, turn_at))]
+        for k, (m, cp) in enumerate(zip(sequences, starts_from)):
+            _check_checkpoint(cp, len(m), k)
         for k, (m, f) in enumerate(zip(sequences, images)):
             if f is not None and (len(f) != len(m) or (len(m) and tuple(f[0].shape[:2]) != tuple(m[0].shape[-2:]))):
                 raise ShapeError(f"track_batch: sequence {k} has {len(m)} masks of {tuple(m[0].shape[-2:])} but "
@@ -1362,14 +1460,39 @@ class Tracker:
         states = [self.initial_state(mirrored[i]) for i in range(n)]
         frames: list[list[TrackedFrame]] = [[] for _ in range(n)]
         seen: list[list] = [[] for _ in range(n)]
+        kept_states: list[list] = [[] for _ in range(n)]
+        kept_gens: list[list] = [[] for _ in range(n)]
+        starts = [0] * n
+        for i, cp in enumerate(starts_from):
+            if cp is None:
+                continue
+            # the earlier track up to the checkpoint: its frames, state and draws
+            a, src = cp.frame, cp.source
+            starts[i] = a
+            states[i] = src.states[a]
+            gens[i].set_state(src.generator_states[a])
+            frames[i] = list(src.frames[:a])
+            if cams[i] is None:
+                cams[i] = src.camera
+            if keep_observations:
+                seen[i] = (list(src.observations[:a]) if src.observations is not None
+                           else [_without_edges(windows[i].at(k)) for k in range(a)])
+                windows[i].release(a - 1)
+            if keep_checkpoints:
+                kept_states[i], kept_gens[i] = list(src.states[:a]), list(src.generator_states[:a])
         t0 = time.perf_counter()
-        with tqdm(total=sum(lengths), desc="track", unit="frame", disable=not progress, leave=False) as bar:
-            for t in range(max(lengths, default=0)):
-                active = [i for i in range(n) if t < lengths[i]]
+        with tqdm(total=sum(lengths) - sum(starts), desc="track", unit="frame", disable=not progress,
+                  leave=False) as bar:
+            for t in range(min(starts, default=0), max(lengths, default=0)):
+                active = [i for i in range(n) if starts[i] <= t < lengths[i]]
                 obs = [windows[i].at(t) for i in active]
                 if keep_observations:  # (a frame's edges are read once, by the filter: not kept)
                     for i, o in zip(active, obs):
-                        seen[i].append(o if o.edges is None else replace(o, edges=None))
+                        seen[i].append(_without_edges(o))
+                if keep_checkpoints:  # where each stood before the frame
+                    for i in active:
+                        kept_states[i].append(states[i])
+                        kept_gens[i].append(gens[i].get_state())
                 for i, o in zip(active, obs):
                     if cams[i] is None:
                         cams[i] = ImageCamera.for_input(o.image_size)
@@ -1385,9 +1508,17 @@ class Tracker:
                         on_frame(i, t, fr.record())
                 bar.update(len(active))
         seconds = time.perf_counter() - t0
-        total = max(1, sum(lengths))
-        return [replace(self.result(frames[i], states[i], seconds * (lengths[i] / total if n > 1 else 1.0), cams[i]),
-                        observations=seen[i] if keep_observations else None)
+        total = max(1, sum(lengths) - sum(starts))
+        checkpoints: list = [None] * n
+        if keep_checkpoints:
+            for i in range(n):
+                checkpoints[i] = TrackCheckpoints(
+                    frames=tuple(frames[i]), states=tuple(kept_states[i]) + (states[i],),
+                    generator_states=tuple(kept_gens[i]) + (gens[i].get_state(),),
+                    observations=tuple(seen[i]) if keep_observations else None, camera=cams[i])
+        return [replace(self.result(frames[i], states[i],
+                                    seconds * ((lengths[i] - starts[i]) / total if n > 1 else 1.0), cams[i]),
+                        observations=seen[i] if keep_observations else None, checkpoints=checkpoints[i])
                 for i in range(n)]
 
     def result(self, frames: Sequence[TrackedFrame], state: TrackerState, seconds: float,

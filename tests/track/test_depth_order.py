@@ -102,7 +102,7 @@ def test_frames_of_another_length_or_size_are_refused(walk_model, shaded):
         tr.track(shaded.masks, frames=shaded.frames[:5])
     with pytest.raises(ShapeError, match="frames of"):
         tr.track(shaded.masks, frames=shaded.frames[:, :100])
-    with pytest.raises(ShapeError, match="1 start_mirrored flags, 2 frame sequences and 1 mirror_at frames"):
+    with pytest.raises(ShapeError, match="1 start_mirrored flags, 2 frame sequences, 1 mirror_at frames and 1 checkpoints"):
         tr.track_batch([shaded.masks], frames=[shaded.frames, shaded.frames])
     empty = tr.track(shaded.masks[:0], frames=shaded.frames[:0])  # an empty sequence with its (no) frames
     assert empty.n_frames == 0
@@ -689,13 +689,111 @@ def test_mirror_at_outside_the_sequence_is_refused(walk_model, shaded, bad):
         tr.track_batch([shaded.masks[:10]], mirror_at=[None, None])
 
 
+def _same(a, b) -> bool:
+    """Equal bit for bit, NaN where NaN (blank frames' costs, frames without another reading)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return a.shape == b.shape and bool(((a == b) | (torch.isnan(a) & torch.isnan(b))).all())
+
+
+_FIELDS = ("base", "heading", "joints", "cost", "best_cost", "ess", "valid", "reinit", "root", "alt_base",
+           "reading_prob", "reading_evidence")
+
+
+def test_resume_from_a_checkpoint_equals_the_track_from_its_start(walk_model, shaded):
+    """track(resume=checkpoint(a), mirror_at=a) gives, bit for bit, the track with mirror_at=a from
+    frame 0, tracking only the frames from a on; resumed tracks keep checkpoints of their whole clip."""
+    tr = _tracker(walk_model)
+    masks, frames, cam = shaded.masks[:12], shaded.frames[:12], shaded.camera
+    first = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, keep_checkpoints=True,
+                     keep_observations=True)
+    cps = first.checkpoints
+    assert len(cps) == 12 and len(cps.states) == len(cps.generator_states) == 13 and len(cps.observations) == 12
+    assert [s.frame for s in cps.states] == list(range(13)) and cps.camera is first.camera
+    plain = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames)
+    assert plain.checkpoints is None and all(_same(getattr(plain, k), getattr(first, k)) for k in _FIELDS)
+    for a in (1, 5, 11):
+        whole = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, mirror_at=a,
+                         keep_observations=True)
+        seen = []
+        got = tr.track(masks, torch.Generator().manual_seed(99), camera=cam, frames=frames, mirror_at=a,
+                       resume=first.checkpoint(a), keep_observations=True, keep_checkpoints=True,
+                       on_frame=lambda t, rec: seen.append(t))
+        assert seen == list(range(a, 12))  # only the frames tracked here
+        for k in _FIELDS:
+            assert _same(getattr(got, k), getattr(whole, k)), (a, k)
+        assert [o.bbox for o in got.observations] == [o.bbox for o in whole.observations]
+        assert len(got.checkpoints) == 12 and got.checkpoints.states[:a] == cps.states[:a]
+        # a resumed track's own checkpoints: its earlier turn is in the history from there on
+        if a == 5:
+            nested = tr.track(masks, None, camera=cam, frames=frames, mirror_at=8, resume=got.checkpoint(8))
+            both = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, mirror_at=(5, 8))
+            assert all(_same(getattr(nested, k), getattr(both, k)) for k in _FIELDS)
+    # the last checkpoint: nothing left to track, the earlier track as it was
+    end = tr.track(masks, None, camera=cam, frames=frames, resume=first.checkpoint(12))
+    assert all(_same(getattr(end, k), getattr(first, k)) for k in _FIELDS)
+    # without observations kept in the checkpoints, the frames before it are observed again
+    bare = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, keep_checkpoints=True)
+    again = tr.track(masks, None, camera=cam, frames=frames, resume=bare.checkpoint(4), keep_observations=True)
+    assert [o.bbox for o in again.observations] == [o.bbox for o in first.observations]
+
+
+def test_a_resumed_sequence_in_a_batch_equals_it_alone(walk_model, shaded):
+    tr = _tracker(walk_model)
+    masks, cam = shaded.masks[:10], shaded.camera
+    first = tr.track(masks, torch.Generator().manual_seed(1), camera=cam, keep_checkpoints=True)
+    alone = tr.track(masks, None, camera=cam, mirror_at=6, resume=first.checkpoint(6))
+    fresh = tr.track(masks[:7], torch.Generator().manual_seed(2), camera=cam)
+    got = tr.track_batch([masks, masks[:7]], [torch.Generator(), torch.Generator().manual_seed(2)], [cam, cam],
+                         mirror_at=[6, None], resume=[first.checkpoint(6), None])
+    assert all(_same(getattr(got[0], k), getattr(alone, k)) for k in _FIELDS)
+    assert all(_same(getattr(got[1], k), getattr(fresh, k)) for k in _FIELDS)
+
+
+def test_bad_checkpoints_are_refused(walk_model, shaded):
+    tr = _tracker(walk_model)
+    masks = shaded.masks[:6]
+    plain = tr.track(masks, torch.Generator().manual_seed(1), camera=shaded.camera)
+    with pytest.raises(ConfigError, match="kept no checkpoints: track it with keep_checkpoints=True"):
+        plain.checkpoint(2)
+    kept = tr.track(masks, torch.Generator().manual_seed(1), camera=shaded.camera, keep_checkpoints=True)
+    for bad in (-1, 7, 2.0, True, "2"):
+        with pytest.raises(ConfigError, match=r"checkpoint: frame must be an index in \[0, 6\]"):
+            kept.checkpoint(bad)
+    with pytest.raises(ConfigError, match="sequence 0's resume must be None or a TrackCheckpoint"):
+        tr.track(masks, resume=3)
+    with pytest.raises(ShapeError, match="sequence 0 has 5 frames but its checkpoint is of a track of 6"):
+        tr.track(masks[:5], resume=kept.checkpoint(2))
+    with pytest.raises(ShapeError, match="and 2 checkpoints"):
+        tr.track_batch([masks], resume=[None, None])
+
+
+def test_branch_tracks_resume_from_the_kept_tracks_checkpoint(monkeypatch, walk_model):
+    """A kept track with checkpoints: each branch re-track is handed its checkpoint at the turn."""
+    tr = _tracker(walk_model)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 30)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(30, dtype=torch.float64))
+    asked = []
+    first = _track_stand_in([5.0] * 30)
+    first.checkpoints = "the first's"
+    first.checkpoint = lambda frame: asked.append(frame) or ("checkpoint", frame)
+    good, good_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([0.4] * 30, body=1.0)
+    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames: good_order)
+    _distances_of_the_stand_ins(monkeypatch, [])
+    starts = []
+    out = D.branch_tracks(tr, first, _order([0.4] * 20 + [-0.5] * 10), None, FRAMES,
+                          lambda flips, start: starts.append((flips, start)) or (good, None))
+    assert starts == [((20,), ("checkpoint", 20))] and asked == [20] and out[0] is good
+
+
 def _track_stand_in(cost, other_reading=True):
     """A track of len(cost) frames; as a continuation, ``other_reading``: its estimates nearer the
     kept track's mirrors than the kept track's own (what the mirror_distances stand-in returns)."""
     T = len(cost)
     return SimpleNamespace(camera=None, root=None, valid=torch.ones(T, dtype=torch.bool), n_frames=T,
                            heading=torch.zeros(T, dtype=torch.float64), cost=torch.tensor(cost, dtype=torch.float64),
-                           distances=(0.03, 0.15) if other_reading else (0.18, 0.03))
+                           distances=(0.03, 0.15) if other_reading else (0.18, 0.03), checkpoints=None)
 
 
 def _distances_of_the_stand_ins(monkeypatch, spans):
@@ -740,8 +838,9 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     _distances_of_the_stand_ins(monkeypatch, spans)
     calls = []
 
-    def track_from(flips):
+    def track_from(flips, start):
         calls.append(flips)
+        assert start is None  # (the stand-ins keep no checkpoints)
         return good, ["records"]
 
     result, order, records, runs, turned, tries = D.branch_tracks(tr, first, flipped, None, FRAMES, track_from)
@@ -751,12 +850,12 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     dear = _track_stand_in([5.0] * 20 + [6.0] * 10)
     orders[id(dear)] = good_order
     calls.clear()
-    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips: calls.append(flips) or (dear, None))
+    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips, start: calls.append(flips) or (dear, None))
     assert out[0] is first and out[1] is flipped and out[2] is None and out[3] == () and out[4] == () and out[5] == 1
     # one that fits better but stays nearer the kept track than its mirrors (not the other reading): refused
     between = _track_stand_in([5.0] * 20 + [4.0] * 10, other_reading=False)
     orders[id(between)] = good_order
-    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips: (between, None))
+    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips, start: (between, None))
     assert out[0] is first and out[3] == () and out[5] == 1
     # two runs: the second tried with the first's turn before it kept; max_tracks bounds the tries
     two = _order([-0.5] * 8 + [0.4] * 12 + [-0.5] * 10)
@@ -765,7 +864,7 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     orders.update({id(half): half_order, id(both): both_order})
     calls.clear()
 
-    def turned_at(flips):
+    def turned_at(flips, start):
         calls.append(flips)
         return (half if flips == (20,) else both), None
 
@@ -803,7 +902,7 @@ def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeyp
     _distances_of_the_stand_ins(monkeypatch, [])
     start = _track_stand_in([5.0] * 30)
     choice = D.choose_depth_order(tr, start, None, FRAMES, lambda m: pytest.fail("tracked again"),
-                                  lambda mirrored, flips: calls.append((mirrored, flips)) or (fitted, ["r"]))
+                                  lambda mirrored, flips, start: calls.append((mirrored, flips)) or (fitted, ["r"]))
     assert calls == [(False, (20,))] and choice.result is fitted and choice.kept == "first"
     assert choice.branch_runs == ((20, 30),) and choice.turned_at == (20,) and choice.branch_tracks == 1
     assert choice.segments == () and choice.frames_mirrored == 0 and choice.records == ["r"]
@@ -816,7 +915,7 @@ def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeyp
     est, mir = torch.full((30,), 8.0, dtype=torch.float64), torch.full((30,), 7.5, dtype=torch.float64)
     monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (est, mir))
     choice = D.choose_depth_order(tr, start, None, FRAMES, lambda m: pytest.fail("tracked again"),
-                                  lambda mirrored, flips: (dear, ["r"]))
+                                  lambda mirrored, flips, start: (dear, ["r"]))
     assert choice.branch_runs == () and choice.turned_at == () and choice.branch_tracks == 1
     assert choice.segments == ((20, 30),) and choice.frames_mirrored == 10 and choice.result == "mirrored frames"
     assert choice.records is None
