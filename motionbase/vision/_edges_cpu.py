@@ -1,4 +1,5 @@
-"""The compiled CPU kernel of :func:`motionbase.vision.edges.occluding_samples`' cover test.
+"""The compiled CPU kernels of :func:`motionbase.vision.edges.occluding_samples`' cover test and
+of :func:`motionbase.vision.edges.raster_bodies`' z-buffer.
 
 For every body, every side point against every other capsule: inside its image, and if so, is the
 point's rim nearer than that capsule's front surface by ``min_gap``. The torch path forms the
@@ -15,7 +16,7 @@ import torch
 
 from motionbase._numba import AVAILABLE, numba  # the torch path remains where numba cannot be imported
 
-__all__ = ["AVAILABLE", "occluding_edge_cpu", "warm_up"]
+__all__ = ["AVAILABLE", "occluding_edge_cpu", "raster_cpu", "warm_up"]
 
 if AVAILABLE:
     @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
@@ -44,6 +45,73 @@ if AVAILABLE:
                         ok = False
                         break
                 out[i, k] = covered and ok
+
+
+if AVAILABLE:
+    from motionbase.match._histogram_cpu import _fma
+
+    @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
+    def _raster_kernel(a, d, len2, za, dz, r_px, rho, px_per_m, box, xs, ys, c, label, depth, facing):  # pragma: no cover
+        """The z-buffer of raster_bodies: every pixel of each body's box against every capsule,
+        in the input dtype, operation by operation as the torch path (``xs``, ``ys``: the pixels'
+        coordinates and ``c``: 0, 1, inf, all in the dtype)."""
+        n, s_count = len2.shape
+        zero, one, inf = c[0], c[1], c[2]
+        for i in range(n):
+            x0, y0, x1, y1 = box[i, 0], box[i, 1], box[i, 2], box[i, 3]
+            for y in numba.prange(y0, y1 + 1):
+                py = ys[y]
+                for x in range(x0, x1 + 1):
+                    px = xs[x]
+                    best = inf
+                    arg = 0
+                    best_front = zero
+                    for s in range(s_count):
+                        ax, ay, dx, dy = a[i, s, 0], a[i, s, 1], d[i, s, 0], d[i, s, 1]
+                        # t* = clamp((p − a)·d / |d|², 0, 1)
+                        t = ((px - ax) * dx + (py - ay) * dy) / len2[i, s]
+                        t = min(max(t, zero), one)
+                        ex, ey = px - (ax + t * dx), py - (ay + t * dy)
+                        # |p − q| as torch.linalg.vector_norm forms it: √(fma(e_y, e_y, e_x²))
+                        dist = np.sqrt(_fma(ey, ey, ex * ex))
+                        # z(t) − √(ρ² − (d / px_per_m)²), where the pixel is inside the capsule's image
+                        dm = dist / px_per_m[i, s]
+                        front = np.sqrt(max(rho[i, s] * rho[i, s] - dm * dm, zero))
+                        z = za[i, s] + t * dz[i, s] - front if dist < r_px[i, s] else inf
+                        if z < best:  # (the first of equal depths, as torch's min)
+                            best, arg, best_front = z, s, front
+                    if best < inf:
+                        label[i, y, x] = arg
+                        depth[i, y, x] = best
+                        # cos of the normal to the line of sight: √(1 − (d/ρ)²) of the winning capsule
+                        facing[i, y, x] = best_front / rho[i, arg]
+                    else:
+                        label[i, y, x] = -1
+                        depth[i, y, x] = best
+                        facing[i, y, x] = zero
+
+
+def raster_cpu(a: torch.Tensor, d: torch.Tensor, len2: torch.Tensor, za: torch.Tensor, dz: torch.Tensor,
+               r_px: torch.Tensor, rho: torch.Tensor, px_per_m: torch.Tensor, box: torch.Tensor,
+               image_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The z-buffer of :func:`~motionbase.vision.edges.raster_bodies` with the compiled kernel.
+
+    Shapes:
+        a, d: (B, S, 2) pixels; len2, za, dz, r_px, rho, px_per_m: (B, S); box: (B, 4) int64
+        ``x0, y0, x1, y1`` (inclusive; empty where ``x1 < x0``) → label (B, H, W) int64, depth
+        and facing (B, H, W) in the dtype.
+    """
+    B = a.shape[0]
+    H, W = image_size
+    arr = [x.detach().contiguous().numpy() for x in (a, d, len2, za, dz, r_px, rho, px_per_m)]
+    dt = arr[0].dtype
+    label = np.full((B, H, W), -1, dtype=np.int64)
+    depth = np.full((B, H, W), np.inf, dtype=dt)
+    facing = np.zeros((B, H, W), dtype=dt)
+    consts = np.array([0.0, 1.0, np.inf], dtype=dt)
+    _raster_kernel(*arr, box.detach().contiguous().numpy().astype(np.int64), np.arange(W, dtype=dt),
+                   np.arange(H, dtype=dt), consts, label, depth, facing)
+    return torch.from_numpy(label), torch.from_numpy(depth), torch.from_numpy(facing)
 
 
 def occluding_edge_cpu(pts: torch.Tensor, z_pt: torch.Tensor, own: torch.Tensor, a: torch.Tensor, d: torch.Tensor,

@@ -121,14 +121,18 @@ def _project(points: torch.Tensor, camera: ImageCamera) -> torch.Tensor:
 
 
 def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, radius: torch.Tensor,
-                  camera: ImageCamera) -> BodyRaster:
+                  camera: ImageCamera, backend: str = "auto") -> BodyRaster:
     """Capsule bodies drawn with depth in the camera's image (a z-buffer of the capsules).
 
     Each segment ``s`` is the capsule of radius ``radius[s]`` (metres) around joints
     ``start[s] → end[s]``. A pixel ``p`` lies in its image when its distance to the projected axis
     is below the projected radius ``ρ f / Z`` (``Z`` the axis point's depth; weak perspective: the
     camera's depth); the surface there is ``√(ρ² − d²)`` (``d`` the distance in metres) nearer than
-    the axis. The nearest surface wins.
+    the axis. The nearest surface wins. ``backend``: ``"auto"`` (the compiled kernel of
+    :mod:`motionbase.vision._edges_cpu` for CPU tensors without autograd: the same arithmetic per
+    pixel, without the (h, w, S) temporaries; the same labels, and depths and facings within an
+    ulp, where torch's vectorised square root is not correctly rounded and libm's is), ``"torch"``
+    or ``"compiled"``.
 
     Shapes:
         joints: (B, J, 3) camera frame, metres; start, end: (S,) joint indices; radius: (S,) or
@@ -136,11 +140,20 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
 
     Raises:
         ShapeError: joints not (B, J, 3), or segments of different lengths.
+        ConfigError: an unknown ``backend``, or ``"compiled"`` where numba cannot be imported.
     """
     check_tensor(joints, "joints", trailing=(None, 3))
     if joints.ndim != 3:
         raise ShapeError(f"joints must have shape (B, J, 3), got {tuple(joints.shape)}")
     _check_segments(start, end, radius, joints.shape[0])
+    if backend not in ("auto", "torch", "compiled"):
+        raise ConfigError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
+    from motionbase.vision import _edges_cpu
+
+    compiled = backend == "compiled" or (backend == "auto" and _edges_cpu.AVAILABLE and joints.device.type == "cpu"
+                                         and not (torch.is_grad_enabled() and joints.requires_grad))
+    if compiled and not _edges_cpu.AVAILABLE:
+        raise ConfigError("the compiled backend needs numba, which cannot be imported here")
     B = joints.shape[0]
     H, W = camera.image_size
     dt = joints.dtype
@@ -151,6 +164,17 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
     px_per_m = camera.focal / mid_z                                 # (B, S)
     r_px = rho * px_per_m
     dev = joints.device
+    if compiled:
+        with torch.no_grad():
+            d = b - a
+            # (the box and the capsules' constants as the torch path forms them)
+            lo = (torch.minimum(a, b) - r_px[..., None]).min(1).values.floor()
+            hi = (torch.maximum(a, b) + r_px[..., None]).max(1).values.ceil()
+            box = torch.stack([lo[:, 0].clamp_min(0), lo[:, 1].clamp_min(0), hi[:, 0].clamp_max(W - 1),
+                               hi[:, 1].clamp_max(H - 1)], -1).to(torch.int64)
+            label, depth, facing = _edges_cpu.raster_cpu(a, d, (d * d).sum(-1).clamp_min(1e-12), pa[..., 2],
+                                                         pb[..., 2] - pa[..., 2], r_px, rho, px_per_m, box, (H, W))
+        return BodyRaster(label, depth, facing)
     ys = torch.arange(H, dtype=dt, device=dev)
     xs = torch.arange(W, dtype=dt, device=dev)
     label = torch.full((B, H, W), -1, dtype=torch.long, device=dev)

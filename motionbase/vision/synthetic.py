@@ -157,8 +157,10 @@ def render_sequence(
         image_camera = ImageCamera(tuple(image_size), float(focal) if focal is not None else default_focal(image_size[0]),
                                    "synthetic", perspective=focal is not None,
                                    depth=None if focal is not None else float(distance))
+        # (the torch path's raster: its shades round to 8 bits, where the compiled kernel's last-ulp
+        # difference in a depth or a facing could move a grey level and so every track of the frames)
         frames = torch.cat([shaded_frames(raster_bodies(cam_frame[i : i + chunk_size], g.start, g.end, g.radius,
-                                                        image_camera), albedo)
+                                                        image_camera, backend="torch"), albedo)
                             for i in range(0, cam_frame.shape[0], chunk_size)])
     heading_true = unwrap_angles(h_rel + float(heading), 0)
     heading_true = heading_true - 2 * math.pi * torch.round(heading_true.mean() / (2 * math.pi))

@@ -66,6 +66,37 @@ def test_raster_equals_a_pixel_loop(camera):
     assert 0 < r.facing[0][torch.from_numpy(inside)].max() <= 1
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("camera", CAMERAS, ids=["pinhole", "weak"])
+def test_compiled_raster_equals_the_torch_path(camera, dtype):
+    """The compiled z-buffer against the torch path on a batch of bodies (the crossing, its depth
+    mirror, one moved half out of the image, one wholly outside): the same labels; depths and
+    facings within an ulp (torch's vectorised square root is not always correctly rounded)."""
+    j = _crossing()
+    bodies = torch.cat([j, E.depth_mirror_joints(j), j + torch.tensor([0.9, 0.0, 0.0], dtype=torch.float64),
+                        j + torch.tensor([9.0, 0.0, 0.0], dtype=torch.float64)]).to(dtype)
+    ref = E.raster_bodies(bodies, START, END, RADIUS, camera, backend="torch")
+    got = E.raster_bodies(bodies, START, END, RADIUS, camera, backend="compiled")
+    auto = E.raster_bodies(bodies, START, END, RADIUS, camera)
+    assert torch.equal(got.label, ref.label) and torch.equal(auto.label, got.label) and (ref.label[3] == -1).all()
+    assert got.depth.dtype == got.facing.dtype == dtype and got.label.dtype == torch.long
+    inside = ref.label >= 0
+    assert torch.isinf(got.depth[~inside]).all() and (got.facing[~inside] == 0).all()
+    eps = torch.finfo(dtype).eps
+    torch.testing.assert_close(got.depth[inside], ref.depth[inside], rtol=4 * eps, atol=0)
+    torch.testing.assert_close(got.facing[inside], ref.facing[inside], rtol=0, atol=64 * eps)
+    # what the depth order reads from them, the same
+    assert torch.equal(E.occluding_edges(got), E.occluding_edges(ref))
+    # with autograd the torch path runs
+    grad = bodies.clone().requires_grad_(True)
+    assert torch.equal(E.raster_bodies(grad, START, END, RADIUS, camera).label, ref.label)
+
+
+def test_raster_backend_is_checked():
+    with pytest.raises(ConfigError, match="backend must be 'auto', 'torch' or 'compiled', got 'gpu'"):
+        E.raster_bodies(_crossing(), START, END, RADIUS, CAMERAS[0], backend="gpu")
+
+
 def test_occluding_edges_are_the_near_limbs_outline_where_it_crosses():
     cam = CAMERAS[0]
     r = E.raster_bodies(_crossing(), START, END, RADIUS, cam)
