@@ -10,7 +10,7 @@ activities:
   jack: actions/jack.yaml
   jump: actions/jump.yaml
   pjump: actions/pjump.yaml
-  run: running.yaml
+  run: running_straight.yaml   # the straight runs' dynamics (running_straight.yaml says why)
   walk: walking_3subjects.yaml
   wave1: actions/wave1.yaml
   wave2: actions/wave2.yaml

@@ -5,7 +5,7 @@ name: activities
 description: Walking, running and boxing (an upper-body activity), one base space each.
 activities:
   walking: walking_3subjects.yaml   # three walkers: the bank must know other people's walks
-  running: running.yaml
+  running: running_straight.yaml   # the straight runs' dynamics (running_straight.yaml says why)
   boxing: boxing.yaml
 output:
   dir: runs/activities

@@ -123,13 +123,20 @@ class ModelConfig:
 
 @dataclass
 class DynamicsConfig:
-    """AR(2) dynamics: least squares, optional k-step fine-tuning, RLS forgetting factor."""
+    """AR(2) dynamics: least squares, optional k-step fine-tuning, RLS forgetting factor.
+
+    ``trials``: more trials (specs as ``data.trials``) whose motion the dynamics learn from too,
+    each projected onto the base space that ``data.trials`` alone span (their own last
+    ``data.heldout_fraction`` held out likewise): more cycles of the motion for the AR(2) fit
+    without widening the space the poses are drawn from.
+    """
 
     fine_tune: bool = False
     horizon: int = 10
     steps: int = 200
     lr: float = 1e-3
     forgetting: float = 0.995
+    trials: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -307,6 +314,10 @@ def _validate(cfg: TrainConfig, source: str) -> None:
     at_least(d.horizon, 1, "dynamics.horizon")
     at_least(d.steps, 0, "dynamics.steps")
     positive_finite(d.lr, "dynamics.lr")
+    named = {str(parse_trial_spec(t, source)) for t in cfg.data.trials}
+    for t in d.trials:
+        if str(parse_trial_spec(t, source)) in named:
+            raise ConfigError(f"{source}: dynamics.trials names {t}, which data.trials holds already")
     sk = cfg.body.skeleton
     if sk is not None and not sk.lower().endswith(".asf"):
         from motionbase.mocap.cmu import parse_subject

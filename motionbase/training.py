@@ -217,9 +217,20 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
         prior = prior.em(X, n_iter=m.em_iterations, reg=m.prior_reg)
     done("mixture prior")
 
-    # ---- dynamics
+    # ---- dynamics (from the base space's trials and dynamics.trials, projected onto the space)
     p = base.n_components
-    usable = [c for c in coords if c.shape[0] >= 3]
+    more = [load_trial(parse_trial_spec(t), cfg.data.root, m.fps, cfg.data.download) for t in cfg.dynamics.trials]
+    for tr in more:
+        if tuple(tr.motion.channel_names) != layout.channel_names:
+            raise ConfigError(f"dynamics trial {tr.spec}: its skeleton's channels differ from the model skeleton's "
+                              f"({body_asf.name})")
+    if m.mirror:
+        more = more + [mirror_trial(tr) for tr in more]
+    more_states = [state_of(tr.motion.poses, layout, m.state) for tr in more]
+    more_splits = [_split(s.shape[0], cfg.data.heldout_fraction) for s in more_states]
+    dyn_coords = coords + [base.project(s[:k]) for s, k in zip(more_states, more_splits)]
+    held_coords = held_coords + [base.project(s[k:]) for s, k in zip(more_states, more_splits)]
+    usable = [c for c in dyn_coords if c.shape[0] >= 3]
     if not usable:
         raise ConfigError("every trial is shorter than 3 frames at model.fps: AR(2) needs at least 3")
     dyn = AR2Dynamics(p, forgetting=cfg.dynamics.forgetting).fit(usable)
@@ -232,7 +243,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
 
     # ---- how the activity moves through the scene; the motion that retimes the dynamics
     locomotion = _locomotion(originals, layout, m.fps)
-    retime = _retime_data(trials, splits, base, layout, m.state)
+    retime = _retime_data(trials + more, splits + more_splits, base, layout, m.state)
     done("locomotion")
 
     # ---- model + report
@@ -256,6 +267,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     )
     n = len(originals)
     report = _report(cfg, originals, layout, states[:n], splits[:n], base, km, prior, dyn, held_eval, fine, key_sources)
+    report["dynamics_trials"] = list(cfg.dynamics.trials)
     report["mirror"] = _mirror_report(model) if m.mirror else None
     report["locomotion"] = _locomotion_report(locomotion)
     report["retime"] = {"fps": retime.fps, "sequences": len(retime.sequences), "frames": retime.frames} if retime else None

@@ -179,6 +179,36 @@ def test_raw_state_model(cmu_root, trained, walk_model):
         poses_of_models(models[:2], xs[:2], [hs[1], hs[1]])
 
 
+def test_dynamics_trials_join_the_ar2_fit_on_the_same_base_space(cmu_root, trained):
+    """dynamics.trials: the base space, motion phases and prior are those of data.trials alone; the
+    AR(2) is the least-squares fit (an independent lstsq here) on both sets' training parts in
+    that space, and their tails join the held-out errors."""
+    from motionbase.training import state_of
+
+    cfg = small_cfg(cmu_root)
+    cfg.dynamics.trials = ["16_22[0:300]"]
+    more = train(cfg, progress=False)
+    m, m0 = more.model, trained.model
+    for a, b in ((m.base.mean, m0.base.mean), (m.base.basis, m0.base.basis), (m.key_frames, m0.key_frames)):
+        assert torch.equal(a, b)
+    assert not torch.equal(m.dynamics.M1, m0.dynamics.M1)
+    assert more.report["dynamics_trials"] == ["16_22[0:300]"] and trained.report["dynamics_trials"] == []
+    held, held0 = more.report["ar2"]["held_out"], trained.report["ar2"]["held_out"]
+    assert held["sequences"] == held0["sequences"] + 1 and held["frames"] == held0["frames"] + 15  # 75 frames, 20 %
+    # the fit: [M1 M2] = argmin ‖Y − Z W‖ over the pairs inside each training part
+    coords = []
+    for t in ("16_15", "16_21[0:300]", "16_22[0:300]"):
+        tr = load_trial(t, cmu_root, 30, False)
+        s = state_of(tr.motion.poses, m.layout, "canonical")
+        coords.append(m.base.project(s[: s.shape[0] - int(round(0.2 * s.shape[0]))]).double())
+    Z = torch.cat([torch.cat([c[1:-1], c[:-2]], 1) for c in coords])
+    Y = torch.cat([c[2:] for c in coords])
+    W = torch.linalg.lstsq(Z, Y, driver="gelsd").solution
+    torch.testing.assert_close(m.dynamics.M1.double(), W[:5].T, atol=1e-9, rtol=0)
+    torch.testing.assert_close(m.dynamics.M2.double(), W[5:].T, atol=1e-9, rtol=0)
+    assert m.config["dynamics"]["trials"] == ["16_22[0:300]"]
+
+
 def test_training_errors(cmu_root):
     with pytest.raises(ConfigError, match="n_components = 70 is larger than the state dimension 58"):
         train(small_cfg(cmu_root, n_components=70), progress=False)
