@@ -125,10 +125,11 @@ class ModelConfig:
 class DynamicsConfig:
     """AR(2) dynamics: least squares, optional k-step fine-tuning, RLS forgetting factor.
 
-    ``trials``: more trials (specs as ``data.trials``) whose motion the dynamics learn from too,
-    each projected onto the base space that ``data.trials`` alone span (their own last
-    ``data.heldout_fraction`` held out likewise): more cycles of the motion for the AR(2) fit
-    without widening the space the poses are drawn from.
+    ``trials``: more trials (specs as ``data.trials``, none of them there or twice here) whose
+    motion the dynamics learn from too, each projected onto the base space that ``data.trials``
+    alone span (their own last ``data.heldout_fraction`` held out likewise, and their mirrors
+    added with ``model.mirror``): more cycles of the motion for the AR(2) fit without widening the
+    space the poses are drawn from.
     """
 
     fine_tune: bool = False
@@ -314,10 +315,13 @@ def _validate(cfg: TrainConfig, source: str) -> None:
     at_least(d.horizon, 1, "dynamics.horizon")
     at_least(d.steps, 0, "dynamics.steps")
     positive_finite(d.lr, "dynamics.lr")
-    named = {str(parse_trial_spec(t, source)) for t in cfg.data.trials}
+    # (a trial in both lists, or twice in dynamics.trials, would count its frames twice: by name, any range)
+    named = {parse_trial_spec(t, source).name for t in cfg.data.trials}
     for t in d.trials:
-        if str(parse_trial_spec(t, source)) in named:
-            raise ConfigError(f"{source}: dynamics.trials names {t}, which data.trials holds already")
+        name = parse_trial_spec(t, source).name
+        if name in named:
+            raise ConfigError(f"{source}: dynamics.trials names {t}, which data.trials or dynamics.trials holds already")
+        named.add(name)
     sk = cfg.body.skeleton
     if sk is not None and not sk.lower().endswith(".asf"):
         from motionbase.mocap.cmu import parse_subject

@@ -712,6 +712,8 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
                                   keep_checkpoints=any(offline[i] and _frames_of(options, inputs[i], dones[i]) is not None
                                                        for i in todo))
         for i, res in zip(todo, out):
+            if not (offline[i] and _frames_of(options, inputs[i], dones[i]) is not None):
+                res = replace(res, checkpoints=None)  # (only the depth order's branch re-tracks read them)
             results[i] = res if (options.smooth and offline[i]) else replace(res, clouds=None)
             timings[i]["loop_s"] = res.seconds
             if len(todo) > 1:
@@ -794,7 +796,7 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
 
     frames = _frames_of(options, inp, done)
     if frames is None and clip_travel(tracker, result) is None:
-        return result
+        return replace(result, checkpoints=None)
 
     def track_again(mirrored: bool, turn_at: tuple = (), resume=None):
         # (from a checkpoint: the kept track's records up to it, then the new frames')

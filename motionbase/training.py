@@ -243,7 +243,11 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
 
     # ---- how the activity moves through the scene; the motion that retimes the dynamics
     locomotion = _locomotion(originals, layout, m.fps)
-    retime = _retime_data(trials + more, splits + more_splits, base, layout, m.state)
+    # (the dynamics trials recorded at the base trials' rate join the retime data; others cannot)
+    rate = {float(tr.source_motion.fps) for tr in trials if tr.source_motion is not None}
+    same = [k for k, tr in enumerate(more) if tr.source_motion is not None and {float(tr.source_motion.fps)} == rate]
+    retime = _retime_data(trials + [more[k] for k in same], splits + [more_splits[k] for k in same], base, layout,
+                          m.state)
     done("locomotion")
 
     # ---- model + report

@@ -421,6 +421,8 @@ class TrackCheckpoints:
         generator_states: the generator's state at the same T + 1 points (``torch.Generator.get_state``).
         observations: the observations the filter read (with ``keep_observations``; else None).
         camera: the camera the track ran under.
+        seconds: the track's loop seconds over its T frames (a resumed track counts, pro rata, the
+            earlier track's for the frames before its checkpoint).
     """
 
     frames: tuple = field(repr=False)
@@ -428,6 +430,7 @@ class TrackCheckpoints:
     generator_states: tuple = field(repr=False)
     observations: Optional[tuple] = field(default=None, repr=False)
     camera: Optional[ImageCamera] = None
+    seconds: float = 0.0
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -1384,7 +1387,11 @@ class Tracker:
                 to the checkpoint and as this call asks from there on. Its frames before the
                 checkpoint are the earlier track's (``on_frame`` is called for the frames tracked
                 here only; ``start_mirrored`` and the ``mirror_at`` frames before it belong to that
-                history and are not applied again).
+                history and are not applied again). Those frames keep what the earlier track kept:
+                their particle clouds where it kept them (resume with the same ``keep_clouds``),
+                and their observations, which are measured again only where it kept none. The
+                result's ``seconds`` counts this loop and, pro rata, the earlier track's seconds
+                for the frames before the checkpoint, so that its frame rate is a whole track's.
         """
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
@@ -1411,7 +1418,8 @@ class Tracker:
         The sequences may differ in length and image size; a sequence that has ended drops out of
         the batch. Each result equals, bit for bit, :meth:`track` of its sequence alone with its
         generator and camera. A result's ``seconds`` is its share of the loop's wall clock, by its
-        number of frames.
+        number of frames tracked here (with ``resume``, plus the earlier track's for the frames
+        before the checkpoint, pro rata).
 
         Args:
             sequences: each a sequence of masks as :meth:`track` takes.
@@ -1509,15 +1517,19 @@ class Tracker:
                 bar.update(len(active))
         seconds = time.perf_counter() - t0
         total = max(1, sum(lengths) - sum(starts))
+        # each sequence's share of the loop by its frames tracked here; a resumed one adds the
+        # earlier track's seconds for the frames before its checkpoint, pro rata
+        own = [seconds * ((lengths[i] - starts[i]) / total if n > 1 else 1.0) for i in range(n)]
+        own = [v + (cp.source.seconds * cp.frame / max(1, len(cp.source)) if cp is not None else 0.0)
+               for v, cp in zip(own, starts_from)]
         checkpoints: list = [None] * n
         if keep_checkpoints:
             for i in range(n):
                 checkpoints[i] = TrackCheckpoints(
                     frames=tuple(frames[i]), states=tuple(kept_states[i]) + (states[i],),
                     generator_states=tuple(kept_gens[i]) + (gens[i].get_state(),),
-                    observations=tuple(seen[i]) if keep_observations else None, camera=cams[i])
-        return [replace(self.result(frames[i], states[i],
-                                    seconds * ((lengths[i] - starts[i]) / total if n > 1 else 1.0), cams[i]),
+                    observations=tuple(seen[i]) if keep_observations else None, camera=cams[i], seconds=own[i])
+        return [replace(self.result(frames[i], states[i], own[i], cams[i]),
                         observations=seen[i] if keep_observations else None, checkpoints=checkpoints[i])
                 for i in range(n)]
 

@@ -130,10 +130,14 @@ def occluding_edge_cpu(pts: torch.Tensor, z_pt: torch.Tensor, own: torch.Tensor,
 
 
 def warm_up(dtype: torch.dtype = torch.float32) -> None:
-    """Compile (or load from numba's cache) the kernel for ``dtype`` on a tiny input, so that a
-    tracking loop does not pay for it on its first weighed frame."""
+    """Compile (or load from numba's cache) the cover test's kernel for ``dtype`` and the z-buffer's
+    for float64 (the depth order's) on tiny inputs, so that a tracking loop does not pay for them
+    on its first weighed frame."""
     if not AVAILABLE:
         return
+    o = torch.ones(1, 1, dtype=torch.float64)
+    raster_cpu(torch.zeros(1, 1, 2, dtype=torch.float64), torch.ones(1, 1, 2, dtype=torch.float64), o, o, o, o, o, o,
+               torch.zeros(1, 4, dtype=torch.int64), (1, 1))
     z = torch.zeros
     occluding_edge_cpu(z(1, 1, 2, dtype=dtype), z(1, 1, dtype=dtype), torch.zeros(1, dtype=torch.long),
                        z(1, 1, 2, dtype=dtype), z(1, 1, 2, dtype=dtype), torch.ones(1, 1, dtype=dtype),

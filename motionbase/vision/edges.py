@@ -150,10 +150,13 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
         raise ConfigError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
     from motionbase.vision import _edges_cpu
 
+    grad = torch.is_grad_enabled() and (joints.requires_grad or radius.requires_grad)
     compiled = backend == "compiled" or (backend == "auto" and _edges_cpu.AVAILABLE and joints.device.type == "cpu"
-                                         and not (torch.is_grad_enabled() and joints.requires_grad))
+                                         and not grad)
     if compiled and not _edges_cpu.AVAILABLE:
         raise ConfigError("the compiled backend needs numba, which cannot be imported here")
+    if compiled and joints.device.type != "cpu":
+        raise ConfigError(f"the compiled backend runs on the CPU, the joints are on {joints.device}")
     B = joints.shape[0]
     H, W = camera.image_size
     dt = joints.dtype
@@ -164,14 +167,17 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
     px_per_m = camera.focal / mid_z                                 # (B, S)
     r_px = rho * px_per_m
     dev = joints.device
+    if compiled and not (torch.isfinite(a).all() and torch.isfinite(b).all() and torch.isfinite(r_px).all()):
+        compiled = False  # (a body that does not project: the torch path says so)
     if compiled:
         with torch.no_grad():
             d = b - a
-            # (the box and the capsules' constants as the torch path forms them)
+            # the box as the torch path forms it, clamped in the dtype before the integer cast
+            # (x0 in [0, W], x1 in [−1, W − 1]: x1 < x0 is an empty box there too)
             lo = (torch.minimum(a, b) - r_px[..., None]).min(1).values.floor()
             hi = (torch.maximum(a, b) + r_px[..., None]).max(1).values.ceil()
-            box = torch.stack([lo[:, 0].clamp_min(0), lo[:, 1].clamp_min(0), hi[:, 0].clamp_max(W - 1),
-                               hi[:, 1].clamp_max(H - 1)], -1).to(torch.int64)
+            box = torch.stack([lo[:, 0].clamp(0, W), lo[:, 1].clamp(0, H), hi[:, 0].clamp(-1, W - 1),
+                               hi[:, 1].clamp(-1, H - 1)], -1).to(torch.int64)
             label, depth, facing = _edges_cpu.raster_cpu(a, d, (d * d).sum(-1).clamp_min(1e-12), pa[..., 2],
                                                          pb[..., 2] - pa[..., 2], r_px, rho, px_per_m, box, (H, W))
         return BodyRaster(label, depth, facing)

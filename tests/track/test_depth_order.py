@@ -729,9 +729,14 @@ def test_resume_from_a_checkpoint_equals_the_track_from_its_start(walk_model, sh
             nested = tr.track(masks, None, camera=cam, frames=frames, mirror_at=8, resume=got.checkpoint(8))
             both = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, mirror_at=(5, 8))
             assert all(_same(getattr(nested, k), getattr(both, k)) for k in _FIELDS)
-    # the last checkpoint: nothing left to track, the earlier track as it was
-    end = tr.track(masks, None, camera=cam, frames=frames, resume=first.checkpoint(12))
+    # the last checkpoint: nothing left to track, the earlier track as it was (its seconds too)
+    end = tr.track(masks, None, camera=cam, frames=frames, resume=first.checkpoint(12), keep_checkpoints=True)
     assert all(_same(getattr(end, k), getattr(first, k)) for k in _FIELDS)
+    assert cps.seconds == first.seconds > 0 and end.seconds == pytest.approx(first.seconds, abs=0.01)  # (+ an empty loop)
+    assert end.checkpoints.seconds == end.seconds
+    # a resumed track's seconds: its own loop and the earlier track's for the frames before, pro rata
+    half = tr.track(masks, None, camera=cam, frames=frames, resume=first.checkpoint(6))
+    assert half.seconds > first.seconds * 6 / 12
     # without observations kept in the checkpoints, the frames before it are observed again
     bare = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, keep_checkpoints=True)
     again = tr.track(masks, None, camera=cam, frames=frames, resume=bare.checkpoint(4), keep_observations=True)

@@ -97,6 +97,18 @@ def test_raster_backend_is_checked():
         E.raster_bodies(_crossing(), START, END, RADIUS, CAMERAS[0], backend="gpu")
 
 
+def test_compiled_raster_of_bodies_that_do_not_project_is_the_torch_paths():
+    """A NaN joint: the torch path's error, not a box from a NaN cast; a body far outside: nothing drawn."""
+    bad = _crossing().clone()
+    bad[0, 0, 0] = math.nan
+    for backend in ("torch", "compiled"):
+        with pytest.raises(ValueError, match="cannot convert float NaN to integer"):
+            E.raster_bodies(bad, START, END, RADIUS, CAMERAS[0], backend=backend)
+    far = _crossing() + torch.tensor([1e30, 0.0, 0.0], dtype=torch.float64)
+    r = E.raster_bodies(far, START, END, RADIUS, CAMERAS[0], backend="compiled")
+    assert (r.label == -1).all() and torch.isinf(r.depth).all()
+
+
 def test_occluding_edges_are_the_near_limbs_outline_where_it_crosses():
     cam = CAMERAS[0]
     r = E.raster_bodies(_crossing(), START, END, RADIUS, cam)
