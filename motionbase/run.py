@@ -689,7 +689,8 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
             from motionbase.render import _silhouette_cpu
 
             _silhouette_cpu.warm_up()
-        if any(_frames_of(options, inputs[i], dones[i]) is not None for i in todo):  # the frames' edge kernel
+        images = {i: _frames_of(options, inputs[i], dones[i]) for i in todo}
+        if any(images[i] is not None for i in todo):  # the frames' edge kernel
             from motionbase.vision import _edges_cpu
 
             _edges_cpu.warm_up(model.dtype)
@@ -707,12 +708,11 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
                                   [torch.Generator().manual_seed(options.seed + dones[i]) for i in todo],
                                   [inputs[i].camera for i in todo], progress=progress, on_frame=on_frame,
                                   keep_clouds=options.smooth and any(offline[i] for i in todo), keep_observations=True,
-                                  frames=[_frames_of(options, inputs[i], dones[i]) for i in todo],
+                                  frames=[images[i] for i in todo],
                                   # (where the depth order's branch re-tracks may start from the track's frames)
-                                  keep_checkpoints=any(offline[i] and _frames_of(options, inputs[i], dones[i]) is not None
-                                                       for i in todo))
+                                  keep_checkpoints=any(offline[i] and images[i] is not None for i in todo))
         for i, res in zip(todo, out):
-            if not (offline[i] and _frames_of(options, inputs[i], dones[i]) is not None):
+            if not (offline[i] and images[i] is not None):
                 res = replace(res, checkpoints=None)  # (only the depth order's branch re-tracks read them)
             results[i] = res if (options.smooth and offline[i]) else replace(res, clouds=None)
             timings[i]["loop_s"] = res.seconds

@@ -546,7 +546,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
                             turned, branch_tries)
 
 
-def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from: Callable[[tuple], tuple],
+def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from: Callable[[tuple, object], tuple],
                   max_tracks: int = MAX_BRANCH_TRACKS, sights: Optional[torch.Tensor] = None):
     """The runs of a track's frames whose depth mirrors fit the edges clearly better, each taken
     by tracking the clip again with the filter's state turned to its mirror at the run's first

@@ -555,7 +555,7 @@ class TrackResult:
         if self.checkpoints is None:
             raise ConfigError("this track kept no checkpoints: track it with keep_checkpoints=True")
         n = len(self.checkpoints)
-        if isinstance(frame, bool) or not isinstance(frame, numbers.Integral) or not 0 <= frame <= n:
+        if not _is_frame_index(frame, n + 1):
             raise ConfigError(f"checkpoint: frame must be an index in [0, {n}], got {frame!r}")
         return TrackCheckpoint(int(frame), self.checkpoints)
 
@@ -671,6 +671,11 @@ def _without_edges(obs: Observation) -> Observation:
     return obs if obs.edges is None else replace(obs, edges=None)
 
 
+def _is_frame_index(v, stop: int) -> bool:
+    """``v`` an integer (a numpy one too, not a bool) in ``[0, stop)``."""
+    return not isinstance(v, bool) and isinstance(v, numbers.Integral) and 0 <= v < stop
+
+
 def _frame_set(at, length: int, k: int) -> frozenset:
     """A sequence's ``mirror_at`` (None, a frame index or several) as a set of frame indices.
 
@@ -684,7 +689,7 @@ def _frame_set(at, length: int, k: int) -> frozenset:
     else:
         items = (at,)
     for a in items:
-        if isinstance(a, bool) or not isinstance(a, numbers.Integral) or not 0 <= a < length:
+        if not _is_frame_index(a, length):
             raise ConfigError(f"track_batch: sequence {k}'s mirror_at must be None, a frame index in [0, {length}) "
                               f"or a sequence of them, got {at!r}")
     return frozenset(int(a) for a in items)

@@ -146,17 +146,9 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
     if joints.ndim != 3:
         raise ShapeError(f"joints must have shape (B, J, 3), got {tuple(joints.shape)}")
     _check_segments(start, end, radius, joints.shape[0])
-    if backend not in ("auto", "torch", "compiled"):
-        raise ConfigError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
+    compiled = _compiled_backend(backend, joints, radius)
     from motionbase.vision import _edges_cpu
 
-    grad = torch.is_grad_enabled() and (joints.requires_grad or radius.requires_grad)
-    compiled = backend == "compiled" or (backend == "auto" and _edges_cpu.AVAILABLE and joints.device.type == "cpu"
-                                         and not grad)
-    if compiled and not _edges_cpu.AVAILABLE:
-        raise ConfigError("the compiled backend needs numba, which cannot be imported here")
-    if compiled and joints.device.type != "cpu":
-        raise ConfigError(f"the compiled backend runs on the CPU, the joints are on {joints.device}")
     B = joints.shape[0]
     H, W = camera.image_size
     dt = joints.dtype
@@ -216,6 +208,29 @@ def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, 
         c = torch.gather(front / rho[i], -1, arg[..., None])[..., 0]
         facing[i, y0 : y1 + 1, x0 : x1 + 1] = torch.where(hit, c, torch.zeros_like(c))
     return BodyRaster(label, depth, facing)
+
+
+def _compiled_backend(backend: str, joints: torch.Tensor, *grads: torch.Tensor) -> bool:
+    """Whether ``backend`` (``"auto"``, ``"torch"`` or ``"compiled"``) runs the compiled kernels of
+    :mod:`motionbase.vision._edges_cpu`: ``"auto"`` for CPU tensors without autograd (``joints``
+    and ``grads``).
+
+    Raises:
+        ConfigError: an unknown ``backend``, or ``"compiled"`` where numba cannot be imported or
+            the joints are not on the CPU.
+    """
+    if backend not in ("auto", "torch", "compiled"):
+        raise ConfigError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
+    from motionbase.vision import _edges_cpu
+
+    grad = torch.is_grad_enabled() and any(t.requires_grad for t in (joints, *grads))
+    compiled = backend == "compiled" or (backend == "auto" and _edges_cpu.AVAILABLE and joints.device.type == "cpu"
+                                         and not grad)
+    if compiled and not _edges_cpu.AVAILABLE:
+        raise ConfigError("the compiled backend needs numba, which cannot be imported here")
+    if compiled and joints.device.type != "cpu":
+        raise ConfigError(f"the compiled backend runs on the CPU, the joints are on {joints.device}")
+    return compiled
 
 
 def _check_segments(start: torch.Tensor, end: torch.Tensor, radius: torch.Tensor, n: int) -> None:
@@ -395,14 +410,9 @@ def occluding_samples(joints: torch.Tensor, start: torch.Tensor, end: torch.Tens
         raise ShapeError(f"joints must have shape (N, J, 3), got {tuple(joints.shape)}")
     if samples < 1:
         raise ConfigError(f"samples must be at least 1, got {samples!r}")
-    if backend not in ("auto", "torch", "compiled"):
-        raise ConfigError(f"backend must be 'auto', 'torch' or 'compiled', got {backend!r}")
+    compiled = _compiled_backend(backend, joints)
     from motionbase.vision import _edges_cpu
 
-    compiled = backend == "compiled" or (backend == "auto" and _edges_cpu.AVAILABLE and joints.device.type == "cpu"
-                                         and not (torch.is_grad_enabled() and joints.requires_grad))
-    if compiled and not _edges_cpu.AVAILABLE:
-        raise ConfigError("the compiled backend needs numba, which cannot be imported here")
     _check_segments(start, end, radius, joints.shape[0])
     N, S, dt, dev = joints.shape[0], start.shape[0], joints.dtype, joints.device
     rho = radius.to(dt).expand(N, S)
