@@ -270,7 +270,8 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
         retime=retime,
     )
     n = len(originals)
-    report = _report(cfg, originals, layout, states[:n], splits[:n], base, km, prior, dyn, held_eval, fine, key_sources)
+    report = _report(cfg, originals, layout, states[:n], splits[:n], base, km, prior, dyn, usable, held_eval, fine,
+                     key_sources)
     report["dynamics_trials"] = list(cfg.dynamics.trials)
     report["mirror"] = _mirror_report(model) if m.mirror else None
     report["locomotion"] = _locomotion_report(locomotion)
@@ -355,7 +356,7 @@ def _ar_errors(dyn: AR2Dynamics, seqs: list[torch.Tensor], horizon: int) -> dict
     return out
 
 
-def _report(cfg, trials, layout, states, splits, base, km, prior, dyn, held, fine, key_sources) -> dict:
+def _report(cfg, trials, layout, states, splits, base, km, prior, dyn, fitted, held, fine, key_sources) -> dict:
     m = cfg.model
     per_trial = []
     for tr, s, k in zip(trials, states, splits):
@@ -374,8 +375,8 @@ def _report(cfg, trials, layout, states, splits, base, km, prior, dyn, held, fin
     all_raw = [unwrap_angles(amc_to_state(tr.motion.poses, layout), 0) for tr in trials]
     sizes = torch.bincount(km.labels, minlength=km.centers.shape[0]).tolist()
     horizon = cfg.dynamics.horizon
-    ar = {"held_out": _ar_errors(dyn, held, horizon) if held else None,
-          "train": _ar_errors(dyn, [base.project(s[:k]) for s, k in zip(states, splits) if k >= 3], horizon)}
+    # (train: the sequences the AR(2) was fitted on, those of dynamics.trials and the mirrors included)
+    ar = {"held_out": _ar_errors(dyn, held, horizon) if held else None, "train": _ar_errors(dyn, fitted, horizon)}
     if fine is not None:
         ar["fine_tune"] = {k: (float(v) if isinstance(v, (int, float)) else v) for k, v in vars(fine).items()
                            if isinstance(v, (int, float, bool, str))}

@@ -195,6 +195,9 @@ def test_dynamics_trials_join_the_ar2_fit_on_the_same_base_space(cmu_root, train
     assert more.report["dynamics_trials"] == ["16_22[0:300]"] and trained.report["dynamics_trials"] == []
     held, held0 = more.report["ar2"]["held_out"], trained.report["ar2"]["held_out"]
     assert held["sequences"] == held0["sequences"] + 1 and held["frames"] == held0["frames"] + 15  # 75 frames, 20 %
+    # the in-sample errors are over the sequences the AR(2) was fitted on, the dynamics trial's part included
+    fit, fit0 = more.report["ar2"]["train"], trained.report["ar2"]["train"]
+    assert fit["sequences"] == fit0["sequences"] + 1 and fit["frames"] == fit0["frames"] + 60
     # the fit: [M1 M2] = argmin ‖Y − Z W‖ over the pairs inside each training part
     coords = []
     for t in ("16_15", "16_21[0:300]", "16_22[0:300]"):
