@@ -139,10 +139,12 @@ def _model(name: str, config_path: str, out: Path, data_root: Optional[str]):
 
 
 def _train_states(cfg, model):
+    """The canonical states of the motion the model's dynamics learnt from (``data.trials`` and
+    ``dynamics.trials``), for the full-state baseline's random walk."""
     from motionbase.training import state_of, load_trial
 
     return [state_of(load_trial(t, cfg.data.root, model.fps, cfg.data.download).motion.poses, model.layout, "canonical")
-            for t in cfg.data.trials]
+            for t in [*cfg.data.trials, *cfg.dynamics.trials]]
 
 
 # ------------------------------------------------------------------------------------------ metrics

@@ -74,6 +74,19 @@ def test_baselines_run_and_oracle_is_exact_in_the_base_space(walk_model, heldout
     torch.testing.assert_close(walk_model.amc_to_base(o.poses)[0], x, atol=1e-9, rtol=0)
 
 
+def test_the_full_state_baseline_learns_from_the_models_dynamics_trials(walk_model, cmu_root):
+    """The random walk's states are those of data.trials and dynamics.trials, in that order."""
+    from motionbase.config import load_config
+    from motionbase.eval.bench import _train_states
+    from motionbase.training import load_trial, state_of
+
+    cfg = load_config("configs/walking.yaml", [f"data.root={cmu_root}", 'dynamics.trials=["16_11[0:60]"]'])
+    states = _train_states(cfg, walk_model)
+    assert len(states) == len(cfg.data.trials) + 1
+    want = state_of(load_trial("16_11[0:60]", cmu_root, walk_model.fps).motion.poses, walk_model.layout, "canonical")
+    torch.testing.assert_close(states[-1], want, atol=0, rtol=0)
+
+
 def test_config_errors(tmp_path):
     p = tmp_path / "e.yaml"
     p.write_text("methods: [tracker, magic]\n")
