@@ -202,7 +202,8 @@ class DepthOrderChoice:
 
 
 def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GAP,
-                truncation: float = DEFAULT_TRUNCATION, erode: int = DEFAULT_ERODE) -> DepthOrder:
+                   truncation: float = DEFAULT_TRUNCATION, erode: int = DEFAULT_ERODE,
+                   like: Optional[tuple] = None) -> DepthOrder:
     """Each frame of a track against its depth mirror, by the frame's edges inside its silhouette.
 
     The estimate is drawn where the track put it: its root-relative joints in the camera frame at
@@ -212,9 +213,14 @@ def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GA
         model: the :class:`~motionbase.model.MotionModel` that tracked (its body's capsules).
         result: a :class:`~motionbase.track.tracker.TrackResult` with its camera.
         masks: (T, H, W) the silhouettes it tracked; frames: (T, H, W) grey or (T, H, W, 3) RGB, 8-bit.
+        like: ``(track, order)``, another track of the same frames (the same camera) and its
+            :class:`DepthOrder`: the frames where this track's estimate is that track's, bit for
+            bit (the same validity, joints and root: a track resumed from its checkpoint, before
+            the checkpoint), take its scores instead of being scored again.
 
     Raises:
-        ShapeError: masks or frames of another length than the track, or of other sizes.
+        ShapeError: masks or frames of another length than the track, or of other sizes; a
+            ``like`` track of another length.
     """
     clock = time.perf_counter()
     T = result.n_frames
@@ -225,7 +231,11 @@ def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GA
     nan = torch.full((T,), math.nan, dtype=torch.float64)
     body, mirror = nan.clone(), nan.clone()
     root = result.root if result.root is not None else torch.full((T, 3), math.nan, dtype=torch.float64)
+    known = _same_estimates(result, like[0]) if like is not None else torch.zeros(T, dtype=torch.bool)
     for t in range(T):
+        if bool(known[t]):
+            body[t], mirror[t] = like[1].body[t], like[1].mirror[t]
+            continue
         if not bool(result.valid[t]) or not bool(torch.isfinite(root[t]).all()):
             continue
         mask = torch.as_tensor(masks[t]) != 0
@@ -234,6 +244,26 @@ def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GA
         ev = depth_order_evidence(joints, segments, result.camera, em, None, min_gap, truncation)
         body[t], mirror[t] = ev.body, ev.mirror
     return DepthOrder(body, mirror, mirror - body, time.perf_counter() - clock)
+
+
+def _same_estimates(result, other) -> torch.Tensor:
+    """(T,) bool: the frames where two tracks' estimates are the same, bit for bit (validity,
+    joints and root, NaN equal to NaN; the same dtypes and the same camera object)."""
+    T = result.n_frames
+    if other.n_frames != T:
+        raise ShapeError(f"depth_order: a track of {T} frames against a like track of {other.n_frames}")
+    none = torch.zeros(T, dtype=torch.bool)
+    if other.camera is not result.camera or (result.root is None) != (other.root is None):
+        return none
+
+    def equal(x, y):  # (T, ...) → (T,)
+        if x.dtype != y.dtype or x.shape != y.shape:
+            return none
+        same = (x == y) | (torch.isnan(x) & torch.isnan(y)) if x.is_floating_point() else x == y
+        return same.reshape(T, -1).all(-1)
+
+    same = equal(result.valid, other.valid) & equal(result.joints, other.joints)
+    return same & equal(result.root, other.root) if result.root is not None else same
 
 
 def mirror_segments(margin: torch.Tensor, gain: float = SEGMENT_GAIN, min_frames: int = MIN_EVIDENCE_FRAMES,
@@ -610,7 +640,8 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
             flips = tuple(f for f in turned if f < at) + (at,)
             tries += 1
             again, again_records = track_from(flips, result.checkpoint(at) if result.checkpoints is not None else None)
-            other = depth_order_of(tracker.model, again, masks, frames)
+            # (the frames before the turn, where it resumed from the checkpoint, are the kept track's)
+            other = depth_order_of(tracker.model, again, masks, frames, like=(result, order))
             # over the run, the continuation the kept track's other reading: nearer its mirrors than itself
             to_mirror, to_itself = mirror_distances(tracker, result, again, sights, at, b)
             if to_mirror < to_itself and continues_better(result, order, again, other, at):

@@ -773,6 +773,34 @@ def test_bad_checkpoints_are_refused(walk_model, shaded):
         tr.track_batch([masks], resume=[None, None])
 
 
+def test_depth_order_of_a_resumed_track_takes_the_kept_tracks_scores_before_the_checkpoint(monkeypatch, walk_model,
+                                                                                          shaded):
+    """like=(kept, its order): the frames a resumed track shares with the kept track are not scored
+    again, and the order equals the one scored frame by frame."""
+    tr = _tracker(walk_model)
+    masks, frames, cam = shaded.masks[:12], shaded.frames[:12], shaded.camera
+    kept = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, keep_checkpoints=True)
+    again = tr.track(masks, None, camera=cam, frames=frames, mirror_at=7, resume=kept.checkpoint(7))
+    order = D.depth_order_of(walk_model, kept, masks, frames)
+    scored = []
+    evidence = D.depth_order_evidence
+    monkeypatch.setattr(D, "depth_order_evidence", lambda *a, **k: scored.append(1) or evidence(*a, **k))
+    fresh = D.depth_order_of(walk_model, again, masks, frames)
+    n_fresh = len(scored)
+    reused = D.depth_order_of(walk_model, again, masks, frames, like=(kept, order))
+    assert n_fresh == 12 and len(scored) - n_fresh == 5  # frames 7 … 11
+    for k in ("body", "mirror", "margin"):
+        assert _same(getattr(reused, k), getattr(fresh, k)), k
+    # a track that shares no frame (another seed) is scored whole; one of another length is refused
+    other = tr.track(masks, torch.Generator().manual_seed(4), camera=cam, frames=frames)
+    scored.clear()
+    D.depth_order_of(walk_model, other, masks, frames, like=(kept, order))
+    assert len(scored) == 12
+    short = tr.track(masks[:11], None, camera=cam, frames=frames[:11])
+    with pytest.raises(ShapeError, match="a track of 12 frames against a like track of 11"):
+        D.depth_order_of(walk_model, kept, masks, frames, like=(short, order))
+
+
 def test_branch_tracks_resume_from_the_kept_tracks_checkpoint(monkeypatch, walk_model):
     """A kept track with checkpoints: each branch re-track is handed its checkpoint at the turn."""
     tr = _tracker(walk_model)
@@ -784,7 +812,7 @@ def test_branch_tracks_resume_from_the_kept_tracks_checkpoint(monkeypatch, walk_
     first.checkpoints = "the first's"
     first.checkpoint = lambda frame: asked.append(frame) or ("checkpoint", frame)
     good, good_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([0.4] * 30, body=1.0)
-    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames: good_order)
+    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames, **kw: good_order)
     _distances_of_the_stand_ins(monkeypatch, [])
     starts = []
     out = D.branch_tracks(tr, first, _order([0.4] * 20 + [-0.5] * 10), None, FRAMES,
@@ -838,7 +866,7 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     flipped = _order([0.4] * 20 + [-0.5] * 10)
     good, good_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([0.4] * 30, body=1.0)
     orders = {id(good): good_order}
-    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames: orders[id(result)])
+    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames, **kw: orders[id(result)])
     spans = []
     _distances_of_the_stand_ins(monkeypatch, spans)
     calls = []
@@ -897,7 +925,7 @@ def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeyp
     first = [0.4] * 20 + [-0.5] * 10
     fitted, fitted_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([0.4] * 30, body=1.0)
     monkeypatch.setattr(D, "depth_order_of",
-                        lambda model, result, masks, frames: fitted_order if result is fitted else _order(first))
+                        lambda model, result, masks, frames, **kw: fitted_order if result is fitted else _order(first))
     tr = _tracker(walk_model)
     monkeypatch.setattr(tr, "mirror_frames", lambda *a: pytest.fail("frames mirrored"))
     monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 30)
@@ -914,7 +942,7 @@ def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeyp
     # a continuation that fits no better: the run weighed as without track_branch, by its frames' mirrors
     dear = _track_stand_in([5.0] * 20 + [6.0] * 10)
     monkeypatch.setattr(D, "depth_order_of",
-                        lambda model, result, masks, frames: fitted_order if result is dear else _order(first))
+                        lambda model, result, masks, frames, **kw: fitted_order if result is dear else _order(first))
     taken = []
     monkeypatch.setattr(tr, "mirror_frames", lambda result, take, sights: taken.append(take) or "mirrored frames")
     est, mir = torch.full((30,), 8.0, dtype=torch.float64), torch.full((30,), 7.5, dtype=torch.float64)
