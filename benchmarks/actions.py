@@ -28,6 +28,7 @@ import argparse
 import re
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -97,10 +98,12 @@ def weizmann(bt: BankTracker, root: Path, names: list[str]) -> list[tuple[str, s
     from motionbase.vision.masks import load_weizmann_masks
 
     columns = [read(n) for n in bt.names]
-    print("| sequence | truth | bank | lead | verdict | mean probability of the truth | mean cost per activity | "
-          "IoU (filter) | frames | s |")
-    print("|---|---|---|---:|---|---:|---|---:|---:|---:|")
-    rows, verdicts, t_all = [], [], time.perf_counter()
+    # the same tracks read again as a still camera's (Weizmann's camera stands still): a slow person weighs too
+    still_settings = replace(bt.bank_settings, still_camera=True)
+    print("| sequence | truth | bank | lead | verdict | still camera | mean probability of the truth | "
+          "mean cost per activity | IoU (filter) | frames | s |")
+    print("|---|---|---|---:|---|---|---:|---|---:|---:|---:|")
+    rows, verdicts, stills, t_all = [], [], [], time.perf_counter()
     for i, name in enumerate(names):
         masks = load_weizmann_masks(root / "weizmann/original_masks.mat", name)
         truth = label_of(name)
@@ -111,16 +114,23 @@ def weizmann(bt: BankTracker, root: Path, names: list[str]) -> list[tuple[str, s
         p = f"{float(r.prob[:, columns.index(truth)].mean()):.3f}" if truth in columns else "–"
         costs = ", ".join(f"{read(k)} {v:.2f}" for k, v in r.mean_costs().items())
         verdict = read(r.verdict) if r.recognised else "none"
+        own, bt.bank_settings = bt.bank_settings, still_settings
+        try:
+            still = read(bt.weigh(r.results).main_name) if r.recognised else "none"
+        finally:
+            bt.bank_settings = own
         rows.append((truth, said))
         verdicts.append((truth, verdict))
-        print(f"| {name} | {truth} | {said} | {r.lead:.3f} | {verdict} | {p} | {costs} | {_iou(bt, r, masks):.3f} | "
-              f"{len(masks)} | {seconds:.1f} |", flush=True)
-    right = sum(1 for t, b in rows if t == b)
-    no_skip = [(t, b) for t, b in rows if t != "skip"]
-    print(f"\nWeizmann, {len(rows)} sequences: {right} right ({100 * right / len(rows):.1f} %, skip counted); "
-          f"{sum(1 for t, b in no_skip if t == b)} of {len(no_skip)} without skip; "
-          f"{time.perf_counter() - t_all:.0f} s\n")
-    print(confusion(rows, columns + (["none"] if any(b == "none" for _, b in rows) else [])) + "\n")
+        stills.append((truth, still))
+        print(f"| {name} | {truth} | {said} | {r.lead:.3f} | {verdict} | {still} | {p} | {costs} | "
+              f"{_iou(bt, r, masks):.3f} | {len(masks)} | {seconds:.1f} |", flush=True)
+    for title, got in (("", rows), (" read as a still camera's (BankSettings.still_camera)", stills)):
+        right = sum(1 for t, b in got if t == b)
+        no_skip = [(t, b) for t, b in got if t != "skip"]
+        print(f"\nWeizmann, {len(got)} sequences{title}: {right} right ({100 * right / len(got):.1f} %, skip counted); "
+              f"{sum(1 for t, b in no_skip if t == b)} of {len(no_skip)} without skip; "
+              f"{time.perf_counter() - t_all:.0f} s\n")
+        print(confusion(got, columns + (["none"] if any(b == "none" for _, b in got) else [])) + "\n")
     if bt.bank.levels is not None:
         _verdicts(verdicts, rows, columns, bt)
     return rows

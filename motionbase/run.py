@@ -98,8 +98,8 @@ class RunOptions:
         overlay, viewer: write ``overlay.mp4`` and ``viewer.html``.
         online: the filter alone (no offline pass after it).
         refine, smooth: the refinement through the soft renderer; the particle smoother before it.
-        speed, switch_rate, interact: a bank's activity chain (``BankSettings``' ``speed_evidence``,
-            ``switch_rate``, ``interact``).
+        speed, still_camera, switch_rate, interact: a bank's activity chain (``BankSettings``'
+            ``speed_evidence``, ``still_camera``, ``switch_rate``, ``interact``).
         resume: continue an interrupted run in each input's folder after its last finished frame.
         progress: progress bars.
         started, before: the run's clock: ``time.perf_counter()`` when it started, and the seconds the
@@ -126,6 +126,7 @@ class RunOptions:
     refine: bool = True
     smooth: bool = False
     speed: bool = True
+    still_camera: bool = False
     switch_rate: float = BANK_SWITCH_RATE
     interact: bool = False
     resume: bool = False
@@ -487,7 +488,7 @@ def _activity(options: RunOptions, bank, settings, inp: "RunInput", progress: bo
                   "segments": activity_segments([0] * T, bank.names, inp.fps), "mean_prob": {name: 1.0},
                   "mean_cost": {name: None}, "particles_each": settings.filter.n_particles, "seconds": 0.0,
                   "speed_evidence": False, "speed_mps": None, "speed_frames": 0, "proposals": None,
-                  "switch_rate": None, "interact": False}
+                  "switch_rate": None, "interact": False, "still_camera": False}
         seconds = time.perf_counter() - clock
     else:
         bt = BankTracker(bank, settings, _bank_settings(options), fps=inp.fps)
@@ -507,7 +508,7 @@ def _activity(options: RunOptions, bank, settings, inp: "RunInput", progress: bo
                   "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
                   "particles_each": bt.trackers[0].filter.settings.n_particles,
                   "seconds": round(seconds, 3),
-                  "speed_evidence": bres.speed is not None,
+                  "speed_evidence": bres.speed is not None, "still_camera": bt.bank_settings.still_camera,
                   "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
                   "speed_frames": bres.speed_frames,
                   # the shared proposals: [frame, activity] of each proposal frame's turn (None: each activity
@@ -526,10 +527,11 @@ def _activity(options: RunOptions, bank, settings, inp: "RunInput", progress: bo
 
 
 def _bank_settings(options: RunOptions):
-    """The activity chain's settings of the options (``speed``, ``switch_rate``, ``interact``)."""
+    """The activity chain's settings of the options (``speed``, ``still_camera``, ``switch_rate``, ``interact``)."""
     from motionbase.track.bank_tracker import BankSettings
 
-    return BankSettings(speed_evidence=options.speed, switch_rate=options.switch_rate, interact=options.interact)
+    return BankSettings(speed_evidence=options.speed, still_camera=options.still_camera,
+                        switch_rate=options.switch_rate, interact=options.interact)
 
 
 def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
@@ -542,6 +544,7 @@ def _activity_of_record(rec: dict, seconds: float, read_back: bool) -> dict:
             # records from before the speed of travel was weighed lack these three
             "speed_evidence": rec.get("speed_evidence", False), "speed_mps": rec.get("speed_mps"),
             "speed_frames": rec.get("speed_frames", 0), "proposals": rec.get("proposals"),
+            "still_camera": rec.get("still_camera", False),  # (records from before it: the default)
             # records from before these: every one had evidence, kept no online probabilities, and
             # tracked side by side (the chain's switch rate not kept)
             "recognised": rec.get("recognised", True), "switch_rate": rec.get("switch_rate"),
@@ -603,7 +606,7 @@ def _read_activity(path: Path, names: Sequence[str], frames: int, fingerprint: s
         if not (isinstance(a["speed_evidence"], bool) and (v is None or (isinstance(v, (int, float))
                 and not isinstance(v, bool) and math.isfinite(v) and v >= 0))
                 and isinstance(a["speed_frames"], int) and not isinstance(a["speed_frames"], bool)
-                and 0 <= a["speed_frames"] <= len(a["activity"])):
+                and 0 <= a["speed_frames"] <= len(a["activity"]) and isinstance(a["still_camera"], bool)):
             raise ValueError("its speed of travel is not that of a record")
         online, T, K = a["activity_prob_online"], len(a["activity"]), len(a["activity_names"])
         rate, moved = a["switch_rate"], a["moved"]
@@ -978,6 +981,7 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
                        activity_mean_cost=activity["mean_cost"], activity_particles_each=activity["particles_each"],
                        activity_read_back=activity["read_back"], activity_speed_evidence=activity["speed_evidence"],
                        activity_speed_mps=activity["speed_mps"], activity_speed_frames=activity["speed_frames"],
+                       activity_still_camera=activity["still_camera"],
                        activity_proposals=activity["proposals"], activity_switch_rate=activity["switch_rate"],
                        activity_interact=activity["interact"], activity_moved=activity["moved"],
                        activity_verdict=activity["verdict"], activity_lead=activity["lead"],

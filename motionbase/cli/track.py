@@ -136,6 +136,9 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-speed", action="store_true",
                    help="with a bank: tell the activities apart by the silhouettes' costs alone, not also by the "
                         "person's speed of travel (for a camera that moves)")
+    p.add_argument("--still-camera", action="store_true",
+                   help="with a bank: the camera and the ground stand still (no camera that follows, no "
+                        "treadmill), so a person on the spot is evidence against the activities that travel")
     p.add_argument("--switch-rate", type=_non_negative("--switch-rate"), default=BANK_SWITCH_RATE,
                    help=f"with a bank: expected changes of activity per second (default {BANK_SWITCH_RATE:g}; 0: the "
                         "activity never changes)")
@@ -210,7 +213,8 @@ def options_from_args(args: argparse.Namespace, progress: bool = False, demo: bo
         walk_through=getattr(args, "walk_through", False), shaded=_shaded(args, demo),
         edges=not getattr(args, "no_edges", False), data_root=getattr(args, "data", None),
         overlay=not args.no_overlay, viewer=not args.no_viewer, online=args.online, refine=not args.no_refine,
-        smooth=args.smooth, speed=not args.no_speed, switch_rate=args.switch_rate, interact=args.interact,
+        smooth=args.smooth, speed=not args.no_speed, still_camera=args.still_camera, switch_rate=args.switch_rate,
+        interact=args.interact,
         resume=getattr(args, "resume", False), progress=progress, before=before, **clock)
 
 
@@ -349,9 +353,10 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _note_unused_bank_options(args, bank) -> None:
-    """A note when ``--no-speed``, ``--switch-rate`` or ``--interact`` is given without a bank of
-    several activities, which alone reads them (the run goes on)."""
-    given = [flag for flag, on in (("--no-speed", args.no_speed), ("--switch-rate", args.switch_rate != BANK_SWITCH_RATE),
+    """A note when ``--no-speed``, ``--still-camera``, ``--switch-rate`` or ``--interact`` is given
+    without a bank of several activities, which alone reads them (the run goes on)."""
+    given = [flag for flag, on in (("--no-speed", args.no_speed), ("--still-camera", args.still_camera),
+                                   ("--switch-rate", args.switch_rate != BANK_SWITCH_RATE),
                                    ("--interact", args.interact)) if on]
     if given and (bank is None or len(bank) < 2):
         what = "one model" if bank is None else "a bank of one activity"

@@ -26,8 +26,10 @@ weak-perspective camera (its depth is the camera's, so only the sideways part of
 seen), nor a window of fewer than 5 frames (an input at 2.5 frames/s or less, with the 1 s
 window): mocap rendered on the spot and a panning camera are weighed by the costs alone
 (:func:`speed_log_evidence`), as long as their path stays below ``min_speed`` (a body the bank
-cannot pose, e.g. bending, can read a false speed from its size). Blank frames, which have no
-costs, still have the speed. The online probabilities then read half a window ahead; the
+cannot pose, e.g. bending, can read a false speed from its size). Where the user knows the camera
+and the ground stand still (``still_camera``), a slow person tells too, against the activities that
+travel: every measured frame weighs ``−(log(v_t + v₀) − log(m_k + v₀))² / (2 σ_v²) / W`` with
+``v₀ = min_speed``. Blank frames, which have no costs, still have the speed. The online probabilities then read half a window ahead; the
 interacting step (below) weighs by the costs alone.
 
 With ``interact`` the filters exchange particles after every frame as the chain expects the
@@ -113,7 +115,11 @@ class BankSettings:
         speed_sigma: σ_v, the spread of log speed about an activity's own: between people (a walk
             at 0.8–1.5 m/s) and of a path measured from the body's size (about 10 %).
         speed_window: seconds of path each frame's speed is fitted over (W = its frames).
-        min_speed: m/s below which a frame's speed tells nothing.
+        min_speed: m/s below which a frame's speed tells nothing (and, with ``still_camera``, ``v₀``).
+        still_camera: the camera stands still and so does the ground under the person (no camera
+            that follows, no treadmill, no clip rendered on the spot): a slow person is evidence
+            too, against the activities that travel (:func:`speed_log_evidence`). Off by default:
+            where the camera or the ground moves with the person, a walker measures 0 m/s.
     """
 
     switch_rate: float = 0.2
@@ -127,6 +133,7 @@ class BankSettings:
     speed_sigma: float = 0.3
     speed_window: float = DEFAULT_TRAVEL_WINDOW
     min_speed: float = DEFAULT_MIN_SPEED
+    still_camera: bool = False
 
     def __post_init__(self) -> None:
         r, lam = self.switch_rate, self.temperature
@@ -139,7 +146,7 @@ class BankSettings:
             raise ConfigError(f"proposal_floor must be a number in [0, 1], got {eps!r}")
         if isinstance(self.min_particles, bool) or not isinstance(self.min_particles, int) or self.min_particles < 1:
             raise ConfigError(f"min_particles must be an int >= 1, got {self.min_particles!r}")
-        for name in ("split_particles", "share_proposals", "interact", "speed_evidence"):
+        for name in ("split_particles", "share_proposals", "interact", "speed_evidence", "still_camera"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
         for name, lo_open in (("speed_sigma", True), ("speed_window", True), ("min_speed", False)):
@@ -147,6 +154,8 @@ class BankSettings:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 \
                     or (lo_open and v == 0):
                 raise ConfigError(f"{name} must be a finite number {'>' if lo_open else '>='} 0, got {v!r}")
+        if self.still_camera and self.min_speed == 0:
+            raise ConfigError("still_camera weighs every speed against min_speed as its v₀: min_speed must be > 0")
 
 
 #: The slowest an activity's own speed is taken to be (m/s): log m_k stays finite for one learnt standing still.
@@ -154,13 +163,16 @@ MIN_ACTIVITY_SPEED = 0.05
 
 
 def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma: float, min_speed: float,
-                       frames_per_window: float) -> torch.Tensor:
+                       frames_per_window: float, still: bool = False) -> torch.Tensor:
     """log p(v_t | k) of the person's speed under each activity's (module docstring), 0 where it tells nothing.
 
     ``log p(v_t | k) = −(log v_t − log m_k)² / (2 σ²) / W`` on frames with a finite speed of at least
     ``min_speed``; the terms common to every activity (``−log v_t − log σ − ½ log 2π``) are left
     out, as they cancel in the activities' probabilities. ``m_k`` is held at
-    :data:`MIN_ACTIVITY_SPEED` or above.
+    :data:`MIN_ACTIVITY_SPEED` or above. ``still`` (a still camera over still ground,
+    :attr:`BankSettings.still_camera`): every frame with a finite speed weighs
+    ``−(log(v_t + v₀) − log(m_k + v₀))² / (2 σ²) / W`` with ``v₀ = min_speed``, so a person on
+    the spot is evidence against an activity that travels (and the log stays finite at 0).
 
     Shapes:
         speed: (T,) m/s (NaN: not measured), activity_speed: (K,) m/s → (T, K) float64.
@@ -177,8 +189,17 @@ def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma:
             raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
     if isinstance(min_speed, bool) or not isinstance(min_speed, (int, float)) or not 0 <= min_speed < math.inf:
         raise ConfigError(f"min_speed must be a finite number >= 0, got {min_speed!r}")
+    if not isinstance(still, bool):
+        raise ConfigError(f"still must be True or False, got {still!r}")
+    if still and not min_speed > 0:
+        raise ConfigError(f"a still camera's speed evidence needs min_speed > 0 (its v₀), got {min_speed!r}")
     v = speed.to(torch.float64)
     m = activity_speed.to(torch.float64).clamp_min(MIN_ACTIVITY_SPEED)
+    if still:
+        usable = torch.isfinite(v)[:, None]
+        # log p(v | k) = −(log(v + v₀) − log(m_k + v₀))² / (2σ²) / W,  v₀ = min_speed
+        z = (torch.log(torch.nan_to_num(v).clamp_min(0.0) + min_speed)[:, None] - torch.log(m + min_speed)[None, :]) / sigma
+        return torch.where(usable, -0.5 * z * z / frames_per_window, torch.zeros_like(z))
     usable = (torch.isfinite(v) & (v >= min_speed) & (v > 0))[:, None]
     # log p(v | k) = −(log v − log m_k)² / (2σ²) / W
     z = (torch.log(v.clamp_min(1e-300))[:, None] - torch.log(m)[None, :]) / sigma
@@ -708,7 +729,7 @@ class BankTracker:
             speed = self.person_speed(results)
             m = torch.tensor([mdl.locomotion.speed for mdl in self.bank.models], dtype=torch.float64)
             speed_e = speed_log_evidence(speed, m, bs.speed_sigma, bs.min_speed,
-                                         speed_window_frames(bs.speed_window, self.fps))
+                                         speed_window_frames(bs.speed_window, self.fps), bs.still_camera)
             log_e = log_e + speed_e
         filtered, prob = activity_posterior(log_e, self.switch_probability)
         return BankResult(names=self.names, results=tuple(results), log_evidence=log_e, filtered=filtered,

@@ -521,6 +521,7 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     assert summary["activity_particles_each"] == 32 and summary["segments"][0]["start"] == 0
     assert summary["segments"][-1]["end"] == 16 and "activity_s" in summary["timings"]
     assert summary["activity_speed_evidence"] is False and summary["activity_speed_frames"] == 0  # --no-speed
+    assert summary["activity_still_camera"] is False
     # one model's proposals, shared: frame 10's went to one of the activities
     assert [f for f, _ in summary["activity_proposals"]] == [10]
     assert summary["activity_proposals"][0][1] in summary["activities"]

@@ -135,7 +135,9 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
                       ({"speed_evidence": None}, "speed_evidence must be True or False"),
                       ({"speed_sigma": 0}, "speed_sigma must be a finite number > 0, got 0"),
                       ({"speed_window": -1.0}, "speed_window must be a finite number > 0"),
-                      ({"min_speed": math.inf}, "min_speed must be a finite number >= 0")):
+                      ({"min_speed": math.inf}, "min_speed must be a finite number >= 0"),
+                      ({"still_camera": 1}, "still_camera must be True or False, got 1"),
+                      ({"still_camera": True, "min_speed": 0.0}, "min_speed must be > 0")):
         with pytest.raises(ConfigError, match=match):
             BankSettings(**kw)
     # r ≤ fps · ln K: staying at least as likely as each move (25 ln 2 = 17.33 per second)
@@ -414,6 +416,25 @@ def test_speed_log_evidence_against_the_formula():
             speed_log_evidence(v, m, *args)
 
 
+def test_a_still_cameras_speed_evidence_against_the_formula():
+    """still=True: every measured speed weighs, v₀ = min_speed added to the person's and the activity's."""
+    v = torch.tensor([1.2, 3.0, 0.1, math.nan, 0.4, 0.0], dtype=torch.float64)
+    m = torch.tensor([1.1, 2.8, 0.0], dtype=torch.float64)
+    got = speed_log_evidence(v, m, 0.3, 0.4, 25, still=True)
+    want = np.zeros((6, 3))
+    for t, vt in enumerate(v.tolist()):
+        for k, mk in enumerate(m.tolist()):
+            if math.isfinite(vt):
+                want[t, k] = -((math.log(vt + 0.4) - math.log(max(mk, MIN_ACTIVITY_SPEED) + 0.4)) ** 2) / (2 * 0.3**2) / 25
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-12, atol=0)
+    assert (got[3] == 0).all() and int(got[2].argmax()) == 2 and int(got[5].argmax()) == 2  # on the spot: the still one
+    assert torch.equal(got[[0, 1]].argmax(1), torch.tensor([0, 1]))
+    with pytest.raises(ConfigError, match="still must be True or False"):
+        speed_log_evidence(v, m, 0.3, 0.4, 25, still="yes")
+    with pytest.raises(ConfigError, match=r"needs min_speed > 0 \(its v₀\), got 0"):
+        speed_log_evidence(v, m, 0.3, 0, 25, still=True)
+
+
 def test_the_speed_of_travel_tells_a_tie_apart(walk_run_bank, heldout_walk):
     """Two activities with the same costs on every frame: a path at a runner's speed makes running
     the more probable, one at a walker's walking, one standing still (or not measured) neither."""
@@ -450,6 +471,15 @@ def test_the_speed_of_travel_tells_a_tie_apart(walk_run_bank, heldout_walk):
     torch.testing.assert_close(still.prob, torch.full((T, 2), 0.5, dtype=torch.float64))
     unmeasured = bt.weigh(path(3.0, measured=False))
     assert torch.isnan(unmeasured.speed).all() and (unmeasured.prob == 0.5).all()
+    # a still camera: the person on the spot is evidence too, for the slower activity, on every measured frame
+    held = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=64)),
+                       BankSettings(still_camera=True))
+    on_spot = held.weigh(path(0.0))
+    assert on_spot.main_name == "walking" and on_spot.speed_frames == int(torch.isfinite(on_spot.speed).sum()) > 0
+    want = held.log_evidence(torch.stack([cost, cost], 1)) + speed_log_evidence(on_spot.speed, m, bs.speed_sigma,
+                                                                                  bs.min_speed, 25, still=True)
+    torch.testing.assert_close(on_spot.log_evidence, want, atol=0, rtol=0)
+    assert held.weigh(path(3.0)).main_name == "running" and (held.weigh(path(3.0, measured=False)).prob == 0.5).all()
     # the setting off: the costs alone, no speed read
     off = BankTracker(walk_run_bank, TrackerSettings(filter=FilterSettings(n_particles=64)),
                       BankSettings(speed_evidence=False))
