@@ -969,7 +969,8 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "path": _path_summary(A, fps, camera_height),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
         "readings": _readings_summary(A, perspective=inp.camera.perspective and tracker.settings.perspective,
-                                      edges=bool(passes.get("depth_order") and passes["depth_order"]["frames_with_evidence"])),
+                                      edges=bool(passes.get("depth_order") and passes["depth_order"]["frames_with_evidence"]),
+                                      legs_told=_legs_told(tracker, result, _frames_of(options, inp, 0) is not None)),
         **passes,
     }
     if activity is not None:
@@ -1055,7 +1056,22 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
 AMBIGUOUS_SHARE = 0.5
 
 
-def _readings_summary(A: dict, *, perspective: bool, edges: bool = False) -> dict | None:
+def _legs_told(tracker, result, with_frames: bool) -> bool | None:
+    """False where a walk or run is seen from the front or behind on masks alone
+    (:func:`~motionbase.track.depth_order.seen_from_the_front`; no frames whose image could tell):
+    there which leg is forward is not told apart. None where it does not apply (an activity that
+    does not travel, another view, frames, nothing tracked)."""
+    from motionbase.track.depth_order import seen_from_the_front
+
+    loco = tracker.model.locomotion
+    if (result is None or not result.n_frames or result.observations is None or with_frames
+            or loco is None or not loco.travels):
+        return None
+    sights = tracker.sights_of(result.observations, result.camera)
+    return False if seen_from_the_front(tracker, result, sights) else None
+
+
+def _readings_summary(A: dict, *, perspective: bool, edges: bool = False, legs_told: bool | None = None) -> dict | None:
     """Where the silhouette had two readings the run could not tell apart (``poses.npz``'s
     ``ambiguous``): the frames, their share of the frames that weighed readings, and whether the
     clip as a whole is ambiguous; None when no frame weighed readings.
@@ -1067,7 +1083,10 @@ def _readings_summary(A: dict, *, perspective: bool, edges: bool = False) -> dic
     under a pinhole camera, with the bodies drawn in its perspective
     (:attr:`~motionbase.track.tracker.TrackerSettings.perspective`, ``perspective`` True), the near
     limbs' larger, lower image does, weakly (``"perspective"``). Where the frames' edges decided it
-    (``edges``: the depth-order pass ran, :func:`_depth_order_pass`), ``"edges"``."""
+    (``edges``: the depth-order pass ran, :func:`_depth_order_pass`), ``"edges"``.
+
+    ``legs_told``: False where a walk or run seen from the front or behind on masks alone cannot
+    tell which leg is forward (:func:`_legs_told`), else None."""
     if "ambiguous" not in A:
         return None
     weighed = np.isfinite(A["reading_evidence"]) | np.isfinite(A["reading_prob"])
@@ -1078,7 +1097,8 @@ def _readings_summary(A: dict, *, perspective: bool, edges: bool = False) -> dic
     return {"weighed_frames": n, "ambiguous_frames": [int(t) for t in np.flatnonzero(amb)],
             "ambiguous_share": share, "ambiguous": bool(share is not None and share >= AMBIGUOUS_SHARE),
             "mean_prob": float(np.nanmean(prob)) if n and np.isfinite(prob).any() else None,
-            "depth_mirror_cue": "edges" if edges else "perspective" if perspective else None}
+            "depth_mirror_cue": "edges" if edges else "perspective" if perspective else None,
+            "legs_told": legs_told}
 
 
 def _path_summary(A: dict, fps: float, camera_height) -> dict:

@@ -307,6 +307,9 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"track.py: the silhouette has two readings on {100 * rd['ambiguous_share']:.0f} % of the frames "
                   "and nothing told them apart there (which leg is in front, or the depth mirror); the other is in "
                   "poses.npz (alt_joints, reading_prob)")
+        if rd and rd.get("legs_told") is False:
+            print("track.py: seen from the front or behind on masks: which leg is forward is not told apart (a pose "
+                  "with the legs exchanged fits the masks as well), so the legs may swing the other way throughout")
         do = summary.get("depth_order")
         tv = do.get("travel") if do else None
         if tv and do["decided_by"] == "travel":

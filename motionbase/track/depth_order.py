@@ -67,7 +67,7 @@ from motionbase.vision.edges import (DEFAULT_ERODE, DEFAULT_MIN_GAP, DEFAULT_TRU
 
 __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_order", "mirror_segments",
            "edge_distances", "fits_the_edges_better", "clip_travel", "facing_off_travel", "AGAINST_TRAVEL",
-           "seen_from_the_side", "summed_costs", "mirror_distances",
+           "seen_from_the_side", "seen_from_the_front", "summed_costs", "mirror_distances",
            "TRAVEL_SIGNIFICANCE",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
            "MAX_SEGMENT_TURN", "MAX_BRANCH_TRACKS", "BRANCH_TRY_MARGIN", "branch_tracks", "continues_better"]
@@ -410,6 +410,25 @@ def seen_from_the_side(tracker, result, sights: torch.Tensor) -> bool:
     if not bool(ok.any()):
         return False
     return float(tracker.mirror_turn(result, sights)[ok].median()) <= MAX_SEGMENT_TURN
+
+
+def seen_from_the_front(tracker, result, sights: torch.Tensor) -> bool:
+    """Whether the track is seen within 30° of straight from the front or behind: the median over
+    its tracked frames of how far the depth mirror turns the body
+    (:meth:`~motionbase.track.tracker.Tracker.mirror_turn`) at least ``π −``
+    :data:`MAX_SEGMENT_TURN`. There the depth mirror faces the other way (the direction of travel
+    tells it), but on masks which leg is forward is not told apart: the legs exchanged at the same
+    heading fit the masks as well as the true pose's projection into the base space, or better
+    (docs/benchmarks/accuracy.md, "Seen from the front on masks").
+
+    Shapes:
+        result: a :class:`~motionbase.track.tracker.TrackResult` of T frames; sights: (T,) its
+        frames' lines of sight (:meth:`~motionbase.track.tracker.Tracker.sights_of`) → bool.
+    """
+    ok = result.valid.to(torch.bool) & torch.isfinite(result.heading)
+    if not bool(ok.any()):
+        return False
+    return float(tracker.mirror_turn(result, sights)[ok].median()) >= math.pi - MAX_SEGMENT_TURN
 
 
 def summed_costs(a, b, start: int = 0) -> tuple[float, float]:

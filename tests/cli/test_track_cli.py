@@ -43,6 +43,7 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert rd["ambiguous_share"] == pytest.approx(len(rd["ambiguous_frames"]) / 7)
     # on the spot under weak perspective: nothing in the silhouettes tells the clip from its depth mirror
     assert rd["depth_mirror_cue"] is None and "nothing in the silhouettes says which" in printed
+    assert rd["legs_told"] is None and "which leg is forward" not in printed  # seen from the side
     viewer = (out / summary["viewer"]).read_text()
     assert "other reading" in viewer and '"truth"' in viewer
     assert 0 < summary["mean_iou"] <= 1
@@ -221,6 +222,18 @@ def test_trial_walking_through_the_scene(walk_model_path, cmu_root, tmp_path):
     tx = motion.poses[:, :3].numpy() * load_asf(out / "skeleton.asf").metres_per_unit
     np.testing.assert_allclose(tx, z["root_world"], atol=1e-5)
     assert np.linalg.norm(tx[-1, [0, 2]] - tx[0, [0, 2]]) > 0.5  # the exported walk moves through the scene
+
+
+def test_a_walk_seen_from_the_front_on_masks_says_its_legs_are_not_told_apart(walk_model_path, cmu_root, tmp_path,
+                                                                             capsys):
+    out = tmp_path / "front"
+    rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "40:52", "--heading", "0",
+                     "--walk-through", "--particles", "30", "--data", str(cmu_root), "--out", str(out), "--no-progress",
+                     "--no-overlay", "--no-viewer", "--no-refine"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["readings"]["legs_told"] is False
+    assert "seen from the front or behind on masks: which leg is forward is not told apart" in capsys.readouterr().out
 
 
 def test_dynamics_at_the_inputs_rate(walk_model_path, cmu_root, tmp_path, capsys):

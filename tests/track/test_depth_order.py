@@ -298,6 +298,19 @@ def test_seen_from_the_side_is_the_median_mirror_turn_over_tracked_frames(monkey
     assert not D.seen_from_the_side(tr, track, sights)  # nothing tracked
 
 
+def test_seen_from_the_front_is_the_median_mirror_turn_of_at_least_120_degrees(monkeypatch, walk_model):
+    tr = _tracker(walk_model)
+    turns = torch.tensor([0.1, 3.0, 3.0, 2.0, 2.2, 0.3], dtype=torch.float64)
+    sights = torch.full((6,), 0.05, dtype=torch.float64)
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, s: turns if s is sights else pytest.fail("other sights"))
+    track = _stand_in([1.0] * 6)
+    assert not D.seen_from_the_front(tr, track, sights)  # (lower) median 2.0 < π − 60° (2.094)
+    track.valid[0] = track.valid[5] = False              # 3.0, 3.0, 2.0, 2.2: (lower) median 2.2
+    assert D.seen_from_the_front(tr, track, sights) and not D.seen_from_the_side(tr, track, sights)
+    track.heading[:] = math.nan
+    assert not D.seen_from_the_front(tr, track, sights)  # nothing tracked
+
+
 def test_summed_costs_over_the_frames_where_both_have_one():
     import numpy as np
 
