@@ -12,7 +12,9 @@ anything. Skipping has no motion capture: it counts as a miss. A bank whose acti
 ``walking`` and ``running`` (the three-activity bank) is read as walk and run. For each sequence: the
 bank's activity, the mean probability of the truth, each activity's mean matching cost, the overlap
 (mean IoU) of the chosen activity's filter track with the masks, and the seconds it took; then the
-confusion matrix and the share right, with and without skip. A bank with usual levels
+confusion matrix and the share right, with and without skip; then the same tracks read again as a
+still camera's (``BankSettings.still_camera``: Weizmann's camera stands still, so a person on the spot
+weighs against the activities that travel), its column and its confusion matrix. A bank with usual levels
 (``python train.py configs/actions.yaml --levels``) also gives each sequence's relative lead and its
 verdict (``unknown`` where the lead is below the named activity's level: none of these), and the
 confusion matrix of the verdicts beside that of the closest activity.

@@ -29,7 +29,8 @@ window): mocap rendered on the spot and a panning camera are weighed by the cost
 cannot pose, e.g. bending, can read a false speed from its size). Where the user knows the camera
 and the ground stand still (``still_camera``), a slow person tells too, against the activities that
 travel: every measured frame weighs ``−(log(v_t + v₀) − log(m_k + v₀))² / (2 σ_v²) / W`` with
-``v₀ = min_speed``. Blank frames, which have no costs, still have the speed. The online probabilities then read half a window ahead; the
+``v₀ = min_speed`` (a travelling speed then weighs a little less sharply). Blank frames, which have
+no costs, still have the speed. The online probabilities then read half a window ahead; the
 interacting step (below) weighs by the costs alone.
 
 With ``interact`` the filters exchange particles after every frame as the chain expects the
@@ -118,8 +119,10 @@ class BankSettings:
         min_speed: m/s below which a frame's speed tells nothing (and, with ``still_camera``, ``v₀``).
         still_camera: the camera stands still and so does the ground under the person (no camera
             that follows, no treadmill, no clip rendered on the spot): a slow person is evidence
-            too, against the activities that travel (:func:`speed_log_evidence`). Off by default:
-            where the camera or the ground moves with the person, a walker measures 0 m/s.
+            too, against the activities that travel, and a fast one weighs a little less sharply
+            (every speed is taken as ``v + v₀``, :func:`speed_log_evidence`). Needs
+            ``speed_evidence``. Off by default: where the camera or the ground moves with the
+            person, a walker measures 0 m/s.
     """
 
     switch_rate: float = 0.2
@@ -156,6 +159,8 @@ class BankSettings:
                 raise ConfigError(f"{name} must be a finite number {'>' if lo_open else '>='} 0, got {v!r}")
         if self.still_camera and self.min_speed == 0:
             raise ConfigError("still_camera weighs every speed against min_speed as its v₀: min_speed must be > 0")
+        if self.still_camera and not self.speed_evidence:
+            raise ConfigError("still_camera weighs the speed of travel: it needs speed_evidence")
 
 
 #: The slowest an activity's own speed is taken to be (m/s): log m_k stays finite for one learnt standing still.
@@ -198,7 +203,8 @@ def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma:
     if still:
         usable = torch.isfinite(v)[:, None]
         # log p(v | k) = −(log(v + v₀) − log(m_k + v₀))² / (2σ²) / W,  v₀ = min_speed
-        z = (torch.log(torch.nan_to_num(v).clamp_min(0.0) + min_speed)[:, None] - torch.log(m + min_speed)[None, :]) / sigma
+        z = (torch.log(torch.nan_to_num(v).clamp_min(0.0) + min_speed)[:, None]
+             - torch.log(m + min_speed)[None, :]) / sigma
         return torch.where(usable, -0.5 * z * z / frames_per_window, torch.zeros_like(z))
     usable = (torch.isfinite(v) & (v >= min_speed) & (v > 0))[:, None]
     # log p(v | k) = −(log v − log m_k)² / (2σ²) / W

@@ -333,7 +333,7 @@ def test_a_batch_with_a_bank_forwards_its_options_and_names_each_inputs_activity
     from motionbase.bank import save_bank
 
     bank = save_bank(walk_run_bank, tmp_path / "bank.pt")
-    chain = ["--switch-rate", "1.5", "--no-speed", "--still-camera"]
+    chain = ["--switch-rate", "1.5", "--still-camera"]
     for c in clips[:2]:
         assert track_main(["--model", str(bank), "--masks", str(c), "--out", str(tmp_path / "alone" / c.name),
                            "--no-progress", *OPTIONS, *chain]) == 0
@@ -345,8 +345,8 @@ def test_a_batch_with_a_bank_forwards_its_options_and_names_each_inputs_activity
     assert "batch: 2 tracked" in capsys.readouterr().out
     for c in clips[:2]:
         s, ref = (json.loads((d / c.name / "summary.json").read_text()) for d in (out, tmp_path / "alone"))
-        assert s["activity_switch_rate"] == 1.5 and s["activity_speed_evidence"] is False  # the options reached it
-        assert s["activity_still_camera"] is True
+        assert s["activity_switch_rate"] == 1.5 and s["activity_speed_evidence"] is True  # the options reached it
+        assert s["activity_still_camera"] is True  # the speed weighed as a still camera's
         assert s["activity"] == ref["activity"] and s["segments"] == ref["segments"]
         assert _same_poses(out / c.name, tmp_path / "alone" / c.name)
         assert (out / c.name / "activity.json").is_file()

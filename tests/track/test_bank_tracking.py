@@ -137,7 +137,9 @@ def test_bank_settings_and_weigh_errors(walk_run_bank):
                       ({"speed_window": -1.0}, "speed_window must be a finite number > 0"),
                       ({"min_speed": math.inf}, "min_speed must be a finite number >= 0"),
                       ({"still_camera": 1}, "still_camera must be True or False, got 1"),
-                      ({"still_camera": True, "min_speed": 0.0}, "min_speed must be > 0")):
+                      ({"still_camera": True, "min_speed": 0.0}, "min_speed must be > 0"),
+                      ({"still_camera": True, "speed_evidence": False}, "still_camera weighs the speed of travel: "
+                                                                        "it needs speed_evidence")):
         with pytest.raises(ConfigError, match=match):
             BankSettings(**kw)
     # r ≤ fps · ln K: staying at least as likely as each move (25 ln 2 = 17.33 per second)
