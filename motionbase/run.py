@@ -508,7 +508,8 @@ def _activity(options: RunOptions, bank, settings, inp: "RunInput", progress: bo
                   "mean_cost": {n: (round(v, 4) if math.isfinite(v) else None) for n, v in bres.mean_costs().items()},
                   "particles_each": bt.trackers[0].filter.settings.n_particles,
                   "seconds": round(seconds, 3),
-                  "speed_evidence": bres.speed is not None, "still_camera": bt.bank_settings.still_camera,
+                  "speed_evidence": bres.speed is not None,
+                  "still_camera": bres.speed is not None and bt.bank_settings.still_camera,  # (as weighed)
                   "speed_mps": round(bres.median_speed, 3) if bres.median_speed is not None else None,
                   "speed_frames": bres.speed_frames,
                   # the shared proposals: [frame, activity] of each proposal frame's turn (None: each activity
@@ -801,13 +802,14 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
     if frames is None and clip_travel(tracker, result) is None:
         return replace(result, checkpoints=None)
 
-    def track_again(mirrored: bool, turn_at: tuple = (), resume=None):
+    def track_again(mirrored: bool, turn_at: tuple = (), resume=None, stop=None):
         # (from a checkpoint: the kept track's records up to it, then the new frames')
         records: list = [] if resume is None else [fr.record() for fr in resume.source.frames[: resume.frame]]
         again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
                               on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
                               keep_clouds=options.smooth, keep_observations=True, start_mirrored=mirrored,
-                              frames=frames, mirror_at=turn_at, keep_checkpoints=frames is not None, resume=resume)
+                              frames=frames, mirror_at=turn_at, keep_checkpoints=frames is not None, resume=resume,
+                              stop=stop)
         return again, records
 
     # (with the frames' edges, the runs of frames that changed branch are tracked again from their mirrors)
@@ -848,7 +850,10 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
         "kept": choice.kept, "mirrored_segments": [[done + a, done + b] for a, b in choice.segments],
         "frames_mirrored": choice.frames_mirrored,
         "branch_tracks": choice.branch_tracks, "turned_at": [done + a for a in choice.turned_at],
-        "branch_runs": [[done + a, done + b] for a, b in choice.branch_runs]}
+        "branch_runs": [[done + a, done + b] for a, b in choice.branch_runs],
+        # seen from the side on masks: the mirror-started track stopped after this many frames, back at
+        # the first's reading (its costs and distances over those frames); None: it ran to the end
+        "stopped_after": choice.stopped_at}
     return result
 
 
@@ -969,8 +974,9 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "path": _path_summary(A, fps, camera_height),
         "travel_frames": int(np.isfinite(A["travel"]).sum()),
         "readings": _readings_summary(A, perspective=inp.camera.perspective and tracker.settings.perspective,
-                                      edges=bool(passes.get("depth_order") and passes["depth_order"]["frames_with_evidence"]),
-                                      legs_told=_legs_told(tracker, result, _frames_of(options, inp, 0) is not None)),
+                                      edges=bool(passes.get("depth_order") and passes["depth_order"]["frames_with_evidence"])),
+        # seen from the front on masks: which leg is forward is not told apart (False; None: no claim)
+        "legs_told": _legs_told(tracker, A, result, inp, _frames_of(options, inp, 0) is not None),
         **passes,
     }
     if activity is not None:
@@ -1056,22 +1062,30 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
 AMBIGUOUS_SHARE = 0.5
 
 
-def _legs_told(tracker, result, with_frames: bool) -> bool | None:
+def _legs_told(tracker, A: dict, result, inp: RunInput, with_frames: bool) -> bool | None:
     """False where a walk or run is seen from the front or behind on masks alone
-    (:func:`~motionbase.track.depth_order.seen_from_the_front`; no frames whose image could tell):
-    there which leg is forward is not told apart. None where it does not apply (an activity that
-    does not travel, another view, frames, nothing tracked)."""
+    (:func:`~motionbase.track.depth_order.seen_from_the_front` over every frame of the input,
+    ``A``'s; no frames whose image could tell): there which leg is forward is not told apart. None
+    where that does not apply (an activity that does not travel, another view, frames, nothing
+    tracked): no claim either way."""
+    from types import SimpleNamespace
+
     from motionbase.track.depth_order import seen_from_the_front
 
     loco = tracker.model.locomotion
-    if (result is None or not result.n_frames or result.observations is None or with_frames
-            or loco is None or not loco.travels):
+    T = len(A["heading"])
+    if with_frames or loco is None or not loco.travels or T == 0:
         return None
-    sights = tracker.sights_of(result.observations, result.camera)
-    return False if seen_from_the_front(tracker, result, sights) else None
+    if result is not None and result.n_frames == T and result.observations is not None:
+        sights = tracker.sights_of(result.observations, result.camera)
+    else:  # a resumed run: the frames tracked before it observed again for their lines of sight
+        sights = tracker.sights_of([tracker.observe(m) for m in inp.masks], inp.camera)
+    track = SimpleNamespace(n_frames=T, heading=torch.as_tensor(A["heading"], dtype=torch.float64),
+                            valid=torch.as_tensor(A["valid"]))
+    return False if seen_from_the_front(tracker, track, sights) else None
 
 
-def _readings_summary(A: dict, *, perspective: bool, edges: bool = False, legs_told: bool | None = None) -> dict | None:
+def _readings_summary(A: dict, *, perspective: bool, edges: bool = False) -> dict | None:
     """Where the silhouette had two readings the run could not tell apart (``poses.npz``'s
     ``ambiguous``): the frames, their share of the frames that weighed readings, and whether the
     clip as a whole is ambiguous; None when no frame weighed readings.
@@ -1083,10 +1097,7 @@ def _readings_summary(A: dict, *, perspective: bool, edges: bool = False, legs_t
     under a pinhole camera, with the bodies drawn in its perspective
     (:attr:`~motionbase.track.tracker.TrackerSettings.perspective`, ``perspective`` True), the near
     limbs' larger, lower image does, weakly (``"perspective"``). Where the frames' edges decided it
-    (``edges``: the depth-order pass ran, :func:`_depth_order_pass`), ``"edges"``.
-
-    ``legs_told``: False where a walk or run seen from the front or behind on masks alone cannot
-    tell which leg is forward (:func:`_legs_told`), else None."""
+    (``edges``: the depth-order pass ran, :func:`_depth_order_pass`), ``"edges"``."""
     if "ambiguous" not in A:
         return None
     weighed = np.isfinite(A["reading_evidence"]) | np.isfinite(A["reading_prob"])
@@ -1097,8 +1108,7 @@ def _readings_summary(A: dict, *, perspective: bool, edges: bool = False, legs_t
     return {"weighed_frames": n, "ambiguous_frames": [int(t) for t in np.flatnonzero(amb)],
             "ambiguous_share": share, "ambiguous": bool(share is not None and share >= AMBIGUOUS_SHARE),
             "mean_prob": float(np.nanmean(prob)) if n and np.isfinite(prob).any() else None,
-            "depth_mirror_cue": "edges" if edges else "perspective" if perspective else None,
-            "legs_told": legs_told}
+            "depth_mirror_cue": "edges" if edges else "perspective" if perspective else None}
 
 
 def _path_summary(A: dict, fps: float, camera_height) -> dict:

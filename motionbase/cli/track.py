@@ -263,6 +263,8 @@ def _main(argv: Sequence[str] | None) -> int:
         raise ConfigError(f"{flag} is about a rendered CMU trial: use it with --trial (or the demo)")
     if (args.focal is not None or args.fov is not None) and (demo or args.trial):
         raise ConfigError("--focal and --fov describe the camera of real footage; a rendered trial carries its own")
+    if args.still_camera and args.no_speed:
+        raise ConfigError("--still-camera weighs the person's speed of travel: it cannot go with --no-speed")
     check_device(args.device)
     options = options_from_args(args, progress, demo, started=t_call, before=before)
     kind, sources = (("trial", [args.trial or DEMO_TRIAL]) if demo or args.trial else
@@ -307,9 +309,10 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"track.py: the silhouette has two readings on {100 * rd['ambiguous_share']:.0f} % of the frames "
                   "and nothing told them apart there (which leg is in front, or the depth mirror); the other is in "
                   "poses.npz (alt_joints, reading_prob)")
-        if rd and rd.get("legs_told") is False:
+        if summary.get("legs_told") is False:
             print("track.py: seen from the front or behind on masks: which leg is forward is not told apart (a pose "
-                  "with the legs exchanged fits the masks as well), so the legs may swing the other way throughout")
+                  "with the legs in another phase fits the masks as well as the true one, or better), so the legs "
+                  "may swing the other way throughout")
         do = summary.get("depth_order")
         tv = do.get("travel") if do else None
         if tv and do["decided_by"] == "travel":
@@ -329,6 +332,10 @@ def _main(argv: Sequence[str] | None) -> int:
                 took = (f"the first track: the one started from the depth mirror cost less ({c['mirrored']:.1f} against "
                         f"{c['first']:.1f}) but went back to the first's reading (its estimates {md['to_itself']:.0f} mm "
                         f"from the first's, {md['to_its_mirror']:.0f} mm from their mirrors)")
+            if do.get("stopped_after") is not None:
+                took = (f"the first track: the one started from the depth mirror was back at the first's reading and "
+                        f"stopped after {do['stopped_after']} frames (its estimates {md['to_itself']:.0f} mm from the "
+                        f"first's, {md['to_its_mirror']:.0f} mm from their mirrors)")
             print(f"track.py: seen from the side, the clip was tracked again from its depth mirror (the legs "
                   f"exchanged); kept {took}")
         if do and do["frames_with_evidence"]:

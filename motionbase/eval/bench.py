@@ -229,10 +229,10 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
             from motionbase.track.depth_order import choose_depth_order, clip_travel
 
             if frames is not None or clip_travel(tracker, r) is not None:
-                again = lambda mirrored, turn_at=(), resume=None: (  # noqa: E731
+                again = lambda mirrored, turn_at=(), resume=None, stop=None: (  # noqa: E731
                     tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera, keep_clouds=smooth,
                                   frames=frames, start_mirrored=mirrored, mirror_at=turn_at, keep_checkpoints=branches,
-                                  resume=resume), None)
+                                  resume=resume, stop=stop), None)
                 choice = choose_depth_order(tracker, r, masks, frames, again, again)
                 r = dataclasses.replace(choice.result, checkpoints=None)
                 seconds += choice.seconds

@@ -70,7 +70,8 @@ __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_ord
            "seen_from_the_side", "seen_from_the_front", "summed_costs", "mirror_distances",
            "TRAVEL_SIGNIFICANCE",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
-           "MAX_SEGMENT_TURN", "MAX_BRANCH_TRACKS", "BRANCH_TRY_MARGIN", "branch_tracks", "continues_better"]
+           "MAX_SEGMENT_TURN", "MAX_BRANCH_TRACKS", "BRANCH_TRY_MARGIN", "branch_tracks", "continues_better",
+           "RETURN_FRAMES", "RETURN_RATIO", "back_at_the_first"]
 
 #: Fewer frames with evidence than this: the clip's depth order is not decided (the track is kept).
 MIN_EVIDENCE_FRAMES = 5
@@ -92,6 +93,15 @@ SEGMENT_GAIN = 1.0
 #: the edges say little (on the reduced eval's shaded frontal and back views, runs of −3 px over
 #: tracks within 1.2–1.8× the oracle, whose mirrors reach 3.5–4×).
 MAX_SEGMENT_TURN = math.radians(60.0)
+#: Seen from the side on masks, the mirror-started track is stopped once this many of its tracked
+#: frames in a row lie back at the first track's reading (:func:`back_at_the_first`): a track
+#: that went back cannot be the first's other reading, and tracking it to the end only confirmed
+#: it (Weizmann's walks and runs: 9 of 20 went back, their estimates 12–22 mm from the first's
+#: and 157–209 mm from its mirrors over the whole clip). One second at 25 frames/s.
+RETURN_FRAMES = 25
+#: ... where a frame's estimate is at most this share of its distance from the first's depth
+#: mirror away from the first's own estimate (mean joint distances).
+RETURN_RATIO = 0.5
 #: At most this many tracks of the clip again, each from a run's first frame turned to its depth
 #: mirror (:func:`branch_tracks`): a flip at a leg crossing and one back, and a third try where
 #: one was refused.
@@ -180,6 +190,9 @@ class DepthOrderChoice:
             from their first frame's depth mirror (:func:`branch_tracks`); turned_at: the frames
             before which the kept track's state was turned to its mirror; branch_tracks: how many
             such tracks were run. ``segments`` are the runs taken after them by replacing frames.
+        stopped_at: seen from the side on masks, the frames the mirror-started track ran before it
+            was stopped back at the first's reading (:func:`back_at_the_first`; ``costs`` and
+            ``mirror_distances`` then over those frames); None where it ran to the end.
     """
 
     result: object
@@ -199,6 +212,7 @@ class DepthOrderChoice:
     branch_runs: tuple = ()
     turned_at: tuple = ()
     branch_tracks: int = 0
+    stopped_at: Optional[int] = None
 
 
 def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GAP,
@@ -213,14 +227,15 @@ def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GA
         model: the :class:`~motionbase.model.MotionModel` that tracked (its body's capsules).
         result: a :class:`~motionbase.track.tracker.TrackResult` with its camera.
         masks: (T, H, W) the silhouettes it tracked; frames: (T, H, W) grey or (T, H, W, 3) RGB, 8-bit.
-        like: ``(track, order)``, another track of the same frames (the same camera) and its
-            :class:`DepthOrder`: the frames where this track's estimate is that track's, bit for
-            bit (the same validity, joints and root: a track resumed from its checkpoint, before
-            the checkpoint), take its scores instead of being scored again.
+        like: ``(track, order)``, another track of the same masks and frames (the same camera)
+            and its :class:`DepthOrder`, scored by this function with the same model and
+            settings: the frames where this track's estimate is that track's (the same validity,
+            joints and root: a track resumed from its checkpoint, before the checkpoint) take its
+            scores instead of being scored again.
 
     Raises:
         ShapeError: masks or frames of another length than the track, or of other sizes; a
-            ``like`` track of another length.
+            ``like`` track or order of another length.
     """
     clock = time.perf_counter()
     T = result.n_frames
@@ -231,6 +246,8 @@ def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GA
     nan = torch.full((T,), math.nan, dtype=torch.float64)
     body, mirror = nan.clone(), nan.clone()
     root = result.root if result.root is not None else torch.full((T, 3), math.nan, dtype=torch.float64)
+    if like is not None and len(like[1].margin) != T:
+        raise ShapeError(f"depth_order: a track of {T} frames against a like order of {len(like[1].margin)}")
     known = _same_estimates(result, like[0]) if like is not None else torch.zeros(T, dtype=torch.bool)
     for t in range(T):
         if bool(known[t]):
@@ -247,8 +264,8 @@ def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GA
 
 
 def _same_estimates(result, other) -> torch.Tensor:
-    """(T,) bool: the frames where two tracks' estimates are the same, bit for bit (validity,
-    joints and root, NaN equal to NaN; the same dtypes and the same camera object)."""
+    """(T,) bool: the frames where two tracks' estimates are the same (validity, joints and root
+    equal elementwise, NaN to NaN; the same dtypes and the same camera object)."""
     T = result.n_frames
     if other.n_frames != T:
         raise ShapeError(f"depth_order: a track of {T} frames against a like track of {other.n_frames}")
@@ -260,7 +277,7 @@ def _same_estimates(result, other) -> torch.Tensor:
         if x.dtype != y.dtype or x.shape != y.shape:
             return none
         same = (x == y) | (torch.isnan(x) & torch.isnan(y)) if x.is_floating_point() else x == y
-        return same.reshape(T, -1).all(-1)
+        return same.flatten(1).all(-1) if same.dim() > 1 else same
 
     same = equal(result.valid, other.valid) & equal(result.joints, other.joints)
     return same & equal(result.root, other.root) if result.root is not None else same
@@ -417,8 +434,8 @@ def seen_from_the_front(tracker, result, sights: torch.Tensor) -> bool:
     its tracked frames of how far the depth mirror turns the body
     (:meth:`~motionbase.track.tracker.Tracker.mirror_turn`) at least ``π −``
     :data:`MAX_SEGMENT_TURN`. There the depth mirror faces the other way (the direction of travel
-    tells it), but on masks which leg is forward is not told apart: the legs exchanged at the same
-    heading fit the masks as well as the true pose's projection into the base space, or better
+    tells it), but on masks which leg is forward is not told apart: a pose with the legs in another
+    phase fits the masks as well as the true pose's projection into the base space, or better
     (docs/benchmarks/accuracy.md, "Seen from the front on masks").
 
     Shapes:
@@ -431,17 +448,18 @@ def seen_from_the_front(tracker, result, sights: torch.Tensor) -> bool:
     return float(tracker.mirror_turn(result, sights)[ok].median()) >= math.pi - MAX_SEGMENT_TURN
 
 
-def summed_costs(a, b, start: int = 0) -> tuple[float, float]:
+def summed_costs(a, b, start: int = 0, stop: Optional[int] = None) -> tuple[float, float]:
     """Two tracks' estimates' silhouette costs (eq. 3, ``TrackResult.cost``) summed over the frames
-    (from ``start`` on) where both have a finite one; NaN where there is none.
+    ``start … stop − 1`` (default to the end) where both have a finite one; NaN where there is none.
+    With ``stop``, ``b`` may be a track stopped there (``Tracker.track(stop=…)``: ``stop`` frames).
 
     Shapes:
         a, b: :class:`~motionbase.track.tracker.TrackResult` of the same T frames → two floats.
     """
     ca, cb = a.cost.to(torch.float64), b.cost.to(torch.float64)
-    if ca.shape != cb.shape:
+    if ca.shape != cb.shape and not (stop is not None and cb.shape[0] == stop <= ca.shape[0]):
         raise ShapeError(f"summed_costs: tracks of {ca.shape[0]} and {cb.shape[0]} frames")
-    ca, cb = ca[start:], cb[start:]
+    ca, cb = ca[start:stop], cb[start:stop]
     ok = torch.isfinite(ca) & torch.isfinite(cb)
     if not bool(ok.any()):
         return math.nan, math.nan
@@ -457,17 +475,20 @@ def mirror_distances(tracker, first, again, sights: torch.Tensor, start: int = 0
     first's other reading, or went back to the same one (or to neither).
 
     Shapes:
-        first, again: :class:`~motionbase.track.tracker.TrackResult` of the same T frames;
+        first, again: :class:`~motionbase.track.tracker.TrackResult` of the same T frames (``again``
+        of ``stop`` frames where it was stopped there, ``Tracker.track(stop=…)``);
         sights: (T,) the frames' lines of sight (:meth:`~motionbase.track.tracker.Tracker.sights_of`)
         → two floats.
     """
-    if first.n_frames != again.n_frames:
-        raise ShapeError(f"mirror_distances: tracks of {first.n_frames} and {again.n_frames} frames")
+    n = again.n_frames
+    if first.n_frames != n and not (stop is not None and n == stop <= first.n_frames):
+        raise ShapeError(f"mirror_distances: tracks of {first.n_frames} and {n} frames")
     mirrored = tracker.mirror_frames(first, torch.ones(first.n_frames, dtype=torch.bool), sights)
     b = again.joints.to(torch.float64)
-    to_mirror = (b - mirrored.joints.to(b)).norm(dim=-1).mean(-1)
-    to_itself = (b - first.joints.to(b)).norm(dim=-1).mean(-1)
-    ok = first.valid.to(torch.bool) & again.valid.to(torch.bool) & torch.isfinite(to_mirror) & torch.isfinite(to_itself)
+    to_mirror = (b - mirrored.joints[:n].to(b)).norm(dim=-1).mean(-1)
+    to_itself = (b - first.joints[:n].to(b)).norm(dim=-1).mean(-1)
+    ok = (first.valid[:n].to(torch.bool) & again.valid.to(torch.bool) & torch.isfinite(to_mirror)
+          & torch.isfinite(to_itself))
     span = torch.zeros_like(ok)
     span[start:stop] = True
     ok = ok & span
@@ -476,7 +497,51 @@ def mirror_distances(tracker, first, again, sights: torch.Tensor, start: int = 0
     return float(to_mirror[ok].mean()), float(to_itself[ok].mean())
 
 
-def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bool], tuple],
+def back_at_the_first(tracker, first, sights: torch.Tensor, frames: int = RETURN_FRAMES,
+                      ratio: float = RETURN_RATIO) -> Callable:
+    """A ``stop`` for the mirror-started track (``Tracker.track(stop=…)``): True once ``frames`` of
+    its tracked frames in a row each lie back at the first track's reading, the estimate's mean
+    joint distance from the first's own estimate at most ``ratio`` times its distance from the
+    first's depth mirror (:meth:`~motionbase.track.tracker.Tracker.mirror_frames`; the distances
+    of :func:`mirror_distances`). Frames that either track did not track neither count nor break
+    the run.
+
+    Shapes:
+        first: a :class:`~motionbase.track.tracker.TrackResult` of T frames; sights: (T,) its
+        frames' lines of sight → a function of a :class:`~motionbase.track.tracker.TrackedFrame`.
+
+    Raises:
+        ConfigError: ``frames`` not an int of at least 1, ``ratio`` not in (0, 1].
+    """
+    from motionbase.errors import ConfigError
+    from motionbase.track.tracker import _continuous_poses, root_relative_joints
+
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ConfigError(f"back_at_the_first: frames must be an int of at least 1, got {frames!r}")
+    if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not 0 < ratio <= 1:
+        raise ConfigError(f"back_at_the_first: ratio must be in (0, 1], got {ratio!r}")
+    model = tracker.model
+    mirrored = tracker.mirror_frames(first, torch.ones(first.n_frames, dtype=torch.bool), sights).joints.double()
+    own, valid = first.joints.double(), first.valid.to(torch.bool)
+    run = [0]
+
+    def stop(fr) -> bool:
+        t = fr.frame
+        if not fr.valid or t >= own.shape[0] or not bool(valid[t]):
+            return False
+        with torch.no_grad():
+            joints = root_relative_joints(model, _continuous_poses(model, fr.base[None], fr.heading[None]))[1][0]
+        j = joints.double()
+        to_itself = float((j - own[t]).norm(dim=-1).mean())
+        to_mirror = float((j - mirrored[t]).norm(dim=-1).mean())
+        # |x − first| ≤ ratio · |x − mirror(first)| on `frames` tracked frames in a row
+        run[0] = run[0] + 1 if to_itself <= ratio * to_mirror else 0
+        return run[0] >= frames
+
+    return stop
+
+
+def choose_depth_order(tracker, result, masks, frames, track_again: Callable[..., tuple],
                        track_branch: Optional[Callable[..., tuple]] = None) -> DepthOrderChoice:
     """The track, or the one started from its depth mirror, whichever the clip's direction of
     travel or, where that does not tell them apart, the frames' edges favour.
@@ -496,7 +561,8 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
     (:func:`summed_costs`) is kept, where the second is the first's other reading: its estimates
     nearer the first's depth mirrors than the first's own (:func:`mirror_distances`). A second
     track that went back to the first's reading, or to neither (a run the model follows poorly),
-    is no evidence about the mirror, and the first is kept.
+    is no evidence about the mirror, and the first is kept; one back at the first's reading for
+    :data:`RETURN_FRAMES` frames in a row is stopped there (:func:`back_at_the_first`).
 
     **Edges** (with ``frames``). The first track is scored (:func:`depth_order_of`). Where its
     mean margin is negative (the mirrors of its estimates fit the edges better) on at least
@@ -511,8 +577,9 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         tracker: the :class:`~motionbase.track.tracker.Tracker`.
         result: its first track; masks: as :func:`depth_order_of` takes them; frames: likewise,
             or None (masks alone: the travel only, no runs of frames).
-        track_again: ``start_mirrored → (TrackResult, records)``: the clip tracked again (the
-            same generator seed), with its per-frame records.
+        track_again: ``(start_mirrored, stop=None) → (TrackResult, records)``: the clip tracked
+            again (the same generator seed), with its per-frame records, ended where ``stop`` (a
+            ``Tracker.track(stop=…)`` function, given seen from the side on masks) says.
         track_branch: ``(start_mirrored, frames, resume) → (TrackResult, records)``: the clip
             tracked again (the same seed) with the state turned to its depth mirror before each of
             ``frames`` (``Tracker.track(mirror_at=…)``), from ``resume`` on where that is not None
@@ -537,12 +604,18 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
         side_sights = tracker.sights_of(tracker.observations_of(result, masks), result.camera)
         side = seen_from_the_side(tracker, result, side_sights)
     sums = dists = (math.nan, math.nan)
+    stopped_at = None
     if against or side or (first is not None and first.decided and first.mean_margin < 0):
-        again, again_records = track_again(True)
+        if side and not against:  # (the costs' rule: a track back at the first's reading is stopped there)
+            again, again_records = track_again(True, stop=back_at_the_first(tracker, result, side_sights))
+        else:
+            again, again_records = track_again(True)
         tracked = True
-        sums = summed_costs(result, again)
+        n = again.n_frames
+        stopped_at = n if n < result.n_frames else None
+        sums = summed_costs(result, again, stop=stopped_at)
         if side:
-            dists = mirror_distances(tracker, result, again, side_sights)
+            dists = mirror_distances(tracker, result, again, side_sights, stop=stopped_at)
         facing[1] = facing_off_travel(tracker, again, travel)
         mirrored = depth_order_of(tracker.model, again, masks, frames) if frames is not None else None
         faces = [f <= AGAINST_TRAVEL for f in facing]  # (NaN: neither)
@@ -554,7 +627,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
               and fits_the_edges_better(mirrored, first)):
             decided_by = "edges"
             result, kept, records, order = again, "mirrored", again_records, mirrored
-        elif side and sums[1] < sums[0] and dists[0] < dists[1]:  # the first's other reading (NaN: not)
+        elif side and stopped_at is None and sums[1] < sums[0] and dists[0] < dists[1]:  # the first's other reading
             decided_by = "costs"
             result, kept, records = again, "mirrored", again_records
     segments, n_mirrored, branch_runs, turned, branch_tries = (), 0, (), (), 0
@@ -592,7 +665,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[[bo
             result = tracker.mirror_frames(result, take, sights)
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
                             n_mirrored, travel, tuple(facing), decided_by, tracked, sums, dists, branch_runs,
-                            turned, branch_tries)
+                            turned, branch_tries, stopped_at)
 
 
 def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from: Callable[[tuple, object], tuple],

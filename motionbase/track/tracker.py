@@ -1358,6 +1358,7 @@ class Tracker:
         mirror_at: int | Sequence[int] | None = None,
         keep_checkpoints: bool = False,
         resume: TrackCheckpoint | None = None,
+        stop: Callable[[TrackedFrame], bool] | None = None,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -1397,11 +1398,16 @@ class Tracker:
                 and their observations, which are measured again only where it kept none. The
                 result's ``seconds`` counts this loop and, pro rata, the earlier track's seconds
                 for the frames before the checkpoint, so that its frame rate is a whole track's.
+            stop: called with every tracked frame (after ``on_frame``); True ends the track there,
+                the result then holding the frames up to and including that one: the filter's
+                numbers are the whole track's first frames' (it reads no frame after the one it
+                steps but the direction of travel's look-ahead, read from ``masks``); the world
+                path's ground, fitted over the frames tracked, may differ.
         """
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
                                 keep_clouds, keep_observations, [start_mirrored], [frames], [mirror_at],
-                                keep_checkpoints, [resume])[0]
+                                keep_checkpoints, [resume], [stop])[0]
 
     def track_batch(
         self,
@@ -1417,6 +1423,7 @@ class Tracker:
         mirror_at: Sequence[int | Sequence[int] | None] | None = None,
         keep_checkpoints: bool = False,
         resume: Sequence[TrackCheckpoint | None] | None = None,
+        stop: Sequence[Callable[[TrackedFrame], bool] | None] | None = None,
     ) -> list[TrackResult]:
         """Track several sequences together, one frame of each a step (:meth:`step_batch`).
 
@@ -1434,7 +1441,8 @@ class Tracker:
             on_frame: called after every frame with the sequence's index, the frame's index and
                 :meth:`TrackedFrame.record`.
             keep_clouds, keep_observations: as in :meth:`track`.
-            start_mirrored, frames, mirror_at, resume: per sequence, as in :meth:`track` (default none).
+            start_mirrored, frames, mirror_at, resume, stop: per sequence, as in :meth:`track`
+                (default none; a sequence that stops leaves the batch).
             keep_checkpoints: as in :meth:`track`, for every sequence.
 
         Raises:
@@ -1454,11 +1462,17 @@ class Tracker:
         images = [None] * n if frames is None else list(frames)
         turn_at = [()] * n if mirror_at is None else list(mirror_at)
         starts_from = [None] * n if resume is None else list(resume)
+        stops = [None] * n if stop is None else list(stop)
         if (len(gens) != n or len(cams) != n or len(mirrored) != n or len(images) != n or len(turn_at) != n
-                or len(starts_from) != n):
+                or len(starts_from) != n or len(stops) != n):
             raise ShapeError(f"track_batch: {n} sequences, {len(gens)} generators, {len(cams)} cameras, "
                              f"{len(mirrored)} start_mirrored flags, {len(images)} frame sequences, {len(turn_at)} "
-                             f"mirror_at frames and {len(starts_from)} checkpoints; one of each per sequence")
+                             f"mirror_at frames, {len(starts_from)} checkpoints and {len(stops)} stops; one of each "
+                             "per sequence")
+        for k, st in enumerate(stops):
+            if st is not None and not callable(st):
+                raise ConfigError(f"track_batch: sequence {k}'s stop must be None or a function of a TrackedFrame, "
+                                  f"got {type(st).__name__}")
         turn_at = [_frame_set(a, len(m), k) for k, (m, a) in enumerate(zip(sequences, turn_at))]
         for k, (m, cp) in enumerate(zip(sequences, starts_from)):
             _check_checkpoint(cp, len(m), k)
@@ -1519,6 +1533,9 @@ class Tracker:
                     frames[i].append(fr)
                     if on_frame is not None:
                         on_frame(i, t, fr.record())
+                    if stops[i] is not None and t + 1 < lengths[i] and stops[i](fr):
+                        bar.update(lengths[i] - t - 1)
+                        lengths[i] = t + 1  # (the sequence leaves the batch: its result ends here)
                 bar.update(len(active))
         seconds = time.perf_counter() - t0
         total = max(1, sum(lengths) - sum(starts))

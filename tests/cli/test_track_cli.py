@@ -43,7 +43,7 @@ def test_trial_outputs(walk_model_path, cmu_root, tmp_path, capsys):
     assert rd["ambiguous_share"] == pytest.approx(len(rd["ambiguous_frames"]) / 7)
     # on the spot under weak perspective: nothing in the silhouettes tells the clip from its depth mirror
     assert rd["depth_mirror_cue"] is None and "nothing in the silhouettes says which" in printed
-    assert rd["legs_told"] is None and "which leg is forward" not in printed  # seen from the side
+    assert summary["legs_told"] is None and "which leg is forward" not in printed  # seen from the side
     viewer = (out / summary["viewer"]).read_text()
     assert "other reading" in viewer and '"truth"' in viewer
     assert 0 < summary["mean_iou"] <= 1
@@ -232,8 +232,13 @@ def test_a_walk_seen_from_the_front_on_masks_says_its_legs_are_not_told_apart(wa
                      "--no-overlay", "--no-viewer", "--no-refine"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["readings"]["legs_told"] is False
+    assert summary["legs_told"] is False
     assert "seen from the front or behind on masks: which leg is forward is not told apart" in capsys.readouterr().out
+    # resumed after every frame: judged again over the whole input, the same
+    assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "40:52", "--heading", "0",
+                       "--walk-through", "--particles", "30", "--data", str(cmu_root), "--out", str(out),
+                       "--no-progress", "--no-overlay", "--no-viewer", "--no-refine", "--resume"]) == 0
+    assert json.loads((out / "summary.json").read_text())["legs_told"] is False
 
 
 def test_dynamics_at_the_inputs_rate(walk_model_path, cmu_root, tmp_path, capsys):
@@ -535,6 +540,10 @@ def test_a_bank_from_several_models_names_the_activity(walk_run_bank, real_root,
     assert summary["segments"][-1]["end"] == 16 and "activity_s" in summary["timings"]
     assert summary["activity_speed_evidence"] is False and summary["activity_speed_frames"] == 0  # --no-speed
     assert summary["activity_still_camera"] is False
+    # a still camera's speed without the speed: one line, not a traceback
+    rc = track_main(["--model", str(paths[0]), "--model", str(paths[1]), "--masks", str(tmp_path / "masks"),
+                     "--no-speed", "--still-camera", "--out", str(tmp_path / "none"), "--no-progress"])
+    assert rc != 0 and "error: --still-camera weighs the person's speed of travel" in capsys.readouterr().err
     # one model's proposals, shared: frame 10's went to one of the activities
     assert [f for f, _ in summary["activity_proposals"]] == [10]
     assert summary["activity_proposals"][0][1] in summary["activities"]

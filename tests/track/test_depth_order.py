@@ -102,7 +102,7 @@ def test_frames_of_another_length_or_size_are_refused(walk_model, shaded):
         tr.track(shaded.masks, frames=shaded.frames[:5])
     with pytest.raises(ShapeError, match="frames of"):
         tr.track(shaded.masks, frames=shaded.frames[:, :100])
-    with pytest.raises(ShapeError, match="1 start_mirrored flags, 2 frame sequences, 1 mirror_at frames and 1 checkpoints"):
+    with pytest.raises(ShapeError, match="1 start_mirrored flags, 2 frame sequences, 1 mirror_at frames, 1 checkpoints and 1 stops"):
         tr.track_batch([shaded.masks], frames=[shaded.frames, shaded.frames])
     empty = tr.track(shaded.masks[:0], frames=shaded.frames[:0])  # an empty sequence with its (no) frames
     assert empty.n_frames == 0
@@ -130,7 +130,7 @@ def test_depth_order_scores_each_frame_against_its_mirror(walk_model, shaded):
 #: stand-ins for the first track and the one tracked again (their cameras are all
 #: choose_depth_order reads of them here)
 def _stand_in(cost):
-    return SimpleNamespace(camera=None, root=None, valid=torch.ones(6, dtype=torch.bool),
+    return SimpleNamespace(camera=None, root=None, valid=torch.ones(6, dtype=torch.bool), n_frames=len(cost),
                            heading=torch.zeros(6, dtype=torch.float64), cost=torch.tensor(cost, dtype=torch.float64))
 
 
@@ -150,10 +150,13 @@ def _stand_in_tracker(monkeypatch, model, turns):
     return tr
 
 
-def _tracking_again(calls, track):
-    """A ``track_again`` that records its calls in ``calls`` and returns ``track``."""
-    def track_again(mirrored):
+def _tracking_again(calls, track, stops=None):
+    """A ``track_again`` that records its calls in ``calls`` (and the ``stop`` it was given in
+    ``stops``) and returns ``track``."""
+    def track_again(mirrored, stop=None):
         calls.append(mirrored)
+        if stops is not None:
+            stops.append(stop)
         return track, ["records"]
     return track_again
 
@@ -246,12 +249,16 @@ def test_choose_depth_order_from_the_side_by_the_costs(monkeypatch, walk_model, 
     travel = SimpleNamespace(heading=torch.tensor(0.5), sigma=torch.tensor(0.05), speed=torch.tensor(0.3))
     monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel if travel_known else None)
     monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.1 if tv is not None else math.nan)
-    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights: dists if dists is not None else
-                        pytest.fail("not asked where the costs do not decide"))
-    calls = []
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights, stop=None: dists if dists is not None
+                        else pytest.fail("not asked where the costs do not decide"))
+    monkeypatch.setattr(D, "back_at_the_first", lambda tracker, result, sights: ("stop back at", result))
+    calls, stops = [], []
     tr = _stand_in_tracker(monkeypatch, walk_model, torch.tensor([turn] * 5 + [3.0], dtype=torch.float64))
-    choice = D.choose_depth_order(tr, first, None, frames, _tracking_again(calls, again))
+    choice = D.choose_depth_order(tr, first, None, frames, _tracking_again(calls, again, stops))
     assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
+    # the costs' rule tracks again with a stop back at the first's reading; the travel's and the edges' without
+    assert stops == [("stop back at", first) if dists is not None else None] * len(calls)
+    assert choice.stopped_at is None  # (every stand-in ran to the end)
     assert choice.kept == kept and choice.decided_by == decided_by
     assert choice.result is (again if kept == "mirrored" else first)
     if tracked:
@@ -262,6 +269,66 @@ def test_choose_depth_order_from_the_side_by_the_costs(monkeypatch, walk_model, 
         assert choice.mirror_distances == dists or math.isnan(dists[1])
     else:
         assert all(math.isnan(c) for c in choice.mirror_distances)
+
+
+def test_a_mirror_started_track_stopped_back_at_the_first_keeps_the_first(monkeypatch, walk_model):
+    """Seen from the side on masks, a second track that stopped early (back at the first's reading)
+    keeps the first, its costs and distances over the frames it ran, whatever they say."""
+    first = _stand_in([5.0] * 6)
+    again = _stand_in([1.0] * 4)  # cheaper, but stopped after 4 frames
+    travel = SimpleNamespace(heading=torch.tensor(0.5), sigma=torch.tensor(0.05), speed=torch.tensor(0.3))
+    monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel)
+    monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.1)
+    asked = []
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights, stop=None: asked.append(stop) or (0.1, 0.2))
+    monkeypatch.setattr(D, "back_at_the_first", lambda tracker, result, sights: "stop")
+    tr = _stand_in_tracker(monkeypatch, walk_model, torch.full((6,), 0.2, dtype=torch.float64))
+    choice = D.choose_depth_order(tr, first, None, None, _tracking_again([], again))
+    assert choice.tracked_again and choice.stopped_at == 4 and asked == [4]
+    assert choice.kept == "first" and choice.result is first and choice.decided_by is None
+    assert choice.costs == pytest.approx((20.0, 4.0))  # over the 4 frames both tracked
+
+
+def test_back_at_the_first_stops_after_frames_in_a_row_near_the_first(walk_model, shaded):
+    """The stop counts the tracked frames in a row whose estimate is within ratio of the first's own
+    against the first's mirror; the first track itself stops at the count, its mirror never."""
+    tr = _tracker(walk_model)
+    first = tr.track(shaded.masks[:12], torch.Generator().manual_seed(0), camera=shaded.camera)
+    sights = torch.zeros(12, dtype=torch.float64)
+    mirrored = tr.mirror_frames(first, torch.ones(12, dtype=torch.bool), sights)
+    frames = [SimpleNamespace(frame=t, valid=bool(first.valid[t]), base=first.base[t], heading=first.heading[t])
+              for t in range(12)]
+    stop = D.back_at_the_first(tr, first, sights, frames=4)
+    assert [stop(f) for f in frames[:5]] == [False, False, False, True, True]
+    other = D.back_at_the_first(tr, first, sights, frames=1)
+    flipped = [SimpleNamespace(frame=t, valid=True, base=mirrored.base[t], heading=mirrored.heading[t]) for t in range(12)]
+    assert not any(other(f) for f in flipped)
+    # a frame the first did not track neither counts nor breaks the run
+    again = D.back_at_the_first(tr, first, sights, frames=2)
+    assert not again(frames[0]) and not again(SimpleNamespace(frame=1, valid=False, base=None, heading=None))
+    assert again(frames[2])
+    for bad, match in (({"frames": 0}, "frames must be an int of at least 1"), ({"ratio": 0.0}, r"ratio must be in \(0, 1\]")):
+        with pytest.raises(ConfigError, match=match):
+            D.back_at_the_first(tr, first, sights, **bad)
+
+
+def test_a_stopped_track_is_the_whole_tracks_first_frames(walk_model, shaded):
+    tr = _tracker(walk_model)
+    masks, cam = shaded.masks[:12], shaded.camera
+    whole = tr.track(masks, torch.Generator().manual_seed(5), camera=cam, start_mirrored=True)
+    seen = []
+    part = tr.track(masks, torch.Generator().manual_seed(5), camera=cam, start_mirrored=True,
+                    stop=lambda fr: seen.append(fr.frame) or fr.frame == 6)
+    assert seen == list(range(7)) and part.n_frames == 7
+    for k in ("base", "heading", "cost", "valid", "root"):
+        assert _same(getattr(part, k), getattr(whole, k)[:7]), k
+    # (the world path's ground is fitted over the frames tracked: the poses' height, and so the
+    # root-relative joints' last bits, may differ)
+    torch.testing.assert_close(part.joints, whole.joints[:7], atol=1e-12, rtol=0)
+    never = tr.track(masks, torch.Generator().manual_seed(5), camera=cam, start_mirrored=True, stop=lambda fr: False)
+    assert all(_same(getattr(never, k), getattr(whole, k)) for k in ("base", "heading", "cost"))
+    with pytest.raises(ConfigError, match="sequence 0's stop must be None or a function of a TrackedFrame, got int"):
+        tr.track(masks, stop=3)
 
 
 def test_mirror_distances_of_a_track_and_its_own_mirror(walk_model, shaded):
@@ -782,7 +849,7 @@ def test_bad_checkpoints_are_refused(walk_model, shaded):
         tr.track(masks, resume=3)
     with pytest.raises(ShapeError, match="sequence 0 has 5 frames but its checkpoint is of a track of 6"):
         tr.track(masks[:5], resume=kept.checkpoint(2))
-    with pytest.raises(ShapeError, match="and 2 checkpoints"):
+    with pytest.raises(ShapeError, match="2 checkpoints and 1 stops"):
         tr.track_batch([masks], resume=[None, None])
 
 
@@ -812,6 +879,9 @@ def test_depth_order_of_a_resumed_track_takes_the_kept_tracks_scores_before_the_
     short = tr.track(masks[:11], None, camera=cam, frames=frames[:11])
     with pytest.raises(ShapeError, match="a track of 12 frames against a like track of 11"):
         D.depth_order_of(walk_model, kept, masks, frames, like=(short, order))
+    with pytest.raises(ShapeError, match="a track of 12 frames against a like order of 11"):
+        D.depth_order_of(walk_model, kept, masks, frames, like=(kept, D.DepthOrder(order.body[:11], order.mirror[:11],
+                                                                                   order.margin[:11], 0.0)))
 
 
 def test_branch_tracks_resume_from_the_kept_tracks_checkpoint(monkeypatch, walk_model):
@@ -825,12 +895,16 @@ def test_branch_tracks_resume_from_the_kept_tracks_checkpoint(monkeypatch, walk_
     first.checkpoints = "the first's"
     first.checkpoint = lambda frame: asked.append(frame) or ("checkpoint", frame)
     good, good_order = _track_stand_in([5.0] * 20 + [4.0] * 10), _order([0.4] * 30, body=1.0)
-    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames, **kw: good_order)
+    likes = []
+    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames, **kw: likes.append(kw) or good_order)
     _distances_of_the_stand_ins(monkeypatch, [])
     starts = []
-    out = D.branch_tracks(tr, first, _order([0.4] * 20 + [-0.5] * 10), None, FRAMES,
+    kept_order = _order([0.4] * 20 + [-0.5] * 10)
+    out = D.branch_tracks(tr, first, kept_order, None, FRAMES,
                           lambda flips, start: starts.append((flips, start)) or (good, None))
     assert starts == [((20,), ("checkpoint", 20))] and asked == [20] and out[0] is good
+    # the continuation scored with the kept track's scores for the frames they share
+    assert len(likes) == 1 and likes[0]["like"][0] is first and likes[0]["like"][1] is kept_order
 
 
 def _track_stand_in(cost, other_reading=True):
