@@ -896,6 +896,7 @@ def write_outputs(options: RunOptions, tracker, stream, result, inp: RunInput, t
         result, masks[first : base.shape[0]])
     # the body as the camera sees it (turned by the line of sight's azimuth), every frame aligned and
     # rendered once, in one batch: the IoU and the overlay's outline read the same render
+    sights = tracker.sights_of(observations, camera)
     seen = heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=heading.dtype)
     placement = None
     if "image_scale" in A:  # where the refinement put the body (this run's, or a resumed one's)
@@ -920,19 +921,21 @@ def write_outputs(options: RunOptions, tracker, stream, result, inp: RunInput, t
                                   truth=inp.truth.root_relative_camera if inp.truth is not None else None).name
         timings["viewer_s"] = time.perf_counter() - clock
     summary = run_summary(options, tracker, A, result, inp, ious, {"overlay": video, "viewer": viewer}, timings,
-                          passes, activity, camera_height)
+                          passes, activity, camera_height, sights)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
 
 
 def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, ious, files: dict, timings: dict,
-                passes: dict, activity: dict | None, camera_height) -> dict:
+                passes: dict, activity: dict | None, camera_height, sights: torch.Tensor | None = None) -> dict:
     """``summary.json`` of a tracked input (its fields: ``docs/outputs.md``); its ``wall_seconds``
     and end-to-end rate are taken when it is made, after every other output.
 
     Args:
         A: the stream's arrays (``poses.npz``'s); ious: each frame's silhouette IoU (NaN: none);
         files: the names of the ``overlay`` and ``viewer`` files written (None: not written);
-        camera_height: of the root's path (metres); the rest as :func:`write_outputs`'.
+        camera_height: of the root's path (metres); sights: (T,) every frame's line of sight
+            (:meth:`~motionbase.track.tracker.Tracker.sights_of`; None: no ``legs_told`` claim);
+            the rest as :func:`write_outputs`'.
     """
     from types import SimpleNamespace
 
@@ -976,7 +979,7 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "readings": _readings_summary(A, perspective=inp.camera.perspective and tracker.settings.perspective,
                                       edges=bool(passes.get("depth_order") and passes["depth_order"]["frames_with_evidence"])),
         # seen from the front on masks: which leg is forward is not told apart (False; None: no claim)
-        "legs_told": _legs_told(tracker, A, result, inp, _frames_of(options, inp, 0) is not None),
+        "legs_told": _legs_told(tracker, A, sights, _frames_of(options, inp, 0) is not None),
         **passes,
     }
     if activity is not None:
@@ -1062,24 +1065,22 @@ def _overlay_video(path: Path, model, A: dict, backgrounds, observations, aligne
 AMBIGUOUS_SHARE = 0.5
 
 
-def _legs_told(tracker, A: dict, result, inp: RunInput, with_frames: bool) -> bool | None:
+def _legs_told(tracker, A: dict, sights: torch.Tensor | None, with_frames: bool) -> bool | None:
     """False where a walk or run is seen from the front or behind on masks alone
-    (:func:`~motionbase.track.depth_order.seen_from_the_front` over every frame of the input,
-    ``A``'s; no frames whose image could tell): there which leg is forward is not told apart. None
-    where that does not apply (an activity that does not travel, another view, frames, nothing
-    tracked): no claim either way."""
+    (:func:`~motionbase.track.depth_order.seen_from_the_front` over every frame of the input:
+    ``A``'s headings and validity, ``sights`` (T,) their lines of sight; no frames whose image
+    could tell): there which leg is forward is not told apart. None where that does not apply (an
+    activity that does not travel, another view, frames, nothing tracked, no sights): no claim
+    either way."""
     from types import SimpleNamespace
 
     from motionbase.track.depth_order import seen_from_the_front
 
     loco = tracker.model.locomotion
     T = len(A["heading"])
-    if with_frames or loco is None or not loco.travels or T == 0:
+    if with_frames or loco is None or not loco.travels or T == 0 or sights is None:
         return None
-    if result is not None and result.n_frames == T and result.observations is not None:
-        sights = tracker.sights_of(result.observations, result.camera)
-    else:  # a resumed run: the frames tracked before it observed again for their lines of sight
-        sights = tracker.sights_of([tracker.observe(m) for m in inp.masks], inp.camera)
+    # (the frames' headings and validity, as a track's: what seen_from_the_front reads of one)
     track = SimpleNamespace(n_frames=T, heading=torch.as_tensor(A["heading"], dtype=torch.float64),
                             valid=torch.as_tensor(A["valid"]))
     return False if seen_from_the_front(tracker, track, sights) else None

@@ -71,7 +71,7 @@ __all__ = ["DepthOrder", "DepthOrderChoice", "depth_order_of", "choose_depth_ord
            "TRAVEL_SIGNIFICANCE",
            "MIN_EVIDENCE_FRAMES", "KEEP_MARGIN", "SEGMENT_MARGIN", "SEGMENT_GAIN",
            "MAX_SEGMENT_TURN", "MAX_BRANCH_TRACKS", "BRANCH_TRY_MARGIN", "branch_tracks", "continues_better",
-           "RETURN_FRAMES", "RETURN_RATIO", "back_at_the_first"]
+           "RETURN_SECONDS", "RETURN_RATIO", "back_at_the_first"]
 
 #: Fewer frames with evidence than this: the clip's depth order is not decided (the track is kept).
 MIN_EVIDENCE_FRAMES = 5
@@ -93,12 +93,12 @@ SEGMENT_GAIN = 1.0
 #: the edges say little (on the reduced eval's shaded frontal and back views, runs of −3 px over
 #: tracks within 1.2–1.8× the oracle, whose mirrors reach 3.5–4×).
 MAX_SEGMENT_TURN = math.radians(60.0)
-#: Seen from the side on masks, the mirror-started track is stopped once this many of its tracked
-#: frames in a row lie back at the first track's reading (:func:`back_at_the_first`): a track
-#: that went back cannot be the first's other reading, and tracking it to the end only confirmed
-#: it (Weizmann's walks and runs: 9 of 20 went back, their estimates 12–22 mm from the first's
-#: and 157–209 mm from its mirrors over the whole clip). One second at 25 frames/s.
-RETURN_FRAMES = 25
+#: Seen from the side on masks, the mirror-started track is stopped once its tracked frames lie
+#: back at the first track's reading this long in a row (seconds; :func:`back_at_the_first`): a
+#: track that went back cannot be the first's other reading, and tracking it to the end only
+#: confirmed it (Weizmann's walks and runs: 9 of 20 went back, their estimates 12–22 mm from the
+#: first's and 157–209 mm from its mirrors over the whole clip). Two leg crossings of a walk.
+RETURN_SECONDS = 1.0
 #: ... where a frame's estimate is at most this share of its distance from the first's depth
 #: mirror away from the first's own estimate (mean joint distances).
 RETURN_RATIO = 0.5
@@ -497,9 +497,10 @@ def mirror_distances(tracker, first, again, sights: torch.Tensor, start: int = 0
     return float(to_mirror[ok].mean()), float(to_itself[ok].mean())
 
 
-def back_at_the_first(tracker, first, sights: torch.Tensor, frames: int = RETURN_FRAMES,
+def back_at_the_first(tracker, first, sights: torch.Tensor, frames: Optional[int] = None,
                       ratio: float = RETURN_RATIO) -> Callable:
-    """A ``stop`` for the mirror-started track (``Tracker.track(stop=…)``): True once ``frames`` of
+    """A ``stop`` for the mirror-started track (``Tracker.track(stop=…)``): True once ``frames``
+    (default :data:`RETURN_SECONDS` at the input's rate, the tracker's ``fps``, at least 1) of
     its tracked frames in a row each lie back at the first track's reading, the estimate's mean
     joint distance from the first's own estimate at most ``ratio`` times its distance from the
     first's depth mirror (:meth:`~motionbase.track.tracker.Tracker.mirror_frames`; the distances
@@ -516,6 +517,8 @@ def back_at_the_first(tracker, first, sights: torch.Tensor, frames: int = RETURN
     from motionbase.errors import ConfigError
     from motionbase.track.tracker import _continuous_poses, root_relative_joints
 
+    if frames is None:
+        frames = max(1, round(RETURN_SECONDS * tracker.fps))
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise ConfigError(f"back_at_the_first: frames must be an int of at least 1, got {frames!r}")
     if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not 0 < ratio <= 1:
@@ -562,7 +565,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[...
     nearer the first's depth mirrors than the first's own (:func:`mirror_distances`). A second
     track that went back to the first's reading, or to neither (a run the model follows poorly),
     is no evidence about the mirror, and the first is kept; one back at the first's reading for
-    :data:`RETURN_FRAMES` frames in a row is stopped there (:func:`back_at_the_first`).
+    :data:`RETURN_SECONDS` in a row is stopped there (:func:`back_at_the_first`).
 
     **Edges** (with ``frames``). The first track is scored (:func:`depth_order_of`). Where its
     mean margin is negative (the mirrors of its estimates fit the edges better) on at least

@@ -1398,11 +1398,13 @@ class Tracker:
                 and their observations, which are measured again only where it kept none. The
                 result's ``seconds`` counts this loop and, pro rata, the earlier track's seconds
                 for the frames before the checkpoint, so that its frame rate is a whole track's.
-            stop: called with every tracked frame (after ``on_frame``); True ends the track there,
-                the result then holding the frames up to and including that one: the filter's
-                numbers are the whole track's first frames' (it reads no frame after the one it
-                steps but the direction of travel's look-ahead, read from ``masks``); the world
-                path's ground, fitted over the frames tracked, may differ.
+            stop: called with each frame this call tracks but the sequence's last (after
+                ``on_frame``); True ends the track there, the result then holding the frames up to
+                and including that one. The filter's numbers are the whole track's first frames'
+                (it reads no frame after the one it steps but the direction of travel's look-ahead,
+                read from ``masks``); what is fitted over the whole path afterwards may differ: the
+                world path's ground (the poses' height, the camera height), a trailing run of
+                unmeasured roots, the final state's temperature.
         """
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
@@ -1512,6 +1514,8 @@ class Tracker:
                   leave=False) as bar:
             for t in range(min(starts, default=0), max(lengths, default=0)):
                 active = [i for i in range(n) if starts[i] <= t < lengths[i]]
+                if not active and t >= max(lengths):  # (every sequence stopped)
+                    break
                 obs = [windows[i].at(t) for i in active]
                 if keep_observations:  # (a frame's edges are read once, by the filter: not kept)
                     for i, o in zip(active, obs):

@@ -117,8 +117,8 @@ def test_masks_seen_from_the_side_keep_the_track_whose_silhouettes_cost_less(wal
     monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.05)
     monkeypatch.setattr(D, "seen_from_the_side", lambda tracker, result, sights: True)
     tracks = []
-    monkeypatch.setattr(D, "summed_costs", lambda a, b: tracks.extend([a, b]) or sums)
-    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights: dists)
+    monkeypatch.setattr(D, "summed_costs", lambda a, b, stop=None: tracks.extend([a, b]) or sums)
+    monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights, stop=None: dists)
     out = tmp_path / "side"
     rc = track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "0:12", "--particles", "30",
                      "--no-shaded", "--data", str(cmu_root), "--out", str(out), "--no-progress", "--no-viewer",
@@ -131,6 +131,7 @@ def test_masks_seen_from_the_side_keep_the_track_whose_silhouettes_cost_less(wal
     # the outputs are of the track kept: its start is the mirrored one where the mirror-started track is kept
     assert any(i.get("mirrored") for i in summary["initialisations"]) == (kept == "mirrored")
     assert do["costs"] == {"first": sums[0], "mirrored": sums[1]}
+    assert do["stopped_after"] is None  # (12 frames: fewer than the 25 a stop needs)
     assert do["mirror_distance_mm"] == {"to_its_mirror": pytest.approx(1000 * dists[0]),
                                         "to_itself": pytest.approx(1000 * dists[1])}
     if kept == "mirrored":

@@ -276,6 +276,7 @@ def test_a_mirror_started_track_stopped_back_at_the_first_keeps_the_first(monkey
     keeps the first, its costs and distances over the frames it ran, whatever they say."""
     first = _stand_in([5.0] * 6)
     again = _stand_in([1.0] * 4)  # cheaper, but stopped after 4 frames
+    again.valid, again.heading = again.valid[:4], again.heading[:4]
     travel = SimpleNamespace(heading=torch.tensor(0.5), sigma=torch.tensor(0.05), speed=torch.tensor(0.3))
     monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel)
     monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.1)
@@ -327,6 +328,19 @@ def test_a_stopped_track_is_the_whole_tracks_first_frames(walk_model, shaded):
     torch.testing.assert_close(part.joints, whole.joints[:7], atol=1e-12, rtol=0)
     never = tr.track(masks, torch.Generator().manual_seed(5), camera=cam, start_mirrored=True, stop=lambda fr: False)
     assert all(_same(getattr(never, k), getattr(whole, k)) for k in ("base", "heading", "cost"))
+    # in a batch, the one that stops leaves it; the other is what it is alone; kept observations and
+    # checkpoints end with the stopped track
+    plain = tr.track(masks, torch.Generator().manual_seed(6), camera=cam)
+    a, b = tr.track_batch([masks, masks], [torch.Generator().manual_seed(5), torch.Generator().manual_seed(6)],
+                          [cam, cam], start_mirrored=[True, False], keep_observations=True, keep_checkpoints=True,
+                          stop=[lambda fr: fr.frame == 4, None])
+    assert a.n_frames == 5 and len(a.observations) == 5 and len(a.checkpoints) == 5 and b.n_frames == 12
+    assert _same(a.base, whole.base[:5]) and all(_same(getattr(b, k), getattr(plain, k)) for k in ("base", "heading"))
+    # from a checkpoint: the stop reads the frames tracked from there on, the numbers the whole track's
+    kept = tr.track(masks, torch.Generator().manual_seed(5), camera=cam, start_mirrored=True, keep_checkpoints=True)
+    asked = []
+    resumed = tr.track(masks, None, camera=cam, resume=kept.checkpoint(3), stop=lambda fr: asked.append(fr.frame) or fr.frame == 8)
+    assert asked == [3, 4, 5, 6, 7, 8] and resumed.n_frames == 9 and _same(resumed.base, whole.base[:9])
     with pytest.raises(ConfigError, match="sequence 0's stop must be None or a function of a TrackedFrame, got int"):
         tr.track(masks, stop=3)
 
