@@ -423,10 +423,16 @@ def seen_from_the_side(tracker, result, sights: torch.Tensor) -> bool:
         result: a :class:`~motionbase.track.tracker.TrackResult` of T frames; sights: (T,) its
         frames' lines of sight (:meth:`~motionbase.track.tracker.Tracker.sights_of`) → bool.
     """
+    return _median_mirror_turn(tracker, result, sights) <= MAX_SEGMENT_TURN  # (NaN, nothing tracked: False)
+
+
+def _median_mirror_turn(tracker, result, sights: torch.Tensor) -> float:
+    """The median over a track's tracked frames of how far the depth mirror turns the body
+    (:meth:`~motionbase.track.tracker.Tracker.mirror_turn`), radians; NaN where none was tracked."""
     ok = result.valid.to(torch.bool) & torch.isfinite(result.heading)
     if not bool(ok.any()):
-        return False
-    return float(tracker.mirror_turn(result, sights)[ok].median()) <= MAX_SEGMENT_TURN
+        return math.nan
+    return float(tracker.mirror_turn(result, sights)[ok].median())
 
 
 def seen_from_the_front(tracker, result, sights: torch.Tensor) -> bool:
@@ -442,10 +448,7 @@ def seen_from_the_front(tracker, result, sights: torch.Tensor) -> bool:
         result: a :class:`~motionbase.track.tracker.TrackResult` of T frames; sights: (T,) its
         frames' lines of sight (:meth:`~motionbase.track.tracker.Tracker.sights_of`) → bool.
     """
-    ok = result.valid.to(torch.bool) & torch.isfinite(result.heading)
-    if not bool(ok.any()):
-        return False
-    return float(tracker.mirror_turn(result, sights)[ok].median()) >= math.pi - MAX_SEGMENT_TURN
+    return _median_mirror_turn(tracker, result, sights) >= math.pi - MAX_SEGMENT_TURN  # (NaN: False)
 
 
 def summed_costs(a, b, start: int = 0, stop: Optional[int] = None) -> tuple[float, float]:

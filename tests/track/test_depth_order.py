@@ -366,30 +366,25 @@ def test_mirror_distances_of_a_track_and_its_own_mirror(walk_model, shaded):
         D.mirror_distances(tr, res, SimpleNamespace(n_frames=3), sights)
 
 
-def test_seen_from_the_side_is_the_median_mirror_turn_over_tracked_frames(monkeypatch, walk_model):
+@pytest.mark.parametrize("turns, seen, where", [
+    # the side: the median of all six 3.0 (torch's lower median); without frames 2, 3: 0.1, 3.0, 3.0, 0.3 → 0.3
+    ([0.1, 3.0, 3.0, 3.0, 3.0, 0.3], D.seen_from_the_side, slice(2, 4)),
+    # the front: (lower) median 2.0 < π − 60° (2.094); without frames 0, 5: 3.0, 3.0, 2.0, 2.2 → 2.2
+    ([0.1, 3.0, 3.0, 2.0, 2.2, 0.3], D.seen_from_the_front, [0, 5]),
+])
+def test_seen_from_the_side_or_the_front_by_the_median_mirror_turn_over_tracked_frames(monkeypatch, walk_model, turns,
+                                                                                      seen, where):
     tr = _tracker(walk_model)
-    turns = torch.tensor([0.1, 3.0, 3.0, 3.0, 3.0, 0.3], dtype=torch.float64)
+    turns = torch.tensor(turns, dtype=torch.float64)
     sights = torch.full((6,), 0.05, dtype=torch.float64)
     monkeypatch.setattr(tr, "mirror_turn", lambda result, s: turns if s is sights else pytest.fail("other sights"))
     track = _stand_in([1.0] * 6)
-    assert not D.seen_from_the_side(tr, track, sights)  # median of all six: 3.0 (torch's lower median)
-    track.valid[2:4] = False                            # 0.1, 3.0, 3.0, 0.3: (lower) median 0.3
-    assert D.seen_from_the_side(tr, track, sights)
+    assert not seen(tr, track, sights)
+    track.valid[where] = False
+    assert seen(tr, track, sights)
+    assert not (D.seen_from_the_side(tr, track, sights) and D.seen_from_the_front(tr, track, sights))
     track.heading[:] = math.nan
-    assert not D.seen_from_the_side(tr, track, sights)  # nothing tracked
-
-
-def test_seen_from_the_front_is_the_median_mirror_turn_of_at_least_120_degrees(monkeypatch, walk_model):
-    tr = _tracker(walk_model)
-    turns = torch.tensor([0.1, 3.0, 3.0, 2.0, 2.2, 0.3], dtype=torch.float64)
-    sights = torch.full((6,), 0.05, dtype=torch.float64)
-    monkeypatch.setattr(tr, "mirror_turn", lambda result, s: turns if s is sights else pytest.fail("other sights"))
-    track = _stand_in([1.0] * 6)
-    assert not D.seen_from_the_front(tr, track, sights)  # (lower) median 2.0 < π − 60° (2.094)
-    track.valid[0] = track.valid[5] = False              # 3.0, 3.0, 2.0, 2.2: (lower) median 2.2
-    assert D.seen_from_the_front(tr, track, sights) and not D.seen_from_the_side(tr, track, sights)
-    track.heading[:] = math.nan
-    assert not D.seen_from_the_front(tr, track, sights)  # nothing tracked
+    assert not seen(tr, track, sights)  # nothing tracked
 
 
 def test_summed_costs_over_the_frames_where_both_have_one():
