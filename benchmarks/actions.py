@@ -27,6 +27,7 @@ a table and, with ``--figure``, as a figure (CMU renderings only).
 from __future__ import annotations
 
 import argparse
+import copy
 import re
 import sys
 import time
@@ -101,7 +102,8 @@ def weizmann(bt: BankTracker, root: Path, names: list[str]) -> list[tuple[str, s
 
     columns = [read(n) for n in bt.names]
     # the same tracks read again as a still camera's (Weizmann's camera stands still): a slow person weighs too
-    still_settings = replace(bt.bank_settings, still_camera=True)
+    held = copy.copy(bt)
+    held.bank_settings = replace(bt.bank_settings, still_camera=True)
     print("| sequence | truth | bank | lead | verdict | still camera | mean probability of the truth | "
           "mean cost per activity | IoU (filter) | frames | s |")
     print("|---|---|---|---:|---|---|---:|---|---:|---:|---:|")
@@ -116,11 +118,7 @@ def weizmann(bt: BankTracker, root: Path, names: list[str]) -> list[tuple[str, s
         p = f"{float(r.prob[:, columns.index(truth)].mean()):.3f}" if truth in columns else "–"
         costs = ", ".join(f"{read(k)} {v:.2f}" for k, v in r.mean_costs().items())
         verdict = read(r.verdict) if r.recognised else "none"
-        own, bt.bank_settings = bt.bank_settings, still_settings
-        try:
-            still = read(bt.weigh(r.results).main_name) if r.recognised else "none"
-        finally:
-            bt.bank_settings = own
+        still = read(held.weigh(r.results).main_name) if r.recognised else "none"
         rows.append((truth, said))
         verdicts.append((truth, verdict))
         stills.append((truth, still))

@@ -896,8 +896,8 @@ def write_outputs(options: RunOptions, tracker, stream, result, inp: RunInput, t
         result, masks[first : base.shape[0]])
     # the body as the camera sees it (turned by the line of sight's azimuth), every frame aligned and
     # rendered once, in one batch: the IoU and the overlay's outline read the same render
-    sights = tracker.sights_of(observations, camera)
-    seen = heading + torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=heading.dtype)
+    sights = torch.tensor([tracker.line_of_sight(o, camera) for o in observations], dtype=torch.float64)
+    seen = heading + sights.to(heading.dtype)
     placement = None
     if "image_scale" in A:  # where the refinement put the body (this run's, or a resumed one's)
         placement = Placement(scale=torch.as_tensor(A["image_scale"]), shift=torch.as_tensor(A["image_shift"]),

@@ -170,9 +170,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
         with torch.no_grad():
             skeleton.lengths.mul_(cfg.body.height_scale)
     layout = PoseLayout.from_skeleton(skeleton)
-    for tr in trials:
-        if tuple(tr.motion.channel_names) != layout.channel_names:
-            raise ConfigError(f"trial {tr.spec}: its skeleton's channels differ from the model skeleton's ({body_asf.name})")
+    _check_channels(trials, layout, body_asf.name, "trial")
     originals = trials
     if m.mirror:  # every clip and its left/right mirror (the exchange then maps the space onto itself)
         trials = trials + [mirror_trial(tr) for tr in trials]
@@ -220,10 +218,7 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     # ---- dynamics (from the base space's trials and dynamics.trials, projected onto the space)
     p = base.n_components
     more = [load_trial(parse_trial_spec(t), cfg.data.root, m.fps, cfg.data.download) for t in cfg.dynamics.trials]
-    for tr in more:
-        if tuple(tr.motion.channel_names) != layout.channel_names:
-            raise ConfigError(f"dynamics trial {tr.spec}: its skeleton's channels differ from the model skeleton's "
-                              f"({body_asf.name})")
+    _check_channels(more, layout, body_asf.name, "dynamics trial")
     if m.mirror:
         more = more + [mirror_trial(tr) for tr in more]
     more_states = [state_of(tr.motion.poses, layout, m.state) for tr in more]
@@ -280,6 +275,17 @@ def train(cfg: TrainConfig, progress: bool = True, log: Callable[[str], None] | 
     bar.close()
     report["timings_s"] = timings
     return TrainResult(model=model, report=report, trials=originals, train_coords=coords, labels=km.labels)
+
+
+def _check_channels(trials: list[LoadedTrial], layout: PoseLayout, asf_name: str, what: str) -> None:
+    """Every trial's channels are the model skeleton's.
+
+    Raises:
+        ConfigError: naming the first trial (as ``what``) whose skeleton's channels differ.
+    """
+    for tr in trials:
+        if tuple(tr.motion.channel_names) != layout.channel_names:
+            raise ConfigError(f"{what} {tr.spec}: its skeleton's channels differ from the model skeleton's ({asf_name})")
 
 
 def mirror_trial(trial: LoadedTrial) -> LoadedTrial:

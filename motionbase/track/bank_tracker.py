@@ -202,13 +202,14 @@ def speed_log_evidence(speed: torch.Tensor, activity_speed: torch.Tensor, sigma:
     m = activity_speed.to(torch.float64).clamp_min(MIN_ACTIVITY_SPEED)
     if still:
         usable = torch.isfinite(v)[:, None]
-        # log p(v | k) = −(log(v + v₀) − log(m_k + v₀))² / (2σ²) / W,  v₀ = min_speed
+        # z = (log(v + v₀) − log(m_k + v₀)) / σ,  v₀ = min_speed
         z = (torch.log(torch.nan_to_num(v).clamp_min(0.0) + min_speed)[:, None]
              - torch.log(m + min_speed)[None, :]) / sigma
-        return torch.where(usable, -0.5 * z * z / frames_per_window, torch.zeros_like(z))
-    usable = (torch.isfinite(v) & (v >= min_speed) & (v > 0))[:, None]
-    # log p(v | k) = −(log v − log m_k)² / (2σ²) / W
-    z = (torch.log(v.clamp_min(1e-300))[:, None] - torch.log(m)[None, :]) / sigma
+    else:
+        usable = (torch.isfinite(v) & (v >= min_speed) & (v > 0))[:, None]
+        # z = (log v − log m_k) / σ
+        z = (torch.log(v.clamp_min(1e-300))[:, None] - torch.log(m)[None, :]) / sigma
+    # log p(v | k) = −z² / 2 / W
     return torch.where(usable, -0.5 * z * z / frames_per_window, torch.zeros_like(z))
 
 

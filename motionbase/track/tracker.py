@@ -1514,7 +1514,7 @@ class Tracker:
                   leave=False) as bar:
             for t in range(min(starts, default=0), max(lengths, default=0)):
                 active = [i for i in range(n) if starts[i] <= t < lengths[i]]
-                if not active and t >= max(lengths):  # (every sequence stopped)
+                if t >= max(lengths):  # (every sequence stopped)
                     break
                 obs = [windows[i].at(t) for i in active]
                 if keep_observations:  # (a frame's edges are read once, by the filter: not kept)
