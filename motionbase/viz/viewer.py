@@ -4,13 +4,16 @@
 frames with a play/pause button and a frame slider, orbit and zoom (plotly's 3D scene), and the
 per-frame matching cost below it with a marker on the current frame. plotly's JavaScript is inlined,
 so the file opens in a browser without a network and with no other file beside it. Opening it with
-``#frame=K`` after the file name shows frame ``K`` first.
+``#frame=K`` after the file name shows frame ``K`` first. The figure is written as plain dicts, the
+one plotly's graph objects make (``tests/viz/test_viewer.py`` compares them): building and validating
+plotly's objects took most of the viewer's time (0.25–0.3 s of a track.py run's 0.3–0.36 s).
 
 World frame as exported (docs/design.md §3): X right, Y up, Z towards the camera; plotly's scene is Z-up,
 so the world's (X, Y, Z) is drawn as plotly's (X, −Z, Y).
 """
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Optional, Sequence
@@ -52,6 +55,11 @@ def _plotly_xyz(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return p[..., 0], -p[..., 2], p[..., 1]
 
 
+def _values(a: np.ndarray) -> list:
+    """A 1-D array as a list of floats, None where it is not finite (a gap in plotly's lines)."""
+    return [float(v) if math.isfinite(v) else None for v in a.tolist()]
+
+
 def _bones(joints: np.ndarray, parents: Sequence[int]) -> tuple[list, list, list]:
     """Line segments child–parent of one frame, separated by None (one plotly trace)."""
     x, y, z = _plotly_xyz(joints)
@@ -87,10 +95,6 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
     Raises:
         ShapeError: inconsistent shapes, or no frame.
     """
-    import plotly.graph_objects as go
-    import plotly.io as pio
-    from plotly.subplots import make_subplots
-
     check_tensor(joints, "joints", shape=("T", len(parents), 3))
     T = joints.shape[0]
     if T == 0:
@@ -115,39 +119,33 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
             gx += [float(xs[0]), float(xs[1]), None]
             gy += [float(ys[0]), float(ys[1]), None]
             gz += [float(zs[0]), float(zs[1]), None]
-    fig = make_subplots(rows=2, cols=1, row_heights=[0.8, 0.2], vertical_spacing=0.04,
-                        specs=[[{"type": "scene"}], [{"type": "xy"}]])
-    fig.add_trace(go.Scatter3d(x=gx, y=gy, z=gz, mode="lines", line=dict(color="#8c8c8c", width=2),
-                               name="ground", hoverinfo="skip", showlegend=False), row=1, col=1)
-    px, py, pz = _plotly_xyz(R)
-    fig.add_trace(go.Scatter3d(x=px, y=py, z=np.zeros(T), mode="lines", line=dict(color="#7f7f7f", width=3),
-                               name="path", hoverinfo="skip"), row=1, col=1)
 
+    # the page is built as plain dicts, the figure plotly's graph objects would make (the tests
+    # compare the two): their per-property validation took most of the page's time
     def skeleton(t: int, data: np.ndarray, colour: str, name: str) -> dict:
-        # a plain trace dict: the animation frames skip plotly's per-property validation (it took
-        # most of the page's time), the figure itself is built and validated by plotly as usual
-        if not np.isfinite(data[t]).all():  # no such body on this frame: an empty trace
-            return dict(type="scatter3d", x=[], y=[], z=[], mode="lines+markers", name=name,
-                        line=dict(color=colour, width=6), marker=dict(size=2, color=colour))
-        xs, ys, zs = _bones(data[t], parents)
+        xs, ys, zs = _bones(data[t], parents) if np.isfinite(data[t]).all() else ([], [], [])  # none: empty
         return dict(type="scatter3d", x=xs, y=ys, z=zs, mode="lines+markers", name=name,
                     line=dict(color=colour, width=6), marker=dict(size=2, color=colour))
 
-    fig.add_trace(go.Scatter3d(**skeleton(0, J, SKELETON_COLOUR, "tracked")), row=1, col=1)
+    px, py, _ = _plotly_xyz(R)
+    traces = [dict(type="scatter3d", x=gx, y=gy, z=gz, mode="lines", line=dict(color="#8c8c8c", width=2),
+                   name="ground", hoverinfo="skip", showlegend=False, scene="scene"),
+              dict(type="scatter3d", x=_values(px), y=_values(py), z=[0.0] * T, mode="lines",
+                   line=dict(color="#7f7f7f", width=3), name="path", hoverinfo="skip", scene="scene"),
+              dict(skeleton(0, J, SKELETON_COLOUR, "tracked"), scene="scene")]
     dynamic = [2]
     if G is not None:
-        fig.add_trace(go.Scatter3d(**skeleton(0, G, TRUTH_COLOUR, "truth")), row=1, col=1)
-        dynamic.append(len(fig.data) - 1)
+        traces.append(dict(skeleton(0, G, TRUTH_COLOUR, "truth"), scene="scene"))
+        dynamic.append(len(traces) - 1)
     if A is not None:
-        fig.add_trace(go.Scatter3d(**skeleton(0, A, ALTERNATIVE_COLOUR, "other reading"), visible="legendonly"),
-                      row=1, col=1)
-        dynamic.append(len(fig.data) - 1)
-    frames_axis = np.arange(T)
-    fig.add_trace(go.Scatter(x=frames_axis, y=c, mode="lines", line=dict(color="#555555"), name="cost",
-                             showlegend=False), row=2, col=1)
-    fig.add_trace(go.Scatter(x=[0], y=[c[0]], mode="markers", marker=dict(color=SKELETON_COLOUR, size=9),
-                             name="frame", showlegend=False), row=2, col=1)
-    dynamic.append(len(fig.data) - 1)
+        traces.append(dict(skeleton(0, A, ALTERNATIVE_COLOUR, "other reading"), visible="legendonly", scene="scene"))
+        dynamic.append(len(traces) - 1)
+    cost_y = _values(c)
+    traces.append(dict(type="scatter", x=list(range(T)), y=cost_y, mode="lines", line=dict(color="#555555"),
+                       name="cost", showlegend=False, xaxis="x", yaxis="y"))
+    traces.append(dict(type="scatter", x=[0], y=[cost_y[0]], mode="markers", marker=dict(color=SKELETON_COLOUR, size=9),
+                       name="frame", showlegend=False, xaxis="x", yaxis="y"))
+    dynamic.append(len(traces) - 1)
     frames = []
     for t in range(T):
         data = [skeleton(t, J, SKELETON_COLOUR, "tracked")]
@@ -155,13 +153,18 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
             data.append(skeleton(t, G, TRUTH_COLOUR, "truth"))
         if A is not None:
             data.append(skeleton(t, A, ALTERNATIVE_COLOUR, "other reading"))
-        data.append(dict(type="scatter", x=[t], y=[None if not np.isfinite(c[t]) else float(c[t])]))
+        data.append(dict(type="scatter", x=[t], y=[cost_y[t]]))
         frames.append(dict(data=data, traces=dynamic, name=str(t)))
     step_ms = 1000.0 / fps
-    fig.update_layout(
-        title=title, height=800, margin=dict(l=10, r=10, t=40, b=110), paper_bgcolor="white",
-        scene=dict(aspectmode="data", xaxis_title="X (m)", yaxis_title="−Z (m)", zaxis_title="Y up (m)",
-                   camera=dict(eye=dict(x=1.6, y=-1.6, z=0.9))),
+    # two rows, 0.8 and 0.2 of the height less a spacing of 0.04: the scene above, the cost below
+    layout = dict(
+        template=_template(),
+        scene=dict(domain=dict(x=[0.0, 1.0], y=[0.232, 1.0]), aspectmode="data",
+                   xaxis=dict(title=dict(text="X (m)")), yaxis=dict(title=dict(text="−Z (m)")),
+                   zaxis=dict(title=dict(text="Y up (m)")), camera=dict(eye=dict(x=1.6, y=-1.6, z=0.9))),
+        xaxis=dict(anchor="y", domain=[0.0, 1.0], title=dict(text="frame")),
+        yaxis=dict(anchor="x", domain=[0.0, 0.192], title=dict(text="cost")),
+        title=dict(text=title), height=800, margin=dict(l=10, r=10, t=40, b=110), paper_bgcolor="white",
         updatemenus=[dict(type="buttons", direction="left", showactive=False, x=0.0, y=-0.08, xanchor="left",
                           yanchor="top", buttons=[
             dict(label="play", method="animate",
@@ -175,12 +178,61 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
                  args=[[str(t)], {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
                                   "transition": {"duration": 0}}]) for t in range(T)])],
     )
-    fig.update_xaxes(title_text="frame", row=2, col=1)
-    fig.update_yaxes(title_text="cost", row=2, col=1)
-    page = fig.to_dict()
-    page["frames"] = frames
-    return pio.to_html(page, validate=False, include_plotlyjs=True, full_html=True, post_script=_FRAME_SCRIPT,
-                       auto_play=False, config={"displaylogo": False}, div_id="motionbase-viewer")
+    return _page(traces, layout, frames, div_id="motionbase-viewer", height="800px")
+
+
+#: The page around the figure: plotly.js inlined, then the figure drawn, its frames added and the
+#: frame asked for in the address shown (the layout of the pages plotly.io.to_html writes).
+_PAGE = """<!doctype html>
+<html>
+<head>
+    <meta charset="utf-8" />
+    <style>html, body {{height: 100%;}}</style>
+</head>
+<body>
+    <div style="height:{height}; width:100%;">
+        <script>window.PlotlyConfig = {{MathJaxConfig: 'local'}};</script>
+        <script>{plotly_js}</script>
+        <div id="{div_id}" class="plotly-graph-div" style="height:100%; width:100%;"></div>
+        <script>
+            window.PLOTLYENV = window.PLOTLYENV || {{}};
+            if (document.getElementById("{div_id}")) {{
+                Plotly.newPlot("{div_id}", {data}, {layout}, {config}).then(function () {{
+                    Plotly.addFrames('{div_id}', {frames});
+                }}).then(function () {{
+                    {post_script}
+                }});
+            }}
+        </script>
+    </div>
+</body>
+</html>"""
+
+
+def _template() -> dict:
+    """plotly's default template ("plotly"), read from the package's data as plotly reads it."""
+    from importlib.resources import files
+
+    return json.loads((files("plotly") / "package_data" / "templates" / "plotly.json").read_text(encoding="utf-8"))
+
+
+def _script_json(value) -> str:
+    """``value`` as JSON that is safe inside a <script> element (``<``, ``>`` and ``/`` escaped, as
+    plotly escapes them); NaN is refused (the figure carries None where there is no value)."""
+    text = json.dumps(value, allow_nan=False, separators=(",", ":"))
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("/", "\\u002f")
+
+
+def _page(data: list, layout: dict, frames: list, div_id: str, height: str) -> str:
+    """A self-contained page drawing a figure given as plain dicts, with plotly.js (the package's own
+    bundle, as ``plotly.offline.get_plotlyjs`` reads it) inside."""
+    from importlib.resources import files
+
+    plotly_js = (files("plotly") / "package_data" / "plotly.min.js").read_text(encoding="utf-8")
+    return _PAGE.format(height=height, plotly_js=plotly_js, div_id=div_id, data=_script_json(data),
+                        layout=_script_json(layout), frames=_script_json(frames),
+                        config=json.dumps({"displaylogo": False, "responsive": True}),
+                        post_script=_FRAME_SCRIPT.replace("{plot_id}", div_id))
 
 
 def write_viewer(path: str | Path, *args, **kwargs) -> Path:

@@ -83,6 +83,110 @@ def test_the_browser_renders_it_offline_and_the_slider_moves_the_skeleton(page, 
         assert not any("Uncaught" in ln or "Error" in ln for ln in console), console
 
 
+def _figure_of(html: str) -> list:
+    """The data, layout and frames a viewer page draws (plotly's typed arrays read as lists)."""
+    import base64
+
+    def plain(o):
+        if isinstance(o, dict) and set(o) == {"dtype", "bdata"}:
+            a = np.frombuffer(base64.b64decode(o["bdata"]), dtype=np.dtype(o["dtype"])).tolist()
+            return [None if isinstance(v, float) and not np.isfinite(v) else v for v in a]
+        if isinstance(o, dict):
+            return {k: plain(v) for k, v in o.items()}
+        return [plain(v) for v in o] if isinstance(o, list) else o
+
+    dec = json.JSONDecoder()
+    rest = html[re.search(r'Plotly\.newPlot\(\s*"motionbase-viewer",', html).end():].lstrip()
+    data, k = dec.raw_decode(rest)
+    layout, _ = dec.raw_decode(rest[k:].lstrip(", \n\t"))
+    frames, _ = dec.raw_decode(rest[re.search(r"addFrames\('motionbase-viewer',\s*", rest).end():])
+    return plain([data, layout, frames])
+
+
+def _plotly_page(J, parents, fps, cost, root, title, truth, alternative):
+    """The viewer's figure built with plotly's graph objects and written by plotly.io (the reference)."""
+    import plotly.graph_objects as go
+    import plotly.io as pio
+    from plotly.subplots import make_subplots
+
+    from motionbase.viz.viewer import ALTERNATIVE_COLOUR, TRUTH_COLOUR, _bones, _plotly_xyz
+
+    T = J.shape[0]
+    c = cost.numpy()
+    pts = np.concatenate([J.reshape(-1, 3)] + ([truth.reshape(-1, 3)] if truth is not None else []))
+    lo, hi = pts.min(0), pts.max(0)
+    half = max(float(np.max(hi[[0, 2]] - lo[[0, 2]])) / 2 + 0.5, 1.0)
+    cx, cz = float(lo[0] + hi[0]) / 2, float(lo[2] + hi[2]) / 2
+    ticks = np.arange(-np.ceil(half / 0.5), np.ceil(half / 0.5) + 1) * 0.5
+    g = [[], [], []]
+    for t in ticks:
+        for a, b in (((cx + t, 0.0, cz - half), (cx + t, 0.0, cz + half)), ((cx - half, 0.0, cz + t), (cx + half, 0.0, cz + t))):
+            for axis, v in zip(g, _plotly_xyz(np.array([a, b]))):
+                axis += [float(v[0]), float(v[1]), None]
+
+    def bones(t, data, colour, name):
+        xs, ys, zs = _bones(data[t], parents) if np.isfinite(data[t]).all() else ([], [], [])
+        return dict(type="scatter3d", x=xs, y=ys, z=zs, mode="lines+markers", name=name,
+                    line=dict(color=colour, width=6), marker=dict(size=2, color=colour))
+
+    fig = make_subplots(rows=2, cols=1, row_heights=[0.8, 0.2], vertical_spacing=0.04,
+                        specs=[[{"type": "scene"}], [{"type": "xy"}]])
+    fig.add_trace(go.Scatter3d(x=g[0], y=g[1], z=g[2], mode="lines", line=dict(color="#8c8c8c", width=2),
+                               name="ground", hoverinfo="skip", showlegend=False), row=1, col=1)
+    px, py, _ = _plotly_xyz(root)
+    fig.add_trace(go.Scatter3d(x=px, y=py, z=np.zeros(T), mode="lines", line=dict(color="#7f7f7f", width=3),
+                               name="path", hoverinfo="skip"), row=1, col=1)
+    fig.add_trace(go.Scatter3d(**bones(0, J, SKELETON_COLOUR, "tracked")), row=1, col=1)
+    fig.add_trace(go.Scatter3d(**bones(0, truth, TRUTH_COLOUR, "truth")), row=1, col=1)
+    fig.add_trace(go.Scatter3d(**bones(0, alternative, ALTERNATIVE_COLOUR, "other reading"), visible="legendonly"),
+                  row=1, col=1)
+    fig.add_trace(go.Scatter(x=np.arange(T), y=c, mode="lines", line=dict(color="#555555"), name="cost",
+                             showlegend=False), row=2, col=1)
+    fig.add_trace(go.Scatter(x=[0], y=[c[0]], mode="markers", marker=dict(color=SKELETON_COLOUR, size=9),
+                             name="frame", showlegend=False), row=2, col=1)
+    frames = [dict(data=[bones(t, J, SKELETON_COLOUR, "tracked"), bones(t, truth, TRUTH_COLOUR, "truth"),
+                         bones(t, alternative, ALTERNATIVE_COLOUR, "other reading"),
+                         dict(type="scatter", x=[t], y=[None if not np.isfinite(c[t]) else float(c[t])])],
+                   traces=[2, 3, 4, 6], name=str(t)) for t in range(T)]
+    animate = {"mode": "immediate", "frame": {"duration": 0, "redraw": True}, "transition": {"duration": 0}}
+    fig.update_layout(
+        title=title, height=800, margin=dict(l=10, r=10, t=40, b=110), paper_bgcolor="white",
+        scene=dict(aspectmode="data", xaxis_title="X (m)", yaxis_title="\u2212Z (m)", zaxis_title="Y up (m)",
+                   camera=dict(eye=dict(x=1.6, y=-1.6, z=0.9))),
+        updatemenus=[dict(type="buttons", direction="left", showactive=False, x=0.0, y=-0.08, xanchor="left",
+                          yanchor="top", buttons=[
+            dict(label="play", method="animate", args=[None, {"frame": {"duration": 1000.0 / fps, "redraw": True},
+                                                             "fromcurrent": True, "transition": {"duration": 0}}]),
+            dict(label="pause", method="animate", args=[[None], {"frame": {"duration": 0, "redraw": False},
+                                                                "mode": "immediate", "transition": {"duration": 0}}])])],
+        sliders=[dict(active=0, x=0.14, y=-0.06, len=0.86, yanchor="top", currentvalue=dict(prefix="frame "),
+                      steps=[dict(label=str(t), method="animate", args=[[str(t)], animate]) for t in range(T)])])
+    fig.update_xaxes(title_text="frame", row=2, col=1)
+    fig.update_yaxes(title_text="cost", row=2, col=1)
+    page = fig.to_dict()
+    page["frames"] = frames
+    return pio.to_html(page, validate=False, include_plotlyjs=False, full_html=True, div_id="motionbase-viewer")
+
+
+def test_the_page_draws_the_figure_plotlys_graph_objects_make():
+    # the page is written from plain dicts: the same figure as plotly's own objects, validated by plotly
+    g = torch.Generator().manual_seed(0)
+    parents = [-1, 0, 1, 2, 0, 4, 5, 0, 7, 8]
+    J = torch.randn(9, 10, 3, generator=g, dtype=torch.float64)
+    cost = torch.randn(9, generator=g, dtype=torch.float64)
+    cost[3] = float("nan")  # a frame without a cost: a gap in the curve
+    truth, alternative = J + 0.1, J.flip(-1).clone()
+    alternative[2] = float("nan")  # no other reading on frame 2: an empty trace
+    root = J[:, 1] + 0.2
+    html = viewer_html(J, parents, 30.0, cost=cost, root=root, title="a <b>walk</b>", truth=truth,
+                       alternative=alternative)
+    reference = _plotly_page(J.numpy(), parents, 30.0, cost, root.numpy(), "a <b>walk</b>", truth.numpy(),
+                             alternative.numpy())
+    assert _figure_of(html) == _figure_of(reference)
+    assert "<b>walk" not in html  # markup in the title is escaped inside the script
+    assert viewer_html(J, parents, 30.0).count("plotly.js v") >= 1
+
+
 def test_viewer_errors():
     with pytest.raises(ShapeError, match="joints"):
         viewer_html(torch.zeros(3, 4, 3), [-1, 0, 1], 25.0)
