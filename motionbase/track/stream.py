@@ -1,9 +1,10 @@
 """Streaming tracking results to disk, so an interrupted run keeps every finished frame.
 
-:class:`TrackStream` appends one JSON line per tracked frame to ``frames.jsonl`` (flushed and
-fsynced), appends the frame to ``motion.amc`` (readable at any time: every frame is complete before
-the next starts) and rewrites ``poses.npz`` atomically every ``npz_every`` frames (less often on a
-long run, so that the rewrites stay O(T) in all: see :data:`NPZ_GROWTH`). A later run with
+:class:`TrackStream` appends one JSON line per tracked frame to ``frames.jsonl`` and the frame to
+``motion.amc`` (readable at any time: every frame is complete before the next starts; both flushed
+on every frame and fsynced at least every :data:`SYNC_SECONDS`) and rewrites ``poses.npz``
+atomically every ``npz_every`` frames (less often on a long run, so that the rewrites stay O(T) in
+all: see :data:`NPZ_GROWTH`). A later run with
 ``resume=True`` reads the finished frames back and continues after them, with the same model:
 ``stream.json`` keeps the fingerprint of the model that tracked the frames
 (:func:`~motionbase.model.model_fingerprint`), and a resume with another is refused
@@ -15,6 +16,7 @@ import bisect
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +27,7 @@ from motionbase.errors import ConfigError, InputError, ShapeError
 from motionbase.mocap.amc import format_amc
 from motionbase.track.trajectory import camera_height, camera_to_world, fill_path
 
-__all__ = ["TrackStream", "check_resume", "STREAM_FILE", "STREAM_MODEL_FILE", "NPZ_EVERY"]
+__all__ = ["TrackStream", "check_resume", "STREAM_FILE", "STREAM_MODEL_FILE", "NPZ_EVERY", "SYNC_SECONDS"]
 
 #: Per-frame records of a tracking run.
 STREAM_FILE = "frames.jsonl"
@@ -38,6 +40,11 @@ _OWN_ARRAYS = frozenset({"joints", "joint_names", "poses", "channel_names", "bas
                          "alt_joints", "alt_base", "alt_heading", "reading_prob", "reading_evidence", "ambiguous"})
 #: Frames between two rewrites of ``poses.npz`` while tracking (on a short run).
 NPZ_EVERY = 25
+#: The frames' files are flushed on every frame (a process that dies loses none) and fsynced once
+#: this many seconds have passed since their last fsync, and when the stream finishes: a machine
+#: that loses power loses at most this much of the run, and a disk whose fsync is slow (a network
+#: folder: milliseconds each) does not slow every frame.
+SYNC_SECONDS = 1.0
 #: On a long run ``poses.npz`` is rewritten once the frames have grown by ``1 / NPZ_GROWTH`` since
 #: the last rewrite (when that is more than ``npz_every``): each rewrite holds every frame, so a
 #: fixed interval would write O(T²) bytes over a run, this schedule O(T).
@@ -143,6 +150,7 @@ class TrackStream:
         self._last_root: list[float] | None = None
         self._frame_extra: dict[str, np.ndarray] = {}
         self._fixed_extra: dict[str, np.ndarray] = {}
+        self._synced: dict[str, float] = {}  # each file's last fsync (time.monotonic)
         from motionbase.model import model_fingerprint
 
         fingerprint = model_fingerprint(model)
@@ -227,8 +235,7 @@ class TrackStream:
         rec = self._record(frame, len(self.records))
         with open(self.path, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+            self._flush(f)
         pose = self._pose(rec, self._poses[-1] if self._poses else None)
         self.records.append(rec)
         self._poses.append(pose)
@@ -301,8 +308,16 @@ class TrackStream:
         lines = [str(number)] + [ln for ln in body[start + 1 :] if ln]
         with open(self.amc, "a", encoding="latin-1") as f:
             f.write("\n".join(lines) + "\n")
-            f.flush()
+            self._flush(f)
+
+    def _flush(self, f, sync: bool = False) -> None:
+        """Flush an open file of the stream, and fsync it where :data:`SYNC_SECONDS` have passed
+        since its last fsync (or ``sync``)."""
+        f.flush()
+        now = time.monotonic()
+        if sync or now - self._synced.get(f.name, -math.inf) >= SYNC_SECONDS:
             os.fsync(f.fileno())
+            self._synced[f.name] = now
 
     def _rewrite_amc(self) -> None:
         poses = self.arrays()["poses"]
@@ -528,7 +543,10 @@ class TrackStream:
         self._rewrite_records()
 
     def finish(self) -> Path:
-        """Rewrite ``motion.amc`` with the whole path (and ``poses.npz``) once tracking ended."""
+        """Rewrite ``motion.amc`` with the whole path (and ``poses.npz``) once tracking ended; the
+        frames' records fsynced."""
+        with open(self.path, "a", encoding="utf-8") as f:
+            self._flush(f, sync=True)
         self._rewrite_amc()
         return self.write_npz()
 

@@ -31,6 +31,40 @@ def test_every_written_frame_is_readable(walk_model, tmp_path):
     assert a["joints"].shape == (3, 31, 3) and a["cost"].tolist() == [3.0, 4.0, 5.0]
 
 
+def test_the_frames_files_are_fsynced_once_a_second_and_at_the_end(walk_model, tmp_path, monkeypatch):
+    import os
+
+    import motionbase.track.stream as stream
+
+    clock = [100.0]
+    synced = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        synced.append((os.readlink(f"/proc/self/fd/{fd}").rsplit("/", 1)[-1], clock[0]))
+        real_fsync(fd)
+
+    monkeypatch.setattr(stream.os, "fsync", fsync)
+    monkeypatch.setattr(stream.time, "monotonic", lambda: clock[0])
+    s = TrackStream(tmp_path, walk_model, npz_every=0)
+    synced.clear()  # the stamp's own
+    for k in range(6):  # frames 0.4 s apart: each file fsynced on the first, then once a second has passed
+        s.write(_frame(walk_model, k))
+        assert len((tmp_path / STREAM_FILE).read_text().splitlines()) == k + 1  # flushed on every frame
+        clock[0] += 0.4
+    times = {name: [t for n, t in synced if n == name] for name in (STREAM_FILE, "motion.amc")}
+    assert times[STREAM_FILE] == pytest.approx([100.0, 101.2])  # at 0 and 1.2 s (2.0 is 0.8 s after)
+    assert times["motion.amc"] == times[STREAM_FILE]
+    synced.clear()
+    s.finish()
+    assert [n for n, _ in synced].count(STREAM_FILE) == 1  # the last frames' records on disk at the end
+    monkeypatch.setattr(stream, "SYNC_SECONDS", 0.0)
+    synced.clear()
+    s.write(_frame(walk_model, 6))
+    s.write(_frame(walk_model, 7))
+    assert [n for n, _ in synced].count(STREAM_FILE) == 2
+
+
 def test_poses_npz_is_rewritten_every_few_frames_then_geometrically(walk_model, tmp_path):
     """Every ``npz_every`` frames on a short run; on a long one once the frames have grown by an
     eighth, so the rows written over a run stay O(T) (a fixed interval writes T² / (2 · npz_every))."""
