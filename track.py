@@ -2,7 +2,7 @@
 """Track 3D motion in silhouettes: ``python track.py [--masks DIR | --video FILE | --trial SS_TT]`` (see motionbase.cli.track)."""
 import sys
 
-from motionbase.cli.track import main
+from motionbase.cli import command
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(command("motionbase.cli.track"))

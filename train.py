@@ -2,7 +2,7 @@
 """Train a motion model: ``python train.py configs/walking.yaml [key=value ...]`` (see motionbase.cli.train)."""
 import sys
 
-from motionbase.cli.train import main
+from motionbase.cli import command
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(command("motionbase.cli.train"))
