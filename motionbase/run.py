@@ -851,8 +851,8 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
         "frames_mirrored": choice.frames_mirrored,
         "branch_tracks": choice.branch_tracks, "turned_at": [done + a for a in choice.turned_at],
         "branch_runs": [[done + a, done + b] for a, b in choice.branch_runs],
-        # seen from the side on masks: the mirror-started track stopped after this many frames, back at
-        # the first's reading (its costs and distances over those frames); None: it ran to the end
+        # the mirror-started track stopped after this many frames, back at the first's reading (its
+        # costs, distances and edges over those frames); None: it ran to the end
         "stopped_after": choice.stopped_at}
     return result
 

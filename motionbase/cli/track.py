@@ -342,6 +342,9 @@ def _main(argv: Sequence[str] | None) -> int:
             took = ("the track started from the depth mirror (its edges fit better)" if do["kept"] == "mirrored" else
                     "the first track" + (" (the one started from the depth mirror fit no better)"
                                          if do["tracked_again"] else ""))
+            if do["tracked_again"] and do.get("stopped_after") is not None:
+                took = (f"the first track (the one started from the depth mirror was back at the first's reading and "
+                        f"stopped after {do['stopped_after']} frames)")
             if do["decided_by"] == "travel":
                 took = "the one the direction of travel chose"
             seg = do.get("frames_mirrored") or 0

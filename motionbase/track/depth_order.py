@@ -190,9 +190,10 @@ class DepthOrderChoice:
             from their first frame's depth mirror (:func:`branch_tracks`); turned_at: the frames
             before which the kept track's state was turned to its mirror; branch_tracks: how many
             such tracks were run. ``segments`` are the runs taken after them by replacing frames.
-        stopped_at: seen from the side on masks, the frames the mirror-started track ran before it
-            was stopped back at the first's reading (:func:`back_at_the_first`; ``costs`` and
-            ``mirror_distances`` then over those frames); None where it ran to the end.
+        stopped_at: the frames the mirror-started track ran before it was stopped back at the
+            first's reading (:func:`back_at_the_first`; ``costs``, ``mirror_distances`` and
+            ``mirrored``'s edges then over those frames, ``mirrored`` NaN after them); None where it
+            ran to the end.
     """
 
     result: object
@@ -567,8 +568,7 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[...
     (:func:`summed_costs`) is kept, where the second is the first's other reading: its estimates
     nearer the first's depth mirrors than the first's own (:func:`mirror_distances`). A second
     track that went back to the first's reading, or to neither (a run the model follows poorly),
-    is no evidence about the mirror, and the first is kept; one back at the first's reading for
-    :data:`RETURN_SECONDS` in a row is stopped there (:func:`back_at_the_first`).
+    is no evidence about the mirror, and the first is kept.
 
     **Edges** (with ``frames``). The first track is scored (:func:`depth_order_of`). Where its
     mean margin is negative (the mirrors of its estimates fit the edges better) on at least
@@ -579,14 +579,19 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[...
     take them (:meth:`~motionbase.track.tracker.Tracker.mirror_frames`) where those mirrors fit
     the silhouettes no worse (:meth:`~motionbase.track.tracker.Tracker.mirror_costs`).
 
+    Under every rule a mirror-started track back at the first's reading for :data:`RETURN_SECONDS`
+    in a row (:func:`back_at_the_first`) is the first's reading again, no evidence about the
+    mirror: it is stopped there (its costs, distances and edges weighed over the frames it
+    tracked), and the first is kept.
+
     Args:
         tracker: the :class:`~motionbase.track.tracker.Tracker`.
         result: its first track; masks: as :func:`depth_order_of` takes them; frames: likewise,
             or None (masks alone: the travel only, no runs of frames).
         track_again: ``(start_mirrored, stop=None) → (TrackResult, records)``: the clip tracked
             again (the same generator seed), with its per-frame records, ended where ``stop`` (a
-            ``Tracker.track(stop=…)`` function, given seen from the side on masks) says.
-        track_branch: ``(start_mirrored, frames, resume) → (TrackResult, records)``: the clip
+            ``Tracker.track(stop=…)`` function: :func:`back_at_the_first`) says.
+        track_branch: ``(start_mirrored, frames, resume, stop=None) → (TrackResult, records)``: the clip
             tracked again (the same seed) with the state turned to its depth mirror before each of
             ``frames`` (``Tracker.track(mirror_at=…)``), from ``resume`` on where that is not None
             (a :class:`~motionbase.track.tracker.TrackCheckpoint` of the kept track, taken where the
@@ -605,27 +610,32 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[...
     first = depth_order_of(tracker.model, result, masks, frames) if frames is not None else None
     mirrored, kept, records, order, decided_by, tracked = None, "first", None, first, None, False
     against = facing[0] > AGAINST_TRAVEL
-    side = False
-    if frames is None and travel is not None and not against:  # (the lines of sight, once, for both of its tests)
-        side_sights = tracker.sights_of(tracker.observations_of(result, masks), result.camera)
-        side = seen_from_the_side(tracker, result, side_sights)
+    # the first track's lines of sight (the masks' observations, the same for every track): once
+    observations = tracker.observations_of(result, masks)
+    sights = tracker.sights_of(observations, result.camera)
+    side = frames is None and travel is not None and not against and seen_from_the_side(tracker, result, sights)
     sums = dists = (math.nan, math.nan)
     stopped_at = None
     if against or side or (first is not None and first.decided and first.mean_margin < 0):
-        if side and not against:  # (the costs' rule: a track back at the first's reading is stopped there)
-            again, again_records = track_again(True, stop=back_at_the_first(tracker, result, side_sights))
-        else:
-            again, again_records = track_again(True)
+        # a second track back at the first's reading for RETURN_SECONDS is the first's reading again,
+        # no evidence about the mirror under any rule: stopped there, and never kept
+        again, again_records = track_again(True, stop=back_at_the_first(tracker, result, sights))
         tracked = True
         n = again.n_frames
         stopped_at = n if n < result.n_frames else None
         sums = summed_costs(result, again, stop=stopped_at)
         if side:
-            dists = mirror_distances(tracker, result, again, side_sights, stop=stopped_at)
+            dists = mirror_distances(tracker, result, again, sights, stop=stopped_at)
         facing[1] = facing_off_travel(tracker, again, travel)
-        mirrored = depth_order_of(tracker.model, again, masks, frames) if frames is not None else None
+        mirrored = None
+        if frames is not None and stopped_at is None:
+            mirrored = depth_order_of(tracker.model, again, masks, frames)
+        elif frames is not None:  # (a stopped track's scored over its frames: NaN, no evidence, after them)
+            mirrored = _padded(depth_order_of(tracker.model, again, masks[:n], frames[:n]), result.n_frames)
         faces = [f <= AGAINST_TRAVEL for f in facing]  # (NaN: neither)
-        if travel is not None and faces[0] != faces[1]:  # exactly one faces where the clip goes
+        if stopped_at is not None:  # back at the first's reading: the first is kept
+            pass
+        elif travel is not None and faces[0] != faces[1]:  # exactly one faces where the clip goes
             decided_by = "travel"
             if faces[1]:
                 result, kept, records, order = again, "mirrored", again_records, mirrored
@@ -633,15 +643,12 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[...
               and fits_the_edges_better(mirrored, first)):
             decided_by = "edges"
             result, kept, records, order = again, "mirrored", again_records, mirrored
-        elif side and stopped_at is None and sums[1] < sums[0] and dists[0] < dists[1]:  # the first's other reading
+        elif side and sums[1] < sums[0] and dists[0] < dists[1]:  # the first's other reading
             decided_by = "costs"
             result, kept, records = again, "mirrored", again_records
     segments, n_mirrored, branch_runs, turned, branch_tries = (), 0, (), (), 0
-    if order is not None:  # (the masks' observations and lines of sight, the same for every track: once)
-        observations = tracker.observations_of(result, masks)
-        sights = tracker.sights_of(observations, result.camera)
     if order is not None and track_branch is not None:  # the runs the filter holds on the other reading, first
-        again_from = (lambda at, start: track_branch(kept == "mirrored", at, start))
+        again_from = (lambda at, start, stop=None: track_branch(kept == "mirrored", at, start, stop=stop))
         result, order, branch_records, branch_runs, turned, branch_tries = branch_tracks(
             tracker, result, order, masks, frames, again_from, sights=sights)
         if branch_records is not None:
@@ -701,9 +708,12 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
     Args:
         tracker: the :class:`~motionbase.track.tracker.Tracker`; result: the kept track, with
             ``order`` its :func:`depth_order_of`; masks, frames: as :func:`depth_order_of` takes them.
-        track_from: ``(frames, resume) → (TrackResult, records)``: the clip tracked again with the
-            state turned to its depth mirror before each of ``frames``, from the checkpoint
-            ``resume`` on where it is not None.
+        track_from: ``(frames, resume, stop=None) → (TrackResult, records)``: the clip tracked
+            again with the state turned to its depth mirror before each of ``frames``, from the
+            checkpoint ``resume`` on where it is not None, ended where ``stop`` (a
+            ``Tracker.track(stop=…)`` function) says. A try is first tracked through its run's
+            frames only, and on from its own checkpoint there (where it kept them) only where it
+            holds the other reading over the run: one that does not is refused whatever follows.
         max_tracks: how many tracks it may run (at least 0).
         sights: (T,) the frames' lines of sight
             (:meth:`~motionbase.track.tracker.Tracker.sights_of`; None: read from the masks'
@@ -737,12 +747,19 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
             at = max(a, 1)  # (before frame 0 no filter runs: the first initialisation is the clip's choice)
             flips = tuple(f for f in turned if f < at) + (at,)
             tries += 1
-            again, again_records = track_from(flips, result.checkpoint(at) if result.checkpoints is not None else None)
-            # (the frames before the turn, where it resumed from the checkpoint, are the kept track's)
-            other = depth_order_of(tracker.model, again, masks, frames, like=(result, order))
+            # first through the run's frames only: a continuation that does not hold the other reading
+            # there is refused whatever follows, and is not tracked on
+            again, again_records = track_from(flips, result.checkpoint(at) if result.checkpoints is not None else None,
+                                              stop=_through(b))
             # over the run, the continuation the kept track's other reading: nearer its mirrors than itself
             to_mirror, to_itself = mirror_distances(tracker, result, again, sights, at, b)
-            if to_mirror < to_itself and continues_better(result, order, again, other, at):
+            holds = to_mirror < to_itself
+            if holds and again.n_frames < T:  # on to the end, from where it stopped (the same numbers)
+                again, again_records = track_from(flips, again.checkpoint(again.n_frames)
+                                                  if again.checkpoints is not None else None)
+            # (the frames before the turn, where it resumed from the checkpoint, are the kept track's)
+            other = depth_order_of(tracker.model, again, masks, frames, like=(result, order)) if holds else None
+            if holds and continues_better(result, order, again, other, at):
                 result, order, records, turned = again, other, again_records, flips
                 runs.append((a, b))
             else:
@@ -773,9 +790,23 @@ def continues_better(track, track_order: DepthOrder, again, again_order: DepthOr
     return theirs < mine and cost_theirs <= cost_mine
 
 
+def _through(end: int) -> Callable:
+    """A ``Tracker.track(stop=…)`` that ends a track once it has tracked frames ``… end − 1``."""
+    return lambda fr: fr.frame >= end - 1
+
+
 def _from(order: DepthOrder, start: int) -> DepthOrder:
     """A :class:`DepthOrder`'s frames from ``start`` on."""
     return DepthOrder(order.body[start:], order.mirror[start:], order.margin[start:], order.seconds)
+
+
+def _padded(order: DepthOrder, T: int) -> DepthOrder:
+    """``order`` over T frames, the frames after its own NaN (no evidence)."""
+    n = order.margin.shape[0]
+    if n >= T:
+        return order
+    pad = lambda v: torch.cat([v, v.new_full((T - n,), math.nan)])  # noqa: E731
+    return DepthOrder(pad(order.body), pad(order.mirror), pad(order.margin), order.seconds)
 
 
 def edge_distances(track: DepthOrder, other: DepthOrder) -> tuple[float, float]:

@@ -651,17 +651,18 @@ class _FrameWork:
 
 
 def _check_checkpoint(cp, length: int, k: int) -> None:
-    """A sequence's ``resume``: None or a :class:`TrackCheckpoint` of a track of its length.
+    """A sequence's ``resume``: None or a :class:`TrackCheckpoint` of a track of its length, or of
+    its first frames (a track ended by ``stop``).
 
     Raises:
-        ConfigError: anything else. ShapeError: a checkpoint of a track of another length.
+        ConfigError: anything else. ShapeError: a checkpoint of a track of more frames.
     """
     if cp is None:
         return
     if not isinstance(cp, TrackCheckpoint):
         raise ConfigError(f"track_batch: sequence {k}'s resume must be None or a TrackCheckpoint "
                           f"(TrackResult.checkpoint), got {type(cp).__name__}")
-    if len(cp.source) != length:
+    if len(cp.source) > length:
         raise ShapeError(f"track_batch: sequence {k} has {length} frames but its checkpoint is of a track of "
                          f"{len(cp.source)}")
 
@@ -1387,7 +1388,8 @@ class Tracker:
                 (:attr:`TrackResult.checkpoints`; a :class:`TrackerState` and the generator's state
                 a frame), so that it can be tracked on from any frame (``resume``).
             resume: a checkpoint of an earlier track of the same masks, frames and camera by this
-                tracker (:meth:`TrackResult.checkpoint`): the track goes on from its frame with its
+                tracker (:meth:`TrackResult.checkpoint`), or of their first frames (a track ended
+                there by ``stop``): the track goes on from its frame with its
                 state and its generator's state (which ``generator``, or the default one, is set
                 to), and equals, bit for bit, the track from frame 0 that runs as the earlier one up
                 to the checkpoint and as this call asks from there on. Its frames before the

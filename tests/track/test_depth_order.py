@@ -2,6 +2,7 @@
 mirror, the clip-level choice between the two (motionbase.track.depth_order)."""
 from __future__ import annotations
 
+
 import math
 from types import SimpleNamespace
 
@@ -181,10 +182,12 @@ def test_choose_depth_order(monkeypatch, walk_model, first, again, again_body, k
     monkeypatch.setattr(D, "depth_order_of", lambda *a, **k: next(orders))
     calls = []
 
-    def track_again(mirrored):
+    def track_again(mirrored, stop=None):
         calls.append(mirrored)
+        assert stop == "stop back at"  # every mirror-started track is stopped once back at the first's reading
         return AGAIN, ["records"]
 
+    monkeypatch.setattr(D, "back_at_the_first", lambda tracker, result, sights: "stop back at")
     tr = _tracker(walk_model)
     monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * len(first))
     monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
@@ -217,11 +220,13 @@ def test_choose_depth_order_by_the_clips_travel(monkeypatch, walk_model, facing,
     monkeypatch.setattr(D, "facing_off_travel",
                         lambda tracker, result, tv: (facing[0] if result is FIRST else facing[1]) if tv is travel else
                         pytest.fail("another travel"))
-    calls = []
+    monkeypatch.setattr(D, "back_at_the_first", lambda tracker, result, sights: ("stop back at", result))
+    calls, stops = [], []
     # seen from the front: the mirror turns the body by a half turn (the costs' verdict is not asked)
     tr = _stand_in_tracker(monkeypatch, walk_model, torch.full((6,), math.pi, dtype=torch.float64))
-    choice = D.choose_depth_order(tr, FIRST, None, frames, _tracking_again(calls, AGAIN))
+    choice = D.choose_depth_order(tr, FIRST, None, frames, _tracking_again(calls, AGAIN, stops))
     assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
+    assert stops == [("stop back at", FIRST)] * len(calls)
     assert choice.kept == kept and choice.decided_by == decided_by and choice.travel is travel
     assert choice.result is (AGAIN if kept == "mirrored" else FIRST)
     assert (choice.first is None) == (frames is None)
@@ -256,8 +261,8 @@ def test_choose_depth_order_from_the_side_by_the_costs(monkeypatch, walk_model, 
     tr = _stand_in_tracker(monkeypatch, walk_model, torch.tensor([turn] * 5 + [3.0], dtype=torch.float64))
     choice = D.choose_depth_order(tr, first, None, frames, _tracking_again(calls, again, stops))
     assert calls == ([True] if tracked else []) and choice.tracked_again == tracked
-    # the costs' rule tracks again with a stop back at the first's reading; the travel's and the edges' without
-    assert stops == [("stop back at", first) if dists is not None else None] * len(calls)
+    # tracked again with a stop back at the first's reading, under every rule
+    assert stops == [("stop back at", first)] * len(calls)
     assert choice.stopped_at is None  # (every stand-in ran to the end)
     assert choice.kept == kept and choice.decided_by == decided_by
     assert choice.result is (again if kept == "mirrored" else first)
@@ -271,23 +276,43 @@ def test_choose_depth_order_from_the_side_by_the_costs(monkeypatch, walk_model, 
         assert all(math.isnan(c) for c in choice.mirror_distances)
 
 
-def test_a_mirror_started_track_stopped_back_at_the_first_keeps_the_first(monkeypatch, walk_model):
-    """Seen from the side on masks, a second track that stopped early (back at the first's reading)
-    keeps the first, its costs and distances over the frames it ran, whatever they say."""
+@pytest.mark.parametrize("rule", ["costs", "edges", "travel"])
+def test_a_mirror_started_track_stopped_back_at_the_first_keeps_the_first(monkeypatch, walk_model, rule):
+    """A second track that stopped early (back at the first's reading) keeps the first, its costs,
+    distances and edges over the frames it ran, whatever they say: seen from the side on masks
+    (cheaper), with frames (its edges clearly favoured), or facing the travel the first faces away from."""
     first = _stand_in([5.0] * 6)
     again = _stand_in([1.0] * 4)  # cheaper, but stopped after 4 frames
     again.valid, again.heading = again.valid[:4], again.heading[:4]
     travel = SimpleNamespace(heading=torch.tensor(0.5), sigma=torch.tensor(0.05), speed=torch.tensor(0.3))
     monkeypatch.setattr(D, "clip_travel", lambda tracker, result: travel)
-    monkeypatch.setattr(D, "facing_off_travel", lambda tracker, result, tv: 0.1)
-    asked = []
+    monkeypatch.setattr(D, "facing_off_travel",
+                        lambda tracker, result, tv: 2.8 if rule == "travel" and result is first else 0.1)
+    asked, scored = [], []
     monkeypatch.setattr(D, "mirror_distances", lambda tracker, a, b, sights, stop=None: asked.append(stop) or (0.1, 0.2))
     monkeypatch.setattr(D, "back_at_the_first", lambda tracker, result, sights: "stop")
-    tr = _stand_in_tracker(monkeypatch, walk_model, torch.full((6,), 0.2, dtype=torch.float64))
-    choice = D.choose_depth_order(tr, first, None, None, _tracking_again([], again))
-    assert choice.tracked_again and choice.stopped_at == 4 and asked == [4]
+    orders = iter([_order([-0.2] * 6), _order([0.25] * 4, 1.8)])  # the stopped track's edges clearly favoured
+
+    def depth_order_of(model, result, masks, frames):
+        scored.append(len(frames))
+        return next(orders)
+
+    monkeypatch.setattr(D, "depth_order_of", depth_order_of)
+    # seen from the side (the costs' and the edges' cases), or from the front (the travel's)
+    turn = math.pi if rule == "travel" else 0.2
+    tr = _stand_in_tracker(monkeypatch, walk_model, torch.full((6,), turn, dtype=torch.float64))
+    frames = FRAMES if rule == "edges" else None
+    choice = D.choose_depth_order(tr, first, torch.zeros(6, 4, 4) if frames else None, frames,
+                                  _tracking_again([], again))
+    assert choice.tracked_again and choice.stopped_at == 4
     assert choice.kept == "first" and choice.result is first and choice.decided_by is None
     assert choice.costs == pytest.approx((20.0, 4.0))  # over the 4 frames both tracked
+    assert asked == ([4] if rule == "costs" else [])
+    if rule == "edges":  # the stopped track's edges over its 4 frames, no evidence after them
+        assert scored == [6, 4] and choice.mirrored.margin.shape == (6,)
+        assert torch.isnan(choice.mirrored.margin[4:]).all() and choice.mirrored.n_frames == 4
+    else:
+        assert choice.mirrored is None
 
 
 def test_back_at_the_first_stops_after_frames_in_a_row_near_the_first(walk_model, shaded):
@@ -832,6 +857,33 @@ def test_resume_from_a_checkpoint_equals_the_track_from_its_start(walk_model, sh
     assert [o.bbox for o in again.observations] == [o.bbox for o in first.observations]
 
 
+def test_a_try_stopped_after_its_run_and_tracked_on_from_there_equals_it_tracked_whole(walk_model, shaded):
+    """What branch_tracks does with a try that holds the other reading: tracked through the run
+    (stopped there, D._through), then on from its own checkpoint; the same track bit for bit, and
+    the records of the two calls those of the whole."""
+    tr = _tracker(walk_model)
+    masks, frames, cam = shaded.masks[:12], shaded.frames[:12], shaded.camera
+    kept = tr.track(masks, torch.Generator().manual_seed(3), camera=cam, frames=frames, keep_checkpoints=True,
+                    keep_observations=True)
+    whole_records, part_records = [], []
+    whole = tr.track(masks, None, camera=cam, frames=frames, mirror_at=4, resume=kept.checkpoint(4),
+                     keep_checkpoints=True, keep_observations=True, on_frame=lambda t, r: whole_records.append(r))
+    part = tr.track(masks, None, camera=cam, frames=frames, mirror_at=4, resume=kept.checkpoint(4),
+                    keep_checkpoints=True, keep_observations=True, stop=D._through(8),
+                    on_frame=lambda t, r: part_records.append(r))
+    assert part.n_frames == 8
+    on = tr.track(masks, None, camera=cam, frames=frames, mirror_at=4, resume=part.checkpoint(8),
+                  keep_checkpoints=True, keep_observations=True, on_frame=lambda t, r: part_records.append(r))
+    for k in _FIELDS:
+        assert _same(getattr(on, k), getattr(whole, k)), k
+    def same_record(a, b):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) if isinstance(a[k], torch.Tensor) else a[k] == b[k]
+                                            for k in a)
+
+    assert len(part_records) == len(whole_records) == 8  # frames 4 … 11, once each
+    assert all(same_record(a, b) for a, b in zip(part_records, whole_records))
+
+
 def test_a_resumed_sequence_in_a_batch_equals_it_alone(walk_model, shaded):
     tr = _tracker(walk_model)
     masks, cam = shaded.masks[:10], shaded.camera
@@ -910,7 +962,7 @@ def test_branch_tracks_resume_from_the_kept_tracks_checkpoint(monkeypatch, walk_
     starts = []
     kept_order = _order([0.4] * 20 + [-0.5] * 10)
     out = D.branch_tracks(tr, first, kept_order, None, FRAMES,
-                          lambda flips, start: starts.append((flips, start)) or (good, None))
+                          lambda flips, start, stop=None: starts.append((flips, start)) or (good, None))
     assert starts == [((20,), ("checkpoint", 20))] and asked == [20] and out[0] is good
     # the continuation scored with the kept track's scores for the frames they share
     assert len(likes) == 1 and likes[0]["like"][0] is first and likes[0]["like"][1] is kept_order
@@ -967,7 +1019,7 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     _distances_of_the_stand_ins(monkeypatch, spans)
     calls = []
 
-    def track_from(flips, start):
+    def track_from(flips, start, stop=None):
         calls.append(flips)
         assert start is None  # (the stand-ins keep no checkpoints)
         return good, ["records"]
@@ -979,12 +1031,12 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     dear = _track_stand_in([5.0] * 20 + [6.0] * 10)
     orders[id(dear)] = good_order
     calls.clear()
-    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips, start: calls.append(flips) or (dear, None))
+    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips, start, stop=None: calls.append(flips) or (dear, None))
     assert out[0] is first and out[1] is flipped and out[2] is None and out[3] == () and out[4] == () and out[5] == 1
     # one that fits better but stays nearer the kept track than its mirrors (not the other reading): refused
     between = _track_stand_in([5.0] * 20 + [4.0] * 10, other_reading=False)
     orders[id(between)] = good_order
-    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips, start: (between, None))
+    out = D.branch_tracks(tr, first, flipped, None, FRAMES, lambda flips, start, stop=None: (between, None))
     assert out[0] is first and out[3] == () and out[5] == 1
     # two runs: the second tried with the first's turn before it kept; max_tracks bounds the tries
     two = _order([-0.5] * 8 + [0.4] * 12 + [-0.5] * 10)
@@ -993,7 +1045,7 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
     orders.update({id(half): half_order, id(both): both_order})
     calls.clear()
 
-    def turned_at(flips, start):
+    def turned_at(flips, start, stop=None):
         calls.append(flips)
         return (half if flips == (20,) else both), None
 
@@ -1015,6 +1067,43 @@ def test_branch_tracks_takes_a_run_by_tracking_again_from_its_mirror(monkeypatch
         D.branch_tracks(tr, first, two, None, FRAMES, turned_at, max_tracks=-1)
 
 
+def test_a_branch_try_is_tracked_on_past_its_run_only_where_it_holds_the_other_reading(monkeypatch, walk_model):
+    """A try is tracked through its run's frames first (a stop after the run's last); one that went
+    back to the kept track's reading there is refused without tracking on, one that holds the other
+    reading is tracked on from its own checkpoint at the run's end."""
+    tr = _tracker(walk_model)
+    monkeypatch.setattr(tr, "observations_of", lambda result, masks: [None] * 30)
+    monkeypatch.setattr(tr, "sights_of", lambda obs, camera: torch.zeros(len(obs), dtype=torch.float64))
+    monkeypatch.setattr(tr, "mirror_turn", lambda result, sights: torch.zeros(30, dtype=torch.float64))
+    spans = []
+    _distances_of_the_stand_ins(monkeypatch, spans)
+    first = _track_stand_in([5.0] * 30)
+    flipped = _order([0.4] * 10 + [-0.5] * 10 + [0.4] * 10)  # the run [10, 20)
+    whole, whole_order = _track_stand_in([5.0] * 10 + [4.0] * 20), _order([0.4] * 30, body=1.0)
+    monkeypatch.setattr(D, "depth_order_of", lambda model, result, masks, frames, **kw: whole_order)
+    for holds in (False, True):
+        calls, spans[:] = [], []
+        part = _track_stand_in([5.0] * 10 + [4.0] * 10, other_reading=holds)  # the try through frame 19
+        part.checkpoints = "the try's"
+        part.checkpoint = lambda frame: ("the try at", frame)
+
+        def track_from(flips, start, stop=None):
+            calls.append((flips, start, stop))
+            if stop is None:
+                return whole, ["all"]
+            ends = [t for t in range(30) if stop(SimpleNamespace(frame=t))]
+            assert ends[0] == 19  # stopped once frame 19, the run's last, is tracked
+            return part, ["through the run"]
+
+        out = D.branch_tracks(tr, first, flipped, None, FRAMES, track_from)
+        assert spans == [(10, 20)]  # the run's frames weighed, over the frames the try tracked
+        if holds:  # tracked on from where it stopped, and kept (it fits better)
+            assert [c[1] for c in calls] == [None, ("the try at", 20)] and calls[1][2] is None
+            assert out[0] is whole and out[2] == ["all"] and out[3] == ((10, 20),) and out[5] == 1
+        else:  # refused there: not tracked on
+            assert len(calls) == 1 and out[0] is first and out[3] == () and out[5] == 1
+
+
 def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeypatch, walk_model):
     """Given track_branch, the run is taken by tracking again (no frame replaced by its mirror),
     from the kept track's own start."""
@@ -1031,7 +1120,7 @@ def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeyp
     _distances_of_the_stand_ins(monkeypatch, [])
     start = _track_stand_in([5.0] * 30)
     choice = D.choose_depth_order(tr, start, None, FRAMES, lambda m: pytest.fail("tracked again"),
-                                  lambda mirrored, flips, start: calls.append((mirrored, flips)) or (fitted, ["r"]))
+                                  lambda mirrored, flips, start, stop=None: calls.append((mirrored, flips)) or (fitted, ["r"]))
     assert calls == [(False, (20,))] and choice.result is fitted and choice.kept == "first"
     assert choice.branch_runs == ((20, 30),) and choice.turned_at == (20,) and choice.branch_tracks == 1
     assert choice.segments == () and choice.frames_mirrored == 0 and choice.records == ["r"]
@@ -1044,7 +1133,7 @@ def test_choose_depth_order_with_track_branch_tracks_a_flipped_run_again(monkeyp
     est, mir = torch.full((30,), 8.0, dtype=torch.float64), torch.full((30,), 7.5, dtype=torch.float64)
     monkeypatch.setattr(tr, "mirror_costs", lambda result, obs: (est, mir))
     choice = D.choose_depth_order(tr, start, None, FRAMES, lambda m: pytest.fail("tracked again"),
-                                  lambda mirrored, flips, start: (dear, ["r"]))
+                                  lambda mirrored, flips, start, stop=None: (dear, ["r"]))
     assert choice.branch_runs == () and choice.turned_at == () and choice.branch_tracks == 1
     assert choice.segments == ((20, 30),) and choice.frames_mirrored == 10 and choice.result == "mirrored frames"
     assert choice.records is None
