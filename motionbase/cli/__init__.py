@@ -18,12 +18,14 @@ __all__ = ["command", "track_command", "train_command", "batch_command"]
 def command(module: str) -> int:
     """Import ``module`` (its imports with the collector paused, then frozen) and run its ``main()``;
     returns the exit status."""
+    was_enabled = gc.isenabled()
     gc.disable()
     try:
         main = importlib.import_module(module).main
     finally:
         gc.freeze()
-        gc.enable()
+        if was_enabled:
+            gc.enable()
     return main()
 
 

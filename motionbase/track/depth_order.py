@@ -702,7 +702,7 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
     the end, its own estimates lie nearer the frames' edges (:func:`edge_distances`) and their
     silhouette costs sum no higher (:func:`continues_better`) than the kept track's. Then the
     kept track's runs are sought again, a refused run's frames left out, up to ``max_tracks``
-    tracks in all: the runs that earn :data:`SEGMENT_MARGIN` first, then those that earn
+    tries in all: the runs that earn :data:`SEGMENT_MARGIN` first, then those that earn
     :data:`BRANCH_TRY_MARGIN`.
 
     Args:
@@ -714,7 +714,8 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
             ``Tracker.track(stop=…)`` function) says. A try is first tracked through its run's
             frames only, and on from its own checkpoint there (where it kept them) only where it
             holds the other reading over the run: one that does not is refused whatever follows.
-        max_tracks: how many tracks it may run (at least 0).
+        max_tracks: how many tries it may make (at least 0; a try that holds the other reading
+            over its run is tracked in two calls of ``track_from``, through the run and on).
         sights: (T,) the frames' lines of sight
             (:meth:`~motionbase.track.tracker.Tracker.sights_of`; None: read from the masks'
             observations).
@@ -723,7 +724,7 @@ def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from:
         ``(result, order, records, runs, turned, tries)``: the track kept and its
         :class:`DepthOrder`, its per-frame records (None where the given track is kept), the runs
         ``(a, b)`` that were taken, the frames where the kept track's state was turned, and the
-        number of tracks run.
+        number of tries made.
 
     Raises:
         ConfigError: ``max_tracks`` not a non-negative int.

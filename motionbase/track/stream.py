@@ -2,7 +2,8 @@
 
 :class:`TrackStream` appends one JSON line per tracked frame to ``frames.jsonl`` and the frame to
 ``motion.amc`` (readable at any time: every frame is complete before the next starts; both flushed
-on every frame and fsynced at least every :data:`SYNC_SECONDS`) and rewrites ``poses.npz``
+on every frame, fsynced with a frame once :data:`SYNC_SECONDS` have passed since their last fsync,
+and at the end) and rewrites ``poses.npz``
 atomically every ``npz_every`` frames (less often on a long run, so that the rewrites stay O(T) in
 all: see :data:`NPZ_GROWTH`). A later run with
 ``resume=True`` reads the finished frames back and continues after them, with the same model:
@@ -106,7 +107,7 @@ def check_resume(out: str | Path, model, fingerprint: str | None = None) -> None
 
 
 def _write_stamp(out: Path, fingerprint: str, name: str | None) -> None:
-    """``stream.json`` atomically and durably (the file and its folder fsynced, as the frames are)."""
+    """``stream.json`` atomically and durably (the file and its folder fsynced)."""
     path = out / STREAM_MODEL_FILE
     if path.exists() and not path.is_file():
         raise InputError(f"{path}: not a file; give another --out")

@@ -1453,7 +1453,8 @@ class Tracker:
             ShapeError: lists of generators, cameras, ``start_mirrored`` flags, frame sequences,
                 ``mirror_at`` frames or checkpoints of another length than the sequences', a
                 sequence's frames of another count or size than its masks, or a checkpoint of a
-                track of another length.
+                track of more frames than its sequence (one of fewer is of a track ended by
+                ``stop``: the caller sees that it is of the same masks).
             ConfigError: a ``mirror_at`` not None, a frame index of its sequence or a sequence of
                 them; a ``resume`` not None or a :class:`TrackCheckpoint`.
         """

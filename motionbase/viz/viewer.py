@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from motionbase._validation import check_tensor
-from motionbase.errors import ShapeError
+from motionbase.errors import ConfigError, ShapeError
 
 __all__ = ["viewer_html", "write_viewer", "SKELETON_COLOUR", "TRUTH_COLOUR", "ALTERNATIVE_COLOUR"]
 
@@ -94,8 +95,11 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
 
     Raises:
         ShapeError: inconsistent shapes, or no frame.
+        ConfigError: ``fps`` not a positive number.
     """
     check_tensor(joints, "joints", shape=("T", len(parents), 3))
+    if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not math.isfinite(fps) or fps <= 0:
+        raise ConfigError(f"the viewer's fps must be a positive number, got {fps!r}")
     T = joints.shape[0]
     if T == 0:
         raise ShapeError("the viewer needs at least one frame")
@@ -155,7 +159,7 @@ def viewer_html(joints: torch.Tensor, parents: Sequence[int], fps: float, cost: 
             data.append(skeleton(t, A, ALTERNATIVE_COLOUR, "other reading"))
         data.append(dict(type="scatter", x=[t], y=[cost_y[t]]))
         frames.append(dict(data=data, traces=dynamic, name=str(t)))
-    step_ms = 1000.0 / fps
+    step_ms = 1000.0 / float(fps)
     # two rows, 0.8 and 0.2 of the height less a spacing of 0.04: the scene above, the cost below
     layout = dict(
         template=_template(),

@@ -12,6 +12,7 @@ def test_a_command_imports_with_the_collector_paused_and_runs_with_it_on(tmp_pat
     (tmp_path / "mb_probe_command.py").write_text(
         "import gc\nPAUSED = not gc.isenabled()\n\ndef main():\n    return 0 if PAUSED and gc.isenabled() else 3\n")
     (tmp_path / "mb_broken_command.py").write_text("raise ImportError('a broken command')\n")
+    (tmp_path / "mb_probe_off_command.py").write_text("import gc\n\ndef main():\n    return 3 if gc.isenabled() else 4\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     try:
         assert command("mb_probe_command") == 0
@@ -20,6 +21,9 @@ def test_a_command_imports_with_the_collector_paused_and_runs_with_it_on(tmp_pat
         with pytest.raises(ImportError, match="a broken command"):
             command("mb_broken_command")
         assert gc.isenabled()  # on again after a failed import
+        gc.unfreeze()
+        gc.disable()  # a process that had it off keeps it off
+        assert command("mb_probe_off_command") == 4 and not gc.isenabled()
     finally:
         gc.unfreeze()
         gc.enable()

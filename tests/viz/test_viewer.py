@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from motionbase.errors import ShapeError
+from motionbase.errors import ConfigError, ShapeError
 from motionbase.viz.viewer import SKELETON_COLOUR, viewer_html, write_viewer
 
 #: Chromium flags of a browser with no network: every host unresolvable, every proxy request refused.
@@ -194,6 +194,10 @@ def test_viewer_errors():
         viewer_html(torch.zeros(0, 3, 3), [-1, 0, 1], 25.0)
     with pytest.raises(ShapeError, match="cost"):
         viewer_html(torch.zeros(2, 3, 3), [-1, 0, 1], 25.0, cost=torch.zeros(3))
+    for fps in (0.0, -25.0, float("nan"), float("inf"), "25", True):
+        with pytest.raises(ConfigError, match="fps must be a positive number"):
+            viewer_html(torch.zeros(2, 3, 3), [-1, 0, 1], fps)
+    assert "plotly" in viewer_html(torch.zeros(2, 3, 3), [-1, 0, 1], np.float32(25.0))  # a numpy number reads
 
 
 def test_view_command_writes_a_runs_viewer(walk_model_path, cmu_root, tmp_path, capsys):
