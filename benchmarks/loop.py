@@ -5,7 +5,9 @@
 Each process imports motionbase from its ``--repo`` (default: this checkout; give an older
 commit's worktree to time it in the same run) and times ``Tracker.track`` on the demo's clip
 (CMU 16_32 rendered from the side, on the spot, weak perspective, frames 0–74, 200 particles,
-float32, the default settings) after an untimed warm-up track: the best of ``--tracks`` tracks.
+float32, the default settings) after an untimed warm-up track: the best of ``--tracks`` tracks;
+then one more track with each call of the compiled kernels (contour, shape contexts, χ²,
+kinematics) timed, which splits a frame's time into the kernels' and the work around them.
 With ``--bank``, the same process also times the bank on Weizmann daria_walk's 84 masks (200
 particles asked for) and the bank's first model alone at the particles the bank has in all, best
 of ``--tracks`` each, and gives their ratio. The checkouts run in turn, ``--pairs`` rounds (the
@@ -63,6 +65,36 @@ seq = render_sequence(model.skeleton, trial.motion.poses[:75].to(torch.float32),
 tracker = Tracker(model, TrackerSettings())
 loop_s, r = best(lambda: tracker.track(seq.masks, torch.Generator().manual_seed(0), camera=seq.camera), args["tracks"])
 out = {"loop_s": loop_s, "frames": int(seq.masks.shape[0]), "digest": digest(r.base, r.heading, r.joints)}
+# one more track with the compiled kernels timed (each call, where the checkout has them): the
+# rest of the loop's time is the work around the particles' kernels
+import importlib
+spent = [0.0]
+
+def timed_kernel(f):
+    def call(*a, **k):
+        t0 = time.perf_counter()
+        res = f(*a, **k)
+        spent[0] += time.perf_counter() - t0
+        return res
+    return call
+
+wrapped = []
+for mod_name, attr in (("motionbase.render._contour_cpu", "_contour_kernel"), ("motionbase.match._chi2_cpu", "_kernel"),
+                       ("motionbase.match._histogram_cpu", "_kernel"), ("motionbase.body._fk_cpu", "_kernel")):
+    try:
+        mod = importlib.import_module(mod_name)
+    except ImportError:
+        continue
+    if hasattr(mod, attr):
+        wrapped.append((mod, attr, getattr(mod, attr)))
+        setattr(mod, attr, timed_kernel(getattr(mod, attr)))
+t = time.perf_counter()
+tracker.track(seq.masks, torch.Generator().manual_seed(0), camera=seq.camera)
+whole = time.perf_counter() - t
+for mod, attr, f in wrapped:
+    setattr(mod, attr, f)
+out.update(kernels=len(wrapped), kernel_ms=1000 * spent[0] / out["frames"],
+           outside_ms=1000 * (whole - spent[0]) / out["frames"])
 if args.get("bank"):
     from motionbase.track.bank_tracker import BankTracker
     from motionbase.vision.masks import load_weizmann_masks
@@ -135,13 +167,16 @@ def main() -> None:
             print(f"round {p + 1}: {labels[i]} {rows[i][-1]}", file=sys.stderr, flush=True)
     first = rows[0][0]
     print(f"machine: {machine()}; {a.pairs} rounds, best of {a.tracks} tracks a process\n")
-    print("| checkout | demo loop frames/s, each round | median | estimates equal to the first's |"
+    print("| checkout | demo loop frames/s, each round | median | estimates equal to the first's | "
+          "ms a frame in the compiled kernels / around them, each round |"
           + (" bank / one model, each round | median |" if a.bank else ""))
-    print("|---|---|---:|---|" + ("---|---:|" if a.bank else ""))
+    print("|---|---|---:|---|---|" + ("---|---:|" if a.bank else ""))
     for i, lab in enumerate(labels):
         fps = [r["frames"] / r["loop_s"] for r in rows[i]]
         same = all(r["digest"] == first["digest"] and r.get("bank_digest") == first.get("bank_digest") for r in rows[i])
-        line = f"| {lab} | {', '.join(f'{v:.1f}' for v in fps)} | {statistics.median(fps):.1f} | {'yes' if same else 'no'} |"
+        split = ", ".join(f"{r['kernel_ms']:.1f} / {r['outside_ms']:.1f}" for r in rows[i])
+        line = (f"| {lab} | {', '.join(f'{v:.1f}' for v in fps)} | {statistics.median(fps):.1f} | {'yes' if same else 'no'} "
+                f"| {split} |")
         if a.bank:
             ratio = [r["bank_s"] / r["one_s"] for r in rows[i]]
             line += f" {', '.join(f'{v:.2f}' for v in ratio)} | {statistics.median(ratio):.2f} |"
