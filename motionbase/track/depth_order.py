@@ -93,10 +93,10 @@ SEGMENT_GAIN = 1.0
 #: the edges say little (on the reduced eval's shaded frontal and back views, runs of −3 px over
 #: tracks within 1.2–1.8× the oracle, whose mirrors reach 3.5–4×).
 MAX_SEGMENT_TURN = math.radians(60.0)
-#: Seen from the side on masks, the mirror-started track is stopped once its tracked frames lie
-#: back at the first track's reading this long in a row (seconds; :func:`back_at_the_first`): a
-#: track that went back cannot be the first's other reading, and tracking it to the end only
-#: confirmed it (Weizmann's walks and runs: 9 of 20 went back, their estimates 12–22 mm from the
+#: The mirror-started track is stopped once its tracked frames lie back at the first track's
+#: reading this long in a row (seconds; :func:`back_at_the_first`; under every rule of
+#: :func:`choose_depth_order`): a track that went back cannot be the first's other reading, and
+#: tracking it to the end only confirmed it (Weizmann's walks and runs: 9 of 20 went back, their estimates 12–22 mm from the
 #: first's and 157–209 mm from its mirrors over the whole clip). Two leg crossings of a walk.
 RETURN_SECONDS = 1.0
 #: ... where a frame's estimate is at most this share of its distance from the first's depth

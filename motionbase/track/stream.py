@@ -3,9 +3,8 @@
 :class:`TrackStream` appends one JSON line per tracked frame to ``frames.jsonl`` and the frame to
 ``motion.amc`` (readable at any time: every frame is complete before the next starts; both flushed
 on every frame, fsynced with a frame once :data:`SYNC_SECONDS` have passed since their last fsync,
-and at the end) and rewrites ``poses.npz``
-atomically every ``npz_every`` frames (less often on a long run, so that the rewrites stay O(T) in
-all: see :data:`NPZ_GROWTH`). A later run with
+and at the end) and rewrites ``poses.npz`` atomically every ``npz_every`` frames (less often on a
+long run, so that the rewrites stay O(T) in all: see :data:`NPZ_GROWTH`). A later run with
 ``resume=True`` reads the finished frames back and continues after them, with the same model:
 ``stream.json`` keeps the fingerprint of the model that tracked the frames
 (:func:`~motionbase.model.model_fingerprint`), and a resume with another is refused

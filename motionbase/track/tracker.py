@@ -1516,9 +1516,9 @@ class Tracker:
         with tqdm(total=sum(lengths) - sum(starts), desc="track", unit="frame", disable=not progress,
                   leave=False) as bar:
             for t in range(min(starts, default=0), max(lengths, default=0)):
-                active = [i for i in range(n) if starts[i] <= t < lengths[i]]
                 if t >= max(lengths):  # (every sequence stopped)
                     break
+                active = [i for i in range(n) if starts[i] <= t < lengths[i]]
                 obs = [windows[i].at(t) for i in active]
                 if keep_observations:  # (a frame's edges are read once, by the filter: not kept)
                     for i, o in zip(active, obs):
