@@ -383,8 +383,11 @@ def poses_of_models(models: Sequence["MotionModel"], xs: Sequence[torch.Tensor],
             raise ShapeError(f"heading must have shape {tuple(x.shape[:-1])}, got {tuple(h.shape)}")
         states.append(m.base.reconstruct(x))
     groups: dict[tuple, list[int]] = {}
+    keys: dict[int, tuple] = {}  # each distinct model's key once (a bank lists each model once per body)
     for i, m in enumerate(models):
-        groups.setdefault(_layout_key(m), []).append(i)
+        if id(m) not in keys:
+            keys[id(m)] = _layout_key(m)
+        groups.setdefault(keys[id(m)], []).append(i)
     out: list = [None] * len(models)
     for group in groups.values():
         m = models[group[0]]

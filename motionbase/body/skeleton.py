@@ -465,25 +465,33 @@ def joints_of_skeletons(skeletons: Sequence[Skeleton], poses: Sequence[torch.Ten
         return [skeletons[0](poses[0])]
     out: list = [None] * len(skeletons)
     groups: dict = {}
+    keys: dict[int, tuple] = {}  # each distinct skeleton's topology once (a bank lists one per body)
     for i, skel in enumerate(skeletons):
-        groups.setdefault(_topology(skel), []).append(i)
+        if id(skel) not in keys:
+            keys[id(skel)] = _topology(skel)
+        groups.setdefault(keys[id(skel)], []).append(i)
     for group in groups.values():
         if len(group) == 1:
             out[group[0]] = skeletons[group[0]](poses[group[0]])
             continue
         xs, Ls, leads = [], [], []
         for i in group:
-            skel = skeletons[i]
-            lead, x = skel._si_rows(poses[i], "amc")
+            lead, x = skeletons[i]._si_rows(poses[i], "amc")
             xs.append(x)
-            Ls.append(skel.lengths.expand(x.shape[0], skel.lengths.shape[-1]))
             leads.append(lead)
+        # consecutive entries of one skeleton share its rows' constants: expanded once a run
+        runs: list[tuple[Skeleton, int]] = []
+        for i, x in zip(group, xs):
+            if runs and runs[-1][0] is skeletons[i]:
+                runs[-1] = (skeletons[i], runs[-1][1] + x.shape[0])
+            else:
+                runs.append((skeletons[i], x.shape[0]))
         first = skeletons[group[0]]
         k = dict(first._fk)
         for name in PER_SKELETON_CONSTANTS:
-            k[name] = torch.cat([skeletons[i]._fk[name].expand(x.shape[0], *skeletons[i]._fk[name].shape)
-                                 for i, x in zip(group, xs)])
-        joints, _ = first._levels_fk(torch.cat(xs), torch.cat(Ls), k)
+            k[name] = torch.cat([skel._fk[name].expand(n, *skel._fk[name].shape) for skel, n in runs])
+        lengths = torch.cat([skel.lengths.expand(n, skel.lengths.shape[-1]) for skel, n in runs])
+        joints, _ = first._levels_fk(torch.cat(xs), lengths, k)
         start = 0
         for i, x, lead in zip(group, xs, leads):
             out[i] = joints[start:start + x.shape[0]].reshape(*lead, first.n_joints, 3)

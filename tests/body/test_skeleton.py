@@ -192,7 +192,9 @@ def _same_topology_other_constants(cmu_root: Path):
 @pytest.mark.parametrize("n", [1, 37])
 def test_skeletons_in_one_batch_equal_their_own_kinematics(cmu_root, dtype, n):
     """joints_of_skeletons: subjects 07, 16, 35 and a moved and turned 16 in one batch (one topology),
-    and a skeleton of another topology on its own, each equal to its own forward bit for bit."""
+    07 listed again next to itself and after the others (a run of one skeleton's rows, and the same
+    skeleton apart), and a skeleton of another topology on its own, each equal to its own forward
+    bit for bit."""
     from motionbase.body import Skeleton
     from motionbase.body.skeleton import _topology, joints_of_skeletons
     from motionbase.mocap.asf import parse_asf
@@ -202,8 +204,9 @@ def test_skeletons_in_one_batch_equal_their_own_kinematics(cmu_root, dtype, n):
     other_text = (cmu_root / "subjects/07/07.asf").read_text().replace("order TX TY TZ RX RY RZ", "order TX TY TZ RZ RY RX", 1)
     skels.append(Skeleton(parse_asf(other_text, "07.asf, another root order")))
     skels = [s.to(dtype) for s in skels]
+    skels = [skels[0], skels[0], *skels[1:4], skels[0], skels[4]]
     assert len({_topology(s) for s in skels}) == 2
-    assert not torch.equal(skels[1]._fk["position"], skels[3]._fk["position"])
+    assert not torch.equal(skels[2]._fk["position"], skels[4]._fk["position"])
     g = torch.Generator().manual_seed(3)
     poses = [(40 * torch.randn(n, 2, s.n_channels, generator=g, dtype=torch.float64)).to(dtype) for s in skels]
     got = joints_of_skeletons(skels, poses)
