@@ -310,9 +310,9 @@ def _main(argv: Sequence[str] | None) -> int:
                   "and nothing told them apart there (which leg is in front, or the depth mirror); the other is in "
                   "poses.npz (alt_joints, reading_prob)")
         if summary.get("legs_told") is False:
-            print("track.py: seen from the front or behind on masks: which leg is forward is not told apart (a pose "
-                  "with the legs in another phase fits the masks as well as the true one, or better), so the legs "
-                  "may swing the other way throughout")
+            print("track.py: seen from the front or behind on masks: which leg is forward is not told apart by the "
+                  "outline (a pose with the legs in another phase fits the masks as well as the true one, or better; "
+                  "under a pinhole camera the feet's heights weigh it, weakly), so the legs may swing the other way")
         do = summary.get("depth_order")
         tv = do.get("travel") if do else None
         if tv and do["decided_by"] == "travel":

@@ -22,6 +22,7 @@ import torch
 from motionbase.config import dataclass_from_dict, apply_overrides, yaml_load
 from motionbase.errors import ConfigError
 from motionbase.track.refine import RefineSettings
+from motionbase.track.tracker import DEFAULT_FEET_WEIGHT
 
 __all__ = ["EvalConfig", "load_eval_config", "run_benchmark"]
 
@@ -85,6 +86,9 @@ class EvalConfig:
     #: whether the tracker draws its bodies with a pinhole camera's perspective at the person's place
     #: (:attr:`~motionbase.track.tracker.TrackerSettings.perspective`; off: the canvas's weak perspective)
     drawn_in_perspective: bool = True
+    #: ``β`` of the feet's heights seen from the front or behind
+    #: (:attr:`~motionbase.track.tracker.TrackerSettings.feet_weight`; 0: off)
+    feet_weight: float = DEFAULT_FEET_WEIGHT
     #: render each clip's frames too (the shaded body, :func:`~motionbase.vision.synthetic.render_sequence`):
     #: their edges weigh the particles (:attr:`~motionbase.track.tracker.TrackerSettings.edge_weight`) and
     #: the depth-order pass, which the offline methods start with
@@ -120,6 +124,8 @@ def load_eval_config(path: str | Path, overrides: Sequence[str] = ()) -> EvalCon
         raise ConfigError(f"{p}: frames must be at least 3, got {cfg.frames}")
     if cfg.contour_points < 8:
         raise ConfigError(f"{p}: contour_points must be at least 8, got {cfg.contour_points}")
+    if not (math.isfinite(cfg.feet_weight) and cfg.feet_weight >= 0):
+        raise ConfigError(f"{p}: feet_weight must be a finite number >= 0, got {cfg.feet_weight}")
     return cfg
 
 
@@ -208,7 +214,7 @@ def _tracker(model, cfg: EvalConfig, particles: int):
 
     return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=particles, estimate=cfg.estimate),
                                           travel=cfg.travel, readings=cfg.readings,
-                                          perspective=cfg.drawn_in_perspective,
+                                          perspective=cfg.drawn_in_perspective, feet_weight=cfg.feet_weight,
                                           likelihood=LikelihoodSettings(n_points=cfg.contour_points)))
 
 

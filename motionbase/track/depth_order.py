@@ -441,9 +441,10 @@ def seen_from_the_front(tracker, result, sights: torch.Tensor) -> bool:
     its tracked frames of how far the depth mirror turns the body
     (:meth:`~motionbase.track.tracker.Tracker.mirror_turn`) at least ``π −``
     :data:`MAX_SEGMENT_TURN`. There the depth mirror faces the other way (the direction of travel
-    tells it), but on masks which leg is forward is not told apart: a pose with the legs in another
-    phase fits the masks as well as the true pose's projection into the base space, or better
-    (docs/benchmarks/accuracy.md, "Seen from the front on masks").
+    tells it), but on masks the outline does not tell which leg is forward (the feet's heights
+    weigh it, weakly, :attr:`~motionbase.track.tracker.TrackerSettings.feet_weight`): a pose with
+    the legs in another phase fits the masks as well as the true pose's projection into the base
+    space, or better (docs/benchmarks/accuracy.md, "Seen from the front on masks").
 
     Shapes:
         result: a :class:`~motionbase.track.tracker.TrackResult` of T frames; sights: (T,) its

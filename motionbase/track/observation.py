@@ -6,6 +6,8 @@ tracker uses: the likelihood's query (``r`` contour points and their shape conte
 area, bounding box, image height, foot point (bottom centre) and centroid, and the image borders
 the outline runs along. The likelihood, the root's path through the scene
 (:mod:`motionbase.track.trajectory`) and the direction of travel all read this one record.
+:func:`bottom_profile` gives the mask's lowest row in each column, where the feet touch down
+(:attr:`~motionbase.track.tracker.TrackerSettings.feet_weight` reads it).
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from motionbase.errors import ConfigError
 from motionbase.track.likelihood import Query
 from motionbase.vision.contour import DEFAULT_MIN_AREA, MaskLike, binary_uint8, check_min_area, largest_contour_unchecked, outline_points_unchecked
 
-__all__ = ["Observation", "observe", "CLIP_SIDES", "CLIPPED_MIN_POINTS"]
+__all__ = ["Observation", "observe", "bottom_profile", "CLIP_SIDES", "CLIPPED_MIN_POINTS"]
 
 #: Image borders a silhouette can be clipped by.
 CLIP_SIDES = ("left", "right", "top", "bottom")
@@ -51,6 +53,9 @@ class Observation:
         edges: the frame's own edges inside the silhouette (:func:`~motionbase.vision.edges.edge_map`)
             where the frame itself was given (:meth:`~motionbase.track.tracker.Tracker.observe_frame`),
             else None.
+        bottom: (W,) float64, the mask's lowest row in each column, NaN where the column is empty
+            (:func:`bottom_profile`), where the tracker weighs the feet's heights
+            (:attr:`~motionbase.track.tracker.TrackerSettings.feet_weight`), else None.
     """
 
     image_size: tuple[int, int]
@@ -62,6 +67,7 @@ class Observation:
     clipped_sides: tuple[str, ...]
     clipped: bool
     edges: Optional[object] = None
+    bottom: Optional[torch.Tensor] = None
 
     @property
     def present(self) -> bool:
@@ -137,3 +143,20 @@ def observe(mask: MaskLike, likelihood, min_area: float = DEFAULT_MIN_AREA, bord
     bbox = (float(curve[:, 0].min()), float(curve[:, 1].min()), float(curve[:, 0].max()), float(curve[:, 1].max()))
     return Observation((H, W), query, float(area), pixel_area, bbox, centroid, sides,
                        any(s in sides for s in clip_sides))
+
+
+def bottom_profile(mask: MaskLike) -> torch.Tensor:
+    """The mask's lowest non-zero row in each column (pixel centres, y down), NaN where a column is
+    empty: the bottom of the silhouette, where each foot touches down.
+
+    Shapes:
+        mask: (H, W) → (W,) float64.
+
+    Raises:
+        ShapeError: not (H, W). DTypeError: neither a tensor nor a numeric or boolean array.
+    """
+    binary = binary_uint8(mask) != 0
+    H = binary.shape[0]
+    # the last non-zero row of each column: H − 1 − (the first one of the column read upwards)
+    last = H - 1 - np.argmax(binary[::-1], axis=0)
+    return torch.from_numpy(np.where(binary.any(axis=0), last, np.nan).astype(np.float64))

@@ -66,7 +66,7 @@ from motionbase.track.likelihood import (
     segment_sets,
     segments_of_joint_sets,
 )
-from motionbase.track.observation import CLIP_SIDES, Observation, observe
+from motionbase.track.observation import CLIP_SIDES, Observation, bottom_profile, observe
 from motionbase.track.readings import DEFAULT_DECODE_WIDTH
 from motionbase.track.particle_filter import (
     FilterSettings,
@@ -161,6 +161,21 @@ DEFAULT_MIRROR_JUMP = 0.1
 #: ``β`` of :attr:`TrackerSettings.edge_weight`, per pixel of the occluding outlines' mean distance to
 #: the frame's edges.
 DEFAULT_EDGE_WEIGHT = 1.0
+#: ``β`` of :attr:`TrackerSettings.feet_weight`: the log-likelihood of a particle whose feet's
+#: height difference misses the silhouette's by ``feet_sigma``, seen straight from the front, is ``−β/2``.
+DEFAULT_FEET_WEIGHT = 1.0
+#: ``σ`` of :attr:`TrackerSettings.feet_sigma`, pixels.
+DEFAULT_FEET_SIGMA = 1.5
+#: The feet's heights weigh fully on a particle seen within this of straight from the front or
+#: behind (its heading as seen, ``h + α``, from the optical axis), radians ...
+FEET_FULL_TURN = math.radians(15.0)
+#: ... and not at all beyond this; in between, linearly (from the side the silhouette's bottom
+#: shows the feet one behind the other, and the costs and the readings decide there).
+FEET_NO_TURN = math.radians(30.0)
+#: The silhouette's bottom under a foot is its lowest row within this many columns of the foot's.
+FEET_COLUMNS = 2
+#: The joints whose lowest image point is each foot's (CMU names; another skeleton has no feet term).
+FEET_JOINTS = (("lfoot", "ltoes"), ("rfoot", "rtoes"))
 #: A reading's evidence (log-odds of the silhouette and the cloud, motion left out) below this
 #: does not tell it from the other: the frame is ambiguous (log 3: odds of three to one).
 AMBIGUOUS_LOG_ODDS = math.log(3.0)
@@ -214,8 +229,9 @@ class TrackerSettings:
             place (:meth:`Tracker.place`: the root's distance along the line of sight and height
             below the optical axis, from the silhouette's box): the near limbs larger and, below
             the axis, lower, which is what tells a body from its depth mirror (in a side view the
-            legs exchanged, from the front the body facing away) and, from the front, which leg is
-            in front. Off (and under weak perspective): the canvas's weak perspective, the paper's.
+            legs exchanged, from the front the body facing away); from the front, which leg is in
+            front is weighed by ``feet_weight``. Off (and under weak perspective): the canvas's weak
+            perspective, the paper's.
         readings: choose each frame's estimate among the silhouette's readings
             (:meth:`Tracker.readings_of`): the cloud's dominant mode and its strongest other mode
             and, for a model whose base space has the left/right mirror
@@ -236,6 +252,16 @@ class TrackerSettings:
             :func:`~motionbase.vision.edges.occluding_samples`) to the frame's edges there
             (:func:`~motionbase.vision.edges.edge_map`): what tells a body from its depth mirror
             and which leg is in front, where the silhouette cannot. 0: the silhouettes alone.
+        feet_weight: ``β``, under a pinhole camera: each particle seen from the front or behind
+            (within :data:`FEET_NO_TURN`) gains ``−β g ((m_L − m_R) − (y_L − y_R))² / 2σ²``, with
+            ``y_L``, ``y_R`` the image rows of its feet's lowest points (the body drawn at the root
+            the silhouette's box places, :meth:`Tracker._feet_log_likelihood`), ``m_L``, ``m_R`` the
+            silhouette's bottom under each foot's column (:func:`~motionbase.track.observation.bottom_profile`)
+            and ``g`` 1 within :data:`FEET_FULL_TURN`, falling to 0 at :data:`FEET_NO_TURN`. Seen
+            from the front the legs swing in depth, which the outline hardly shows, but the camera
+            sees the near foot lower and the lifted one higher, so the feet's heights tell which
+            leg is in front. 0: off.
+        feet_sigma: ``σ`` (pixels) of ``feet_weight``.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -262,6 +288,8 @@ class TrackerSettings:
     reading_continuity: float = DEFAULT_READING_CONTINUITY
     mirror_jump: float = DEFAULT_MIRROR_JUMP
     edge_weight: float = DEFAULT_EDGE_WEIGHT
+    feet_weight: float = DEFAULT_FEET_WEIGHT
+    feet_sigma: float = DEFAULT_FEET_SIGMA
 
     def __post_init__(self) -> None:
         for name in ("lost_factor", "min_area", "border"):
@@ -292,6 +320,8 @@ class TrackerSettings:
         _number(self.reading_continuity, "reading_continuity", 0.0, lo_open=False)
         _number(self.mirror_jump, "mirror_jump", 0.0, 1.0, lo_open=False)
         _number(self.edge_weight, "edge_weight", 0.0, 1e3, lo_open=False)
+        _number(self.feet_weight, "feet_weight", 0.0, 1e3, lo_open=False)
+        _number(self.feet_sigma, "feet_sigma", 0.0, 1e3)
 
 
 @dataclass(frozen=True)
@@ -738,6 +768,10 @@ class Tracker:
         g = model.geometry
         self._segments = (g.start, g.end, g.radius)
         self._nominal = self._nominal_extent()
+        #: each foot's joint indices (:data:`FEET_JOINTS`), None for a skeleton without them
+        names = list(model.skeleton.joint_names)
+        self._feet = (tuple(tuple(names.index(n) for n in foot) for foot in FEET_JOINTS)
+                      if all(n in names for foot in FEET_JOINTS for n in foot) else None)
 
     @property
     def dynamics_fps(self) -> float:
@@ -747,9 +781,13 @@ class Tracker:
     # ----------------------------------------------------------------------------------- pieces
 
     def observe(self, mask) -> Observation:
-        """The frame's :class:`~motionbase.track.observation.Observation` under these settings."""
+        """The frame's :class:`~motionbase.track.observation.Observation` under these settings (with
+        the silhouette's bottom where :attr:`TrackerSettings.feet_weight` is on)."""
         s = self.settings
-        return observe(mask, self.likelihood, s.min_area, s.border, s.clip_sides)
+        obs = observe(mask, self.likelihood, s.min_area, s.border, s.clip_sides)
+        if s.feet_weight > 0 and self._feet is not None and obs.present:
+            obs = replace(obs, bottom=bottom_profile(mask))
+        return obs
 
     def observe_frame(self, mask, frame=None) -> Observation:
         """:meth:`observe`, with the frame's edges inside the silhouette
@@ -1115,6 +1153,8 @@ class Tracker:
                                                float(w.travel.sigma), model.locomotion).to(ll)
                 if w.obs.edges is not None and s.edge_weight > 0:
                     ll = ll + self._edge_log_likelihood(w, pred.x_prev[i], pred.heading[i]).to(ll)[None]
+                if w.obs.bottom is not None and s.feet_weight > 0:
+                    ll = ll + self._feet_log_likelihood(w, pred.x_prev[i], pred.heading[i]).to(ll)[None]
                 lls.append(ll)
         return torch.cat(lls)
 
@@ -1144,6 +1184,59 @@ class Tracker:
             return zero
         # log w += −β (D_i − median D)
         return torch.where(ok, -self.settings.edge_weight * (d - d[ok].median()), zero)
+
+    def _feet_log_likelihood(self, w: "_FrameWork", x: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        """``−β g ((m_L − m_R) − (y_L − y_R))² / 2σ²`` of the particles
+        (:attr:`TrackerSettings.feet_weight`): each drawn in the frame's pinhole camera at the root
+        its silhouette's box places with the body's nominal size, ``y_L``, ``y_R`` the lowest image
+        rows of its feet's joints (:data:`FEET_JOINTS`), ``m_L``, ``m_R`` the silhouette's bottom
+        within :data:`FEET_COLUMNS` of each foot's mean column, ``g`` the weight of its heading as
+        seen (1 within :data:`FEET_FULL_TURN` of straight from the front or behind, 0 beyond
+        :data:`FEET_NO_TURN`). 0 for a particle seen from the side, a foot off the silhouette's
+        columns or behind the camera, a root the box cannot place, and under weak perspective.
+
+        Shapes:
+            x: (N, p), heading: (N,) → (N,) float64.
+        """
+        N = x.shape[0]
+        out = torch.zeros(N, dtype=torch.float64)
+        bottom = w.obs.bottom
+        if self._feet is None or bottom is None or not w.camera.perspective:
+            return out
+        # the heading as seen, from the optical axis's line: 0 straight from the front or behind
+        off = torch.arccos(torch.cos(heading.double().cpu() + w.sight).abs().clamp(max=1.0))
+        g = ((FEET_NO_TURN - off) / (FEET_NO_TURN - FEET_FULL_TURN)).clamp(0.0, 1.0)
+        near = g > 0
+        if not bool(near.any()):
+            return out
+        root = self._root_floats(w.obs, self._nominal, w.camera)
+        if not all(math.isfinite(v) for v in root):
+            return out
+        R = self.likelihood.camera.R.to(x)
+        idx = near.nonzero().flatten().to(x.device)
+        with torch.no_grad():
+            P = (self.model.joints(x[idx], heading[idx]) @ R.transpose(0, 1)).double().cpu() + torch.tensor(root, dtype=torch.float64)
+        H, W = w.camera.image_size
+        f = w.camera.focal
+        Z = torch.where(P[..., 2] > 0, P[..., 2], torch.full_like(P[..., 2], math.nan))
+        # (u, v) = f (X, Y) / Z + the principal point ((W − 1) / 2, (H − 1) / 2)
+        u = f * P[..., 0] / Z + 0.5 * (W - 1)
+        v = f * P[..., 1] / Z + 0.5 * (H - 1)
+        reach = torch.arange(-FEET_COLUMNS, FEET_COLUMNS + 1)
+        low, under = [], []
+        for joints in self._feet:
+            col = u[:, joints].mean(1)
+            low.append(v[:, joints].max(1).values)
+            c = torch.nan_to_num(col, nan=-1e9).round().clamp(-1e6, 1e6).long()[:, None] + reach
+            b = bottom[c.clamp(0, W - 1)]
+            b = torch.where((c >= 0) & (c < W) & ~torch.isnan(b), b, torch.full_like(b, -math.inf)).max(1).values
+            under.append(torch.where(torch.isfinite(b) & torch.isfinite(col), b, torch.full_like(b, math.nan)))
+        d = (under[0] - under[1]) - (low[0] - low[1])
+        s = self.settings
+        # log w += −β g ((m_L − m_R) − (y_L − y_R))² / 2σ²
+        term = -s.feet_weight * g[near] * d * d / (2.0 * s.feet_sigma ** 2)
+        out[near] = torch.where(torch.isfinite(term), term, torch.zeros_like(term))
+        return out
 
     def _updated(self, work: Sequence["_FrameWork"], step: FilterStep, readings: Optional[list["Reading"]]) -> None:
         """The filters' step into their sequences' states, each estimate chosen among the readings

@@ -103,6 +103,9 @@ def test_config_errors(tmp_path):
         load_eval_config(p)
     p.write_text("contour_points: 128\n")
     assert load_eval_config(p).contour_points == 128
+    p.write_text("feet_weight: -0.5\n")
+    with pytest.raises(ConfigError, match="feet_weight must be a finite number >= 0, got -0.5"):
+        load_eval_config(p)
 
 
 def test_the_benchmarks_tracker_takes_the_configs_settings(walk_model, tmp_path):
@@ -114,8 +117,10 @@ def test_the_benchmarks_tracker_takes_the_configs_settings(walk_model, tmp_path)
     t = _tracker(walk_model, cfg, 17)
     assert t.likelihood.settings.n_points == 96 and t.settings.likelihood.n_points == 96
     assert t.settings.travel is False and t.settings.filter.n_particles == 17
-    t = _tracker(walk_model, load_eval_config(tmp_path / "e.yaml", ["contour_points=64", "travel=true"]), 5)
-    assert t.likelihood.settings.n_points == 64 and t.settings.travel is True
+    assert t.settings.feet_weight == TrackerSettings().feet_weight > 0  # the tracker's default
+    t = _tracker(walk_model, load_eval_config(tmp_path / "e.yaml", ["contour_points=64", "travel=true",
+                                                                    "feet_weight=0"]), 5)
+    assert t.likelihood.settings.n_points == 64 and t.settings.travel is True and t.settings.feet_weight == 0
 
 
 def test_the_refined_method_takes_the_configs_refinement_and_reports_both_overlaps(cmu_root, real_root, tmp_path,

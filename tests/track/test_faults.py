@@ -131,13 +131,17 @@ def test_a_sudden_90_degree_turn_is_followed(walk_model, front, side, first, the
     With 40 particles one run is a coin with a bias, not a verdict: which proposal (frame 20 or 30)
     wins, and how close its heading bin lands, depends on the draws, and on a different CPU the same
     seed draws differently (seed 3 alone: 15° on one machine, 62° on another, for the same code).
-    So five seeds, and the claim is about their median."""
+    So five seeds, and the claim is about their median.
+
+    The feet's heights are not weighed (``feet_weight=0``): the masks are drawn under weak
+    perspective but tracked, with no camera given, as the default pinhole camera's, whose feet
+    term expects the near foot lower than the drawing puts it; the proposals are what is tested."""
     views = {"front": front, "side": side}
     a, b = views[first], views[then]
     masks = torch.cat([a.masks[:15], b.masks[15:]])
     to_new, to_old, caught = [], [], []
     for seed in range(5):
-        res = _tracker(walk_model).track(masks, torch.Generator().manual_seed(seed))
+        res = _tracker(walk_model, feet_weight=0.0).track(masks, torch.Generator().manual_seed(seed))
         caught.append(int(res.reinit[15:].sum()) >= 1)
         assert torch.isfinite(res.joints).all()
         h = res.heading[25:]

@@ -41,7 +41,7 @@ def _faulty(masks: torch.Tensor) -> torch.Tensor:
 
 @pytest.mark.parametrize("kind", ["on the spot", "walking through", "with faults", "float32"])
 def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, walking_at_45, kind):
-    """With the new terms off (the direction of travel, the line of sight, the perspective), the step function equals the
+    """With the new terms off (the direction of travel, the line of sight, the perspective, the feet's heights), the step function equals the
     loop it replaced (commit c50be6b, its depth-motion cue off) bit for bit: estimates, costs, flags and
     every initialisation."""
     # a copy: casting the shared model there and back would round its float64 buffers for later tests
@@ -55,7 +55,8 @@ def test_travel_off_is_bit_identical_to_the_old_loop(walk_model, heldout_walk, w
         masks = walking_at_45.masks
     # the old loop's estimate was the weighted mean, read as it is (no choice among the readings)
     tr = Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=40, estimate="mean"), travel=False,
-                                        line_of_sight=False, propose_every=7, readings=False, perspective=False))
+                                        line_of_sight=False, propose_every=7, readings=False, perspective=False,
+                                        feet_weight=0.0))
     new = tr.track(masks, torch.Generator().manual_seed(5))
     old, inits = legacy_track(tr, masks, torch.Generator().manual_seed(5))
     assert torch.equal(new.base, torch.stack(old["base"]))
