@@ -1,6 +1,7 @@
 """The tracking loop's rate, one checkout against another, in alternating processes.
 
     python benchmarks/loop.py [--repo DIR ...] [--pairs 5] [--tracks 3] [--bank runs/actions/model.pt]
+                              [--bank-particles 200]
 
 Each process imports motionbase from its ``--repo`` (default: this checkout; give an older
 commit's worktree to time it in the same run) and times ``Tracker.track`` on the demo's clip
@@ -8,9 +9,10 @@ commit's worktree to time it in the same run) and times ``Tracker.track`` on the
 float32, the default settings) after an untimed warm-up track: the best of ``--tracks`` tracks;
 then one more track with each call of the compiled kernels (contour, shape contexts, χ²,
 kinematics) timed, which splits a frame's time into the kernels' and the work around them.
-With ``--bank``, the same process also times the bank on Weizmann daria_walk's 84 masks (200
-particles asked for) and the bank's first model alone at the particles the bank has in all, best
-of ``--tracks`` each, and gives their ratio. The checkouts run in turn, ``--pairs`` rounds (the
+With ``--bank``, the same process also times the bank on Weizmann daria_walk's 84 masks
+(``--bank-particles`` asked for, 200 by default) and the bank's first model alone at the particles
+the bank has in all, best of ``--tracks`` each, and gives their ratio and the bank's extra
+milliseconds a frame. The checkouts run in turn, ``--pairs`` rounds (the
 machine's speed drifts within minutes: only numbers of one round compare), each round starting
 with another checkout. Every process's estimates are compared with the first checkout's, bit for
 bit, and the table says whether they are equal.
@@ -100,13 +102,13 @@ if args.get("bank"):
     from motionbase.vision.masks import load_weizmann_masks
 
     bank = load_model(args["bank"], dtype=torch.float32)
-    bt = BankTracker(bank, TrackerSettings(filter=FilterSettings(n_particles=200)))
+    bt = BankTracker(bank, TrackerSettings(filter=FilterSettings(n_particles=args["bank_particles"])))
     masks = load_weizmann_masks(args["weizmann"], "daria_walk")
     bank_s, br = best(lambda: bt.track(masks, torch.Generator().manual_seed(0)), args["tracks"])
     n_all = sum(t.filter.settings.n_particles for t in bt.trackers)
     one = Tracker(bank.models[0], TrackerSettings(filter=FilterSettings(n_particles=n_all)))
     one_s, _ = best(lambda: one.track(masks, torch.Generator().manual_seed(0)), args["tracks"])
-    out.update(bank_s=bank_s, one_s=one_s, particles=n_all,
+    out.update(bank_s=bank_s, one_s=one_s, particles=n_all, bank_frames=int(masks.shape[0]),
                bank_digest=digest(*[x.base for x in br.results], br.prob))
 print(json.dumps(out))
 """
@@ -138,10 +140,12 @@ def main() -> None:
     ap.add_argument("--tracks", type=int, default=3, help="timed tracks a process (the best kept)")
     ap.add_argument("--model", default=str(HERE / "runs/walking/model.pt"))
     ap.add_argument("--bank", default=None, help="also time this bank against its first model (e.g. runs/actions/model.pt)")
+    ap.add_argument("--bank-particles", type=int, default=200,
+                    help="the particles the bank is asked for (split between its activities)")
     ap.add_argument("--data", default=None, help="CMU data root (default: MOTIONBASE_DATA or ../shared/data/cmu)")
     a = ap.parse_args()
-    if a.pairs < 1 or a.tracks < 1:
-        raise SystemExit("benchmarks/loop.py: --pairs and --tracks must be at least 1")
+    if a.pairs < 1 or a.tracks < 1 or a.bank_particles < 1:
+        raise SystemExit("benchmarks/loop.py: --pairs, --tracks and --bank-particles must be at least 1")
     repos = [Path(r).resolve() for r in (a.repo or [str(HERE)])]
     for r in repos:
         if not (r / "motionbase" / "__init__.py").is_file():
@@ -156,7 +160,8 @@ def main() -> None:
         bank = Path(a.bank).resolve()
         if not bank.is_file():
             raise SystemExit(f"benchmarks/loop.py: no bank at {bank} (python train.py configs/actions.yaml)")
-        payload.update(bank=str(bank), weizmann=str(data.parent / "real/weizmann/original_masks.mat"))
+        payload.update(bank=str(bank), weizmann=str(data.parent / "real/weizmann/original_masks.mat"),
+                       bank_particles=a.bank_particles)
     labels = [_label(r) for r in repos]
     rows: dict[int, list[dict]] = {i: [] for i in range(len(repos))}
     for p in range(a.pairs):
@@ -169,8 +174,8 @@ def main() -> None:
     print(f"machine: {machine()}; {a.pairs} rounds, best of {a.tracks} tracks a process\n")
     print("| checkout | demo loop frames/s, each round | median | estimates equal to the first's | "
           "ms a frame in the compiled kernels / around them, each round |"
-          + (" bank / one model, each round | median |" if a.bank else ""))
-    print("|---|---|---:|---|---|" + ("---|---:|" if a.bank else ""))
+          + (" bank / one model, each round | median | the bank's extra ms a frame, each round |" if a.bank else ""))
+    print("|---|---|---:|---|---|" + ("---|---:|---|" if a.bank else ""))
     for i, lab in enumerate(labels):
         fps = [r["frames"] / r["loop_s"] for r in rows[i]]
         same = all(r["digest"] == first["digest"] and r.get("bank_digest") == first.get("bank_digest") for r in rows[i])
@@ -179,10 +184,12 @@ def main() -> None:
                 f"| {split} |")
         if a.bank:
             ratio = [r["bank_s"] / r["one_s"] for r in rows[i]]
-            line += f" {', '.join(f'{v:.2f}' for v in ratio)} | {statistics.median(ratio):.2f} |"
+            extra = [1000 * (r["bank_s"] - r["one_s"]) / r["bank_frames"] for r in rows[i]]
+            line += (f" {', '.join(f'{v:.2f}' for v in ratio)} | {statistics.median(ratio):.2f} "
+                     f"| {', '.join(f'{v:.1f}' for v in extra)} |")
         print(line)
     if a.bank:
-        print(f"\nbank: {a.bank}, 200 particles asked for ({first['particles']} in all), against its first model at "
+        print(f"\nbank: {a.bank}, {a.bank_particles} particles asked for ({first['particles']} in all), against its first model at "
               f"{first['particles']}; Weizmann daria_walk, 84 frames")
 
 

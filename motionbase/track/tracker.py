@@ -1215,7 +1215,8 @@ class Tracker:
         R = self.likelihood.camera.R.to(x)
         idx = near.nonzero().flatten().to(x.device)
         with torch.no_grad():
-            P = (self.model.joints(x[idx], heading[idx]) @ R.transpose(0, 1)).double().cpu() + torch.tensor(root, dtype=torch.float64)
+            P = ((self.model.joints(x[idx], heading[idx]) @ R.transpose(0, 1)).double().cpu()
+                 + torch.tensor(root, dtype=torch.float64))
         H, W = w.camera.image_size
         f = w.camera.focal
         Z = torch.where(P[..., 2] > 0, P[..., 2], torch.full_like(P[..., 2], math.nan))
