@@ -94,6 +94,8 @@ class RunOptions:
             silhouette weigh the particles (:attr:`~motionbase.track.tracker.TrackerSettings.edge_weight`)
             and decide the depth mirror over the clip, the first offline pass
             (:func:`~motionbase.track.depth_order.choose_depth_order`).
+        feet: weigh the feet's heights where the person is seen from the front or behind under a
+            pinhole camera (:attr:`~motionbase.track.tracker.TrackerSettings.feet_weight`; off: 0).
         data_root: the CMU data root of a trial (``None``: ``MOTIONBASE_DATA`` or the cache).
         overlay, viewer: write ``overlay.mp4`` and ``viewer.html``.
         online: the filter alone (no offline pass after it).
@@ -119,6 +121,7 @@ class RunOptions:
     walk_through: bool = False
     shaded: bool = False
     edges: bool = True
+    feet: bool = True
     data_root: Union[str, None] = None
     overlay: bool = True
     viewer: bool = True
@@ -398,7 +401,8 @@ def track_inputs(options: RunOptions, model, inputs: Sequence[RunInput], timings
     timings = dict(timings or {})
     progress = options.progress
 
-    settings = TrackerSettings(filter=FilterSettings(n_particles=options.particles))
+    settings = TrackerSettings(filter=FilterSettings(n_particles=options.particles),
+                               **({} if options.feet else {"feet_weight": 0.0}))
     chosen, activities = [], []
     for inp in inputs:
         activity, m = None, model
@@ -962,6 +966,7 @@ def run_summary(options: RunOptions, tracker, A: dict, result, inp: RunInput, io
         "seconds": result.seconds if result is not None else 0.0,
         "particles": options.particles,
         "seed": options.seed,
+        "feet_weight": tracker.settings.feet_weight,
         "mean_cost": float(np.nanmean(A["cost"])) if bool(A["valid"].any()) else None,
         "mean_iou": float(np.nanmean(iou)) if np.isfinite(iou).any() else None,
         "reinits": max(0, n_reinit - restarts),

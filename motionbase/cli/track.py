@@ -131,6 +131,10 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
                         "ahead where the speed is weighed)")
     p.add_argument("--no-refine", action="store_true",
                    help="do not fit the tracked trajectory to the masks through the soft renderer afterwards")
+    p.add_argument("--no-feet", action="store_true",
+                   help="do not weigh the feet's heights against the silhouette's bottom where the person is seen "
+                        "from the front or behind under a pinhole camera (which leg is in front then goes by the "
+                        "outline alone)")
     p.add_argument("--smooth", action="store_true",
                    help="run the particle smoother over the whole input before the refinement (and write its spread)")
     p.add_argument("--no-speed", action="store_true",
@@ -213,6 +217,7 @@ def options_from_args(args: argparse.Namespace, progress: bool = False, demo: bo
         walk_through=getattr(args, "walk_through", False), shaded=_shaded(args, demo),
         edges=not getattr(args, "no_edges", False), data_root=getattr(args, "data", None),
         overlay=not args.no_overlay, viewer=not args.no_viewer, online=args.online, refine=not args.no_refine,
+        feet=not getattr(args, "no_feet", False),
         smooth=args.smooth, speed=not args.no_speed, still_camera=args.still_camera, switch_rate=args.switch_rate,
         interact=args.interact,
         resume=getattr(args, "resume", False), progress=progress, before=before, **clock)

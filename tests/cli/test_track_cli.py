@@ -240,6 +240,14 @@ def test_a_walk_seen_from_the_front_on_masks_says_its_legs_are_not_told_apart(wa
                        "--walk-through", "--particles", "30", "--data", str(cmu_root), "--out", str(out),
                        "--no-progress", "--no-overlay", "--no-viewer", "--no-refine", "--resume"]) == 0
     assert json.loads((out / "summary.json").read_text())["legs_told"] is False
+    # the feet's heights weigh the frontal particles, unless --no-feet
+    assert summary["feet_weight"] == 1.0
+    plain = tmp_path / "nofeet"
+    assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "40:52", "--heading", "0",
+                       "--walk-through", "--particles", "30", "--data", str(cmu_root), "--out", str(plain),
+                       "--no-progress", "--no-overlay", "--no-viewer", "--no-refine", "--no-feet"]) == 0
+    assert json.loads((plain / "summary.json").read_text())["feet_weight"] == 0.0
+    assert not np.array_equal(np.load(out / "poses.npz")["joints"], np.load(plain / "poses.npz")["joints"])
 
 
 def test_dynamics_at_the_inputs_rate(walk_model_path, cmu_root, tmp_path, capsys):
