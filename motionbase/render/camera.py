@@ -323,6 +323,17 @@ class ImageCamera:
         h, w = self.image_size
         return (w - 1) / 2.0, (h - 1) / 2.0
 
+    def pixels(self, points: torch.Tensor) -> torch.Tensor:
+        """Pixels ``(x, y)`` of camera-frame points (weak perspective: every point at ``depth``).
+
+        Shapes:
+            points: (..., 3) metres, OpenCV axes → (..., 2).
+        """
+        cx, cy = self.principal_point
+        z = points[..., 2] if self.perspective else torch.full_like(points[..., 2], float(self.depth))
+        # u = f X / Z + c_x,  v = f Y / Z + c_y
+        return torch.stack([self.focal * points[..., 0] / z + cx, self.focal * points[..., 1] / z + cy], -1)
+
     @property
     def horizontal_fov(self) -> float:
         """Horizontal field of view, radians."""

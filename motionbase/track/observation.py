@@ -103,7 +103,7 @@ class Observation:
 
 
 def observe(mask: MaskLike, likelihood, min_area: float = DEFAULT_MIN_AREA, border: float = 1.0,
-            clip_sides: Sequence[str] = ("left", "right")) -> Observation:
+            clip_sides: Sequence[str] = ("left", "right"), bottom: bool = False) -> Observation:
     """Measure one frame's silhouette (module docstring).
 
     Args:
@@ -113,6 +113,7 @@ def observe(mask: MaskLike, likelihood, min_area: float = DEFAULT_MIN_AREA, bord
         min_area: smallest enclosed area (pixels²) that counts as a person.
         border: distance (pixels) from the border within which a contour point touches it.
         clip_sides: the borders that make a silhouette ``clipped``.
+        bottom: measure the silhouette's bottom too (:attr:`Observation.bottom`, :func:`bottom_profile`).
 
     Shapes:
         mask: (H, W) → Observation (query points (r, 2), descriptors (r, K)).
@@ -142,7 +143,7 @@ def observe(mask: MaskLike, likelihood, min_area: float = DEFAULT_MIN_AREA, bord
     centroid = (m["m10"] / m["m00"], m["m01"] / m["m00"]) if m["m00"] > 0 else (float(curve[:, 0].mean()), float(curve[:, 1].mean()))
     bbox = (float(curve[:, 0].min()), float(curve[:, 1].min()), float(curve[:, 0].max()), float(curve[:, 1].max()))
     return Observation((H, W), query, float(area), pixel_area, bbox, centroid, sides,
-                       any(s in sides for s in clip_sides))
+                       any(s in sides for s in clip_sides), bottom=_bottom_rows(binary != 0) if bottom else None)
 
 
 def bottom_profile(mask: MaskLike) -> torch.Tensor:
@@ -155,7 +156,11 @@ def bottom_profile(mask: MaskLike) -> torch.Tensor:
     Raises:
         ShapeError: not (H, W). DTypeError: neither a tensor nor a numeric or boolean array.
     """
-    binary = binary_uint8(mask) != 0
+    return _bottom_rows(binary_uint8(mask) != 0)
+
+
+def _bottom_rows(binary: np.ndarray) -> torch.Tensor:
+    """:func:`bottom_profile` of a boolean (H, W) array."""
     H = binary.shape[0]
     # the last non-zero row of each column: H − 1 − (the first one of the column read upwards)
     last = H - 1 - np.argmax(binary[::-1], axis=0)

@@ -66,7 +66,7 @@ from motionbase.track.likelihood import (
     segment_sets,
     segments_of_joint_sets,
 )
-from motionbase.track.observation import CLIP_SIDES, Observation, bottom_profile, observe
+from motionbase.track.observation import CLIP_SIDES, Observation, observe
 from motionbase.track.readings import DEFAULT_DECODE_WIDTH
 from motionbase.track.particle_filter import (
     FilterSettings,
@@ -784,10 +784,8 @@ class Tracker:
         """The frame's :class:`~motionbase.track.observation.Observation` under these settings (with
         the silhouette's bottom where :attr:`TrackerSettings.feet_weight` is on)."""
         s = self.settings
-        obs = observe(mask, self.likelihood, s.min_area, s.border, s.clip_sides)
-        if s.feet_weight > 0 and self._feet is not None and obs.present:
-            obs = replace(obs, bottom=bottom_profile(mask))
-        return obs
+        return observe(mask, self.likelihood, s.min_area, s.border, s.clip_sides,
+                       bottom=s.feet_weight > 0 and self._feet is not None)
 
     def observe_frame(self, mask, frame=None) -> Observation:
         """:meth:`observe`, with the frame's edges inside the silhouette
@@ -1217,12 +1215,10 @@ class Tracker:
         with torch.no_grad():
             P = ((self.model.joints(x[idx], heading[idx]) @ R.transpose(0, 1)).double().cpu()
                  + torch.tensor(root, dtype=torch.float64))
-        H, W = w.camera.image_size
-        f = w.camera.focal
-        Z = torch.where(P[..., 2] > 0, P[..., 2], torch.full_like(P[..., 2], math.nan))
-        # (u, v) = f (X, Y) / Z + the principal point ((W − 1) / 2, (H − 1) / 2)
-        u = f * P[..., 0] / Z + 0.5 * (W - 1)
-        v = f * P[..., 1] / Z + 0.5 * (H - 1)
+        W = w.camera.image_size[1]
+        P[..., 2] = torch.where(P[..., 2] > 0, P[..., 2], torch.full_like(P[..., 2], math.nan))  # (behind: no pixel)
+        uv = w.camera.pixels(P)
+        u, v = uv[..., 0], uv[..., 1]
         reach = torch.arange(-FEET_COLUMNS, FEET_COLUMNS + 1)
         low, under = [], []
         for joints in self._feet:

@@ -113,11 +113,8 @@ class DepthOrderEvidence:
 
 
 def _project(points: torch.Tensor, camera: ImageCamera) -> torch.Tensor:
-    """Pixels ``(x, y)`` of camera-frame points (..., 3) (weak perspective: every point at ``camera.depth``)."""
-    cx, cy = camera.principal_point
-    z = points[..., 2] if camera.perspective else torch.full_like(points[..., 2], float(camera.depth))
-    # u = f X / Z + c_x,  v = f Y / Z + c_y
-    return torch.stack([camera.focal * points[..., 0] / z + cx, camera.focal * points[..., 1] / z + cy], -1)
+    """Pixels ``(x, y)`` of camera-frame points (..., 3): :meth:`ImageCamera.pixels`."""
+    return camera.pixels(points)
 
 
 def raster_bodies(joints: torch.Tensor, start: torch.Tensor, end: torch.Tensor, radius: torch.Tensor,
