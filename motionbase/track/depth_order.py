@@ -360,8 +360,10 @@ def clip_travel(tracker, result):
     facing does not follow its travel, or :attr:`~motionbase.track.tracker.TrackerSettings.travel`
     is off), the camera is not a pinhole camera (a weak-perspective one measures no depth, and
     there the depth mirror of a body seen across the image keeps its heading), fewer roots were
-    measured than the filter's travel window holds (one second: a gait cycle, over which the
-    silhouette's own sway evens out), the ground speed is not significant (below
+    measured than half the filter's travel window holds (half a second, a step: a run that
+    crosses the frame is seen whole for little more than a second, the CMU run 09_01 at 90° on 23
+    frames at 25 frames/s; the significance and the standard error below guard the direction
+    against the silhouette's sway), the ground speed is not significant (below
     :data:`TRAVEL_SIGNIFICANCE` times its standard error, ``SE(|v|)² = (v_X² σ_X² + v_Z² σ_Z²) / |v|²``:
     a body on the spot, whose direction is noise; under a weak-perspective camera the depth is
     fixed, ``σ_Z = 0``, and the direction's own standard error says nothing there), or the
@@ -384,7 +386,7 @@ def clip_travel(tracker, result):
     ok = torch.isfinite(root).all(-1) & result.valid.to(torch.bool)
     if result.root_measured is not None:
         ok &= result.root_measured.to(torch.bool)
-    if int(ok.sum()) < max(TRAVEL_MIN_POINTS, tracker.travel_frames):
+    if int(ok.sum()) < max(TRAVEL_MIN_POINTS, (tracker.travel_frames + 1) // 2):
         return None
     t = torch.arange(root.shape[0], dtype=torch.float64)[ok] / tracker.fps
     est = travel_direction(t, root[ok], TRAVEL_MIN_POINTS, 0.0, tracker.settings.travel_max_sigma)

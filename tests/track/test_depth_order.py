@@ -471,9 +471,9 @@ def test_clip_travel_fits_every_measured_root_of_the_clip(walk_model):
     across.root[:, 2] = 5.0
     assert float(D.clip_travel(tr, across).heading) == pytest.approx(math.pi / 2, abs=1e-9)
     few = _path()
-    few.root_measured[tr.travel_frames - 1:] = False  # less than the filter's travel window (1 s)
+    few.root_measured[12:] = False  # less than half the filter's travel window (1 s): 12 of 25 frames
     assert tr.travel_frames == 25 and D.clip_travel(tr, few) is None
-    few.root_measured[tr.travel_frames - 1] = True
+    few.root_measured[12] = True  # 13, a run crossing the frame: read
     assert D.clip_travel(tr, few) is not None
     weak = _path()
     weak.camera = SimpleNamespace(perspective=False)  # a weak-perspective camera measures no depth
