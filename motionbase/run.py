@@ -728,11 +728,12 @@ def _track_group(options: RunOptions, tracker, inputs: Sequence[RunInput], activ
                 timings[i]["batch"] = len(todo)
     for i, inp in enumerate(inputs):
         result, done, passes = results[i], dones[i], {"passes": ["filter"], "smoother": None, "refine": None, "decode": None,
-                                                       "depth_order": None}
+                                                       "depth_order": None, "legs_order": None}
         # nothing to pass over when no frame was ever tracked (every silhouette blank or clipped)
         tracked = result is not None and offline[i] and result.n_frames and bool(result.valid.any())
-        if tracked:  # the clip's depth order by its travel and its frames' edges, first
+        if tracked:  # the clip's depth order by its travel and its frames' edges, first; then its legs' order
             result = _depth_order_pass(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
+            result = _legs_order_pass(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
         if tracked and (options.smooth or options.refine):
             result = _offline_passes(options, tracker, result, inp, done, streams[i], passes, timings[i], progress)
         write_outputs(options, tracker, streams[i], result, inp, timings[i], passes, activities[i])
@@ -858,6 +859,42 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
         # the mirror-started track stopped after this many frames, back at the first's reading (its
         # costs, distances and edges over those frames); None: it ran to the end
         "stopped_after": choice.stopped_at}
+    return result
+
+
+def _legs_order_pass(options: RunOptions, tracker, result, inp: RunInput, done: int, stream, passes: dict,
+                     timings: dict, progress: bool):
+    """The legs' exchange seen from the front or behind, decided over the clip on masks
+    (:func:`~motionbase.track.depth_order.choose_legs_order`): the input tracked again from its
+    first initialisation with the legs exchanged (after the depth mirror where the depth order kept
+    the mirror-started track, the same seed), and the track whose silhouette costs and feet's
+    heights the filter's weighing favours kept. Where it does not apply (frames, seen from the
+    side, weak perspective, ``--no-feet``) the result is returned as it is and no pass recorded."""
+    from motionbase.track.depth_order import choose_legs_order
+
+    frames = _frames_of(options, inp, done)
+    order = passes.get("depth_order")
+    mirrored = order is not None and order.get("kept") == "mirrored"
+
+    def track_again(start_mirrored: bool, start_exchanged: bool):
+        records: list = []
+        again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
+                              on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
+                              keep_clouds=options.smooth, keep_observations=True, start_mirrored=start_mirrored,
+                              start_exchanged=start_exchanged)
+        return again, records
+
+    choice = choose_legs_order(tracker, result, inp.masks[done:], frames, track_again, mirrored)
+    if not choice.tracked_again:
+        return result
+    if choice.kept == "exchanged":
+        stream.replace_frames(done, choice.records)
+        result = choice.result if options.smooth else replace(choice.result, clouds=None)
+    timings["legs_order_s"] = choice.seconds
+    passes["passes"].append("legs_order")
+    passes["legs_order"] = {"seconds": round(choice.seconds, 3), "kept": choice.kept,
+                            "evidence": {"first": _json_number(choice.evidence[0]),
+                                         "exchanged": _json_number(choice.evidence[1])}}
     return result
 
 

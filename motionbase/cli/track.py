@@ -318,6 +318,13 @@ def _main(argv: Sequence[str] | None) -> int:
             print("track.py: seen from the front or behind on masks: which leg is forward is not told apart by the "
                   "outline (a pose with the legs in another phase fits the masks as well as the true one, or better; "
                   "under a pinhole camera the feet's heights weigh it, weakly), so the legs may swing the other way")
+        lo = summary.get("legs_order")
+        if lo:
+            took = ("the track started with the legs exchanged" if lo["kept"] == "exchanged" else "the first track")
+            ev = lo["evidence"]
+            print(f"track.py: tracked again with the legs exchanged; kept {took}, whose silhouettes and feet's "
+                  f"heights weigh more over the clip (log-likelihood {max(ev['first'], ev['exchanged']):.1f} against "
+                  f"{min(ev['first'], ev['exchanged']):.1f})")
         do = summary.get("depth_order")
         tv = do.get("travel") if do else None
         if tv and do["decided_by"] == "travel":

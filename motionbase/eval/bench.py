@@ -231,8 +231,9 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
         branches = method != "tracker" and frames is not None
         r = tracker.track(masks, g, camera=camera, keep_clouds=smooth, frames=frames, keep_checkpoints=branches)
         seconds = r.seconds
+        kept_mirrored = False
         if method != "tracker":  # as track.py's: the depth order by the clip's travel and the frames' edges
-            from motionbase.track.depth_order import choose_depth_order, clip_travel
+            from motionbase.track.depth_order import choose_depth_order, choose_legs_order, clip_travel
 
             if frames is not None or clip_travel(tracker, r) is not None:
                 again = lambda mirrored, turn_at=(), resume=None, stop=None: (  # noqa: E731
@@ -242,6 +243,13 @@ def _track(method: str, model, masks, seed: int, particles: int, rw, cfg: EvalCo
                 choice = choose_depth_order(tracker, r, masks, frames, again, again)
                 r = dataclasses.replace(choice.result, checkpoints=None)
                 seconds += choice.seconds
+                kept_mirrored = choice.kept == "mirrored"
+            # then, seen from the front on masks, the legs' exchange by the costs and the feet
+            legs = choose_legs_order(tracker, r, masks, frames, lambda mirrored, exchanged: (
+                tracker.track(masks, torch.Generator().manual_seed(seed), camera=camera, keep_clouds=smooth,
+                              start_mirrored=mirrored, start_exchanged=exchanged), None), kept_mirrored)
+            r = legs.result
+            seconds += legs.seconds
         if method != "tracker":  # the offline passes start, as track.py's, by deciding the readings
             t0 = time.perf_counter()
             r = tracker.decode_readings(r)

@@ -23,7 +23,8 @@ from motionbase.track.resampling import (
 from motionbase.track.observation import Observation, observe
 from motionbase.track.modes import CloudModes, ModeSettings, cloud_modes
 from motionbase.track.readings import decode_readings, path_log_probability
-from motionbase.track.depth_order import DepthOrder, DepthOrderChoice, choose_depth_order, depth_order_of
+from motionbase.track.depth_order import (DepthOrder, DepthOrderChoice, LegsOrderChoice, choose_depth_order,
+                                          choose_legs_order, depth_order_of)
 from motionbase.track.smoother import ParticleCloud, SmoothedDraws, SmootherSettings
 from motionbase.track.refine import RefineResult, RefineSettings, refine_trajectory
 from motionbase.track.tracker import (Reading, Tracker, TrackedFrame, TrackerSettings, TrackerState, TrackResult,
@@ -55,7 +56,7 @@ __all__ = [
     "systematic", "stratified", "multinomial", "residual",
     "Tracker", "TrackerSettings", "TrackerState", "TrackedFrame", "TrackResult", "Reading", "step_models",
     "CloudModes", "ModeSettings", "cloud_modes", "decode_readings", "path_log_probability",
-    "DepthOrder", "DepthOrderChoice", "choose_depth_order", "depth_order_of",
+    "DepthOrder", "DepthOrderChoice", "choose_depth_order", "depth_order_of", "LegsOrderChoice", "choose_legs_order",
     "ParticleCloud", "SmootherSettings", "SmoothedDraws", "RefineSettings", "RefineResult", "refine_trajectory",
     "BankTracker", "BankSettings", "BankResult", "activity_posterior", "relative_lead", "UNKNOWN",
     "LevelSettings", "LevelTrack", "UsualLevels", "calibrate_levels", "calibration_clips",

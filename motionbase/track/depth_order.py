@@ -22,7 +22,11 @@ Seen from the front or behind, the depth mirror of a walk is a walk facing the o
 backwards, which the silhouettes cannot tell from it either. The clip's direction of travel
 can: :func:`choose_depth_order` tracks the clip again from the mirror where the first track faces
 away from where the clip goes (:func:`clip_travel`, :func:`facing_off_travel`), with masks alone
-too, and where exactly one of the two tracks faces the travel, it decides.
+too, and where exactly one of the two tracks faces the travel, it decides. There the masks' other
+reading is the legs' exchange at the same heading (the outline hardly shows which leg is in
+front): :func:`choose_legs_order` tracks the clip again from the first initialisation with its legs
+exchanged and keeps the track whose estimates the filter's own weighing, the silhouette costs and
+the feet's heights under the pinhole camera, favours over the clip (:func:`legs_evidence`).
 
 A track can also change branch mid-clip: at a leg crossing the cloud follows the other reading and
 keeps it to the end, with a run of negative margins from there on. :func:`mirror_segments` finds
@@ -214,6 +218,30 @@ class DepthOrderChoice:
     turned_at: tuple = ()
     branch_tracks: int = 0
     stopped_at: Optional[int] = None
+
+
+@dataclass(frozen=True)
+class LegsOrderChoice:
+    """What :func:`choose_legs_order` did.
+
+    Attributes:
+        result: the track kept.
+        kept: ``"first"`` or ``"exchanged"`` (the track started with its legs exchanged).
+        records: the kept track's per-frame records where it is the exchanged one (as the
+            ``track_again`` callable returned them), else None.
+        seconds: the pass's time (tracking again and weighing).
+        tracked_again: whether the clip was tracked again with its legs exchanged (seen from the
+            front or behind on masks under a pinhole camera, the feet term on).
+        evidence: the first and the exchanged track's :func:`legs_evidence` over the frames both
+            tracked (NaN where the clip was not tracked again).
+    """
+
+    result: object
+    kept: str
+    records: Optional[list]
+    seconds: float
+    tracked_again: bool = False
+    evidence: tuple = (math.nan, math.nan)
 
 
 def depth_order_of(model, result, masks, frames, min_gap: float = DEFAULT_MIN_GAP,
@@ -682,6 +710,85 @@ def choose_depth_order(tracker, result, masks, frames, track_again: Callable[...
     return DepthOrderChoice(result, first, mirrored, kept, records, time.perf_counter() - clock, segments,
                             n_mirrored, travel, tuple(facing), decided_by, tracked, sums, dists, branch_runs,
                             turned, branch_tries, stopped_at)
+
+
+def legs_evidence(tracker, a, b, observations, temperature: float) -> tuple[float, float]:
+    """Two tracks' estimates' log-likelihoods as the filter weighs a particle, summed over the
+    frames where both have a silhouette cost: ``Σ_t (−C_t / λ + F_t)``, ``C_t`` the estimate's cost
+    (eq. 3, ``TrackResult.cost``), ``λ`` one temperature for both (the first track's), ``F_t`` its
+    feet term (:meth:`~motionbase.track.tracker.Tracker.feet_terms`). NaN where no frame has both.
+
+    Shapes:
+        a, b: :class:`~motionbase.track.tracker.TrackResult` of the same T frames; observations:
+        T of them (:meth:`~motionbase.track.tracker.Tracker.observations_of`) → two floats.
+
+    Raises:
+        ShapeError: tracks of different lengths, or observations of another number.
+        ConfigError: a temperature that is not a positive finite number.
+    """
+    from motionbase.errors import ConfigError
+
+    if a.n_frames != b.n_frames:
+        raise ShapeError(f"legs_evidence: tracks of {a.n_frames} and {b.n_frames} frames")
+    if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not (
+            math.isfinite(temperature) and temperature > 0):
+        raise ConfigError(f"legs_evidence: temperature must be a positive number, got {temperature!r}")
+    ca, cb = a.cost.to(torch.float64), b.cost.to(torch.float64)
+    ok = torch.isfinite(ca) & torch.isfinite(cb)
+    if not bool(ok.any()):
+        return math.nan, math.nan
+    fa, fb = tracker.feet_terms(a, observations), tracker.feet_terms(b, observations)
+    # Σ_t (−C_t / λ + F_t) over the frames both tracked
+    return (float((-ca[ok] / temperature + fa[ok]).sum()), float((-cb[ok] / temperature + fb[ok]).sum()))
+
+
+def choose_legs_order(tracker, result, masks, frames, track_again: Callable[..., tuple],
+                      mirrored: bool = False) -> LegsOrderChoice:
+    """The track, or the one started with its legs exchanged, whichever the silhouettes and the
+    feet's heights favour over the clip: the legs' exchange seen from the front or behind on masks.
+
+    Seen within 30° of straight from the front or behind (:func:`seen_from_the_front`) the outline
+    hardly shows which leg is in front, and a filter that took one by chance at its first
+    initialisation keeps it through most of the clip; the depth mirror there faces the other way
+    (the travel's to decide, :func:`choose_depth_order`), so the other reading is the legs'
+    exchange at the same heading. Under a pinhole camera the near foot is drawn lower and the
+    lifted foot higher, which the feet term weighs on each frame
+    (:attr:`~motionbase.track.tracker.TrackerSettings.feet_weight`). On such a clip tracked from
+    masks (no frames; the edges then are the frames' own evidence), ``track_again(mirrored,
+    True)`` tracks it again from the first initialisation with its legs exchanged
+    (:meth:`~motionbase.track.tracker.Tracker.exchanged_start`, after its depth mirror where
+    ``mirrored``: the kept track of :func:`choose_depth_order` started from it), and the track
+    whose estimates the filter's own weighing favours in all (:func:`legs_evidence`: the
+    silhouette costs at one temperature and the feet terms) is kept; the first on a tie.
+    Elsewhere (seen from the side, weak perspective, the feet term off or a skeleton without
+    feet, nothing tracked) the result is returned as it is, not tracked again.
+
+    Args:
+        tracker: the :class:`~motionbase.track.tracker.Tracker`.
+        result: its track (after :func:`choose_depth_order`, where that ran).
+        masks: the masks it tracked (as :func:`depth_order_of` takes them); frames: the frames
+            themselves, or None (masks alone: the only case weighed here).
+        track_again: ``(start_mirrored, start_exchanged) → (TrackResult, records)``: the clip
+            tracked again (the same generator seed), with its per-frame records.
+        mirrored: the track started from its first initialisation's depth mirror.
+    """
+    clock = time.perf_counter()
+    camera = result.camera
+    applies = (frames is None and tracker.settings.feet_weight > 0 and tracker.feet_joints is not None
+               and result.n_frames > 0
+               and bool(result.valid.any()) and camera is not None and getattr(camera, "perspective", False)
+               and result.temperature is not None and math.isfinite(float(result.temperature))
+               and float(result.temperature) > 0)
+    if applies:
+        observations = tracker.observations_of(result, masks)
+        applies = seen_from_the_front(tracker, result, tracker.sights_of(observations, camera))
+    if not applies:
+        return LegsOrderChoice(result, "first", None, time.perf_counter() - clock)
+    again, records = track_again(bool(mirrored), True)
+    evidence = legs_evidence(tracker, result, again, observations, float(result.temperature))
+    if evidence[1] > evidence[0]:  # (NaN: the first)
+        return LegsOrderChoice(again, "exchanged", records, time.perf_counter() - clock, True, evidence)
+    return LegsOrderChoice(result, "first", None, time.perf_counter() - clock, True, evidence)
 
 
 def branch_tracks(tracker, result, order: DepthOrder, masks, frames, track_from: Callable[[tuple, object], tuple],

@@ -350,6 +350,9 @@ class TrackerState:
             it predicts the next, which the choice among the readings is continuous with.
         start_mirrored: the first initialisation is taken as its depth mirror
             (:meth:`Tracker.mirrored_start`): the track starts on the silhouette's other reading.
+        start_exchanged: the first initialisation (after its depth mirror, with ``start_mirrored``)
+            is taken with its legs exchanged at its heading (:meth:`Tracker.exchanged_start`): seen
+            from the front or behind, the masks' other reading of which leg is in front.
 
     Shapes:
         x, x_prev: (p,); heading: ().
@@ -371,6 +374,7 @@ class TrackerState:
     inits: tuple = ()
     x_prev: Optional[torch.Tensor] = None
     start_mirrored: bool = False
+    start_exchanged: bool = False
 
 
 @dataclass(frozen=True)
@@ -628,6 +632,7 @@ class _Progress(_Record):
     last_travel_try: int
     x_prev: Optional[torch.Tensor]
     start_mirrored: bool
+    start_exchanged: bool
 
     @classmethod
     def of(cls, state: "TrackerState") -> "_Progress":
@@ -695,6 +700,16 @@ def _check_checkpoint(cp, length: int, k: int) -> None:
     if len(cp.source) > length:
         raise ShapeError(f"track_batch: sequence {k} has {length} frames but its checkpoint is of a track of "
                          f"{len(cp.source)}")
+
+
+@dataclass(frozen=True)
+class _FeetView:
+    """What :meth:`Tracker._feet_log_likelihood` reads of a frame's work: its observation, camera
+    and line of sight (private; :meth:`Tracker.feet_terms` weighs a finished track's estimates)."""
+
+    obs: Observation
+    camera: ImageCamera
+    sight: float
 
 
 def _without_edges(obs: Observation) -> Observation:
@@ -777,6 +792,12 @@ class Tracker:
     def dynamics_fps(self) -> float:
         """The frame rate the dynamics run at."""
         return self._dynamics_fps
+
+    @property
+    def feet_joints(self) -> Optional[tuple]:
+        """Each foot's joint indices in the model's skeleton (:data:`FEET_JOINTS`: left, then
+        right), or None for a skeleton without them (the feet term then weighs nothing)."""
+        return self._feet
 
     # ----------------------------------------------------------------------------------- pieces
 
@@ -958,14 +979,15 @@ class Tracker:
 
     # ------------------------------------------------------------------------------------ step
 
-    def initial_state(self, start_mirrored: bool = False) -> TrackerState:
+    def initial_state(self, start_mirrored: bool = False, start_exchanged: bool = False) -> TrackerState:
         """The state before the first frame; ``start_mirrored``: the first initialisation is taken
-        as its depth mirror (:meth:`mirrored_start`)."""
+        as its depth mirror (:meth:`mirrored_start`); ``start_exchanged``: then with its legs
+        exchanged (:meth:`exchanged_start`)."""
         m = self.model
         return TrackerState(frame=0, filter=None, temperature=None, level=None, need_init=True, gap=0, n_lost=0,
                             x=torch.zeros(m.n_components, dtype=m.dtype, device=m.device),
                             heading=torch.zeros((), dtype=m.dtype, device=m.device),
-                            start_mirrored=bool(start_mirrored))
+                            start_mirrored=bool(start_mirrored), start_exchanged=bool(start_exchanged))
 
     def step(self, state: TrackerState, obs: Observation, generator: torch.Generator,
              camera: Optional[ImageCamera] = None, lookahead: Lookahead = (),
@@ -1081,7 +1103,10 @@ class Tracker:
             mirrored = st.start_mirrored and not w.inits
             if mirrored:
                 init = self.mirrored_start(init, obs.query, w.sight, w.at)
-            self._adopt(w, init, "lost" if w.inits else "start", mirrored)
+            exchanged = st.start_exchanged and not w.inits
+            if exchanged:
+                init = self.exchanged_start(init, obs.query, w.sight, w.at)
+            self._adopt(w, init, "lost" if w.inits else "start", mirrored, exchanged)
             w.lost = False
         else:
             w.tracking = True
@@ -1106,12 +1131,31 @@ class Tracker:
         c = self.likelihood.cost(x[None].to(self.model.dtype), _turn(h[None].to(self.model.dtype), sight), query, at)[0]
         return replace(init, x=x, heading=h, cost=c)
 
-    def _adopt(self, w: "_FrameWork", init: InitResult, reason: str, mirrored: bool = False) -> None:
-        """Start the filter (again) from an initialisation (``mirrored``: its depth mirror, said in the record)."""
+    def exchanged_start(self, init: InitResult, query: Query, sight: float = 0.0,
+                        at: Optional[torch.Tensor] = None) -> InitResult:
+        """An initialisation with its legs exchanged: its pose's left/right exchange
+        (:meth:`~motionbase.model.MotionModel.base_mirror`, projected onto the base space where the
+        model was not trained with its mirror) at the same heading, with its own cost on the frame;
+        the search's shortlist and candidates are the initialisation's. Seen from the front or
+        behind, the exchange moves the other leg forward and casts nearly the same silhouette (the
+        masks' other reading; the feet's heights, :attr:`TrackerSettings.feet_weight`, weigh it).
+
+        Shapes:
+            init.x: (p,), init.heading: () → the same.
+        """
+        x = self.model.base_mirror()(init.x)
+        c = self.likelihood.cost(x[None].to(self.model.dtype), _turn(init.heading[None].to(self.model.dtype), sight),
+                                 query, at)[0]
+        return replace(init, x=x, cost=c)
+
+    def _adopt(self, w: "_FrameWork", init: InitResult, reason: str, mirrored: bool = False,
+               exchanged: bool = False) -> None:
+        """Start the filter (again) from an initialisation (``mirrored``: its depth mirror,
+        ``exchanged``: its legs exchanged, each said in the record)."""
         model, pf = self.model, self.filter
         w.inits.append({"frame": w.t, "reason": reason, "bin": init.bin, "cost": float(init.cost),
                         "temperature": init.temperature, "evaluations": init.n_evaluations,
-                        **({"mirrored": True} if mirrored else {})})
+                        **({"mirrored": True} if mirrored else {}), **({"exchanged": True} if exchanged else {})})
         x0, h0 = init.x.to(model.device, model.dtype), init.heading.to(model.device, model.dtype)
         w.st.update(temperature=init.temperature, filter=pf.init(x0.unsqueeze(0), h0.reshape(1), generator=w.generator),
                     level=float(init.cost), need_init=False, n_lost=0, x=x0, heading=h0, x_prev=None)
@@ -1423,7 +1467,7 @@ class Tracker:
                            need_init=st.need_init, gap=st.gap, n_lost=st.n_lost, x=st.x,
                            heading=st.heading, extent=st.extent, path=path, start_travel=st.start_travel,
                            last_travel_try=st.last_travel_try, inits=tuple(w.inits), x_prev=st.x_prev,
-                           start_mirrored=st.start_mirrored)
+                           start_mirrored=st.start_mirrored, start_exchanged=st.start_exchanged)
         frame = TrackedFrame(frame=t, base=st.x.detach().clone(), heading=st.heading.detach().clone(),
                              cost=out.cost, best_cost=out.best, ess=out.ess, valid=w.usable, lost=w.lost,
                              reinit=out.reinit, clipped=w.obs.clipped, root=root, down=down, travel=w.travel,
@@ -1450,6 +1494,7 @@ class Tracker:
         keep_checkpoints: bool = False,
         resume: TrackCheckpoint | None = None,
         stop: Callable[[TrackedFrame], bool] | None = None,
+        start_exchanged: bool = False,
     ) -> TrackResult:
         """Track a sequence of binary masks.
 
@@ -1467,6 +1512,10 @@ class Tracker:
                 ``r · (K + 2)`` numbers a frame), for :meth:`refine`.
             start_mirrored: take the first initialisation as its depth mirror (:meth:`mirrored_start`):
                 the track of the silhouette's other reading (:func:`~motionbase.track.depth_order.choose_depth_order`).
+            start_exchanged: take the first initialisation (after its depth mirror, with
+                ``start_mirrored``) with its legs exchanged (:meth:`exchanged_start`): seen from the
+                front, the masks' other reading of which leg is in front
+                (:func:`~motionbase.track.depth_order.choose_legs_order`).
             frames: the frames themselves, (T, H, W) 8-bit grey or (T, H, W, 3) RGB (a video's, a
                 shaded render's): their edges inside the silhouette weigh the particles too
                 (:attr:`TrackerSettings.edge_weight`).
@@ -1501,7 +1550,7 @@ class Tracker:
         each = None if on_frame is None else (lambda i, t, rec: on_frame(t, rec))
         return self.track_batch([masks], [generator] if generator is not None else None, [camera], progress, each,
                                 keep_clouds, keep_observations, [start_mirrored], [frames], [mirror_at],
-                                keep_checkpoints, [resume], [stop])[0]
+                                keep_checkpoints, [resume], [stop], [start_exchanged])[0]
 
     def track_batch(
         self,
@@ -1518,6 +1567,7 @@ class Tracker:
         keep_checkpoints: bool = False,
         resume: Sequence[TrackCheckpoint | None] | None = None,
         stop: Sequence[Callable[[TrackedFrame], bool] | None] | None = None,
+        start_exchanged: Sequence[bool] | None = None,
     ) -> list[TrackResult]:
         """Track several sequences together, one frame of each a step (:meth:`step_batch`).
 
@@ -1535,12 +1585,12 @@ class Tracker:
             on_frame: called after every frame with the sequence's index, the frame's index and
                 :meth:`TrackedFrame.record`.
             keep_clouds, keep_observations: as in :meth:`track`.
-            start_mirrored, frames, mirror_at, resume, stop: per sequence, as in :meth:`track`
-                (default none; a sequence that stops leaves the batch).
+            start_mirrored, frames, mirror_at, resume, stop, start_exchanged: per sequence, as in
+                :meth:`track` (default none; a sequence that stops leaves the batch).
             keep_checkpoints: as in :meth:`track`, for every sequence.
 
         Raises:
-            ShapeError: lists of generators, cameras, ``start_mirrored`` flags, frame sequences,
+            ShapeError: lists of generators, cameras, ``start_mirrored`` or ``start_exchanged`` flags, frame sequences,
                 ``mirror_at`` frames or checkpoints of another length than the sequences', a
                 sequence's frames of another count or size than its masks, or a checkpoint of a
                 track of more frames than its sequence (one of fewer is of a track ended by
@@ -1554,16 +1604,17 @@ class Tracker:
         gens = [torch.Generator().manual_seed(0) for _ in range(n)] if generators is None else list(generators)
         cams = [None] * n if cameras is None else list(cameras)
         mirrored = [False] * n if start_mirrored is None else [bool(v) for v in start_mirrored]
+        exchanged = [False] * n if start_exchanged is None else [bool(v) for v in start_exchanged]
         images = [None] * n if frames is None else list(frames)
         turn_at = [()] * n if mirror_at is None else list(mirror_at)
         starts_from = [None] * n if resume is None else list(resume)
         stops = [None] * n if stop is None else list(stop)
         if (len(gens) != n or len(cams) != n or len(mirrored) != n or len(images) != n or len(turn_at) != n
-                or len(starts_from) != n or len(stops) != n):
+                or len(starts_from) != n or len(stops) != n or len(exchanged) != n):
             raise ShapeError(f"track_batch: {n} sequences, {len(gens)} generators, {len(cams)} cameras, "
                              f"{len(mirrored)} start_mirrored flags, {len(images)} frame sequences, {len(turn_at)} "
-                             f"mirror_at frames, {len(starts_from)} checkpoints and {len(stops)} stops; one of each "
-                             "per sequence")
+                             f"mirror_at frames, {len(starts_from)} checkpoints, {len(stops)} stops and "
+                             f"{len(exchanged)} start_exchanged flags; one of each per sequence")
         for k, st in enumerate(stops):
             if st is not None and not callable(st):
                 raise ConfigError(f"track_batch: sequence {k}'s stop must be None or a function of a TrackedFrame, "
@@ -1579,7 +1630,7 @@ class Tracker:
         windows = [ObservationWindow(self.observe, m, self.travel_frames) if f is None else
                    ObservationWindow(lambda pair: self.observe_frame(*pair), _Pairs(m, f), self.travel_frames)
                    for m, f in zip(sequences, images)]
-        states = [self.initial_state(mirrored[i]) for i in range(n)]
+        states = [self.initial_state(mirrored[i], exchanged[i]) for i in range(n)]
         frames: list[list[TrackedFrame]] = [[] for _ in range(n)]
         seen: list[list] = [[] for _ in range(n)]
         kept_states: list[list] = [[] for _ in range(n)]
@@ -1869,6 +1920,36 @@ class Tracker:
                 c = self.likelihood.cost(x, _turn(h, float(sights[t])), obs.query, self.place(obs, camera))
             est[t], mir[t] = float(c[0]), float(c[1])
         return est, mir
+
+    def feet_terms(self, result: TrackResult, observations: Sequence[Observation]) -> torch.Tensor:
+        """Each frame's feet term of the result's estimate (:meth:`_feet_log_likelihood`, weighed
+        as the filter weighs a particle on that frame: the frame's line of sight, the root its
+        silhouette's box places): ``−β g ((m_L − m_R) − (y_L − y_R))² / 2σ²``, 0 where the term does
+        not apply (seen from the side, weak perspective, the term off, observations read without
+        the silhouette's bottom).
+
+        Shapes:
+            observations: T of them (:meth:`observations_of`) → (T,) float64, 0 where the frame
+            was not tracked or nothing was seen.
+
+        Raises:
+            ShapeError: another number of observations than frames.
+        """
+        T = result.n_frames
+        if len(observations) != T:
+            raise ShapeError(f"feet_terms: a track of {T} frames against {len(observations)} observations")
+        out = torch.zeros(T, dtype=torch.float64)
+        if T == 0 or self._feet is None or self.settings.feet_weight <= 0:
+            return out
+        sights = self.sights_of(observations, result.camera)
+        dt, dev = self.model.dtype, self.model.device
+        for t, obs in enumerate(observations):
+            if not bool(result.valid[t]) or not obs.present or not bool(torch.isfinite(result.base[t]).all()):
+                continue
+            seen = _FeetView(obs, result.camera or ImageCamera.for_input(obs.image_size), float(sights[t]))
+            x, h = result.base[t][None].to(dev, dt), result.heading[t].reshape(1).to(dev, dt)
+            out[t] = self._feet_log_likelihood(seen, x, h)[0]
+        return out
 
     def mirror_frames(self, result: TrackResult, take: torch.Tensor,
                       sights: Optional[torch.Tensor] = None) -> TrackResult:

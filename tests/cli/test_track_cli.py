@@ -234,7 +234,14 @@ def test_a_walk_seen_from_the_front_on_masks_says_its_legs_are_not_told_apart(wa
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["legs_told"] is False
-    assert "seen from the front or behind on masks: which leg is forward is not told apart" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "seen from the front or behind on masks: which leg is forward is not told apart" in printed
+    # tracked again with the legs exchanged, the track the costs and the feet favour kept
+    lo = summary["legs_order"]
+    assert "legs_order" in summary["passes"] and lo["kept"] in ("first", "exchanged") and lo["seconds"] > 0
+    ev = lo["evidence"]
+    assert (ev["exchanged"] > ev["first"]) == (lo["kept"] == "exchanged")
+    assert "tracked again with the legs exchanged; kept the " in printed
     # resumed after every frame: judged again over the whole input, the same
     assert track_main(["--model", str(walk_model_path), "--trial", "16_32", "--frames", "40:52", "--heading", "0",
                        "--walk-through", "--particles", "30", "--data", str(cmu_root), "--out", str(out),
@@ -247,6 +254,7 @@ def test_a_walk_seen_from_the_front_on_masks_says_its_legs_are_not_told_apart(wa
                        "--walk-through", "--particles", "30", "--data", str(cmu_root), "--out", str(plain),
                        "--no-progress", "--no-overlay", "--no-viewer", "--no-refine", "--no-feet"]) == 0
     assert json.loads((plain / "summary.json").read_text())["feet_weight"] == 0.0
+    assert json.loads((plain / "summary.json").read_text())["legs_order"] is None  # (the feet weigh the exchange)
     assert not np.array_equal(np.load(out / "poses.npz")["joints"], np.load(plain / "poses.npz")["joints"])
 
 

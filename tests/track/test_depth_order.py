@@ -103,7 +103,8 @@ def test_frames_of_another_length_or_size_are_refused(walk_model, shaded):
         tr.track(shaded.masks, frames=shaded.frames[:5])
     with pytest.raises(ShapeError, match="frames of"):
         tr.track(shaded.masks, frames=shaded.frames[:, :100])
-    with pytest.raises(ShapeError, match="1 start_mirrored flags, 2 frame sequences, 1 mirror_at frames, 1 checkpoints and 1 stops"):
+    with pytest.raises(ShapeError, match="1 start_mirrored flags, 2 frame sequences, 1 mirror_at frames, 1 checkpoints, 1 stops and 1 "
+                                           "start_exchanged flags"):
         tr.track_batch([shaded.masks], frames=[shaded.frames, shaded.frames])
     empty = tr.track(shaded.masks[:0], frames=shaded.frames[:0])  # an empty sequence with its (no) frames
     assert empty.n_frames == 0
@@ -910,7 +911,7 @@ def test_bad_checkpoints_are_refused(walk_model, shaded):
         tr.track(masks, resume=3)
     with pytest.raises(ShapeError, match="sequence 0 has 5 frames but its checkpoint is of a track of 6"):
         tr.track(masks[:5], resume=kept.checkpoint(2))
-    with pytest.raises(ShapeError, match="2 checkpoints and 1 stops"):
+    with pytest.raises(ShapeError, match="2 checkpoints, 1 stops and 1 start_exchanged flags"):
         tr.track_batch([masks], resume=[None, None])
 
 
