@@ -702,16 +702,6 @@ def _check_checkpoint(cp, length: int, k: int) -> None:
                          f"{len(cp.source)}")
 
 
-@dataclass(frozen=True)
-class _FeetView:
-    """What :meth:`Tracker._feet_log_likelihood` reads of a frame's work: its observation, camera
-    and line of sight (private; :meth:`Tracker.feet_terms` weighs a finished track's estimates)."""
-
-    obs: Observation
-    camera: ImageCamera
-    sight: float
-
-
 def _without_edges(obs: Observation) -> Observation:
     """An observation as a result keeps it: a frame's edges are read once, by the filter."""
     return obs if obs.edges is None else replace(obs, edges=None)
@@ -1196,7 +1186,8 @@ class Tracker:
                 if w.obs.edges is not None and s.edge_weight > 0:
                     ll = ll + self._edge_log_likelihood(w, pred.x_prev[i], pred.heading[i]).to(ll)[None]
                 if w.obs.bottom is not None and s.feet_weight > 0:
-                    ll = ll + self._feet_log_likelihood(w, pred.x_prev[i], pred.heading[i]).to(ll)[None]
+                    ll = ll + self._feet_log_likelihood(w.obs, w.camera, w.sight, pred.x_prev[i],
+                                                        pred.heading[i]).to(ll)[None]
                 lls.append(ll)
         return torch.cat(lls)
 
@@ -1227,7 +1218,8 @@ class Tracker:
         # log w += −β (D_i − median D)
         return torch.where(ok, -self.settings.edge_weight * (d - d[ok].median()), zero)
 
-    def _feet_log_likelihood(self, w: "_FrameWork", x: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+    def _feet_log_likelihood(self, obs: Observation, camera: ImageCamera, sight: float, x: torch.Tensor,
+                             heading: torch.Tensor) -> torch.Tensor:
         """``−β g ((m_L − m_R) − (y_L − y_R))² / 2σ²`` of the particles
         (:attr:`TrackerSettings.feet_weight`): each drawn in the frame's pinhole camera at the root
         its silhouette's box places with the body's nominal size, ``y_L``, ``y_R`` the lowest image
@@ -1242,16 +1234,16 @@ class Tracker:
         """
         N = x.shape[0]
         out = torch.zeros(N, dtype=torch.float64)
-        bottom = w.obs.bottom
-        if self._feet is None or bottom is None or not w.camera.perspective:
+        bottom = obs.bottom
+        if self._feet is None or bottom is None or not camera.perspective:
             return out
         # the heading as seen, from the optical axis's line: 0 straight from the front or behind
-        off = torch.arccos(torch.cos(heading.double().cpu() + w.sight).abs().clamp(max=1.0))
+        off = torch.arccos(torch.cos(heading.double().cpu() + sight).abs().clamp(max=1.0))
         g = ((FEET_NO_TURN - off) / (FEET_NO_TURN - FEET_FULL_TURN)).clamp(0.0, 1.0)
         near = g > 0
         if not bool(near.any()):
             return out
-        root = self._root_floats(w.obs, self._nominal, w.camera)
+        root = self._root_floats(obs, self._nominal, camera)
         if not all(math.isfinite(v) for v in root):
             return out
         R = self.likelihood.camera.R.to(x)
@@ -1259,9 +1251,9 @@ class Tracker:
         with torch.no_grad():
             P = ((self.model.joints(x[idx], heading[idx]) @ R.transpose(0, 1)).double().cpu()
                  + torch.tensor(root, dtype=torch.float64))
-        W = w.camera.image_size[1]
+        W = camera.image_size[1]
         P[..., 2] = torch.where(P[..., 2] > 0, P[..., 2], torch.full_like(P[..., 2], math.nan))  # (behind: no pixel)
-        uv = w.camera.pixels(P)
+        uv = camera.pixels(P)
         u, v = uv[..., 0], uv[..., 1]
         reach = torch.arange(-FEET_COLUMNS, FEET_COLUMNS + 1)
         low, under = [], []
@@ -1946,9 +1938,9 @@ class Tracker:
         for t, obs in enumerate(observations):
             if not bool(result.valid[t]) or not obs.present or not bool(torch.isfinite(result.base[t]).all()):
                 continue
-            seen = _FeetView(obs, result.camera or ImageCamera.for_input(obs.image_size), float(sights[t]))
+            camera = result.camera or ImageCamera.for_input(obs.image_size)
             x, h = result.base[t][None].to(dev, dt), result.heading[t].reshape(1).to(dev, dt)
-            out[t] = self._feet_log_likelihood(seen, x, h)[0]
+            out[t] = self._feet_log_likelihood(obs, camera, float(sights[t]), x, h)[0]
         return out
 
     def mirror_frames(self, result: TrackResult, take: torch.Tensor,

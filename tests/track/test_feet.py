@@ -48,11 +48,6 @@ def _tracker(model, **kw):
     return Tracker(model, TrackerSettings(filter=FilterSettings(n_particles=30), **kw))
 
 
-class _Work:  # the frame's work as _log_likelihoods hands it over
-    def __init__(self, obs, camera, sight=0.0):
-        self.obs, self.camera, self.sight = obs, camera, sight
-
-
 def _by_hand(tr, model, obs, camera, x, h, sight, beta, sigma):
     """The term particle by particle, in numpy: project each foot's joints, read the bottom under them."""
     root = np.array(tr._root_floats(obs, tr._nominal, camera))
@@ -92,7 +87,7 @@ def test_the_feet_term_equals_a_by_hand_reference(walk_model, frontal):
     # headings from straight on to the side, so that the weight's ramp and its zero are both met
     h = torch.linspace(-0.9, 0.9, 40, dtype=walk_model.dtype)
     for sight in (0.0, 0.1):
-        got = tr._feet_log_likelihood(_Work(obs, frontal.camera, sight), x, h)
+        got = tr._feet_log_likelihood(obs, frontal.camera, sight, x, h)
         want = _by_hand(tr, walk_model, obs, frontal.camera, x, h, sight, 2.0, 1.5)
         assert got.dtype == torch.float64 and got.shape == (40,)
         torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
@@ -104,11 +99,11 @@ def test_the_feet_term_is_zero_where_it_does_not_apply(walk_model, frontal, held
     obs = tr.observe(frontal.masks[12])
     x = walk_model.prior.sample(20, torch.Generator().manual_seed(1))
     side = torch.full((20,), math.pi / 2, dtype=walk_model.dtype)
-    assert bool((tr._feet_log_likelihood(_Work(obs, frontal.camera), x, side) == 0).all())
+    assert bool((tr._feet_log_likelihood(obs, frontal.camera, 0.0, x, side) == 0).all())
     # under weak perspective (a clip rendered on the spot) nothing is weighed
     weak = render_sequence(walk_model.skeleton, heldout_walk.motion.poses[:3], 0.0, 25)
     front = torch.zeros(20, dtype=walk_model.dtype)
-    assert bool((tr._feet_log_likelihood(_Work(tr.observe(weak.masks[1]), weak.camera), x, front) == 0).all())
+    assert bool((tr._feet_log_likelihood(tr.observe(weak.masks[1]), weak.camera, 0.0, x, front) == 0).all())
     # a blank frame carries no bottom; with the weight off, none is read
     assert tr.observe(torch.zeros(60, 60)).bottom is None
     assert _tracker(walk_model, feet_weight=0.0).observe(frontal.masks[12]).bottom is None
@@ -127,9 +122,9 @@ def test_the_feet_heights_point_to_the_leg_in_front(walk_model, frontal):
     for t in range(frontal.masks.shape[0]):
         if abs(float(depth[t])) < 0.25:
             continue
-        w = _Work(tr.observe(frontal.masks[t]), frontal.camera)
+        obs = tr.observe(frontal.masks[t])
         both = torch.stack([x_true[t], exchange(x_true[t])])
-        a, b = tr._feet_log_likelihood(w, both, h[t].expand(2)).tolist()
+        a, b = tr._feet_log_likelihood(obs, frontal.camera, 0.0, both, h[t].expand(2)).tolist()
         told += 1
         right += a > b
     assert told >= 10 and right >= 0.8 * told

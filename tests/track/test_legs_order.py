@@ -90,8 +90,8 @@ def test_the_feet_terms_are_the_filters_term_of_each_estimate(walk_model, fronta
     sights = tr.sights_of(obs, frontal.camera)
     assert got.dtype == torch.float64 and got.shape == (r.n_frames,)
     for t in range(r.n_frames):  # one frame at a time, as the filter weighs a particle there
-        w = SimpleNamespace(obs=obs[t], camera=frontal.camera, sight=float(sights[t]))
-        want = tr._feet_log_likelihood(w, r.base[t][None], r.heading[t].reshape(1))[0]
+        want = tr._feet_log_likelihood(obs[t], frontal.camera, float(sights[t]), r.base[t][None],
+                                       r.heading[t].reshape(1))[0]
         assert float(got[t]) == pytest.approx(float(want), abs=1e-9)
     assert (got < 0).sum() >= r.n_frames // 2
     # an untracked frame weighs nothing
