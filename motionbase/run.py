@@ -793,6 +793,18 @@ def _frames_of(options: RunOptions, inp: RunInput, done: int):
     return inp.backgrounds[done:] if options.edges and inp.backgrounds is not None else None
 
 
+def _track_again(options: RunOptions, tracker, inp: RunInput, done: int, progress: bool, resume=None, **track):
+    """The input tracked again from ``done`` by a pass (the run's seed, camera and clouds; its
+    observations kept), with ``track``'s own options (``Tracker.track``'s keywords), and its
+    per-frame records: from a checkpoint ``resume``, the kept track's records up to it, then the
+    new frames'."""
+    records: list = [] if resume is None else [fr.record() for fr in resume.source.frames[: resume.frame]]
+    again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
+                          on_frame=lambda t, rec: records.append(rec), camera=inp.camera, keep_clouds=options.smooth,
+                          keep_observations=True, resume=resume, **track)
+    return again, records
+
+
 def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done: int, stream, passes: dict,
                       timings: dict, progress: bool):
     """The depth mirror decided by the clip's direction of travel and the frames' edges
@@ -808,14 +820,8 @@ def _depth_order_pass(options: RunOptions, tracker, result, inp: RunInput, done:
         return replace(result, checkpoints=None)
 
     def track_again(mirrored: bool, turn_at: tuple = (), resume=None, stop=None):
-        # (from a checkpoint: the kept track's records up to it, then the new frames')
-        records: list = [] if resume is None else [fr.record() for fr in resume.source.frames[: resume.frame]]
-        again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
-                              on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
-                              keep_clouds=options.smooth, keep_observations=True, start_mirrored=mirrored,
-                              frames=frames, mirror_at=turn_at, keep_checkpoints=frames is not None, resume=resume,
-                              stop=stop)
-        return again, records
+        return _track_again(options, tracker, inp, done, progress, resume, start_mirrored=mirrored, frames=frames,
+                            mirror_at=turn_at, keep_checkpoints=frames is not None, stop=stop)
 
     # (with the frames' edges, the runs of frames that changed branch are tracked again from their mirrors)
     choice = choose_depth_order(tracker, result, inp.masks[done:], frames, track_again, track_again)
@@ -877,12 +883,8 @@ def _legs_order_pass(options: RunOptions, tracker, result, inp: RunInput, done: 
     mirrored = order is not None and order.get("kept") == "mirrored"
 
     def track_again(start_mirrored: bool, start_exchanged: bool):
-        records: list = []
-        again = tracker.track(inp.masks[done:], torch.Generator().manual_seed(options.seed + done), progress=progress,
-                              on_frame=lambda t, rec: records.append(rec), camera=inp.camera,
-                              keep_clouds=options.smooth, keep_observations=True, start_mirrored=start_mirrored,
-                              start_exchanged=start_exchanged)
-        return again, records
+        return _track_again(options, tracker, inp, done, progress, start_mirrored=start_mirrored,
+                            start_exchanged=start_exchanged)
 
     choice = choose_legs_order(tracker, result, inp.masks[done:], frames, track_again, mirrored)
     if not choice.tracked_again:
